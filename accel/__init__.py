@@ -1,0 +1,1 @@
+"""Scenes, voxelisation, acceleration-structure builders and the DDA ground truth."""

@@ -1,0 +1,37 @@
+"""BVH builder: top-down, middle split of the longest axis (the reference study's choice).
+
+A node holding more than :data:`~accel.layouts.MAX_LEAF_VOXELS` voxels is
+split at the middle of the longest axis of its voxels' bounds: voxels whose
+coordinate is below ``(lo + hi + 1) // 2`` go to child 0.  Both sides are
+non-empty because the bounds are tight.  The reference study found this
+balanced split as fast to trace as SAH for voxels.
+"""
+
+import numpy as np
+
+from .binary_builder import build_binary
+from .layouts import BVH_NODE
+from .split_rules import MIDDLE
+
+
+def build_bvh(positions, dims):
+    """Build a middle-split BVH over voxels.
+
+    Parameters
+    ----------
+    positions : (N, 3) uint16
+        Unique voxel positions, N >= 1.
+    dims : (3,) int
+        Grid size.
+
+    Returns
+    -------
+    nodes : (I,) array of :data:`~accel.layouts.BVH_NODE` dtype
+    leaves : (W,) uint16 leaf buffer
+    root : int
+        Child reference of the root.
+    records : NodeRecords
+        Depths, and areas of the nodes' boxes.
+    """
+    b = build_binary(positions, np.r_[0, 0, 0, dims], MIDDLE)
+    return BVH_NODE.pack(child=b.child, box=b.box, axis=b.axis), b.words, b.root, b.records

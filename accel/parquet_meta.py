@@ -1,0 +1,74 @@
+"""Parquet files with voxtrace's key-value metadata.
+
+Every voxtrace Parquet file carries ``voxtrace.format`` (what it holds) and
+``voxtrace.format_version`` in its schema metadata, plus format-specific keys;
+values are JSON text so any Parquet reader can decode them.
+"""
+
+import json
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from .atomic import atomic_path
+from .errors import InputError
+
+
+def write_table(table, path, fmt, version, meta):
+    """Write ``table`` atomically with voxtrace metadata.
+
+    Parameters
+    ----------
+    table : pyarrow.Table
+    path : path-like
+    fmt : str
+        Value of ``voxtrace.format``.
+    version : int
+        Value of ``voxtrace.format_version``.
+    meta : dict of str to JSON-serialisable
+        Stored under ``voxtrace.<key>``.
+    """
+    kv = {"voxtrace.format": fmt, "voxtrace.format_version": version}
+    kv.update({f"voxtrace.{k}": v for k, v in meta.items()})
+    table = table.replace_schema_metadata({k: json.dumps(v) for k, v in kv.items()})
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp, compression="zstd")
+
+
+def read_table(path, fmt, version, columns=None):
+    """Read a voxtrace Parquet file, checking its format and version.
+
+    Returns
+    -------
+    table : pyarrow.Table
+    meta : dict
+        The ``voxtrace.*`` metadata with the prefix removed, JSON-decoded.
+
+    Raises
+    ------
+    InputError
+        If the file is missing, not Parquet, or not a ``fmt`` file of
+        ``version``.
+    """
+    try:
+        table = pq.read_table(path, columns=columns)
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file") from None
+    except (pa.ArrowInvalid, OSError) as err:
+        raise InputError(f"{path}: not a readable Parquet file ({err})") from None
+    raw = table.schema.metadata or {}
+    meta = {}
+    for k, v in raw.items():
+        key = k.decode()
+        if key.startswith("voxtrace."):
+            meta[key[len("voxtrace."):]] = json.loads(v)
+    if meta.get("format") != fmt:
+        raise InputError(
+            f"{path}: not a voxtrace {fmt} file (its voxtrace.format is {meta.get('format')!r})"
+        )
+    if meta.get("format_version") != version:
+        raise InputError(
+            f"{path}: {fmt} format version {meta.get('format_version')!r}; "
+            f"this voxtrace reads version {version}"
+        )
+    return table, meta

@@ -1,0 +1,1 @@
+"""The ``voxtrace`` command line, study descriptions, sweeps and reports."""
