@@ -91,7 +91,10 @@ def test_sloped_triangle_has_one_voxel_per_covered_column():
     for x in range(16):
         for y in range(16):
             p = np.array([x + 0.5, y + 0.5])
-            edge = [np.cross(tri[(i + 1) % 3, :2] - tri[i, :2], p - tri[i, :2]) for i in range(3)]
+            edge = []
+            for i in range(3):
+                (ex, ey), (px, py) = tri[(i + 1) % 3, :2] - tri[i, :2], p - tri[i, :2]
+                edge.append(ex * py - ey * px)
             if min(edge) > 0:
                 inside += 1
                 zplane = tri[0, 2] - (n[0] * (p[0] - tri[0, 0]) + n[1] * (p[1] - tri[0, 1])) / n[2]

@@ -1,0 +1,233 @@
+"""The three builders: every voxel in exactly one leaf, node geometry, the split rules, statistics."""
+
+import numpy as np
+import pytest
+
+from accel.errors import InputError
+from accel.layouts import LEAF_FLAG, MAX_LEAF_VOXELS
+from accel.trees import STRUCTURES, build_tree
+from accel.voxelize import VoxelGrid
+from tree_walk import walk
+
+
+def grid_of(positions, dims):
+    positions = np.asarray(positions, dtype=np.uint16).reshape(-1, 3)
+    return VoxelGrid(positions, np.asarray(dims), np.eye(4), int(max(dims)))
+
+
+def random_grid(n, dims, seed):
+    rng = np.random.default_rng(seed)
+    flat = rng.choice(int(np.prod(dims)), size=n, replace=False)
+    return grid_of(np.stack(np.unravel_index(flat, dims), -1), dims)
+
+
+def sparse_clusters():
+    rng = np.random.default_rng(3)
+    a = rng.integers(0, 20, (400, 3))
+    b = rng.integers(0, 30, (600, 3)) + [8000, 100, 6000]
+    return grid_of(np.unique(np.concatenate([a, b]), axis=0), (8192, 8192, 8192))
+
+
+def voxel_line():
+    return grid_of(np.stack([np.zeros(5000), np.zeros(5000), np.arange(5000)], -1), (1, 1, 5000))
+
+
+def dense_block():
+    return grid_of(np.stack(np.unravel_index(np.arange(16**3), (16, 16, 16)), -1), (16, 16, 16))
+
+
+def sphere_shell():
+    g = np.stack(np.meshgrid(*[np.arange(64)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    r = np.linalg.norm(g + 0.5 - 32, axis=1)
+    return grid_of(g[(r > 27) & (r < 28.2)], (64, 64, 64))
+
+
+GRIDS = {
+    "random": lambda: random_grid(3000, (40, 37, 29), 1),
+    "sparse": sparse_clusters,
+    "line": voxel_line,
+    "dense": dense_block,
+    "shell": sphere_shell,
+    "one": lambda: grid_of([[5, 6, 7]], (10, 10, 10)),
+    "eight": lambda: random_grid(8, (4, 4, 4), 2),
+    "nine": lambda: random_grid(9, (4, 4, 4), 2),
+}
+
+
+@pytest.fixture(scope="module", params=list(GRIDS))
+def grid(request):
+    return GRIDS[request.param]()
+
+
+@pytest.mark.parametrize("structure", STRUCTURES)
+def test_every_voxel_is_in_exactly_one_leaf(grid, structure):
+    tree = build_tree(grid, structure)
+    leaves = []
+    walk(tree, lambda ref, depth, vox, kids: leaves.append(len(vox)) if not kids else None)
+    found = walk(tree, lambda *a: None)
+    assert sorted(found) == sorted(map(tuple, grid.positions.astype(int)))
+    assert all(1 <= n <= MAX_LEAF_VOXELS for n in leaves)
+    # The leaf buffer holds exactly the reachable leaves: a header word and three words per voxel.
+    assert tree.leaves.size == len(leaves) + 3 * len(grid)
+
+
+@pytest.mark.parametrize("structure", STRUCTURES)
+def test_interior_nodes_are_never_empty_and_all_reachable(grid, structure):
+    tree = build_tree(grid, structure)
+    interior = []
+
+    def visit(ref, depth, vox, kids):
+        if kids:
+            interior.append(ref)
+            assert len(vox) > MAX_LEAF_VOXELS
+            assert all(len(v) > 0 for _, _, v in kids)
+        else:
+            assert ref & LEAF_FLAG
+
+    walk(tree, visit)
+    assert sorted(interior) == list(range(len(tree.nodes)))
+
+
+def test_bvh_boxes_are_tight_and_split_at_the_middle_of_the_longest_axis(grid):
+    tree = build_tree(grid, "bvh")
+    np.testing.assert_array_equal(tree.root_cell[:3], grid.positions.min(axis=0))
+    np.testing.assert_array_equal(tree.root_cell[3:], grid.positions.max(axis=0).astype(int) + 1)
+
+    def visit(ref, depth, vox, kids):
+        if not kids:
+            return
+        node = tree.nodes[ref]
+        lo, hi = np.min(vox, axis=0), np.max(vox, axis=0)
+        axis = int(np.argmax(hi - lo))
+        split = (lo[axis] + hi[axis] + 1) // 2
+        assert node["axis"] == axis
+        for k, _, v in kids:
+            box = node["box"][6 * k:6 * k + 6]
+            np.testing.assert_array_equal(box[:3], np.min(v, axis=0))
+            np.testing.assert_array_equal(box[3:], np.max(v, axis=0))
+            coords = np.asarray(v)[:, axis]
+            assert np.all(coords < split) if k == 0 else np.all(coords >= split)
+
+    walk(tree, visit)
+
+
+def test_kd_splits_separate_the_children_inside_their_cells(grid):
+    tree = build_tree(grid, "kd")
+
+    def check(ref, cell):
+        if ref & LEAF_FLAG:
+            return
+        node = tree.nodes[ref]
+        axis, split = int(node["axis"]), int(node["split"])
+        assert cell[axis] < split < cell[3 + axis]
+        for k, child in enumerate(node["child"]):
+            sub = cell.copy()
+            sub[axis + 3 * (1 - k)] = split
+            check(int(child), sub)
+
+    def inside(ref, depth, vox, kids):
+        if not kids:
+            return
+        node = tree.nodes[ref]
+        for k, _, v in kids:
+            coords = np.asarray(v)[:, node["axis"]]
+            assert np.all(coords < node["split"]) if k == 0 else np.all(coords >= node["split"])
+
+    check(tree.root, tree.root_cell.copy())
+    walk(tree, inside)
+
+
+def test_kd_root_split_minimises_volume_weighted_cost_when_every_plane_is_a_candidate():
+    # Extents below 32 voxels: each integer plane is a bin boundary, so the binned SAH is exact.
+    grid = random_grid(500, (24, 20, 17), 5)
+    tree = build_tree(grid, "kd")
+    p = grid.positions.astype(int)
+    dims = np.asarray(grid.dims)
+    best = np.inf
+    for axis in range(3):
+        for plane in range(p[:, axis].min() + 1, p[:, axis].max() + 1):
+            below = np.count_nonzero(p[:, axis] < plane)
+            other = np.prod(np.delete(dims, axis))
+            best = min(best, other * (plane * below + (dims[axis] - plane) * (len(p) - below)))
+    node = tree.nodes[tree.root]
+    axis, plane = int(node["axis"]), int(node["split"])
+    below = np.count_nonzero(p[:, axis] < plane)
+    other = np.prod(np.delete(dims, axis))
+    assert other * (plane * below + (dims[axis] - plane) * (len(p) - below)) == best
+
+
+def test_octree_cells_hold_their_voxels_and_leaves_stop_at_eight(grid):
+    tree = build_tree(grid, "octree")
+    side = int(tree.root_cell[3])
+    assert side >= max(grid.dims) and side & (side - 1) == 0
+
+    def check(ref, lo, size):
+        if ref & LEAF_FLAG:
+            return
+        half = size // 2
+        for octant, child in enumerate(tree.nodes[ref]["child"]):
+            offset = np.array([(octant >> k) & 1 for k in range(3)]) * half
+            if int(child) != 0xFFFFFFFF:
+                check(int(child), lo + offset, half)
+                below = walk(tree, lambda *a: None, start=int(child))
+                assert np.all((np.asarray(below) >= lo + offset) & (np.asarray(below) < lo + offset + half))
+
+    check(tree.root, np.zeros(3, dtype=int), side)
+
+    def visit(ref, depth, vox, kids):
+        assert (len(vox) <= MAX_LEAF_VOXELS) == (not kids)
+
+    walk(tree, visit)
+
+
+@pytest.mark.parametrize("structure", STRUCTURES)
+def test_statistics_agree_with_a_walk_of_the_buffers(grid, structure):
+    tree = build_tree(grid, structure)
+    depths, counts = [], []
+    walk(tree, lambda ref, d, vox, kids: (depths.append(d), counts.append(len(vox))) if not kids else None)
+    s = tree.stats
+    assert s["leaves"] == len(depths)
+    assert s["interior_nodes"] == len(tree.nodes)
+    assert s["voxels"] == len(grid)
+    assert s["leaf_depth_mean"] == pytest.approx(np.mean(depths))
+    assert s["leaf_depth_variance"] == pytest.approx(np.var(depths))
+    assert s["max_depth"] == max(depths)
+    assert s["voxels_per_leaf"] == {str(k): counts.count(k) for k in range(1, 9)}
+    assert s["interior_buffer_bytes"] == len(tree.nodes) * tree.layout.size
+    assert s["leaf_buffer_bytes"] == 2 * tree.leaves.size
+    assert s["sah_cost"] > 0
+
+
+def test_a_grid_of_at_most_eight_voxels_is_a_single_leaf():
+    for structure in STRUCTURES:
+        tree = build_tree(GRIDS["eight"](), structure)
+        assert tree.root & LEAF_FLAG and len(tree.nodes) == 0
+        assert tree.stats["max_depth"] == 0
+
+
+def test_builds_are_deterministic():
+    grid = GRIDS["random"]()
+    for structure in STRUCTURES:
+        a, b = build_tree(grid, structure), build_tree(grid, structure)
+        assert a.nodes.tobytes() == b.nodes.tobytes() and a.leaves.tobytes() == b.leaves.tobytes()
+
+
+def test_octree_accepts_voxels_in_any_order():
+    grid = GRIDS["random"]()
+    shuffled = grid_of(np.random.default_rng(0).permutation(grid.positions), grid.dims)
+    a, b = build_tree(grid, "octree"), build_tree(shuffled, "octree")
+    assert a.nodes.tobytes() == b.nodes.tobytes() and a.leaves.tobytes() == b.leaves.tobytes()
+
+
+def test_empty_grid_and_unknown_structure_are_rejected():
+    with pytest.raises(InputError, match="empty"):
+        build_tree(grid_of(np.empty((0, 3)), (4, 4, 4)), "bvh")
+    with pytest.raises(InputError, match="bvh, kd, octree"):
+        build_tree(GRIDS["one"](), "grid")
+
+
+def test_octree_leaves_sit_high_in_sparse_space():
+    tree = build_tree(sparse_clusters(), "octree")
+    depths = []
+    walk(tree, lambda ref, d, vox, kids: depths.append(d) if not kids else None)
+    assert min(depths) < max(depths)

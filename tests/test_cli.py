@@ -1,0 +1,38 @@
+"""The ``voxtrace`` command line: the voxelise-then-build path, and clean failures."""
+
+import json
+
+import pytest
+
+from accel.tree_io import load_tree
+from accel.voxel_io import load_voxels
+from experiments.cli import main
+
+
+def test_voxelize_then_build_each_structure(tmp_path, capsys):
+    vox = tmp_path / "blob.parquet"
+    assert main(["voxelize", "builtin:blob", "--res", "48", "-o", str(vox)]) == 0
+    grid = load_voxels(vox)
+    assert grid.resolution == 48 and max(grid.dims) == 48 and len(grid) > 100
+    for structure in ("bvh", "kd", "octree"):
+        out = tmp_path / f"{structure}.parquet"
+        capsys.readouterr()
+        assert main(["build", str(vox), "--structure", structure, "-o", str(out), "--json"]) == 0
+        stats = json.loads(capsys.readouterr().out)
+        assert stats["voxels"] == len(grid)
+        assert load_tree(out).stats == stats
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["voxelize", "missing.obj", "--res", "32"], "missing.obj"),
+    (["voxelize", "builtin:blob", "--res", "0"], "resolution 0"),
+    (["voxelize", "builtin:nope", "--res", "8"], "nope"),
+    (["build", "missing.parquet", "--structure", "bvh"], "missing.parquet"),
+])
+def test_user_mistakes_exit_2_with_a_message_and_no_output(tmp_path, capsys, argv, message):
+    out = tmp_path / "out.parquet"
+    assert main(argv + ["-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("voxtrace: error:") and message in err
+    assert "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []

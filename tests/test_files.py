@@ -1,0 +1,84 @@
+"""Voxel and tree files: round trips, metadata any Parquet reader sees, atomic writes, clear rejections."""
+
+import json
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from accel.errors import InputError
+from accel.tree_io import load_tree, save_tree
+from accel.trees import STRUCTURES, build_tree
+from accel.voxel_io import load_voxels, save_voxels
+from accel.voxelize import VoxelGrid
+
+
+@pytest.fixture
+def grid():
+    rng = np.random.default_rng(4)
+    positions = np.unique(rng.integers(0, 50, (2000, 3)), axis=0).astype(np.uint16)
+    transform = np.array([[0.5, 0, 0, -1], [0, 0.5, 0, 2], [0, 0, 0.5, 3], [0, 0, 0, 1.0]])
+    return VoxelGrid(positions, np.array([50, 50, 50]), transform, 50,
+                     {"source": "test", "source_sha256": "ab" * 32})
+
+
+def test_voxel_file_round_trip_and_plain_parquet_view(grid, tmp_path):
+    path = tmp_path / "v.parquet"
+    save_voxels(grid, path)
+    back = load_voxels(path)
+    np.testing.assert_array_equal(back.positions, grid.positions)
+    np.testing.assert_array_equal(back.grid_to_world, grid.grid_to_world)
+    assert back.resolution == 50 and list(back.dims) == [50, 50, 50]
+    assert back.metadata == grid.metadata
+    table = pq.read_table(path)
+    assert [table.schema.field(a).type for a in "xyz"] == [pa.uint16()] * 3
+    meta = {k.decode(): json.loads(v) for k, v in table.schema.metadata.items() if k.startswith(b"voxtrace.")}
+    assert meta["voxtrace.format_version"] == 1
+    assert meta["voxtrace.resolution"] == 50
+    assert meta["voxtrace.source_sha256"] == "ab" * 32
+    assert np.allclose(meta["voxtrace.grid_to_world"], grid.grid_to_world)
+
+
+def test_same_input_gives_the_same_bytes(grid, tmp_path):
+    save_voxels(grid, tmp_path / "a.parquet")
+    save_voxels(grid, tmp_path / "b.parquet")
+    assert (tmp_path / "a.parquet").read_bytes() == (tmp_path / "b.parquet").read_bytes()
+
+
+def test_failed_write_leaves_nothing_behind(grid, tmp_path, monkeypatch):
+    def broken(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(pq, "write_table", broken)
+    with pytest.raises(OSError):
+        save_voxels(grid, tmp_path / "v.parquet")
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("structure", STRUCTURES)
+def test_tree_file_round_trip(grid, structure, tmp_path):
+    tree = build_tree(grid, structure)
+    save_tree(tree, tmp_path / "t.parquet")
+    back = load_tree(tmp_path / "t.parquet")
+    assert back.nodes.tobytes() == tree.nodes.tobytes()
+    assert back.leaves.tobytes() == tree.leaves.tobytes()
+    assert back.root == tree.root and back.structure == structure
+    np.testing.assert_array_equal(back.root_cell, tree.root_cell)
+    assert back.stats == tree.stats
+
+
+def test_wrong_files_are_named_in_the_error(grid, tmp_path):
+    with pytest.raises(InputError, match="no such file"):
+        load_voxels(tmp_path / "missing.parquet")
+    junk = tmp_path / "junk.parquet"
+    junk.write_text("not parquet")
+    with pytest.raises(InputError, match="junk.parquet: not a readable Parquet file"):
+        load_voxels(junk)
+    save_voxels(grid, tmp_path / "v.parquet")
+    with pytest.raises(InputError, match="not a voxtrace tree file"):
+        load_tree(tmp_path / "v.parquet")
+    other = tmp_path / "other.parquet"
+    pq.write_table(pa.table({"x": [1]}), other)
+    with pytest.raises(InputError, match="not a voxtrace voxels file"):
+        load_voxels(other)
