@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from .build_common import LEAF_WORDS_PER_VOXEL, NodeRecords, bounds_of, box_area, emit_leaf, grow, partition
+from .build_common import NodeRecords, bounds_of, box_area, emit_leaf, grow, leaf_words_guess, leaves_guess, partition
 from .layouts import MAX_LEAF_VOXELS
 from .split_rules import MIDDLE, middle_split, sah_split
 
@@ -33,10 +33,10 @@ def _build(P, root_cell, rule):
     axis = np.empty(cap, dtype=np.uint8)
     in_depth = np.empty(cap, dtype=np.int32)
     in_area = np.empty((cap, 2), dtype=np.float64)
-    words = np.empty(LEAF_WORDS_PER_VOXEL * n, dtype=np.uint16)
-    lf_depth = np.empty(n, dtype=np.int32)
-    lf_count = np.empty(n, dtype=np.int32)
-    lf_area = np.empty((n, 2), dtype=np.float64)
+    words = np.empty(leaf_words_guess(n), dtype=np.uint16)
+    lf_depth = np.empty(leaves_guess(n), dtype=np.int32)
+    lf_count = np.empty(leaves_guess(n), dtype=np.int32)
+    lf_area = np.empty((leaves_guess(n), 2), dtype=np.float64)
 
     st_range = np.empty((64, 2), dtype=np.int64)
     st_slot = np.empty(64, dtype=np.int64)
@@ -56,15 +56,22 @@ def _build(P, root_cell, rule):
     root = np.uint32(0)
     lb = np.empty(6, dtype=np.int64)
     hb = np.empty(6, dtype=np.int64)
+    tight = np.empty(6, dtype=np.int64)
+    cell = np.empty(6, dtype=np.int64)
     while top > 0:
         top -= 1
         s, e = st_range[top, 0], st_range[top, 1]
         slot, depth = st_slot[top], st_depth[top]
-        tight = st_tight[top].copy()
-        cell = st_cell[top].copy()
+        tight[:] = st_tight[top]
+        cell[:] = st_cell[top]
         tight_area = box_area(tight[0], tight[1], tight[2], tight[3] + 1, tight[4] + 1, tight[5] + 1)
         cell_area = box_area(cell[0], cell[1], cell[2], cell[3], cell[4], cell[5])
         if e - s <= MAX_LEAF_VOXELS:
+            if n_leaves == lf_depth.shape[0]:
+                lf_depth = grow(lf_depth, n_leaves + 1)
+                lf_count = grow(lf_count, n_leaves + 1)
+                lf_area = grow(lf_area, n_leaves + 1)
+            words = grow(words, wpos + 1 + 3 * (e - s))
             ref, wpos = emit_leaf(words, wpos, P, s, e)
             lf_depth[n_leaves] = depth
             lf_count[n_leaves] = e - s
@@ -163,5 +170,5 @@ def build_binary(positions, root_cell, rule):
         root_area = box_area(*lo, *hi)
     else:
         root_area = box_area(*cell)
-    records = NodeRecords(idep, iarea[:, col].copy(), ldep, lcnt, larea[:, col].copy(), root_area)
-    return BinaryBuild(child, box.reshape(-1, 12), split, axis, words.copy(), int(root), records)
+    records = NodeRecords(idep, iarea[:, col], ldep, lcnt, larea[:, col], root_area)
+    return BinaryBuild(child, box.reshape(-1, 12), split, axis, words, int(root), records)

@@ -13,8 +13,6 @@ import numpy as np
 
 from .layouts import LEAF_FLAG
 
-LEAF_WORDS_PER_VOXEL = 4
-"""Upper bound of leaf-buffer words per voxel (a header per leaf of at least one voxel)."""
 
 
 @nb.njit(cache=True)
@@ -26,6 +24,22 @@ def grow(a, need):
     b = np.empty(shape, dtype=a.dtype)
     b[: a.shape[0]] = a
     return b
+
+
+@nb.njit(cache=True)
+def leaves_guess(n):
+    """Initial capacity of the leaf records for ``n`` voxels (grown on demand).
+
+    Leaves hold 1..8 voxels, so there are between n/8 and n of them; surface
+    voxels fill leaves well, and starting small keeps the peak memory low.
+    """
+    return n // 4 + 1
+
+
+@nb.njit(cache=True)
+def leaf_words_guess(n):
+    """Initial capacity of the leaf buffer: three words per voxel and a header per leaf."""
+    return 3 * n + leaves_guess(n) + 1
 
 
 @nb.njit(cache=True)

@@ -68,8 +68,10 @@ def load_tree(path):
     buffers = {name: b"".join(data[i].as_py() for n, _, i in rows if n == name) for name in ("interior", "leaves")}
     return Tree(
         structure=structure,
-        nodes=np.frombuffer(buffers["interior"], dtype=layout.dtype).copy(),
-        leaves=np.frombuffer(buffers["leaves"], dtype="<u2").copy(),
+        # bytearray, not .copy(): numpy copies structured arrays field by field,
+        # leaving the padding bytes undefined.
+        nodes=np.frombuffer(bytearray(buffers["interior"]), dtype=layout.dtype),
+        leaves=np.frombuffer(bytearray(buffers["leaves"]), dtype="<u2"),
         root=int(meta["root"]),
         root_cell=np.asarray(meta["root_cell"], dtype=np.int64),
         dims=np.asarray(meta["dims"], dtype=np.int64),

@@ -252,6 +252,21 @@ def _write_codes(tris, dims, offsets, out):
         _voxelize_triangle(tris[t], dims, out, offsets[t], True)
 
 
+def sorted_unique(codes):
+    """Sorted unique values of a uint64 array.
+
+    Sort-and-compare: ``np.unique`` takes over ten times as long on tens of
+    millions of Morton codes (numpy 2.4).
+    """
+    codes = np.sort(codes)
+    if codes.size == 0:
+        return codes
+    keep = np.empty(codes.size, dtype=bool)
+    keep[0] = True
+    np.not_equal(codes[1:], codes[:-1], out=keep[1:])
+    return codes[keep]
+
+
 def _batches(counts, budget):
     """Split triangle indices into contiguous runs of at most ``budget`` voxels each."""
     ends = np.cumsum(counts)
@@ -290,10 +305,10 @@ def voxelize_triangles(triangles, fit, batch_codes=_BATCH_CODES):
         offsets = np.concatenate(([0], np.cumsum(counts[a:b])[:-1])).astype(np.int64)
         out = np.empty(int(counts[a:b].sum()), dtype=np.uint64)
         _write_codes(tris[a:b], dims, offsets, out)
-        parts.append(np.unique(out))
+        parts.append(sorted_unique(out))
     if not parts:
         return np.empty(0, dtype=np.uint64)
-    return parts[0] if len(parts) == 1 else np.unique(np.concatenate(parts))
+    return parts[0] if len(parts) == 1 else sorted_unique(np.concatenate(parts))
 
 
 def voxelize(mesh, resolution):

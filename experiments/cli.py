@@ -21,7 +21,7 @@ def cmd_voxelize(args):
     from accel.voxel_io import save_voxels
     from accel.voxelize import voxelize
 
-    mesh = load_scene(args.scene, scene_dir=args.scenes).mesh()
+    mesh = load_scene(args.scene, scene_dir=args.scenes, seed=args.seed).mesh()
     t0 = time.perf_counter()
     grid = voxelize(mesh, args.res)
     seconds = time.perf_counter() - t0
@@ -77,6 +77,7 @@ def _parser():
     v.add_argument("--res", type=int, required=True, help="voxels along the longest axis, 1..65535")
     v.add_argument("-o", "--output", required=True, help="output voxel file (.parquet)")
     v.add_argument("--scenes", help=scenes_help)
+    v.add_argument("--seed", type=int, default=0, help="seed of a built-in scene (default 0)")
     v.set_defaults(func=cmd_voxelize)
 
     b = sub.add_parser("build", help="build a BVH, KD tree or octree from a voxel file")
