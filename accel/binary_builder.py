@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from .build_common import NodeRecords, bounds_of, box_area, emit_leaf, grow, leaf_words_guess, leaves_guess, partition
+from .build_common import NodeRecords, add_leaf, bounds_of, box_area, grow, leaf_words_guess, leaves_guess, partition
 from .layouts import MAX_LEAF_VOXELS
 from .split_rules import MIDDLE, middle_split, sah_split
 
@@ -67,17 +67,8 @@ def _build(P, root_cell, rule):
         tight_area = box_area(tight[0], tight[1], tight[2], tight[3] + 1, tight[4] + 1, tight[5] + 1)
         cell_area = box_area(cell[0], cell[1], cell[2], cell[3], cell[4], cell[5])
         if e - s <= MAX_LEAF_VOXELS:
-            if n_leaves == lf_depth.shape[0]:
-                lf_depth = grow(lf_depth, n_leaves + 1)
-                lf_count = grow(lf_count, n_leaves + 1)
-                lf_area = grow(lf_area, n_leaves + 1)
-            words = grow(words, wpos + 1 + 3 * (e - s))
-            ref, wpos = emit_leaf(words, wpos, P, s, e)
-            lf_depth[n_leaves] = depth
-            lf_count[n_leaves] = e - s
-            lf_area[n_leaves, 0] = tight_area
-            lf_area[n_leaves, 1] = cell_area
-            n_leaves += 1
+            ref, words, wpos, lf_depth, lf_count, lf_area, n_leaves = add_leaf(
+                words, wpos, lf_depth, lf_count, lf_area, n_leaves, P, s, e, depth, tight_area, cell_area)
         else:
             if n_nodes == child.shape[0]:
                 child = grow(child, n_nodes + 1)

@@ -56,6 +56,26 @@ def emit_leaf(words, wpos, positions, s, e):
 
 
 @nb.njit(cache=True)
+def add_leaf(words, wpos, depths, counts, areas, n_leaves, positions, s, e, depth, area0, area1):
+    """Append voxels ``s:e`` as a leaf and its record, growing the arrays as needed.
+
+    Returns ``(reference, words, next word, depths, counts, areas, leaves)``;
+    ``areas`` has two columns, for builders that record two kinds of area.
+    """
+    if n_leaves == depths.shape[0]:
+        depths = grow(depths, n_leaves + 1)
+        counts = grow(counts, n_leaves + 1)
+        areas = grow(areas, n_leaves + 1)
+    words = grow(words, wpos + 1 + 3 * (e - s))
+    ref, wpos = emit_leaf(words, wpos, positions, s, e)
+    depths[n_leaves] = depth
+    counts[n_leaves] = e - s
+    areas[n_leaves, 0] = area0
+    areas[n_leaves, 1] = area1
+    return ref, words, wpos, depths, counts, areas, n_leaves + 1
+
+
+@nb.njit(cache=True)
 def bounds_of(positions, s, e):
     """Inclusive voxel bounds (lo x, y, z, hi x, y, z) of positions ``s:e``."""
     b = np.empty(6, dtype=np.int64)

@@ -12,7 +12,7 @@ search on the codes.  Nodes are laid out depth first, octant 0 first.
 import numba as nb
 import numpy as np
 
-from .build_common import NodeRecords, box_area, emit_leaf, grow, leaf_words_guess, leaves_guess
+from .build_common import NodeRecords, add_leaf, box_area, grow, leaf_words_guess, leaves_guess
 from .layouts import EMPTY_CHILD, MAX_LEAF_VOXELS, OCTREE_NODE
 from .morton import morton_decode, morton_encode
 
@@ -27,7 +27,7 @@ def _build(codes, P, levels):
     words = np.empty(leaf_words_guess(n), dtype=np.uint16)
     lf_depth = np.empty(leaves_guess(n), dtype=np.int32)
     lf_count = np.empty(leaves_guess(n), dtype=np.int32)
-    lf_area = np.empty(leaves_guess(n), dtype=np.float64)
+    lf_area = np.empty((leaves_guess(n), 2), dtype=np.float64)
 
     # Stack entries: voxel range, Morton code of the cell's first cell, level, slot.
     st = np.empty((8 * (levels + 2), 5), dtype=np.int64)
@@ -44,16 +44,8 @@ def _build(codes, P, levels):
         side = np.int64(1) << level
         area = box_area(0, 0, 0, side, side, side)
         if e - s <= MAX_LEAF_VOXELS:
-            if n_leaves == lf_depth.shape[0]:
-                lf_depth = grow(lf_depth, n_leaves + 1)
-                lf_count = grow(lf_count, n_leaves + 1)
-                lf_area = grow(lf_area, n_leaves + 1)
-            words = grow(words, wpos + 1 + 3 * (e - s))
-            ref, wpos = emit_leaf(words, wpos, P, s, e)
-            lf_depth[n_leaves] = levels - level
-            lf_count[n_leaves] = e - s
-            lf_area[n_leaves] = area
-            n_leaves += 1
+            ref, words, wpos, lf_depth, lf_count, lf_area, n_leaves = add_leaf(
+                words, wpos, lf_depth, lf_count, lf_area, n_leaves, P, s, e, levels - level, area, area)
         else:
             if n_nodes == child.shape[0]:
                 child = grow(child, n_nodes + 1)
@@ -116,5 +108,5 @@ def build_octree(positions, dims):
     levels = octree_levels(dims)
     child, idep, iarea, words, root, ldep, lcnt, larea = _build(codes, P, levels)
     side = 1 << levels
-    records = NodeRecords(idep, iarea, ldep, lcnt, larea, box_area(0, 0, 0, side, side, side))
+    records = NodeRecords(idep, iarea, ldep, lcnt, larea[:, 0], box_area(0, 0, 0, side, side, side))
     return OCTREE_NODE.pack(child=child), words, int(root), records
