@@ -1,0 +1,81 @@
+"""A scene's camera and lights in grid coordinates, as float32 kernel arguments."""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class View:
+    """Camera and lights in grid units, exactly as the kernels receive them.
+
+    Camera rays: ``normalize(cam_w + sx * cam_u + sy * cam_v)`` with
+    ``sx, sy`` in [-1, 1] across the image (``sy`` up), from ``eye``.
+
+    Attributes
+    ----------
+    eye, cam_u, cam_v, cam_w : (3,) float32
+    light : (3,) float32
+        Point light.
+    area_corner, area_u, area_v : (3,) float32
+        Area light ``corner + s * u + t * v``, s, t in [0, 1).
+    ao_length : float32
+        Length of ambient-occlusion rays: a third of the grid's longest side.
+    width, height : int
+    """
+
+    eye: np.ndarray
+    cam_u: np.ndarray
+    cam_v: np.ndarray
+    cam_w: np.ndarray
+    light: np.ndarray
+    area_corner: np.ndarray
+    area_u: np.ndarray
+    area_v: np.ndarray
+    ao_length: np.float32
+    width: int
+    height: int
+
+
+def _f32(v):
+    return np.asarray(v, dtype=np.float64).astype(np.float32)
+
+
+def make_view(scene, grid_to_world, dims, width=None, height=None):
+    """The :class:`View` of a scene over a voxel grid.
+
+    Parameters
+    ----------
+    scene : accel.scene.Scene
+    grid_to_world : (4, 4) array
+        The voxel grid's transform (uniform scale and translation).
+    dims : (3,) int
+        Grid size.
+    width, height : int, optional
+        Image size; default the scene camera's.
+    """
+    cam = scene.camera
+    width = int(width or cam.width)
+    height = int(height or cam.height)
+    world_to_grid = np.linalg.inv(np.asarray(grid_to_world, dtype=np.float64))
+
+    def point(p):
+        return (world_to_grid @ np.r_[np.asarray(p, dtype=np.float64), 1.0])[:3]
+
+    def vector(v):
+        return world_to_grid[:3, :3] @ np.asarray(v, dtype=np.float64)
+
+    eye, target = point(cam.eye), point(cam.target)
+    forward = target - eye
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, vector(cam.up))
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    tan_half = np.tan(np.radians(cam.fov_deg) / 2)
+    area = scene.area_light
+    return View(
+        eye=_f32(eye), cam_u=_f32(right * tan_half * width / height), cam_v=_f32(up * tan_half),
+        cam_w=_f32(forward), light=_f32(point(scene.point_light.position)),
+        area_corner=_f32(point(area.corner)), area_u=_f32(vector(area.edge_u)), area_v=_f32(vector(area.edge_v)),
+        ao_length=np.float32(max(int(d) for d in dims) / 3.0), width=width, height=height,
+    )

@@ -1,0 +1,144 @@
+/* The two passes of the reference study.
+ *
+ * vx_primary traces one camera ray per pixel and stores the first voxel hit
+ * and the face it entered.  vx_secondary reads those hits and traces
+ * VX_SPP rays per pixel of the type VX_RAYS (shadow: 1 ray to the point
+ * light; soft: VX_SPP rays to random points of the area light; ao: VX_SPP
+ * cosine-weighted rays of length ao_length about the face normal).  One
+ * work-item is one pixel (see vx_pixel_of); the host concatenates this file
+ * after the layout header, vx_common.h, vx_leaf.h and the structure's
+ * traversal (VX_STRUCTURE_HEADER), resolving #include lines itself.
+ *
+ * Outputs, per pixel p = y * width + x, and sample s:
+ *   primary:   voxel[p] = (x, y, z, face) or (-1, 0, 0, -1); t[p]
+ *   secondary: voxel[p * VX_SPP + s] = (x, y, z, traced) with x = -1 on a
+ *              miss; traced = 0 where the pixel had no primary hit; t[...]
+ * face = 2 * axis + 1 if the entered face looks towards -axis, 2 * axis if
+ * towards +axis. */
+
+#ifndef VX_SPP
+#define VX_SPP 1
+#endif
+
+/* Secondary rays start this far (grid units) off the hit face, several float
+ * ulps even at 65535. */
+#define VX_OFFSET (1.0f / 32.0f)
+
+#ifdef VX_COUNTERS
+#define VX_COUNTER_ARGS , __global int *counters
+#define VX_STORE_COUNTERS(slot, h) vx_store_counters(counters, (slot), &(h))
+inline void vx_store_counters(__global int *c, size_t slot, const VxHit *h)
+{
+    __global int *o = c + 7 * slot;
+    o[0] = h->count.interior;
+    o[1] = h->count.leaves;
+    o[2] = h->count.voxels;
+    o[3] = h->count.pushes;
+    o[4] = h->count.pops;
+    o[5] = h->count.drops;
+    o[6] = h->count.restarts;
+}
+#else
+#define VX_COUNTER_ARGS
+#define VX_STORE_COUNTERS(slot, h) ((void)0)
+#endif
+
+#ifdef VX_STORE_RAYS
+#define VX_RAY_ARGS , __global float4 *ray_o, __global float4 *ray_d
+#define VX_STORE_RAY(slot, r) (ray_o[slot] = (float4)((r).o, (r).tmin), ray_d[slot] = (float4)((r).d, (r).tmax))
+#else
+#define VX_RAY_ARGS
+#define VX_STORE_RAY(slot, r) ((void)0)
+#endif
+
+#define VX_SCENE_ARGS __global const uint *nodes, __global const ushort *leaves, uint root, \
+    float4 root_lo, float4 root_hi, uint width, uint height, float4 eye, float4 cam_u, float4 cam_v, float4 cam_w
+
+inline float3 vx_camera_dir(int2 px, uint width, uint height, float4 cam_u, float4 cam_v, float4 cam_w)
+{
+    float sx = 2.0f * ((float)px.x + 0.5f) / (float)width - 1.0f;
+    float sy = 1.0f - 2.0f * ((float)px.y + 0.5f) / (float)height;
+    return vx_normalize(cam_w.xyz + sx * cam_u.xyz + sy * cam_v.xyz);
+}
+
+/* The face through which the ray entered the voxel it hit. */
+inline int vx_entry_face(const VxRay *r, int3 voxel, float t)
+{
+    float3 lo = convert_float3(voxel);
+    float3 tlo = (lo - r->o) * r->inv, thi = (lo + 1.0f - r->o) * r->inv;
+    float3 tn = select(tlo, thi, signbit(r->inv));
+    tn = select(tn, (float3)(-INFINITY), isnan(tn));
+    int axis = 0;
+    if (tn.y > vx_comp(tn, axis))
+        axis = 1;
+    if (tn.z > vx_comp(tn, axis))
+        axis = 2;
+    if (vx_comp(tn, axis) < r->tmin) {
+        /* The ray started inside the voxel: take the face it looks at most directly. */
+        float3 ad = fabs(r->d);
+        axis = ad.y > ad.x ? 1 : 0;
+        if (ad.z > vx_comp(ad, axis))
+            axis = 2;
+    }
+    return 2 * axis + (vx_comp(r->d, axis) > 0.0f ? 1 : 0);
+}
+
+__kernel void vx_primary(VX_SCENE_ARGS, __global int4 *out_voxel, __global float *out_t VX_RAY_ARGS VX_COUNTER_ARGS)
+{
+    size_t gid = get_global_id(0);
+    int2 px = vx_pixel_of((uint)gid, width);
+    if (px.x >= (int)width || px.y >= (int)height)
+        return;
+    size_t p = (size_t)px.y * width + (size_t)px.x;
+    VxRay r = vx_ray(eye.xyz, vx_camera_dir(px, width, height, cam_u, cam_v, cam_w), 0.0f, INFINITY);
+    VX_STORE_RAY(p, r);
+    VxHit h = vx_trace(nodes, leaves, root, root_lo.xyz, root_hi.xyz, &r);
+    int face = h.voxel.x >= 0 ? vx_entry_face(&r, h.voxel, h.t) : -1;
+    out_voxel[p] = (int4)(h.voxel, face);
+    out_t[p] = h.t;
+    VX_STORE_COUNTERS(p, h);
+}
+
+#ifdef VX_RAYS
+__kernel void vx_secondary(VX_SCENE_ARGS, __global const int4 *prim_voxel, __global const float *prim_t,
+                           float4 light, float4 edge_u, float4 edge_v, float ao_length, uint seed,
+                           __global int4 *out_voxel, __global float *out_t VX_RAY_ARGS VX_COUNTER_ARGS)
+{
+    size_t gid = get_global_id(0);
+    int2 px = vx_pixel_of((uint)gid, width);
+    if (px.x >= (int)width || px.y >= (int)height)
+        return;
+    size_t p = (size_t)px.y * width + (size_t)px.x;
+    int4 prim = prim_voxel[p];
+    if (prim.x < 0) {
+        for (int s = 0; s < VX_SPP; ++s) {
+            out_voxel[p * VX_SPP + s] = (int4)(VX_MISS, 0, 0, 0);
+            out_t[p * VX_SPP + s] = INFINITY;
+        }
+        return;
+    }
+    float3 d0 = vx_camera_dir(px, width, height, cam_u, cam_v, cam_w);
+    float3 hit = eye.xyz + prim_t[p] * d0;
+    int axis = prim.w >> 1;
+    float sign = (prim.w & 1) ? -1.0f : 1.0f;
+    float3 normal = (float3)((float)(axis == 0), (float)(axis == 1), (float)(axis == 2));
+    float3 origin = hit + sign * VX_OFFSET * normal;
+    for (int s = 0; s < VX_SPP; ++s) {
+#if VX_RAYS == VX_RAYS_SHADOW
+        VxRay r = vx_ray(origin, light.xyz - origin, 0.0f, 1.0f);
+#elif VX_RAYS == VX_RAYS_SOFT
+        float u1 = vx_random(seed, 0u, (uint)s, (uint)p), u2 = vx_random(seed, 1u, (uint)s, (uint)p);
+        VxRay r = vx_ray(origin, light.xyz + u1 * edge_u.xyz + u2 * edge_v.xyz - origin, 0.0f, 1.0f);
+#else
+        float u1 = vx_random(seed, 0u, (uint)s, (uint)p), u2 = vx_random(seed, 1u, (uint)s, (uint)p);
+        VxRay r = vx_ray(origin, vx_cosine_hemisphere(u1, u2, axis, sign), 0.0f, ao_length);
+#endif
+        size_t slot = p * VX_SPP + s;
+        VX_STORE_RAY(slot, r);
+        VxHit h = vx_trace(nodes, leaves, root, root_lo.xyz, root_hi.xyz, &r);
+        out_voxel[slot] = (int4)(h.voxel, 1);
+        out_t[slot] = h.t;
+        VX_STORE_COUNTERS(slot, h);
+    }
+}
+#endif

@@ -1,0 +1,164 @@
+/* Shared definitions of the voxtrace kernels: rays, boxes, random numbers, sampling, pixel tiles.
+ *
+ * All arithmetic that makes a ray uses + - * / and sqrt only, with contraction
+ * off and (host option) correctly rounded division and square root, so that
+ * traversal/rays.py regenerates every ray bit for bit on the host. */
+#pragma OPENCL FP_CONTRACT OFF
+
+/* Values of VX_RAYS, the secondary ray type of vx_secondary. */
+#define VX_RAYS_SHADOW 1
+#define VX_RAYS_SOFT 2
+#define VX_RAYS_AO 3
+
+#define VX_MISS (-1)
+#define VX_STEP_LIMIT (-2)  /* traversal gave up after VX_MAX_STEPS; a bug, never a result */
+
+#ifndef VX_MAX_STEPS
+#define VX_MAX_STEPS 1000000
+#endif
+
+/* Work-item to pixel: work-group g covers the 8x8 tile g of the image (tiles in
+ * row-major order); inside a tile, local id l maps to the pixel at the Morton
+ * decode of l (x from the even bits, y from the odd ones).  So any run of
+ * 2^k consecutive work-items aligned to 2^k covers a compact block: 64 an
+ * 8x8 tile, 32 an 8x4 half, 16 a 4x4 quarter, 8 a 4x2 block. */
+#define VX_TILE 8
+#define VX_TILE_ITEMS (VX_TILE * VX_TILE)
+
+inline int2 vx_pixel_of(uint gid, uint width)
+{
+    uint tiles_x = (width + VX_TILE - 1) / VX_TILE;
+    uint tile = gid / VX_TILE_ITEMS, l = gid % VX_TILE_ITEMS;
+    uint mx = (l & 1u) | ((l >> 1) & 2u) | ((l >> 2) & 4u);
+    uint my = ((l >> 1) & 1u) | ((l >> 2) & 2u) | ((l >> 3) & 4u);
+    return (int2)((int)((tile % tiles_x) * VX_TILE + mx), (int)((tile / tiles_x) * VX_TILE + my));
+}
+
+typedef struct {
+    float3 o;    /* origin, grid units */
+    float3 d;    /* direction */
+    float3 inv;  /* 1 / d, +-inf where a component is +-0 */
+    float tmin, tmax;
+} VxRay;
+
+/* Per-ray traversal counters; maintained only when VX_COUNTERS is defined. */
+typedef struct {
+    int interior;  /* interior nodes visited */
+    int leaves;    /* leaves visited */
+    int voxels;    /* voxels tested */
+    int pushes, pops;
+    int drops;     /* stack entries lost to overflow */
+    int restarts;
+} VxCounters;
+
+#ifdef VX_COUNTERS
+#define VX_COUNT(h, field, n) ((h)->count.field += (n))
+#else
+#define VX_COUNT(h, field, n) ((void)0)
+#endif
+
+typedef struct {
+    int3 voxel;  /* x = VX_MISS on a miss */
+    float t;     /* entry distance, in units of |d| */
+    VxCounters count;
+} VxHit;
+
+inline VxRay vx_ray(float3 o, float3 d, float tmin, float tmax)
+{
+    VxRay r;
+    r.o = o;
+    r.d = d;
+    r.inv = (float3)(1.0f) / d;
+    r.tmin = tmin;
+    r.tmax = tmax;
+    return r;
+}
+
+inline VxHit vx_miss(void)
+{
+    VxHit h;
+    h.voxel = (int3)(VX_MISS, 0, 0);
+    h.t = INFINITY;
+    h.count = (VxCounters){0, 0, 0, 0, 0, 0, 0};
+    return h;
+}
+
+/* Entry and exit distance of the closed box [lo, hi].  The near plane of each
+ * axis is chosen by the sign of the direction; a ray lying in a slab's plane
+ * (0 * inf = NaN) is inside that closed slab for all t. */
+inline float2 vx_slab(const VxRay *r, float3 lo, float3 hi)
+{
+    float3 tlo = (lo - r->o) * r->inv;
+    float3 thi = (hi - r->o) * r->inv;
+    int3 neg = signbit(r->inv);
+    float3 tn = select(tlo, thi, neg);
+    float3 tf = select(thi, tlo, neg);
+    tn = select(tn, (float3)(-INFINITY), isnan(tn));
+    tf = select(tf, (float3)(INFINITY), isnan(tf));
+    return (float2)(fmax(fmax(tn.x, tn.y), tn.z), fmin(fmin(tf.x, tf.y), tf.z));
+}
+
+inline float vx_comp(float3 v, int axis)
+{
+    return axis == 0 ? v.x : (axis == 1 ? v.y : v.z);
+}
+
+/* Counter-based random numbers: lowbias32 (C. Wellons) chained over the seed,
+ * the stream (which random number of a sample), the sample and the pixel. */
+inline uint vx_hash(uint x)
+{
+    x ^= x >> 16;
+    x *= 0x7feb352du;
+    x ^= x >> 15;
+    x *= 0x846ca68bu;
+    x ^= x >> 16;
+    return x;
+}
+
+inline float vx_random(uint seed, uint stream, uint sample, uint pixel)
+{
+    uint h = vx_hash(seed ^ vx_hash(stream ^ vx_hash(sample ^ vx_hash(pixel))));
+    return (float)(h >> 8) * (1.0f / 16777216.0f);
+}
+
+/* sin and cos on [-pi/4, pi/4] by Taylor polynomials (error < 1e-8): no
+ * library transcendental, so host and device agree to the bit. */
+inline float2 vx_sincos_quarter(float x)
+{
+    float x2 = x * x;
+    float s = x * (1.0f + x2 * (-1.0f / 6.0f + x2 * (1.0f / 120.0f + x2 * (-1.0f / 5040.0f + x2 * (1.0f / 362880.0f)))));
+    float c = 1.0f + x2 * (-0.5f + x2 * (1.0f / 24.0f + x2 * (-1.0f / 720.0f + x2 * (1.0f / 40320.0f))));
+    return (float2)(s, c);
+}
+
+/* Shirley-Chiu concentric map of [0,1)^2 onto the unit disk. */
+inline float2 vx_concentric_disk(float u1, float u2)
+{
+    float a = 2.0f * u1 - 1.0f, b = 2.0f * u2 - 1.0f;
+    if (a == 0.0f && b == 0.0f)
+        return (float2)(0.0f, 0.0f);
+    if (fabs(a) > fabs(b)) {
+        float2 sc = vx_sincos_quarter(0.78539816f * (b / a));
+        return (float2)(a * sc.y, a * sc.x);
+    }
+    float2 sc = vx_sincos_quarter(0.78539816f * (a / b));
+    return (float2)(b * sc.x, b * sc.y);
+}
+
+/* Cosine-weighted direction about the axis-aligned normal (axis, sign). */
+inline float3 vx_cosine_hemisphere(float u1, float u2, int axis, float sign)
+{
+    float2 p = vx_concentric_disk(u1, u2);
+    float h = sign * sqrt(fmax(0.0f, 1.0f - p.x * p.x - p.y * p.y));
+    if (axis == 0)
+        return (float3)(h, p.x, p.y);
+    if (axis == 1)
+        return (float3)(p.y, h, p.x);
+    return (float3)(p.x, p.y, h);
+}
+
+inline float3 vx_normalize(float3 v)
+{
+    float len = sqrt(v.x * v.x + v.y * v.y + v.z * v.z);
+    return (float3)(v.x / len, v.y / len, v.z / len);
+}

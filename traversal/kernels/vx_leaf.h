@@ -1,0 +1,24 @@
+/* The leaf test shared by all structures: the nearest of a leaf's voxels.
+ *
+ * A leaf is a count followed by count (x, y, z) ushort positions
+ * (accel/layouts.py).  A voxel is the closed box [p, p + 1]; it is hit when
+ * max(t_entry, tmin) <= min(t_exit, tmax), at t = max(t_entry, tmin).  Among
+ * equally near voxels of one leaf the first wins. */
+inline void vx_leaf_test(__global const ushort *leaves, uint ref, const VxRay *r, VxHit *best)
+{
+    uint w = ref & ~VX_LEAF_FLAG;
+    uint n = leaves[w];
+    VX_COUNT(best, leaves, 1);
+    VX_COUNT(best, voxels, n);
+    for (uint i = 0; i < n; ++i) {
+        uint q = w + 1 + 3 * i;
+        int3 p = (int3)(leaves[q], leaves[q + 1], leaves[q + 2]);
+        float3 lo = convert_float3(p);
+        float2 t = vx_slab(r, lo, lo + 1.0f);
+        float tn = fmax(t.x, r->tmin);
+        if (tn <= fmin(t.y, r->tmax) && tn < best->t) {
+            best->voxel = p;
+            best->t = tn;
+        }
+    }
+}

@@ -1,0 +1,199 @@
+"""Running the kernels: scene buffers uploaded once, kernel builds cached, profiled passes.
+
+Times come from OpenCL profiling events: each timed pass is run once to warm
+up and then ``repeats`` times; :attr:`TraceResult.seconds` holds every timed
+run.  For secondary rays only pass 2 is timed, as in the reference study.
+"""
+
+import statistics
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .devices import choose_device
+from .program import DEFAULT_SPP, KernelOptions, build_program
+
+TILE = 8
+"""Pixel tile of a work-group (``VX_TILE`` in ``vx_common.h``)."""
+
+COUNTER_NAMES = ("interior", "leaves", "voxels", "pushes", "pops", "drops", "restarts")
+"""Per-ray counters, in the order the kernels store them."""
+
+
+def work_items(width, height):
+    """Global work size: one 8x8 tile of work-items per work-group, tiles covering the image."""
+    return -(-width // TILE) * -(-height // TILE) * TILE * TILE
+
+
+@dataclass
+class TraceResult:
+    """What a pass returned.
+
+    Attributes
+    ----------
+    rays : str
+    options : KernelOptions
+    width, height : int
+    primary_voxel : (H*W, 4) int32
+        Per pixel ``y * W + x``: voxel x, y, z (x = -1 on a miss) and entry face.
+    primary_t : (H*W,) float32
+    voxel : (H*W*spp, 4) int32 or None
+        Secondary rays, per pixel and sample: x, y, z (x = -1 on a miss), traced flag.
+    t : (H*W*spp,) float32 or None
+    ray_origin, ray_direction : (N, 4) float32 or None
+        With ``store_rays``: origin and tmin, direction and tmax of every ray of
+        the timed pass, indexed like its outputs.
+    counters : (N, 7) int32 or None
+        With ``counters``: :data:`COUNTER_NAMES` per ray of the timed pass.
+    seconds : list of float
+        Device time of each timed run of the measured pass.
+    """
+
+    rays: str
+    options: KernelOptions
+    width: int
+    height: int
+    primary_voxel: np.ndarray
+    primary_t: np.ndarray
+    voxel: np.ndarray = None
+    t: np.ndarray = None
+    ray_origin: np.ndarray = None
+    ray_direction: np.ndarray = None
+    counters: np.ndarray = None
+    seconds: list = field(default_factory=list)
+
+    @property
+    def median_seconds(self):
+        return statistics.median(self.seconds)
+
+    @property
+    def n_rays(self):
+        """Rays traced by the measured pass."""
+        if self.voxel is None:
+            return self.width * self.height
+        return int(np.count_nonzero(self.voxel[:, 3]))
+
+
+def _float4(v, w=0.0):
+    import pyopencl as cl
+
+    return cl.cltypes.make_float4(float(v[0]), float(v[1]), float(v[2]), float(w))
+
+
+class Tracer:
+    """One tree on one device.
+
+    Parameters
+    ----------
+    tree : accel.trees.Tree
+    device : str, optional
+        Device name (see :func:`traversal.devices.choose_device`).
+    """
+
+    def __init__(self, tree, device=None):
+        import pyopencl as cl
+
+        self.tree = tree
+        self.device, self.device_info = choose_device(device)
+        self.context = cl.Context([self.device])
+        self.queue = cl.CommandQueue(self.context, properties=cl.command_queue_properties.PROFILING_ENABLE)
+        mf = cl.mem_flags
+        # A tree whose root is a leaf has no interior nodes; OpenCL buffers can not be empty.
+        nodes = np.frombuffer(tree.nodes.tobytes() or b"\0\0\0\0", dtype=np.uint32)
+        self._nodes = cl.Buffer(self.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=nodes)
+        self._leaves = cl.Buffer(self.context, mf.READ_ONLY | mf.COPY_HOST_PTR,
+                                 hostbuf=np.ascontiguousarray(tree.leaves, dtype=np.uint16))
+        cell = tree.root_cell.astype(np.float64)
+        self._scene = [self._nodes, self._leaves, np.uint32(tree.root), _float4(cell[:3]), _float4(cell[3:])]
+
+    def _buffer(self, shape, dtype):
+        import pyopencl as cl
+
+        host = np.zeros(shape, dtype=dtype)
+        return host, cl.Buffer(self.context, cl.mem_flags.READ_WRITE, max(host.nbytes, 4))
+
+    def _run(self, kernel, args, n, repeats):
+        import pyopencl as cl
+
+        times = []
+        for i in range(repeats + 1):
+            event = kernel(self.queue, (n,), (TILE * TILE,), *args)
+            event.wait()
+            if i:
+                times.append((event.profile.end - event.profile.start) * 1e-9)
+        self.queue.finish()
+        del cl
+        return times
+
+    def trace(self, view, rays, spp=None, stack_size=8, seed=0, repeats=1, counters=False, store_rays=False):
+        """Trace one ray type over the image.
+
+        Parameters
+        ----------
+        view : traversal.camera.View
+        rays : {"primary", "shadow", "soft", "ao"}
+        spp : int, optional
+            Rays per pixel of the secondary pass (default: 36 for soft and ao, else 1).
+        stack_size : int
+        seed : int
+            Seed of the random numbers of soft shadows and ambient occlusion.
+        repeats : int
+            Timed runs after the warm-up.
+        counters, store_rays : bool
+            Build with per-ray counters / ray stores (see :class:`TraceResult`).
+
+        Returns
+        -------
+        TraceResult
+        """
+        import pyopencl as cl
+
+        spp = DEFAULT_SPP[rays] if spp is None else int(spp)
+        options = KernelOptions(self.tree.structure, rays, stack_size, spp, counters, store_rays)
+        program = build_program(self.context, options)
+        w, h = view.width, view.height
+        pixels = w * h
+        n = work_items(w, h)
+        cam = [np.uint32(w), np.uint32(h), _float4(view.eye), _float4(view.cam_u), _float4(view.cam_v),
+               _float4(view.cam_w)]
+        pv, d_pv = self._buffer((pixels, 4), np.int32)
+        pt, d_pt = self._buffer(pixels, np.float32)
+        secondary = rays != "primary"
+        slots = pixels * spp if secondary else pixels
+        extra, hosts = [], []
+        if store_rays:
+            ro, d_ro = self._buffer((slots, 4), np.float32)
+            rd, d_rd = self._buffer((slots, 4), np.float32)
+            extra += [d_ro, d_rd]
+            hosts += [(ro, d_ro), (rd, d_rd)]
+        if counters:
+            cnt, d_cnt = self._buffer((slots, 7), np.int32)
+            extra.append(d_cnt)
+            hosts.append((cnt, d_cnt))
+        primary_args = self._scene + cam + [d_pv, d_pt]
+        result = TraceResult(rays, options, w, h, pv, pt)
+        if not secondary:
+            result.seconds = self._run(program.vx_primary, primary_args + extra, n, repeats)
+        else:
+            # Pass 1 without the optional outputs: they belong to the measured pass.
+            plain = build_program(self.context, KernelOptions(self.tree.structure, rays, stack_size, spp))
+            self._run(plain.vx_primary, primary_args, n, 0)
+            v, d_v = self._buffer((slots, 4), np.int32)
+            t, d_t = self._buffer(slots, np.float32)
+            light = view.area_corner if rays == "soft" else view.light
+            args = (self._scene + cam + [d_pv, d_pt, _float4(light), _float4(view.area_u), _float4(view.area_v),
+                                         np.float32(view.ao_length), np.uint32(seed), d_v, d_t] + extra)
+            result.seconds = self._run(program.vx_secondary, args, n, repeats)
+            cl.enqueue_copy(self.queue, v, d_v)
+            cl.enqueue_copy(self.queue, t, d_t)
+            result.voxel, result.t = v, t
+        cl.enqueue_copy(self.queue, pv, d_pv)
+        cl.enqueue_copy(self.queue, pt, d_pt)
+        for host, buf in hosts:
+            cl.enqueue_copy(self.queue, host, buf)
+        self.queue.finish()
+        if store_rays:
+            result.ray_origin, result.ray_direction = hosts[0][0], hosts[1][0]
+        if counters:
+            result.counters = hosts[-1][0]
+        return result
