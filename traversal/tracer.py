@@ -125,6 +125,51 @@ class Tracer:
         del cl
         return times
 
+    def trace_rays(self, origins, directions, t_min=0.0, t_max=np.inf, stack_size=8, counters=False):
+        """Trace given rays (grid units) with the structure's traversal.
+
+        Parameters
+        ----------
+        origins, directions : (N, 3) array_like of float32
+        t_min, t_max : float or (N,) array_like
+        stack_size : int
+        counters : bool
+
+        Returns
+        -------
+        voxel : (N, 3) int32
+            First voxel hit, x = -1 on a miss.
+        t : (N,) float32
+        counters : (N, 7) int32 or None
+        """
+        import pyopencl as cl
+
+        n = len(origins)
+        o = np.zeros((n, 4), dtype=np.float32)
+        d = np.zeros((n, 4), dtype=np.float32)
+        o[:, :3], d[:, :3] = origins, directions
+        o[:, 3], d[:, 3] = t_min, t_max
+        program = build_program(self.context, KernelOptions(self.tree.structure, stack_size=stack_size,
+                                                            counters=counters))
+        mf = cl.mem_flags
+        d_o = cl.Buffer(self.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=o)
+        d_d = cl.Buffer(self.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=d)
+        v, d_v = self._buffer((n, 4), np.int32)
+        t, d_t = self._buffer(n, np.float32)
+        args = self._scene + [d_o, d_d, np.uint32(n), d_v, d_t]
+        cnt = None
+        if counters:
+            cnt, d_cnt = self._buffer((n, 7), np.int32)
+            args.append(d_cnt)
+        group = TILE * TILE
+        program.vx_trace_rays(self.queue, (-(-max(n, 1) // group) * group,), (group,), *args)
+        cl.enqueue_copy(self.queue, v, d_v)
+        cl.enqueue_copy(self.queue, t, d_t)
+        if counters:
+            cl.enqueue_copy(self.queue, cnt, d_cnt)
+        self.queue.finish()
+        return v[:, :3], t, cnt
+
     def trace(self, view, rays, spp=None, stack_size=8, seed=0, repeats=1, counters=False, store_rays=False):
         """Trace one ray type over the image.
 

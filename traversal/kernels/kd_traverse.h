@@ -51,8 +51,12 @@ inline VxHit vx_trace(__global const uint *nodes, __global const ushort *leaves,
                 cur.ref = below;
                 continue;
             }
-            bool below_first = o < split || (o == split && d < 0.0f);
-            uint near = below_first ? below : above, far = below_first ? above : below;
+            if (o == split) {
+                /* Starting on the plane: the side behind is touched at t = 0 only. */
+                cur.ref = d < 0.0f ? below : above;
+                continue;
+            }
+            uint near = o < split ? below : above, far = o < split ? above : below;
             float ts = (split - o) * vx_comp(r->inv, axis);
             if (ts >= cur.t1 || ts < 0.0f) {
                 cur.ref = near;

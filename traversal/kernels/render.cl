@@ -99,6 +99,22 @@ __kernel void vx_primary(VX_SCENE_ARGS, __global int4 *out_voxel, __global float
     VX_STORE_COUNTERS(p, h);
 }
 
+/* Given rays, for tests and benchmarks: origin.xyz with tmin in .w, direction.xyz with tmax in .w. */
+__kernel void vx_trace_rays(__global const uint *nodes, __global const ushort *leaves, uint root, float4 root_lo,
+                            float4 root_hi, __global const float4 *origin, __global const float4 *direction, uint n,
+                            __global int4 *out_voxel, __global float *out_t VX_COUNTER_ARGS)
+{
+    size_t i = get_global_id(0);
+    if (i >= n)
+        return;
+    float4 o = origin[i], d = direction[i];
+    VxRay r = vx_ray(o.xyz, d.xyz, o.w, d.w);
+    VxHit h = vx_trace(nodes, leaves, root, root_lo.xyz, root_hi.xyz, &r);
+    out_voxel[i] = (int4)(h.voxel, 1);
+    out_t[i] = h.t;
+    VX_STORE_COUNTERS(i, h);
+}
+
 #ifdef VX_RAYS
 __kernel void vx_secondary(VX_SCENE_ARGS, __global const int4 *prim_voxel, __global const float *prim_t,
                            float4 light, float4 edge_u, float4 edge_v, float ao_length, uint seed,
