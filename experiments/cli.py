@@ -10,6 +10,7 @@ import argparse
 import json
 import sys
 import time
+from pathlib import Path
 
 from accel.errors import InputError
 
@@ -55,6 +56,46 @@ def cmd_bench(args):
     )
 
 
+def cmd_render(args):
+    from accel.trees import build_tree
+    from experiments.scene_input import resolve_scene
+    from traversal.camera import make_view
+    from traversal.outputs import save_image, save_json, save_rays
+    from traversal.tracer import Tracer
+
+    src = resolve_scene(args.scene, args.res, args.scenes, args.seed)
+    tree = build_tree(src.grid, args.structure)
+    tracer = Tracer(tree, args.device)
+    view = make_view(src.scene, src.grid.grid_to_world, src.grid.dims, args.width, args.height)
+    result = tracer.trace(view, args.rays, spp=args.spp, stack_size=args.stack, seed=args.seed,
+                          repeats=args.repeats)
+    out = Path(args.output)
+    save_image(result, out / "image.png")
+    save_rays(result, view, out / "rays.parquet", seed=args.seed)
+    seconds = result.median_seconds
+    report = {
+        "scene": src.name, "source": src.scene.source, "resolution": src.grid.resolution,
+        "voxels": len(src.grid), "structure": args.structure, "rays": args.rays,
+        "width": view.width, "height": view.height, "spp": result.options.spp, "stack_size": args.stack,
+        "seed": args.seed, "device": tracer.device_info.label, "compute_units": tracer.device_info.compute_units,
+        "build_options": result.options.defines(), "timed_pass": "primary" if args.rays == "primary" else "secondary",
+        "rays_traced": result.n_rays, "seconds": result.seconds, "median_seconds": seconds,
+        "rays_per_second": result.n_rays / seconds if seconds > 0 else None, "tree": tree.stats,
+    }
+    save_json(report, out / "render.json")
+    print(f"{src.name} {args.structure} {args.rays}: {result.n_rays} rays in {seconds * 1e3:.1f} ms "
+          f"({report['rays_per_second'] / 1e6:.2f} Mrays/s) on {tracer.device_info.label} -> {out}")
+
+
+def cmd_devices(args):
+    from traversal.devices import choose_device, list_devices
+
+    _, default = choose_device()
+    for info in list_devices():
+        mark = "*" if info == default else " "
+        print(f"{mark} {info.label}  [{info.kind}, {info.compute_units} compute units, {info.version}]")
+
+
 def cmd_scenes(args):
     from accel.builtin_scenes import BUILTIN_NAMES
     from accel.scene import shipped_scenes
@@ -67,6 +108,8 @@ def cmd_scenes(args):
 
 def _parser():
     from accel.trees import STRUCTURES
+    from traversal.devices import DEVICE_ENV
+    from traversal.program import RAY_TYPES
 
     p = argparse.ArgumentParser(prog="voxtrace", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -99,6 +142,25 @@ def _parser():
     bb.add_argument("--repeat", type=int, default=3, help="runs per measurement (the median is kept)")
     bb.add_argument("--scenes", help=scenes_help)
     bb.set_defaults(func=cmd_bench)
+
+    r = sub.add_parser("render", help="trace one ray type with one structure; write image, rays and timings")
+    r.add_argument("scene", metavar="SCENE", help="builtin:NAME, shipped scene, .toml, mesh file or voxel .parquet")
+    r.add_argument("--structure", required=True, choices=STRUCTURES)
+    r.add_argument("--rays", required=True, choices=RAY_TYPES)
+    r.add_argument("--res", type=int, help="voxelisation resolution (default: the scene's first)")
+    r.add_argument("--width", type=int, help="image width (default: the scene camera's)")
+    r.add_argument("--height", type=int, help="image height (default: the scene camera's)")
+    r.add_argument("--spp", type=int, help="rays per pixel of soft shadows and AO (default 36)")
+    r.add_argument("--stack", type=int, default=8, help="short-stack entries (default 8)")
+    r.add_argument("--seed", type=int, default=0, help="seed of random rays and built-in scenes")
+    r.add_argument("--repeats", type=int, default=3, help="timed runs after a warm-up; the median is reported")
+    r.add_argument("--device", help=f"OpenCL device name (default: ${DEVICE_ENV}, then PoCL's CPU)")
+    r.add_argument("--scenes", help=scenes_help)
+    r.add_argument("-o", "--output", required=True, help="output folder")
+    r.set_defaults(func=cmd_render)
+
+    d = sub.add_parser("devices", help="list OpenCL devices (* marks the default)")
+    d.set_defaults(func=cmd_devices)
 
     s = sub.add_parser("scenes", help="list built-in and shipped scenes")
     s.set_defaults(func=cmd_scenes)

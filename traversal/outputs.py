@@ -47,7 +47,7 @@ def save_image(result, path):
     from skimage.io import imsave
 
     with atomic_path(path) as tmp:
-        imsave(tmp, image(result), check_contrast=False, extension=".png")
+        imsave(tmp, image(result), check_contrast=False)
 
 
 def _ray_table(pixel, sample, origins, dirs, tmax, voxel, t):
