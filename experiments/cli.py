@@ -47,6 +47,13 @@ def cmd_build(args):
         print(f"-> {args.output}")
 
 
+def cmd_bench_trace(args):
+    from experiments.bench_trace import run_trace_benchmark
+
+    run_trace_benchmark(args.scene, args.res, args.width, args.height, args.spp, args.repeats, args.device,
+                        args.scenes)
+
+
 def cmd_bench(args):
     from experiments.bench_build import run_build_benchmark
 
@@ -142,6 +149,16 @@ def _parser():
     bb.add_argument("--repeat", type=int, default=3, help="runs per measurement (the median is kept)")
     bb.add_argument("--scenes", help=scenes_help)
     bb.set_defaults(func=cmd_bench)
+    bt = bsub.add_parser("trace", help="kernels' rays/s per structure and ray type against Embree and the DDA")
+    bt.add_argument("--scene", default="builtin:courtyard")
+    bt.add_argument("--res", type=int, default=512)
+    bt.add_argument("--width", type=int, default=640)
+    bt.add_argument("--height", type=int, default=360)
+    bt.add_argument("--spp", type=int, default=8, help="rays per pixel of soft shadows and AO")
+    bt.add_argument("--repeats", type=int, default=3)
+    bt.add_argument("--device", help="OpenCL device name")
+    bt.add_argument("--scenes", help=scenes_help)
+    bt.set_defaults(func=cmd_bench_trace)
 
     r = sub.add_parser("render", help="trace one ray type with one structure; write image, rays and timings")
     r.add_argument("scene", metavar="SCENE", help="builtin:NAME, shipped scene, .toml, mesh file or voxel .parquet")

@@ -36,3 +36,30 @@ def test_user_mistakes_exit_2_with_a_message_and_no_output(tmp_path, capsys, arg
     assert err.startswith("voxtrace: error:") and message in err
     assert "Traceback" not in err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_render_writes_image_rays_and_timings(tmp_path, capsys):
+    import pyarrow.parquet as pq
+    from skimage.io import imread
+
+    out = tmp_path / "render"
+    argv = ["render", "builtin:room", "--res", "64", "--structure", "kd", "--rays", "ao", "--spp", "3",
+            "--width", "48", "--height", "32", "--repeats", "1", "-o", str(out)]
+    assert main(argv) == 0
+    assert imread(out / "image.png").shape == (32, 48)
+    report = json.loads((out / "render.json").read_text())
+    assert report["structure"] == "kd" and report["spp"] == 3 and len(report["seconds"]) == 1
+    assert report["device"] and report["rays_per_second"] > 0
+    rays = pq.read_table(out / "rays.parquet")
+    assert rays.num_rows == report["rays_traced"]
+    assert set(rays.column_names) >= {"pixel", "sample", "origin_x", "direction_z", "hit_x", "t"}
+    assert rays.column("sample").to_numpy().max() == 2
+
+
+def test_render_rejects_a_bad_device_without_output(tmp_path, capsys):
+    out = tmp_path / "render"
+    argv = ["render", "builtin:room", "--res", "32", "--structure", "bvh", "--rays", "primary",
+            "--device", "no-such-device", "-o", str(out)]
+    assert main(argv) == 2
+    assert "no-such-device" in capsys.readouterr().err
+    assert not out.exists()

@@ -104,7 +104,17 @@ class Tracer:
         self._leaves = cl.Buffer(self.context, mf.READ_ONLY | mf.COPY_HOST_PTR,
                                  hostbuf=np.ascontiguousarray(tree.leaves, dtype=np.uint16))
         cell = tree.root_cell.astype(np.float64)
+        self._kernels = {}
         self._scene = [self._nodes, self._leaves, np.uint32(tree.root), _float4(cell[:3]), _float4(cell[3:])]
+
+    def _kernel(self, options, name):
+        """The kernel ``name`` of the build for ``options``, created once per tracer."""
+        import pyopencl as cl
+
+        key = (options, name)
+        if key not in self._kernels:
+            self._kernels[key] = cl.Kernel(build_program(self.context, options), name)
+        return self._kernels[key]
 
     def _buffer(self, shape, dtype):
         import pyopencl as cl
@@ -113,16 +123,12 @@ class Tracer:
         return host, cl.Buffer(self.context, cl.mem_flags.READ_WRITE, max(host.nbytes, 4))
 
     def _run(self, kernel, args, n, repeats):
-        import pyopencl as cl
-
         times = []
         for i in range(repeats + 1):
             event = kernel(self.queue, (n,), (TILE * TILE,), *args)
             event.wait()
             if i:
                 times.append((event.profile.end - event.profile.start) * 1e-9)
-        self.queue.finish()
-        del cl
         return times
 
     def trace_rays(self, origins, directions, t_min=0.0, t_max=np.inf, stack_size=8, counters=False):
@@ -149,8 +155,8 @@ class Tracer:
         d = np.zeros((n, 4), dtype=np.float32)
         o[:, :3], d[:, :3] = origins, directions
         o[:, 3], d[:, 3] = t_min, t_max
-        program = build_program(self.context, KernelOptions(self.tree.structure, stack_size=stack_size,
-                                                            counters=counters))
+        kernel = self._kernel(KernelOptions(self.tree.structure, stack_size=stack_size, counters=counters),
+                              "vx_trace_rays")
         mf = cl.mem_flags
         d_o = cl.Buffer(self.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=o)
         d_d = cl.Buffer(self.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=d)
@@ -162,7 +168,7 @@ class Tracer:
             cnt, d_cnt = self._buffer((n, 7), np.int32)
             args.append(d_cnt)
         group = TILE * TILE
-        program.vx_trace_rays(self.queue, (-(-max(n, 1) // group) * group,), (group,), *args)
+        kernel(self.queue, (-(-max(n, 1) // group) * group,), (group,), *args)
         cl.enqueue_copy(self.queue, v, d_v)
         cl.enqueue_copy(self.queue, t, d_t)
         if counters:
@@ -195,7 +201,6 @@ class Tracer:
 
         spp = DEFAULT_SPP[rays] if spp is None else int(spp)
         options = KernelOptions(self.tree.structure, rays, stack_size, spp, counters, store_rays)
-        program = build_program(self.context, options)
         w, h = view.width, view.height
         pixels = w * h
         n = work_items(w, h)
@@ -218,17 +223,17 @@ class Tracer:
         primary_args = self._scene + cam + [d_pv, d_pt]
         result = TraceResult(rays, options, w, h, pv, pt)
         if not secondary:
-            result.seconds = self._run(program.vx_primary, primary_args + extra, n, repeats)
+            result.seconds = self._run(self._kernel(options, "vx_primary"), primary_args + extra, n, repeats)
         else:
             # Pass 1 without the optional outputs: they belong to the measured pass.
-            plain = build_program(self.context, KernelOptions(self.tree.structure, rays, stack_size, spp))
-            self._run(plain.vx_primary, primary_args, n, 0)
+            plain = KernelOptions(self.tree.structure, rays, stack_size, spp)
+            self._run(self._kernel(plain, "vx_primary"), primary_args, n, 0)
             v, d_v = self._buffer((slots, 4), np.int32)
             t, d_t = self._buffer(slots, np.float32)
             light = view.area_corner if rays == "soft" else view.light
             args = (self._scene + cam + [d_pv, d_pt, _float4(light), _float4(view.area_u), _float4(view.area_v),
                                          np.float32(view.ao_length), np.uint32(seed), d_v, d_t] + extra)
-            result.seconds = self._run(program.vx_secondary, args, n, repeats)
+            result.seconds = self._run(self._kernel(options, "vx_secondary"), args, n, repeats)
             cl.enqueue_copy(self.queue, v, d_v)
             cl.enqueue_copy(self.queue, t, d_t)
             result.voxel, result.t = v, t

@@ -34,7 +34,7 @@ inline VxHit vx_trace(__global const uint *nodes, __global const ushort *leaves,
     for (;;) {
         float2 t = vx_slab(r, root_lo, root_hi);
         VxEntry cur = {root, fmax(t.x, tlo), fmin(t.y, r->tmax)};
-        if (cur.t0 > cur.t1)
+        if (cur.t0 >= cur.t1)
             return best;
         float last_exit = cur.t1;
         for (;;) {
@@ -51,7 +51,7 @@ inline VxHit vx_trace(__global const uint *nodes, __global const ushort *leaves,
                 VX_COUNT(&best, interior, 1);
                 float2 a = vx_bvh_child(nodes, cur.ref, 0, r, tlo);
                 float2 b = vx_bvh_child(nodes, cur.ref, 1, r, tlo);
-                bool hit_a = a.x <= a.y, hit_b = b.x <= b.y;
+                bool hit_a = a.x < a.y, hit_b = b.x < b.y;
                 if (hit_a && hit_b) {
                     int axis = VX_BVH_NODE_AXIS(nodes, cur.ref);
                     bool b_first = b.x < a.x || (b.x == a.x && vx_comp(r->d, axis) < 0.0f);
@@ -74,9 +74,10 @@ inline VxHit vx_trace(__global const uint *nodes, __global const ushort *leaves,
         }
         if (!stack.dropped)
             return best;
-        /* Entries were lost: everything up to last_exit is done, so start over beyond it. */
+        /* Entries were lost: everything up to last_exit is done, so start over from there
+         * (a node that ends at last_exit now has an empty interval). */
         vx_stack_init(&stack);
-        tlo = nextafter(last_exit, INFINITY);
+        tlo = last_exit;
         VX_COUNT(&best, restarts, 1);
     }
 }

@@ -55,7 +55,7 @@ inline VxHit vx_trace(__global const uint *nodes, __global const ushort *leaves,
     for (;;) {
         float2 t = vx_slab(r, root_lo, root_hi);
         VxEntry cur = {root, fmax(t.x, tlo), fmin(t.y, r->tmax), {0, 0, 0}, levels};
-        if (cur.t0 > cur.t1)
+        if (cur.t0 >= cur.t1)
             return best;
         for (;;) {
             if (++steps > VX_MAX_STEPS) {
@@ -102,7 +102,6 @@ inline VxHit vx_trace(__global const uint *nodes, __global const ushort *leaves,
         if (!stack.dropped)
             return best;
         vx_stack_init(&stack);
-        tlo = nextafter(tlo, INFINITY);
         VX_COUNT(&best, restarts, 1);
     }
 }

@@ -65,8 +65,7 @@ inline float3 vx_camera_dir(int2 px, uint width, uint height, float4 cam_u, floa
 inline int vx_entry_face(const VxRay *r, int3 voxel, float t)
 {
     float3 lo = convert_float3(voxel);
-    float3 tlo = (lo - r->o) * r->inv, thi = (lo + 1.0f - r->o) * r->inv;
-    float3 tn = select(tlo, thi, signbit(r->inv));
+    float3 tn = (select(lo, lo + 1.0f, r->neg) - r->o) * r->inv;
     tn = select(tn, (float3)(-INFINITY), isnan(tn));
     int axis = 0;
     if (tn.y > vx_comp(tn, axis))

@@ -38,6 +38,7 @@ typedef struct {
     float3 o;    /* origin, grid units */
     float3 d;    /* direction */
     float3 inv;  /* 1 / d, +-inf where a component is +-0 */
+    int3 neg;    /* sign bits of inv: which box plane is near */
     float tmin, tmax;
 } VxRay;
 
@@ -69,6 +70,7 @@ inline VxRay vx_ray(float3 o, float3 d, float tmin, float tmax)
     r.o = o;
     r.d = d;
     r.inv = (float3)(1.0f) / d;
+    r.neg = signbit(r.inv);
     r.tmin = tmin;
     r.tmax = tmax;
     return r;
@@ -84,17 +86,14 @@ inline VxHit vx_miss(void)
 }
 
 /* Entry and exit distance of the closed box [lo, hi].  The near plane of each
- * axis is chosen by the sign of the direction; a ray lying in a slab's plane
- * (0 * inf = NaN) is inside that closed slab for all t. */
+ * axis is picked by the sign of the direction.  A ray lying in a slab's
+ * plane gives 0 * inf = NaN there, and fmax / fmin return their other
+ * operand for a NaN: that slab then holds the ray for all t, as a closed
+ * slab should. */
 inline float2 vx_slab(const VxRay *r, float3 lo, float3 hi)
 {
-    float3 tlo = (lo - r->o) * r->inv;
-    float3 thi = (hi - r->o) * r->inv;
-    int3 neg = signbit(r->inv);
-    float3 tn = select(tlo, thi, neg);
-    float3 tf = select(thi, tlo, neg);
-    tn = select(tn, (float3)(-INFINITY), isnan(tn));
-    tf = select(tf, (float3)(INFINITY), isnan(tf));
+    float3 tn = (select(lo, hi, r->neg) - r->o) * r->inv;
+    float3 tf = (select(hi, lo, r->neg) - r->o) * r->inv;
     return (float2)(fmax(fmax(tn.x, tn.y), tn.z), fmin(fmin(tf.x, tf.y), tf.z));
 }
 

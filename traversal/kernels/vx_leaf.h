@@ -2,8 +2,13 @@
  *
  * A leaf is a count followed by count (x, y, z) ushort positions
  * (accel/layouts.py).  A voxel is the closed box [p, p + 1]; it is hit when
- * max(t_entry, tmin) <= min(t_exit, tmax), at t = max(t_entry, tmin).  Among
- * equally near voxels of one leaf the first wins. */
+ * the ray spends a positive distance in it, max(t_entry, tmin) < min(t_exit,
+ * tmax), at t = max(t_entry, tmin).  A ray that only touches a voxel at one
+ * point (an edge or corner passed exactly, a start on its surface pointing
+ * away) does not hit it: such touches depend on the order of traversal, and
+ * the traversals only count intervals of positive length, so the result is
+ * the same for every stack size.  Among equally near voxels of one leaf the
+ * first wins. */
 inline void vx_leaf_test(__global const ushort *leaves, uint ref, const VxRay *r, VxHit *best)
 {
     uint w = ref & ~VX_LEAF_FLAG;
@@ -16,7 +21,7 @@ inline void vx_leaf_test(__global const ushort *leaves, uint ref, const VxRay *r
         float3 lo = convert_float3(p);
         float2 t = vx_slab(r, lo, lo + 1.0f);
         float tn = fmax(t.x, r->tmin);
-        if (tn <= fmin(t.y, r->tmax) && tn < best->t) {
+        if (tn < fmin(t.y, r->tmax) && tn < best->t) {
             best->voxel = p;
             best->t = tn;
         }
