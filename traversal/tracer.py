@@ -176,6 +176,13 @@ class Tracer:
         self.queue.finish()
         return v[:, :3], t, cnt
 
+    def traced_pass(self, view, rays, spp=None, stack_size=8, seed=0):
+        """The measured pass of ``rays`` built with ``VX_TRACE``, ready to run over work-item ranges.
+
+        For secondary rays, pass 1 runs here, once, untraced.
+        """
+        return TracedPass(self, view, rays, spp, stack_size, seed)
+
     def trace(self, view, rays, spp=None, stack_size=8, seed=0, repeats=1, counters=False, store_rays=False):
         """Trace one ray type over the image.
 
@@ -247,3 +254,80 @@ class Tracer:
         if counters:
             result.counters = hosts[-1][0]
         return result
+
+
+class TracedPass:
+    """A traced kernel over one frame, run batch by batch (see :meth:`Tracer.traced_pass`).
+
+    Attributes
+    ----------
+    n_items : int
+        Work-items of the frame (whole 8x8 tiles).
+    """
+
+    def __init__(self, tracer, view, rays, spp, stack_size, seed):
+        import pyopencl as cl
+
+        self.tracer = tracer
+        spp = DEFAULT_SPP[rays] if spp is None else int(spp)
+        self.options = KernelOptions(tracer.tree.structure, rays, stack_size, spp, trace=True)
+        w, h = view.width, view.height
+        self.n_items = work_items(w, h)
+        pixels = w * h
+        cam = [np.uint32(w), np.uint32(h), _float4(view.eye), _float4(view.cam_u), _float4(view.cam_v),
+               _float4(view.cam_w)]
+        self._pv, d_pv = tracer._buffer((pixels, 4), np.int32)
+        self._pt, d_pt = tracer._buffer(pixels, np.float32)
+        self._keep = [d_pv, d_pt]
+        primary = tracer._scene + cam + [d_pv, d_pt]
+        if rays == "primary":
+            self._kernel = tracer._kernel(self.options, "vx_primary")
+            self._args = primary
+        else:
+            plain = KernelOptions(tracer.tree.structure, rays, stack_size, spp)
+            tracer._run(tracer._kernel(plain, "vx_primary"), primary, self.n_items, 0)
+            cl.enqueue_copy(tracer.queue, self._pv, d_pv)
+            cl.enqueue_copy(tracer.queue, self._pt, d_pt)
+            _, d_v = tracer._buffer((pixels * spp, 4), np.int32)
+            _, d_t = tracer._buffer(pixels * spp, np.float32)
+            self._keep += [d_v, d_t]
+            light = view.area_corner if rays == "soft" else view.light
+            self._kernel = tracer._kernel(self.options, "vx_secondary")
+            self._args = primary + [_float4(light), _float4(view.area_u), _float4(view.area_v),
+                                    np.float32(view.ao_length), np.uint32(seed), d_v, d_t]
+
+    @property
+    def primary_voxel(self):
+        return self._pv
+
+    def run(self, first, count, cap):
+        """Trace work-items ``first .. first+count`` (multiples of 64) with slices of ``cap`` events.
+
+        A slice that overflows is never truncated silently: the batch is
+        traced again with slices as long as the longest trace.
+
+        Returns
+        -------
+        events : (count, cap') uint32 pairs as (count, cap', 2)
+            ``block | buffer << 8`` and the byte offset of each event.
+        lengths : (count,) uint32
+        """
+        import pyopencl as cl
+
+        t = self.tracer
+        group = TILE * TILE
+        if first % group or count % group:
+            raise ValueError("batches must cover whole work-groups of 64 work-items")
+        while True:
+            events = np.zeros((count, cap, 2), dtype=np.uint32)
+            d_ev = cl.Buffer(t.context, cl.mem_flags.WRITE_ONLY, max(events.nbytes, 8))
+            lengths, d_len = t._buffer(count, np.uint32)
+            args = self._args + [d_ev, d_len, np.uint32(cap), np.uint32(first)]
+            self._kernel(t.queue, (count,), (group,), *args, global_offset=(first,)).wait()
+            cl.enqueue_copy(t.queue, lengths, d_len)
+            longest = int(lengths.max(initial=0))
+            if longest <= cap:
+                cl.enqueue_copy(t.queue, events, d_ev)
+                t.queue.finish()
+                return events, lengths
+            cap = longest

@@ -51,6 +51,25 @@ inline void vx_store_counters(__global int *c, size_t slot, const VxHit *h)
 #define VX_STORE_RAY(slot, r) ((void)0)
 #endif
 
+#ifdef VX_TRACE
+#define VX_TRACE_ARGS , __global uint2 *trace_events, __global uint *trace_counts, uint trace_cap, uint trace_first
+/* This work-item's slice of the trace buffer (the launch covers trace_first onwards). */
+#define VX_TRACE_BEGIN(gid) \
+    VxTrace trace_slice = {trace_events + ((gid) - trace_first) * (size_t)trace_cap, 0u, trace_cap}; \
+    VxTrace *trace = &trace_slice
+#define VX_TRACE_END(gid) (trace_counts[(gid) - trace_first] = trace_slice.n)
+#else
+#define VX_TRACE_ARGS
+#define VX_TRACE_BEGIN(gid) ((void)0)
+#define VX_TRACE_END(gid) ((void)0)
+#endif
+
+/* Trace one ray and record how it ended (blocks hit | miss, then store). */
+#define VX_TRACE_RAY(h, r) \
+    VxHit h = vx_trace(nodes, leaves, root, root_lo.xyz, root_hi.xyz, &(r) VX_TRACE_ARG); \
+    VX_EVENT((h).voxel.x >= 0 ? VX_BLOCK_HIT : VX_BLOCK_MISS); \
+    VX_EVENT(VX_BLOCK_STORE)
+
 #define VX_SCENE_ARGS __global const uint *nodes, __global const ushort *leaves, uint root, \
     float4 root_lo, float4 root_hi, uint width, uint height, float4 eye, float4 cam_u, float4 cam_v, float4 cam_w
 
@@ -82,78 +101,93 @@ inline int vx_entry_face(const VxRay *r, int3 voxel, float t)
     return 2 * axis + (vx_comp(r->d, axis) > 0.0f ? 1 : 0);
 }
 
-__kernel void vx_primary(VX_SCENE_ARGS, __global int4 *out_voxel, __global float *out_t VX_RAY_ARGS VX_COUNTER_ARGS)
+__kernel void vx_primary(VX_SCENE_ARGS, __global int4 *out_voxel, __global float *out_t VX_RAY_ARGS VX_COUNTER_ARGS
+                         VX_TRACE_ARGS)
 {
     size_t gid = get_global_id(0);
+    VX_TRACE_BEGIN(gid);
+    VX_EVENT(VX_BLOCK_ENTRY);
     int2 px = vx_pixel_of((uint)gid, width);
-    if (px.x >= (int)width || px.y >= (int)height)
-        return;
-    size_t p = (size_t)px.y * width + (size_t)px.x;
-    VxRay r = vx_ray(eye.xyz, vx_camera_dir(px, width, height, cam_u, cam_v, cam_w), 0.0f, INFINITY);
-    VX_STORE_RAY(p, r);
-    VxHit h = vx_trace(nodes, leaves, root, root_lo.xyz, root_hi.xyz, &r);
-    int face = h.voxel.x >= 0 ? vx_entry_face(&r, h.voxel, h.t) : -1;
-    out_voxel[p] = (int4)(h.voxel, face);
-    out_t[p] = h.t;
-    VX_STORE_COUNTERS(p, h);
+    if (px.x < (int)width && px.y < (int)height) {
+        size_t p = (size_t)px.y * width + (size_t)px.x;
+        VX_EVENT(VX_BLOCK_SAMPLE);
+        VxRay r = vx_ray(eye.xyz, vx_camera_dir(px, width, height, cam_u, cam_v, cam_w), 0.0f, INFINITY);
+        VX_STORE_RAY(p, r);
+        VX_TRACE_RAY(h, r);
+        int face = h.voxel.x >= 0 ? vx_entry_face(&r, h.voxel, h.t) : -1;
+        out_voxel[p] = (int4)(h.voxel, face);
+        out_t[p] = h.t;
+        VX_STORE_COUNTERS(p, h);
+    }
+    VX_EVENT(VX_BLOCK_EXIT);
+    VX_TRACE_END(gid);
 }
 
 /* Given rays, for tests and benchmarks: origin.xyz with tmin in .w, direction.xyz with tmax in .w. */
 __kernel void vx_trace_rays(__global const uint *nodes, __global const ushort *leaves, uint root, float4 root_lo,
                             float4 root_hi, __global const float4 *origin, __global const float4 *direction, uint n,
-                            __global int4 *out_voxel, __global float *out_t VX_COUNTER_ARGS)
+                            __global int4 *out_voxel, __global float *out_t VX_COUNTER_ARGS VX_TRACE_ARGS)
 {
     size_t i = get_global_id(0);
-    if (i >= n)
-        return;
-    float4 o = origin[i], d = direction[i];
-    VxRay r = vx_ray(o.xyz, d.xyz, o.w, d.w);
-    VxHit h = vx_trace(nodes, leaves, root, root_lo.xyz, root_hi.xyz, &r);
-    out_voxel[i] = (int4)(h.voxel, 1);
-    out_t[i] = h.t;
-    VX_STORE_COUNTERS(i, h);
+    VX_TRACE_BEGIN(i);
+    VX_EVENT(VX_BLOCK_ENTRY);
+    if (i < n) {
+        float4 o = origin[i], d = direction[i];
+        VX_EVENT(VX_BLOCK_SAMPLE);
+        VxRay r = vx_ray(o.xyz, d.xyz, o.w, d.w);
+        VX_TRACE_RAY(h, r);
+        out_voxel[i] = (int4)(h.voxel, 1);
+        out_t[i] = h.t;
+        VX_STORE_COUNTERS(i, h);
+    }
+    VX_EVENT(VX_BLOCK_EXIT);
+    VX_TRACE_END(i);
 }
 
 #ifdef VX_RAYS
 __kernel void vx_secondary(VX_SCENE_ARGS, __global const int4 *prim_voxel, __global const float *prim_t,
                            float4 light, float4 edge_u, float4 edge_v, float ao_length, uint seed,
-                           __global int4 *out_voxel, __global float *out_t VX_RAY_ARGS VX_COUNTER_ARGS)
+                           __global int4 *out_voxel, __global float *out_t VX_RAY_ARGS VX_COUNTER_ARGS VX_TRACE_ARGS)
 {
     size_t gid = get_global_id(0);
+    VX_TRACE_BEGIN(gid);
+    VX_EVENT(VX_BLOCK_ENTRY);
     int2 px = vx_pixel_of((uint)gid, width);
-    if (px.x >= (int)width || px.y >= (int)height)
-        return;
     size_t p = (size_t)px.y * width + (size_t)px.x;
-    int4 prim = prim_voxel[p];
-    if (prim.x < 0) {
+    int4 prim = (px.x < (int)width && px.y < (int)height) ? prim_voxel[p] : (int4)(VX_MISS, 0, 0, -1);
+    if (prim.x < 0 && px.x < (int)width && px.y < (int)height) {
         for (int s = 0; s < VX_SPP; ++s) {
             out_voxel[p * VX_SPP + s] = (int4)(VX_MISS, 0, 0, 0);
             out_t[p * VX_SPP + s] = INFINITY;
         }
-        return;
     }
-    float3 d0 = vx_camera_dir(px, width, height, cam_u, cam_v, cam_w);
-    float3 hit = eye.xyz + prim_t[p] * d0;
-    int axis = prim.w >> 1;
-    float sign = (prim.w & 1) ? -1.0f : 1.0f;
-    float3 normal = (float3)((float)(axis == 0), (float)(axis == 1), (float)(axis == 2));
-    float3 origin = hit + sign * VX_OFFSET * normal;
-    for (int s = 0; s < VX_SPP; ++s) {
+    if (prim.x >= 0) {
+        float3 d0 = vx_camera_dir(px, width, height, cam_u, cam_v, cam_w);
+        float3 hit = eye.xyz + prim_t[p] * d0;
+        int axis = prim.w >> 1;
+        float sign = (prim.w & 1) ? -1.0f : 1.0f;
+        float3 normal = (float3)((float)(axis == 0), (float)(axis == 1), (float)(axis == 2));
+        float3 origin = hit + sign * VX_OFFSET * normal;
+        for (int s = 0; s < VX_SPP; ++s) {
+            VX_EVENT(VX_BLOCK_SAMPLE);
 #if VX_RAYS == VX_RAYS_SHADOW
-        VxRay r = vx_ray(origin, light.xyz - origin, 0.0f, 1.0f);
+            VxRay r = vx_ray(origin, light.xyz - origin, 0.0f, 1.0f);
 #elif VX_RAYS == VX_RAYS_SOFT
-        float u1 = vx_random(seed, 0u, (uint)s, (uint)p), u2 = vx_random(seed, 1u, (uint)s, (uint)p);
-        VxRay r = vx_ray(origin, light.xyz + u1 * edge_u.xyz + u2 * edge_v.xyz - origin, 0.0f, 1.0f);
+            float u1 = vx_random(seed, 0u, (uint)s, (uint)p), u2 = vx_random(seed, 1u, (uint)s, (uint)p);
+            VxRay r = vx_ray(origin, light.xyz + u1 * edge_u.xyz + u2 * edge_v.xyz - origin, 0.0f, 1.0f);
 #else
-        float u1 = vx_random(seed, 0u, (uint)s, (uint)p), u2 = vx_random(seed, 1u, (uint)s, (uint)p);
-        VxRay r = vx_ray(origin, vx_cosine_hemisphere(u1, u2, axis, sign), 0.0f, ao_length);
+            float u1 = vx_random(seed, 0u, (uint)s, (uint)p), u2 = vx_random(seed, 1u, (uint)s, (uint)p);
+            VxRay r = vx_ray(origin, vx_cosine_hemisphere(u1, u2, axis, sign), 0.0f, ao_length);
 #endif
-        size_t slot = p * VX_SPP + s;
-        VX_STORE_RAY(slot, r);
-        VxHit h = vx_trace(nodes, leaves, root, root_lo.xyz, root_hi.xyz, &r);
-        out_voxel[slot] = (int4)(h.voxel, 1);
-        out_t[slot] = h.t;
-        VX_STORE_COUNTERS(slot, h);
+            size_t slot = p * VX_SPP + s;
+            VX_STORE_RAY(slot, r);
+            VX_TRACE_RAY(h, r);
+            out_voxel[slot] = (int4)(h.voxel, 1);
+            out_t[slot] = h.t;
+            VX_STORE_COUNTERS(slot, h);
+        }
     }
+    VX_EVENT(VX_BLOCK_EXIT);
+    VX_TRACE_END(gid);
 }
 #endif

@@ -64,6 +64,34 @@ typedef struct {
     VxCounters count;
 } VxHit;
 
+/* Trace events (VX_TRACE): each work-item appends (block | buffer << 8,
+ * byte offset) pairs to its own slice of the trace buffer; n counts every
+ * event, so n > cap after a run tells the host the slice overflowed and the
+ * batch must be traced again with a larger one.  Without VX_TRACE the events
+ * compile to nothing.  Block ids: kernels/cfg.toml via traversal/cfg.py. */
+#define VX_NO_BUFFER 255u
+#ifdef VX_TRACE
+typedef struct {
+    __global uint2 *ev;
+    uint n, cap;
+} VxTrace;
+inline void vx_event(VxTrace *t, uint block, uint buffer, uint offset)
+{
+    if (t->n < t->cap)
+        t->ev[t->n] = (uint2)(block | (buffer << 8), offset);
+    t->n++;
+}
+#define VX_TRACE_PARAM , VxTrace *trace
+#define VX_TRACE_ARG , trace
+#define VX_EVENT(block) vx_event(trace, (block), VX_NO_BUFFER, 0u)
+#define VX_MEMORY_EVENT(block, buffer, offset) vx_event(trace, (block), (buffer), (uint)(offset))
+#else
+#define VX_TRACE_PARAM
+#define VX_TRACE_ARG
+#define VX_EVENT(block) ((void)0)
+#define VX_MEMORY_EVENT(block, buffer, offset) ((void)0)
+#endif
+
 inline VxRay vx_ray(float3 o, float3 d, float tmin, float tmax)
 {
     VxRay r;

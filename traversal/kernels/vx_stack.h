@@ -22,26 +22,56 @@ inline void vx_stack_init(VxStack *s)
     s->dropped = false;
 }
 
-inline void vx_push(VxStack *s, VxEntry v, VxHit *h)
+inline void vx_push(VxStack *s, VxEntry v, VxHit *h VX_TRACE_PARAM)
 {
+    VX_EVENT(VX_BLOCK_PUSH);
     s->e[s->top] = v;
     s->top = (s->top + 1) % VX_STACK_SIZE;
     VX_COUNT(h, pushes, 1);
     if (s->count == VX_STACK_SIZE) {
         s->dropped = true;
+        VX_EVENT(VX_BLOCK_DROP);
         VX_COUNT(h, drops, 1);
     } else {
         s->count++;
     }
 }
 
-inline bool vx_pop(VxStack *s, VxEntry *v, VxHit *h)
+/* Pop into *v; the stack must not be empty. */
+inline void vx_pop(VxStack *s, VxEntry *v, VxHit *h VX_TRACE_PARAM)
 {
-    if (s->count == 0)
-        return false;
+    VX_EVENT(VX_BLOCK_POP);
     s->top = (s->top + VX_STACK_SIZE - 1) % VX_STACK_SIZE;
     *v = s->e[s->top];
     s->count--;
     VX_COUNT(h, pops, 1);
-    return true;
+}
+
+/* The loop latch shared by the traversals (blocks "next" and "cont" of
+ * kernels/cfg.toml): leave on a hit, or when a finished node leaves nothing
+ * to pop and nothing was dropped; otherwise pop, restart (returns true: the
+ * caller re-enters at the root), or descend (cur already set). */
+#define VX_LATCH_HIT 0
+#define VX_LATCH_MISS 1
+#define VX_LATCH_GO 2
+#define VX_LATCH_RESTART 3
+inline int vx_latch(VxStack *s, VxEntry *cur, bool done, VxHit *h VX_TRACE_PARAM)
+{
+    VX_EVENT(VX_BLOCK_NEXT);
+    if (h->voxel.x != VX_MISS)
+        return VX_LATCH_HIT;
+    if (done && s->count == 0 && !s->dropped)
+        return VX_LATCH_MISS;
+    VX_EVENT(VX_BLOCK_CONT);
+    if (!done)
+        return VX_LATCH_GO;
+    if (s->count > 0) {
+        vx_pop(s, cur, h VX_TRACE_ARG);
+        return VX_LATCH_GO;
+    }
+    VX_EVENT(VX_BLOCK_RESTART);
+    VX_COUNT(h, restarts, 1);
+    s->top = 0;
+    s->dropped = false;
+    return VX_LATCH_RESTART;
 }

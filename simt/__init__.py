@@ -1,0 +1,1 @@
+"""The trace-driven SIMT warp simulator: reconvergence stacks, the cache model, datasets."""

@@ -1,0 +1,82 @@
+"""The simulator's Parquet datasets, Hive-partitioned ``NAME/scene=S/structure=X/rays=R[/width=W]/part-K.parquet``.
+
+Every file carries ``voxtrace.format`` (the dataset name) and
+``voxtrace.format_version`` (:data:`VERSION`) in its schema metadata and is
+written atomically, so DuckDB (``read_parquet('DIR/warp_steps/**/*.parquet',
+hive_partitioning = true)``), Polars and pandas read a run directly, even one
+still in progress.
+
+``warp_steps`` (per width)
+    ``warp`` int64, ``step`` int32 (index within the warp), ``block`` int16,
+    ``active`` int16 (active lanes), ``mask`` (uint64 for W <= 64, lane j at
+    bit j; fixed-size binary of ceil(W/8) bytes beyond, little-endian bit
+    order), ``lines`` int16 (distinct cache lines requested), ``l1_hits``,
+    ``l2_hits`` int16 (lines that hit in L1; that missed L1 and hit L2).
+``lanes``
+    ``lane`` int64 (work-item), ``x``, ``y`` int32 (its pixel, -1 outside the
+    image), ``events`` int32, and per-lane counts ``rays``, ``interior``,
+    ``leaves``, ``voxels``, ``pushes``, ``pops``, ``drops``, ``restarts``,
+    ``hits`` int32.
+``lane_events`` (optional)
+    ``lane`` int64, ``seq`` int32, ``block`` int16, ``buffer`` int16 (-1 for
+    none), ``offset`` int64 (bytes).
+``cache_trace`` (per width, optional)
+    ``cu`` int32, ``warp`` int64, ``step`` int32, ``order`` int64 (issue
+    position in the batch), ``line`` int64 (address / line size), ``l1_hit``,
+    ``l2_hit`` bool: the request stream the cache model saw.
+``blocks`` (per width)
+    ``block`` int16, ``name``, ``steps`` int64, ``active_lanes`` int64,
+    ``weight`` float64, ``efficiency`` float64 (active lanes / (steps * W)).
+``cfg``
+    ``block`` int16, ``name``, ``doc``, ``weight`` float64 (the run's
+    structure), ``ipdom`` int16, ``ipdom_name``, ``buffer`` (or null),
+    ``successors`` (list of block names).
+``summary``
+    one row per (scene, resolution, structure, rays, width, preset): see
+    :func:`simt.run.simulate_frame`.
+"""
+
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from accel.atomic import atomic_path
+
+VERSION = 1
+
+
+class DatasetWriter:
+    """Appends part files to the datasets of one (scene, structure, rays) run."""
+
+    def __init__(self, root, scene, structure, rays):
+        self.root = Path(root)
+        self.keys = {"scene": scene, "structure": structure, "rays": rays}
+        self._parts = {}
+
+    def path(self, name, width=None):
+        folder = self.root / name
+        for k, v in self.keys.items():
+            folder = folder / f"{k}={v}"
+        if width is not None:
+            folder = folder / f"width={width}"
+        return folder
+
+    def write(self, name, table, width=None):
+        """Write ``table`` as the next part of dataset ``name`` (atomically)."""
+        folder = self.path(name, width)
+        k = self._parts.get((name, width), 0)
+        self._parts[(name, width)] = k + 1
+        meta = {"voxtrace.format": name, "voxtrace.format_version": str(VERSION)}
+        table = table.replace_schema_metadata(meta)
+        with atomic_path(folder / f"part-{k:05d}.parquet") as tmp:
+            pq.write_table(table, tmp, compression="zstd")
+
+
+def mask_column(mask_words, width):
+    """The ``mask`` column: uint64 for W <= 64, fixed-size binary beyond."""
+    if width <= 64:
+        return pa.array(mask_words[:, 0], pa.uint64())
+    nbytes = (width + 7) // 8
+    raw = mask_words.astype("<u8").view("u1").reshape(len(mask_words), -1)[:, :nbytes]
+    return pa.FixedSizeBinaryArray.from_buffers(pa.binary(nbytes), len(raw), [None, pa.py_buffer(raw.tobytes())])

@@ -1,0 +1,81 @@
+"""GPU presets for the simulator: SIMD width, compute units, resident warps and caches, with sources.
+
+Values a vendor documents are marked with the document; values it does not
+(associativities, mostly) are marked as assumptions.  Override any of them
+with the CLI's options.
+"""
+
+from dataclasses import dataclass, field
+
+from accel.errors import InputError
+
+
+@dataclass(frozen=True)
+class CacheLevel:
+    """A set-associative LRU cache: total size, line size and ways.
+
+    Requests are coalesced into lines of the L1's line size, and a miss
+    moves a whole line; sectored fetches (NVIDIA's 32 B sectors) are not
+    modelled.
+    """
+
+    size_bytes: int
+    line_bytes: int
+    ways: int
+
+    def __post_init__(self):
+        if self.size_bytes % (self.line_bytes * self.ways):
+            raise InputError(f"cache of {self.size_bytes} B does not divide into {self.ways}-way sets of "
+                             f"{self.line_bytes} B lines")
+
+    @property
+    def sets(self):
+        return self.size_bytes // (self.line_bytes * self.ways)
+
+
+@dataclass(frozen=True)
+class GpuPreset:
+    """A GPU as the simulator sees it."""
+
+    name: str
+    width: int
+    compute_units: int
+    resident_warps: int
+    l1: CacheLevel
+    l2: CacheLevel
+    sources: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.l1.line_bytes != self.l2.line_bytes:
+            raise InputError("the L1 and L2 line sizes must be equal (requests are coalesced once)")
+
+
+PRESETS = {
+    "gcn-w9100": GpuPreset(
+        "gcn-w9100", width=64, compute_units=44, resident_warps=40,
+        l1=CacheLevel(16 * 1024, 64, 4), l2=CacheLevel(1024 * 1024, 64, 16),
+        sources={
+            "width, L1 16 KiB per CU with 64 B lines, L2 16-way with 64 B lines":
+                "AMD, 'AMD Graphics Cores Next (GCN) Architecture' white paper, 2012",
+            "44 compute units, 1 MiB L2": "AMD FirePro W9100 product specification (Hawaii, 2816 stream processors)",
+            "40 resident wavefronts per CU": "GCN white paper: 10 wavefronts per SIMD, 4 SIMDs per CU",
+            "L1 4-way": "assumption (the white paper gives size and line only)",
+        }),
+    "h100-sxm": GpuPreset(
+        "h100-sxm", width=32, compute_units=132, resident_warps=64,
+        l1=CacheLevel(256 * 1024, 128, 4), l2=CacheLevel(50 * 1024 * 1024, 128, 16),
+        sources={
+            "132 SMs, 256 KiB combined L1/shared memory per SM, 50 MiB L2":
+                "NVIDIA, 'NVIDIA H100 Tensor Core GPU Architecture' white paper, 2022 (SXM5)",
+            "warp width 32, 64 resident warps per SM, 128 B lines":
+                "NVIDIA CUDA C++ Programming Guide (compute capability 9.0) and Best Practices Guide",
+            "L1 taken whole for data, 4-way; L2 16-way": "assumptions",
+        }),
+}
+
+
+def get_preset(name):
+    """A preset by name, or :class:`InputError` naming the valid ones."""
+    if name not in PRESETS:
+        raise InputError(f"unknown GPU preset {name!r}; choose one of {', '.join(PRESETS)}")
+    return PRESETS[name]

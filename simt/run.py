@@ -1,0 +1,294 @@
+"""One simulated frame: trace the kernel in batches, replay its warps at every width, write the datasets.
+
+One traced run feeds every requested SIMD width.  Work-items are traced in
+batches of ``batch_items``; a batch's complete warps are simulated at once
+and the lanes of an incomplete last warp wait for the next batch, so memory
+stays bounded by the batch, whatever the widths.
+"""
+
+import time
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+import pyarrow as pa
+
+from accel.trees import build_tree
+from traversal.camera import make_view
+from traversal.cfg import BUFFERS, kernel_cfg
+from traversal.rays import pixel_of
+from traversal.tracer import Tracer
+
+from .cache import CacheModel
+from .datasets import DatasetWriter, mask_column
+from .presets import get_preset
+from .warps import simulate_warps
+
+LANE_COUNTS = {"rays": "sample", "interior": "interior", "leaves": "leaf", "voxels": "voxel", "pushes": "push",
+               "pops": "pop", "drops": "drop", "restarts": "restart", "hits": "hit"}
+"""Per-lane counters of the ``lanes`` dataset and the block each one counts."""
+
+_BUFFER_ALIGN = 1 << 12
+
+
+@nb.njit(cache=True, parallel=True)
+def block_counts(blocks, lengths, n_blocks):
+    """(L, n_blocks) int32: how often each lane ran each block."""
+    out = np.zeros((blocks.shape[0], n_blocks), dtype=np.int32)
+    for lane in nb.prange(blocks.shape[0]):
+        for k in range(lengths[lane]):
+            out[lane, blocks[lane, k]] += 1
+    return out
+
+
+@nb.njit(cache=True)
+def _pixels(first, count, width, height):
+    xy = np.empty((count, 2), dtype=np.int32)
+    for i in range(count):
+        x, y = pixel_of(first + i, width)
+        inside = x < width and y < height
+        xy[i, 0] = x if inside else -1
+        xy[i, 1] = y if inside else -1
+    return xy
+
+
+@dataclass
+class _WidthState:
+    """Per-width accumulators and the lanes waiting for a complete warp."""
+
+    width: int
+    cache: CacheModel
+    pending: tuple = None
+    pending_first: int = 0
+    steps: int = 0
+    weighted_active: float = 0.0
+    weighted_issued: float = 0.0
+    active: int = 0
+    requests: int = 0
+    lines: int = 0
+    l1_hits: int = 0
+    l2_hits: int = 0
+    block_steps: np.ndarray = None
+    block_active: np.ndarray = None
+
+
+def _lane_selection(spec, first, count, n_lanes_per_tile=64):
+    """Which lanes of a batch ``lane_events`` keeps: "all", a rate in (0, 1], or tile numbers "3,17"."""
+    lanes = np.arange(first, first + count)
+    if spec is None:
+        return np.zeros(count, dtype=bool)
+    if spec == "all":
+        return np.ones(count, dtype=bool)
+    if "," in spec or spec.isdigit():
+        tiles = np.array([int(t) for t in spec.split(",")])
+        return np.isin(lanes // n_lanes_per_tile, tiles)
+    rate = float(spec)
+    h = (lanes.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(40)
+    return h.astype(np.float64) / float(1 << 24) < rate
+
+
+def check_lane_events(spec):
+    """Validate a ``--lane-events`` value, raising :class:`InputError` if invalid."""
+    from accel.errors import InputError
+
+    if spec is None or spec == "all":
+        return spec
+    try:
+        if "," in spec or spec.isdigit():
+            [int(t) for t in spec.split(",")]
+            return spec
+        rate = float(spec)
+    except ValueError:
+        rate = -1.0
+    if not 0.0 < rate <= 1.0:
+        raise InputError(f"--lane-events {spec!r}: expected 'all', tile numbers like '0,5,9', "
+                         "or a sampling rate in (0, 1]")
+    return spec
+
+
+def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, spp=None, stack_size=8, seed=0,
+                   image=None, device=None, lane_events=None, batch_items=1 << 14, weights=None, progress=None):
+    """Trace one frame and simulate it at every SIMD width.
+
+    Parameters
+    ----------
+    src : experiments.scene_input.SceneInput
+    structure, rays : str
+    widths : sequence of int
+        SIMD widths, 1..1024.
+    preset : str
+        Cache preset (:data:`simt.presets.PRESETS`); its caches, compute
+        units and resident warps are used at every width.
+    out : path-like, optional
+        Root of the datasets; nothing is written without it.
+    spp, stack_size, seed : kernel options (see :meth:`traversal.tracer.Tracer.trace`).
+    image : (int, int), optional
+        Image size; default the scene camera's.
+    lane_events : str, optional
+        "all", a sampling rate, or tile numbers: which lanes get ``lane_events``
+        and ``cache_trace`` rows.
+    batch_items : int
+        Work-items traced per batch (a multiple of 64).
+    weights : path-like, optional
+        TOML overriding the block weights.
+    progress : callable, optional
+        Called with the number of work-items done after each batch.
+
+    Returns
+    -------
+    list of dict
+        The ``summary`` rows, one per width.
+    """
+    lane_events = check_lane_events(lane_events)
+    p = get_preset(preset)
+    cfg = kernel_cfg() if weights is None else kernel_cfg().with_weights(weights)
+    weight = cfg.weights[structure]
+    tree = build_tree(src.grid, structure)
+    tracer = Tracer(tree, device)
+    w_px, h_px = image or (None, None)
+    view = make_view(src.scene, src.grid.grid_to_world, src.grid.dims, w_px, h_px)
+    traced = tracer.traced_pass(view, rays, spp=spp, stack_size=stack_size, seed=seed)
+    n_items = traced.n_items
+    nodes_bytes = -(-tree.nodes.nbytes // _BUFFER_ALIGN) * _BUFFER_ALIGN
+    addr_base = np.array([0, nodes_bytes], dtype=np.int64)
+    block_bytes = np.array([tree.layout.size if n == "interior" else cfg.memory_bytes.get(n, 0) for n in cfg.names])
+    n_blocks = len(cfg.names)
+    writer = DatasetWriter(out, src.name, structure, rays) if out is not None else None
+    states = [_WidthState(w, CacheModel(p), block_steps=np.zeros(n_blocks, np.int64),
+                          block_active=np.zeros(n_blocks, np.int64)) for w in widths]
+    count_cols = {k: cfg.block(b) for k, b in LANE_COUNTS.items()}
+    cap, t0, total_events = 256, time.perf_counter(), 0
+    for first in range(0, n_items, batch_items):
+        count = min(batch_items, n_items - first)
+        events, lengths = traced.run(first, count, cap)
+        cap = max(cap, int(lengths.max(initial=1)))
+        blocks = (events[:, :, 0] & 0xFF).astype(np.uint8)
+        buffers = ((events[:, :, 0] >> 8) & 0xFF).astype(np.int16)
+        offsets = events[:, :, 1]
+        lengths = lengths.astype(np.int64)
+        total_events += int(lengths.sum())
+        counts = block_counts(blocks, lengths, n_blocks)
+        if writer is not None:
+            xy = _pixels(first, count, view.width, view.height)
+            cols = {"lane": pa.array(np.arange(first, first + count)), "x": xy[:, 0], "y": xy[:, 1],
+                    "events": lengths.astype(np.int32)}
+            cols.update({k: counts[:, b] for k, b in count_cols.items()})
+            writer.write("lanes", pa.table(cols))
+            chosen = _lane_selection(lane_events, first, count)
+            if chosen.any():
+                lanes_sel = np.nonzero(chosen)[0]
+                seq = np.concatenate([np.arange(lengths[i]) for i in lanes_sel])
+                rows = np.repeat(lanes_sel, lengths[lanes_sel])
+                buf = buffers[rows, seq]
+                writer.write("lane_events", pa.table({
+                    "lane": rows + first, "seq": seq.astype(np.int32), "block": blocks[rows, seq].astype(np.int16),
+                    "buffer": np.where(buf == 255, -1, buf).astype(np.int16),
+                    "offset": offsets[rows, seq].astype(np.int64)}))
+        else:
+            chosen = None
+        for st in states:
+            _advance(st, blocks, offsets, lengths, first, count, cfg, weight, addr_base, block_bytes, p, writer,
+                     chosen, final=first + count >= n_items)
+        if progress is not None:
+            progress(first + count)
+    seconds = time.perf_counter() - t0
+    rows = []
+    for st in states:
+        rows.append({
+            "scene": src.name, "resolution": int(src.grid.resolution), "structure": structure, "rays": rays,
+            "width": st.width, "preset": p.name, "spp": traced.options.spp, "stack_size": stack_size,
+            "lanes": n_items, "events": total_events, "steps": st.steps,
+            "efficiency": st.weighted_active / st.weighted_issued if st.weighted_issued else float("nan"),
+            "efficiency_unweighted": st.active / (st.steps * st.width) if st.steps else float("nan"),
+            "memory_requests": st.requests, "lines": st.lines,
+            "lines_per_request": st.lines / st.requests if st.requests else float("nan"),
+            "l1_hit_rate": st.l1_hits / st.lines if st.lines else float("nan"),
+            "l2_hit_rate": st.l2_hits / (st.lines - st.l1_hits) if st.lines > st.l1_hits else float("nan"),
+            "l1_bytes": st.lines * p.l1.line_bytes, "l2_bytes": (st.lines - st.l1_hits) * p.l1.line_bytes,
+            "dram_bytes": (st.lines - st.l1_hits - st.l2_hits) * p.l1.line_bytes,
+            "seconds": seconds, "device": tracer.device_info.label,
+        })
+        if writer is not None:
+            eff = np.where(st.block_steps > 0, st.block_active / np.maximum(st.block_steps * st.width, 1), np.nan)
+            writer.write("blocks", pa.table({
+                "block": np.arange(n_blocks, dtype=np.int16), "name": list(cfg.names), "steps": st.block_steps,
+                "active_lanes": st.block_active, "weight": weight, "efficiency": eff}), width=st.width)
+    if writer is not None:
+        ipdom = cfg.ipdom()
+        names = cfg.names + ("(exit)",)
+        writer.write("cfg", pa.table({
+            "block": np.arange(n_blocks, dtype=np.int16), "name": list(cfg.names), "doc": list(cfg.docs),
+            "weight": weight, "ipdom": ipdom[:n_blocks].astype(np.int16),
+            "ipdom_name": [names[i] for i in ipdom[:n_blocks]],
+            "buffer": [BUFFERS[m] if m >= 0 else None for m in cfg.memory],
+            "successors": [[names[j] for j in np.nonzero(cfg.edges[i])[0]] for i in range(n_blocks)]}))
+        for row in rows:
+            writer.write("summary", pa.table({k: [v] for k, v in row.items()}), width=row["width"])
+    return rows
+
+
+def _pad(a, cap):
+    if a.shape[1] == cap:
+        return a
+    out = np.zeros((a.shape[0], cap), dtype=a.dtype)
+    out[:, :a.shape[1]] = a
+    return out
+
+
+def _advance(st, blocks, offsets, lengths, first, count, cfg, weight, addr_base, block_bytes, preset, writer,
+             chosen, final):
+    """Simulate the complete warps now available at this width; keep the rest pending."""
+    if st.pending is not None:
+        cap = max(blocks.shape[1], st.pending[0].shape[1])
+        blocks = np.concatenate([_pad(st.pending[0], cap), _pad(blocks, cap)])
+        offsets = np.concatenate([_pad(st.pending[1], cap), _pad(offsets, cap)])
+        lengths = np.concatenate([st.pending[2], lengths])
+        if chosen is not None:
+            chosen = np.concatenate([st.pending[3], chosen])
+        lane0 = st.pending_first
+    else:
+        lane0 = first
+    n = len(lengths)
+    whole = n if final else (n // st.width) * st.width
+    if whole < n:
+        st.pending = (blocks[whole:], offsets[whole:], lengths[whole:], None if chosen is None else chosen[whole:])
+        st.pending_first = lane0 + whole
+    else:
+        st.pending = None
+    if whole == 0:
+        return
+    steps = simulate_warps(blocks[:whole], lengths[:whole], offsets[:whole], st.width, cfg, addr_base,
+                           block_bytes, preset.l1.line_bytes, warp0=lane0 // st.width)
+    order, step_l1, step_l2, line_l1, line_l2 = st.cache.replay(steps)
+    w = weight[steps.block]
+    st.steps += len(steps)
+    st.active += int(steps.active.sum())
+    st.weighted_active += float((w * steps.active).sum())
+    st.weighted_issued += float(w.sum() * st.width)
+    n_lines = np.diff(steps.line_start)
+    st.requests += int(np.count_nonzero(n_lines))
+    st.lines += int(n_lines.sum())
+    st.l1_hits += int(step_l1.sum())
+    st.l2_hits += int(step_l2.sum())
+    st.block_steps += np.bincount(steps.block, minlength=len(st.block_steps))
+    st.block_active += np.bincount(steps.block, weights=steps.active, minlength=len(st.block_active)).astype(np.int64)
+    if writer is None:
+        return
+    warp_first = np.r_[0, np.nonzero(np.diff(steps.warp))[0] + 1]
+    step_in_warp = np.arange(len(steps)) - np.repeat(warp_first, np.diff(np.r_[warp_first, len(steps)]))
+    writer.write("warp_steps", pa.table({
+        "warp": steps.warp, "step": step_in_warp.astype(np.int32), "block": steps.block,
+        "active": steps.active.astype(np.int16), "mask": mask_column(steps.mask, st.width),
+        "lines": n_lines.astype(np.int16), "l1_hits": step_l1.astype(np.int16), "l2_hits": step_l2.astype(np.int16),
+    }), width=st.width)
+    if chosen is not None and chosen[:whole].any():
+        warps_sel = np.unique((lane0 + np.nonzero(chosen[:whole])[0]) // st.width)
+        rank = np.empty(len(order), dtype=np.int64)
+        rank[order] = np.arange(len(order))
+        step_of_line = np.repeat(np.arange(len(steps)), n_lines)
+        keep = np.isin(steps.warp[step_of_line], warps_sel)
+        s = step_of_line[keep]
+        writer.write("cache_trace", pa.table({
+            "cu": (steps.warp[s] % preset.compute_units).astype(np.int32), "warp": steps.warp[s],
+            "step": step_in_warp[s].astype(np.int32), "order": rank[s], "line": steps.lines[keep],
+            "l1_hit": line_l1[keep], "l2_hit": line_l2[keep]}), width=st.width)

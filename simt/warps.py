@@ -1,0 +1,246 @@
+"""Warps replayed from per-lane block traces with a reconvergence stack (numba).
+
+A lane is a work-item; warp ``k`` of width ``W`` holds the lanes ``kW ...
+kW+W-1`` of the batch (a last, partial warp has its missing lanes inactive).
+Each warp keeps a stack of (pc, reconvergence pc, active mask) entries, as
+GPGPU-Sim models pre-Volta GPUs:
+
+* the top entry runs its block ``pc`` for its active lanes (one *step*);
+  every active lane must have ``pc`` as its next event;
+* if all of them continue to one block, ``pc`` becomes that block;
+* if they diverge, the entry's ``pc`` becomes the branch's immediate
+  post-dominator ``r`` (an entry whose reconvergence pc already is ``r`` is
+  replaced instead of kept), and one entry per target other than ``r`` is
+  pushed with reconvergence pc ``r``; targets are pushed in descending block
+  id, so **the path to the lowest block id runs first**;
+* an entry whose ``pc`` reaches its reconvergence pc is popped.
+
+A lane whose trace has ended is at the virtual exit block, which
+post-dominates every block.  A transition missing from the control-flow graph
+is an error (:class:`TraceError`).
+"""
+
+import numba as nb
+import numpy as np
+
+from accel.build_common import grow
+
+
+class TraceError(ValueError):
+    """A lane's trace does not follow the kernel's control-flow graph."""
+
+
+@nb.njit(cache=True)
+def _simulate(blocks, lengths, n_lanes, width, ipdom, edges, exit_block, memory, mem_bytes, addr_base,
+              offsets, line_bytes, warp0):
+    """Replay every warp of a batch.
+
+    Returns per step: warp, block, active lanes, mask words, line range;
+    the line addresses; an error triple (lane, from, to) or (-1, ...).
+    """
+    n_words = (width + 63) // 64
+    n_warps = (n_lanes + width - 1) // width
+    cap = 1024
+    s_warp = np.empty(cap, dtype=np.int64)
+    s_block = np.empty(cap, dtype=np.int16)
+    s_active = np.empty(cap, dtype=np.int32)
+    s_mask = np.empty((cap, n_words), dtype=np.uint64)
+    s_lines = np.empty(cap + 1, dtype=np.int64)
+    lines = np.empty(4096, dtype=np.int64)
+    n_steps = 0
+    n_lines = 0
+    s_lines[0] = 0
+    error = np.full(3, -1, dtype=np.int64)
+    depth_cap = 64
+    spc = np.empty(depth_cap, dtype=np.int64)
+    srpc = np.empty(depth_cap, dtype=np.int64)
+    smask = np.empty((depth_cap, width), dtype=np.bool_)
+    pos = np.zeros(width, dtype=np.int64)
+    nxt = np.empty(width, dtype=np.int64)
+    tmp = np.empty(2 * width, dtype=np.int64)
+    for w in range(n_warps):
+        first = w * width
+        depth = 1
+        spc[0] = 0
+        srpc[0] = exit_block
+        for j in range(width):
+            pos[j] = 0
+            smask[0, j] = False
+            if first + j < n_lanes:
+                smask[0, j] = lengths[first + j] > 0
+        spc[0] = exit_block
+        for j in range(width):
+            if smask[0, j]:
+                spc[0] = blocks[first + j, 0]
+                break
+        while depth > 0:
+            top = depth - 1
+            pc = spc[top]
+            if pc == srpc[top] or pc == exit_block:
+                depth -= 1
+                continue
+            if n_steps + 1 >= s_warp.shape[0]:
+                s_warp = grow(s_warp, n_steps + 2)
+                s_block = grow(s_block, n_steps + 2)
+                s_active = grow(s_active, n_steps + 2)
+                s_mask = grow(s_mask, n_steps + 2)
+                s_lines = grow(s_lines, s_warp.shape[0] + 1)
+            active = 0
+            for k in range(n_words):
+                s_mask[n_steps, k] = 0
+            n_tmp = 0
+            for j in range(width):
+                if not smask[top, j]:
+                    continue
+                lane = first + j
+                if blocks[lane, pos[j]] != pc:
+                    error[0], error[1], error[2] = lane, pc, blocks[lane, pos[j]]
+                    return s_warp[:n_steps], s_block[:n_steps], s_active[:n_steps], s_mask[:n_steps], \
+                        s_lines[:n_steps + 1], lines[:n_lines], error
+                active += 1
+                s_mask[n_steps, j // 64] |= np.uint64(1) << np.uint64(j % 64)
+                if memory[pc] >= 0:
+                    a = addr_base[memory[pc]] + np.int64(offsets[lane, pos[j]])
+                    l0 = a // line_bytes
+                    l1 = (a + mem_bytes[pc] - 1) // line_bytes
+                    tmp[n_tmp] = l0
+                    n_tmp += 1
+                    if l1 != l0:
+                        tmp[n_tmp] = l1
+                        n_tmp += 1
+                p = pos[j] + 1
+                nxt[j] = blocks[lane, p] if p < lengths[lane] else exit_block
+                pos[j] = p
+                if not edges[pc, nxt[j]]:
+                    error[0], error[1], error[2] = lane, pc, nxt[j]
+                    return s_warp[:n_steps], s_block[:n_steps], s_active[:n_steps], s_mask[:n_steps], \
+                        s_lines[:n_steps + 1], lines[:n_lines], error
+            s_warp[n_steps] = warp0 + w
+            s_block[n_steps] = pc
+            s_active[n_steps] = active
+            if n_tmp > 0:
+                srt = np.sort(tmp[:n_tmp])
+                lines = grow(lines, n_lines + n_tmp)
+                lines[n_lines] = srt[0]
+                n_lines += 1
+                for q in range(1, n_tmp):
+                    if srt[q] != srt[q - 1]:
+                        lines[n_lines] = srt[q]
+                        n_lines += 1
+            n_steps += 1
+            s_lines[n_steps] = n_lines
+            # Where do the active lanes go next?
+            target = -1
+            diverged = False
+            for j in range(width):
+                if smask[top, j]:
+                    if target < 0:
+                        target = nxt[j]
+                    elif nxt[j] != target:
+                        diverged = True
+            if not diverged:
+                spc[top] = target
+                continue
+            r = ipdom[pc]
+            base_mask = smask[top].copy()
+            if srpc[top] == r:
+                depth -= 1
+            else:
+                spc[top] = r
+            for t in range(exit_block, -1, -1):
+                if t == r:
+                    continue
+                any_lane = False
+                for j in range(width):
+                    if base_mask[j] and nxt[j] == t:
+                        any_lane = True
+                        break
+                if not any_lane:
+                    continue
+                if depth == spc.shape[0]:
+                    spc = grow(spc, depth + 1)
+                    srpc = grow(srpc, depth + 1)
+                    smask = grow(smask, depth + 1)
+                spc[depth] = t
+                srpc[depth] = r
+                for j in range(width):
+                    smask[depth, j] = base_mask[j] and nxt[j] == t
+                depth += 1
+    return s_warp[:n_steps], s_block[:n_steps], s_active[:n_steps], s_mask[:n_steps], s_lines[:n_steps + 1], \
+        lines[:n_lines], error
+
+
+class WarpSteps:
+    """The steps of the warps of one batch at one width.
+
+    Attributes
+    ----------
+    warp : (S,) int64
+        Global warp index of each step.
+    block : (S,) int16
+    active : (S,) int32
+        Active lanes of the step.
+    mask : (S, ceil(W/64)) uint64
+        Active-lane mask, lane ``j`` at bit ``j % 64`` of word ``j // 64``.
+    line_start : (S+1,) int64
+        Steps' ranges in ``lines``.
+    lines : (M,) int64
+        Distinct cache-line addresses each memory step requested (coalesced).
+    """
+
+    def __init__(self, warp, block, active, mask, line_start, lines):
+        self.warp = warp
+        self.block = block
+        self.active = active
+        self.mask = mask
+        self.line_start = line_start
+        self.lines = lines
+
+    def __len__(self):
+        return len(self.block)
+
+
+def simulate_warps(blocks, lengths, offsets, width, cfg, addr_base, block_bytes, line_bytes, warp0=0):
+    """Replay the warps of ``width`` lanes over a batch of lane traces.
+
+    Parameters
+    ----------
+    blocks : (L, cap) uint8
+        Each lane's block ids in order (entries past its length are ignored).
+    lengths : (L,) int
+        Events per lane.
+    offsets : (L, cap) uint32
+        Byte offset of each memory event in its buffer.
+    width : int
+        SIMD width, 1..1024.
+    cfg : traversal.cfg.ControlFlowGraph
+    addr_base : (n_buffers,) int64
+        Byte address of each buffer.
+    block_bytes : (B,) int64
+        Bytes each memory block reads.
+    line_bytes : int
+        Cache-line size for coalescing.
+    warp0 : int
+        Global index of the batch's first warp.
+
+    Returns
+    -------
+    WarpSteps
+
+    Raises
+    ------
+    TraceError
+        If a lane's trace leaves the control-flow graph.
+    """
+    if not 1 <= width <= 1024:
+        raise ValueError(f"SIMD width {width} is outside 1..1024")
+    out = _simulate(np.ascontiguousarray(blocks, dtype=np.uint8), np.asarray(lengths, dtype=np.int64),
+                    len(lengths), int(width), cfg.ipdom(), cfg.edges, cfg.exit, cfg.memory,
+                    np.asarray(block_bytes, dtype=np.int64), np.asarray(addr_base, dtype=np.int64),
+                    np.ascontiguousarray(offsets, dtype=np.uint32), int(line_bytes), int(warp0))
+    *steps, error = out
+    if error[0] >= 0:
+        names = cfg.names + ("(end of trace)",)
+        raise TraceError(f"lane {warp0 * width + error[0]}: {names[error[1]]} -> {names[error[2]]} "
+                         "is not an edge of the control-flow graph (or the lane is not where its warp is)")
+    return WarpSteps(*steps)
