@@ -94,6 +94,37 @@ def cmd_render(args):
           f"({report['rays_per_second'] / 1e6:.2f} Mrays/s) on {tracer.device_info.label} -> {out}")
 
 
+def cmd_simulate(args):
+    from tqdm import tqdm
+
+    from experiments.scene_input import resolve_scene
+    from simt.run import check_lane_events, simulate_frame
+
+    check_lane_events(args.lane_events)
+    widths = sorted(set(args.simd or [64]))
+    bad = [w for w in widths if not 1 <= w <= 1024]
+    if bad:
+        raise InputError(f"--simd {bad[0]}: SIMD widths must be in 1..1024")
+    src = resolve_scene(args.scene, args.res, args.scenes, args.seed)
+    image = (args.width, args.height) if args.width or args.height else None
+    bar = tqdm(total=None, unit="work-items", disable=args.quiet, desc=f"simulate {args.structure} {args.rays}")
+
+    def progress(done, total):
+        bar.total = total
+        bar.update(done - bar.n)
+
+    rows = simulate_frame(src, args.structure, args.rays, widths, preset=args.preset, out=args.output,
+                          spp=args.spp, stack_size=args.stack, seed=args.seed, image=image, device=args.device,
+                          lane_events=args.lane_events, weights=args.weights, progress=progress)
+    bar.close()
+    print(f"{'width':>5s} {'efficiency':>10s} {'unweighted':>10s} {'steps':>10s} {'L1 hit':>7s} {'L2 hit':>7s} "
+          f"{'lines/req':>9s}")
+    for r in rows:
+        print(f"{r['width']:5d} {r['efficiency']:10.3f} {r['efficiency_unweighted']:10.3f} {r['steps']:10d} "
+              f"{r['l1_hit_rate']:7.3f} {r['l2_hit_rate']:7.3f} {r['lines_per_request']:9.2f}")
+    print(f"-> {args.output}")
+
+
 def cmd_devices(args):
     from traversal.devices import choose_device, list_devices
 
@@ -116,6 +147,7 @@ def cmd_scenes(args):
 def _parser():
     from accel.trees import STRUCTURES
     from traversal.devices import DEVICE_ENV
+    from simt.presets import PRESETS
     from traversal.program import RAY_TYPES
 
     p = argparse.ArgumentParser(prog="voxtrace", description=__doc__.splitlines()[0])
@@ -175,6 +207,26 @@ def _parser():
     r.add_argument("--scenes", help=scenes_help)
     r.add_argument("-o", "--output", required=True, help="output folder")
     r.set_defaults(func=cmd_render)
+
+    m = sub.add_parser("simulate", help="trace a frame and replay its warps at SIMD widths; write Parquet datasets")
+    m.add_argument("scene", metavar="SCENE", help="builtin:NAME, shipped scene, .toml, mesh file or voxel .parquet")
+    m.add_argument("--structure", required=True, choices=STRUCTURES)
+    m.add_argument("--rays", required=True, choices=RAY_TYPES)
+    m.add_argument("--simd", type=int, action="append", help="SIMD width, 1..1024 (repeat for several; default 64)")
+    m.add_argument("--preset", default="gcn-w9100", help=f"cache preset: {', '.join(PRESETS)}")
+    m.add_argument("--lane-events", help="also write lane_events and cache_trace: all, tile numbers 0,5,9, or a rate")
+    m.add_argument("--weights", help="TOML with [weights.STRUCTURE] tables overriding the block weights")
+    m.add_argument("--res", type=int, help="voxelisation resolution (default: the scene's first)")
+    m.add_argument("--width", type=int, help="image width (default: the scene camera's)")
+    m.add_argument("--height", type=int, help="image height (default: the scene camera's)")
+    m.add_argument("--spp", type=int, help="rays per pixel of soft shadows and AO (default 36)")
+    m.add_argument("--stack", type=int, default=8)
+    m.add_argument("--seed", type=int, default=0)
+    m.add_argument("--device", help="OpenCL device name")
+    m.add_argument("--scenes", help=scenes_help)
+    m.add_argument("--quiet", action="store_true", help="no progress bar")
+    m.add_argument("-o", "--output", required=True, help="output folder of the datasets")
+    m.set_defaults(func=cmd_simulate)
 
     d = sub.add_parser("devices", help="list OpenCL devices (* marks the default)")
     d.set_defaults(func=cmd_devices)

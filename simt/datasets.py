@@ -8,13 +8,14 @@ still in progress.
 
 ``warp_steps`` (per width)
     ``warp`` int64, ``step`` int32 (index within the warp), ``block`` int16,
-    ``active`` int16 (active lanes), ``mask`` (uint64 for W <= 64, lane j at
-    bit j; fixed-size binary of ceil(W/8) bytes beyond, little-endian bit
-    order), ``lines`` int16 (distinct cache lines requested), ``l1_hits``,
+    ``active`` int16 (active lanes), ``mask`` uint64 (W <= 64: lane j at bit
+    j; null beyond), ``mask_wide`` binary (W > 64: ceil(W/8) bytes, lane j at
+    bit j % 8 of byte j // 8; null up to 64; variable-length rather than
+    fixed-size so that all widths share one schema), ``lines`` int16 (distinct cache lines requested), ``l1_hits``,
     ``l2_hits`` int16 (lines that hit in L1; that missed L1 and hit L2).
 ``lanes``
     ``lane`` int64 (work-item), ``x``, ``y`` int32 (its pixel, -1 outside the
-    image), ``events`` int32, and per-lane counts ``rays``, ``interior``,
+    image), ``events`` int32, and per-lane counts ``samples``, ``interior``,
     ``leaves``, ``voxels``, ``pushes``, ``pops``, ``drops``, ``restarts``,
     ``hits`` int32.
 ``lane_events`` (optional)
@@ -34,6 +35,9 @@ still in progress.
 ``summary``
     one row per (scene, resolution, structure, rays, width, preset): see
     :func:`simt.run.simulate_frame`.
+
+Columns named like a partition key (``scene``, ``structure``, ``rays``,
+``width``) live in the path only.
 """
 
 from pathlib import Path
@@ -63,8 +67,14 @@ class DatasetWriter:
         return folder
 
     def write(self, name, table, width=None):
-        """Write ``table`` as the next part of dataset ``name`` (atomically)."""
+        """Write ``table`` as the next part of dataset ``name`` (atomically).
+
+        Columns named like a partition key are left to the path, where Hive
+        readers find them.
+        """
         folder = self.path(name, width)
+        keys = list(self.keys) + (["width"] if width is not None else [])
+        table = table.drop_columns([k for k in keys if k in table.column_names])
         k = self._parts.get((name, width), 0)
         self._parts[(name, width)] = k + 1
         meta = {"voxtrace.format": name, "voxtrace.format_version": str(VERSION)}
@@ -73,10 +83,11 @@ class DatasetWriter:
             pq.write_table(table, tmp, compression="zstd")
 
 
-def mask_column(mask_words, width):
-    """The ``mask`` column: uint64 for W <= 64, fixed-size binary beyond."""
+def mask_columns(mask_words, width):
+    """The ``mask`` and ``mask_wide`` columns of a batch of steps."""
+    n = len(mask_words)
     if width <= 64:
-        return pa.array(mask_words[:, 0], pa.uint64())
+        return pa.array(mask_words[:, 0], pa.uint64()), pa.nulls(n, pa.binary())
     nbytes = (width + 7) // 8
-    raw = mask_words.astype("<u8").view("u1").reshape(len(mask_words), -1)[:, :nbytes]
-    return pa.FixedSizeBinaryArray.from_buffers(pa.binary(nbytes), len(raw), [None, pa.py_buffer(raw.tobytes())])
+    raw = mask_words.astype("<u8").view("u1").reshape(n, -1)[:, :nbytes]
+    return pa.nulls(n, pa.uint64()), pa.array([row.tobytes() for row in raw], pa.binary())

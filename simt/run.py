@@ -20,11 +20,11 @@ from traversal.rays import pixel_of
 from traversal.tracer import Tracer
 
 from .cache import CacheModel
-from .datasets import DatasetWriter, mask_column
+from .datasets import DatasetWriter, mask_columns
 from .presets import get_preset
 from .warps import simulate_warps
 
-LANE_COUNTS = {"rays": "sample", "interior": "interior", "leaves": "leaf", "voxels": "voxel", "pushes": "push",
+LANE_COUNTS = {"samples": "sample", "interior": "interior", "leaves": "leaf", "voxels": "voxel", "pushes": "push",
                "pops": "pop", "drops": "drop", "restarts": "restart", "hits": "hit"}
 """Per-lane counters of the ``lanes`` dataset and the block each one counts."""
 
@@ -132,7 +132,7 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     weights : path-like, optional
         TOML overriding the block weights.
     progress : callable, optional
-        Called with the number of work-items done after each batch.
+        Called with (work-items done, work-items in all) after each batch.
 
     Returns
     -------
@@ -190,7 +190,7 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
             _advance(st, blocks, offsets, lengths, first, count, cfg, weight, addr_base, block_bytes, p, writer,
                      chosen, final=first + count >= n_items)
         if progress is not None:
-            progress(first + count)
+            progress(first + count, n_items)
     seconds = time.perf_counter() - t0
     rows = []
     for st in states:
@@ -276,9 +276,10 @@ def _advance(st, blocks, offsets, lengths, first, count, cfg, weight, addr_base,
         return
     warp_first = np.r_[0, np.nonzero(np.diff(steps.warp))[0] + 1]
     step_in_warp = np.arange(len(steps)) - np.repeat(warp_first, np.diff(np.r_[warp_first, len(steps)]))
+    mask, mask_wide = mask_columns(steps.mask, st.width)
     writer.write("warp_steps", pa.table({
         "warp": steps.warp, "step": step_in_warp.astype(np.int32), "block": steps.block,
-        "active": steps.active.astype(np.int16), "mask": mask_column(steps.mask, st.width),
+        "active": steps.active.astype(np.int16), "mask": mask, "mask_wide": mask_wide,
         "lines": n_lines.astype(np.int16), "l1_hits": step_l1.astype(np.int16), "l2_hits": step_l2.astype(np.int16),
     }), width=st.width)
     if chosen is not None and chosen[:whole].any():

@@ -119,8 +119,11 @@ class Tracer:
     def _buffer(self, shape, dtype):
         import pyopencl as cl
 
+        # Zero-filled on the device too: slots a kernel does not write read back as zeros.
         host = np.zeros(shape, dtype=dtype)
-        return host, cl.Buffer(self.context, cl.mem_flags.READ_WRITE, max(host.nbytes, 4))
+        if host.nbytes == 0:
+            return host, cl.Buffer(self.context, cl.mem_flags.READ_WRITE, 4)
+        return host, cl.Buffer(self.context, cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR, hostbuf=host)
 
     def _run(self, kernel, args, n, repeats):
         times = []
@@ -296,9 +299,18 @@ class TracedPass:
             self._args = primary + [_float4(light), _float4(view.area_u), _float4(view.area_v),
                                     np.float32(view.ao_length), np.uint32(seed), d_v, d_t]
 
-    @property
-    def primary_voxel(self):
-        return self._pv
+    def results(self):
+        """The measured pass's outputs so far: (voxel, t) as :meth:`Tracer.trace` returns them."""
+        import pyopencl as cl
+
+        t = self.tracer
+        d_v, d_t = self._keep[-2], self._keep[-1]
+        n = d_t.size // 4
+        v, tt = np.zeros((n, 4), dtype=np.int32), np.zeros(n, dtype=np.float32)
+        cl.enqueue_copy(t.queue, v, d_v)
+        cl.enqueue_copy(t.queue, tt, d_t)
+        t.queue.finish()
+        return v, tt
 
     def run(self, first, count, cap):
         """Trace work-items ``first .. first+count`` (multiples of 64) with slices of ``cap`` events.
