@@ -54,6 +54,14 @@ def cmd_bench_trace(args):
                         args.scenes)
 
 
+def cmd_bench_simulate(args):
+    from experiments.bench_simulate import run_simulate_benchmark
+
+    ao_image = (args.ao_width, args.ao_height) if args.ao_width and args.ao_height else None
+    run_simulate_benchmark(args.scene, args.res, args.width, args.height, args.structure, args.repeats,
+                           args.ao_spp, ao_image)
+
+
 def cmd_bench(args):
     from experiments.bench_build import run_build_benchmark
 
@@ -191,6 +199,17 @@ def _parser():
     bt.add_argument("--device", help="OpenCL device name")
     bt.add_argument("--scenes", help=scenes_help)
     bt.set_defaults(func=cmd_bench_trace)
+    bs = bsub.add_parser("simulate", help="traced-and-simulated time against the plain kernel; AO-frame memory")
+    bs.add_argument("--scene", default="builtin:courtyard")
+    bs.add_argument("--res", type=int, default=512)
+    bs.add_argument("--width", type=int, default=1280)
+    bs.add_argument("--height", type=int, default=720)
+    bs.add_argument("--structure", default="bvh", choices=STRUCTURES)
+    bs.add_argument("--repeats", type=int, default=3)
+    bs.add_argument("--ao-spp", type=int, default=36)
+    bs.add_argument("--ao-width", type=int, help="AO frame width (default: --width)")
+    bs.add_argument("--ao-height", type=int, help="AO frame height (default: --height)")
+    bs.set_defaults(func=cmd_bench_simulate)
 
     r = sub.add_parser("render", help="trace one ray type with one structure; write image, rays and timings")
     r.add_argument("scene", metavar="SCENE", help="builtin:NAME, shipped scene, .toml, mesh file or voxel .parquet")

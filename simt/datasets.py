@@ -13,6 +13,10 @@ still in progress.
     bit j % 8 of byte j // 8; null up to 64; variable-length rather than
     fixed-size so that all widths share one schema), ``lines`` int16 (distinct cache lines requested), ``l1_hits``,
     ``l2_hits`` int16 (lines that hit in L1; that missed L1 and hit L2).
+``warps`` (per width)
+    ``warp`` int64, ``steps`` int32 (issued), ``efficiency`` float64
+    (weighted), ``restarts`` int32 (restart steps issued), and
+    ``active_histogram`` list<int32> of W+1 counts: steps with k active lanes.
 ``lanes``
     ``lane`` int64 (work-item), ``x``, ``y`` int32 (its pixel, -1 outside the
     image), ``events`` int32, and per-lane counts ``samples``, ``interior``,

@@ -30,14 +30,17 @@ LANE_COUNTS = {"samples": "sample", "interior": "interior", "leaves": "leaf", "v
 
 _BUFFER_ALIGN = 1 << 12
 
+EVENT_BUDGET = 1 << 25
+"""Trace-buffer events per batch (8 bytes each): bounds the memory of a frame."""
+
 
 @nb.njit(cache=True, parallel=True)
-def block_counts(blocks, lengths, n_blocks):
+def block_counts(events, lengths, n_blocks):
     """(L, n_blocks) int32: how often each lane ran each block."""
-    out = np.zeros((blocks.shape[0], n_blocks), dtype=np.int32)
-    for lane in nb.prange(blocks.shape[0]):
+    out = np.zeros((events.shape[0], n_blocks), dtype=np.int32)
+    for lane in nb.prange(events.shape[0]):
         for k in range(lengths[lane]):
-            out[lane, blocks[lane, k]] += 1
+            out[lane, events[lane, k, 0] & 0xFF] += 1
     return out
 
 
@@ -137,7 +140,15 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     Returns
     -------
     list of dict
-        The ``summary`` rows, one per width.
+        The ``summary`` rows, one per width: the run's options, ``lanes``,
+        ``events`` and ``steps``; ``efficiency`` (sum of weight x active lanes
+        over sum of weight x W, over all issued steps) and
+        ``efficiency_unweighted``; ``memory_requests`` (memory steps),
+        ``lines``, ``lines_per_request``, ``l1_hit_rate``, ``l2_hit_rate``
+        (of L1 misses), ``l1_bytes``, ``l2_bytes`` and ``dram_bytes`` (lines
+        reaching each level times the line size); wall-clock ``seconds`` in
+        all, of which ``trace_seconds`` tracing and ``simulate_seconds``
+        simulating (every width); and the device.
     """
     lane_events = check_lane_events(lane_events)
     p = get_preset(preset)
@@ -158,16 +169,17 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
                           block_active=np.zeros(n_blocks, np.int64)) for w in widths]
     count_cols = {k: cfg.block(b) for k, b in LANE_COUNTS.items()}
     cap, t0, total_events = 256, time.perf_counter(), 0
-    for first in range(0, n_items, batch_items):
-        count = min(batch_items, n_items - first)
+    trace_seconds = simulate_seconds = 0.0
+    first, batch = 0, batch_items
+    while first < n_items:
+        count = min(batch, n_items - first)
+        tb = time.perf_counter()
         events, lengths = traced.run(first, count, cap)
+        trace_seconds += time.perf_counter() - tb
         cap = max(cap, int(lengths.max(initial=1)))
-        blocks = (events[:, :, 0] & 0xFF).astype(np.uint8)
-        buffers = ((events[:, :, 0] >> 8) & 0xFF).astype(np.int16)
-        offsets = events[:, :, 1]
         lengths = lengths.astype(np.int64)
         total_events += int(lengths.sum())
-        counts = block_counts(blocks, lengths, n_blocks)
+        counts = block_counts(events, lengths, n_blocks)
         if writer is not None:
             xy = _pixels(first, count, view.width, view.height)
             cols = {"lane": pa.array(np.arange(first, first + count)), "x": xy[:, 0], "y": xy[:, 1],
@@ -179,18 +191,24 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
                 lanes_sel = np.nonzero(chosen)[0]
                 seq = np.concatenate([np.arange(lengths[i]) for i in lanes_sel])
                 rows = np.repeat(lanes_sel, lengths[lanes_sel])
-                buf = buffers[rows, seq]
+                word = events[rows, seq, 0]
+                buf = (word >> 8) & 0xFF
                 writer.write("lane_events", pa.table({
-                    "lane": rows + first, "seq": seq.astype(np.int32), "block": blocks[rows, seq].astype(np.int16),
+                    "lane": rows + first, "seq": seq.astype(np.int32), "block": (word & 0xFF).astype(np.int16),
                     "buffer": np.where(buf == 255, -1, buf).astype(np.int16),
-                    "offset": offsets[rows, seq].astype(np.int64)}))
+                    "offset": events[rows, seq, 1].astype(np.int64)}))
         else:
             chosen = None
+        tb = time.perf_counter()
         for st in states:
-            _advance(st, blocks, offsets, lengths, first, count, cfg, weight, addr_base, block_bytes, p, writer,
+            _advance(st, events, lengths, first, count, cfg, weight, addr_base, block_bytes, p, writer,
                      chosen, final=first + count >= n_items)
+        simulate_seconds += time.perf_counter() - tb
         if progress is not None:
             progress(first + count, n_items)
+        first += count
+        # Slices are as long as the longest trace so far: keep a batch's buffer near the budget.
+        batch = max(64, min(batch_items, EVENT_BUDGET // cap) // 64 * 64)
     seconds = time.perf_counter() - t0
     rows = []
     for st in states:
@@ -206,7 +224,8 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
             "l2_hit_rate": st.l2_hits / (st.lines - st.l1_hits) if st.lines > st.l1_hits else float("nan"),
             "l1_bytes": st.lines * p.l1.line_bytes, "l2_bytes": (st.lines - st.l1_hits) * p.l1.line_bytes,
             "dram_bytes": (st.lines - st.l1_hits - st.l2_hits) * p.l1.line_bytes,
-            "seconds": seconds, "device": tracer.device_info.label,
+            "seconds": seconds, "trace_seconds": trace_seconds, "simulate_seconds": simulate_seconds,
+            "device": tracer.device_info.label,
         })
         if writer is not None:
             eff = np.where(st.block_steps > 0, st.block_active / np.maximum(st.block_steps * st.width, 1), np.nan)
@@ -230,35 +249,33 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
 def _pad(a, cap):
     if a.shape[1] == cap:
         return a
-    out = np.zeros((a.shape[0], cap), dtype=a.dtype)
+    out = np.zeros((a.shape[0], cap) + a.shape[2:], dtype=a.dtype)
     out[:, :a.shape[1]] = a
     return out
 
 
-def _advance(st, blocks, offsets, lengths, first, count, cfg, weight, addr_base, block_bytes, preset, writer,
-             chosen, final):
+def _advance(st, events, lengths, first, count, cfg, weight, addr_base, block_bytes, preset, writer, chosen, final):
     """Simulate the complete warps now available at this width; keep the rest pending."""
     if st.pending is not None:
-        cap = max(blocks.shape[1], st.pending[0].shape[1])
-        blocks = np.concatenate([_pad(st.pending[0], cap), _pad(blocks, cap)])
-        offsets = np.concatenate([_pad(st.pending[1], cap), _pad(offsets, cap)])
-        lengths = np.concatenate([st.pending[2], lengths])
+        cap = max(events.shape[1], st.pending[0].shape[1])
+        events = np.concatenate([_pad(st.pending[0], cap), _pad(events, cap)])
+        lengths = np.concatenate([st.pending[1], lengths])
         if chosen is not None:
-            chosen = np.concatenate([st.pending[3], chosen])
+            chosen = np.concatenate([st.pending[2], chosen])
         lane0 = st.pending_first
     else:
         lane0 = first
     n = len(lengths)
     whole = n if final else (n // st.width) * st.width
     if whole < n:
-        st.pending = (blocks[whole:], offsets[whole:], lengths[whole:], None if chosen is None else chosen[whole:])
+        st.pending = (events[whole:].copy(), lengths[whole:], None if chosen is None else chosen[whole:])
         st.pending_first = lane0 + whole
     else:
         st.pending = None
     if whole == 0:
         return
-    steps = simulate_warps(blocks[:whole], lengths[:whole], offsets[:whole], st.width, cfg, addr_base,
-                           block_bytes, preset.l1.line_bytes, warp0=lane0 // st.width)
+    steps = simulate_warps(events[:whole], lengths[:whole], st.width, cfg, addr_base, block_bytes,
+                           preset.l1.line_bytes, warp0=lane0 // st.width)
     order, step_l1, step_l2, line_l1, line_l2 = st.cache.replay(steps)
     w = weight[steps.block]
     st.steps += len(steps)
@@ -281,6 +298,17 @@ def _advance(st, blocks, offsets, lengths, first, count, cfg, weight, addr_base,
         "warp": steps.warp, "step": step_in_warp.astype(np.int32), "block": steps.block,
         "active": steps.active.astype(np.int16), "mask": mask, "mask_wide": mask_wide,
         "lines": n_lines.astype(np.int16), "l1_hits": step_l1.astype(np.int16), "l2_hits": step_l2.astype(np.int16),
+    }), width=st.width)
+    warp_ids, warp_index = np.unique(steps.warp, return_inverse=True)
+    hist = np.zeros((len(warp_ids), st.width + 1), dtype=np.int32)
+    np.add.at(hist, (warp_index, steps.active), 1)
+    restart_block = cfg.block("restart")
+    writer.write("warps", pa.table({
+        "warp": warp_ids, "steps": np.bincount(warp_index).astype(np.int32),
+        "efficiency": np.bincount(warp_index, weights=w * steps.active) / (
+            np.bincount(warp_index, weights=w) * st.width),
+        "restarts": np.bincount(warp_index, weights=steps.block == restart_block).astype(np.int32),
+        "active_histogram": pa.array(list(hist), pa.list_(pa.int32())),
     }), width=st.width)
     if chosen is not None and chosen[:whole].any():
         warps_sel = np.unique((lane0 + np.nonzero(chosen[:whole])[0]) // st.width)

@@ -31,8 +31,8 @@ class TraceError(ValueError):
 
 
 @nb.njit(cache=True)
-def _simulate(blocks, lengths, n_lanes, width, ipdom, edges, exit_block, memory, mem_bytes, addr_base,
-              offsets, line_bytes, warp0):
+def _simulate(events, lengths, n_lanes, width, ipdom, edges, exit_block, memory, mem_bytes, addr_base,
+              line_bytes, warp0):
     """Replay every warp of a batch.
 
     Returns per step: warp, block, active lanes, mask words, line range;
@@ -71,7 +71,7 @@ def _simulate(blocks, lengths, n_lanes, width, ipdom, edges, exit_block, memory,
         spc[0] = exit_block
         for j in range(width):
             if smask[0, j]:
-                spc[0] = blocks[first + j, 0]
+                spc[0] = events[first + j, 0, 0] & 0xFF
                 break
         while depth > 0:
             top = depth - 1
@@ -93,14 +93,14 @@ def _simulate(blocks, lengths, n_lanes, width, ipdom, edges, exit_block, memory,
                 if not smask[top, j]:
                     continue
                 lane = first + j
-                if blocks[lane, pos[j]] != pc:
-                    error[0], error[1], error[2] = lane, pc, blocks[lane, pos[j]]
+                if (events[lane, pos[j], 0] & 0xFF) != pc:
+                    error[0], error[1], error[2] = lane, pc, events[lane, pos[j], 0] & 0xFF
                     return s_warp[:n_steps], s_block[:n_steps], s_active[:n_steps], s_mask[:n_steps], \
                         s_lines[:n_steps + 1], lines[:n_lines], error
                 active += 1
                 s_mask[n_steps, j // 64] |= np.uint64(1) << np.uint64(j % 64)
                 if memory[pc] >= 0:
-                    a = addr_base[memory[pc]] + np.int64(offsets[lane, pos[j]])
+                    a = addr_base[memory[pc]] + np.int64(events[lane, pos[j], 1])
                     l0 = a // line_bytes
                     l1 = (a + mem_bytes[pc] - 1) // line_bytes
                     tmp[n_tmp] = l0
@@ -109,7 +109,7 @@ def _simulate(blocks, lengths, n_lanes, width, ipdom, edges, exit_block, memory,
                         tmp[n_tmp] = l1
                         n_tmp += 1
                 p = pos[j] + 1
-                nxt[j] = blocks[lane, p] if p < lengths[lane] else exit_block
+                nxt[j] = (events[lane, p, 0] & 0xFF) if p < lengths[lane] else exit_block
                 pos[j] = p
                 if not edges[pc, nxt[j]]:
                     error[0], error[1], error[2] = lane, pc, nxt[j]
@@ -200,17 +200,17 @@ class WarpSteps:
         return len(self.block)
 
 
-def simulate_warps(blocks, lengths, offsets, width, cfg, addr_base, block_bytes, line_bytes, warp0=0):
+def simulate_warps(events, lengths, width, cfg, addr_base, block_bytes, line_bytes, warp0=0):
     """Replay the warps of ``width`` lanes over a batch of lane traces.
 
     Parameters
     ----------
-    blocks : (L, cap) uint8
-        Each lane's block ids in order (entries past its length are ignored).
+    events : (L, cap, 2) uint32
+        Each lane's events in order, as the traced kernels write them:
+        ``block | buffer << 8`` and the byte offset of a memory event (entries
+        past a lane's length are ignored).
     lengths : (L,) int
         Events per lane.
-    offsets : (L, cap) uint32
-        Byte offset of each memory event in its buffer.
     width : int
         SIMD width, 1..1024.
     cfg : traversal.cfg.ControlFlowGraph
@@ -234,10 +234,10 @@ def simulate_warps(blocks, lengths, offsets, width, cfg, addr_base, block_bytes,
     """
     if not 1 <= width <= 1024:
         raise ValueError(f"SIMD width {width} is outside 1..1024")
-    out = _simulate(np.ascontiguousarray(blocks, dtype=np.uint8), np.asarray(lengths, dtype=np.int64),
+    out = _simulate(np.ascontiguousarray(events, dtype=np.uint32), np.asarray(lengths, dtype=np.int64),
                     len(lengths), int(width), cfg.ipdom(), cfg.edges, cfg.exit, cfg.memory,
                     np.asarray(block_bytes, dtype=np.int64), np.asarray(addr_base, dtype=np.int64),
-                    np.ascontiguousarray(offsets, dtype=np.uint32), int(line_bytes), int(warp0))
+                    int(line_bytes), int(warp0))
     *steps, error = out
     if error[0] >= 0:
         names = cfg.names + ("(end of trace)",)

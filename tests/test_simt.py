@@ -21,6 +21,15 @@ CFG = kernel_cfg()
 NO_MEMORY = np.zeros(len(CFG.names), dtype=np.int64)
 
 
+def as_events(blocks, offsets=None):
+    """Blocks (and byte offsets) packed as the traced kernels write them."""
+    ev = np.zeros(blocks.shape + (2,), dtype=np.uint32)
+    ev[:, :, 0] = blocks
+    if offsets is not None:
+        ev[:, :, 1] = offsets
+    return ev
+
+
 def random_walks(n_lanes, seed, max_len=400):
     """Random paths through the kernels' graph from entry to exit (lanes of any length)."""
     rng = np.random.default_rng(seed)
@@ -88,16 +97,14 @@ def as_steps(result, width):
 @pytest.mark.parametrize("width", [1, 3, 5, 8, 13, 32, 70])
 def test_simulator_matches_a_plain_python_replay(width):
     blocks, lengths = random_walks(41, seed=width)
-    result = simulate_warps(blocks, lengths, np.zeros_like(blocks, dtype=np.uint32), width, CFG, [0, 0],
-                            NO_MEMORY, 64)
+    result = simulate_warps(as_events(blocks), lengths, width, CFG, [0, 0], NO_MEMORY, 64)
     assert as_steps(result, width) == reference_replay(blocks, lengths, width)
 
 
 @pytest.mark.parametrize("width", [1, 2, 7, 16, 64, 100])
 def test_every_event_is_issued_exactly_once(width):
     blocks, lengths = random_walks(50, seed=100 + width)
-    result = simulate_warps(blocks, lengths, np.zeros_like(blocks, dtype=np.uint32), width, CFG, [0, 0],
-                            NO_MEMORY, 64)
+    result = simulate_warps(as_events(blocks), lengths, width, CFG, [0, 0], NO_MEMORY, 64)
     assert result.active.sum() == lengths.sum()
     bits = sum(bin(int(x)).count("1") for x in result.mask.ravel())
     assert bits == lengths.sum()
@@ -109,7 +116,7 @@ def test_a_transition_outside_the_graph_is_an_error():
     blocks, lengths = random_walks(4, seed=1)
     blocks[2, 1] = CFG.block("voxel")
     with pytest.raises(TraceError, match="lane 2: entry -> voxel"):
-        simulate_warps(blocks, lengths, np.zeros_like(blocks, dtype=np.uint32), 4, CFG, [0, 0], NO_MEMORY, 64)
+        simulate_warps(as_events(blocks), lengths, 4, CFG, [0, 0], NO_MEMORY, 64)
 
 
 def test_the_declared_loop_reconverges_every_iteration():
@@ -162,7 +169,7 @@ def test_cache_model_sees_lines_in_issue_order():
     blocks, lengths = random_walks(12, seed=3)
     offsets = np.random.default_rng(0).integers(0, 4096, blocks.shape).astype(np.uint32)
     bytes_ = np.array([36 if n == "interior" else CFG.memory_bytes.get(n, 0) for n in CFG.names])
-    steps = simulate_warps(blocks, lengths, offsets, 4, CFG, [0, 1 << 20], bytes_, 64)
+    steps = simulate_warps(as_events(blocks, offsets), lengths, 4, CFG, [0, 1 << 20], bytes_, 64)
     order, step_l1, step_l2, line_l1, line_l2 = CacheModel(preset).replay(steps)
     l1, l2 = PythonLRU(preset.l1.sets, preset.l1.ways), PythonLRU(preset.l2.sets, preset.l2.ways)
     for s in order:
@@ -234,6 +241,10 @@ def test_a_simulated_frame_writes_datasets_pandas_reads(room, tmp_path):
                            steps["active"], steps["width"]):
         bits = bin(m).count("1") if w <= 64 else sum(bin(b).count("1") for b in mw)
         assert bits == a
+    warps = pq.read_table(tmp_path / "warps")
+    for hist, n, w in zip(warps.column("active_histogram").to_pylist(), warps.column("steps").to_pylist(),
+                          warps.column("width").to_pylist()):
+        assert len(hist) == w + 1 and sum(hist) == n and hist[0] == 0
     events = columns(tmp_path / "lane_events")
     assert set(events["lane"] // 64) == {0, 1}
     assert len(columns(tmp_path / "cache_trace")["line"]) > 0

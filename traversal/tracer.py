@@ -331,7 +331,7 @@ class TracedPass:
         if first % group or count % group:
             raise ValueError("batches must cover whole work-groups of 64 work-items")
         while True:
-            events = np.zeros((count, cap, 2), dtype=np.uint32)
+            events = np.empty((count, cap, 2), dtype=np.uint32)
             d_ev = cl.Buffer(t.context, cl.mem_flags.WRITE_ONLY, max(events.nbytes, 8))
             lengths, d_len = t._buffer(count, np.uint32)
             args = self._args + [d_ev, d_len, np.uint32(cap), np.uint32(first)]
