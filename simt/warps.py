@@ -20,6 +20,8 @@ post-dominates every block.  A transition missing from the control-flow graph
 is an error (:class:`TraceError`).
 """
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numba as nb
 import numpy as np
 
@@ -30,7 +32,7 @@ class TraceError(ValueError):
     """A lane's trace does not follow the kernel's control-flow graph."""
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _simulate(events, lengths, n_lanes, width, ipdom, edges, exit_block, memory, mem_bytes, addr_base,
               line_bytes, warp0):
     """Replay every warp of a batch.
@@ -234,13 +236,35 @@ def simulate_warps(events, lengths, width, cfg, addr_base, block_bytes, line_byt
     """
     if not 1 <= width <= 1024:
         raise ValueError(f"SIMD width {width} is outside 1..1024")
-    out = _simulate(np.ascontiguousarray(events, dtype=np.uint32), np.asarray(lengths, dtype=np.int64),
-                    len(lengths), int(width), cfg.ipdom(), cfg.edges, cfg.exit, cfg.memory,
-                    np.asarray(block_bytes, dtype=np.int64), np.asarray(addr_base, dtype=np.int64),
-                    int(line_bytes), int(warp0))
-    *steps, error = out
-    if error[0] >= 0:
-        names = cfg.names + ("(end of trace)",)
-        raise TraceError(f"lane {warp0 * width + error[0]}: {names[error[1]]} -> {names[error[2]]} "
-                         "is not an edge of the control-flow graph (or the lane is not where its warp is)")
-    return WarpSteps(*steps)
+    events = np.ascontiguousarray(events, dtype=np.uint32)
+    lengths = np.asarray(lengths, dtype=np.int64)
+    n_warps = -(-len(lengths) // width)
+    # Warps are independent: replay contiguous runs of them on numba's threads (the loop releases the GIL).
+    n_chunks = max(1, min(nb.get_num_threads(), n_warps // 64))
+    bounds = [n_warps * k // n_chunks for k in range(n_chunks + 1)]
+    args = (cfg.ipdom(), cfg.edges, cfg.exit, cfg.memory, np.asarray(block_bytes, dtype=np.int64),
+            np.asarray(addr_base, dtype=np.int64), int(line_bytes))
+
+    def run(k):
+        a, b = bounds[k] * width, min(bounds[k + 1] * width, len(lengths))
+        return _simulate(events[a:b], lengths[a:b], b - a, int(width), *args, int(warp0 + bounds[k]))
+
+    if n_chunks == 1:
+        parts = [run(0)]
+    else:
+        with ThreadPoolExecutor(n_chunks) as pool:
+            parts = list(pool.map(run, range(n_chunks)))
+    for k, part in enumerate(parts):
+        error = part[-1]
+        if error[0] >= 0:
+            names = cfg.names + ("(end of trace)",)
+            raise TraceError(f"lane {(warp0 + bounds[k]) * width + error[0]}: {names[error[1]]} -> "
+                             f"{names[error[2]]} is not an edge of the control-flow graph (or the lane is not "
+                             "where its warp is)")
+    line_start, base = [np.zeros(1, dtype=np.int64)], 0
+    for part in parts:
+        line_start.append(part[4][1:] + base)
+        base += len(part[5])
+    return WarpSteps(np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]),
+                     np.concatenate([p[2] for p in parts]), np.concatenate([p[3] for p in parts]),
+                     np.concatenate(line_start), np.concatenate([p[5] for p in parts]))

@@ -215,6 +215,7 @@ def test_short_slices_are_traced_again_not_truncated(room):
     view = make_view(room.scene, room.grid.grid_to_world, room.grid.dims, 16, 16)
     traced = tracer.traced_pass(view, "primary")
     short, short_len = traced.run(0, traced.n_items, 4)
+    short, short_len = short.copy(), short_len.copy()
     long_, long_len = traced.run(0, traced.n_items, 4096)
     np.testing.assert_array_equal(short_len, long_len)
     assert short.shape[1] == short_len.max() > 4

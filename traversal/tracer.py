@@ -272,6 +272,7 @@ class TracedPass:
         import pyopencl as cl
 
         self.tracer = tracer
+        self._events = self._d_events = None
         spp = DEFAULT_SPP[rays] if spp is None else int(spp)
         self.options = KernelOptions(tracer.tree.structure, rays, stack_size, spp, trace=True)
         w, h = view.width, view.height
@@ -320,8 +321,9 @@ class TracedPass:
 
         Returns
         -------
-        events : (count, cap') uint32 pairs as (count, cap', 2)
-            ``block | buffer << 8`` and the byte offset of each event.
+        events : (count, cap', 2) uint32
+            ``block | buffer << 8`` and the byte offset of each event.  The
+            array is reused by the next call: copy what must outlive it.
         lengths : (count,) uint32
         """
         import pyopencl as cl
@@ -331,15 +333,20 @@ class TracedPass:
         if first % group or count % group:
             raise ValueError("batches must cover whole work-groups of 64 work-items")
         while True:
-            events = np.empty((count, cap, 2), dtype=np.uint32)
-            d_ev = cl.Buffer(t.context, cl.mem_flags.WRITE_ONLY, max(events.nbytes, 8))
+            need = count * cap * 2
+            if self._events is None or self._events.size < need:
+                # Kept between batches: fresh host pages would cost a page fault each.
+                self._events = np.empty(need, dtype=np.uint32)
+                self._d_events = cl.Buffer(t.context, cl.mem_flags.WRITE_ONLY, self._events.nbytes)
             lengths, d_len = t._buffer(count, np.uint32)
-            args = self._args + [d_ev, d_len, np.uint32(cap), np.uint32(first)]
+            args = self._args + [self._d_events, d_len, np.uint32(cap), np.uint32(first)]
             self._kernel(t.queue, (count,), (group,), *args, global_offset=(first,)).wait()
             cl.enqueue_copy(t.queue, lengths, d_len)
+            t.queue.finish()
             longest = int(lengths.max(initial=0))
             if longest <= cap:
-                cl.enqueue_copy(t.queue, events, d_ev)
+                events = self._events[:need].reshape(count, cap, 2)
+                cl.enqueue_copy(t.queue, events, self._d_events)
                 t.queue.finish()
                 return events, lengths
             cap = longest
