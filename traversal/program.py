@@ -110,7 +110,7 @@ def kernel_source(structure):
     check_structure(structure)
     seen = set()
     parts = [opencl_header(), kernel_cfg().opencl_header()]
-    for name in ("vx_common.h", "vx_leaf.h", f"{structure}_traverse.h", "render.cl"):
+    for name in ("vx_common.h", "vx_leaf.h", f"{structure}_traverse.h", "vx_traverse.h", "render.cl"):
         seen.add(name)
         parts.append(_expand(KERNEL_DIR / name, seen))
     return "\n".join(parts)

@@ -6,8 +6,9 @@
  * light; soft: VX_SPP rays to random points of the area light; ao: VX_SPP
  * cosine-weighted rays of length ao_length about the face normal).  One
  * work-item is one pixel (see vx_pixel_of); the host concatenates this file
- * after the layout header, vx_common.h, vx_leaf.h and the structure's
- * traversal (VX_STRUCTURE_HEADER), resolving #include lines itself.
+ * after the layout header, the block ids, vx_common.h, vx_leaf.h, the
+ * structure's node step (bvh_, kd_ or octree_traverse.h) and vx_traverse.h,
+ * resolving #include lines itself (traversal/program.py).
  *
  * Outputs, per pixel p = y * width + x, and sample s:
  *   primary:   voxel[p] = (x, y, z, face) or (-1, 0, 0, -1); t[p]
