@@ -133,6 +133,14 @@ def cmd_simulate(args):
     print(f"-> {args.output}")
 
 
+def cmd_run(args):
+    from experiments.study import load_study
+    from experiments.sweep import run_study
+
+    study = load_study(args.study, scenes=args.scenes)
+    run_study(study, args.output or Path("reports") / study.name, scenes=args.scenes, quiet=args.quiet)
+
+
 def cmd_devices(args):
     from traversal.devices import choose_device, list_devices
 
@@ -246,6 +254,13 @@ def _parser():
     m.add_argument("--quiet", action="store_true", help="no progress bar")
     m.add_argument("-o", "--output", required=True, help="output folder of the datasets")
     m.set_defaults(func=cmd_simulate)
+
+    run = sub.add_parser("run", help="run a study (default: quick) cell by cell, resumably, and write its report")
+    run.add_argument("study", nargs="?", default="quick", help="shipped study (quick, paper) or a study .toml")
+    run.add_argument("-o", "--output", help="output folder (default: reports/NAME)")
+    run.add_argument("--scenes", help=scenes_help)
+    run.add_argument("--quiet", action="store_true", help="no progress bars or summary line")
+    run.set_defaults(func=cmd_run)
 
     d = sub.add_parser("devices", help="list OpenCL devices (* marks the default)")
     d.set_defaults(func=cmd_devices)

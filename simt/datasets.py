@@ -1,4 +1,4 @@
-"""The simulator's Parquet datasets, Hive-partitioned ``NAME/scene=S/structure=X/rays=R[/width=W]/part-K.parquet``.
+"""The simulator's Parquet datasets, Hive-partitioned ``NAME/scene=S/resolution=N/structure=X/rays=R[/width=W]/part-K.parquet``.
 
 Every file carries ``voxtrace.format`` (the dataset name) and
 ``voxtrace.format_version`` (:data:`VERSION`) in its schema metadata and is
@@ -40,8 +40,8 @@ still in progress.
     one row per (scene, resolution, structure, rays, width, preset): see
     :func:`simt.run.simulate_frame`.
 
-Columns named like a partition key (``scene``, ``structure``, ``rays``,
-``width``) live in the path only.
+Columns named like a partition key (``scene``, ``resolution``,
+``structure``, ``rays``, ``width``) live in the path only.
 """
 
 from pathlib import Path
@@ -55,11 +55,11 @@ VERSION = 1
 
 
 class DatasetWriter:
-    """Appends part files to the datasets of one (scene, structure, rays) run."""
+    """Appends part files to the datasets of one (scene, resolution, structure, rays) run."""
 
-    def __init__(self, root, scene, structure, rays):
+    def __init__(self, root, scene, resolution, structure, rays):
         self.root = Path(root)
-        self.keys = {"scene": scene, "structure": structure, "rays": rays}
+        self.keys = {"scene": scene, "resolution": int(resolution), "structure": structure, "rays": rays}
         self._parts = {}
 
     def path(self, name, width=None):

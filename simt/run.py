@@ -110,7 +110,8 @@ def check_lane_events(spec):
 
 
 def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, spp=None, stack_size=8, seed=0,
-                   image=None, device=None, lane_events=None, batch_items=1 << 14, weights=None, progress=None):
+                   image=None, device=None, lane_events=None, batch_items=1 << 14, weights=None, progress=None,
+                   tracer=None):
     """Trace one frame and simulate it at every SIMD width.
 
     Parameters
@@ -136,6 +137,9 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
         TOML overriding the block weights.
     progress : callable, optional
         Called with (work-items done, work-items in all) after each batch.
+    tracer : traversal.tracer.Tracer, optional
+        A tracer of ``structure`` over ``src.grid`` to reuse (then ``device``
+        is ignored).
 
     Returns
     -------
@@ -154,8 +158,9 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     p = get_preset(preset)
     cfg = kernel_cfg() if weights is None else kernel_cfg().with_weights(weights)
     weight = cfg.weights[structure]
-    tree = build_tree(src.grid, structure)
-    tracer = Tracer(tree, device)
+    if tracer is None:
+        tracer = Tracer(build_tree(src.grid, structure), device)
+    tree = tracer.tree
     w_px, h_px = image or (None, None)
     view = make_view(src.scene, src.grid.grid_to_world, src.grid.dims, w_px, h_px)
     traced = tracer.traced_pass(view, rays, spp=spp, stack_size=stack_size, seed=seed)
@@ -164,7 +169,7 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     addr_base = np.array([0, nodes_bytes], dtype=np.int64)
     block_bytes = np.array([tree.layout.size if n == "interior" else cfg.memory_bytes.get(n, 0) for n in cfg.names])
     n_blocks = len(cfg.names)
-    writer = DatasetWriter(out, src.name, structure, rays) if out is not None else None
+    writer = DatasetWriter(out, src.name, src.grid.resolution, structure, rays) if out is not None else None
     states = [_WidthState(w, CacheModel(p), block_steps=np.zeros(n_blocks, np.int64),
                           block_active=np.zeros(n_blocks, np.int64)) for w in widths]
     count_cols = {k: cfg.block(b) for k, b in LANE_COUNTS.items()}

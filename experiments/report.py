@@ -1,0 +1,263 @@
+"""The study report: ``REPORT.md`` with its tables and figures, and the manifest that reproduces it.
+
+Everything comes from the cell files and the datasets of ``voxtrace run``, so
+a report can be made again (or of a study still in progress) without
+tracing anything.
+"""
+
+import json
+import platform
+import subprocess
+from datetime import datetime, timezone
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+
+from accel.atomic import atomic_path
+
+from .sweep import read_cell, settings_key
+
+LIBRARIES = ("numpy", "numba", "pyopencl", "pyarrow", "trimesh", "scikit-image", "matplotlib", "voxtrace")
+
+
+def _git_commit():
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                              cwd=Path(__file__).parent).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
+def write_manifest(study, out):
+    """``manifest.json``: the study file, device, library versions and git commit of this run."""
+    from traversal.devices import choose_device
+
+    _, info = choose_device(study.device or None)
+    versions = {}
+    for lib in LIBRARIES:
+        try:
+            versions[lib] = metadata.version(lib)
+        except metadata.PackageNotFoundError:
+            versions[lib] = None
+    manifest = {
+        "study": study.name, "study_file": study.source, "study_text": study.text,
+        "settings": settings_key(study), "device": info.label, "device_version": info.version,
+        "compute_units": info.compute_units, "libraries": versions, "python": platform.python_version(),
+        "machine": platform.platform(), "git_commit": _git_commit(),
+        "written": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    }
+    with atomic_path(Path(out, "manifest.json")) as tmp:
+        tmp.write_text(json.dumps(manifest, indent=2) + "\n")
+
+
+def _cells(study, out):
+    key = settings_key(study)
+    cells = [read_cell(p, key) for p in sorted(Path(out, "cells").glob("**/*.json"))]
+    return [c for c in cells if c is not None]
+
+
+def _table(header, rows):
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(v) for v in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def _grid_table(study, cells, value, fmt):
+    """Rows scene x resolution, columns structure x ray type (the reference study's Table 1 form)."""
+    index = {(c["scene_name"], c["job"]["resolution"], c["job"]["structure"], c["job"]["rays"]): c for c in cells}
+    scenes = list(dict.fromkeys(c["scene_name"] for c in cells))
+    header = ["scene", "res"] + [f"{s} {r}" for s in study.structures for r in study.rays]
+    rows = []
+    for scene in scenes:
+        for res in study.resolutions:
+            row = [scene, res]
+            for s in study.structures:
+                for r in study.rays:
+                    c = index.get((scene, res, s, r))
+                    row.append(fmt(value(c)) if c is not None else "–")
+            if any(v != "–" for v in row[2:]):
+                rows.append(row)
+    return _table(header, rows)
+
+
+def _figure_efficiency(study, cells, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(study.rays), figsize=(3.2 * len(study.rays), 3.0), sharey=True, squeeze=False)
+    for ax, rays in zip(axes[0], study.rays):
+        for structure in study.structures:
+            widths = [1]
+            effs = [1.0]
+            for w in study.simd:
+                vals = [c["summary"][0]["efficiency"] for c in cells
+                        if c["width"] == w and c["job"]["rays"] == rays and c["job"]["structure"] == structure]
+                if vals:
+                    widths.append(w)
+                    effs.append(float(np.mean(vals)))
+            if len(widths) > 1:
+                ax.plot(widths, effs, marker="o", label=structure)
+        ax.set_xscale("log", base=2)
+        ax.set_title(rays)
+        ax.set_xlabel("SIMD width")
+        ax.set_ylim(0, 1.05)
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("SIMD efficiency")
+    axes[0][-1].legend()
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+
+
+def _heatmaps(study, out, cells, path):
+    """Per-pixel traversal steps and the active lanes of the warp that traced each pixel."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    w_hw = study.hardware_width
+    pick = [c for c in cells if c["width"] == w_hw and c["job"]["rays"] == study.rays[0]]
+    if not pick:
+        return None
+    res = max(c["job"]["resolution"] for c in pick)
+    # The study's last scene with data: the studies list their largest scene last.
+    scene = [c["scene_name"] for c in pick if c["job"]["resolution"] == res][-1]
+    chosen = {c["job"]["structure"]: c for c in pick if c["job"]["resolution"] == res and c["scene_name"] == scene}
+    width, height = study.image
+    fig, axes = plt.subplots(2, len(chosen), figsize=(3.6 * len(chosen), 4.6), squeeze=False)
+    for k, (structure, c) in enumerate(chosen.items()):
+        part = Path(out, "data")
+        keys = (f"scene={scene}", f"resolution={res}", f"structure={structure}", f"rays={study.rays[0]}")
+        lanes = pq.read_table(part.joinpath("lanes", *keys), columns=["lane", "x", "y", "interior", "leaves"])
+        warps = pq.read_table(part.joinpath("warps", *keys, f"width={w_hw}"),
+                              columns=["warp", "steps", "active_histogram"])
+        x, y = lanes.column("x").to_numpy(), lanes.column("y").to_numpy()
+        inside = x >= 0
+        steps = np.full((height, width), np.nan)
+        steps[y[inside], x[inside]] = (lanes.column("interior").to_numpy() + lanes.column("leaves").to_numpy())[inside]
+        hist = warps.column("active_histogram").to_pylist()
+        mean_active = {w: np.dot(np.arange(len(h)), h) / max(n, 1)
+                       for w, n, h in zip(warps.column("warp").to_pylist(), warps.column("steps").to_pylist(), hist)}
+        lane_ids = lanes.column("lane").to_numpy()
+        active = np.full((height, width), np.nan)
+        active[y[inside], x[inside]] = [mean_active[lane // w_hw] for lane in lane_ids[inside]]
+        for row, (img, title, vmax) in enumerate(((steps, "nodes visited", None), (active, "active lanes", w_hw))):
+            ax = axes[row][k]
+            im = ax.imshow(img, cmap="magma", vmin=0, vmax=vmax)
+            ax.set_title(f"{structure}: {title}", fontsize=9)
+            ax.axis("off")
+            fig.colorbar(im, ax=ax, fraction=0.046, pad=0.02)
+    fig.suptitle(f"{scene} at {res}, {study.rays[0]} rays, W = {w_hw}", fontsize=10)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    return scene, res
+
+
+def _renders(study, out, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from skimage.io import imread
+
+    files = sorted(Path(out, "renders").glob("*.png"))
+    if not files:
+        return False
+    best = {}
+    for f in files:
+        scene, res, rays = f.stem.rsplit("-", 2)
+        if int(res) >= best.get((scene, rays), (0, None))[0]:
+            best[(scene, rays)] = (int(res), f)
+    scenes = list(dict.fromkeys(s for s, _ in best))
+    fig, axes = plt.subplots(len(scenes), len(study.rays), figsize=(2.6 * len(study.rays), 1.6 * len(scenes)),
+                             squeeze=False)
+    for i, scene in enumerate(scenes):
+        for j, rays in enumerate(study.rays):
+            ax = axes[i][j]
+            ax.axis("off")
+            if (scene, rays) in best:
+                ax.imshow(imread(best[(scene, rays)][1]), cmap="gray", vmin=0, vmax=255)
+                ax.set_title(f"{scene} {rays}", fontsize=8)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def write_report(study, out):
+    """Write ``REPORT.md`` and its figures from what the run has produced so far."""
+    out = Path(out)
+    cells = _cells(study, out)
+    hw = study.hardware_width
+    at_hw = [c for c in cells if c["width"] == hw]
+    manifest = json.loads(Path(out, "manifest.json").read_text())
+    n_jobs = len(study.scenes) * len(study.resolutions) * len(study.structures) * len(study.rays)
+    done = len({tuple(c["job"].values()) for c in at_hw})
+    preset = study.presets[0]
+    parts = [
+        f"# Study `{study.name}`",
+        study.description,
+        f"Device: {manifest['device']} ({manifest['compute_units']} compute units). Image {study.image[0]} x "
+        f"{study.image[1]}, {study.samples} rays per pixel for soft shadows and AO, short stack of {study.stack}. "
+        f"Simulated with the `{preset}` cache preset. {done} of {n_jobs} cells done. Reproduce with "
+        f"`voxtrace run {study.source}`; `manifest.json` has the versions and the commit.",
+        f"## Coherency: SIMD efficiency at W = {hw}",
+        "Weighted by the default instruction weights of `traversal/kernels/cfg.toml` (the reference study's "
+        "Table 1 form: its hardware counters measured VALU utilisation on a 64-wide GPU).",
+        _grid_table(study, at_hw, lambda c: c["summary"][0]["efficiency"], lambda v: f"{v:.3f}"),
+        "## Execution time (ms, measured on the device)",
+        "Device time of the measured pass (for secondary rays, pass 2 only), median of "
+        f"{study.repeats} runs after a warm-up.",
+        _grid_table(study, at_hw, lambda c: c["timing"]["median_seconds"] * 1e3, lambda v: f"{v:.1f}"),
+        f"## Cache hit rates at W = {hw} (L1 / L2)",
+        _grid_table(study, at_hw, lambda c: (c["summary"][0]["l1_hit_rate"], c["summary"][0]["l2_hit_rate"]),
+                    lambda v: f"{v[0]:.2f} / {v[1]:.2f}"),
+        "## Tree statistics",
+    ]
+    trees = {}
+    for c in at_hw:
+        trees[(c["scene_name"], c["job"]["resolution"], c["job"]["structure"])] = c["tree"]
+    rows = [[s, r, x, t["voxels"], t["interior_nodes"], t["leaves"], t["node_bytes"],
+             f"{(t['interior_buffer_bytes'] + t['leaf_buffer_bytes']) / 2**20:.2f}", f"{t['leaf_depth_mean']:.2f}",
+             f"{t['leaf_depth_variance']:.2f}", t["max_depth"]] for (s, r, x), t in trees.items()]
+    parts.append(_table(["scene", "res", "structure", "voxels", "interior", "leaves", "node B", "MiB",
+                         "leaf depth", "variance", "max depth"], rows))
+    parts.append("## Efficiency against SIMD width")
+    parts.append("Mean over scenes and resolutions; W = 1 is 1 by definition.")
+    _figure_efficiency(study, cells, out / "efficiency_vs_width.png")
+    parts.append("![efficiency against SIMD width](efficiency_vs_width.png)")
+    header = ["structure", "rays"] + [f"W={w}" for w in study.simd]
+    rows = []
+    for s in study.structures:
+        for r in study.rays:
+            vals = []
+            for w in study.simd:
+                v = [c["summary"][0]["efficiency"] for c in cells
+                     if c["width"] == w and c["job"]["structure"] == s and c["job"]["rays"] == r]
+                vals.append(f"{np.mean(v):.3f}" if v else "–")
+            rows.append([s, r] + vals)
+    parts.append(_table(header, rows))
+    shown = _heatmaps(study, out, cells, out / "heatmaps.png")
+    if shown:
+        parts.append("## Per-pixel heatmaps")
+        parts.append(f"{shown[0]} at {shown[1]}, {study.rays[0]} rays: interior nodes and leaves visited per pixel, "
+                     f"and the mean active lanes of the {hw}-wide warp that traced each pixel.")
+        parts.append("![heatmaps](heatmaps.png)")
+    if _renders(study, out, out / "renders.png"):
+        parts.append("## Renders")
+        parts.append("![renders](renders.png)")
+    parts.append("## Data")
+    parts.append("`data/` holds the simulator's datasets (`warp_steps`, `warps`, `lanes`, `blocks`, `summary`, "
+                 "`cfg`; schemas in `simt/datasets.py`), `cells/` one JSON per (scene, resolution, structure, "
+                 "rays, width).")
+    with atomic_path(out / "REPORT.md") as tmp:
+        tmp.write_text("\n\n".join(parts) + "\n")

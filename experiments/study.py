@@ -1,0 +1,147 @@
+"""Study descriptions (TOML in ``experiments/studies/``), checked whole before anything runs.
+
+Keys (all required but ``description``, ``device``, ``stack``, ``seed`` and
+``repeats``): ``name``, ``scenes`` (scene specs, see
+:func:`accel.scene.load_scene`), ``resolutions``, ``structures``, ``rays``,
+``samples`` (rays per pixel of soft shadows and AO), ``image`` ([width,
+height]), ``simd`` (widths), ``hardware_width`` (the width of the coherency
+table; one of ``simd``), ``presets`` (cache presets), ``device`` (OpenCL
+device name; default PoCL's CPU), ``stack``, ``seed``, ``repeats``.
+"""
+
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+from accel.errors import InputError
+from accel.scene import load_scene
+from accel.trees import STRUCTURES
+from accel.voxelize import check_resolution
+from simt.presets import PRESETS
+from traversal.program import RAY_TYPES
+
+STUDIES_DIR = Path(__file__).parent / "studies"
+
+
+@dataclass(frozen=True)
+class Study:
+    """A validated study."""
+
+    name: str
+    description: str
+    scenes: tuple
+    resolutions: tuple
+    structures: tuple
+    rays: tuple
+    samples: int
+    image: tuple
+    simd: tuple
+    hardware_width: int
+    presets: tuple
+    device: str
+    stack: int
+    seed: int
+    repeats: int
+    source: str
+    text: str
+
+
+_FIELDS = {
+    "name": str, "description": str, "scenes": list, "resolutions": list, "structures": list, "rays": list,
+    "samples": int, "image": list, "simd": list, "hardware_width": int, "presets": list, "device": str,
+    "stack": int, "seed": int, "repeats": int,
+}
+_OPTIONAL = {"description": "", "device": "", "stack": 8, "seed": 0, "repeats": 3}
+
+
+def _fail(path, field, message):
+    raise InputError(f"{path}: {field}: {message}")
+
+
+def _ints(path, field, values, low, high):
+    if not values or not all(isinstance(v, int) and not isinstance(v, bool) for v in values):
+        _fail(path, field, f"expected a non-empty list of integers, got {values!r}")
+    bad = [v for v in values if not low <= v <= high]
+    if bad:
+        _fail(path, field, f"{bad[0]} is outside {low}..{high}")
+    return tuple(values)
+
+
+def _choices(path, field, values, valid):
+    if not values or not all(isinstance(v, str) for v in values):
+        _fail(path, field, f"expected a non-empty list of names, got {values!r}")
+    bad = [v for v in values if v not in valid]
+    if bad:
+        _fail(path, field, f"unknown {bad[0]!r}; choose from {', '.join(valid)}")
+    return tuple(values)
+
+
+def study_path(spec):
+    """A shipped study by name (``quick``, ``paper``) or a TOML path."""
+    shipped = STUDIES_DIR / f"{spec}.toml"
+    if shipped.exists():
+        return shipped
+    path = Path(spec)
+    if not path.exists():
+        names = ", ".join(sorted(p.stem for p in STUDIES_DIR.glob("*.toml")))
+        raise InputError(f"no study {spec!r}: give a shipped study ({names}) or a .toml file")
+    return path
+
+
+def load_study(spec, scenes=None):
+    """Read and check a study; every scene is resolved (its mesh file found) here.
+
+    Raises
+    ------
+    InputError
+        Naming the file and the field: an unknown key, a wrong type, a value
+        out of range, a scene that can not be found.
+    """
+    path = study_path(spec)
+    text = path.read_text()
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise InputError(f"{path}: not valid TOML ({err})") from None
+    unknown = sorted(set(data) - set(_FIELDS))
+    if unknown:
+        _fail(path, unknown[0], f"unknown key; valid keys are {', '.join(_FIELDS)}")
+    for key, kind in _FIELDS.items():
+        if key not in data:
+            if key in _OPTIONAL:
+                data[key] = _OPTIONAL[key]
+                continue
+            _fail(path, key, "missing")
+        if not isinstance(data[key], kind) or isinstance(data[key], bool):
+            _fail(path, key, f"expected {kind.__name__}, got {type(data[key]).__name__} {data[key]!r}")
+    for spec_ in data["scenes"]:
+        if not isinstance(spec_, str):
+            _fail(path, "scenes", f"expected scene names, got {spec_!r}")
+        try:
+            load_scene(spec_, scene_dir=scenes)
+        except InputError as err:
+            _fail(path, "scenes", str(err))
+    for r in data["resolutions"]:
+        if not isinstance(r, int) or isinstance(r, bool):
+            _fail(path, "resolutions", f"expected integers, got {r!r}")
+        try:
+            check_resolution(r)
+        except InputError as err:
+            _fail(path, "resolutions", str(err))
+    simd = _ints(path, "simd", data["simd"], 1, 1024)
+    if data["hardware_width"] not in simd:
+        _fail(path, "hardware_width", f"{data['hardware_width']} is not one of simd {list(simd)}")
+    image = _ints(path, "image", data["image"], 1, 16384)
+    if len(image) != 2:
+        _fail(path, "image", f"expected [width, height], got {data['image']!r}")
+    for key, low, high in (("samples", 1, 1024), ("stack", 1, 64), ("repeats", 1, 100)):
+        _ints(path, key, [data[key]], low, high)
+    return Study(
+        name=data["name"], description=data["description"], scenes=tuple(data["scenes"]),
+        resolutions=tuple(sorted(data["resolutions"])), structures=_choices(path, "structures", data["structures"],
+                                                                             STRUCTURES),
+        rays=_choices(path, "rays", data["rays"], RAY_TYPES), samples=data["samples"], image=image,
+        simd=tuple(sorted(set(simd))), hardware_width=data["hardware_width"],
+        presets=_choices(path, "presets", data["presets"], tuple(PRESETS)), device=data["device"],
+        stack=data["stack"], seed=data["seed"], repeats=data["repeats"], source=str(path), text=text,
+    )

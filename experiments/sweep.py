@@ -1,0 +1,169 @@
+"""``voxtrace run``: a study, cell by cell, resumable, then its report.
+
+A *job* is one (scene, resolution, structure, ray type): it times the plain
+kernel on the device, traces the frame once and simulates it at every SIMD
+width of the study.  It leaves one *cell* file per width,
+``cells/scene=S/resolution=N/structure=X/rays=R/width=W.json``, written
+atomically after the job's datasets are in place; a re-run skips jobs whose
+cells all exist and were made with the same settings, so a killed run loses
+only the job in progress.  Datasets are written to a scratch folder and
+moved into ``data/`` when the job is done.
+"""
+
+import hashlib
+import json
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from tqdm import tqdm
+
+from accel.atomic import atomic_path
+from accel.trees import build_tree
+from experiments.scene_input import resolve_scene
+from simt.run import simulate_frame
+from traversal.camera import make_view
+from traversal.outputs import save_image
+from traversal.tracer import Tracer
+
+CELL_VERSION = 1
+DATASETS = ("warp_steps", "warps", "lanes", "blocks", "summary", "cfg")
+
+
+@dataclass(frozen=True)
+class Job:
+    scene: str
+    resolution: int
+    structure: str
+    rays: str
+
+
+def study_jobs(study):
+    """All jobs, smallest resolution first (so a long study shows results early)."""
+    return [Job(s, r, x, k) for r in study.resolutions for s in study.scenes for x in study.structures
+            for k in study.rays]
+
+
+def settings_key(study):
+    """Digest of the settings a cell depends on: change one and the cells are made again."""
+    keys = {"image": study.image, "samples": study.samples, "simd": study.simd, "presets": study.presets,
+            "device": study.device, "stack": study.stack, "seed": study.seed, "repeats": study.repeats}
+    return hashlib.sha256(json.dumps(keys, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _partition(job, src_name=None):
+    return (f"scene={src_name or job.scene}", f"resolution={job.resolution}", f"structure={job.structure}",
+            f"rays={job.rays}")
+
+
+def cell_path(out, job, width):
+    return Path(out, "cells", *_partition(job, _scene_name(job.scene)), f"width={width}.json")
+
+
+def _scene_name(spec):
+    return spec.split(":", 1)[1] if spec.startswith("builtin:") else Path(spec).stem
+
+
+def read_cell(path, key):
+    """A cell's content, or None if it is missing, unreadable or made with other settings."""
+    try:
+        cell = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None
+    if cell.get("version") != CELL_VERSION or cell.get("settings") != key:
+        return None
+    return cell
+
+
+def job_done(out, job, study, key):
+    return all(read_cell(cell_path(out, job, w), key) is not None for w in study.simd)
+
+
+class _Cache:
+    """Voxel grids and tracers shared by the jobs of one run."""
+
+    def __init__(self, study, scenes):
+        self.study, self.scenes = study, scenes
+        self.grids, self.tracers = {}, {}
+
+    def grid(self, scene, resolution):
+        key = (scene, resolution)
+        if key not in self.grids:
+            self.grids = {k: v for k, v in self.grids.items() if k[1] == resolution}
+            self.grids[key] = resolve_scene(scene, resolution, self.scenes, self.study.seed)
+        return self.grids[key]
+
+    def tracer(self, job):
+        key = (job.scene, job.resolution, job.structure)
+        if key not in self.tracers:
+            self.tracers = {}
+            self.tracers[key] = Tracer(build_tree(self.grid(job.scene, job.resolution).grid, job.structure),
+                                       self.study.device or None)
+        return self.tracers[key]
+
+
+def run_job(job, study, out, cache, key):
+    """Time, trace and simulate one job; write its datasets, its render and its cells."""
+    src = cache.grid(job.scene, job.resolution)
+    tracer = cache.tracer(job)
+    view = make_view(src.scene, src.grid.grid_to_world, src.grid.dims, *study.image)
+    spp = study.samples if job.rays in ("soft", "ao") else None
+    timed = tracer.trace(view, job.rays, spp=spp, stack_size=study.stack, seed=study.seed, repeats=study.repeats)
+    if job.structure == study.structures[0]:
+        save_image(timed, Path(out, "renders", f"{src.name}-{job.resolution}-{job.rays}.png"))
+    scratch = Path(out, ".scratch")
+    shutil.rmtree(scratch, ignore_errors=True)
+    summaries = {}
+    for i, preset in enumerate(study.presets):
+        rows = simulate_frame(src, job.structure, job.rays, study.simd, preset=preset,
+                              out=scratch if i == 0 else None, spp=spp, stack_size=study.stack, seed=study.seed,
+                              image=study.image, tracer=tracer)
+        for row in rows:
+            summaries.setdefault(row["width"], []).append(row)
+    for name in DATASETS:
+        source = scratch.joinpath(name, *_partition(job, src.name))
+        if source.exists():
+            target = Path(out, "data").joinpath(name, *_partition(job, src.name))
+            shutil.rmtree(target, ignore_errors=True)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            source.rename(target)
+    shutil.rmtree(scratch, ignore_errors=True)
+    timing = {"seconds": timed.seconds, "median_seconds": timed.median_seconds, "rays": timed.n_rays,
+              "device": tracer.device_info.label}
+    for width, rows in summaries.items():
+        cell = {"version": CELL_VERSION, "settings": key, "job": job.__dict__, "scene_name": src.name,
+                "width": width, "summary": rows, "timing": timing, "tree": tracer.tree.stats}
+        with atomic_path(cell_path(out, job, width)) as tmp:
+            tmp.write_text(json.dumps(cell, indent=1))
+
+
+def run_study(study, out, scenes=None, quiet=False):
+    """Run every job not yet done, then write the report.
+
+    Returns
+    -------
+    (int, int)
+        Jobs run now, jobs skipped as already done.
+    """
+    from experiments.report import write_manifest, write_report
+
+    out = Path(out)
+    key = settings_key(study)
+    jobs = study_jobs(study)
+    todo = [j for j in jobs if not job_done(out, j, study, key)]
+    write_manifest(study, out)
+    cache = _Cache(study, scenes)
+    bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), unit="cell", disable=quiet,
+               desc=f"study {study.name}")
+    t0 = time.perf_counter()
+    for job in todo:
+        bar.set_postfix_str(f"{_scene_name(job.scene)} {job.resolution} {job.structure} {job.rays}")
+        run_job(job, study, out, cache, key)
+        bar.update(1)
+    bar.close()
+    write_report(study, out)
+    if not quiet:
+        print(f"{len(todo)} cells run in {time.perf_counter() - t0:.0f} s, {len(jobs) - len(todo)} already done "
+              f"-> {out / 'REPORT.md'}")
+    return len(todo), len(jobs) - len(todo)

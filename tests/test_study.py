@@ -1,0 +1,86 @@
+"""``voxtrace run``: study files checked before anything runs, resumable cells, the report."""
+
+import json
+
+import pytest
+
+from accel.errors import InputError
+from experiments.cli import main
+from experiments.study import load_study
+from experiments.sweep import cell_path, study_jobs
+
+TINY = """
+name = "tiny"
+scenes = ["builtin:blob"]
+resolutions = [32]
+structures = ["bvh", "octree"]
+rays = ["primary", "ao"]
+samples = 2
+image = [32, 16]
+simd = [8, 64]
+hardware_width = 64
+presets = ["gcn-w9100"]
+repeats = 1
+"""
+
+
+def write(tmp_path, text, name="study.toml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def test_shipped_studies_are_valid():
+    quick = load_study("quick")
+    assert quick.hardware_width == 64 and set(quick.structures) == {"bvh", "kd", "octree"}
+    assert len(study_jobs(quick)) == 4 * 2 * 3 * 4
+
+
+@pytest.mark.parametrize("change, message", [
+    ('colour = "red"', "colour: unknown key"),
+    ('samples = "many"', "samples: expected int"),
+    ('simd = [8, 2000]', "simd: 2000 is outside 1..1024"),
+    ('structures = ["bvh", "grid"]', "structures: unknown 'grid'"),
+    ('scenes = ["missing/scene.toml"]', "scenes:"),
+    ('hardware_width = 32', "hardware_width: 32 is not one of simd"),
+    ('resolutions = [0]', "resolutions:"),
+])
+def test_a_bad_study_is_rejected_before_anything_runs(tmp_path, change, message):
+    key = change.split(" =")[0]
+    lines = [line for line in TINY.strip().splitlines() if not line.startswith(key + " ")]
+    path = write(tmp_path, "\n".join(lines + [change]))
+    with pytest.raises(InputError, match=message):
+        load_study(str(path))
+    out = tmp_path / "out"
+    assert main(["run", str(path), "-o", str(out), "--quiet"]) == 2
+    assert not out.exists()
+
+
+def test_run_writes_the_report_and_resumes(tmp_path, capsys):
+    path = write(tmp_path, TINY)
+    out = tmp_path / "out"
+    assert main(["run", str(path), "-o", str(out), "--quiet"]) == 0
+    report = (out / "REPORT.md").read_text()
+    for heading in ("Coherency", "Execution time", "Cache hit rates", "Tree statistics", "SIMD width",
+                    "heatmaps", "Renders"):
+        assert heading in report
+    for figure in ("efficiency_vs_width.png", "heatmaps.png", "renders.png"):
+        assert (out / figure).stat().st_size > 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["study_text"] == TINY and manifest["libraries"]["numpy"]
+    study = load_study(str(path))
+    cells = {job: [cell_path(out, job, w) for w in study.simd] for job in study_jobs(study)}
+    assert all(p.exists() for paths in cells.values() for p in paths)
+
+    # A killed run loses only the cell in progress: remove one cell, and only its job runs again.
+    victim = next(iter(cells))
+    mtimes = {p: p.stat().st_mtime_ns for paths in cells.values() for p in paths}
+    cells[victim][0].unlink()
+    from experiments.sweep import run_study
+
+    ran, skipped = run_study(study, out, quiet=True)
+    assert (ran, skipped) == (1, len(cells) - 1)
+    for job, paths in cells.items():
+        if job != victim:
+            assert all(p.stat().st_mtime_ns == mtimes[p] for p in paths)
+    assert run_study(study, out, quiet=True) == (0, len(cells))
