@@ -5,18 +5,7 @@
  * distance intervals of two siblings along any ray are disjoint and
  * front-to-back order is exact: the first leaf with a hit holds the nearest
  * voxel (up to ties at the separating plane). */
-typedef struct {
-    uint ref;
-    float t0, t1;
-} VxEntry;
-
-#include "vx_stack.h"
-
-inline VxEntry vx_root_entry(uint root, float t0, float t1, float3 root_lo, float3 root_hi)
-{
-    VxEntry e = {root, t0, t1};
-    return e;
-}
+#include "vx_plain_entry.h"
 
 inline float2 vx_bvh_child(__global const uint *nodes, uint node, int c, const VxRay *r, float tlo)
 {

@@ -5,18 +5,7 @@
  * A side the ray only touches at one distance (the plane crossed exactly at
  * an end of the interval) is skipped; that is where a voxel touched at a
  * single point can be passed over, one of the documented ties. */
-typedef struct {
-    uint ref;
-    float t0, t1;
-} VxEntry;
-
-#include "vx_stack.h"
-
-inline VxEntry vx_root_entry(uint root, float t0, float t1, float3 root_lo, float3 root_hi)
-{
-    VxEntry e = {root, t0, t1};
-    return e;
-}
+#include "vx_plain_entry.h"
 
 inline bool vx_interior(__global const uint *nodes, VxEntry *cur, VxStack *stack, const VxRay *r, float tlo,
                         float *last_exit, VxHit *best VX_TRACE_PARAM)
