@@ -141,6 +141,29 @@ def cmd_run(args):
     run_study(study, args.output or Path("reports") / study.name, scenes=args.scenes, quiet=args.quiet)
 
 
+def cmd_validate(args):
+    from experiments.scene_input import resolve_scene
+    from experiments.validate import run_validate
+    from simt.importers import FORMATS
+
+    if args.profile and not args.profile_format:
+        raise InputError(f"--profile needs --profile-format ({', '.join(FORMATS)})")
+    src = resolve_scene(args.scene, args.res, args.scenes, args.seed)
+    image = (args.width, args.height) if args.width and args.height else None
+    report = run_validate(src, args.structure or ["bvh", "kd", "octree"], args.rays or ["primary", "ao"],
+                          args.output, device=args.device, spp=args.spp, stack_size=args.stack, seed=args.seed,
+                          image=image, simd=args.simd, preset=args.preset, profile=args.profile,
+                          profile_format=args.profile_format, repeats=args.repeats)
+    print(f"device {report['device']}, W = {report['width']}, preset {report['preset']}")
+    print(f"probe: {report['probe'] or 'not available'} ({report['probe_note']})")
+    for run in report["runs"]:
+        measured = run["probe"].get("efficiency")
+        m = f"{measured:.3f}" if measured is not None else "n/a"
+        print(f"  {run['structure']:7s} {run['rays']:8s} simulated {run['simulated']['efficiency']:.3f}  "
+              f"measured {m}  ({run['milliseconds']:.2f} ms)")
+    print(f"-> {Path(args.output) / 'validate.md'}")
+
+
 def cmd_devices(args):
     from traversal.devices import choose_device, list_devices
 
@@ -261,6 +284,26 @@ def _parser():
     run.add_argument("--scenes", help=scenes_help)
     run.add_argument("--quiet", action="store_true", help="no progress bars or summary line")
     run.set_defaults(func=cmd_run)
+
+    va = sub.add_parser("validate", help="measured counters (probes, profiler files) beside the simulator")
+    va.add_argument("scene", metavar="SCENE")
+    va.add_argument("--structure", action="append", choices=STRUCTURES, help="repeat for several (default all)")
+    va.add_argument("--rays", action="append", choices=RAY_TYPES, help="repeat for several (default primary, ao)")
+    va.add_argument("--device", help="OpenCL device name")
+    va.add_argument("--res", type=int)
+    va.add_argument("--width", type=int)
+    va.add_argument("--height", type=int)
+    va.add_argument("--spp", type=int)
+    va.add_argument("--stack", type=int, default=8)
+    va.add_argument("--seed", type=int, default=0)
+    va.add_argument("--repeats", type=int, default=3)
+    va.add_argument("--simd", type=int, help="simulated width (default: the device's native width, else 64)")
+    va.add_argument("--preset", choices=list(PRESETS), help="cache preset (default: by vendor)")
+    va.add_argument("--profile", help="profiler CSV to import")
+    va.add_argument("--profile-format", choices=["ncu", "rocprof", "gpa"])
+    va.add_argument("--scenes", help=scenes_help)
+    va.add_argument("-o", "--output", required=True)
+    va.set_defaults(func=cmd_validate)
 
     d = sub.add_parser("devices", help="list OpenCL devices (* marks the default)")
     d.set_defaults(func=cmd_devices)

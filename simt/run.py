@@ -150,7 +150,8 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
         ``efficiency_unweighted``; ``memory_requests`` (memory steps),
         ``lines``, ``lines_per_request``, ``l1_hit_rate``, ``l2_hit_rate``
         (of L1 misses), ``l1_bytes``, ``l2_bytes`` and ``dram_bytes`` (lines
-        reaching each level times the line size); wall-clock ``seconds`` in
+        reaching each level times the line size); ``block_efficiency`` (per
+        block of the graph, unweighted, nan where never issued); wall-clock ``seconds`` in
         all, of which ``trace_seconds`` tracing and ``simulate_seconds``
         simulating (every width); and the device.
     """
@@ -229,6 +230,8 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
             "l2_hit_rate": st.l2_hits / (st.lines - st.l1_hits) if st.lines > st.l1_hits else float("nan"),
             "l1_bytes": st.lines * p.l1.line_bytes, "l2_bytes": (st.lines - st.l1_hits) * p.l1.line_bytes,
             "dram_bytes": (st.lines - st.l1_hits - st.l2_hits) * p.l1.line_bytes,
+            "block_efficiency": [float(a / (n * st.width)) if n else float("nan")
+                                 for a, n in zip(st.block_active, st.block_steps)],
             "seconds": seconds, "trace_seconds": trace_seconds, "simulate_seconds": simulate_seconds,
             "device": tracer.device_info.label,
         })

@@ -56,6 +56,9 @@ class KernelOptions:
         Write every traced ray's origin and direction (``VX_STORE_RAYS``).
     trace : bool
         Record every work-item's block events (``VX_TRACE``) for the SIMT simulator.
+    probe : {None, "nv", "amd", "ballot"}
+        Count hardware active lanes per block (``VX_PROBE_NV``, ``VX_PROBE_AMD``,
+        ``VX_PROBE_BALLOT``; see :mod:`traversal.probes`).
     """
 
     structure: str
@@ -65,6 +68,7 @@ class KernelOptions:
     counters: bool = False
     store_rays: bool = False
     trace: bool = False
+    probe: str = None
 
     def __post_init__(self):
         check_structure(self.structure)
@@ -74,6 +78,10 @@ class KernelOptions:
             raise InputError(f"stack size {self.stack_size} is outside 1..64")
         if not 1 <= self.spp <= 1024:
             raise InputError(f"samples per pixel {self.spp} is outside 1..1024")
+        if self.probe not in (None, "nv", "amd", "ballot"):
+            raise ValueError(f"unknown probe {self.probe!r}")
+        if self.probe and self.trace:
+            raise ValueError("a kernel is built with a trace or with a probe, not both")
         if self.rays in ("primary", "shadow") and self.spp != 1:
             raise InputError(f"{self.rays} rays take one sample per pixel, not {self.spp}")
 
@@ -89,7 +97,16 @@ class KernelOptions:
             out.append("-DVX_STORE_RAYS")
         if self.trace:
             out.append("-DVX_TRACE")
+        if self.probe:
+            out.append(f"-DVX_PROBE_{self.probe.upper()}")
         return out
+
+    def flags(self):
+        """All build options: :data:`BUILD_FLAGS` (OpenCL C 3.0 for sub-group ballots) and the defines."""
+        flags = list(BUILD_FLAGS)
+        if self.probe == "ballot":
+            flags[0] = "-cl-std=CL3.0"
+        return flags + self.defines()
 
 
 def _expand(path, seen):
@@ -134,7 +151,7 @@ def build_program(context, options):
     import pyopencl as cl
 
     source = kernel_source(options.structure)
-    flags = list(BUILD_FLAGS) + options.defines()
+    flags = options.flags()
     key = (context.int_ptr, hashlib.sha256(source.encode()).hexdigest(), tuple(flags))
     if key not in _BUILT:
         try:

@@ -179,6 +179,48 @@ class Tracer:
         self.queue.finish()
         return v[:, :3], t, cnt
 
+    def probe(self, view, rays, kind, spp=None, stack_size=8, seed=0):
+        """Run the measured pass built with the hardware active-mask probe ``kind``.
+
+        Returns
+        -------
+        (B, STRIDE) uint32
+            Per block of ``kernels/cfg.toml``: warp executions with k active lanes.
+        """
+        import pyopencl as cl
+
+        from .cfg import kernel_cfg
+        from .probes import STRIDE
+
+        hist, d_hist = self._buffer((len(kernel_cfg().names), STRIDE), np.uint32)
+        self._measured_pass(view, rays, spp, stack_size, seed, probe=kind, extra=[d_hist])
+        cl.enqueue_copy(self.queue, hist, d_hist)
+        self.queue.finish()
+        return hist
+
+    def _measured_pass(self, view, rays, spp, stack_size, seed, probe, extra):
+        """Pass 1 (untraced), then the measured pass with ``extra`` kernel arguments appended."""
+        spp = DEFAULT_SPP[rays] if spp is None else int(spp)
+        w, h = view.width, view.height
+        n = work_items(w, h)
+        cam = [np.uint32(w), np.uint32(h), _float4(view.eye), _float4(view.cam_u), _float4(view.cam_v),
+               _float4(view.cam_w)]
+        _, d_pv = self._buffer((w * h, 4), np.int32)
+        _, d_pt = self._buffer(w * h, np.float32)
+        options = KernelOptions(self.tree.structure, rays, stack_size, spp, probe=probe)
+        primary = self._scene + cam + [d_pv, d_pt]
+        if rays == "primary":
+            self._run(self._kernel(options, "vx_primary"), primary + extra, n, 0)
+            return
+        plain = KernelOptions(self.tree.structure, rays, stack_size, spp)
+        self._run(self._kernel(plain, "vx_primary"), primary, n, 0)
+        _, d_v = self._buffer((w * h * spp, 4), np.int32)
+        _, d_t = self._buffer(w * h * spp, np.float32)
+        light = view.area_corner if rays == "soft" else view.light
+        args = primary + [_float4(light), _float4(view.area_u), _float4(view.area_v), np.float32(view.ao_length),
+                          np.uint32(seed), d_v, d_t]
+        self._run(self._kernel(options, "vx_secondary"), args + extra, n, 0)
+
     def traced_pass(self, view, rays, spp=None, stack_size=8, seed=0):
         """The measured pass of ``rays`` built with ``VX_TRACE``, ready to run over work-item ranges.
 

@@ -64,22 +64,68 @@ typedef struct {
     VxCounters count;
 } VxHit;
 
-/* Trace events (VX_TRACE): each work-item appends (block | buffer << 8,
- * byte offset) pairs to its own slice of the trace buffer; n counts every
- * event, so n > cap after a run tells the host the slice overflowed and the
- * batch must be traced again with a larger one.  Without VX_TRACE the events
- * compile to nothing.  Block ids: kernels/cfg.toml via traversal/cfg.py. */
+/* Instrumentation at every block of kernels/cfg.toml (ids from traversal/cfg.py).
+ *
+ * VX_TRACE: each work-item appends (block | buffer << 8, byte offset) pairs to
+ * its own slice of the trace buffer; n counts every event, so n > cap after a
+ * run tells the host the slice overflowed and the batch must be traced again
+ * with a larger one.
+ *
+ * VX_PROBE_NV / VX_PROBE_AMD / VX_PROBE_BALLOT: the lowest active lane of each
+ * warp adds one to hist[block * VX_PROBE_STRIDE + active lanes], the active
+ * mask read from the hardware: inline PTX (activemask, %laneid) on NVIDIA,
+ * the EXEC mask on AMD, cl_khr_subgroup_ballot elsewhere.
+ *
+ * With neither, the points compile to nothing. */
 #define VX_NO_BUFFER 255u
-#ifdef VX_TRACE
+#define VX_PROBE_STRIDE 129u
+#if defined(VX_PROBE_NV) || defined(VX_PROBE_AMD) || defined(VX_PROBE_BALLOT)
+#define VX_PROBE
+#endif
+#ifdef VX_PROBE_BALLOT
+#pragma OPENCL EXTENSION cl_khr_subgroup_ballot : enable
+#endif
+
+#ifdef VX_PROBE
+inline void vx_probe(__global uint *hist, uint block)
+{
+#if defined(VX_PROBE_NV)
+    uint mask, lane;
+    asm volatile("activemask.b32 %0;" : "=r"(mask));
+    asm volatile("mov.u32 %0, %%laneid;" : "=r"(lane));
+    uint active = popcount(mask);
+    bool leader = lane == 31 - clz(mask & (~mask + 1u));
+#elif defined(VX_PROBE_AMD)
+    ulong exec = __builtin_amdgcn_read_exec();
+    uint lane = __builtin_amdgcn_mbcnt_hi(~0u, __builtin_amdgcn_mbcnt_lo(~0u, 0u));
+    uint active = (uint)popcount(exec);
+    bool leader = lane == 63 - clz(exec & (~exec + 1ul));
+#else
+    uint4 ballot = sub_group_ballot(1);
+    uint active = sub_group_ballot_bit_count(ballot);
+    bool leader = get_sub_group_local_id() == sub_group_ballot_find_lsb(ballot);
+#endif
+    if (leader)
+        atomic_inc(hist + block * VX_PROBE_STRIDE + active);
+}
+#endif
+
+#if defined(VX_TRACE) || defined(VX_PROBE)
 typedef struct {
     __global uint2 *ev;
     uint n, cap;
+    __global uint *hist;
 } VxTrace;
 inline void vx_event(VxTrace *t, uint block, uint buffer, uint offset)
 {
+#ifdef VX_TRACE
     if (t->n < t->cap)
         t->ev[t->n] = (uint2)(block | (buffer << 8), offset);
     t->n++;
+#endif
+#ifdef VX_PROBE
+    vx_probe(t->hist, block);
+#endif
 }
 #define VX_TRACE_PARAM , VxTrace *trace
 #define VX_TRACE_ARG , trace

@@ -1,0 +1,118 @@
+"""``voxtrace validate``: measured counters beside the simulator, on one device.
+
+For each structure and ray type: the plain kernel (its device time), the
+probed kernel (hardware active masks per block, where the device has a probe;
+:mod:`traversal.probes`) and the traced kernel replayed by the simulator at
+the device's native width with the matching cache preset.  Counters imported
+from a profiler file (:mod:`simt.importers`) add measured efficiency and
+cache hit rates per kernel.  The side-by-side table goes to ``validate.md``
+and ``validate.json``; every measured column that is not available says why.
+"""
+
+import json
+import math
+from pathlib import Path
+
+from accel.atomic import atomic_path
+from accel.trees import build_tree
+from simt.importers import import_profile
+from simt.run import simulate_frame
+from traversal.camera import make_view
+from traversal.cfg import kernel_cfg
+from traversal.probes import measured_efficiency, probe_support
+from traversal.tracer import Tracer
+
+
+def _fmt(v):
+    return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.3f}"
+
+
+def _diff(a, b):
+    if a is None or b is None or math.isnan(a) or math.isnan(b):
+        return None
+    return a - b
+
+
+def run_validate(src, structures, rays_list, out, device=None, spp=None, stack_size=8, seed=0, image=None,
+                 simd=None, preset=None, profile=None, profile_format=None, repeats=3):
+    """Run the three kernels per (structure, rays) and write the comparison (see the module docstring).
+
+    Returns
+    -------
+    dict
+        What ``validate.json`` holds.
+    """
+    cfg = kernel_cfg()
+    out = Path(out)
+    counters = import_profile(profile, profile_format) if profile else []
+    report = {"scene": src.name, "resolution": int(src.grid.resolution), "runs": []}
+    for structure in structures:
+        tracer = Tracer(build_tree(src.grid, structure), device)
+        support = probe_support(tracer.device)
+        width = simd or support.width or 64
+        chosen = preset or ("h100-sxm" if support.kind == "nv" else "gcn-w9100")
+        report.update(device=tracer.device_info.label, probe=support.kind, probe_note=support.reason,
+                      width=width, preset=chosen)
+        view = make_view(src.scene, src.grid.grid_to_world, src.grid.dims, *(image or (None, None)))
+        for rays in rays_list:
+            n_spp = spp if rays in ("soft", "ao") else None
+            timed = tracer.trace(view, rays, spp=n_spp, stack_size=stack_size, seed=seed, repeats=repeats)
+            sim = simulate_frame(src, structure, rays, [width], preset=chosen, out=out / "data", spp=n_spp,
+                                 stack_size=stack_size, seed=seed, image=image, tracer=tracer)[0]
+            run = {"structure": structure, "rays": rays, "milliseconds": timed.median_seconds * 1e3,
+                   "simulated": {"efficiency": sim["efficiency"], "unweighted": sim["efficiency_unweighted"],
+                                 "blocks": dict(zip(cfg.names, sim["block_efficiency"])),
+                                 "l1_hit_rate": sim["l1_hit_rate"], "l2_hit_rate": sim["l2_hit_rate"]}}
+            if support.kind:
+                hist = tracer.probe(view, rays, support.kind, spp=n_spp, stack_size=stack_size, seed=seed)
+                per_block, overall = measured_efficiency(hist, width, cfg.weights[structure])
+                _, unweighted = measured_efficiency(hist, width)
+                run["probe"] = {"efficiency": overall, "unweighted": unweighted,
+                                "blocks": dict(zip(cfg.names, per_block.tolist()))}
+            else:
+                run["probe"] = {"unavailable": support.reason}
+            kernel = "vx_primary" if rays == "primary" else "vx_secondary"
+            mine = [c for c in counters if kernel in c.kernel]
+            if mine:
+                c = mine[-1]
+                run["profiler"] = {"tool": c.tool, "kernel": c.kernel, "efficiency": c.efficiency,
+                                   "l1_hit_rate": c.l1_hit_rate, "l2_hit_rate": c.l2_hit_rate}
+            else:
+                run["profiler"] = {"unavailable": f"no {kernel} launch in --profile" if profile else
+                                   "no --profile file given (Nsight Compute, rocprof or GPUPerfAPI CSV)"}
+            report["runs"].append(run)
+    _write(report, out, cfg)
+    return report
+
+
+def _write(report, out, cfg):
+    lines = [f"# Validation: {report['scene']} at {report['resolution']}",
+             f"Device {report['device']}; simulated at W = {report['width']} with preset `{report['preset']}`.",
+             f"Probe: {report['probe'] or 'not available'} — {report['probe_note']}."]
+    for run in report["runs"]:
+        probe, prof, sim = run["probe"], run["profiler"], run["simulated"]
+        lines.append(f"## {run['structure']} {run['rays']} ({run['milliseconds']:.2f} ms on the device)")
+        if "unavailable" in probe:
+            lines.append(f"Measured active masks not available: {probe['unavailable']}.")
+        if "unavailable" in prof:
+            lines.append(f"Profiler counters not available: {prof['unavailable']}.")
+        rows = [["block", "simulated", "measured", "difference"]]
+        for name in cfg.names:
+            s = sim["blocks"].get(name)
+            m = probe.get("blocks", {}).get(name)
+            rows.append([name, _fmt(s), _fmt(m), _fmt(_diff(s, m))])
+        for label, key in (("overall (weighted)", "efficiency"), ("overall (unweighted)", "unweighted")):
+            s, m = sim[key], probe.get(key)
+            rows.append([label, _fmt(s), _fmt(m), _fmt(_diff(s, m))])
+        if "efficiency" in prof:
+            rows.append([f"overall ({prof['tool']})", _fmt(sim["efficiency"]), _fmt(prof["efficiency"]),
+                         _fmt(_diff(sim["efficiency"], prof["efficiency"]))])
+        for label, key in (("L1 hit rate", "l1_hit_rate"), ("L2 hit rate", "l2_hit_rate")):
+            m = prof.get(key)
+            rows.append([label, _fmt(sim[key]), _fmt(m), _fmt(_diff(sim[key], m))])
+        lines.append("\n".join("| " + " | ".join(r) + " |" + ("\n|---|---|---|---|" if i == 0 else "")
+                               for i, r in enumerate(rows)))
+    with atomic_path(out / "validate.md") as tmp:
+        tmp.write_text("\n\n".join(lines) + "\n")
+    with atomic_path(out / "validate.json") as tmp:
+        tmp.write_text(json.dumps(report, indent=2, default=lambda v: None) + "\n")

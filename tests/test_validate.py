@@ -1,0 +1,98 @@
+"""Measured counters: profiler importers on documented-format fixtures, probes, ``voxtrace validate`` on PoCL."""
+
+import json
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from accel.errors import InputError
+from experiments.cli import main
+from simt.importers import import_profile
+from traversal.probes import STRIDE, measured_efficiency, probe_support
+from traversal.program import KernelOptions
+
+FIXTURES = Path(__file__).parent / "data" / "profilers"
+
+
+def test_nsight_compute_details_and_raw_pages_give_the_same_counters():
+    details = import_profile(FIXTURES / "ncu_details.csv", "ncu")
+    raw = import_profile(FIXTURES / "ncu_raw.csv", "ncu")
+    assert [c.kernel for c in details] == ["vx_primary", "vx_secondary"]
+    # 19.84 active threads of 32 per warp instruction.
+    assert details[0].efficiency == pytest.approx(19.84 / 32)
+    assert details[0].l1_hit_rate == pytest.approx(0.8752) and details[0].l2_hit_rate == pytest.approx(0.931)
+    assert raw[0] == details[0]
+
+
+def test_rocprof_and_omniperf_counters():
+    (rocprof,) = import_profile(FIXTURES / "rocprof_results.csv", "rocprof")
+    assert rocprof.kernel.startswith("vx_primary") and rocprof.efficiency == pytest.approx(0.4125)
+    assert rocprof.l1_hit_rate is None and rocprof.l2_hit_rate == pytest.approx(0.8875)
+    (omniperf,) = import_profile(FIXTURES / "omniperf_metrics.csv", "rocprof")
+    assert omniperf.efficiency == pytest.approx(24 / 64) and omniperf.l1_hit_rate == pytest.approx(0.725)
+
+
+def test_gpuperfapi_valu_utilisation():
+    (gpa,) = import_profile(FIXTURES / "gpa_counters.csv", "gpa")
+    assert gpa.kernel == "vx_primary" and gpa.efficiency == pytest.approx(0.386)
+
+
+def test_a_wrong_profiler_file_is_named():
+    with pytest.raises(InputError, match="gpa_counters.csv: no header row with a 'Kernel Name' column"):
+        import_profile(FIXTURES / "gpa_counters.csv", "ncu")
+    with pytest.raises(InputError, match="no such profiler file"):
+        import_profile(FIXTURES / "missing.csv", "ncu")
+
+
+def fake_device(vendor, gpu, extensions=""):
+    import pyopencl as cl
+
+    kind = cl.device_type.GPU if gpu else cl.device_type.CPU
+    return SimpleNamespace(vendor=vendor, name=f"{vendor} device", type=kind, extensions=extensions)
+
+
+def test_probe_kind_follows_the_vendor_and_never_guesses():
+    assert probe_support(fake_device("NVIDIA Corporation", True)).kind == "nv"
+    assert probe_support(fake_device("Advanced Micro Devices, Inc.", True)).width == 64
+    assert probe_support(fake_device("Intel(R) Corporation", True, "cl_khr_subgroup_ballot")).kind == "ballot"
+    none = probe_support(fake_device("The pocl project", False))
+    assert none.kind is None and "lock-step" in none.reason
+    assert "-DVX_PROBE_NV" in KernelOptions("bvh", probe="nv").defines()
+    assert KernelOptions("bvh", probe="ballot").flags()[0] == "-cl-std=CL3.0"
+
+
+def test_pocl_has_no_probe():
+    from traversal.devices import choose_device
+
+    device, _ = choose_device()
+    assert probe_support(device).kind is None
+
+
+def test_measured_efficiency_of_histograms():
+    hist = np.zeros((2, STRIDE), dtype=np.uint32)
+    hist[0, 32] = 3     # three full warps
+    hist[1, 8] = 1      # one quarter-full warp
+    per_block, overall = measured_efficiency(hist, 32)
+    assert per_block.tolist() == [1.0, 0.25]
+    assert overall == pytest.approx((3 * 32 + 8) / (4 * 32))
+    _, weighted = measured_efficiency(hist, 32, weights=[1.0, 3.0])
+    assert weighted == pytest.approx((3 * 32 + 3 * 8) / ((3 + 3) * 32))
+
+
+def test_validate_on_pocl_runs_through_and_says_what_is_not_measured(tmp_path, capsys):
+    out = tmp_path / "validate"
+    argv = ["validate", "builtin:blob", "--res", "32", "--width", "32", "--height", "16", "--spp", "2",
+            "--structure", "bvh", "--rays", "primary", "--rays", "ao", "--repeats", "1",
+            "--profile", str(FIXTURES / "ncu_details.csv"), "--profile-format", "ncu", "-o", str(out)]
+    assert main(argv) == 0
+    report = json.loads((out / "validate.json").read_text())
+    assert report["probe"] is None and "lock-step" in report["probe_note"]
+    assert [r["rays"] for r in report["runs"]] == ["primary", "ao"]
+    for run in report["runs"]:
+        assert "unavailable" in run["probe"]
+        assert 0 < run["simulated"]["efficiency"] <= 1
+        assert run["profiler"]["tool"] == "Nsight Compute"
+    table = (out / "validate.md").read_text()
+    assert "Measured active masks not available" in table and "| overall (Nsight Compute) |" in table
