@@ -193,33 +193,12 @@ class Tracer:
         from .probes import STRIDE
 
         hist, d_hist = self._buffer((len(kernel_cfg().names), STRIDE), np.uint32)
-        self._measured_pass(view, rays, spp, stack_size, seed, probe=kind, extra=[d_hist])
+        spp = DEFAULT_SPP[rays] if spp is None else int(spp)
+        frame = _Frame(self, view, KernelOptions(self.tree.structure, rays, stack_size, spp, probe=kind), seed)
+        self._run(frame.kernel, frame.args + [d_hist], frame.n_items, 0)
         cl.enqueue_copy(self.queue, hist, d_hist)
         self.queue.finish()
         return hist
-
-    def _measured_pass(self, view, rays, spp, stack_size, seed, probe, extra):
-        """Pass 1 (untraced), then the measured pass with ``extra`` kernel arguments appended."""
-        spp = DEFAULT_SPP[rays] if spp is None else int(spp)
-        w, h = view.width, view.height
-        n = work_items(w, h)
-        cam = [np.uint32(w), np.uint32(h), _float4(view.eye), _float4(view.cam_u), _float4(view.cam_v),
-               _float4(view.cam_w)]
-        _, d_pv = self._buffer((w * h, 4), np.int32)
-        _, d_pt = self._buffer(w * h, np.float32)
-        options = KernelOptions(self.tree.structure, rays, stack_size, spp, probe=probe)
-        primary = self._scene + cam + [d_pv, d_pt]
-        if rays == "primary":
-            self._run(self._kernel(options, "vx_primary"), primary + extra, n, 0)
-            return
-        plain = KernelOptions(self.tree.structure, rays, stack_size, spp)
-        self._run(self._kernel(plain, "vx_primary"), primary, n, 0)
-        _, d_v = self._buffer((w * h * spp, 4), np.int32)
-        _, d_t = self._buffer(w * h * spp, np.float32)
-        light = view.area_corner if rays == "soft" else view.light
-        args = primary + [_float4(light), _float4(view.area_u), _float4(view.area_v), np.float32(view.ao_length),
-                          np.uint32(seed), d_v, d_t]
-        self._run(self._kernel(options, "vx_secondary"), args + extra, n, 0)
 
     def traced_pass(self, view, rays, spp=None, stack_size=8, seed=0):
         """The measured pass of ``rays`` built with ``VX_TRACE``, ready to run over work-item ranges.
@@ -253,15 +232,8 @@ class Tracer:
 
         spp = DEFAULT_SPP[rays] if spp is None else int(spp)
         options = KernelOptions(self.tree.structure, rays, stack_size, spp, counters, store_rays)
-        w, h = view.width, view.height
-        pixels = w * h
-        n = work_items(w, h)
-        cam = [np.uint32(w), np.uint32(h), _float4(view.eye), _float4(view.cam_u), _float4(view.cam_v),
-               _float4(view.cam_w)]
-        pv, d_pv = self._buffer((pixels, 4), np.int32)
-        pt, d_pt = self._buffer(pixels, np.float32)
-        secondary = rays != "primary"
-        slots = pixels * spp if secondary else pixels
+        frame = _Frame(self, view, options, seed)
+        slots = len(frame.t) if frame.t is not None else view.width * view.height
         extra, hosts = [], []
         if store_rays:
             ro, d_ro = self._buffer((slots, 4), np.float32)
@@ -272,25 +244,10 @@ class Tracer:
             cnt, d_cnt = self._buffer((slots, 7), np.int32)
             extra.append(d_cnt)
             hosts.append((cnt, d_cnt))
-        primary_args = self._scene + cam + [d_pv, d_pt]
-        result = TraceResult(rays, options, w, h, pv, pt)
-        if not secondary:
-            result.seconds = self._run(self._kernel(options, "vx_primary"), primary_args + extra, n, repeats)
-        else:
-            # Pass 1 without the optional outputs: they belong to the measured pass.
-            plain = KernelOptions(self.tree.structure, rays, stack_size, spp)
-            self._run(self._kernel(plain, "vx_primary"), primary_args, n, 0)
-            v, d_v = self._buffer((slots, 4), np.int32)
-            t, d_t = self._buffer(slots, np.float32)
-            light = view.area_corner if rays == "soft" else view.light
-            args = (self._scene + cam + [d_pv, d_pt, _float4(light), _float4(view.area_u), _float4(view.area_v),
-                                         np.float32(view.ao_length), np.uint32(seed), d_v, d_t] + extra)
-            result.seconds = self._run(self._kernel(options, "vx_secondary"), args, n, repeats)
-            cl.enqueue_copy(self.queue, v, d_v)
-            cl.enqueue_copy(self.queue, t, d_t)
-            result.voxel, result.t = v, t
-        cl.enqueue_copy(self.queue, pv, d_pv)
-        cl.enqueue_copy(self.queue, pt, d_pt)
+        result = TraceResult(rays, options, view.width, view.height, frame.pv, frame.pt)
+        result.seconds = self._run(frame.kernel, frame.args + extra, frame.n_items, repeats)
+        frame.fetch()
+        result.voxel, result.t = frame.v, frame.t
         for host, buf in hosts:
             cl.enqueue_copy(self.queue, host, buf)
         self.queue.finish()
@@ -317,43 +274,14 @@ class TracedPass:
         self._events = self._d_events = None
         spp = DEFAULT_SPP[rays] if spp is None else int(spp)
         self.options = KernelOptions(tracer.tree.structure, rays, stack_size, spp, trace=True)
-        w, h = view.width, view.height
-        self.n_items = work_items(w, h)
-        pixels = w * h
-        cam = [np.uint32(w), np.uint32(h), _float4(view.eye), _float4(view.cam_u), _float4(view.cam_v),
-               _float4(view.cam_w)]
-        self._pv, d_pv = tracer._buffer((pixels, 4), np.int32)
-        self._pt, d_pt = tracer._buffer(pixels, np.float32)
-        self._keep = [d_pv, d_pt]
-        primary = tracer._scene + cam + [d_pv, d_pt]
-        if rays == "primary":
-            self._kernel = tracer._kernel(self.options, "vx_primary")
-            self._args = primary
-        else:
-            plain = KernelOptions(tracer.tree.structure, rays, stack_size, spp)
-            tracer._run(tracer._kernel(plain, "vx_primary"), primary, self.n_items, 0)
-            cl.enqueue_copy(tracer.queue, self._pv, d_pv)
-            cl.enqueue_copy(tracer.queue, self._pt, d_pt)
-            _, d_v = tracer._buffer((pixels * spp, 4), np.int32)
-            _, d_t = tracer._buffer(pixels * spp, np.float32)
-            self._keep += [d_v, d_t]
-            light = view.area_corner if rays == "soft" else view.light
-            self._kernel = tracer._kernel(self.options, "vx_secondary")
-            self._args = primary + [_float4(light), _float4(view.area_u), _float4(view.area_v),
-                                    np.float32(view.ao_length), np.uint32(seed), d_v, d_t]
+        self._frame = _Frame(tracer, view, self.options, seed)
+        self.n_items = self._frame.n_items
+        self._kernel, self._args = self._frame.kernel, self._frame.args
 
     def results(self):
         """The measured pass's outputs so far: (voxel, t) as :meth:`Tracer.trace` returns them."""
-        import pyopencl as cl
-
-        t = self.tracer
-        d_v, d_t = self._keep[-2], self._keep[-1]
-        n = d_t.size // 4
-        v, tt = np.zeros((n, 4), dtype=np.int32), np.zeros(n, dtype=np.float32)
-        cl.enqueue_copy(t.queue, v, d_v)
-        cl.enqueue_copy(t.queue, tt, d_t)
-        t.queue.finish()
-        return v, tt
+        self._frame.fetch()
+        return self._frame.v, self._frame.t
 
     def run(self, first, count, cap):
         """Trace work-items ``first .. first+count`` (multiples of 64) with slices of ``cap`` events.
@@ -392,3 +320,49 @@ class TracedPass:
                 t.queue.finish()
                 return events, lengths
             cap = longest
+
+
+class _Frame:
+    """One frame's kernel arguments: pass 1 run for secondary rays, the measured pass ready to launch.
+
+    ``kernel`` and ``args`` are the measured pass (``vx_primary`` for primary
+    rays, else ``vx_secondary``) before any optional outputs; ``pv``/``pt``
+    and, for secondary rays, ``v``/``t`` are the host arrays :meth:`fetch`
+    fills.
+    """
+
+    def __init__(self, tracer, view, options, seed):
+        w, h = view.width, view.height
+        self.tracer = tracer
+        self.n_items = work_items(w, h)
+        cam = [np.uint32(w), np.uint32(h), _float4(view.eye), _float4(view.cam_u), _float4(view.cam_v),
+               _float4(view.cam_w)]
+        self.pv, self._d_pv = tracer._buffer((w * h, 4), np.int32)
+        self.pt, self._d_pt = tracer._buffer(w * h, np.float32)
+        primary = tracer._scene + cam + [self._d_pv, self._d_pt]
+        self.v = self.t = None
+        if options.rays == "primary":
+            self.kernel, self.args = tracer._kernel(options, "vx_primary"), primary
+            return
+        # Pass 1 without the options of the measured pass: they belong to pass 2.
+        plain = KernelOptions(options.structure, options.rays, options.stack_size, options.spp)
+        tracer._run(tracer._kernel(plain, "vx_primary"), primary, self.n_items, 0)
+        slots = w * h * options.spp
+        self.v, self._d_v = tracer._buffer((slots, 4), np.int32)
+        self.t, self._d_t = tracer._buffer(slots, np.float32)
+        light = view.area_corner if options.rays == "soft" else view.light
+        self.kernel = tracer._kernel(options, "vx_secondary")
+        self.args = primary + [_float4(light), _float4(view.area_u), _float4(view.area_v), np.float32(view.ao_length),
+                               np.uint32(seed), self._d_v, self._d_t]
+
+    def fetch(self):
+        """Copy the frame's outputs to the host arrays."""
+        import pyopencl as cl
+
+        q = self.tracer.queue
+        cl.enqueue_copy(q, self.pv, self._d_pv)
+        cl.enqueue_copy(q, self.pt, self._d_pt)
+        if self.t is not None:
+            cl.enqueue_copy(q, self.v, self._d_v)
+            cl.enqueue_copy(q, self.t, self._d_t)
+        q.finish()
