@@ -33,7 +33,8 @@ def assert_agrees(grid, origins, dirs, tmin, tmax, voxel, t, rare=True):
     return agreement
 
 
-@pytest.fixture(scope="module", params=[("builtin:room", 96), ("builtin:scan", 80), ("builtin:courtyard", 128)],
+@pytest.fixture(scope="module", params=[("builtin:blob", 64), ("builtin:room", 96), ("builtin:scan", 80),
+                                        ("builtin:courtyard", 128)],
                 ids=lambda p: p[0].split(":")[1])
 def scene(request):
     return resolve_scene(request.param[0], request.param[1])
