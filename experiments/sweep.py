@@ -157,12 +157,15 @@ def run_study(study, out, scenes=None, quiet=False):
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), unit="cell", disable=quiet,
                desc=f"study {study.name}")
     t0 = time.perf_counter()
-    for job in todo:
-        bar.set_postfix_str(f"{_scene_name(job.scene)} {job.resolution} {job.structure} {job.rays}")
-        run_job(job, study, out, cache, key)
-        bar.update(1)
-    bar.close()
-    write_report(study, out)
+    try:
+        for job in todo:
+            bar.set_postfix_str(f"{_scene_name(job.scene)} {job.resolution} {job.structure} {job.rays}")
+            run_job(job, study, out, cache, key)
+            bar.update(1)
+    finally:
+        # Also when interrupted: the report of the cells done so far.
+        bar.close()
+        write_report(study, out)
     if not quiet:
         print(f"{len(todo)} cells run in {time.perf_counter() - t0:.0f} s, {len(jobs) - len(todo)} already done "
               f"-> {out / 'REPORT.md'}")
