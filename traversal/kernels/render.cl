@@ -77,6 +77,10 @@ inline void vx_store_counters(__global int *c, size_t slot, const VxHit *h)
     VX_EVENT((h).voxel.x >= 0 ? VX_BLOCK_HIT : VX_BLOCK_MISS); \
     VX_EVENT(VX_BLOCK_STORE)
 
+/* One ray's outputs: voxel and w (the entered face, or the traced flag), distance, counters. */
+#define VX_STORE_RESULT(slot, h, w) \
+    (out_voxel[slot] = (int4)((h).voxel, (w)), out_t[slot] = (h).t, VX_STORE_COUNTERS(slot, h))
+
 #define VX_SCENE_ARGS __global const uint *nodes, __global const ushort *leaves, uint root, \
     float4 root_lo, float4 root_hi, uint width, uint height, float4 eye, float4 cam_u, float4 cam_v, float4 cam_w
 
@@ -121,10 +125,7 @@ __kernel void vx_primary(VX_SCENE_ARGS, __global int4 *out_voxel, __global float
         VxRay r = vx_ray(eye.xyz, vx_camera_dir(px, width, height, cam_u, cam_v, cam_w), 0.0f, INFINITY);
         VX_STORE_RAY(p, r);
         VX_TRACE_RAY(h, r);
-        int face = h.voxel.x >= 0 ? vx_entry_face(&r, h.voxel, h.t) : -1;
-        out_voxel[p] = (int4)(h.voxel, face);
-        out_t[p] = h.t;
-        VX_STORE_COUNTERS(p, h);
+        VX_STORE_RESULT(p, h, h.voxel.x >= 0 ? vx_entry_face(&r, h.voxel, h.t) : -1);
     }
     VX_EVENT(VX_BLOCK_EXIT);
     VX_TRACE_END(gid);
@@ -143,9 +144,7 @@ __kernel void vx_trace_rays(__global const uint *nodes, __global const ushort *l
         VX_EVENT(VX_BLOCK_SAMPLE);
         VxRay r = vx_ray(o.xyz, d.xyz, o.w, d.w);
         VX_TRACE_RAY(h, r);
-        out_voxel[i] = (int4)(h.voxel, 1);
-        out_t[i] = h.t;
-        VX_STORE_COUNTERS(i, h);
+        VX_STORE_RESULT(i, h, 1);
     }
     VX_EVENT(VX_BLOCK_EXIT);
     VX_TRACE_END(i);
@@ -189,9 +188,7 @@ __kernel void vx_secondary(VX_SCENE_ARGS, __global const int4 *prim_voxel, __glo
             size_t slot = p * VX_SPP + s;
             VX_STORE_RAY(slot, r);
             VX_TRACE_RAY(h, r);
-            out_voxel[slot] = (int4)(h.voxel, 1);
-            out_t[slot] = h.t;
-            VX_STORE_COUNTERS(slot, h);
+            VX_STORE_RESULT(slot, h, 1);
         }
     }
     VX_EVENT(VX_BLOCK_EXIT);
