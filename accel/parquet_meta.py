@@ -61,7 +61,10 @@ def read_table(path, fmt, version, columns=None):
     for k, v in raw.items():
         key = k.decode()
         if key.startswith("voxtrace."):
-            meta[key[len("voxtrace."):]] = json.loads(v)
+            try:
+                meta[key[len("voxtrace."):]] = json.loads(v)
+            except ValueError:
+                raise InputError(f"{path}: metadata {key} is not JSON; not a voxtrace {fmt} file") from None
     if meta.get("format") != fmt:
         raise InputError(
             f"{path}: not a voxtrace {fmt} file (its voxtrace.format is {meta.get('format')!r})"

@@ -5,7 +5,8 @@ Rows ``(buffer, chunk, data)``: ``buffer`` is ``"interior"`` or ``"leaves"``,
 uploaded to a device), ``chunk`` orders them.  Schema metadata (JSON values):
 ``voxtrace.format`` = ``"tree"``, ``voxtrace.format_version`` = 1,
 ``structure``, ``node_layout`` (name and size in bytes), ``root``,
-``root_cell``, ``dims``, ``grid_to_world`` and ``stats``.
+``root_cell``, ``dims``, ``grid_to_world`` and ``stats`` (less
+``build_seconds``: the same voxels give the same bytes).
 """
 
 import numpy as np
@@ -42,7 +43,8 @@ def save_tree(tree, path):
         "root_cell": [int(v) for v in tree.root_cell],
         "dims": [int(v) for v in tree.dims],
         "grid_to_world": tree.grid_to_world.tolist(),
-        "stats": tree.stats,
+        # Without the build time, so that the same voxels give the same bytes.
+        "stats": {k: v for k, v in tree.stats.items() if k != "build_seconds"},
     }
     write_table(table, path, FORMAT, VERSION, meta)
 

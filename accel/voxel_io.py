@@ -56,11 +56,15 @@ def load_voxels(path):
         if key not in meta:
             raise InputError(f"{path}: metadata key voxtrace.{key} is missing")
     positions = np.stack([table.column(a).to_numpy() for a in "xyz"], axis=1).astype(np.uint16)
+    dims = np.asarray(meta["dims"], dtype=np.int64)
+    if len(positions) and np.any(positions.max(axis=0) >= dims):
+        raise InputError(f"{path}: voxel positions reach {positions.max(axis=0).tolist()}, outside the grid "
+                         f"{dims.tolist()} of its metadata")
     extra = {k: v for k, v in meta.items()
              if k not in ("format", "format_version", "resolution", "dims", "grid_to_world")}
     return VoxelGrid(
         positions=np.ascontiguousarray(positions),
-        dims=np.asarray(meta["dims"], dtype=np.int64),
+        dims=dims,
         grid_to_world=np.asarray(meta["grid_to_world"], dtype=np.float64),
         resolution=int(meta["resolution"]),
         metadata=extra,

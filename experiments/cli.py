@@ -17,6 +17,32 @@ from accel.errors import InputError
 EXIT_USAGE = 2
 
 
+def _ranged(low, high, what):
+    """An argparse type: an integer in low..high."""
+    def parse(text):
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{what}: expected an integer, got {text!r}") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"{what} {value} is outside {low}..{high}")
+        return value
+    return parse
+
+
+SEED = _ranged(0, 2**32 - 1, "seed")
+REPEATS = _ranged(1, 100, "repeats")
+SIMD = _ranged(1, 1024, "SIMD width")
+PIXELS = _ranged(1, 16384, "image size")
+
+
+def _image(args):
+    """The --width/--height pair for the frame commands; None keeps the scene camera's size."""
+    if args.width is None and args.height is None:
+        return None
+    return args.width, args.height
+
+
 def cmd_voxelize(args):
     from accel.scene import load_scene
     from accel.voxel_io import save_voxels
@@ -85,9 +111,9 @@ def cmd_render(args):
     result = tracer.trace(view, args.rays, spp=args.spp, stack_size=args.stack, seed=args.seed,
                           repeats=args.repeats)
     out = Path(args.output)
+    seconds = result.median_seconds
     save_image(result, out / "image.png")
     save_rays(result, view, out / "rays.parquet", seed=args.seed)
-    seconds = result.median_seconds
     report = {
         "scene": src.name, "source": src.scene.source, "resolution": src.grid.resolution,
         "voxels": len(src.grid), "structure": args.structure, "rays": args.rays,
@@ -110,11 +136,8 @@ def cmd_simulate(args):
 
     check_lane_events(args.lane_events)
     widths = sorted(set(args.simd or [64]))
-    bad = [w for w in widths if not 1 <= w <= 1024]
-    if bad:
-        raise InputError(f"--simd {bad[0]}: SIMD widths must be in 1..1024")
     src = resolve_scene(args.scene, args.res, args.scenes, args.seed)
-    image = (args.width, args.height) if args.width or args.height else None
+    image = _image(args)
     bar = tqdm(total=None, unit="work-items", disable=args.quiet, desc=f"simulate {args.structure} {args.rays}")
 
     def progress(done, total):
@@ -149,7 +172,7 @@ def cmd_validate(args):
     if args.profile and not args.profile_format:
         raise InputError(f"--profile needs --profile-format ({', '.join(FORMATS)})")
     src = resolve_scene(args.scene, args.res, args.scenes, args.seed)
-    image = (args.width, args.height) if args.width and args.height else None
+    image = _image(args)
     report = run_validate(src, args.structure or ["bvh", "kd", "octree"], args.rays or ["primary", "ao"],
                           args.output, device=args.device, spp=args.spp, stack_size=args.stack, seed=args.seed,
                           image=image, simd=args.simd, preset=args.preset, profile=args.profile,
@@ -198,7 +221,7 @@ def _parser():
     v.add_argument("--res", type=int, required=True, help="voxels along the longest axis, 1..65535")
     v.add_argument("-o", "--output", required=True, help="output voxel file (.parquet)")
     v.add_argument("--scenes", help=scenes_help)
-    v.add_argument("--seed", type=int, default=0, help="seed of a built-in scene (default 0)")
+    v.add_argument("--seed", type=SEED, default=0, help="seed of a built-in scene (default 0)")
     v.set_defaults(func=cmd_voxelize)
 
     b = sub.add_parser("build", help="build a BVH, KD tree or octree from a voxel file")
@@ -217,29 +240,29 @@ def _parser():
     bb.add_argument("--peer-res", type=int, default=256,
                     help="resolution of the trimesh comparison (trimesh's voxeliser needs minutes and "
                          "tens of GB beyond 512)")
-    bb.add_argument("--repeat", type=int, default=3, help="runs per measurement (the median is kept)")
+    bb.add_argument("--repeat", type=REPEATS, default=3, help="runs per measurement (the median is kept)")
     bb.add_argument("--scenes", help=scenes_help)
     bb.set_defaults(func=cmd_bench)
     bt = bsub.add_parser("trace", help="kernels' rays/s per structure and ray type against Embree and the DDA")
     bt.add_argument("--scene", default="builtin:courtyard")
     bt.add_argument("--res", type=int, default=512)
-    bt.add_argument("--width", type=int, default=640)
-    bt.add_argument("--height", type=int, default=360)
+    bt.add_argument("--width", type=PIXELS, default=640)
+    bt.add_argument("--height", type=PIXELS, default=360)
     bt.add_argument("--spp", type=int, default=8, help="rays per pixel of soft shadows and AO")
-    bt.add_argument("--repeats", type=int, default=3)
+    bt.add_argument("--repeats", type=REPEATS, default=3)
     bt.add_argument("--device", help="OpenCL device name")
     bt.add_argument("--scenes", help=scenes_help)
     bt.set_defaults(func=cmd_bench_trace)
     bs = bsub.add_parser("simulate", help="traced-and-simulated time against the plain kernel; AO-frame memory")
     bs.add_argument("--scene", default="builtin:courtyard")
     bs.add_argument("--res", type=int, default=512)
-    bs.add_argument("--width", type=int, default=1280)
-    bs.add_argument("--height", type=int, default=720)
+    bs.add_argument("--width", type=PIXELS, default=1280)
+    bs.add_argument("--height", type=PIXELS, default=720)
     bs.add_argument("--structure", default="bvh", choices=STRUCTURES)
-    bs.add_argument("--repeats", type=int, default=3)
+    bs.add_argument("--repeats", type=REPEATS, default=3)
     bs.add_argument("--ao-spp", type=int, default=36)
-    bs.add_argument("--ao-width", type=int, help="AO frame width (default: --width)")
-    bs.add_argument("--ao-height", type=int, help="AO frame height (default: --height)")
+    bs.add_argument("--ao-width", type=PIXELS, help="AO frame width (default: --width)")
+    bs.add_argument("--ao-height", type=PIXELS, help="AO frame height (default: --height)")
     bs.set_defaults(func=cmd_bench_simulate)
 
     r = sub.add_parser("render", help="trace one ray type with one structure; write image, rays and timings")
@@ -247,12 +270,12 @@ def _parser():
     r.add_argument("--structure", required=True, choices=STRUCTURES)
     r.add_argument("--rays", required=True, choices=RAY_TYPES)
     r.add_argument("--res", type=int, help="voxelisation resolution (default: the scene's first)")
-    r.add_argument("--width", type=int, help="image width (default: the scene camera's)")
-    r.add_argument("--height", type=int, help="image height (default: the scene camera's)")
+    r.add_argument("--width", type=PIXELS, help="image width (default: the scene camera's)")
+    r.add_argument("--height", type=PIXELS, help="image height (default: the scene camera's)")
     r.add_argument("--spp", type=int, help="rays per pixel of soft shadows and AO (default 36)")
     r.add_argument("--stack", type=int, default=8, help="short-stack entries (default 8)")
-    r.add_argument("--seed", type=int, default=0, help="seed of random rays and built-in scenes")
-    r.add_argument("--repeats", type=int, default=3, help="timed runs after a warm-up; the median is reported")
+    r.add_argument("--seed", type=SEED, default=0, help="seed of random rays and built-in scenes")
+    r.add_argument("--repeats", type=REPEATS, default=3, help="timed runs after a warm-up; the median is reported")
     r.add_argument("--device", help=f"OpenCL device name (default: ${DEVICE_ENV}, then PoCL's CPU)")
     r.add_argument("--scenes", help=scenes_help)
     r.add_argument("-o", "--output", required=True, help="output folder")
@@ -262,16 +285,16 @@ def _parser():
     m.add_argument("scene", metavar="SCENE", help="builtin:NAME, shipped scene, .toml, mesh file or voxel .parquet")
     m.add_argument("--structure", required=True, choices=STRUCTURES)
     m.add_argument("--rays", required=True, choices=RAY_TYPES)
-    m.add_argument("--simd", type=int, action="append", help="SIMD width, 1..1024 (repeat for several; default 64)")
-    m.add_argument("--preset", default="gcn-w9100", help=f"cache preset: {', '.join(PRESETS)}")
-    m.add_argument("--lane-events", help="also write lane_events and cache_trace: all, tile numbers 0,5,9, or a rate")
+    m.add_argument("--simd", type=SIMD, action="append", help="SIMD width, 1..1024 (repeat for several; default 64)")
+    m.add_argument("--preset", default="gcn-w9100", choices=list(PRESETS), help="cache preset")
+    m.add_argument("--lane-events", help="also write lane_events and cache_trace: all, 8x8 tile numbers (0,5,9), or a rate (0.1)")
     m.add_argument("--weights", help="TOML with [weights.STRUCTURE] tables overriding the block weights")
     m.add_argument("--res", type=int, help="voxelisation resolution (default: the scene's first)")
-    m.add_argument("--width", type=int, help="image width (default: the scene camera's)")
-    m.add_argument("--height", type=int, help="image height (default: the scene camera's)")
+    m.add_argument("--width", type=PIXELS, help="image width (default: the scene camera's)")
+    m.add_argument("--height", type=PIXELS, help="image height (default: the scene camera's)")
     m.add_argument("--spp", type=int, help="rays per pixel of soft shadows and AO (default 36)")
     m.add_argument("--stack", type=int, default=8)
-    m.add_argument("--seed", type=int, default=0)
+    m.add_argument("--seed", type=SEED, default=0)
     m.add_argument("--device", help="OpenCL device name")
     m.add_argument("--scenes", help=scenes_help)
     m.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -291,13 +314,13 @@ def _parser():
     va.add_argument("--rays", action="append", choices=RAY_TYPES, help="repeat for several (default primary, ao)")
     va.add_argument("--device", help="OpenCL device name")
     va.add_argument("--res", type=int)
-    va.add_argument("--width", type=int)
-    va.add_argument("--height", type=int)
+    va.add_argument("--width", type=PIXELS)
+    va.add_argument("--height", type=PIXELS)
     va.add_argument("--spp", type=int)
     va.add_argument("--stack", type=int, default=8)
-    va.add_argument("--seed", type=int, default=0)
-    va.add_argument("--repeats", type=int, default=3)
-    va.add_argument("--simd", type=int, help="simulated width (default: the device's native width, else 64)")
+    va.add_argument("--seed", type=SEED, default=0)
+    va.add_argument("--repeats", type=REPEATS, default=3)
+    va.add_argument("--simd", type=SIMD, help="simulated width (default: the device's native width, else 64)")
     va.add_argument("--preset", choices=list(PRESETS), help="cache preset (default: by vendor)")
     va.add_argument("--profile", help="profiler CSV to import")
     va.add_argument("--profile-format", choices=["ncu", "rocprof", "gpa"])
@@ -320,6 +343,10 @@ def main(argv=None):
         args.func(args)
     except InputError as err:
         print(f"voxtrace: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
+    except OSError as err:
+        # A path the user gave that can not be read or written (a folder, no permission, a full disk).
+        print(f"voxtrace: error: {err.filename or ''}: {err.strerror or err}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("voxtrace: interrupted", file=sys.stderr)

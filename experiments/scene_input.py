@@ -41,6 +41,8 @@ def resolve_scene(spec, res=None, scenes=None, seed=0):
         if res is not None:
             raise InputError(f"{spec} is already voxelised: --res does not apply")
         grid = load_voxels(spec)
+        if len(grid) == 0:
+            raise InputError(f"{spec}: the voxel file holds no voxels: there is nothing to trace")
         lo = grid.grid_to_world @ np.r_[grid.positions.min(axis=0), 1.0]
         hi = grid.grid_to_world @ np.r_[grid.positions.max(axis=0) + 1.0, 1.0]
         bounds = np.stack([lo[:3], hi[:3]])

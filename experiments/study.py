@@ -98,9 +98,11 @@ def load_study(spec, scenes=None):
         out of range, a scene that can not be found.
     """
     path = study_path(spec)
-    text = path.read_text()
     try:
+        text = path.read_text()
         data = tomllib.loads(text)
+    except (OSError, UnicodeDecodeError) as err:
+        raise InputError(f"{path}: can not be read as a study file ({err})") from None
     except tomllib.TOMLDecodeError as err:
         raise InputError(f"{path}: not valid TOML ({err})") from None
     unknown = sorted(set(data) - set(_FIELDS))
@@ -114,9 +116,15 @@ def load_study(spec, scenes=None):
             _fail(path, key, "missing")
         if not isinstance(data[key], kind) or isinstance(data[key], bool):
             _fail(path, key, f"expected {kind.__name__}, got {type(data[key]).__name__} {data[key]!r}")
+    names = {}
     for spec_ in data["scenes"]:
         if not isinstance(spec_, str):
             _fail(path, "scenes", f"expected scene names, got {spec_!r}")
+        # Cells and datasets are filed under this name.
+        name = spec_.split(":", 1)[1] if spec_.startswith("builtin:") else Path(spec_).stem
+        if name in names:
+            _fail(path, "scenes", f"{spec_!r} and {names[name]!r} would share the name {name!r}")
+        names[name] = spec_
         try:
             load_scene(spec_, scene_dir=scenes)
         except InputError as err:
@@ -134,7 +142,7 @@ def load_study(spec, scenes=None):
     image = _ints(path, "image", data["image"], 1, 16384)
     if len(image) != 2:
         _fail(path, "image", f"expected [width, height], got {data['image']!r}")
-    for key, low, high in (("samples", 1, 1024), ("stack", 1, 64), ("repeats", 1, 100)):
+    for key, low, high in (("samples", 1, 1024), ("stack", 1, 64), ("repeats", 1, 100), ("seed", 0, 2**32 - 1)):
         _ints(path, key, [data[key]], low, high)
     return Study(
         name=data["name"], description=data["description"], scenes=tuple(data["scenes"]),

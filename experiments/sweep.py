@@ -1,8 +1,8 @@
 """``voxtrace run``: a study, cell by cell, resumable, then its report.
 
 A *job* is one (scene, resolution, structure, ray type): it times the plain
-kernel on the device, traces the frame once and simulates it at every SIMD
-width of the study.  It leaves one *cell* file per width,
+kernel on the device, then traces the frame once per cache preset and
+simulates it at every SIMD width of the study.  It leaves one *cell* file per width,
 ``cells/scene=S/resolution=N/structure=X/rays=R/width=W.json``, written
 atomically after the job's datasets are in place; a re-run skips jobs whose
 cells all exist and were made with the same settings, so a killed run loses

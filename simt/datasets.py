@@ -44,6 +44,7 @@ Columns named like a partition key (``scene``, ``resolution``,
 ``structure``, ``rays``, ``width``) live in the path only.
 """
 
+import json
 from pathlib import Path
 
 import pyarrow as pa
@@ -81,7 +82,7 @@ class DatasetWriter:
         table = table.drop_columns([k for k in keys if k in table.column_names])
         k = self._parts.get((name, width), 0)
         self._parts[(name, width)] = k + 1
-        meta = {"voxtrace.format": name, "voxtrace.format_version": str(VERSION)}
+        meta = {"voxtrace.format": json.dumps(name), "voxtrace.format_version": json.dumps(VERSION)}
         table = table.replace_schema_metadata(meta)
         with atomic_path(folder / f"part-{k:05d}.parquet") as tmp:
             pq.write_table(table, tmp, compression="zstd")

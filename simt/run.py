@@ -13,16 +13,17 @@ import numba as nb
 import numpy as np
 import pyarrow as pa
 
+from accel.errors import InputError
 from accel.trees import build_tree
 from traversal.camera import make_view
 from traversal.cfg import BUFFERS, kernel_cfg
 from traversal.rays import pixel_of
-from traversal.tracer import Tracer
+from traversal.tracer import TILE, Tracer
 
 from .cache import CacheModel
 from .datasets import DatasetWriter, mask_columns
 from .presets import get_preset
-from .warps import simulate_warps
+from .warps import check_width, simulate_warps
 
 LANE_COUNTS = {"samples": "sample", "interior": "interior", "leaves": "leaf", "voxels": "voxel", "pushes": "push",
                "pops": "pop", "drops": "drop", "restarts": "restart", "hits": "hit"}
@@ -75,37 +76,50 @@ class _WidthState:
     block_active: np.ndarray = None
 
 
-def _lane_selection(spec, first, count, n_lanes_per_tile=64):
-    """Which lanes of a batch ``lane_events`` keeps: "all", a rate in (0, 1], or tile numbers "3,17"."""
+def _tiles(spec):
+    """The tile numbers of a ``--lane-events`` value, or None if it is "all" or a rate."""
+    if spec == "all" or "." in spec:
+        return None
+    return [int(t) for t in spec.split(",")]
+
+
+def _lane_selection(spec, first, count):
+    """Which lanes of a batch ``lane_events`` keeps (see :func:`check_lane_events`)."""
     lanes = np.arange(first, first + count)
     if spec is None:
         return np.zeros(count, dtype=bool)
     if spec == "all":
         return np.ones(count, dtype=bool)
-    if "," in spec or spec.isdigit():
-        tiles = np.array([int(t) for t in spec.split(",")])
-        return np.isin(lanes // n_lanes_per_tile, tiles)
+    tiles = _tiles(spec)
+    if tiles is not None:
+        return np.isin(lanes // (TILE * TILE), tiles)
     rate = float(spec)
     h = (lanes.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(40)
     return h.astype(np.float64) / float(1 << 24) < rate
 
 
-def check_lane_events(spec):
-    """Validate a ``--lane-events`` value, raising :class:`InputError` if invalid."""
-    from accel.errors import InputError
+def check_lane_events(spec, n_items=None):
+    """Validate a ``--lane-events`` value: "all", 8x8 tile numbers ("0,5,9"), or a rate with a decimal point ("0.1").
 
+    Raises :class:`InputError` if it is none of these, or names a tile outside
+    a frame of ``n_items`` work-items.
+    """
     if spec is None or spec == "all":
         return spec
+    bad = InputError(f"--lane-events {spec!r}: expected 'all', tile numbers like '0,5,9', "
+                     "or a sampling rate with a decimal point in (0, 1] like '0.1'")
     try:
-        if "," in spec or spec.isdigit():
-            [int(t) for t in spec.split(",")]
-            return spec
-        rate = float(spec)
+        tiles = _tiles(spec)
+        rate = None if tiles is not None else float(spec)
     except ValueError:
-        rate = -1.0
-    if not 0.0 < rate <= 1.0:
-        raise InputError(f"--lane-events {spec!r}: expected 'all', tile numbers like '0,5,9', "
-                         "or a sampling rate in (0, 1]")
+        raise bad from None
+    if tiles is not None:
+        last = None if n_items is None else n_items // (TILE * TILE) - 1
+        out = [t for t in tiles if t < 0 or (last is not None and t > last)]
+        if out:
+            raise InputError(f"--lane-events: tile {out[0]} is outside the frame's tiles 0..{last}")
+    elif not 0.0 < rate <= 1.0:
+        raise bad
     return spec
 
 
@@ -156,6 +170,7 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
         simulating (every width); and the device.
     """
     lane_events = check_lane_events(lane_events)
+    widths = [check_width(w) for w in widths]
     p = get_preset(preset)
     cfg = kernel_cfg() if weights is None else kernel_cfg().with_weights(weights)
     weight = cfg.weights[structure]
@@ -166,6 +181,7 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     view = make_view(src.scene, src.grid.grid_to_world, src.grid.dims, w_px, h_px)
     traced = tracer.traced_pass(view, rays, spp=spp, stack_size=stack_size, seed=seed)
     n_items = traced.n_items
+    check_lane_events(lane_events, n_items)
     nodes_bytes = -(-tree.nodes.nbytes // _BUFFER_ALIGN) * _BUFFER_ALIGN
     addr_base = np.array([0, nodes_bytes], dtype=np.int64)
     block_bytes = np.array([tree.layout.size if n == "interior" else cfg.memory_bytes.get(n, 0) for n in cfg.names])

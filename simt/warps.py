@@ -26,10 +26,21 @@ import numba as nb
 import numpy as np
 
 from accel.build_common import grow
+from accel.errors import InputError
 
 
 class TraceError(ValueError):
     """A lane's trace does not follow the kernel's control-flow graph."""
+
+
+MAX_WIDTH = 1024
+
+
+def check_width(width):
+    """Validate a SIMD width, raising :class:`InputError` unless it is in 1..1024."""
+    if isinstance(width, bool) or not isinstance(width, (int, np.integer)) or not 1 <= width <= MAX_WIDTH:
+        raise InputError(f"SIMD width {width!r} is outside 1..{MAX_WIDTH}")
+    return int(width)
 
 
 @nb.njit(cache=True, nogil=True)
@@ -234,8 +245,7 @@ def simulate_warps(events, lengths, width, cfg, addr_base, block_bytes, line_byt
     TraceError
         If a lane's trace leaves the control-flow graph.
     """
-    if not 1 <= width <= 1024:
-        raise ValueError(f"SIMD width {width} is outside 1..1024")
+    width = check_width(width)
     events = np.ascontiguousarray(events, dtype=np.uint32)
     lengths = np.asarray(lengths, dtype=np.int64)
     n_warps = -(-len(lengths) // width)

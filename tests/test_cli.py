@@ -20,6 +20,7 @@ def test_voxelize_then_build_each_structure(tmp_path, capsys):
         assert main(["build", str(vox), "--structure", structure, "-o", str(out), "--json"]) == 0
         stats = json.loads(capsys.readouterr().out)
         assert stats["voxels"] == len(grid)
+        stats.pop("build_seconds")
         assert load_tree(out).stats == stats
 
 
@@ -63,3 +64,43 @@ def test_render_rejects_a_bad_device_without_output(tmp_path, capsys):
     assert main(argv) == 2
     assert "no-such-device" in capsys.readouterr().err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("argv", [
+    ["render", "builtin:room", "--structure", "bvh", "--rays", "primary", "--width", "0"],
+    ["render", "builtin:room", "--structure", "bvh", "--rays", "primary", "--repeats", "0"],
+    ["render", "builtin:room", "--structure", "bvh", "--rays", "primary", "--seed", str(2**32)],
+    ["simulate", "builtin:room", "--structure", "bvh", "--rays", "primary", "--simd", "2000"],
+    ["simulate", "builtin:room", "--structure", "bvh", "--rays", "primary", "--preset", "nosuch"],
+])
+def test_out_of_range_options_are_usage_errors(tmp_path, capsys, argv):
+    with pytest.raises(SystemExit) as exit_:
+        main(argv + ["-o", str(tmp_path / "out")])
+    assert exit_.value.code == 2
+    assert "Traceback" not in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_bad_inputs_of_the_frame_commands_are_one_line_errors(tmp_path, capsys):
+    import numpy as np
+
+    from accel.voxel_io import save_voxels
+    from accel.voxelize import VoxelGrid
+
+    empty = tmp_path / "empty.parquet"
+    save_voxels(VoxelGrid(np.zeros((0, 3), np.uint16), np.array([4, 4, 4]), np.eye(4), 4), empty)
+    outside = tmp_path / "outside.parquet"
+    save_voxels(VoxelGrid(np.array([[70, 0, 0]], np.uint16), np.array([4, 4, 4]), np.eye(4), 4), outside)
+    cases = [
+        (["render", str(empty), "--structure", "bvh", "--rays", "primary"], "holds no voxels"),
+        (["render", str(outside), "--structure", "bvh", "--rays", "primary"], "outside the grid"),
+        (["simulate", "builtin:blob", "--res", "16", "--width", "16", "--height", "8", "--structure", "bvh",
+          "--rays", "primary", "--lane-events", "999", "--quiet"], "tile 999 is outside"),
+        (["voxelize", "builtin:blob", "--res", "8"], "Is a directory"),
+    ]
+    for argv, message in cases:
+        out = tmp_path / "folder"
+        out.mkdir(exist_ok=True)
+        assert main(argv + ["-o", str(out)]) == 2, argv
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err, err

@@ -65,7 +65,10 @@ def test_tree_file_round_trip(grid, structure, tmp_path):
     assert back.leaves.tobytes() == tree.leaves.tobytes()
     assert back.root == tree.root and back.structure == structure
     np.testing.assert_array_equal(back.root_cell, tree.root_cell)
-    assert back.stats == tree.stats
+    assert back.stats == {k: v for k, v in tree.stats.items() if k != "build_seconds"}
+    # The same voxels give the same bytes: the build time stays out of the file.
+    save_tree(build_tree(grid, structure), tmp_path / "again.parquet")
+    assert (tmp_path / "again.parquet").read_bytes() == (tmp_path / "t.parquet").read_bytes()
 
 
 def test_wrong_files_are_named_in_the_error(grid, tmp_path):

@@ -1,5 +1,6 @@
 """The SIMT simulator: an obviously correct replay, lane conservation, the cache model, real kernel traces."""
 
+import json
 from collections import OrderedDict
 
 import numpy as np
@@ -251,6 +252,9 @@ def test_a_simulated_frame_writes_datasets_pandas_reads(room, tmp_path):
     assert len(columns(tmp_path / "cache_trace")["line"]) > 0
     assert columns(tmp_path / "cfg")["name"].tolist() == list(CFG.names)
     assert sorted(columns(tmp_path / "summary")["width"]) == widths
+    part = next((tmp_path / "warp_steps").glob("**/*.parquet"))
+    meta = pq.read_schema(part).metadata
+    assert json.loads(meta[b"voxtrace.format"]) == "warp_steps" and json.loads(meta[b"voxtrace.format_version"]) == 1
 
 
 def columns(path):

@@ -4,6 +4,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from accel.errors import InputError
+
 
 @dataclass(frozen=True)
 class View:
@@ -55,8 +57,11 @@ def make_view(scene, grid_to_world, dims, width=None, height=None):
         Image size; default the scene camera's.
     """
     cam = scene.camera
-    width = int(width or cam.width)
-    height = int(height or cam.height)
+    width = int(cam.width if width is None else width)
+    height = int(cam.height if height is None else height)
+    for name, v in (("width", width), ("height", height)):
+        if not 1 <= v <= 16384:
+            raise InputError(f"image {name} {v} is outside 1..16384 pixels")
     world_to_grid = np.linalg.inv(np.asarray(grid_to_world, dtype=np.float64))
 
     def point(p):

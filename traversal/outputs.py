@@ -4,8 +4,8 @@ Rays file (``voxtrace.format = "rays"``, version 1), one row per traced ray:
 ``pixel`` uint32 (``y * width + x``), ``sample`` uint16, ``origin_x/y/z`` and
 ``direction_x/y/z`` float32 (grid units, exactly as traced), ``t_max``
 float32, ``hit_x/y/z`` int32 (-1 on a miss) and ``t`` float32 (inf on a miss).
-Rays are regenerated on the host (:mod:`traversal.rays`) and written in
-batches, so memory stays bounded.
+Rays are regenerated on the host (:mod:`traversal.rays`, the whole frame at
+once: 24 bytes a ray) and written in row groups of a million.
 """
 
 import json

@@ -154,6 +154,8 @@ class Tracer:
         import pyopencl as cl
 
         n = len(origins)
+        if n == 0:
+            return np.zeros((0, 3), np.int32), np.zeros(0, np.float32), np.zeros((0, 7), np.int32) if counters else None
         o = np.zeros((n, 4), dtype=np.float32)
         d = np.zeros((n, 4), dtype=np.float32)
         o[:, :3], d[:, :3] = origins, directions
@@ -268,8 +270,6 @@ class TracedPass:
     """
 
     def __init__(self, tracer, view, rays, spp, stack_size, seed):
-        import pyopencl as cl
-
         self.tracer = tracer
         self._events = self._d_events = None
         spp = DEFAULT_SPP[rays] if spp is None else int(spp)
