@@ -19,7 +19,7 @@ from accel.exposed_faces import exposed_face_triangles
 from accel.trees import STRUCTURES, build_tree
 from experiments.scene_input import resolve_scene
 from traversal.camera import make_view
-from traversal.program import RAY_TYPES
+from traversal.program import RAY_TYPES, samples_for
 from traversal.rays import camera_rays, secondary_rays
 from traversal.tracer import Tracer
 
@@ -77,7 +77,7 @@ def run_trace_benchmark(scene, res=512, width=640, height=360, spp=8, repeats=3,
         per = {}
         result = None
         for s, tracer in tracers.items():
-            result = tracer.trace(view, ray_type, spp=spp if ray_type in ("soft", "ao") else None, repeats=repeats)
+            result = tracer.trace(view, ray_type, spp=samples_for(ray_type, spp), repeats=repeats)
             per[s] = result.n_rays / result.median_seconds
         o, d, tmax = _rays_of(result, view)
         line = f"{ray_type:8s} {len(o):9d} " + " ".join(f"{per[s] / 1e6:12.2f}" for s in STRUCTURES)

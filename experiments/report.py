@@ -82,11 +82,18 @@ def _grid_table(study, cells, value, fmt):
     return _table(header, rows)
 
 
-def _figure_efficiency(study, cells, path):
+def _pyplot():
+    """matplotlib's pyplot on the file-only Agg backend (no display here)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _figure_efficiency(study, cells, path):
+    plt = _pyplot()
 
     fig, axes = plt.subplots(1, len(study.rays), figsize=(3.2 * len(study.rays), 3.0), sharey=True, squeeze=False)
     for ax, rays in zip(axes[0], study.rays):
@@ -116,10 +123,7 @@ def _figure_efficiency(study, cells, path):
 
 def _heatmaps(study, out, cells, path):
     """Per-pixel traversal steps and the active lanes of the warp that traced each pixel."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     w_hw = study.hardware_width
     pick = [c for c in cells if c["width"] == w_hw and c["job"]["rays"] == study.rays[0]]
@@ -162,10 +166,7 @@ def _heatmaps(study, out, cells, path):
 
 
 def _renders(study, out, path):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
     from skimage.io import imread
 
     files = sorted(Path(out, "renders").glob("*.png"))

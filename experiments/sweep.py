@@ -25,6 +25,7 @@ from experiments.scene_input import resolve_scene
 from simt.run import simulate_frame
 from traversal.camera import make_view
 from traversal.outputs import save_image
+from traversal.program import samples_for
 from traversal.tracer import Tracer
 
 CELL_VERSION = 1
@@ -108,7 +109,7 @@ def run_job(job, study, out, cache, key):
     src = cache.grid(job.scene, job.resolution)
     tracer = cache.tracer(job)
     view = make_view(src.scene, src.grid.grid_to_world, src.grid.dims, *study.image)
-    spp = study.samples if job.rays in ("soft", "ao") else None
+    spp = samples_for(job.rays, study.samples)
     timed = tracer.trace(view, job.rays, spp=spp, stack_size=study.stack, seed=study.seed, repeats=study.repeats)
     if job.structure == study.structures[0]:
         save_image(timed, Path(out, "renders", f"{src.name}-{job.resolution}-{job.rays}.png"))

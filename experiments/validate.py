@@ -20,6 +20,7 @@ from simt.run import simulate_frame
 from traversal.camera import make_view
 from traversal.cfg import kernel_cfg
 from traversal.probes import measured_efficiency, probe_support
+from traversal.program import samples_for
 from traversal.tracer import Tracer
 
 
@@ -55,7 +56,7 @@ def run_validate(src, structures, rays_list, out, device=None, spp=None, stack_s
                       width=width, preset=chosen)
         view = make_view(src.scene, src.grid.grid_to_world, src.grid.dims, *(image or (None, None)))
         for rays in rays_list:
-            n_spp = spp if rays in ("soft", "ao") else None
+            n_spp = samples_for(rays, spp)
             timed = tracer.trace(view, rays, spp=n_spp, stack_size=stack_size, seed=seed, repeats=repeats)
             sim = simulate_frame(src, structure, rays, [width], preset=chosen, out=out / "data", spp=n_spp,
                                  stack_size=stack_size, seed=seed, image=image, tracer=tracer)[0]

@@ -32,6 +32,13 @@ SECONDARY_CODES = {"shadow": 1, "soft": 2, "ao": 3}
 DEFAULT_SPP = {"primary": 1, "shadow": 1, "soft": 36, "ao": 36}
 """Rays per pixel of each type in the reference study."""
 
+
+def samples_for(rays, spp=None):
+    """Rays per pixel of a ray type: 1 for primary and shadow rays, else ``spp`` (default 36)."""
+    if DEFAULT_SPP[rays] == 1:
+        return 1
+    return DEFAULT_SPP[rays] if spp is None else int(spp)
+
 BUILD_FLAGS = ("-cl-std=CL1.2", "-cl-fp32-correctly-rounded-divide-sqrt")
 """Correctly rounded division and square root: the host regenerates rays bit for bit."""
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .devices import choose_device
-from .program import DEFAULT_SPP, KernelOptions, build_program
+from .program import KernelOptions, build_program, samples_for
 
 TILE = 8
 """Pixel tile of a work-group (``VX_TILE`` in ``vx_common.h``)."""
@@ -195,7 +195,7 @@ class Tracer:
         from .probes import STRIDE
 
         hist, d_hist = self._buffer((len(kernel_cfg().names), STRIDE), np.uint32)
-        spp = DEFAULT_SPP[rays] if spp is None else int(spp)
+        spp = samples_for(rays, spp)
         frame = _Frame(self, view, KernelOptions(self.tree.structure, rays, stack_size, spp, probe=kind), seed)
         self._run(frame.kernel, frame.args + [d_hist], frame.n_items, 0)
         cl.enqueue_copy(self.queue, hist, d_hist)
@@ -232,7 +232,7 @@ class Tracer:
         """
         import pyopencl as cl
 
-        spp = DEFAULT_SPP[rays] if spp is None else int(spp)
+        spp = samples_for(rays, spp)
         options = KernelOptions(self.tree.structure, rays, stack_size, spp, counters, store_rays)
         frame = _Frame(self, view, options, seed)
         slots = len(frame.t) if frame.t is not None else view.width * view.height
@@ -272,7 +272,7 @@ class TracedPass:
     def __init__(self, tracer, view, rays, spp, stack_size, seed):
         self.tracer = tracer
         self._events = self._d_events = None
-        spp = DEFAULT_SPP[rays] if spp is None else int(spp)
+        spp = samples_for(rays, spp)
         self.options = KernelOptions(tracer.tree.structure, rays, stack_size, spp, trace=True)
         self._frame = _Frame(tracer, view, self.options, seed)
         self.n_items = self._frame.n_items
