@@ -84,14 +84,15 @@ def job_done(out, job, study, key):
 class _Cache:
     """Voxel grids and tracers shared by the jobs of one run."""
 
-    def __init__(self, study, scenes):
-        self.study, self.scenes = study, scenes
+    def __init__(self, study, scenes, status):
+        self.study, self.scenes, self.status = study, scenes, status
         self.grids, self.tracers = {}, {}
 
     def grid(self, scene, resolution):
         key = (scene, resolution)
         if key not in self.grids:
             self.grids = {k: v for k, v in self.grids.items() if k[1] == resolution}
+            self.status(f"voxelising {_scene_name(scene)} at {resolution}")
             self.grids[key] = resolve_scene(scene, resolution, self.scenes, self.study.seed)
         return self.grids[key]
 
@@ -99,13 +100,17 @@ class _Cache:
         key = (job.scene, job.resolution, job.structure)
         if key not in self.tracers:
             self.tracers = {}
+            self.status(f"building the {job.structure} of {_scene_name(job.scene)} at {job.resolution}")
             self.tracers[key] = Tracer(build_tree(self.grid(job.scene, job.resolution).grid, job.structure),
                                        self.study.device or None)
         return self.tracers[key]
 
 
 def run_job(job, study, out, cache, key):
-    """Time, trace and simulate one job; write its datasets, its render and its cells."""
+    """Time, trace and simulate one job; write its datasets, its render and its cells.
+
+    ``cache.status`` is told what the job is doing, down to the simulated share of the frame.
+    """
     src = cache.grid(job.scene, job.resolution)
     tracer = cache.tracer(job)
     view = make_view(src.scene, src.grid.grid_to_world, src.grid.dims, *study.image)
@@ -117,9 +122,11 @@ def run_job(job, study, out, cache, key):
     shutil.rmtree(scratch, ignore_errors=True)
     summaries = {}
     for i, preset in enumerate(study.presets):
+        label = f"{src.name} {job.resolution} {job.structure} {job.rays}"
         rows = simulate_frame(src, job.structure, job.rays, study.simd, preset=preset,
                               out=scratch if i == 0 else None, spp=spp, stack_size=study.stack, seed=study.seed,
-                              image=study.image, tracer=tracer)
+                              image=study.image, tracer=tracer,
+                              progress=lambda done, total: cache.status(f"{label}: simulated {done / total:.0%}"))
         for row in rows:
             summaries.setdefault(row["width"], []).append(row)
     for name in DATASETS:
@@ -154,9 +161,9 @@ def run_study(study, out, scenes=None, quiet=False):
     jobs = study_jobs(study)
     todo = [j for j in jobs if not job_done(out, j, study, key)]
     write_manifest(study, out)
-    cache = _Cache(study, scenes)
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), unit="cell", disable=quiet,
                desc=f"study {study.name}")
+    cache = _Cache(study, scenes, bar.set_postfix_str)
     t0 = time.perf_counter()
     try:
         for job in todo:
