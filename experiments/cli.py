@@ -212,7 +212,10 @@ def _parser():
     from simt.presets import PRESETS
     from traversal.program import RAY_TYPES
 
-    p = argparse.ArgumentParser(prog="voxtrace", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="voxtrace",
+        description="Acceleration structures for voxel ray tracing: voxelise, build, trace on OpenCL, "
+                    "simulate SIMT warps, run studies.")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     scenes_help = "folder holding scene meshes (default: $VOXTRACE_SCENES, then ../shared/scenes)"
 
