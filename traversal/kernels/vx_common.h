@@ -61,7 +61,9 @@ typedef struct {
 typedef struct {
     int3 voxel;  /* x = VX_MISS on a miss */
     float t;     /* entry distance, in units of |d| */
+#ifdef VX_COUNTERS
     VxCounters count;
+#endif
 } VxHit;
 
 /* Instrumentation at every block of kernels/cfg.toml (ids from traversal/cfg.py).
@@ -155,7 +157,9 @@ inline VxHit vx_miss(void)
     VxHit h;
     h.voxel = (int3)(VX_MISS, 0, 0);
     h.t = INFINITY;
+#ifdef VX_COUNTERS
     h.count = (VxCounters){0, 0, 0, 0, 0, 0, 0};
+#endif
     return h;
 }
 
