@@ -206,9 +206,25 @@ def cmd_scenes(args):
         print(f"{name:24s} {path}")
 
 
+SCENES_HELP = "folder holding scene meshes (default: $VOXTRACE_SCENES, then ../shared/scenes)"
+
+
+def _frame_options(p):
+    """The options of the commands that trace a frame: scene, image, kernel build and device."""
+    from traversal.devices import DEVICE_ENV
+
+    p.add_argument("--res", type=int, help="voxelisation resolution (default: the scene's first)")
+    p.add_argument("--width", type=PIXELS, help="image width (default: the scene camera's)")
+    p.add_argument("--height", type=PIXELS, help="image height (default: the scene camera's)")
+    p.add_argument("--spp", type=int, help="rays per pixel of soft shadows and AO (default 36)")
+    p.add_argument("--stack", type=int, default=8, help="short-stack entries (default 8)")
+    p.add_argument("--seed", type=SEED, default=0, help="seed of random rays and built-in scenes")
+    p.add_argument("--device", help=f"OpenCL device name (default: ${DEVICE_ENV}, then PoCL's CPU)")
+    p.add_argument("--scenes", help=SCENES_HELP)
+
+
 def _parser():
     from accel.trees import STRUCTURES
-    from traversal.devices import DEVICE_ENV
     from simt.presets import PRESETS
     from traversal.program import RAY_TYPES
 
@@ -217,7 +233,7 @@ def _parser():
         description="Acceleration structures for voxel ray tracing: voxelise, build, trace on OpenCL, "
                     "simulate SIMT warps, run studies.")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    scenes_help = "folder holding scene meshes (default: $VOXTRACE_SCENES, then ../shared/scenes)"
+    scenes_help = SCENES_HELP
 
     v = sub.add_parser("voxelize", help="six-separating voxelisation of a mesh or scene to Parquet")
     v.add_argument("scene", metavar="MESH|SCENE", help="mesh file, scene description, shipped scene or builtin:NAME")
@@ -272,15 +288,8 @@ def _parser():
     r.add_argument("scene", metavar="SCENE", help="builtin:NAME, shipped scene, .toml, mesh file or voxel .parquet")
     r.add_argument("--structure", required=True, choices=STRUCTURES)
     r.add_argument("--rays", required=True, choices=RAY_TYPES)
-    r.add_argument("--res", type=int, help="voxelisation resolution (default: the scene's first)")
-    r.add_argument("--width", type=PIXELS, help="image width (default: the scene camera's)")
-    r.add_argument("--height", type=PIXELS, help="image height (default: the scene camera's)")
-    r.add_argument("--spp", type=int, help="rays per pixel of soft shadows and AO (default 36)")
-    r.add_argument("--stack", type=int, default=8, help="short-stack entries (default 8)")
-    r.add_argument("--seed", type=SEED, default=0, help="seed of random rays and built-in scenes")
+    _frame_options(r)
     r.add_argument("--repeats", type=REPEATS, default=3, help="timed runs after a warm-up; the median is reported")
-    r.add_argument("--device", help=f"OpenCL device name (default: ${DEVICE_ENV}, then PoCL's CPU)")
-    r.add_argument("--scenes", help=scenes_help)
     r.add_argument("-o", "--output", required=True, help="output folder")
     r.set_defaults(func=cmd_render)
 
@@ -292,14 +301,7 @@ def _parser():
     m.add_argument("--preset", default="gcn-w9100", choices=list(PRESETS), help="cache preset")
     m.add_argument("--lane-events", help="also write lane_events and cache_trace: all, 8x8 tile numbers (0,5,9), or a rate (0.1)")
     m.add_argument("--weights", help="TOML with [weights.STRUCTURE] tables overriding the block weights")
-    m.add_argument("--res", type=int, help="voxelisation resolution (default: the scene's first)")
-    m.add_argument("--width", type=PIXELS, help="image width (default: the scene camera's)")
-    m.add_argument("--height", type=PIXELS, help="image height (default: the scene camera's)")
-    m.add_argument("--spp", type=int, help="rays per pixel of soft shadows and AO (default 36)")
-    m.add_argument("--stack", type=int, default=8)
-    m.add_argument("--seed", type=SEED, default=0)
-    m.add_argument("--device", help="OpenCL device name")
-    m.add_argument("--scenes", help=scenes_help)
+    _frame_options(m)
     m.add_argument("--quiet", action="store_true", help="no progress bar")
     m.add_argument("-o", "--output", required=True, help="output folder of the datasets")
     m.set_defaults(func=cmd_simulate)
@@ -315,19 +317,12 @@ def _parser():
     va.add_argument("scene", metavar="SCENE")
     va.add_argument("--structure", action="append", choices=STRUCTURES, help="repeat for several (default all)")
     va.add_argument("--rays", action="append", choices=RAY_TYPES, help="repeat for several (default primary, ao)")
-    va.add_argument("--device", help="OpenCL device name")
-    va.add_argument("--res", type=int)
-    va.add_argument("--width", type=PIXELS)
-    va.add_argument("--height", type=PIXELS)
-    va.add_argument("--spp", type=int)
-    va.add_argument("--stack", type=int, default=8)
-    va.add_argument("--seed", type=SEED, default=0)
+    _frame_options(va)
     va.add_argument("--repeats", type=REPEATS, default=3)
     va.add_argument("--simd", type=SIMD, help="simulated width (default: the device's native width, else 64)")
     va.add_argument("--preset", choices=list(PRESETS), help="cache preset (default: by vendor)")
     va.add_argument("--profile", help="profiler CSV to import")
     va.add_argument("--profile-format", choices=["ncu", "rocprof", "gpa"])
-    va.add_argument("--scenes", help=scenes_help)
     va.add_argument("-o", "--output", required=True)
     va.set_defaults(func=cmd_validate)
 
