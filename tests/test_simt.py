@@ -124,7 +124,8 @@ def test_the_declared_loop_reconverges_every_iteration():
     ipdom = CFG.ipdom()
     assert CFG.names[ipdom[CFG.block("loop")]] == "next"
     assert CFG.names[ipdom[CFG.block("cont")]] == "loop"
-    assert CFG.names[ipdom[CFG.block("next")]] == "store"
+    assert CFG.names[ipdom[CFG.block("next")]] == "done"
+    assert CFG.names[ipdom[CFG.block("done")]] == "store"
 
 
 class PythonLRU:

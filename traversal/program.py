@@ -66,6 +66,9 @@ class KernelOptions:
     probe : {None, "nv", "amd", "ballot"}
         Count hardware active lanes per block (``VX_PROBE_NV``, ``VX_PROBE_AMD``,
         ``VX_PROBE_BALLOT``; see :mod:`traversal.probes`).
+    mark : bool
+        Put an assembly marker naming its block at every instrumentation
+        point (``VX_MARK``), for reading the compiled code per block; never run.
     """
 
     structure: str
@@ -76,6 +79,7 @@ class KernelOptions:
     store_rays: bool = False
     trace: bool = False
     probe: str = None
+    mark: bool = False
 
     def __post_init__(self):
         check_structure(self.structure)
@@ -87,8 +91,8 @@ class KernelOptions:
             raise InputError(f"samples per pixel {self.spp} is outside 1..1024")
         if self.probe not in (None, "nv", "amd", "ballot"):
             raise ValueError(f"unknown probe {self.probe!r}")
-        if self.probe and self.trace:
-            raise ValueError("a kernel is built with a trace or with a probe, not both")
+        if sum(map(bool, (self.probe, self.trace, self.mark))) > 1:
+            raise ValueError("a kernel is built with at most one of a trace, a probe and markers")
         if self.rays in ("primary", "shadow") and self.spp != 1:
             raise InputError(f"{self.rays} rays take one sample per pixel, not {self.spp}")
 
@@ -106,6 +110,8 @@ class KernelOptions:
             out.append("-DVX_TRACE")
         if self.probe:
             out.append(f"-DVX_PROBE_{self.probe.upper()}")
+        if self.mark:
+            out.append("-DVX_MARK")
         return out
 
     def flags(self):

@@ -71,10 +71,17 @@ inline void vx_store_counters(__global int *c, size_t slot, const VxHit *h)
 #define VX_TRACE_END(gid) ((void)0)
 #endif
 
-/* Trace one ray and record how it ended (blocks hit | miss, then store). */
+/* Trace one ray and record how it ended.  Every lane leaves vx_trace through
+ * one point (block done), whichever iteration its ray ended in, and only then
+ * branches on hit or miss: two branches, so a probe counts each side's lanes
+ * under its own block. */
 #define VX_TRACE_RAY(h, r) \
     VxHit h = vx_trace(nodes, leaves, root, root_lo.xyz, root_hi.xyz, &(r) VX_TRACE_ARG); \
-    VX_EVENT((h).voxel.x >= 0 ? VX_BLOCK_HIT : VX_BLOCK_MISS); \
+    VX_EVENT(VX_BLOCK_DONE); \
+    if ((h).voxel.x >= 0) \
+        VX_EVENT(VX_BLOCK_HIT); \
+    else \
+        VX_EVENT(VX_BLOCK_MISS); \
     VX_EVENT(VX_BLOCK_STORE)
 
 /* One ray's outputs: voxel and w (the entered face, or the traced flag), distance, counters. */

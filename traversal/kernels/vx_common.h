@@ -78,7 +78,13 @@ typedef struct {
  * mask read from the hardware: inline PTX (activemask, %laneid) on NVIDIA,
  * the EXEC mask on AMD, cl_khr_subgroup_ballot elsewhere.
  *
- * With neither, the points compile to nothing. */
+ * VX_MARK: each point is an empty inline-assembly statement naming its block
+ * ("; vx_block N"), and nothing else.  Compiled for a GPU target, the markers
+ * show where each block's code went, so the control flow and instruction
+ * counts of the kernel the GPU runs can be read back per block
+ * (traversal/compiled.py); it is never built for running.
+ *
+ * With none of them, the points compile to nothing. */
 #define VX_NO_BUFFER 255u
 #define VX_PROBE_STRIDE 129u
 #if defined(VX_PROBE_NV) || defined(VX_PROBE_AMD) || defined(VX_PROBE_BALLOT)
@@ -133,6 +139,11 @@ inline void vx_event(VxTrace *t, uint block, uint buffer, uint offset)
 #define VX_TRACE_ARG , trace
 #define VX_EVENT(block) vx_event(trace, (block), VX_NO_BUFFER, 0u)
 #define VX_MEMORY_EVENT(block, buffer, offset) vx_event(trace, (block), (buffer), (uint)(offset))
+#elif defined(VX_MARK)
+#define VX_TRACE_PARAM
+#define VX_TRACE_ARG
+#define VX_EVENT(block) __asm__ __volatile__("; vx_block %0" ::"i"(block))
+#define VX_MEMORY_EVENT(block, buffer, offset) VX_EVENT(block)
 #else
 #define VX_TRACE_PARAM
 #define VX_TRACE_ARG

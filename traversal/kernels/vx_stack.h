@@ -48,16 +48,20 @@ inline void vx_pop(VxStack *s, VxEntry *v, VxHit *h VX_TRACE_PARAM)
 }
 
 /* The loop latch shared by the traversals (blocks "next" and "cont" of
- * kernels/cfg.toml): leave on a hit, or when a finished node leaves nothing
+ * kernels/cfg.toml): leave on a hit (or after VX_MAX_STEPS iterations), or when a finished node leaves nothing
  * to pop and nothing was dropped; otherwise pop, restart (returns true: the
  * caller re-enters at the root), or descend (cur already set). */
 #define VX_LATCH_HIT 0
 #define VX_LATCH_MISS 1
 #define VX_LATCH_GO 2
 #define VX_LATCH_RESTART 3
-inline int vx_latch(VxStack *s, VxEntry *cur, bool done, VxHit *h VX_TRACE_PARAM)
+inline int vx_latch(VxStack *s, VxEntry *cur, bool done, int steps, VxHit *h VX_TRACE_PARAM)
 {
     VX_EVENT(VX_BLOCK_NEXT);
+    /* The step limit is tested here, not at the loop head, so that the loop
+     * has one exit block, as cfg.toml declares. */
+    if (steps >= VX_MAX_STEPS)
+        h->voxel.x = VX_STEP_LIMIT;
     if (h->voxel.x != VX_MISS)
         return VX_LATCH_HIT;
     if (done && s->count == 0 && !s->dropped)

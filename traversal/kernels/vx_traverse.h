@@ -6,7 +6,7 @@
  * either moves cur to a child (pushing what it leaves for later) and returns
  * false, or finishes the node, records the distance it finished at, and
  * returns true.  The loop has the shape of kernels/cfg.toml: loop, interior
- * | leaf, next, cont.
+ * | leaf, next, cont; every return leads to the caller's block done.
  *
  * Front to back, stopping at the first hit; on a stack that ran empty after
  * drops it restarts at the root from the last finished distance (a node
@@ -24,11 +24,7 @@ inline VxHit vx_trace(__global const uint *nodes, __global const ushort *leaves,
     VxEntry cur = vx_root_entry(root, fmax(t.x, tlo), fmin(t.y, r->tmax), root_lo, root_hi);
     if (cur.t0 >= cur.t1)
         return best;
-    for (int steps = 0;; ++steps) {
-        if (steps >= VX_MAX_STEPS) {
-            best.voxel.x = VX_STEP_LIMIT;
-            return best;
-        }
+    for (int steps = 1;; ++steps) {
         VX_EVENT(VX_BLOCK_LOOP);
         bool done = true;
         if (cur.t0 >= cur.t1) {
@@ -40,7 +36,7 @@ inline VxHit vx_trace(__global const uint *nodes, __global const ushort *leaves,
             VX_COUNT(&best, interior, 1);
             done = vx_interior(nodes, &cur, &stack, r, tlo, &last_exit, &best VX_TRACE_ARG);
         }
-        int next = vx_latch(&stack, &cur, done, &best VX_TRACE_ARG);
+        int next = vx_latch(&stack, &cur, done, steps, &best VX_TRACE_ARG);
         if (next == VX_LATCH_HIT || next == VX_LATCH_MISS)
             return best;
         if (next == VX_LATCH_RESTART) {
