@@ -7,7 +7,6 @@ tracing anything.
 
 import json
 import platform
-import subprocess
 from datetime import datetime, timezone
 from importlib import metadata
 from pathlib import Path
@@ -17,17 +16,9 @@ import pyarrow.parquet as pq
 
 from accel.atomic import atomic_path
 
-from .sweep import read_cell, settings_key
+from .cells import git_commit, read_cells, settings_key
 
 LIBRARIES = ("numpy", "numba", "pyopencl", "pyarrow", "trimesh", "scikit-image", "matplotlib", "voxtrace")
-
-
-def _git_commit():
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
-                              cwd=Path(__file__).parent).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return None
 
 
 def write_manifest(study, out):
@@ -45,17 +36,11 @@ def write_manifest(study, out):
         "study": study.name, "study_file": study.source, "study_text": study.text,
         "settings": settings_key(study), "device": info.label, "device_version": info.version,
         "compute_units": info.compute_units, "libraries": versions, "python": platform.python_version(),
-        "machine": platform.platform(), "git_commit": _git_commit(),
+        "machine": platform.platform(), "git_commit": git_commit(),
         "written": datetime.now(timezone.utc).isoformat(timespec="seconds"),
     }
     with atomic_path(Path(out, "manifest.json")) as tmp:
         tmp.write_text(json.dumps(manifest, indent=2) + "\n")
-
-
-def _cells(study, out):
-    key = settings_key(study)
-    cells = [read_cell(p, key) for p in sorted(Path(out, "cells").glob("**/*.json"))]
-    return [c for c in cells if c is not None]
 
 
 def _table(header, rows):
@@ -197,7 +182,7 @@ def _renders(study, out, path):
 def write_report(study, out):
     """Write ``REPORT.md`` and its figures from what the run has produced so far."""
     out = Path(out)
-    cells = _cells(study, out)
+    cells = read_cells(study, out)
     hw = study.hardware_width
     at_hw = [c for c in cells if c["width"] == hw]
     manifest = json.loads(Path(out, "manifest.json").read_text())

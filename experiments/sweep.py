@@ -1,26 +1,25 @@
 """``voxtrace run``: a study, cell by cell, resumable, then its report.
 
-A *job* is one (scene, resolution, structure, ray type): it times the plain
-kernel on the device, then traces the frame once per cache preset and
-simulates it at every SIMD width of the study.  It leaves one *cell* file per width,
-``cells/scene=S/resolution=N/structure=X/rays=R/width=W.json``, written
-atomically after the job's datasets are in place; a re-run skips jobs whose
-cells all exist and were made with the same settings, so a killed run loses
-only the job in progress.  Datasets are written to a scratch folder and
+A job (:mod:`experiments.cells`) times the plain kernel on the device, then
+traces the frame once per cache preset and simulates it at every SIMD width
+of the study.  Its cells are written atomically after the job's datasets are
+in place, each with the code digest and commit that made it; a re-run skips
+jobs whose cells all exist and were made with the same settings and code, so
+a killed run loses only the job in progress.  Datasets are written to a scratch folder and
 moved into ``data/`` when the job is done.
 """
 
-import hashlib
 import json
 import shutil
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 from tqdm import tqdm
 
 from accel.atomic import atomic_path
 from accel.trees import build_tree
+from experiments.cells import (CELL_VERSION, cell_path, code_digest, git_commit, job_done, partition,
+                               scene_name, settings_key, study_jobs)
 from experiments.scene_input import resolve_scene
 from simt.run import simulate_frame
 from traversal.camera import make_view
@@ -28,57 +27,7 @@ from traversal.outputs import save_image
 from traversal.program import samples_for
 from traversal.tracer import Tracer
 
-CELL_VERSION = 1
 DATASETS = ("warp_steps", "warps", "lanes", "blocks", "summary", "cfg")
-
-
-@dataclass(frozen=True)
-class Job:
-    scene: str
-    resolution: int
-    structure: str
-    rays: str
-
-
-def study_jobs(study):
-    """All jobs, smallest resolution first (so a long study shows results early)."""
-    return [Job(s, r, x, k) for r in study.resolutions for s in study.scenes for x in study.structures
-            for k in study.rays]
-
-
-def settings_key(study):
-    """Digest of the settings a cell depends on: change one and the cells are made again."""
-    keys = {"image": study.image, "samples": study.samples, "simd": study.simd, "presets": study.presets,
-            "device": study.device, "stack": study.stack, "seed": study.seed, "repeats": study.repeats}
-    return hashlib.sha256(json.dumps(keys, sort_keys=True).encode()).hexdigest()[:16]
-
-
-def _partition(job, src_name=None):
-    return (f"scene={src_name or job.scene}", f"resolution={job.resolution}", f"structure={job.structure}",
-            f"rays={job.rays}")
-
-
-def cell_path(out, job, width):
-    return Path(out, "cells", *_partition(job, _scene_name(job.scene)), f"width={width}.json")
-
-
-def _scene_name(spec):
-    return spec.split(":", 1)[1] if spec.startswith("builtin:") else Path(spec).stem
-
-
-def read_cell(path, key):
-    """A cell's content, or None if it is missing, unreadable or made with other settings."""
-    try:
-        cell = json.loads(Path(path).read_text())
-    except (OSError, ValueError):
-        return None
-    if cell.get("version") != CELL_VERSION or cell.get("settings") != key:
-        return None
-    return cell
-
-
-def job_done(out, job, study, key):
-    return all(read_cell(cell_path(out, job, w), key) is not None for w in study.simd)
 
 
 class _Cache:
@@ -92,7 +41,7 @@ class _Cache:
         key = (scene, resolution)
         if key not in self.grids:
             self.grids = {k: v for k, v in self.grids.items() if k[1] == resolution}
-            self.status(f"voxelising {_scene_name(scene)} at {resolution}")
+            self.status(f"voxelising {scene_name(scene)} at {resolution}")
             self.grids[key] = resolve_scene(scene, resolution, self.scenes, self.study.seed)
         return self.grids[key]
 
@@ -100,7 +49,7 @@ class _Cache:
         key = (job.scene, job.resolution, job.structure)
         if key not in self.tracers:
             self.tracers = {}
-            self.status(f"building the {job.structure} of {_scene_name(job.scene)} at {job.resolution}")
+            self.status(f"building the {job.structure} of {scene_name(job.scene)} at {job.resolution}")
             self.tracers[key] = Tracer(build_tree(self.grid(job.scene, job.resolution).grid, job.structure),
                                        self.study.device or None)
         return self.tracers[key]
@@ -130,18 +79,19 @@ def run_job(job, study, out, cache, key):
         for row in rows:
             summaries.setdefault(row["width"], []).append(row)
     for name in DATASETS:
-        source = scratch.joinpath(name, *_partition(job, src.name))
+        source = scratch.joinpath(name, *partition(job, src.name))
         if source.exists():
-            target = Path(out, "data").joinpath(name, *_partition(job, src.name))
+            target = Path(out, "data").joinpath(name, *partition(job, src.name))
             shutil.rmtree(target, ignore_errors=True)
             target.parent.mkdir(parents=True, exist_ok=True)
             source.rename(target)
     shutil.rmtree(scratch, ignore_errors=True)
     timing = {"seconds": timed.seconds, "median_seconds": timed.median_seconds, "rays": timed.n_rays,
               "device": tracer.device_info.label}
+    code = {"digest": code_digest(), "commit": git_commit()}
     for width, rows in summaries.items():
-        cell = {"version": CELL_VERSION, "settings": key, "job": job.__dict__, "scene_name": src.name,
-                "width": width, "summary": rows, "timing": timing, "tree": tracer.tree.stats}
+        cell = {"version": CELL_VERSION, "settings": key, "code": code, "job": job.__dict__,
+                "scene_name": src.name, "width": width, "summary": rows, "timing": timing, "tree": tracer.tree.stats}
         with atomic_path(cell_path(out, job, width)) as tmp:
             tmp.write_text(json.dumps(cell, indent=1))
 
@@ -167,7 +117,7 @@ def run_study(study, out, scenes=None, quiet=False):
     t0 = time.perf_counter()
     try:
         for job in todo:
-            bar.set_postfix_str(f"{_scene_name(job.scene)} {job.resolution} {job.structure} {job.rays}")
+            bar.set_postfix_str(f"{scene_name(job.scene)} {job.resolution} {job.structure} {job.rays}")
             run_job(job, study, out, cache, key)
             bar.update(1)
     finally:

@@ -7,7 +7,7 @@ import pytest
 from accel.errors import InputError
 from experiments.cli import main
 from experiments.study import load_study
-from experiments.sweep import cell_path, study_jobs
+from experiments.cells import cell_path, study_jobs
 
 TINY = """
 name = "tiny"
@@ -84,3 +84,24 @@ def test_run_writes_the_report_and_resumes(tmp_path, capsys):
         if job != victim:
             assert all(p.stat().st_mtime_ns == mtimes[p] for p in paths)
     assert run_study(study, out, quiet=True) == (0, len(cells))
+
+
+def test_the_cells_key_follows_the_code(tmp_path):
+    # A copy of the code packages: changing a kernel, the graph or a builder changes the digest; a README does not.
+    import shutil
+
+    from experiments.cells import CODE_PACKAGES, _ROOT, code_digest
+
+    for package in CODE_PACKAGES:
+        shutil.copytree(_ROOT / package, tmp_path / package, ignore=shutil.ignore_patterns("__pycache__"))
+    base = code_digest(tmp_path)
+    assert base == code_digest(_ROOT)
+    (tmp_path / "notes.md").write_text("not code")
+    assert code_digest.__wrapped__(tmp_path) == base
+    for changed in ("traversal/kernels/cfg.toml", "traversal/kernels/vx_leaf.h", "accel/layouts.py"):
+        path = tmp_path / changed
+        original = path.read_bytes()
+        path.write_bytes(original + b"\n")
+        assert code_digest.__wrapped__(tmp_path) != base, changed
+        path.write_bytes(original)
+    assert code_digest.__wrapped__(tmp_path) == base
