@@ -99,8 +99,8 @@ inline void vx_probe(__global uint *hist, uint block)
 {
 #if defined(VX_PROBE_NV)
     uint mask, lane;
-    asm volatile("activemask.b32 %0;" : "=r"(mask));
-    asm volatile("mov.u32 %0, %%laneid;" : "=r"(lane));
+    __asm__ __volatile__("activemask.b32 %0;" : "=r"(mask));
+    __asm__ __volatile__("mov.u32 %0, %%laneid;" : "=r"(lane));
     uint active = popcount(mask);
     bool leader = lane == 31 - clz(mask & (~mask + 1u));
 #elif defined(VX_PROBE_AMD)
