@@ -123,8 +123,9 @@ def test_a_transition_outside_the_graph_is_an_error():
 def test_the_declared_loop_reconverges_every_iteration():
     ipdom = CFG.ipdom()
     assert CFG.names[ipdom[CFG.block("loop")]] == "next"
-    assert CFG.names[ipdom[CFG.block("cont")]] == "loop"
-    assert CFG.names[ipdom[CFG.block("next")]] == "done"
+    assert CFG.names[ipdom[CFG.block("cont")]] == "join"
+    assert CFG.names[ipdom[CFG.block("next")]] == "join"
+    assert CFG.names[ipdom[CFG.block("join")]] == "done"
     assert CFG.names[ipdom[CFG.block("done")]] == "store"
 
 

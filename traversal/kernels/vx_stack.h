@@ -47,10 +47,11 @@ inline void vx_pop(VxStack *s, VxEntry *v, VxHit *h VX_TRACE_PARAM)
     VX_COUNT(h, pops, 1);
 }
 
-/* The loop latch shared by the traversals (blocks "next" and "cont" of
- * kernels/cfg.toml): leave on a hit (or after VX_MAX_STEPS iterations), or when a finished node leaves nothing
- * to pop and nothing was dropped; otherwise pop, restart (returns true: the
- * caller re-enters at the root), or descend (cur already set). */
+/* The end of an iteration shared by the traversals (blocks "next" and "cont"
+ * of kernels/cfg.toml; the caller's block "join" follows): leave on a hit
+ * (or after VX_MAX_STEPS iterations), or when a finished node leaves nothing
+ * to pop and nothing was dropped; otherwise pop, restart (VX_LATCH_RESTART:
+ * the caller re-enters at the root), or descend (cur already set). */
 #define VX_LATCH_HIT 0
 #define VX_LATCH_MISS 1
 #define VX_LATCH_GO 2

@@ -6,7 +6,7 @@
  * either moves cur to a child (pushing what it leaves for later) and returns
  * false, or finishes the node, records the distance it finished at, and
  * returns true.  The loop has the shape of kernels/cfg.toml: loop, interior
- * | leaf, next, cont; every return leads to the caller's block done.
+ * | leaf, next, cont, join; every return leads to the caller's block done.
  *
  * Front to back, stopping at the first hit; on a stack that ran empty after
  * drops it restarts at the root from the last finished distance (a node
@@ -37,6 +37,12 @@ inline VxHit vx_trace(__global const uint *nodes, __global const ushort *leaves,
             done = vx_interior(nodes, &cur, &stack, r, tlo, &last_exit, &best VX_TRACE_ARG);
         }
         int next = vx_latch(&stack, &cur, done, steps, &best VX_TRACE_ARG);
+        /* Every path of the iteration, the two ways out included, meets here
+         * before the loop exit test: the compiler makes this the loop's one
+         * latch whatever the source says (the exits become a flag tested
+         * after the join), so it is where the lanes of next and cont
+         * reconverge, and it must be a block of its own. */
+        VX_EVENT(VX_BLOCK_JOIN);
         if (next == VX_LATCH_HIT || next == VX_LATCH_MISS)
             return best;
         if (next == VX_LATCH_RESTART) {

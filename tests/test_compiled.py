@@ -1,0 +1,272 @@
+"""The declared control-flow graph (kernels/cfg.toml) against the kernels as clang compiles them.
+
+Needs clang-19 and libclc-19 (.ci/run installs them); without them these
+tests fail, they do not skip: the graph the simulator reconverges on is only
+known to be the compiled one while they run.
+"""
+
+import re
+from functools import lru_cache
+
+import pytest
+
+from traversal.cfg import kernel_cfg
+from traversal.compiled import (FUNCTION_ENTRY, FUNCTION_RETURN, TARGETS, compile_kernel, compile_source,
+                                ir_functions, marker_graphs)
+from traversal.program import KERNEL_DIR, KernelOptions
+
+CFG = kernel_cfg()
+STRUCTURES = ("bvh", "kd", "octree")
+# (rays, spp, kernels): the primary pass and vx_trace_rays of one build, and
+# the secondary pass of each ray type, with a sample loop where it has one.
+BUILDS = (("primary", 1, ("vx_primary", "vx_trace_rays")), ("ao", 4, ("vx_secondary",)),
+          ("soft", 2, ("vx_secondary",)), ("shadow", 1, ("vx_secondary",)))
+DECLARED = {(a, b) for a in range(len(CFG.names) + 1) for b in range(len(CFG.names) + 1) if CFG.edges[a, b]}
+
+
+def name(block):
+    return "<virtual exit>" if block == CFG.exit else CFG.names[block]
+
+
+@lru_cache(maxsize=None)
+def graphs(structure, rays, spp, target):
+    ir = compile_kernel(KernelOptions(structure, rays=rays, spp=spp, mark=True), target, emit="llvm")
+    return marker_graphs(ir)
+
+
+def compiled(structure, rays, spp, kernel, target):
+    """Edges and ipdoms of one compiled kernel, the function's return as cfg.py's virtual exit."""
+    g = graphs(structure, rays, spp, target)[kernel]
+    ret = {FUNCTION_RETURN: CFG.exit}
+    edges = {(a, ret.get(b, b)) for a, b in g.edges}
+    ipdom = {m: {ret.get(d, d) for d in ds} for m, ds in g.ipdom.items()}
+    return g, edges, ipdom
+
+
+CASES = [(s, rays, spp, k, t) for t in TARGETS for s in STRUCTURES for rays, spp, kernels in BUILDS for k in kernels]
+IDS = [f"{t}-{s}-{rays}-{k}" for s, rays, spp, k, t in CASES]
+
+
+@pytest.mark.parametrize("structure, rays, spp, kernel, target", CASES, ids=IDS)
+def test_every_compiled_transition_is_a_declared_edge(structure, rays, spp, kernel, target):
+    g, edges, _ = compiled(structure, rays, spp, kernel, target)
+    assert set(g.copies) == set(range(len(CFG.names))), "every block keeps its code"
+    assert {b for a, b in edges if a == FUNCTION_ENTRY} == {CFG.block("entry")}
+    inner = {(a, b) for a, b in edges if a != FUNCTION_ENTRY}
+    undeclared = sorted(f"{name(a)} -> {name(b)}" for a, b in inner - DECLARED)
+    assert not undeclared, f"compiled transitions missing from cfg.toml: {undeclared}"
+
+
+@pytest.mark.parametrize("target", TARGETS)
+def test_every_declared_edge_is_compiled(target):
+    seen = set()
+    for s, rays, spp, k, t in CASES:
+        if t == target:
+            seen |= compiled(s, rays, spp, k, t)[1]
+    unseen = sorted(f"{name(a)} -> {name(b)}" for a, b in DECLARED - seen)
+    assert not unseen, f"declared edges no compiled kernel has: {unseen}"
+
+
+@pytest.mark.parametrize("structure, rays, spp, kernel, target", CASES, ids=IDS)
+def test_compiled_reconvergence_points_are_the_declared_ipdoms(structure, rays, spp, kernel, target):
+    _, _, ipdom = compiled(structure, rays, spp, kernel, target)
+    declared = CFG.ipdom()
+    branching = [b for b in range(len(CFG.names)) if CFG.edges[b].sum() > 1]
+    assert "join" in {CFG.names[b] for b in branching}
+    wrong = {CFG.names[b]: (sorted(map(name, ipdom[b])), name(declared[b]))
+             for b in branching if ipdom[b] != {declared[b]}}
+    assert not wrong, f"block: (compiled ipdoms, declared ipdom): {wrong}"
+
+
+def test_the_sample_loop_is_compiled_as_a_loop():
+    # store -> sample exists only where the secondary pass loops over its samples.
+    _, edges, _ = compiled("bvh", "ao", 4, "vx_secondary", "gfx701")
+    assert (CFG.block("store"), CFG.block("sample")) in edges
+    _, edges, _ = compiled("bvh", "primary", 1, "vx_primary", "gfx701")
+    assert (CFG.block("store"), CFG.block("sample")) not in edges
+
+
+# The extractor itself, on control flow whose answer is known.
+
+SHAPES = r"""
+#define M(n) __asm__ __volatile__("; vx_block %0" ::"i"(n))
+__kernel void shapes(__global int *a, int n)
+{
+    M(0);
+    int x = a[get_global_id(0)];
+    if (x > 0) {
+        M(1);
+        a[1] = x * 3;
+    } else {
+        M(2);
+        a[2] = x - 7;
+    }
+    M(3);
+    for (int i = 0; i < n; ++i) {
+        M(4);
+        if (a[i] == 0) {
+            M(5);
+            break;
+        }
+        M(6);
+    }
+    M(7);
+    switch (a[3] & 3) {
+    case 0:
+        M(8);
+        break;
+    case 1:
+        M(9);
+        break;
+    default:
+        M(10);
+    }
+    M(11);
+}
+"""
+
+
+@pytest.mark.parametrize("target", TARGETS)
+def test_a_diamond_a_loop_with_a_break_and_a_switch(target):
+    g = marker_graphs(compile_source(SHAPES, target, emit="llvm"))["shapes"]
+    assert g.edges == {(FUNCTION_ENTRY, 0), (0, 1), (0, 2), (1, 3), (2, 3),
+                       (3, 4), (3, 7), (4, 5), (4, 6), (5, 7), (6, 4), (6, 7),
+                       (7, 8), (7, 9), (7, 10), (8, 11), (9, 11), (10, 11), (11, FUNCTION_RETURN)}
+    ipdom = {m: set(d) for m, d in g.ipdom.items()}
+    # The loop's break and its normal exit meet at 7, so the loop head's
+    # lanes reconverge there, not at 6.
+    assert ipdom == {0: {3}, 1: {3}, 2: {3}, 3: {7}, 4: {7}, 5: {7}, 6: {7},
+                     7: {11}, 8: {11}, 9: {11}, 10: {11}, 11: {FUNCTION_RETURN}}
+
+
+IR = """
+define void @f(i32 %x) {
+start:
+  call void asm sideeffect "; vx_block $0", "i"(i32 0)
+  switch i32 %x, label %other [
+    i32 0, label %a
+    i32 1, label %"b b"
+  ]
+
+a:                                                ; preds = %start
+  call void asm sideeffect "; vx_block $0", "i"(i32 1)
+  br label %join
+
+"b b":                                            ; preds = %start
+  call void asm sideeffect "; vx_block $0", "i"(i32 2)
+  br label %join
+
+other:                                            ; preds = %start
+  call void asm sideeffect "; vx_block $0", "i"(i32 3)
+  unreachable
+
+join:                                             ; preds = %a, %"b b"
+  %y = add i32 %x, 1 ; a comment; "quoted"
+  br label %last
+
+last:                                             ; preds = %join
+  call void asm sideeffect "; vx_block $0", "i"(i32 4)
+  call void asm sideeffect "; vx_block $0", "i"(i32 4)
+  call void asm sideeffect "; vx_block $0", "i"(i32 5)
+  ret void
+}
+
+define void @g() {
+  ret void
+}
+"""
+
+
+def test_ir_blocks_labels_switch_cases_and_unreachable():
+    f = ir_functions(IR)
+    assert set(f) == {"f", "g"}
+    blocks = {b.name: b for b in f["f"]}
+    assert list(blocks) == ["start", "a", '"b b"', "other", "join", "last"]
+    assert blocks["start"].successors == ("other", "a", '"b b"')
+    assert blocks["other"].successors == () and not blocks["other"].returns
+    assert blocks["last"].markers == (4, 4, 5) and blocks["last"].returns
+    assert blocks["join"].instructions == ("%y = add i32 %x, 1", "br label %last")
+    assert f["g"][0].returns and f["g"][0].name == "<entry0>"
+
+
+def test_markers_joined_in_a_block_without_one_and_a_dead_end():
+    g = marker_graphs(IR)
+    assert set(g) == {"f"}, "functions without markers have no marker graph"
+    g = g["f"]
+    assert g.edges == {(FUNCTION_ENTRY, 0), (0, 1), (0, 2), (0, 3), (1, 4), (2, 4), (4, 4), (4, 5),
+                       (5, FUNCTION_RETURN)}
+    # 1 and 2 meet in "join", which has no marker: the ipdom is the first
+    # post-dominator that has one.  "other" never returns; as in LLVM's
+    # post-dominator tree it counts as an exit, so 0's lanes meet only there.
+    assert g.ipdom == {0: {FUNCTION_RETURN}, 1: {4}, 2: {4}, 3: {FUNCTION_RETURN}, 4: {4, 5}, 5: {FUNCTION_RETURN}}
+    assert g.copies == {0: 1, 1: 1, 2: 1, 3: 1, 4: 2, 5: 1}
+
+
+def test_a_call_to_a_function_with_markers_is_refused():
+    caller = IR.replace("define void @g() {\n  ret void", "define void @g() {\n  call void @f(i32 0)\n  ret void")
+    with pytest.raises(ValueError, match=r"g calls \['f'\]"):
+        marker_graphs(caller)
+
+
+# Probes: the hit / miss branch must reach the hardware as two branches.
+
+def _probe_stride():
+    return int(re.search(r"#define VX_PROBE_STRIDE (\d+)u", (KERNEL_DIR / "vx_common.h").read_text()).group(1))
+
+
+@pytest.mark.parametrize("structure", STRUCTURES)
+def test_the_amd_probe_reads_hit_and_miss_lanes_in_separate_blocks(structure):
+    """The active mask of a hit and of a miss is read in two basic blocks, never chosen by a select.
+
+    Each probe's histogram row is a constant offset (block * stride
+    uints).  Where the optimiser shares the atomic between the
+    two probes, the offset reaches it through a phi from each side; the
+    mask read (a ballot of EXEC) must lie on that side, in the block the
+    offset comes from or the chain of single predecessors above it, so that
+    each side's lanes are counted under their own EXEC mask.
+    """
+    ir = compile_kernel(KernelOptions(structure, probe="amd"), "gfx90a", emit="llvm")
+    stride = _probe_stride()
+    for kernel, blocks in ir_functions(ir).items():
+        by_name = {b.name: b for b in blocks}
+        preds = {b.name: [p.name for p in blocks if b.name in p.successors] for b in blocks}
+
+        def mask_block(block):
+            # Up the single-predecessor chain to the block that reads EXEC.
+            while not any("llvm.amdgcn.ballot" in i or "read.exec" in i for i in by_name[block].instructions):
+                assert len(preds[block]) == 1, f"{kernel}: no EXEC read on the path to {block} alone"
+                block = preds[block][0]
+            return block
+
+        rows = [{b * stride, 4 * b * stride} for b in (CFG.block("hit"), CFG.block("miss"))]
+        for block in blocks:
+            for ins in block.instructions:
+                if " select " in f" {ins} ":
+                    values = {int(v) for v in re.findall(r"\bi(?:32|64) (\d+)\b", ins)}
+                    assert not (values & rows[0] and values & rows[1]), \
+                        f"{kernel}: one probe for hit and miss, its row a select: {ins}"
+        reads = {}
+        for side in ("hit", "miss"):
+            b = CFG.block(side)
+            # The row as bytes anywhere, or as an index of uint where it
+            # indexes uint (other blocks' rows in bytes could equal it).
+            consts = re.compile(rf"\b{4 * b * stride}\b")
+            index = re.compile(rf"getelementptr inbounds i32, .*\bi64 {b * stride}$")
+            reads[side] = set()
+            for block in blocks:
+                for ins in block.instructions:
+                    if not (consts.search(ins) or index.search(ins)):
+                        continue
+                    if ins.split("=", 1)[-1].lstrip().startswith("phi"):
+                        sources = [lab for val, lab in re.findall(r"\[ ([^,]+), %([^\s\]]+) \]", ins)
+                                   if consts.fullmatch(val.strip())]
+                    else:
+                        sources = [block.name]
+                    reads[side] |= {mask_block(s) for s in sources}
+            assert reads[side], f"{kernel}: no {side} probe found"
+        assert not reads["hit"] & reads["miss"], f"{kernel}: hit and miss read EXEC in the same block"
+
+
+def test_the_nvidia_probe_compiles_for_ptx():
+    ptx = compile_kernel(KernelOptions("bvh", probe="nv"), "sm_90")
+    assert "activemask.b32" in ptx and "%laneid" in ptx
