@@ -20,10 +20,10 @@ import numba
 import numpy as np
 import psutil
 
-from accel.errors import InputError
-from accel.scene import load_scene
-from accel.trees import STRUCTURES, build_tree
-from accel.voxelize import VoxelGrid, fit_grid, voxelize, voxelize_triangles
+from accel.util.errors import InputError
+from accel.scenes.description import load_scene
+from accel.builders.trees import STRUCTURES, build_tree
+from accel.voxels.voxelize import VoxelGrid, fit_grid, voxelize, voxelize_triangles
 
 TARGETS = {"octree": 2.0, "bvh": 4.0, "kd": 10.0}
 """Builder time / sort time targets of issue 2."""
@@ -72,7 +72,7 @@ def run_build_benchmark(scene, res, scenes=None, repeat=3, min_voxels=5_000_000,
     Parameters
     ----------
     scene : str
-        Scene spec (see :func:`accel.scene.load_scene`).
+        Scene spec (see :func:`accel.scenes.description.load_scene`).
     res : int
         Resolution of the voxeliser and builder measurements.
     scenes : str, optional

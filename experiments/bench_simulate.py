@@ -13,7 +13,7 @@ import resource
 
 import psutil
 
-from accel.trees import build_tree
+from accel.builders.trees import build_tree
 from experiments.scene_input import resolve_scene
 from simt.run import simulate_frame
 from traversal.camera import make_view

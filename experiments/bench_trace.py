@@ -2,7 +2,7 @@
 
 Embree (through ``embreex``, the optional ``bench`` extra) traces the very
 rays the kernels traced, regenerated on the host, against two triangles per
-exposed voxel face; the DDA (:mod:`accel.dda`) traces them too.  Kernel times
+exposed voxel face; the DDA (:mod:`accel.oracle.dda`) traces them too.  Kernel times
 are device times of the measured pass, Embree times wall-clock times of its
 query (both the median of ``repeats``, after a warm-up); the DDA's is one
 call's wall-clock time.
@@ -14,9 +14,9 @@ import time
 import numba
 import numpy as np
 
-from accel.dda import build_occupancy, dda_first_hit
-from accel.exposed_faces import exposed_face_triangles
-from accel.trees import STRUCTURES, build_tree
+from accel.oracle.dda import build_occupancy, dda_first_hit
+from accel.voxels.exposed_faces import exposed_face_triangles
+from accel.builders.trees import STRUCTURES, build_tree
 from experiments.scene_input import resolve_scene
 from traversal.camera import make_view
 from traversal.program import RAY_TYPES, samples_for

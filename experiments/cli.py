@@ -1,7 +1,7 @@
 """The ``voxtrace`` command line.
 
 Every subcommand is a thin layer over a library function.  A user mistake
-(:class:`accel.errors.InputError`) prints one line naming what is wrong and
+(:class:`accel.util.errors.InputError`) prints one line naming what is wrong and
 exits with status 2, writing no output file; any other exception is a bug and
 keeps its traceback.
 """
@@ -12,7 +12,7 @@ import sys
 import time
 from pathlib import Path
 
-from accel.errors import InputError
+from accel.util.errors import InputError
 
 EXIT_USAGE = 2
 
@@ -44,9 +44,9 @@ def _image(args):
 
 
 def cmd_voxelize(args):
-    from accel.scene import load_scene
-    from accel.voxel_io import save_voxels
-    from accel.voxelize import voxelize
+    from accel.scenes.description import load_scene
+    from accel.files.voxels import save_voxels
+    from accel.voxels.voxelize import voxelize
 
     mesh = load_scene(args.scene, scene_dir=args.scenes, seed=args.seed).mesh()
     t0 = time.perf_counter()
@@ -59,10 +59,10 @@ def cmd_voxelize(args):
 
 
 def cmd_build(args):
-    from accel.tree_io import save_tree
-    from accel.tree_statistics import format_statistics
-    from accel.trees import build_tree
-    from accel.voxel_io import load_voxels
+    from accel.files.trees import save_tree
+    from accel.builders.statistics import format_statistics
+    from accel.builders.trees import build_tree
+    from accel.files.voxels import load_voxels
 
     tree = build_tree(load_voxels(args.voxels), args.structure)
     save_tree(tree, args.output)
@@ -98,7 +98,7 @@ def cmd_bench(args):
 
 
 def cmd_render(args):
-    from accel.trees import build_tree
+    from accel.builders.trees import build_tree
     from experiments.scene_input import resolve_scene
     from traversal.camera import make_view
     from traversal.outputs import save_image, save_json, save_rays
@@ -197,8 +197,8 @@ def cmd_devices(args):
 
 
 def cmd_scenes(args):
-    from accel.builtin_scenes import BUILTIN_NAMES
-    from accel.scene import shipped_scenes
+    from accel.scenes.builtin import BUILTIN_NAMES
+    from accel.scenes.description import shipped_scenes
 
     for name in BUILTIN_NAMES:
         print(f"builtin:{name}")
@@ -224,7 +224,7 @@ def _frame_options(p):
 
 
 def _parser():
-    from accel.trees import STRUCTURES
+    from accel.builders.trees import STRUCTURES
     from simt.presets import PRESETS
     from traversal.program import RAY_TYPES
 

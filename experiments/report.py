@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
-from accel.atomic import atomic_path
+from accel.util.atomic import atomic_path
 
 from .cells import git_commit, read_cells, settings_key
 

@@ -5,10 +5,11 @@ from pathlib import Path
 
 import numpy as np
 
-from accel.errors import InputError
-from accel.scene import Scene, default_camera, default_lights, load_scene
-from accel.voxel_io import load_voxels
-from accel.voxelize import voxelize
+from accel.util.errors import InputError
+from accel.scenes.base import Scene, default_camera, default_lights
+from accel.scenes.description import load_scene
+from accel.files.voxels import load_voxels
+from accel.voxels.voxelize import voxelize
 
 
 @dataclass(frozen=True)

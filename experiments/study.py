@@ -2,7 +2,7 @@
 
 Keys (all required but ``description``, ``device``, ``stack``, ``seed`` and
 ``repeats``): ``name``, ``scenes`` (scene specs, see
-:func:`accel.scene.load_scene`), ``resolutions``, ``structures``, ``rays``,
+:func:`accel.scenes.description.load_scene`), ``resolutions``, ``structures``, ``rays``,
 ``samples`` (rays per pixel of soft shadows and AO), ``image`` ([width,
 height]), ``simd`` (widths), ``hardware_width`` (the width of the coherency
 table; one of ``simd``), ``presets`` (cache presets), ``device`` (OpenCL
@@ -13,10 +13,10 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from accel.errors import InputError
-from accel.scene import load_scene
-from accel.trees import STRUCTURES
-from accel.voxelize import check_resolution
+from accel.util.errors import InputError
+from accel.scenes.description import load_scene
+from accel.builders.trees import STRUCTURES
+from accel.voxels.voxelize import check_resolution
 from simt.presets import PRESETS
 from traversal.program import RAY_TYPES
 

@@ -16,8 +16,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from accel.atomic import atomic_path
-from accel.trees import build_tree
+from accel.util.atomic import atomic_path
+from accel.builders.trees import build_tree
 from experiments.cells import (CELL_VERSION, cell_path, code_digest, git_commit, job_done, partition,
                                scene_name, settings_key, study_jobs)
 from experiments.scene_input import resolve_scene

@@ -13,8 +13,8 @@ import json
 import math
 from pathlib import Path
 
-from accel.atomic import atomic_path
-from accel.trees import build_tree
+from accel.util.atomic import atomic_path
+from accel.builders.trees import build_tree
 from simt.importers import import_profile
 from simt.run import simulate_frame
 from traversal.camera import make_view

@@ -50,7 +50,7 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from accel.atomic import atomic_path
+from accel.util.atomic import atomic_path
 
 VERSION = 1
 

@@ -21,7 +21,7 @@ import csv
 from dataclasses import dataclass
 from pathlib import Path
 
-from accel.errors import InputError
+from accel.util.errors import InputError
 
 FORMATS = ("ncu", "rocprof", "gpa")
 

@@ -7,7 +7,7 @@ with the CLI's options.
 
 from dataclasses import dataclass, field
 
-from accel.errors import InputError
+from accel.util.errors import InputError
 
 
 @dataclass(frozen=True)

@@ -13,8 +13,8 @@ import numba as nb
 import numpy as np
 import pyarrow as pa
 
-from accel.errors import InputError
-from accel.trees import build_tree
+from accel.util.errors import InputError
+from accel.builders.trees import build_tree
 from traversal.camera import make_view
 from traversal.cfg import BUFFERS, kernel_cfg
 from traversal.rays import pixel_of

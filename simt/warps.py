@@ -25,8 +25,8 @@ from concurrent.futures import ThreadPoolExecutor
 import numba as nb
 import numpy as np
 
-from accel.build_common import grow
-from accel.errors import InputError
+from accel.util.arrays import grow
+from accel.util.errors import InputError
 
 
 class TraceError(ValueError):

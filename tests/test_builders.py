@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from accel.errors import InputError
-from accel.layouts import LEAF_FLAG, MAX_LEAF_VOXELS
-from accel.trees import STRUCTURES, build_tree
-from accel.voxelize import VoxelGrid
+from accel.util.errors import InputError
+from accel.builders.layouts import LEAF_FLAG, MAX_LEAF_VOXELS
+from accel.builders.trees import STRUCTURES, build_tree
+from accel.voxels.voxelize import VoxelGrid
 from tree_walk import walk
 
 

@@ -1,13 +1,13 @@
-"""Procedural scenes that need no files (accel.builtin_scenes)."""
+"""Procedural scenes that need no files (accel.scenes.builtin)."""
 
 import numpy as np
 import pytest
 import trimesh
 
-from accel.builtin_scenes import BUILTIN_NAMES, builtin_scene
-from accel.errors import InputError
-from accel.mesh import Mesh
-from accel.scene import load_scene
+from accel.scenes.builtin import BUILTIN_NAMES, builtin_scene
+from accel.util.errors import InputError
+from accel.scenes.mesh import Mesh
+from accel.scenes.description import load_scene
 
 
 @pytest.fixture(scope="module")

@@ -4,8 +4,8 @@ import json
 
 import pytest
 
-from accel.tree_io import load_tree
-from accel.voxel_io import load_voxels
+from accel.files.trees import load_tree
+from accel.files.voxels import load_voxels
 from experiments.cli import main
 
 
@@ -84,8 +84,8 @@ def test_out_of_range_options_are_usage_errors(tmp_path, capsys, argv):
 def test_bad_inputs_of_the_frame_commands_are_one_line_errors(tmp_path, capsys):
     import numpy as np
 
-    from accel.voxel_io import save_voxels
-    from accel.voxelize import VoxelGrid
+    from accel.files.voxels import save_voxels
+    from accel.voxels.voxelize import VoxelGrid
 
     empty = tmp_path / "empty.parquet"
     save_voxels(VoxelGrid(np.zeros((0, 3), np.uint16), np.array([4, 4, 4]), np.eye(4), 4), empty)

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from accel.dda import DDAHits, build_occupancy, dda_first_hit
-from accel.dda import _run as run_dda
-from accel.errors import InputError
+from accel.oracle.dda import DDAHits, build_occupancy, dda_first_hit
+from accel.oracle.dda import _run as run_dda
+from accel.util.errors import InputError
 
 
 def reference(voxels, origins, directions, t_max=np.inf, t_min=0.0):

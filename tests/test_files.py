@@ -7,11 +7,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from accel.errors import InputError
-from accel.tree_io import load_tree, save_tree
-from accel.trees import STRUCTURES, build_tree
-from accel.voxel_io import load_voxels, save_voxels
-from accel.voxelize import VoxelGrid
+from accel.util.errors import InputError
+from accel.files.trees import load_tree, save_tree
+from accel.builders.trees import STRUCTURES, build_tree
+from accel.files.voxels import load_voxels, save_voxels
+from accel.voxels.voxelize import VoxelGrid
 
 
 @pytest.fixture

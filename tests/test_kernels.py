@@ -8,10 +8,10 @@ and when ties and slivers (the documented float32 limits) exceed 1 in 1000.
 import numpy as np
 import pytest
 
-from accel.dda import build_occupancy, dda_first_hit
-from accel.errors import InputError
-from accel.trees import STRUCTURES, build_tree
-from accel.voxelize import VoxelGrid
+from accel.oracle.dda import build_occupancy, dda_first_hit
+from accel.util.errors import InputError
+from accel.builders.trees import STRUCTURES, build_tree
+from accel.voxels.voxelize import VoxelGrid
 from experiments.scene_input import resolve_scene
 from traversal.camera import make_view
 from traversal.rays import camera_rays, pixel_of, secondary_rays

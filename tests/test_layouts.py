@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from accel.layouts import BVH_NODE, EMPTY_CHILD, KD_NODE, LAYOUTS, LEAF_FLAG, OCTREE_NODE, opencl_header
+from accel.builders.layouts import BVH_NODE, EMPTY_CHILD, KD_NODE, LAYOUTS, LEAF_FLAG, OCTREE_NODE, opencl_header
 
 
 def offsets(layout):

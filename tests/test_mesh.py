@@ -1,4 +1,4 @@
-"""Loading and validating triangle meshes (accel.mesh)."""
+"""Loading and validating triangle meshes (accel.scenes.mesh)."""
 
 import hashlib
 
@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from accel.errors import InputError
-from accel.mesh import MESH_SUFFIXES, Mesh, load_mesh, mesh_from_arrays
+from accel.util.errors import InputError
+from accel.scenes.mesh import MESH_SUFFIXES, Mesh, load_mesh, mesh_from_arrays
 
 
 def two_boxes() -> trimesh.Trimesh:

@@ -1,21 +1,14 @@
-"""Scene descriptions, scene specs and mesh path resolution (accel.scene)."""
+"""Scene descriptions, scene specs and mesh path resolution (accel.scenes.description)."""
 
 import tomllib
 
 import numpy as np
 import pytest
 
-from accel import scene as scene_module
-from accel.errors import InputError
-from accel.scene import (
-    SCENES_ENV,
-    AreaLight,
-    Camera,
-    PointLight,
-    load_scene,
-    resolve_mesh_path,
-    shipped_scenes,
-)
+from accel.scenes import description as scene_module
+from accel.util.errors import InputError
+from accel.scenes.description import SCENES_ENV, load_scene, resolve_mesh_path, shipped_scenes
+from accel.scenes.base import AreaLight, Camera, PointLight
 
 TINY_OBJ = "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n"
 

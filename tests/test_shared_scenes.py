@@ -4,9 +4,9 @@ from pathlib import Path
 
 import pytest
 
-from accel.mesh import load_mesh
-from accel.trees import STRUCTURES, build_tree
-from accel.voxelize import voxelize
+from accel.scenes.mesh import load_mesh
+from accel.builders.trees import STRUCTURES, build_tree
+from accel.voxels.voxelize import voxelize
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "scenes"
 CONFERENCE = SHARED / "conference" / "conference.obj"

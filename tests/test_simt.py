@@ -12,7 +12,7 @@ from simt.cache import CacheModel, issue_order, lru_access
 from simt.presets import CacheLevel, GpuPreset
 from simt.run import LANE_COUNTS, simulate_frame
 from simt.warps import TraceError, simulate_warps
-from accel.trees import build_tree
+from accel.builders.trees import build_tree
 from traversal.camera import make_view
 from traversal.cfg import kernel_cfg
 from traversal.rays import pixel_of

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from accel.errors import InputError
+from accel.util.errors import InputError
 from experiments.cli import main
 from experiments.study import load_study
 from experiments.cells import cell_path, study_jobs
@@ -98,7 +98,7 @@ def test_the_cells_key_follows_the_code(tmp_path):
     assert base == code_digest(_ROOT)
     (tmp_path / "notes.md").write_text("not code")
     assert code_digest.__wrapped__(tmp_path) == base
-    for changed in ("traversal/kernels/cfg.toml", "traversal/kernels/vx_leaf.h", "accel/layouts.py"):
+    for changed in ("traversal/kernels/cfg.toml", "traversal/kernels/vx_leaf.h", "accel/builders/layouts.py"):
         path = tmp_path / changed
         original = path.read_bytes()
         path.write_bytes(original + b"\n")

@@ -7,7 +7,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from accel.errors import InputError
+from accel.util.errors import InputError
 from experiments.cli import main
 from simt.importers import import_profile
 from traversal.probes import STRIDE, measured_efficiency, probe_support

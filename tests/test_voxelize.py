@@ -5,9 +5,9 @@ import pytest
 import trimesh
 from scipy import ndimage
 
-from accel.errors import InputError
-from accel.morton import morton_decode, morton_encode
-from accel.voxelize import GridFit, check_resolution, fit_grid, voxelize_triangles
+from accel.util.errors import InputError
+from accel.voxels.morton import morton_decode, morton_encode
+from accel.voxels.voxelize import GridFit, check_resolution, fit_grid, voxelize_triangles
 
 
 def unit_grid(n):

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from accel.layouts import EMPTY_CHILD, LEAF_FLAG
+from accel.builders.layouts import EMPTY_CHILD, LEAF_FLAG
 
 
 def leaf_voxels(tree, ref):

@@ -4,7 +4,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from accel.errors import InputError
+from accel.util.errors import InputError
 
 
 @dataclass(frozen=True)
@@ -48,7 +48,7 @@ def make_view(scene, grid_to_world, dims, width=None, height=None):
 
     Parameters
     ----------
-    scene : accel.scene.Scene
+    scene : accel.scenes.description.Scene
     grid_to_world : (4, 4) array
         The voxel grid's transform (uniform scale and translation).
     dims : (3,) int

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from accel.errors import InputError
-from accel.trees import STRUCTURES
+from accel.util.errors import InputError
+from accel.builders.trees import STRUCTURES
 
 CFG_FILE = Path(__file__).parent / "kernels" / "cfg.toml"
 

@@ -124,7 +124,7 @@ def clang():
 
 
 def get_target(name):
-    from accel.errors import InputError
+    from accel.util.errors import InputError
 
     if name not in TARGETS:
         raise InputError(f"unknown target {name!r}; choose one of {', '.join(TARGETS)}")

@@ -9,7 +9,7 @@ device"`` label contains NAME (case-insensitive).
 import os
 from dataclasses import dataclass
 
-from accel.errors import InputError
+from accel.util.errors import InputError
 
 DEVICE_ENV = "VOXTRACE_DEVICE"
 

@@ -14,7 +14,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from accel.atomic import atomic_path
+from accel.util.atomic import atomic_path
 
 from .rays import camera_rays, secondary_rays
 

@@ -85,7 +85,7 @@ class Tracer:
 
     Parameters
     ----------
-    tree : accel.trees.Tree
+    tree : accel.builders.trees.Tree
     device : str, optional
         Device name (see :func:`traversal.devices.choose_device`).
     """

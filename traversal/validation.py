@@ -1,6 +1,6 @@
 """Kernel hits against the DDA ground truth, with the disagreements that floating point allows.
 
-The kernels trace in float32, the oracle (:mod:`accel.dda`) in float64 on the
+The kernels trace in float32, the oracle (:mod:`accel.oracle.dda`) in float64 on the
 same float32 rays.  A ray's results *agree* when both miss or both report the
 same voxel.  Otherwise the disagreement is classified:
 
@@ -74,7 +74,7 @@ def compare_hits(origins, directions, t_min, t_max, kernel_voxel, kernel_t, orac
     kernel_voxel : (N, 3) int
         Kernel's voxel, x = -1 on a miss.
     kernel_t : (N,) float
-    oracle : accel.dda.DDAHits
+    oracle : accel.oracle.dda.DDAHits
         The DDA's results for the same rays.
 
     Returns

@@ -1,7 +1,7 @@
 /* The leaf test shared by all structures: the nearest of a leaf's voxels.
  *
  * A leaf is a count followed by count (x, y, z) ushort positions
- * (accel/layouts.py).  A voxel is the closed box [p, p + 1]; it is hit when
+ * (accel/builders/layouts.py).  A voxel is the closed box [p, p + 1]; it is hit when
  * the ray spends a positive distance in it, max(t_entry, tmin) < min(t_exit,
  * tmax), at t = max(t_entry, tmin).  A ray that only touches a voxel at one
  * point (an edge or corner passed exactly, a start on its surface pointing

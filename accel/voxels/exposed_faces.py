@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from .morton import morton_encode
+from accel.voxels.morton import morton_encode
 
 _FACES = np.array([
     # For each of +x, -x, +y, -y, +z, -z: the neighbour offset and the face's four corners.

@@ -10,8 +10,8 @@ import json
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from .atomic import atomic_path
-from .errors import InputError
+from accel.util.atomic import atomic_path
+from accel.util.errors import InputError
 
 
 def write_table(table, path, fmt, version, meta):

@@ -16,9 +16,9 @@ Rows are unique voxels sorted by Morton code.  Schema metadata (JSON values):
 import numpy as np
 import pyarrow as pa
 
-from .errors import InputError
-from .parquet_meta import read_table, write_table
-from .voxelize import VoxelGrid
+from accel.util.errors import InputError
+from accel.files.parquet import read_table, write_table
+from accel.voxels.voxelize import VoxelGrid
 
 FORMAT = "voxels"
 VERSION = 1

@@ -31,8 +31,8 @@ from dataclasses import dataclass, field
 import numba as nb
 import numpy as np
 
-from .errors import InputError
-from .morton import morton_code, morton_decode
+from accel.util.errors import InputError
+from accel.voxels.morton import morton_code, morton_decode
 
 MAX_RESOLUTION = 65535
 """Largest grid resolution: voxel positions are 16-bit."""
@@ -316,7 +316,7 @@ def voxelize(mesh, resolution):
 
     Parameters
     ----------
-    mesh : accel.mesh.Mesh
+    mesh : accel.scenes.mesh.Mesh
         The triangles to voxelise.
     resolution : int
         Voxels along the mesh's longest axis, 1..65535; the other axes keep

@@ -1,6 +1,6 @@
 """BVH builder: top-down, middle split of the longest axis (the reference study's choice).
 
-A node holding more than :data:`~accel.layouts.MAX_LEAF_VOXELS` voxels is
+A node holding more than :data:`~accel.builders.layouts.MAX_LEAF_VOXELS` voxels is
 split at the middle of the longest axis of its voxels' bounds: voxels whose
 coordinate is below ``(lo + hi + 1) // 2`` go to child 0.  Both sides are
 non-empty because the bounds are tight.  The reference study found this
@@ -9,9 +9,9 @@ balanced split as fast to trace as SAH for voxels.
 
 import numpy as np
 
-from .binary_builder import build_binary
-from .layouts import BVH_NODE
-from .split_rules import MIDDLE
+from accel.builders.binary import build_binary
+from accel.builders.layouts import BVH_NODE
+from accel.builders.split_rules import MIDDLE
 
 
 def build_bvh(positions, dims):
@@ -26,7 +26,7 @@ def build_bvh(positions, dims):
 
     Returns
     -------
-    nodes : (I,) array of :data:`~accel.layouts.BVH_NODE` dtype
+    nodes : (I,) array of :data:`~accel.builders.layouts.BVH_NODE` dtype
     leaves : (W,) uint16 leaf buffer
     root : int
         Child reference of the root.

@@ -5,12 +5,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .bvh_builder import build_bvh
-from .errors import InputError
-from .kd_builder import build_kd
-from .layouts import LAYOUTS
-from .octree_builder import build_octree, octree_levels
-from .tree_statistics import tree_statistics
+from accel.builders.bvh import build_bvh
+from accel.util.errors import InputError
+from accel.builders.kd import build_kd
+from accel.builders.layouts import LAYOUTS
+from accel.builders.octree import build_octree, octree_levels
+from accel.builders.statistics import tree_statistics
 
 STRUCTURES = ("bvh", "kd", "octree")
 
@@ -25,7 +25,7 @@ class Tree:
     nodes : (I,) structured array
         Interior buffer, of dtype ``LAYOUTS[structure].dtype``.
     leaves : (W,) uint16
-        Leaf buffer (see :mod:`accel.layouts`).
+        Leaf buffer (see :mod:`accel.builders.layouts`).
     root : int
         Child reference of the root (a leaf when the grid holds at most 8 voxels).
     root_cell : (6,) int64
@@ -36,7 +36,7 @@ class Tree:
         Grid size.
     grid_to_world : (4, 4) float64
     stats : dict
-        See :func:`accel.tree_statistics.tree_statistics`.
+        See :func:`accel.builders.statistics.tree_statistics`.
     """
 
     structure: str
@@ -65,7 +65,7 @@ def build_tree(grid, structure):
 
     Parameters
     ----------
-    grid : accel.voxelize.VoxelGrid
+    grid : accel.voxels.voxelize.VoxelGrid
         At least one voxel.
     structure : {"bvh", "kd", "octree"}
 

@@ -1,10 +1,10 @@
 """The top-down builder shared by the BVH and the KD tree.
 
 Both structures split a node's voxels in two by an axis-aligned plane and
-differ only in how they choose it (:mod:`accel.split_rules`), so one numba
+differ only in how they choose it (:mod:`accel.builders.split_rules`), so one numba
 loop builds both.  The rule is picked once per node by an integer code; the
 per-voxel work (binning, partitioning) runs in the rules and in
-:func:`~accel.build_common.partition`.
+:func:`~accel.builders.common.partition`.
 
 The loop is iterative (an explicit stack, so no recursion limit), permutes a
 private copy of the positions in place, and lays nodes out depth first with
@@ -18,9 +18,18 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from .build_common import NodeRecords, add_leaf, bounds_of, box_area, grow, leaf_words_guess, leaves_guess, partition
-from .layouts import MAX_LEAF_VOXELS
-from .split_rules import MIDDLE, middle_split, sah_split
+from accel.builders.common import (
+    NodeRecords,
+    add_leaf,
+    bounds_of,
+    box_area,
+    leaf_words_guess,
+    leaves_guess,
+    partition,
+)
+from accel.util.arrays import grow
+from accel.builders.layouts import MAX_LEAF_VOXELS
+from accel.builders.split_rules import MIDDLE, middle_split, sah_split
 
 
 @nb.njit(cache=True)

@@ -34,9 +34,9 @@ import trimesh
 from scipy.ndimage import gaussian_filter
 from skimage.measure import marching_cubes
 
-from accel.errors import InputError
-from accel.mesh import Mesh, mesh_from_arrays
-from accel.scene import AreaLight, Camera, PointLight, Scene, default_camera, default_lights
+from accel.util.errors import InputError
+from accel.scenes.mesh import Mesh, mesh_from_arrays
+from accel.scenes.base import AreaLight, Camera, PointLight, Scene, default_camera, default_lights
 
 BUILTIN_NAMES = ("blob", "scan", "room", "courtyard")
 BUILTIN_RESOLUTIONS = (128, 256)

@@ -1,4 +1,4 @@
-"""The split rules of the binary builders (see :mod:`accel.binary_builder`).
+"""The split rules of the binary builders (see :mod:`accel.builders.binary`).
 
 Each rule maps the voxels ``s:e`` of a node, their inclusive bounds ``tight``
 and the node's cell to ``(axis, plane)``: voxels with coordinate ``< plane``

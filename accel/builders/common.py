@@ -1,8 +1,8 @@
-"""numba helpers shared by the three builders: growable arrays, leaf output, partitioning.
+"""numba helpers shared by the three builders: leaf output, partitioning, node records.
 
 Builders work on a private copy of the voxel positions that they permute in
 place, and record for every node its depth and surface area (grid units) so
-that :mod:`accel.tree_statistics` can compute the statistics without walking
+that :mod:`accel.builders.statistics` can compute the statistics without walking
 the finished buffers.
 """
 
@@ -11,19 +11,8 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from .layouts import LEAF_FLAG
-
-
-
-@nb.njit(cache=True)
-def grow(a, need):
-    """``a`` itself if it has ``need`` rows, else a copy with at least twice the rows."""
-    if need <= a.shape[0]:
-        return a
-    shape = (max(need, 2 * a.shape[0]),) + a.shape[1:]
-    b = np.empty(shape, dtype=a.dtype)
-    b[: a.shape[0]] = a
-    return b
+from accel.builders.layouts import LEAF_FLAG
+from accel.util.arrays import grow
 
 
 @nb.njit(cache=True)

@@ -68,8 +68,8 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
-from .errors import InputError
-from .morton import morton_decode, morton_encode
+from accel.util.errors import InputError
+from accel.voxels.morton import morton_decode, morton_encode
 
 _EMPTY = np.uint64(0xFFFFFFFFFFFFFFFF)
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)

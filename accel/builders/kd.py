@@ -1,7 +1,7 @@
 """KD-tree builder: binned SAH with 32 bins (the reference study's choice).
 
 A node is an axis-aligned cell (the root cell is the whole grid).  A node with
-more than :data:`~accel.layouts.MAX_LEAF_VOXELS` voxels is split by the plane
+more than :data:`~accel.builders.layouts.MAX_LEAF_VOXELS` voxels is split by the plane
 that minimises ``V_below * N_below + V_above * N_above`` (cell volume times
 voxel count) among the boundaries of 32 equal bins over the voxels' extent on
 each axis (fewer bins where the extent is shorter than 32 voxels, so every
@@ -11,9 +11,9 @@ so neither side is empty.  Ties go to the lower axis, then the lower plane.
 
 import numpy as np
 
-from .binary_builder import build_binary
-from .layouts import KD_NODE
-from .split_rules import SAH
+from accel.builders.binary import build_binary
+from accel.builders.layouts import KD_NODE
+from accel.builders.split_rules import SAH
 
 
 def build_kd(positions, dims):
@@ -28,7 +28,7 @@ def build_kd(positions, dims):
 
     Returns
     -------
-    nodes : (I,) array of :data:`~accel.layouts.KD_NODE` dtype
+    nodes : (I,) array of :data:`~accel.builders.layouts.KD_NODE` dtype
     leaves : (W,) uint16 leaf buffer
     root : int
         Child reference of the root.

@@ -2,8 +2,8 @@
 
 The root cell is the cube of side ``2**L`` (the smallest power of two that
 holds the grid) at the origin.  A node becomes a leaf as soon as it holds at
-most :data:`~accel.layouts.MAX_LEAF_VOXELS` voxels, so leaves may sit high up
-in sparse space; empty octants get :data:`~accel.layouts.EMPTY_CHILD`, so
+most :data:`~accel.builders.layouts.MAX_LEAF_VOXELS` voxels, so leaves may sit high up
+in sparse space; empty octants get :data:`~accel.builders.layouts.EMPTY_CHILD`, so
 there are no empty nodes.  Because the voxels are sorted by Morton code, every
 cell's voxels are one contiguous run and its octants are found by binary
 search on the codes.  Nodes are laid out depth first, octant 0 first.
@@ -12,9 +12,10 @@ search on the codes.  Nodes are laid out depth first, octant 0 first.
 import numba as nb
 import numpy as np
 
-from .build_common import NodeRecords, add_leaf, box_area, grow, leaf_words_guess, leaves_guess
-from .layouts import EMPTY_CHILD, MAX_LEAF_VOXELS, OCTREE_NODE
-from .morton import morton_decode, morton_encode
+from accel.builders.common import NodeRecords, add_leaf, box_area, leaf_words_guess, leaves_guess
+from accel.util.arrays import grow
+from accel.builders.layouts import EMPTY_CHILD, MAX_LEAF_VOXELS, OCTREE_NODE
+from accel.voxels.morton import morton_decode, morton_encode
 
 
 @nb.njit(cache=True)
@@ -94,7 +95,7 @@ def build_octree(positions, dims):
 
     Returns
     -------
-    nodes : (I,) array of :data:`~accel.layouts.OCTREE_NODE` dtype
+    nodes : (I,) array of :data:`~accel.builders.layouts.OCTREE_NODE` dtype
     leaves : (W,) uint16 leaf buffer
     root : int
         Child reference of the root.

@@ -10,7 +10,7 @@ and the octree.
 
 import numpy as np
 
-from .layouts import MAX_LEAF_VOXELS
+from accel.builders.layouts import MAX_LEAF_VOXELS
 
 
 def tree_statistics(structure, layout, nodes, leaves, records, build_seconds):
@@ -19,10 +19,10 @@ def tree_statistics(structure, layout, nodes, leaves, records, build_seconds):
     Parameters
     ----------
     structure : str
-    layout : accel.layouts.NodeLayout
+    layout : accel.builders.layouts.NodeLayout
     nodes : (I,) structured array
     leaves : (W,) uint16
-    records : accel.build_common.NodeRecords
+    records : accel.builders.common.NodeRecords
     build_seconds : float
 
     Returns

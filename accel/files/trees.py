@@ -12,10 +12,10 @@ uploaded to a device), ``chunk`` orders them.  Schema metadata (JSON values):
 import numpy as np
 import pyarrow as pa
 
-from .errors import InputError
-from .layouts import LAYOUTS
-from .parquet_meta import read_table, write_table
-from .trees import Tree, check_structure
+from accel.util.errors import InputError
+from accel.builders.layouts import LAYOUTS
+from accel.files.parquet import read_table, write_table
+from accel.builders.trees import Tree, check_structure
 
 FORMAT = "tree"
 VERSION = 1
@@ -29,7 +29,7 @@ def _chunks(name, data):
 
 
 def save_tree(tree, path):
-    """Write a :class:`~accel.trees.Tree` to ``path`` atomically."""
+    """Write a :class:`~accel.builders.trees.Tree` to ``path`` atomically."""
     rows = _chunks("interior", tree.nodes) + _chunks("leaves", tree.leaves)
     table = pa.table({
         "buffer": pa.array([r[0] for r in rows], pa.string()),

@@ -3,7 +3,7 @@
 A scene is named by a *spec* string, resolved by :func:`load_scene`:
 
 ``builtin:NAME``
-    A procedural scene from :mod:`accel.builtin_scenes` (needs no files).
+    A procedural scene from :mod:`accel.scenes.builtin` (needs no files).
 ``NAME``
     A description shipped in ``accel/scenes/NAME.toml`` (see
     :func:`shipped_scenes`).
@@ -40,7 +40,7 @@ A UTF-8 TOML file; all coordinates are in the mesh's own world units::
 
 Unknown keys, wrong types, vectors that are not 3 finite numbers, a camera
 whose ``up`` is parallel to its view direction, and an area light with parallel
-edges are rejected with an :class:`~accel.errors.InputError` naming the file and
+edges are rejected with an :class:`~accel.util.errors.InputError` naming the file and
 the field.  Default lights sit at the camera because the camera is the one
 place known to be in free space without reading the mesh (a light above the
 bounding box would be outside a closed room), so a description never needs its
@@ -58,117 +58,22 @@ import json
 import math
 import os
 import tomllib
-from collections.abc import Callable
-from dataclasses import dataclass, field
-from functools import cached_property
 from pathlib import Path
 from typing import Any, NoReturn
 
 import numpy as np
 
-from accel.errors import InputError
-from accel.mesh import MESH_SUFFIXES, Mesh, load_mesh
-
-Vec3 = tuple[float, float, float]
+from accel.util.errors import InputError
+from accel.scenes.base import (DEFAULT_RESOLUTIONS, MAX_RESOLUTION, AreaLight, Camera, PointLight, Scene,
+                               Vec3, as_vec3, default_camera, default_lights)
+from accel.scenes.mesh import MESH_SUFFIXES, load_mesh
 
 #: Folder of the scene descriptions shipped with voxtrace.
-SCENES_DIR = Path(__file__).parent / "scenes"
+SCENES_DIR = Path(__file__).parent
 #: ``../shared/scenes`` relative to the project root (the folder holding ``accel/``).
-SHARED_SCENES = Path(__file__).resolve().parent.parent.parent / "shared" / "scenes"
+SHARED_SCENES = Path(__file__).resolve().parents[3] / "shared" / "scenes"
 #: Environment variable naming a folder of scene meshes.
 SCENES_ENV = "VOXTRACE_SCENES"
-
-DEFAULT_RESOLUTIONS = (256, 512)
-MAX_RESOLUTION = 65535
-
-
-@dataclass(frozen=True)
-class Camera:
-    """A pinhole camera.
-
-    Attributes
-    ----------
-    eye : tuple of 3 float
-        Camera position, world units.
-    target : tuple of 3 float
-        A point on the optical axis, world units.
-    up : tuple of 3 float
-        Up direction (any length, not parallel to ``target - eye``).
-    fov_deg : float
-        Vertical field of view, degrees, in (0, 180).
-    width, height : int
-        Image size, pixels.
-    """
-
-    eye: Vec3
-    target: Vec3
-    up: Vec3
-    fov_deg: float
-    width: int
-    height: int
-
-
-@dataclass(frozen=True)
-class PointLight:
-    """A point light at ``position`` (world units)."""
-
-    position: Vec3
-
-
-@dataclass(frozen=True)
-class AreaLight:
-    """A parallelogram light ``corner + s*edge_u + t*edge_v``, ``s, t`` in [0, 1].
-
-    Attributes
-    ----------
-    corner : tuple of 3 float
-        One corner, world units.
-    edge_u, edge_v : tuple of 3 float
-        The two edges leaving ``corner``, world units; ``edge_u x edge_v`` is
-        the light's normal (the shipped and default lights point it down or
-        along the view direction).
-    """
-
-    corner: Vec3
-    edge_u: Vec3
-    edge_v: Vec3
-
-
-@dataclass(frozen=True)
-class Scene:
-    """A mesh (loaded on first use) with its view, lights and resolutions.
-
-    Attributes
-    ----------
-    name : str
-        Scene name.
-    mesh_loader : callable
-        Returns the scene's :class:`~accel.mesh.Mesh`; called once, by
-        :meth:`mesh`, so describing a scene never reads its mesh.
-    camera : Camera
-    point_light : PointLight
-    area_light : AreaLight
-    resolutions : tuple of int
-        Voxel resolutions (voxels along the longest axis) to study.
-    source : str
-        The description file, mesh file or ``builtin:NAME`` it came from.
-    """
-
-    name: str
-    mesh_loader: Callable[[], Mesh] = field(repr=False, compare=False)
-    camera: Camera
-    point_light: PointLight
-    area_light: AreaLight
-    resolutions: tuple[int, ...]
-    source: str
-
-    def mesh(self) -> Mesh:
-        """The scene's mesh, loaded on the first call and cached."""
-        return self._mesh
-
-    @cached_property
-    def _mesh(self) -> Mesh:
-        return self.mesh_loader()
 
 
 def shipped_scenes() -> dict[str, Path]:
@@ -210,7 +115,7 @@ def load_scene(spec: str | Path, scene_dir: str | Path | None = None, seed: int 
     """
     spec = str(spec)
     if spec.startswith("builtin:"):
-        from accel.builtin_scenes import builtin_scene
+        from accel.scenes.builtin import builtin_scene
 
         return builtin_scene(spec.removeprefix("builtin:"), seed=seed)
     path = Path(spec).expanduser()
@@ -222,7 +127,7 @@ def load_scene(spec: str | Path, scene_dir: str | Path | None = None, seed: int 
     shipped = shipped_scenes()
     if spec in shipped:
         return _scene_from_description(shipped[spec], scene_dir)
-    from accel.builtin_scenes import BUILTIN_NAMES
+    from accel.scenes.builtin import BUILTIN_NAMES
 
     hint = f" (did you mean builtin:{spec}?)" if spec in BUILTIN_NAMES else ""
     raise InputError(
@@ -298,66 +203,6 @@ def resolve_mesh_path(
     )
 
 
-def default_camera(bounds: np.ndarray, width: int = 1280, height: int = 720) -> Camera:
-    """A camera outside a bounding box that keeps the whole box in view.
-
-    Parameters
-    ----------
-    bounds : array_like, shape (2, 3)
-        ``[min_xyz, max_xyz]``, world units (y is up).
-    width, height : int
-        Image size, pixels.
-
-    Returns
-    -------
-    Camera
-        Looking at the box centre from the front (+z), a little to the right
-        and above, far enough that the bounding sphere fits the 40 degree
-        vertical field of view.
-    """
-    lo, hi = np.asarray(bounds, dtype=np.float64)
-    centre = (lo + hi) / 2
-    radius = max(float(np.linalg.norm(hi - lo)) / 2, 1e-12)
-    fov = 40.0
-    direction = np.array([0.35, 0.3, 1.0]) / np.linalg.norm([0.35, 0.3, 1.0])
-    eye = centre + direction * radius / math.sin(math.radians(fov / 2))
-    return Camera(_vec(eye), _vec(centre), (0.0, 1.0, 0.0), fov, width, height)
-
-
-def default_lights(bounds: np.ndarray) -> tuple[PointLight, AreaLight]:
-    """Lights above a bounding box.
-
-    Parameters
-    ----------
-    bounds : array_like, shape (2, 3)
-        ``[min_xyz, max_xyz]``, world units (y is up).
-
-    Returns
-    -------
-    point_light : PointLight
-        One bounding radius above the top, shifted towards the default
-        camera so lit faces are visible.
-    area_light : AreaLight
-        A downward-facing square of side half the radius, centred one radius
-        above the top of the box.
-    """
-    lo, hi = np.asarray(bounds, dtype=np.float64)
-    cx, cz = (lo[0] + hi[0]) / 2, (lo[2] + hi[2]) / 2
-    radius = max(float(np.linalg.norm(hi - lo)) / 2, 1e-12)
-    top = hi[1] + radius
-    point = PointLight(_vec((cx + 0.3 * radius, top, cz + 0.5 * radius)))
-    side = 0.5 * radius
-    area = AreaLight(
-        _vec((cx - side / 2, top, cz - side / 2)), (side, 0.0, 0.0), (0.0, 0.0, side)
-    )
-    return point, area
-
-
-def _vec(v: Any) -> Vec3:
-    x, y, z = (float(c) for c in v)
-    return (x, y, z)
-
-
 def _camera_lights(camera: Camera) -> tuple[PointLight, AreaLight]:
     """Lights at the camera: the one spot known to be free space."""
     eye = np.array(camera.eye)
@@ -370,7 +215,7 @@ def _camera_lights(camera: Camera) -> tuple[PointLight, AreaLight]:
     side = 0.02 * distance
     # edge_u = up, edge_v = right makes edge_u x edge_v point along the view.
     corner = eye - (up + right) * side / 2
-    return PointLight(camera.eye), AreaLight(_vec(corner), _vec(up * side), _vec(right * side))
+    return PointLight(camera.eye), AreaLight(as_vec3(corner), as_vec3(up * side), as_vec3(right * side))
 
 
 def _scene_from_mesh_file(path: Path, scene_dir: str | Path | None) -> Scene:
@@ -524,7 +369,7 @@ class _Table:
             and all(_is_number(c) and math.isfinite(c) for c in value)
         ):
             self.fail(key, expected, value)
-        return _vec(value)
+        return as_vec3(value)
 
     def resolutions(self, key: str) -> tuple[int, ...]:
         if key not in self.data:

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from accel.errors import InputError
+from accel.util.errors import InputError
 
 #: File suffixes :func:`load_mesh` accepts (lower case, with the dot).
 MESH_SUFFIXES = (".obj", ".ply", ".stl", ".gltf", ".glb")

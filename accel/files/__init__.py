@@ -1,0 +1,1 @@
+"""voxtrace's files: Parquet with ``voxtrace.*`` metadata for voxels and trees."""

@@ -1,0 +1,1 @@
+"""The ground truth the kernels are checked against: a sparse 3D-DDA."""

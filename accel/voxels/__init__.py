@@ -1,0 +1,1 @@
+"""Voxel grids: six-separating voxelisation, Morton codes, and the exposed faces of a voxel set."""
