@@ -11,6 +11,13 @@ private copy of the positions in place, and lays nodes out depth first with
 child 0 directly after its parent.  For each interior node it records the
 tight bounds of both children (what a BVH node stores) and the split plane
 (what a KD node stores).
+
+Nodes with more than :data:`~accel.layouts.MAX_LEAF_VOXELS` voxels are split.
+The SAH rule may leave a side without voxels; that side becomes an empty leaf,
+and the other side's cell is strictly smaller than its parent's (the plane lies
+strictly inside the cell) while holding the same voxels.  Cells are integer
+boxes that hold at least one voxel, so such cuts can not go on forever, and the
+build terminates.
 """
 
 from dataclasses import dataclass
@@ -18,7 +25,8 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from .build_common import NodeRecords, add_leaf, bounds_of, box_area, grow, leaf_words_guess, leaves_guess, partition
+from .build_common import (NodeRecords, add_leaf, bounds_of, box_area, emit_leaf, grow, leaf_words_guess, leaves_guess,
+                           partition, record_leaf)
 from .layouts import MAX_LEAF_VOXELS
 from .split_rules import MIDDLE, middle_split, sah_split
 
@@ -54,6 +62,8 @@ def _build(P, root_cell, rule):
     n_leaves = 0
     wpos = 0
     root = np.uint32(0)
+    have_empty = False
+    empty_ref = np.uint32(0)
     lb = np.empty(6, dtype=np.int64)
     hb = np.empty(6, dtype=np.int64)
     tight = np.empty(6, dtype=np.int64)
@@ -64,9 +74,20 @@ def _build(P, root_cell, rule):
         slot, depth = st_slot[top], st_depth[top]
         tight[:] = st_tight[top]
         cell[:] = st_cell[top]
+        # The bounds of an empty side are not a box (lo 65535, hi 0); its record says 0.
         tight_area = box_area(tight[0], tight[1], tight[2], tight[3] + 1, tight[4] + 1, tight[5] + 1)
         cell_area = box_area(cell[0], cell[1], cell[2], cell[3], cell[4], cell[5])
-        if e - s <= MAX_LEAF_VOXELS:
+        if e == s:
+            # An empty side of a SAH split: a leaf of its own in the records,
+            # the one count-0 leaf of the buffer (accel.layouts) as reference.
+            if not have_empty:
+                words = grow(words, wpos + 1)
+                empty_ref, wpos = emit_leaf(words, wpos, P, s, e)
+                have_empty = True
+            ref = empty_ref
+            lf_depth, lf_count, lf_area, n_leaves = record_leaf(
+                lf_depth, lf_count, lf_area, n_leaves, depth, 0, 0.0, cell_area)
+        elif e - s <= MAX_LEAF_VOXELS:
             ref, words, wpos, lf_depth, lf_count, lf_area, n_leaves = add_leaf(
                 words, wpos, lf_depth, lf_count, lf_area, n_leaves, P, s, e, depth, tight_area, cell_area)
         else:
@@ -146,7 +167,7 @@ def build_binary(positions, root_cell, rule):
     rule : {split_rules.MIDDLE, split_rules.SAH}
         The split rule.  The node records carry the areas of the voxels'
         bounds for MIDDLE (a BVH node's box) and of the nodes' cells for SAH
-        (a KD node's cell).
+        (a KD node's cell); an empty leaf's box area is 0.
 
     Returns
     -------

@@ -14,7 +14,6 @@ import numpy as np
 from .layouts import LEAF_FLAG
 
 
-
 @nb.njit(cache=True)
 def grow(a, need):
     """``a`` itself if it has ``need`` rows, else a copy with at least twice the rows."""
@@ -30,7 +29,8 @@ def grow(a, need):
 def leaves_guess(n):
     """Initial capacity of the leaf records for ``n`` voxels (grown on demand).
 
-    Leaves hold 1..8 voxels, so there are between n/8 and n of them; surface
+    Leaves hold 1..8 voxels, so there are between n/8 and n of them, plus
+    the KD tree's empty leaves (records only: they share one leaf); surface
     voxels fill leaves well, and starting small keeps the peak memory low.
     """
     return n // 4 + 1
@@ -56,23 +56,33 @@ def emit_leaf(words, wpos, positions, s, e):
 
 
 @nb.njit(cache=True)
-def add_leaf(words, wpos, depths, counts, areas, n_leaves, positions, s, e, depth, area0, area1):
-    """Append voxels ``s:e`` as a leaf and its record, growing the arrays as needed.
+def record_leaf(depths, counts, areas, n_leaves, depth, count, area0, area1):
+    """Append a leaf's record, growing the arrays as needed.
 
-    Returns ``(reference, words, next word, depths, counts, areas, leaves)``;
-    ``areas`` has two columns, for builders that record two kinds of area.
+    Returns ``(depths, counts, areas, leaves)``; ``areas`` has two columns,
+    for builders that record two kinds of area.
     """
     if n_leaves == depths.shape[0]:
         depths = grow(depths, n_leaves + 1)
         counts = grow(counts, n_leaves + 1)
         areas = grow(areas, n_leaves + 1)
-    words = grow(words, wpos + 1 + 3 * (e - s))
-    ref, wpos = emit_leaf(words, wpos, positions, s, e)
     depths[n_leaves] = depth
-    counts[n_leaves] = e - s
+    counts[n_leaves] = count
     areas[n_leaves, 0] = area0
     areas[n_leaves, 1] = area1
-    return ref, words, wpos, depths, counts, areas, n_leaves + 1
+    return depths, counts, areas, n_leaves + 1
+
+
+@nb.njit(cache=True)
+def add_leaf(words, wpos, depths, counts, areas, n_leaves, positions, s, e, depth, area0, area1):
+    """Append voxels ``s:e`` as a leaf and its record (:func:`record_leaf`), growing the arrays as needed.
+
+    Returns ``(reference, words, next word, depths, counts, areas, leaves)``.
+    """
+    words = grow(words, wpos + 1 + 3 * (e - s))
+    ref, wpos = emit_leaf(words, wpos, positions, s, e)
+    depths, counts, areas, n_leaves = record_leaf(depths, counts, areas, n_leaves, depth, e - s, area0, area1)
+    return ref, words, wpos, depths, counts, areas, n_leaves
 
 
 @nb.njit(cache=True)

@@ -1,12 +1,19 @@
-"""KD-tree builder: binned SAH with 32 bins (the reference study's choice).
+"""KD-tree builder: binned SAH with 32 bins (the reference study's choice, after Wald & Havran 2006).
 
 A node is an axis-aligned cell (the root cell is the whole grid).  A node with
 more than :data:`~accel.layouts.MAX_LEAF_VOXELS` voxels is split by the plane
 that minimises ``V_below * N_below + V_above * N_above`` (cell volume times
-voxel count) among the boundaries of 32 equal bins over the voxels' extent on
-each axis (fewer bins where the extent is shorter than 32 voxels, so every
-integer plane is a candidate).  Planes lie strictly inside the voxels' bounds,
-so neither side is empty.  Ties go to the lower axis, then the lower plane.
+voxel count) among the boundaries of 32 equal bins over the node's cell on
+each axis (fewer bins where the cell is shorter than 32, so every integer
+plane is a candidate) and the voxels' bounds on each axis, ``lo`` and
+``hi + 1`` (:func:`~accel.split_rules.sah_split`).  A bound plane cuts off the
+empty space between the voxels and the cell; the side without voxels becomes
+an empty leaf (see :mod:`accel.layouts`).  Ties go to the lower axis, then
+the lower plane.
+
+The builder before this one binned over the voxels' extent only, so it never
+cut off empty space and had no empty leaves; on builtin:room at 128 a primary
+ray tested 110 voxels in 20 leaves with it (see the project history).
 """
 
 import numpy as np

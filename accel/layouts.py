@@ -14,7 +14,17 @@ Every structure has two buffers:
 *leaf buffer*
     A stream of uint16 words.  A leaf is ``count`` followed by ``count``
     voxel positions ``x, y, z`` (so ``1 + 3 * count`` words); ``count`` is
-    1..8.
+    1..8, or 0 for the KD tree's empty leaf.
+
+*empty leaves*
+    A KD split may leave one side without voxels (it cuts off empty space).
+    Every such child references the same count-0 leaf, one word in the leaf
+    buffer written where the first empty side was built: the kernels' leaf
+    test already loops over ``count`` voxels, so an empty leaf needs no
+    branch of its own, and sharing costs one word per tree instead of one
+    per empty leaf.  The octree's :data:`EMPTY_CHILD` would need a new
+    branch: it carries ``LEAF_FLAG``, so the KD kernel would read a leaf at
+    word ``0x7FFFFFFF``.
 
 A *child reference* is a uint32: an interior-node index, or
 ``LEAF_FLAG | w`` for the leaf starting at word ``w`` of the leaf buffer, or

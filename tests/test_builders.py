@@ -1,4 +1,4 @@
-"""The three builders: every voxel in exactly one leaf, node geometry, the split rules, statistics."""
+"""The three builders: every voxel in exactly one leaf, node geometry, the split rules, empty leaves, statistics."""
 
 import numpy as np
 import pytest
@@ -7,7 +7,7 @@ from accel.errors import InputError
 from accel.layouts import LEAF_FLAG, MAX_LEAF_VOXELS
 from accel.trees import STRUCTURES, build_tree
 from accel.voxelize import VoxelGrid
-from tree_walk import walk
+from tree_walk import leaf_voxels, walk
 
 
 def grid_of(positions, dims):
@@ -62,11 +62,14 @@ def grid(request):
 @pytest.mark.parametrize("structure", STRUCTURES)
 def test_every_voxel_is_in_exactly_one_leaf(grid, structure):
     tree = build_tree(grid, structure)
-    leaves = []
-    walk(tree, lambda ref, depth, vox, kids: leaves.append(len(vox)) if not kids else None)
+    leaves = {}
+    walk(tree, lambda ref, depth, vox, kids: leaves.setdefault(ref, len(vox)) if not kids else None)
     found = walk(tree, lambda *a: None)
     assert sorted(found) == sorted(map(tuple, grid.positions.astype(int)))
-    assert all(1 <= n <= MAX_LEAF_VOXELS for n in leaves)
+    # Only the KD tree has empty leaves (one shared count-0 leaf).
+    least = 0 if structure == "kd" else 1
+    assert all(least <= n <= MAX_LEAF_VOXELS for n in leaves.values())
+    assert list(leaves.values()).count(0) <= 1
     # The leaf buffer holds exactly the reachable leaves: a header word and three words per voxel.
     assert tree.leaves.size == len(leaves) + 3 * len(grid)
 
@@ -80,7 +83,8 @@ def test_interior_nodes_are_never_empty_and_all_reachable(grid, structure):
         if kids:
             interior.append(ref)
             assert len(vox) > MAX_LEAF_VOXELS
-            assert all(len(v) > 0 for _, _, v in kids)
+            # A KD child without voxels is an empty leaf, never an interior node.
+            assert all(len(v) > 0 or (structure == "kd" and r & LEAF_FLAG) for _, r, v in kids)
         else:
             assert ref & LEAF_FLAG
 
@@ -111,41 +115,112 @@ def test_bvh_boxes_are_tight_and_split_at_the_middle_of_the_longest_axis(grid):
     walk(tree, visit)
 
 
-def test_kd_splits_separate_the_children_inside_their_cells(grid):
-    tree = build_tree(grid, "kd")
+def kd_cells(tree):
+    """``(reference, depth, cell)`` of every node of a KD tree, parents first, cells from the split planes."""
+    out = []
 
-    def check(ref, cell):
+    def rec(ref, depth, cell):
+        out.append((ref, depth, cell))
         if ref & LEAF_FLAG:
             return
         node = tree.nodes[ref]
         axis, split = int(node["axis"]), int(node["split"])
-        assert cell[axis] < split < cell[3 + axis]
         for k, child in enumerate(node["child"]):
             sub = cell.copy()
             sub[axis + 3 * (1 - k)] = split
-            check(int(child), sub)
+            rec(int(child), depth + 1, sub)
+
+    rec(tree.root, 0, tree.root_cell.copy())
+    return out
+
+
+def test_kd_splits_separate_the_children_inside_their_cells(grid):
+    tree = build_tree(grid, "kd")
+    for ref, _, cell in kd_cells(tree):
+        if ref & LEAF_FLAG:
+            vox = np.asarray(leaf_voxels(tree, ref)).reshape(-1, 3)
+            assert np.all((vox >= cell[:3]) & (vox < cell[3:]))
+        else:
+            node = tree.nodes[ref]
+            axis, split = int(node["axis"]), int(node["split"])
+            assert cell[axis] < split < cell[3 + axis]
 
     def inside(ref, depth, vox, kids):
         if not kids:
             return
         node = tree.nodes[ref]
         for k, _, v in kids:
-            coords = np.asarray(v)[:, node["axis"]]
+            coords = np.asarray(v).reshape(-1, 3)[:, node["axis"]]
             assert np.all(coords < node["split"]) if k == 0 else np.all(coords >= node["split"])
 
-    check(tree.root, tree.root_cell.copy())
     walk(tree, inside)
 
 
-def test_kd_root_split_minimises_volume_weighted_cost_when_every_plane_is_a_candidate():
-    # Extents below 32 voxels: each integer plane is a bin boundary, so the binned SAH is exact.
+@pytest.mark.parametrize("name", ["sparse", "shell"])
+def test_kd_trees_over_empty_space_have_empty_leaves_that_hold_no_voxel(name):
+    grid = GRIDS[name]()
+    tree = build_tree(grid, "kd")
+    p = grid.positions.astype(int)
+    found, empty = [], set()
+    for ref, _, cell in kd_cells(tree):
+        if ref & LEAF_FLAG:
+            vox = leaf_voxels(tree, ref)
+            found += vox
+            if not vox:
+                empty.add(ref)
+                # Nothing of the grid lies in an empty leaf's cell.
+                assert not np.any(np.all((p >= cell[:3]) & (p < cell[3:]), axis=1))
+    assert tree.stats["empty_leaves"] > 0 and len(empty) == 1
+    assert sorted(found) == sorted(map(tuple, p))
+
+
+def test_kd_root_cuts_off_the_empty_space_beside_voxels_in_a_corner():
+    small = random_grid(300, (10, 12, 9), 7)
+    grid = grid_of(small.positions, (128, 128, 128))
+    p = grid.positions.astype(int)
+    tight = np.r_[p.min(axis=0), p.max(axis=0) + 1]
+    tree = build_tree(grid, "kd")
+    nodes = dict((ref, cell) for ref, _, cell in kd_cells(tree))
+    # The voxels start at 0 on every axis: three planes at their upper bounds, each with an empty
+    # leaf above it, take the root's cell down to the voxels' bounds.
+    ref = tree.root
+    for _ in range(3):
+        node = tree.nodes[ref]
+        axis, split = int(node["axis"]), int(node["split"])
+        below, above = (int(c) for c in node["child"])
+        assert split == tight[3 + axis]
+        assert above & LEAF_FLAG and tree.leaves[above & ~LEAF_FLAG] == 0
+        ref = below
+    np.testing.assert_array_equal(tight[:3], 0)
+    np.testing.assert_array_equal(nodes[ref], tight)
+
+
+def test_kd_sah_cost_is_the_cost_of_the_cells():
+    tree = build_tree(GRIDS["shell"](), "kd")
+
+    def area(c):
+        a, b, d = (c[3:] - c[:3]).astype(float)
+        return 2 * (a * b + b * d + d * a)
+
+    total = sum(area(cell) * (len(leaf_voxels(tree, ref)) if ref & LEAF_FLAG else 1)
+                for ref, _, cell in kd_cells(tree))
+    assert tree.stats["empty_leaves"] > 0
+    assert tree.stats["sah_cost"] == pytest.approx(total / area(tree.root_cell))
+
+
+@pytest.mark.parametrize("corner", [0, 3], ids=["full", "offset"])
+def test_kd_root_split_minimises_volume_weighted_cost_when_every_plane_is_a_candidate(corner):
+    # Cell sides below 32: each integer plane inside the cell is a bin boundary, so the binned SAH is exact.
+    # Offset voxels leave empty space below and above them, where a bound plane may win.
     grid = random_grid(500, (24, 20, 17), 5)
+    if corner:
+        grid = grid_of(grid.positions.astype(int) + corner, np.asarray(grid.dims) + 2 * corner)
     tree = build_tree(grid, "kd")
     p = grid.positions.astype(int)
     dims = np.asarray(grid.dims)
     best = np.inf
     for axis in range(3):
-        for plane in range(p[:, axis].min() + 1, p[:, axis].max() + 1):
+        for plane in range(1, dims[axis]):
             below = np.count_nonzero(p[:, axis] < plane)
             other = np.prod(np.delete(dims, axis))
             best = min(best, other * (plane * below + (dims[axis] - plane) * (len(p) - below)))
@@ -192,7 +267,11 @@ def test_statistics_agree_with_a_walk_of_the_buffers(grid, structure):
     assert s["leaf_depth_mean"] == pytest.approx(np.mean(depths))
     assert s["leaf_depth_variance"] == pytest.approx(np.var(depths))
     assert s["max_depth"] == max(depths)
-    assert s["voxels_per_leaf"] == {str(k): counts.count(k) for k in range(1, 9)}
+    assert s["voxels_per_leaf"] == {str(k): counts.count(k) for k in range(0, 9)}
+    assert s["empty_leaves"] == counts.count(0)
+    occupied = [d for d, n in zip(depths, counts) if n]
+    assert s["occupied_leaf_depth_mean"] == pytest.approx(np.mean(occupied))
+    assert s["occupied_leaf_depth_variance"] == pytest.approx(np.var(occupied))
     assert s["interior_buffer_bytes"] == len(tree.nodes) * tree.layout.size
     assert s["leaf_buffer_bytes"] == 2 * tree.leaves.size
     assert s["sah_cost"] > 0

@@ -105,6 +105,33 @@ def test_random_voxels_and_random_rays_agree_for_every_stack_size(structure):
         assert lattice_agreement.sliver > 0
 
 
+def test_kd_empty_leaves_trace_like_the_dda_for_every_stack_size():
+    # Two clusters in a mostly empty grid: the KD tree cuts off the space around them with empty leaves.
+    rng = np.random.default_rng(4)
+    dims = (48, 40, 44)
+    positions = np.unique(np.concatenate([rng.integers(0, 9, (300, 3)) + [4, 20, 6],
+                                          rng.integers(0, 7, (200, 3)) + [33, 3, 30]]), axis=0)
+    grid = VoxelGrid(positions.astype(np.uint16), np.asarray(dims), np.eye(4), max(dims))
+    tree = build_tree(grid, "kd")
+    assert tree.stats["empty_leaves"] > 0
+    tracer = Tracer(tree)
+    origins, dirs = random_rays(4, dims)
+    results = [tracer.trace_rays(origins, dirs, stack_size=s, counters=True) for s in (1, 4, 8)]
+    for voxel, t, _ in results[1:]:
+        np.testing.assert_array_equal(voxel, results[0][0])
+        np.testing.assert_array_equal(t, results[0][1])
+    voxel, t, counts = results[0]
+    assert counts[:, 6].sum() > 0, "a one-entry stack should have to restart"
+    lattice = np.all(origins == np.floor(origins), axis=1)
+    assert_agrees(grid, origins[~lattice], dirs[~lattice], 0.0, np.inf, voxel[~lattice], t[~lattice])
+    assert_agrees(grid, origins[lattice], dirs[lattice], 0.0, np.inf, voxel[lattice], t[lattice], rare=False)
+
+
+def test_kd_trees_of_the_frame_scenes_have_empty_leaves(tracers):
+    # So that the frame tests above trace through empty leaves too.
+    assert tracers["kd"].tree.stats["empty_leaves"] > 0
+
+
 @pytest.mark.parametrize("structure", STRUCTURES)
 def test_short_stacks_restart_and_still_find_the_first_voxel(structure):
     grid = random_grid(9, n=6000, dims=(48, 48, 48))
