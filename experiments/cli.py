@@ -149,10 +149,10 @@ def cmd_simulate(args):
                           lane_events=args.lane_events, weights=args.weights, progress=progress)
     bar.close()
     print(f"{'width':>5s} {'efficiency':>10s} {'unweighted':>10s} {'steps':>10s} {'L1 hit':>7s} {'L2 hit':>7s} "
-          f"{'lines/req':>9s}")
+          f"{'lines/req':>9s} {'occupancy':>9s}")
     for r in rows:
         print(f"{r['width']:5d} {r['efficiency']:10.3f} {r['efficiency_unweighted']:10.3f} {r['steps']:10d} "
-              f"{r['l1_hit_rate']:7.3f} {r['l2_hit_rate']:7.3f} {r['lines_per_request']:9.2f}")
+              f"{r['l1_hit_rate']:7.3f} {r['l2_hit_rate']:7.3f} {r['lines_per_request']:9.2f} {r['occupancy']:9.3f}")
     print(f"-> {args.output}")
 
 

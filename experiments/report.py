@@ -219,9 +219,11 @@ def write_report(study, out):
         "Device time of the measured pass (for secondary rays, pass 2 only), median of "
         f"{study.repeats} runs after a warm-up.",
         _grid_table(study, at_hw, lambda c: c["timing"]["median_seconds"] * 1e3, lambda v: f"{v:.1f}"),
-        f"## Cache hit rates at W = {hw} (L1 / L2)",
-        _grid_table(study, at_hw, lambda c: (c["summary"][0]["l1_hit_rate"], c["summary"][0]["l2_hit_rate"]),
-                    lambda v: f"{v[0]:.2f} / {v[1]:.2f}"),
+        f"## Cache hit rates at W = {hw} (L1 / L2, achieved occupancy)",
+        # Cells simulated before occupancy was modelled have none.
+        _grid_table(study, at_hw, lambda c: (c["summary"][0]["l1_hit_rate"], c["summary"][0]["l2_hit_rate"],
+                                             c["summary"][0].get("occupancy", float("nan"))),
+                    lambda v: f"{v[0]:.2f} / {v[1]:.2f} ({v[2]:.2f})"),
         "## Tree statistics",
     ]
     trees = {}

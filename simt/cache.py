@@ -1,139 +1,334 @@
-"""The cache model: per-compute-unit L1s and a shared L2, set-associative with LRU replacement (numba).
+"""The cache model: work-groups dispatched to compute units, per-unit L1s and a shared L2, LRU (numba).
 
-Warps are assigned to compute units round-robin (warp k to unit k mod CUs).
-Each unit keeps ``resident_warps`` warps in flight and issues one step of
-the next of them in turn; units take turns too.  That order of steps is the
-order in which their coalesced line requests reach the caches: each line is
-looked up in its unit's L1, and on a miss in the L2.  Cache state carries
-over between batches;
-the interleaving is computed per batch.
+Dispatch
+    The warps whose first work-item lies in work-group ``g`` (``group_items``
+    work-items, 64 for these kernels) form one dispatch group: the work-group's
+    ``G/W`` warps where ``W`` divides ``G``, a single warp (one slot) where
+    ``W > G``.  Groups go out in
+    order; each goes to the first compute unit, round-robin from the one after
+    the last unit served, with free warp slots for all of its warps; when none
+    has room the dispatcher waits until warps finish (slots free per warp).  A
+    group larger than a whole unit (``W * resident_warps < G``) goes to a unit
+    that is free of waiting warps and has ``resident_warps`` slots free, and
+    its other warps enter the unit's slots as its warps finish.
+Issue
+    Units take turns; at its turn a unit with resident warps issues one step
+    of the next of them (round-robin over its slots).  That order of steps is
+    the order in which their coalesced requests reach the caches: each sector
+    is looked up in its unit's L1, and on a miss in the L2.
+Carry-over
+    :meth:`CacheModel.replay` is given a frame's warps batch by batch.  It
+    runs until the dispatcher needs a work-group the batches so far do not
+    complete, then pauses; unfinished warps keep their remaining steps for the
+    next call, and units their resident warps, so the order and the hits do
+    not depend on how the frame was cut into batches.  Memory stays bounded by
+    the resident warps plus a batch.
+Sectors
+    Requests are in sectors (:attr:`simt.presets.CacheLevel.sector_bytes`);
+    caches are tagged by line, with a valid bit per sector.  A sector of a
+    line present but not valid is a miss that fetches that sector only, as
+    NVIDIA's L1 and L2 do; where the sector is the line this is a plain LRU
+    cache.  Hit rates are thus sector hit rates (Nsight Compute's
+    ``l1tex__t_sector_hit_rate``, ``lts__t_sector_hit_rate``).
 """
+
+from dataclasses import dataclass
 
 import numba as nb
 import numpy as np
 
+from .warps import WarpSteps
+
 
 @nb.njit(cache=True)
-def lru_access(tags, stamps, line, sets, now):
-    """Look ``line`` up in one cache (tags/stamps: (sets, ways)); insert it on a miss. True on a hit."""
+def lru_access(tags, stamps, valid, sector, sectors_per_line, sets, now):
+    """Look one sector up in one cache; insert it on a miss.  True on a hit.
+
+    Parameters
+    ----------
+    tags, stamps, valid : (sets, ways) int64
+        Line tags (-1 empty), last-use stamps, and per-way bit masks of the
+        valid sectors (bit ``k`` for the line's sector ``k``).
+    sector : int
+        Address / sector size.
+    sectors_per_line : int
+        1..63.
+    sets : int
+    now : int
+        Stamp of this access (increasing).
+    """
+    line = sector // sectors_per_line
+    bit = np.int64(1) << (sector % sectors_per_line)
     s = line % sets
     victim = 0
     for w in range(tags.shape[1]):
         if tags[s, w] == line:
             stamps[s, w] = now
-            return True
+            if valid[s, w] & bit:
+                return True
+            valid[s, w] |= bit
+            return False
         if stamps[s, w] < stamps[s, victim]:
             victim = w
     tags[s, victim] = line
     stamps[s, victim] = now
+    valid[s, victim] = bit
     return False
 
 
-@nb.njit(cache=True)
-def issue_order(warp_start, warp_cu, n_cu, resident):
-    """Global order of steps: units in turn, each cycling over its resident warps, one step each.
+# Slots of the scalar state that _run carries between calls.
+_NEXT, _NEXT_CU, _ISSUE_CU, _ISSUED, _RESIDENT_SUM, _CLOCK = range(6)
 
-    ``warp_start`` (n_warps + 1,) are the warps' step ranges (contiguous).
+
+@nb.njit(cache=True)
+def _dispatch(warp_ids, width, group_items, final, slot_warp, slot_pos, n_res, wait_next, wait_end, warp_start,
+              state):
+    """Hand out work-groups while a unit has room.  False to pause: the next group is not complete yet."""
+    n_warps = warp_ids.shape[0]
+    n_cu, resident = slot_warp.shape
+    while True:
+        h = state[_NEXT]
+        if h == n_warps:
+            return final
+        g = warp_ids[h] * width // group_items
+        e = h + 1
+        while e < n_warps and warp_ids[e] * width // group_items == g:
+            e += 1
+        if e == n_warps and not final:
+            return False
+        need = min(e - h, resident)
+        u = -1
+        for k in range(n_cu):
+            c = (state[_NEXT_CU] + k) % n_cu
+            if wait_next[c] == wait_end[c] and resident - n_res[c] >= need:
+                u = c
+                break
+        if u < 0:
+            return True
+        w = h
+        for r in range(resident):
+            if w == e:
+                break
+            if slot_warp[u, r] < 0:
+                slot_warp[u, r] = w
+                slot_pos[u, r] = warp_start[w]
+                n_res[u] += 1
+                w += 1
+        wait_next[u] = w
+        wait_end[u] = e
+        state[_NEXT] = e
+        state[_NEXT_CU] = (u + 1) % n_cu
+
+
+@nb.njit(cache=True)
+def _run(warp_ids, warp_start, line_start, lines, width, group_items, final, slot_warp, slot_pos, turn, wait_next,
+         wait_end, state, l1_tags, l1_stamps, l1_valid, l2_tags, l2_stamps, l2_valid, sectors_per_line, rank,
+         step_cu, step_l1, step_l2, line_l1, line_l2):
+    """Dispatch and issue until the warps run out or the dispatcher pauses (see the module's docstring).
+
+    Warp and step indices are local to this call's warps (``warp_ids``
+    ascending, steps contiguous per warp).  Every argument after ``final``
+    is updated in place.
     """
-    n_warps = warp_start.shape[0] - 1
-    total = warp_start[n_warps]
-    order = np.empty(total, dtype=np.int64)
-    queue = np.full((n_cu, n_warps + 1), -1, dtype=np.int64)
-    qlen = np.zeros(n_cu, dtype=np.int64)
-    for w in range(n_warps):
-        c = warp_cu[w]
-        queue[c, qlen[c]] = w
-        qlen[c] += 1
-    slots = np.full((n_cu, resident), -1, dtype=np.int64)
-    cursor = np.zeros((n_cu, resident), dtype=np.int64)
-    head = np.zeros(n_cu, dtype=np.int64)
-    turn = np.zeros(n_cu, dtype=np.int64)
+    n_cu, resident = slot_warp.shape
+    n_res = np.zeros(n_cu, dtype=np.int64)
     for c in range(n_cu):
         for r in range(resident):
-            if head[c] < qlen[c]:
-                slots[c, r] = queue[c, head[c]]
-                cursor[c, r] = warp_start[slots[c, r]]
-                head[c] += 1
-    n = 0
-    while n < total:
-        for c in range(n_cu):
-            for _ in range(resident):
-                r = turn[c]
-                turn[c] = (r + 1) % resident
-                w = slots[c, r]
-                if w < 0:
-                    continue
-                order[n] = cursor[c, r]
-                n += 1
-                cursor[c, r] += 1
-                if cursor[c, r] == warp_start[w + 1]:
-                    if head[c] < qlen[c]:
-                        slots[c, r] = queue[c, head[c]]
-                        cursor[c, r] = warp_start[slots[c, r]]
-                        head[c] += 1
-                    else:
-                        slots[c, r] = -1
-                break
-    return order
-
-
-@nb.njit(cache=True)
-def _replay(order, line_start, lines, step_cu, l1_tags, l1_stamps, l1_sets, l2_tags, l2_stamps, l2_sets,
-            clock, l1_hit, l2_hit, step_l1, step_l2):
-    for i in range(order.shape[0]):
-        s = order[i]
-        c = step_cu[s]
+            if slot_warp[c, r] >= 0:
+                n_res[c] += 1
+    l1_sets, l2_sets = l1_tags.shape[1], l2_tags.shape[0]
+    if not _dispatch(warp_ids, width, group_items, final, slot_warp, slot_pos, n_res, wait_next, wait_end,
+                     warp_start, state):
+        return
+    total = n_res.sum()
+    while total > 0:
+        c = state[_ISSUE_CU]
+        state[_ISSUE_CU] = (c + 1) % n_cu
+        if n_res[c] == 0:
+            continue
+        r = turn[c]
+        while slot_warp[c, r] < 0:
+            r = (r + 1) % resident
+        turn[c] = (r + 1) % resident
+        s = slot_pos[c, r]
+        rank[s] = state[_ISSUED]
+        step_cu[s] = c
+        state[_ISSUED] += 1
+        state[_RESIDENT_SUM] += n_res[c]
         for q in range(line_start[s], line_start[s + 1]):
-            clock += 1
-            line = lines[q]
-            if lru_access(l1_tags[c], l1_stamps[c], line, l1_sets, clock):
-                l1_hit[q] = True
+            state[_CLOCK] += 1
+            if lru_access(l1_tags[c], l1_stamps[c], l1_valid[c], lines[q], sectors_per_line, l1_sets,
+                          state[_CLOCK]):
+                line_l1[q] = True
                 step_l1[s] += 1
-            elif lru_access(l2_tags, l2_stamps, line, l2_sets, clock):
-                l2_hit[q] = True
+            elif lru_access(l2_tags, l2_stamps, l2_valid, lines[q], sectors_per_line, l2_sets, state[_CLOCK]):
+                line_l2[q] = True
                 step_l2[s] += 1
-    return clock
+        slot_pos[c, r] = s + 1
+        if s + 1 == warp_start[slot_warp[c, r] + 1]:
+            if wait_next[c] < wait_end[c]:
+                slot_warp[c, r] = wait_next[c]
+                slot_pos[c, r] = warp_start[wait_next[c]]
+                wait_next[c] += 1
+            else:
+                slot_warp[c, r] = -1
+                n_res[c] -= 1
+            if not _dispatch(warp_ids, width, group_items, final, slot_warp, slot_pos, n_res, wait_next, wait_end,
+                             warp_start, state):
+                return
+            total = n_res.sum()
+
+
+@dataclass
+class Replayed:
+    """Steps of the warps that finished in one :meth:`CacheModel.replay` call, in warp order.
+
+    Attributes
+    ----------
+    steps : simt.warps.WarpSteps
+        Their steps (whole warps, each warp's steps contiguous and in order).
+    rank : (S,) int64
+        Issue position of each step in the frame (0, 1, ... over all calls).
+    cu : (S,) int32
+        Compute unit that issued it.
+    step_l1, step_l2 : (S,) int32
+        Sectors of each step that hit in L1, and that missed L1 but hit L2.
+    line_l1, line_l2 : (M,) bool
+        The same per requested sector.
+    """
+
+    steps: WarpSteps
+    rank: np.ndarray
+    cu: np.ndarray
+    step_l1: np.ndarray
+    step_l2: np.ndarray
+    line_l1: np.ndarray
+    line_l2: np.ndarray
+
+    @classmethod
+    def fresh(cls, steps):
+        """``steps`` with nothing issued yet."""
+        n, m = len(steps), len(steps.lines)
+        return cls(steps, np.full(n, -1, np.int64), np.full(n, -1, np.int32), np.zeros(n, np.int32),
+                   np.zeros(n, np.int32), np.zeros(m, np.bool_), np.zeros(m, np.bool_))
+
+    def take(self, keep):
+        """The steps where ``keep`` (S,) bool is set (whole warps)."""
+        keep_line = np.repeat(keep, np.diff(self.steps.line_start))
+        return Replayed(self.steps.take(keep), self.rank[keep], self.cu[keep], self.step_l1[keep],
+                        self.step_l2[keep], self.line_l1[keep_line], self.line_l2[keep_line])
+
+    @classmethod
+    def concatenate(cls, parts):
+        """The steps of ``parts`` one after the other."""
+        return cls(WarpSteps.concatenate([p.steps for p in parts]),
+                   *(np.concatenate([getattr(p, k) for p in parts])
+                     for k in ("rank", "cu", "step_l1", "step_l2", "line_l1", "line_l2")))
 
 
 class CacheModel:
-    """L1 per compute unit and a shared L2 of a :class:`~simt.presets.GpuPreset`, kept across batches."""
+    """Dispatch, issue and the caches of a :class:`~simt.presets.GpuPreset` at one SIMD width, over a frame.
 
-    def __init__(self, preset):
-        self.preset = preset
-        l1, l2 = preset.l1, preset.l2
-        self.l1_tags = np.full((preset.compute_units, l1.sets, l1.ways), -1, dtype=np.int64)
-        self.l1_stamps = np.full((preset.compute_units, l1.sets, l1.ways), -1, dtype=np.int64)
-        self.l2_tags = np.full((l2.sets, l2.ways), -1, dtype=np.int64)
-        self.l2_stamps = np.full((l2.sets, l2.ways), -1, dtype=np.int64)
-        self.clock = 0
+    Parameters
+    ----------
+    preset : simt.presets.GpuPreset
+    width : int
+        SIMD width of the warps it is given.
+    group_items : int
+        Work-items per work-group (``traversal.tracer.TILE ** 2``).
 
-    def replay(self, steps):
-        """Send a batch's requests through the caches.
+    Attributes
+    ----------
+    issued : int
+        Steps issued so far.
+    resident_sum : int
+        Sum, over the issued steps, of the resident warps of the issuing unit
+        (the issuing warp included).
+    """
+
+    def __init__(self, preset, width, group_items):
+        self.preset, self.width, self.group_items = preset, int(width), int(group_items)
+        l1, l2, n_cu, r = preset.l1, preset.l2, preset.compute_units, preset.resident_warps
+        # Tags (-1: empty), last-use stamps and valid-sector masks of each cache.
+        self.l1 = [np.full((n_cu, l1.sets, l1.ways), v, dtype=np.int64) for v in (-1, -1, 0)]
+        self.l2 = [np.full((l2.sets, l2.ways), v, dtype=np.int64) for v in (-1, -1, 0)]
+        # Between calls slots hold global warp ids and the offset of the next step within the warp.
+        self.slot_warp = np.full((n_cu, r), -1, dtype=np.int64)
+        self.slot_pos = np.zeros((n_cu, r), dtype=np.int64)
+        self.turn = np.zeros(n_cu, dtype=np.int64)
+        self.wait_next = np.zeros(n_cu, dtype=np.int64)
+        self.wait_end = np.zeros(n_cu, dtype=np.int64)
+        # _NEXT holds the global id of the first warp not dispatched.
+        self.state = np.zeros(6, dtype=np.int64)
+        self.pending = Replayed.fresh(WarpSteps.empty(self.width))
+
+    @property
+    def issued(self):
+        return int(self.state[_ISSUED])
+
+    @property
+    def resident_sum(self):
+        return int(self.state[_RESIDENT_SUM])
+
+    @property
+    def resident_warps_mean(self):
+        """Mean resident warps of a unit over its issue slots (steps it issued); nan before any."""
+        return self.resident_sum / self.issued if self.issued else float("nan")
+
+    @property
+    def occupancy(self):
+        """Achieved occupancy: :attr:`resident_warps_mean` / ``resident_warps``, in (0, 1].
+
+        The time average over the cycles in which a unit has warps, as Nsight
+        Compute's ``sm__warps_active.avg.pct_of_peak_sustained_active``: a
+        unit with resident warps issues one step per turn.
+        """
+        return self.resident_warps_mean / self.preset.resident_warps
+
+    def replay(self, steps, final=False):
+        """Send a batch's warps through dispatch, issue and the caches; return the warps that finished.
 
         Parameters
         ----------
         steps : simt.warps.WarpSteps
+            Complete warps, each with at least one step, numbered after every
+            warp of the previous calls.
+        final : bool
+            No more warps follow: run every warp to its end.
 
         Returns
         -------
-        order : (S,) int64
-            Issue order of the steps.
-        step_l1, step_l2 : (S,) int32
-            Lines of each step that hit in L1, and that missed L1 but hit L2.
-        line_l1, line_l2 : (M,) bool
-            The same per requested line.
+        Replayed
+            The warps that finished in this call (of this batch or earlier ones).
         """
+        new = Replayed.fresh(steps)
+        if len(steps) and len(self.pending.steps) and steps.warp[0] <= self.pending.steps.warp[-1]:
+            raise ValueError(f"warp {steps.warp[0]} comes after warp {self.pending.steps.warp[-1]}")
+        work = Replayed.concatenate([self.pending, new]) if len(self.pending.steps) else new
+        ws = work.steps
+        first = np.r_[0, np.flatnonzero(np.diff(ws.warp)) + 1] if len(ws) else np.zeros(0, np.int64)
+        warp_ids = ws.warp[first]
+        warp_start = np.append(first, len(ws)).astype(np.int64)
+        # Global ids to this call's indices and back (every id held is among warp_ids).
+        held = self.slot_warp >= 0
+        slot_warp = np.where(held, np.searchsorted(warp_ids, self.slot_warp), -1)
+        slot_pos = np.where(held, warp_start[np.maximum(slot_warp, 0)] + self.slot_pos, 0)
+        wait_next = np.searchsorted(warp_ids, self.wait_next)
+        wait_end = np.searchsorted(warp_ids, self.wait_end)
+        state = self.state.copy()
+        state[_NEXT] = np.searchsorted(warp_ids, state[_NEXT])
         p = self.preset
-        warps, starts = np.unique(steps.warp, return_index=True)
-        warp_start = np.append(starts, len(steps.warp)).astype(np.int64)
-        order = issue_order(warp_start, (warps % p.compute_units).astype(np.int64), p.compute_units,
-                            p.resident_warps)
-        step_cu = (steps.warp % p.compute_units).astype(np.int64)
-        line_l1 = np.zeros(len(steps.lines), dtype=np.bool_)
-        line_l2 = np.zeros(len(steps.lines), dtype=np.bool_)
-        step_l1 = np.zeros(len(steps), dtype=np.int32)
-        step_l2 = np.zeros(len(steps), dtype=np.int32)
-        self.clock = _replay(order, steps.line_start, steps.lines, step_cu, self.l1_tags, self.l1_stamps,
-                             p.l1.sets, self.l2_tags, self.l2_stamps, p.l2.sets, self.clock, line_l1, line_l2,
-                             step_l1, step_l2)
-        return order, step_l1, step_l2, line_l1, line_l2
+        _run(warp_ids, warp_start, ws.line_start, ws.lines, self.width, self.group_items, final, slot_warp,
+             slot_pos, self.turn, wait_next, wait_end, state, *self.l1, *self.l2, p.l1.sectors_per_line,
+             work.rank, work.cu, work.step_l1, work.step_l2, work.line_l1, work.line_l2)
+        ids = np.append(warp_ids, warp_ids[-1] + 1 if len(warp_ids) else self.state[_NEXT])
+        held = slot_warp >= 0
+        self.slot_warp = np.where(held, ids[np.maximum(slot_warp, 0)], -1)
+        self.slot_pos = np.where(held, slot_pos - warp_start[np.maximum(slot_warp, 0)], 0)
+        self.wait_next, self.wait_end = ids[wait_next], ids[wait_end]
+        state[_NEXT] = ids[state[_NEXT]]
+        self.state = state
+        # A warp has finished when its last step is issued.
+        done = np.repeat(work.rank[warp_start[1:] - 1] >= 0, np.diff(warp_start))
+        self.pending = work.take(~done)
+        return work.take(done)

@@ -11,8 +11,9 @@ still in progress.
     ``active`` int16 (active lanes), ``mask`` uint64 (W <= 64: lane j at bit
     j; null beyond), ``mask_wide`` binary (W > 64: ceil(W/8) bytes, lane j at
     bit j % 8 of byte j // 8; null up to 64; variable-length rather than
-    fixed-size so that all widths share one schema), ``lines`` int16 (distinct cache lines requested), ``l1_hits``,
-    ``l2_hits`` int16 (lines that hit in L1; that missed L1 and hit L2).
+    fixed-size so that all widths share one schema), ``lines`` int16 (distinct sectors requested: cache lines
+    where the preset's lines have no sectors), ``l1_hits``, ``l2_hits`` int16
+    (sectors that hit in L1; that missed L1 and hit L2).
 ``warps`` (per width)
     ``warp`` int64, ``steps`` int32 (issued), ``efficiency`` float64
     (weighted), ``restarts`` int32 (restart steps issued), and
@@ -26,9 +27,10 @@ still in progress.
     ``lane`` int64, ``seq`` int32, ``block`` int16, ``buffer`` int16 (-1 for
     none), ``offset`` int64 (bytes).
 ``cache_trace`` (per width, optional)
-    ``cu`` int32, ``warp`` int64, ``step`` int32, ``order`` int64 (issue
-    position in the batch), ``line`` int64 (address / line size), ``l1_hit``,
-    ``l2_hit`` bool: the request stream the cache model saw.
+    ``cu`` int32 (the compute unit that issued it), ``warp`` int64, ``step``
+    int32, ``order`` int64 (issue position in the frame), ``line`` int64
+    (address / sector size), ``l1_hit``, ``l2_hit`` bool: the request stream
+    the cache model saw.
 ``blocks`` (per width)
     ``block`` int16, ``name``, ``steps`` int64, ``active_lanes`` int64,
     ``weight`` float64, ``efficiency`` float64 (active lanes / (steps * W)).

@@ -12,25 +12,36 @@ from accel.errors import InputError
 
 @dataclass(frozen=True)
 class CacheLevel:
-    """A set-associative LRU cache: total size, line size and ways.
+    """A set-associative LRU cache: total size, line size, ways, and the sector size, in bytes.
 
-    Requests are coalesced into lines of the L1's line size, and a miss
-    moves a whole line; sectored fetches (NVIDIA's 32 B sectors) are not
-    modelled.
+    Requests are coalesced into sectors and tagged by line; a miss fetches
+    the sector only (NVIDIA's 32 B sectors of 128 B lines).  ``sector_bytes``
+    defaults to the line size: a miss then moves a whole line.
     """
 
     size_bytes: int
     line_bytes: int
     ways: int
+    sector_bytes: int = None
 
     def __post_init__(self):
+        if self.sector_bytes is None:
+            object.__setattr__(self, "sector_bytes", self.line_bytes)
         if self.size_bytes % (self.line_bytes * self.ways):
             raise InputError(f"cache of {self.size_bytes} B does not divide into {self.ways}-way sets of "
                              f"{self.line_bytes} B lines")
+        # A line's valid sectors are the bits of one int64 in the cache model.
+        if self.line_bytes % self.sector_bytes or self.line_bytes // self.sector_bytes > 63:
+            raise InputError(f"{self.line_bytes} B lines do not divide into at most 63 sectors of "
+                             f"{self.sector_bytes} B")
 
     @property
     def sets(self):
         return self.size_bytes // (self.line_bytes * self.ways)
+
+    @property
+    def sectors_per_line(self):
+        return self.line_bytes // self.sector_bytes
 
 
 @dataclass(frozen=True)
@@ -46,8 +57,8 @@ class GpuPreset:
     sources: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        if self.l1.line_bytes != self.l2.line_bytes:
-            raise InputError("the L1 and L2 line sizes must be equal (requests are coalesced once)")
+        if (self.l1.line_bytes, self.l1.sector_bytes) != (self.l2.line_bytes, self.l2.sector_bytes):
+            raise InputError("the L1 and L2 line and sector sizes must be equal (requests are coalesced once)")
 
 
 PRESETS = {
@@ -63,12 +74,16 @@ PRESETS = {
         }),
     "h100-sxm": GpuPreset(
         "h100-sxm", width=32, compute_units=132, resident_warps=64,
-        l1=CacheLevel(256 * 1024, 128, 4), l2=CacheLevel(50 * 1024 * 1024, 128, 16),
+        l1=CacheLevel(256 * 1024, 128, 4, sector_bytes=32), l2=CacheLevel(50 * 1024 * 1024, 128, 16, sector_bytes=32),
         sources={
             "132 SMs, 256 KiB combined L1/shared memory per SM, 50 MiB L2":
                 "NVIDIA, 'NVIDIA H100 Tensor Core GPU Architecture' white paper, 2022 (SXM5)",
             "warp width 32, 64 resident warps per SM, 128 B lines":
                 "NVIDIA CUDA C++ Programming Guide (compute capability 9.0) and Best Practices Guide",
+            "L1 and L2 lines of four 32 B sectors, a miss fetching the missing sectors only":
+                "NVIDIA, 'Nsight Compute Kernel Profiling Guide', memory terminology (a sector is an aligned 32 B "
+                "chunk; an L1 or L2 line is four sectors), and NVIDIA developer forum, 'Pascal L1 cache' (Volta "
+                "and later L1: 'On miss the cache will only fetch the unique 32 byte sectors that missed')",
             "L1 taken whole for data, 4-way; L2 16-way": "assumptions",
         }),
 }

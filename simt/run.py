@@ -2,8 +2,10 @@
 
 One traced run feeds every requested SIMD width.  Work-items are traced in
 batches of ``batch_items``; a batch's complete warps are simulated at once
-and the lanes of an incomplete last warp wait for the next batch, so memory
-stays bounded by the batch, whatever the widths.
+and the lanes of an incomplete last warp wait for the next batch; the cache
+model keeps its unfinished warps for the next batch too (see
+:mod:`simt.cache`), so memory stays bounded by the batch and the resident
+warps, whatever the widths.
 """
 
 import time
@@ -58,7 +60,7 @@ def _pixels(first, count, width, height):
 
 @dataclass
 class _WidthState:
-    """Per-width accumulators and the lanes waiting for a complete warp."""
+    """Per-width accumulators and the lanes waiting for a complete warp (the cache model holds unfinished warps)."""
 
     width: int
     cache: CacheModel
@@ -83,13 +85,13 @@ def _tiles(spec):
     return [int(t) for t in spec.split(",")]
 
 
-def _lane_selection(spec, first, count):
-    """Which lanes of a batch ``lane_events`` keeps (see :func:`check_lane_events`)."""
-    lanes = np.arange(first, first + count)
+def _lane_selection(spec, lanes):
+    """Which of ``lanes`` (int array, any shape) ``lane_events`` keeps (see :func:`check_lane_events`)."""
+    lanes = np.asarray(lanes, dtype=np.int64)
     if spec is None:
-        return np.zeros(count, dtype=bool)
+        return np.zeros(lanes.shape, dtype=bool)
     if spec == "all":
-        return np.ones(count, dtype=bool)
+        return np.ones(lanes.shape, dtype=bool)
     tiles = _tiles(spec)
     if tiles is not None:
         return np.isin(lanes // (TILE * TILE), tiles)
@@ -162,9 +164,14 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
         ``events`` and ``steps``; ``efficiency`` (sum of weight x active lanes
         over sum of weight x W, over all issued steps) and
         ``efficiency_unweighted``; ``memory_requests`` (memory steps),
-        ``lines``, ``lines_per_request``, ``l1_hit_rate``, ``l2_hit_rate``
-        (of L1 misses), ``l1_bytes``, ``l2_bytes`` and ``dram_bytes`` (lines
-        reaching each level times the line size); ``block_efficiency`` (per
+        ``lines`` (sectors requested, which are lines where the preset's
+        caches have no sectors: :attr:`simt.presets.CacheLevel.sector_bytes`),
+        ``lines_per_request``, ``l1_hit_rate``, ``l2_hit_rate`` (of L1
+        misses; both of sectors), ``l1_bytes``, ``l2_bytes`` and
+        ``dram_bytes`` (sectors reaching each level times the sector size);
+        ``resident_warps_mean`` (a unit's resident warps, averaged over the
+        steps it issued) and ``occupancy`` (that over the preset's resident
+        warps; see :attr:`simt.cache.CacheModel.occupancy`); ``block_efficiency`` (per
         block of the graph, unweighted, nan where never issued); wall-clock ``seconds`` in
         all, of which ``trace_seconds`` tracing and ``simulate_seconds``
         simulating (every width); and the device.
@@ -187,7 +194,7 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     block_bytes = np.array([tree.layout.size if n == "interior" else cfg.memory_bytes.get(n, 0) for n in cfg.names])
     n_blocks = len(cfg.names)
     writer = DatasetWriter(out, src.name, src.grid.resolution, structure, rays) if out is not None else None
-    states = [_WidthState(w, CacheModel(p), block_steps=np.zeros(n_blocks, np.int64),
+    states = [_WidthState(w, CacheModel(p, w, TILE * TILE), block_steps=np.zeros(n_blocks, np.int64),
                           block_active=np.zeros(n_blocks, np.int64)) for w in widths]
     count_cols = {k: cfg.block(b) for k, b in LANE_COUNTS.items()}
     cap, t0, total_events = 256, time.perf_counter(), 0
@@ -208,7 +215,7 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
                     "events": lengths.astype(np.int32)}
             cols.update({k: counts[:, b] for k, b in count_cols.items()})
             writer.write("lanes", pa.table(cols))
-            chosen = _lane_selection(lane_events, first, count)
+            chosen = _lane_selection(lane_events, np.arange(first, first + count))
             if chosen.any():
                 lanes_sel = np.nonzero(chosen)[0]
                 seq = np.concatenate([np.arange(lengths[i]) for i in lanes_sel])
@@ -219,12 +226,10 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
                     "lane": rows + first, "seq": seq.astype(np.int32), "block": (word & 0xFF).astype(np.int16),
                     "buffer": np.where(buf == 255, -1, buf).astype(np.int16),
                     "offset": events[rows, seq, 1].astype(np.int64)}))
-        else:
-            chosen = None
         tb = time.perf_counter()
         for st in states:
-            _advance(st, events, lengths, first, count, cfg, weight, addr_base, block_bytes, p, writer,
-                     chosen, final=first + count >= n_items)
+            _advance(st, events, lengths, first, cfg, weight, addr_base, block_bytes, p, writer, lane_events,
+                     n_items, final=first + count >= n_items)
         simulate_seconds += time.perf_counter() - tb
         if progress is not None:
             progress(first + count, n_items)
@@ -244,8 +249,9 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
             "lines_per_request": st.lines / st.requests if st.requests else float("nan"),
             "l1_hit_rate": st.l1_hits / st.lines if st.lines else float("nan"),
             "l2_hit_rate": st.l2_hits / (st.lines - st.l1_hits) if st.lines > st.l1_hits else float("nan"),
-            "l1_bytes": st.lines * p.l1.line_bytes, "l2_bytes": (st.lines - st.l1_hits) * p.l1.line_bytes,
-            "dram_bytes": (st.lines - st.l1_hits - st.l2_hits) * p.l1.line_bytes,
+            "l1_bytes": st.lines * p.l1.sector_bytes, "l2_bytes": (st.lines - st.l1_hits) * p.l1.sector_bytes,
+            "dram_bytes": (st.lines - st.l1_hits - st.l2_hits) * p.l1.sector_bytes,
+            "resident_warps_mean": st.cache.resident_warps_mean, "occupancy": st.cache.occupancy,
             "block_efficiency": [float(a / (n * st.width)) if n else float("nan")
                                  for a, n in zip(st.block_active, st.block_steps)],
             "seconds": seconds, "trace_seconds": trace_seconds, "simulate_seconds": simulate_seconds,
@@ -278,29 +284,31 @@ def _pad(a, cap):
     return out
 
 
-def _advance(st, events, lengths, first, count, cfg, weight, addr_base, block_bytes, preset, writer, chosen, final):
-    """Simulate the complete warps now available at this width; keep the rest pending."""
+def _advance(st, events, lengths, first, cfg, weight, addr_base, block_bytes, preset, writer, lane_events, n_items,
+             final):
+    """Simulate the complete warps now available at this width; account for the warps the cache model finished."""
     if st.pending is not None:
         cap = max(events.shape[1], st.pending[0].shape[1])
         events = np.concatenate([_pad(st.pending[0], cap), _pad(events, cap)])
         lengths = np.concatenate([st.pending[1], lengths])
-        if chosen is not None:
-            chosen = np.concatenate([st.pending[2], chosen])
         lane0 = st.pending_first
     else:
         lane0 = first
     n = len(lengths)
     whole = n if final else (n // st.width) * st.width
     if whole < n:
-        st.pending = (events[whole:].copy(), lengths[whole:], None if chosen is None else chosen[whole:])
+        st.pending = (events[whole:].copy(), lengths[whole:])
         st.pending_first = lane0 + whole
     else:
         st.pending = None
     if whole == 0:
         return
-    steps = simulate_warps(events[:whole], lengths[:whole], st.width, cfg, addr_base, block_bytes,
-                           preset.l1.line_bytes, warp0=lane0 // st.width)
-    order, step_l1, step_l2, line_l1, line_l2 = st.cache.replay(steps)
+    batch = simulate_warps(events[:whole], lengths[:whole], st.width, cfg, addr_base, block_bytes,
+                           preset.l1.sector_bytes, warp0=lane0 // st.width)
+    done = st.cache.replay(batch, final)
+    steps, step_l1, step_l2 = done.steps, done.step_l1, done.step_l2
+    if len(steps) == 0:
+        return
     w = weight[steps.block]
     st.steps += len(steps)
     st.active += int(steps.active.sum())
@@ -334,14 +342,15 @@ def _advance(st, events, lengths, first, count, cfg, weight, addr_base, block_by
         "restarts": np.bincount(warp_index, weights=steps.block == restart_block).astype(np.int32),
         "active_histogram": pa.array(list(hist), pa.list_(pa.int32())),
     }), width=st.width)
-    if chosen is not None and chosen[:whole].any():
-        warps_sel = np.unique((lane0 + np.nonzero(chosen[:whole])[0]) // st.width)
-        rank = np.empty(len(order), dtype=np.int64)
-        rank[order] = np.arange(len(order))
+    if lane_events is None:
+        return
+    lanes = warp_ids[:, None] * st.width + np.arange(st.width)
+    warps_sel = warp_ids[(_lane_selection(lane_events, lanes) & (lanes < n_items)).any(axis=1)]
+    if len(warps_sel):
         step_of_line = np.repeat(np.arange(len(steps)), n_lines)
         keep = np.isin(steps.warp[step_of_line], warps_sel)
         s = step_of_line[keep]
         writer.write("cache_trace", pa.table({
-            "cu": (steps.warp[s] % preset.compute_units).astype(np.int32), "warp": steps.warp[s],
-            "step": step_in_warp[s].astype(np.int32), "order": rank[s], "line": steps.lines[keep],
-            "l1_hit": line_l1[keep], "l2_hit": line_l2[keep]}), width=st.width)
+            "cu": done.cu[s], "warp": steps.warp[s], "step": step_in_warp[s].astype(np.int32),
+            "order": done.rank[s], "line": steps.lines[keep], "l1_hit": done.line_l1[keep],
+            "l2_hit": done.line_l2[keep]}), width=st.width)

@@ -45,11 +45,11 @@ def check_width(width):
 
 @nb.njit(cache=True, nogil=True)
 def _simulate(events, lengths, n_lanes, width, ipdom, edges, exit_block, memory, mem_bytes, addr_base,
-              line_bytes, warp0):
+              sector_bytes, warp0):
     """Replay every warp of a batch.
 
-    Returns per step: warp, block, active lanes, mask words, line range;
-    the line addresses; an error triple (lane, from, to) or (-1, ...).
+    Returns per step: warp, block, active lanes, mask words, sector range;
+    the sectors; an error triple (lane, from, to) or (-1, ...).
     """
     n_words = (width + 63) // 64
     n_warps = (n_lanes + width - 1) // width
@@ -70,7 +70,7 @@ def _simulate(events, lengths, n_lanes, width, ipdom, edges, exit_block, memory,
     smask = np.empty((depth_cap, width), dtype=np.bool_)
     pos = np.zeros(width, dtype=np.int64)
     nxt = np.empty(width, dtype=np.int64)
-    tmp = np.empty(2 * width, dtype=np.int64)
+    tmp = np.empty(width * (max(mem_bytes.max(), 1) // sector_bytes + 2), dtype=np.int64)
     for w in range(n_warps):
         first = w * width
         depth = 1
@@ -114,12 +114,9 @@ def _simulate(events, lengths, n_lanes, width, ipdom, edges, exit_block, memory,
                 s_mask[n_steps, j // 64] |= np.uint64(1) << np.uint64(j % 64)
                 if memory[pc] >= 0:
                     a = addr_base[memory[pc]] + np.int64(events[lane, pos[j], 1])
-                    l0 = a // line_bytes
-                    l1 = (a + mem_bytes[pc] - 1) // line_bytes
-                    tmp[n_tmp] = l0
-                    n_tmp += 1
-                    if l1 != l0:
-                        tmp[n_tmp] = l1
+                    # A read may cross sectors (a 36 B node spans up to three of 32 B).
+                    for sector in range(a // sector_bytes, (a + mem_bytes[pc] - 1) // sector_bytes + 1):
+                        tmp[n_tmp] = sector
                         n_tmp += 1
                 p = pos[j] + 1
                 nxt[j] = (events[lane, p, 0] & 0xFF) if p < lengths[lane] else exit_block
@@ -184,7 +181,7 @@ def _simulate(events, lengths, n_lanes, width, ipdom, edges, exit_block, memory,
 
 
 class WarpSteps:
-    """The steps of the warps of one batch at one width.
+    """The steps of some warps at one width.
 
     Attributes
     ----------
@@ -198,7 +195,8 @@ class WarpSteps:
     line_start : (S+1,) int64
         Steps' ranges in ``lines``.
     lines : (M,) int64
-        Distinct cache-line addresses each memory step requested (coalesced).
+        Distinct sectors (byte address // sector size) each memory step
+        requested, coalesced; the caches map a sector to its line.
     """
 
     def __init__(self, warp, block, active, mask, line_start, lines):
@@ -212,8 +210,32 @@ class WarpSteps:
     def __len__(self):
         return len(self.block)
 
+    @classmethod
+    def empty(cls, width):
+        """No steps, at SIMD width ``width``."""
+        return cls(np.zeros(0, np.int64), np.zeros(0, np.int16), np.zeros(0, np.int32),
+                   np.zeros((0, (width + 63) // 64), np.uint64), np.zeros(1, np.int64), np.zeros(0, np.int64))
 
-def simulate_warps(events, lengths, width, cfg, addr_base, block_bytes, line_bytes, warp0=0):
+    def take(self, keep):
+        """The steps where ``keep`` (S,) bool is set, in order, with their lines."""
+        n_lines = np.diff(self.line_start)
+        return WarpSteps(self.warp[keep], self.block[keep], self.active[keep], self.mask[keep],
+                         np.r_[0, np.cumsum(n_lines[keep])].astype(np.int64),
+                         self.lines[np.repeat(keep, n_lines)])
+
+    @classmethod
+    def concatenate(cls, parts):
+        """The steps of ``parts`` one after the other."""
+        line_start, base = [np.zeros(1, dtype=np.int64)], 0
+        for part in parts:
+            line_start.append(part.line_start[1:] + base)
+            base += len(part.lines)
+        return cls(np.concatenate([p.warp for p in parts]), np.concatenate([p.block for p in parts]),
+                   np.concatenate([p.active for p in parts]), np.concatenate([p.mask for p in parts]),
+                   np.concatenate(line_start), np.concatenate([p.lines for p in parts]))
+
+
+def simulate_warps(events, lengths, width, cfg, addr_base, block_bytes, sector_bytes, warp0=0):
     """Replay the warps of ``width`` lanes over a batch of lane traces.
 
     Parameters
@@ -231,8 +253,9 @@ def simulate_warps(events, lengths, width, cfg, addr_base, block_bytes, line_byt
         Byte address of each buffer.
     block_bytes : (B,) int64
         Bytes each memory block reads.
-    line_bytes : int
-        Cache-line size for coalescing.
+    sector_bytes : int
+        Coalescing granule, bytes: the caches' sector size (their line size
+        where lines have no sectors).
     warp0 : int
         Global index of the batch's first warp.
 
@@ -253,7 +276,7 @@ def simulate_warps(events, lengths, width, cfg, addr_base, block_bytes, line_byt
     n_chunks = max(1, min(nb.get_num_threads(), n_warps // 64))
     bounds = [n_warps * k // n_chunks for k in range(n_chunks + 1)]
     args = (cfg.ipdom(), cfg.edges, cfg.exit, cfg.memory, np.asarray(block_bytes, dtype=np.int64),
-            np.asarray(addr_base, dtype=np.int64), int(line_bytes))
+            np.asarray(addr_base, dtype=np.int64), int(sector_bytes))
 
     def run(k):
         a, b = bounds[k] * width, min(bounds[k + 1] * width, len(lengths))
@@ -271,10 +294,4 @@ def simulate_warps(events, lengths, width, cfg, addr_base, block_bytes, line_byt
             raise TraceError(f"lane {(warp0 + bounds[k]) * width + error[0]}: {names[error[1]]} -> "
                              f"{names[error[2]]} is not an edge of the control-flow graph (or the lane is not "
                              "where its warp is)")
-    line_start, base = [np.zeros(1, dtype=np.int64)], 0
-    for part in parts:
-        line_start.append(part[4][1:] + base)
-        base += len(part[5])
-    return WarpSteps(np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]),
-                     np.concatenate([p[2] for p in parts]), np.concatenate([p[3] for p in parts]),
-                     np.concatenate(line_start), np.concatenate([p[5] for p in parts]))
+    return WarpSteps.concatenate([WarpSteps(*part[:-1]) for part in parts])

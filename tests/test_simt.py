@@ -1,22 +1,22 @@
 """The SIMT simulator: an obviously correct replay, lane conservation, the cache model, real kernel traces."""
 
 import json
-from collections import OrderedDict
+from collections import OrderedDict, deque
 
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
 from experiments.scene_input import resolve_scene
-from simt.cache import CacheModel, issue_order, lru_access
-from simt.presets import CacheLevel, GpuPreset
+from simt.cache import CacheModel, Replayed, lru_access
+from simt.presets import CacheLevel, GpuPreset, get_preset
 from simt.run import LANE_COUNTS, simulate_frame
-from simt.warps import TraceError, simulate_warps
+from simt.warps import TraceError, WarpSteps, simulate_warps
 from accel.trees import build_tree
 from traversal.camera import make_view
 from traversal.cfg import kernel_cfg
 from traversal.rays import pixel_of
-from traversal.tracer import COUNTER_NAMES, Tracer
+from traversal.tracer import COUNTER_NAMES, TILE, Tracer
 
 CFG = kernel_cfg()
 NO_MEMORY = np.zeros(len(CFG.names), dtype=np.int64)
@@ -129,41 +129,177 @@ def test_the_declared_loop_reconverges_every_iteration():
 
 
 class PythonLRU:
-    def __init__(self, sets, ways):
+    """Line-tagged LRU sets with a set of valid sectors per line (one sector per line: a plain LRU)."""
+
+    def __init__(self, sets, ways, sectors_per_line=1):
         self.sets = [OrderedDict() for _ in range(sets)]
         self.ways = ways
+        self.spl = sectors_per_line
 
-    def access(self, line):
+    def access(self, sector):
+        line, k = divmod(sector, self.spl)
         s = self.sets[line % len(self.sets)]
         if line in s:
             s.move_to_end(line)
-            return True
+            hit = k in s[line]
+            s[line].add(k)
+            return hit
         if len(s) == self.ways:
             s.popitem(last=False)
-        s[line] = True
+        s[line] = {k}
         return False
 
 
-def test_cache_agrees_with_a_brute_force_lru():
+@pytest.mark.parametrize("spl", [1, 4])
+def test_cache_agrees_with_a_brute_force_lru(spl):
     rng = np.random.default_rng(5)
     for sets, ways in ((1, 4), (8, 2), (16, 8)):
-        ref = PythonLRU(sets, ways)
+        ref = PythonLRU(sets, ways, spl)
         tags = np.full((sets, ways), -1, dtype=np.int64)
         stamps = np.full((sets, ways), -1, dtype=np.int64)
-        stream = rng.integers(0, sets * ways * 3, 5000)
-        got = [lru_access(tags, stamps, int(line), sets, t) for t, line in enumerate(stream)]
-        assert got == [ref.access(int(line)) for line in stream]
+        valid = np.zeros((sets, ways), dtype=np.int64)
+        stream = rng.integers(0, sets * ways * spl * 3, 5000)
+        got = [lru_access(tags, stamps, valid, int(sector), spl, sets, t) for t, sector in enumerate(stream)]
+        assert got == [ref.access(int(sector)) for sector in stream]
 
 
-def test_issue_order_interleaves_warps_and_keeps_each_warps_order():
-    warp_start = np.array([0, 5, 7, 12, 20])
-    order = issue_order(warp_start, np.array([0, 1, 0, 1]), 2, 2)
-    assert sorted(order) == list(range(20))
-    for w in range(4):
-        mine = [s for s in order if warp_start[w] <= s < warp_start[w + 1]]
-        assert mine == list(range(warp_start[w], warp_start[w + 1]))
-    # Unit 0 runs warps 0 and 2, unit 1 warps 1 and 3; units alternate, each cycling its warps.
-    assert list(order[:4]) == [0, 5, 7, 12]
+def synthetic_steps(n_warps, width, seed, max_steps=12, n_sectors=600, equal=None):
+    """Warps of random lengths (or ``equal`` steps each) whose steps request 0..3 random sectors."""
+    rng = np.random.default_rng(seed)
+    lengths = np.full(n_warps, equal) if equal else rng.integers(1, max_steps + 1, n_warps)
+    warp = np.repeat(np.arange(n_warps), lengths)
+    per_step = [np.unique(rng.integers(0, n_sectors, rng.integers(0, 4))) for _ in warp]
+    line_start = np.r_[0, np.cumsum([len(x) for x in per_step])].astype(np.int64)
+    lines = np.concatenate(per_step).astype(np.int64)
+    return WarpSteps(warp, np.zeros(len(warp), np.int16), np.ones(len(warp), np.int32),
+                     np.zeros((len(warp), (width + 63) // 64), np.uint64), line_start, lines)
+
+
+def reference_issue(steps, width, group_items, n_cu, resident):
+    """Dispatch and issue written out with Python lists: (step, unit, unit's resident warps) in issue order."""
+    warps = {}
+    for s, w in enumerate(steps.warp):
+        warps.setdefault(int(w), []).append(s)
+    groups = []
+    for w in sorted(warps):
+        if groups and groups[-1][0] == w * width // group_items:
+            groups[-1][1].append(w)
+        else:
+            groups.append((w * width // group_items, [w]))
+    queue = deque(ws for _, ws in groups)
+    slots = [[None] * resident for _ in range(n_cu)]
+    waiting = [deque() for _ in range(n_cu)]
+    turn, after = [0] * n_cu, 0
+
+    def dispatch():
+        nonlocal after
+        while queue:
+            need = min(len(queue[0]), resident)
+            fits = [c for c in list(range(after, n_cu)) + list(range(after))
+                    if not waiting[c] and slots[c].count(None) >= need]
+            if not fits:
+                return
+            c = fits[0]
+            after = (c + 1) % n_cu
+            for w in queue.popleft():
+                if None in slots[c]:
+                    slots[c][slots[c].index(None)] = [w, 0]
+                else:
+                    waiting[c].append(w)
+
+    issued, c = [], 0
+    dispatch()
+    while any(x is not None for unit in slots for x in unit):
+        unit, c = c, (c + 1) % n_cu
+        if all(x is None for x in slots[unit]):
+            continue
+        while slots[unit][turn[unit]] is None:
+            turn[unit] = (turn[unit] + 1) % resident
+        r = turn[unit]
+        turn[unit] = (r + 1) % resident
+        w, k = slots[unit][r]
+        issued.append((warps[w][k], unit, sum(x is not None for x in slots[unit])))
+        if k + 1 < len(warps[w]):
+            slots[unit][r][1] = k + 1
+        else:
+            slots[unit][r] = [waiting[unit].popleft(), 0] if waiting[unit] else None
+            dispatch()
+    return issued
+
+
+def replay_in_parts(model, steps, cuts):
+    """Replay ``steps`` cut before the warps ``cuts``; the results placed by step of ``steps`` (a Replayed)."""
+    bounds = [0] + [int(np.searchsorted(steps.warp, c)) for c in cuts] + [len(steps)]
+    parts = [model.replay(steps.take((np.arange(len(steps)) >= a) & (np.arange(len(steps)) < b)),
+                          final=k == len(bounds) - 2) for k, (a, b) in enumerate(zip(bounds, bounds[1:]))]
+    done = Replayed.concatenate(parts)
+    assert sorted(done.steps.warp.tolist()) == steps.warp.tolist()
+    # A call returns the warps that finished in it, older ones among them: put them back in warp order.
+    return Replayed.concatenate([done.take(done.steps.warp == w) for w in np.unique(steps.warp)])
+
+
+def tiny_preset(n_cu, resident, width, sector_bytes=None):
+    line = 64 if sector_bytes is None else 128
+    return GpuPreset("tiny", width, n_cu, resident, CacheLevel(8 * line, line, 2, sector_bytes),
+                     CacheLevel(64 * line, line, 4, sector_bytes))
+
+
+@pytest.mark.parametrize("width, n_cu, resident, sector_bytes, cuts",
+                         [(8, 3, 10, None, [37]), (24, 2, 5, 32, [13, 14]), (64, 5, 3, 32, [20]),
+                          (96, 3, 4, None, [7]), (4, 2, 6, None, [50]), (32, 4, 2, 32, [])])
+def test_dispatch_issue_and_caches_agree_with_a_brute_force_model(width, n_cu, resident, sector_bytes, cuts):
+    steps = synthetic_steps(70, width, seed=width + n_cu)
+    preset = tiny_preset(n_cu, resident, width, sector_bytes)
+    model = CacheModel(preset, width, TILE * TILE)
+    got = replay_in_parts(model, steps, cuts)
+    ref = reference_issue(steps, width, TILE * TILE, n_cu, resident)
+    assert [s for s, _, _ in ref] == np.argsort(got.rank).tolist()
+    assert [c for _, c, _ in ref] == got.cu[np.argsort(got.rank)].tolist()
+    assert model.resident_sum == sum(n for _, _, n in ref) and model.issued == len(steps)
+    assert 0 < model.occupancy <= 1
+    spl = preset.l1.sectors_per_line
+    l1 = [PythonLRU(preset.l1.sets, preset.l1.ways, spl) for _ in range(n_cu)]
+    l2 = PythonLRU(preset.l2.sets, preset.l2.ways, spl)
+    for s, c, _ in ref:
+        for q in range(steps.line_start[s], steps.line_start[s + 1]):
+            hit1 = l1[c].access(int(steps.lines[q]))
+            assert got.line_l1[q] == hit1
+            assert got.line_l2[q] == (not hit1 and l2.access(int(steps.lines[q])))
+    for s in range(len(steps)):
+        a, b = steps.line_start[s], steps.line_start[s + 1]
+        assert (got.step_l1[s], got.step_l2[s]) == (got.line_l1[a:b].sum(), got.line_l2[a:b].sum())
+
+
+@pytest.mark.parametrize("width", [8, 16, 32, 64])
+def test_a_work_group_runs_on_one_compute_unit(width):
+    n_warps = 50 * TILE * TILE // width
+    steps = synthetic_steps(n_warps, width, seed=width)
+    preset = get_preset("gcn-w9100")
+    got = replay_in_parts(CacheModel(preset, width, TILE * TILE), steps, [n_warps // 3, n_warps // 2 + 1])
+    group = got.steps.warp * width // (TILE * TILE)
+    for g in np.unique(group):
+        assert len(np.unique(got.cu[group == g])) == 1
+    # Work-groups fill units round-robin: the first 44 go to units 0..43.
+    first_cu = [got.cu[group == g][0] for g in range(44)]
+    assert first_cu == list(range(44))
+
+
+def test_occupancy_of_two_units_of_four_warps_running_sixteen_equal_warps():
+    # Each unit runs two waves of four 10-step warps: every step sees four resident warps except the last
+    # three, which see 3, 2 and 1.
+    length = 10
+    model = CacheModel(tiny_preset(2, 4, 64), 64, TILE * TILE)
+    model.replay(synthetic_steps(16, 64, seed=0, equal=length), final=True)
+    assert model.issued == 16 * length
+    assert model.occupancy == pytest.approx((32 * length - 6) / (32 * length))
+
+
+def test_replay_needs_warps_in_order():
+    model = CacheModel(tiny_preset(1, 1, 64), 64, TILE * TILE)
+    steps = synthetic_steps(4, 64, seed=1)
+    model.replay(steps.take(steps.warp >= 2))
+    with pytest.raises(ValueError, match="comes after"):
+        model.replay(steps.take(steps.warp < 2))
 
 
 def test_cache_model_sees_lines_in_issue_order():
@@ -172,14 +308,28 @@ def test_cache_model_sees_lines_in_issue_order():
     offsets = np.random.default_rng(0).integers(0, 4096, blocks.shape).astype(np.uint32)
     bytes_ = np.array([36 if n == "interior" else CFG.memory_bytes.get(n, 0) for n in CFG.names])
     steps = simulate_warps(as_events(blocks, offsets), lengths, 4, CFG, [0, 1 << 20], bytes_, 64)
-    order, step_l1, step_l2, line_l1, line_l2 = CacheModel(preset).replay(steps)
+    done = CacheModel(preset, 4, TILE * TILE).replay(steps, final=True)
+    np.testing.assert_array_equal(done.steps.lines, steps.lines)
     l1, l2 = PythonLRU(preset.l1.sets, preset.l1.ways), PythonLRU(preset.l2.sets, preset.l2.ways)
-    for s in order:
+    for s in np.argsort(done.rank):
         for q in range(steps.line_start[s], steps.line_start[s + 1]):
             hit1 = l1.access(int(steps.lines[q]))
-            assert line_l1[q] == hit1
+            assert done.line_l1[q] == hit1
             if not hit1:
-                assert line_l2[q] == l2.access(int(steps.lines[q]))
+                assert done.line_l2[q] == l2.access(int(steps.lines[q]))
+
+
+def test_a_read_is_coalesced_into_every_sector_it_touches():
+    blocks, lengths = random_walks(20, seed=4)
+    interior = CFG.block("interior")
+    offsets = np.full(blocks.shape, 31, dtype=np.uint32)
+    bytes_ = np.array([36 if n == "interior" else 0 for n in CFG.names])
+    steps = simulate_warps(as_events(blocks, offsets), lengths, 1, CFG, [0, 0], bytes_, 32)
+    reads = steps.block == interior
+    assert reads.any()
+    # Bytes 31..66 lie in sectors 0, 1 and 2.
+    assert all(steps.lines[a:b].tolist() == [0, 1, 2]
+               for a, b in zip(steps.line_start[:-1][reads], steps.line_start[1:][reads]))
 
 
 @pytest.fixture(scope="module")
