@@ -148,11 +148,12 @@ def cmd_simulate(args):
                           spp=args.spp, stack_size=args.stack, seed=args.seed, image=image, device=args.device,
                           lane_events=args.lane_events, weights=args.weights, progress=progress)
     bar.close()
-    print(f"{'width':>5s} {'efficiency':>10s} {'unweighted':>10s} {'steps':>10s} {'L1 hit':>7s} {'L2 hit':>7s} "
-          f"{'lines/req':>9s}")
+    print(f"weights: {rows[0]['weights']}")
+    print(f"{'width':>5s} {'efficiency':>10s} {'unweighted':>10s} {'loop':>7s} {'steps':>10s} {'L1 hit':>7s} "
+          f"{'L2 hit':>7s} {'lines/req':>9s}")
     for r in rows:
-        print(f"{r['width']:5d} {r['efficiency']:10.3f} {r['efficiency_unweighted']:10.3f} {r['steps']:10d} "
-              f"{r['l1_hit_rate']:7.3f} {r['l2_hit_rate']:7.3f} {r['lines_per_request']:9.2f}")
+        print(f"{r['width']:5d} {r['efficiency']:10.3f} {r['efficiency_unweighted']:10.3f} {r['efficiency_loop']:7.3f} "
+              f"{r['steps']:10d} {r['l1_hit_rate']:7.3f} {r['l2_hit_rate']:7.3f} {r['lines_per_request']:9.2f}")
     print(f"-> {args.output}")
 
 
@@ -185,6 +186,23 @@ def cmd_validate(args):
         print(f"  {run['structure']:7s} {run['rays']:8s} simulated {run['simulated']['efficiency']:.3f}  "
               f"measured {m}  ({run['milliseconds']:.2f} ms)")
     print(f"-> {Path(args.output) / 'validate.md'}")
+
+
+def cmd_weights(args):
+    from accel.atomic import atomic_path
+    from traversal.compiled import CompilerMissing
+    from traversal.weights import weight_tables
+
+    try:
+        text = weight_tables(args.target).to_toml()
+    except CompilerMissing as err:
+        raise InputError(str(err)) from None
+    if args.output is None:
+        sys.stdout.write(text)
+        return
+    with atomic_path(Path(args.output)) as tmp:
+        tmp.write_text(text)
+    print(f"{args.target} -> {args.output}")
 
 
 def cmd_devices(args):
@@ -226,6 +244,7 @@ def _frame_options(p):
 def _parser():
     from accel.trees import STRUCTURES
     from simt.presets import PRESETS
+    from traversal.compiled import TARGETS
     from traversal.program import RAY_TYPES
 
     p = argparse.ArgumentParser(
@@ -300,7 +319,8 @@ def _parser():
     m.add_argument("--simd", type=SIMD, action="append", help="SIMD width, 1..1024 (repeat for several; default 64)")
     m.add_argument("--preset", default="gcn-w9100", choices=list(PRESETS), help="cache preset")
     m.add_argument("--lane-events", help="also write lane_events and cache_trace: all, 8x8 tile numbers (0,5,9), or a rate (0.1)")
-    m.add_argument("--weights", help="TOML with [weights.STRUCTURE] tables overriding the block weights")
+    m.add_argument("--weights", help="TOML with [weights.STRUCTURE] tables overriding the block weights "
+                                     "(default: the table of the preset's target, traversal/kernels/weights/)")
     _frame_options(m)
     m.add_argument("--quiet", action="store_true", help="no progress bar")
     m.add_argument("-o", "--output", required=True, help="output folder of the datasets")
@@ -325,6 +345,12 @@ def _parser():
     va.add_argument("--profile-format", choices=["ncu", "rocprof", "gpa"])
     va.add_argument("-o", "--output", required=True)
     va.set_defaults(func=cmd_validate)
+
+    wt = sub.add_parser("weights", help="count the compiled kernels' instructions per block: a weight table (TOML)")
+    wt.add_argument("--target", required=True,
+                    help=f"clang GPU target: {', '.join(TARGETS)} (needs clang-19 and libclc-19)")
+    wt.add_argument("-o", "--output", help="output TOML (default: standard output)")
+    wt.set_defaults(func=cmd_weights)
 
     d = sub.add_parser("devices", help="list OpenCL devices (* marks the default)")
     d.set_defaults(func=cmd_devices)

@@ -82,6 +82,18 @@ def _grid_table(study, cells, value, fmt):
     return _table(header, rows)
 
 
+def _efficiencies(row):
+    """The ISA-weighted, unweighted and loop-only efficiencies of a summary row, formatted ("–" where absent)."""
+    keys = ("efficiency", "efficiency_unweighted", "efficiency_loop")
+    return [f"{row[k]:.3f}" if row.get(k) is not None else "–" for k in keys]
+
+
+def _weight_tables(cells):
+    """The weight tables the cells were simulated with, for the text ("unknown" for cells from before tables)."""
+    names = sorted({c["summary"][0].get("weights", "unknown") for c in cells})
+    return ", ".join(f"`{n}`" for n in names) if names else "–"
+
+
 def _pyplot():
     """matplotlib's pyplot on the file-only Agg backend (no display here)."""
     import matplotlib
@@ -212,9 +224,12 @@ def write_report(study, out):
         f"Simulated with the `{preset}` cache preset. {done} of {n_jobs} cells done. Reproduce with "
         f"`voxtrace run {study.source}`; `manifest.json` has the versions and the commit.",
         f"## Coherency: SIMD efficiency at W = {hw}",
-        "Weighted by the default instruction weights of `traversal/kernels/cfg.toml` (the reference study's "
-        "Table 1 form: its hardware counters measured VALU utilisation on a 64-wide GPU).",
-        _grid_table(study, at_hw, lambda c: c["summary"][0]["efficiency"], lambda v: f"{v:.3f}"),
+        "Each cell: ISA-weighted / unweighted / traversal loop only. ISA-weighted: every block weighs as many "
+        f"instructions as the compiled kernel issues for it (weight table {_weight_tables(at_hw)}, "
+        "`traversal/kernels/weights/`; for GCN the vector-ALU instructions, so this is the reference study's "
+        "Table 1 form: its hardware counters measured VALU utilisation on a 64-wide GPU). Unweighted: every "
+        "block weighs 1. Loop: ISA-weighted over the blocks of the traversal loop only.",
+        _grid_table(study, at_hw, lambda c: _efficiencies(c["summary"][0]), lambda v: " / ".join(v)),
         "## Execution time (ms, measured on the device)",
         "Device time of the measured pass (for secondary rays, pass 2 only), median of "
         f"{study.repeats} runs after a warm-up.",

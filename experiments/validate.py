@@ -16,9 +16,10 @@ from pathlib import Path
 from accel.atomic import atomic_path
 from accel.trees import build_tree
 from simt.importers import import_profile
+from simt.presets import get_preset
 from simt.run import simulate_frame
 from traversal.camera import make_view
-from traversal.cfg import kernel_cfg
+from traversal.cfg import kernel_cfg, target_cfg
 from traversal.probes import measured_efficiency, probe_support
 from traversal.program import samples_for
 from traversal.tracer import Tracer
@@ -61,12 +62,15 @@ def run_validate(src, structures, rays_list, out, device=None, spp=None, stack_s
             sim = simulate_frame(src, structure, rays, [width], preset=chosen, out=out / "data", spp=n_spp,
                                  stack_size=stack_size, seed=seed, image=image, tracer=tracer)[0]
             run = {"structure": structure, "rays": rays, "milliseconds": timed.median_seconds * 1e3,
-                   "simulated": {"efficiency": sim["efficiency"], "unweighted": sim["efficiency_unweighted"],
+                   "simulated": {"weights": sim["weights"], "efficiency": sim["efficiency"],
+                                 "unweighted": sim["efficiency_unweighted"],
                                  "blocks": dict(zip(cfg.names, sim["block_efficiency"])),
                                  "l1_hit_rate": sim["l1_hit_rate"], "l2_hit_rate": sim["l2_hit_rate"]}}
             if support.kind:
                 hist = tracer.probe(view, rays, support.kind, spp=n_spp, stack_size=stack_size, seed=seed)
-                per_block, overall = measured_efficiency(hist, width, cfg.weights[structure])
+                # The simulator's weights, so that the weighted figures compare like with like.
+                weights = target_cfg(get_preset(chosen).target).weights[structure]
+                per_block, overall = measured_efficiency(hist, width, weights)
                 _, unweighted = measured_efficiency(hist, width)
                 run["probe"] = {"efficiency": overall, "unweighted": unweighted,
                                 "blocks": dict(zip(cfg.names, per_block.tolist()))}

@@ -35,7 +35,12 @@ class CacheLevel:
 
 @dataclass(frozen=True)
 class GpuPreset:
-    """A GPU as the simulator sees it."""
+    """A GPU as the simulator sees it.
+
+    ``target`` is the GPU's instruction set as clang names it
+    (:data:`traversal.compiled.TARGETS`): the simulator weighs blocks by that
+    target's committed weight table (:func:`traversal.cfg.target_cfg`).
+    """
 
     name: str
     width: int
@@ -43,6 +48,7 @@ class GpuPreset:
     resident_warps: int
     l1: CacheLevel
     l2: CacheLevel
+    target: str
     sources: dict = field(default_factory=dict)
 
     def __post_init__(self):
@@ -53,23 +59,25 @@ class GpuPreset:
 PRESETS = {
     "gcn-w9100": GpuPreset(
         "gcn-w9100", width=64, compute_units=44, resident_warps=40,
-        l1=CacheLevel(16 * 1024, 64, 4), l2=CacheLevel(1024 * 1024, 64, 16),
+        l1=CacheLevel(16 * 1024, 64, 4), l2=CacheLevel(1024 * 1024, 64, 16), target="gfx701",
         sources={
             "width, L1 16 KiB per CU with 64 B lines, L2 16-way with 64 B lines":
                 "AMD, 'AMD Graphics Cores Next (GCN) Architecture' white paper, 2012",
             "44 compute units, 1 MiB L2": "AMD FirePro W9100 product specification (Hawaii, 2816 stream processors)",
             "40 resident wavefronts per CU": "GCN white paper: 10 wavefronts per SIMD, 4 SIMDs per CU",
+            "target gfx701": "LLVM AMDGPU usage guide: Hawaii (FirePro W9100) is gfx701",
             "L1 4-way": "assumption (the white paper gives size and line only)",
         }),
     "h100-sxm": GpuPreset(
         "h100-sxm", width=32, compute_units=132, resident_warps=64,
-        l1=CacheLevel(256 * 1024, 128, 4), l2=CacheLevel(50 * 1024 * 1024, 128, 16),
+        l1=CacheLevel(256 * 1024, 128, 4), l2=CacheLevel(50 * 1024 * 1024, 128, 16), target="sm_90",
         sources={
             "132 SMs, 256 KiB combined L1/shared memory per SM, 50 MiB L2":
                 "NVIDIA, 'NVIDIA H100 Tensor Core GPU Architecture' white paper, 2022 (SXM5)",
             "warp width 32, 64 resident warps per SM, 128 B lines":
                 "NVIDIA CUDA C++ Programming Guide (compute capability 9.0) and Best Practices Guide",
             "L1 taken whole for data, 4-way; L2 16-way": "assumptions",
+            "target sm_90": "compute capability 9.0; PTX approximates the SASS ptxas makes",
         }),
 }
 

@@ -16,7 +16,7 @@ import pyarrow as pa
 from accel.errors import InputError
 from accel.trees import build_tree
 from traversal.camera import make_view
-from traversal.cfg import BUFFERS, kernel_cfg
+from traversal.cfg import BUFFERS, target_cfg
 from traversal.rays import pixel_of
 from traversal.tracer import TILE, Tracer
 
@@ -67,6 +67,8 @@ class _WidthState:
     steps: int = 0
     weighted_active: float = 0.0
     weighted_issued: float = 0.0
+    loop_active: float = 0.0
+    loop_issued: float = 0.0
     active: int = 0
     requests: int = 0
     lines: int = 0
@@ -148,7 +150,9 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     batch_items : int
         Work-items traced per batch (a multiple of 64).
     weights : path-like, optional
-        TOML overriding the block weights.
+        TOML overriding the block weights (of the structures it has tables
+        for); by default the weights are the committed table of the preset's
+        target (:func:`traversal.cfg.target_cfg`).
     progress : callable, optional
         Called with (work-items done, work-items in all) after each batch.
     tracer : traversal.tracer.Tracer, optional
@@ -159,9 +163,12 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     -------
     list of dict
         The ``summary`` rows, one per width: the run's options, ``lanes``,
-        ``events`` and ``steps``; ``efficiency`` (sum of weight x active lanes
-        over sum of weight x W, over all issued steps) and
-        ``efficiency_unweighted``; ``memory_requests`` (memory steps),
+        ``events`` and ``steps``; ``weights`` (the weight table: the preset's
+        target, or the name of the ``weights`` file); ``efficiency`` (sum of
+        weight x active lanes over sum of weight x W, over all issued steps),
+        ``efficiency_unweighted`` (the same with every weight 1) and
+        ``efficiency_loop`` (weighted, over the steps of the traversal loop's
+        blocks only, :meth:`traversal.cfg.ControlFlowGraph.loop_blocks`); ``memory_requests`` (memory steps),
         ``lines``, ``lines_per_request``, ``l1_hit_rate``, ``l2_hit_rate``
         (of L1 misses), ``l1_bytes``, ``l2_bytes`` and ``dram_bytes`` (lines
         reaching each level times the line size); ``block_efficiency`` (per
@@ -172,8 +179,10 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     lane_events = check_lane_events(lane_events)
     widths = [check_width(w) for w in widths]
     p = get_preset(preset)
-    cfg = kernel_cfg() if weights is None else kernel_cfg().with_weights(weights)
+    cfg = target_cfg(p.target) if weights is None else target_cfg(p.target).with_weights(weights)
     weight = cfg.weights[structure]
+    in_loop = np.zeros(len(cfg.names), dtype=bool)
+    in_loop[list(cfg.loop_blocks())] = True
     if tracer is None:
         tracer = Tracer(build_tree(src.grid, structure), device)
     tree = tracer.tree
@@ -223,7 +232,7 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
             chosen = None
         tb = time.perf_counter()
         for st in states:
-            _advance(st, events, lengths, first, count, cfg, weight, addr_base, block_bytes, p, writer,
+            _advance(st, events, lengths, first, count, cfg, weight, in_loop, addr_base, block_bytes, p, writer,
                      chosen, final=first + count >= n_items)
         simulate_seconds += time.perf_counter() - tb
         if progress is not None:
@@ -237,9 +246,10 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
         rows.append({
             "scene": src.name, "resolution": int(src.grid.resolution), "structure": structure, "rays": rays,
             "width": st.width, "preset": p.name, "spp": traced.options.spp, "stack_size": stack_size,
-            "lanes": n_items, "events": total_events, "steps": st.steps,
+            "lanes": n_items, "events": total_events, "steps": st.steps, "weights": cfg.weight_sources[structure],
             "efficiency": st.weighted_active / st.weighted_issued if st.weighted_issued else float("nan"),
             "efficiency_unweighted": st.active / (st.steps * st.width) if st.steps else float("nan"),
+            "efficiency_loop": st.loop_active / st.loop_issued if st.loop_issued else float("nan"),
             "memory_requests": st.requests, "lines": st.lines,
             "lines_per_request": st.lines / st.requests if st.requests else float("nan"),
             "l1_hit_rate": st.l1_hits / st.lines if st.lines else float("nan"),
@@ -278,7 +288,8 @@ def _pad(a, cap):
     return out
 
 
-def _advance(st, events, lengths, first, count, cfg, weight, addr_base, block_bytes, preset, writer, chosen, final):
+def _advance(st, events, lengths, first, count, cfg, weight, in_loop, addr_base, block_bytes, preset, writer, chosen,
+             final):
     """Simulate the complete warps now available at this width; keep the rest pending."""
     if st.pending is not None:
         cap = max(events.shape[1], st.pending[0].shape[1])
@@ -306,6 +317,9 @@ def _advance(st, events, lengths, first, count, cfg, weight, addr_base, block_by
     st.active += int(steps.active.sum())
     st.weighted_active += float((w * steps.active).sum())
     st.weighted_issued += float(w.sum() * st.width)
+    w_loop = np.where(in_loop[steps.block], w, 0.0)
+    st.loop_active += float((w_loop * steps.active).sum())
+    st.loop_issued += float(w_loop.sum() * st.width)
     n_lines = np.diff(steps.line_start)
     st.requests += int(np.count_nonzero(n_lines))
     st.lines += int(n_lines.sum())

@@ -29,6 +29,7 @@ def test_voxelize_then_build_each_structure(tmp_path, capsys):
     (["voxelize", "builtin:blob", "--res", "0"], "resolution 0"),
     (["voxelize", "builtin:nope", "--res", "8"], "nope"),
     (["build", "missing.parquet", "--structure", "bvh"], "missing.parquet"),
+    (["weights", "--target", "gfx9000"], "unknown target 'gfx9000'"),
 ])
 def test_user_mistakes_exit_2_with_a_message_and_no_output(tmp_path, capsys, argv, message):
     out = tmp_path / "out.parquet"

@@ -167,7 +167,7 @@ def test_issue_order_interleaves_warps_and_keeps_each_warps_order():
 
 
 def test_cache_model_sees_lines_in_issue_order():
-    preset = GpuPreset("tiny", 4, 1, 1, CacheLevel(256, 64, 2), CacheLevel(1024, 64, 4))
+    preset = GpuPreset("tiny", 4, 1, 1, CacheLevel(256, 64, 2), CacheLevel(1024, 64, 4), "gfx701")
     blocks, lengths = random_walks(12, seed=3)
     offsets = np.random.default_rng(0).integers(0, 4096, blocks.shape).astype(np.uint32)
     bytes_ = np.array([36 if n == "interior" else CFG.memory_bytes.get(n, 0) for n in CFG.names])

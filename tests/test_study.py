@@ -1,6 +1,7 @@
 """``voxtrace run``: study files checked before anything runs, resumable cells, the report."""
 
 import json
+import re
 
 import pytest
 
@@ -64,6 +65,9 @@ def test_run_writes_the_report_and_resumes(tmp_path, capsys):
     for heading in ("Coherency", "Execution time", "Cache hit rates", "Tree statistics", "SIMD width",
                     "heatmaps", "Renders"):
         assert heading in report
+    # The coherency table: ISA-weighted / unweighted / loop-only per cell, with the weight table named.
+    assert "weight table `gfx701`" in report
+    assert re.search(r"\| \d\.\d{3} / \d\.\d{3} / \d\.\d{3} \|", report)
     for figure in ("efficiency_vs_width.png", "heatmaps.png", "renders.png"):
         assert (out / figure).stat().st_size > 0
     manifest = json.loads((out / "manifest.json").read_text())

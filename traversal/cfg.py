@@ -4,10 +4,17 @@
 a lane whose trace has ended is there.  Immediate post-dominators are
 computed on the graph with that virtual exit, by the iterative data-flow
 algorithm (Cooper, Harvey & Kennedy 2001) on the reversed graph.
+
+Block weights (instructions per execution) are not part of ``cfg.toml``:
+they are counted from the compiled kernels of each GPU target
+(:mod:`traversal.weights`) into one table file per target,
+``kernels/weights/TARGET.toml`` (:func:`target_cfg`), and any TOML of the
+same ``[weights.STRUCTURE]`` shape can override them
+(:meth:`ControlFlowGraph.with_weights`).
 """
 
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from pathlib import Path
 
@@ -17,6 +24,10 @@ from accel.errors import InputError
 from accel.trees import STRUCTURES
 
 CFG_FILE = Path(__file__).parent / "kernels" / "cfg.toml"
+WEIGHTS_DIR = Path(__file__).parent / "kernels" / "weights"
+
+LOOP_HEADER = "loop"
+"""The block heading the traversal loop (:meth:`ControlFlowGraph.loop_blocks`)."""
 
 BUFFERS = ("nodes", "leaves")
 """Buffer ids of memory events: 0 the interior buffer, 1 the leaf buffer."""
@@ -40,7 +51,12 @@ class ControlFlowGraph:
         ``edges[a, b]``: block b may follow block a; the last row and column
         are the virtual exit.
     weights : dict of str to (B,) float64
-        Instructions per execution, per structure.
+        Instructions per execution, per structure; empty in the graph of
+        :func:`kernel_cfg`, filled by :func:`target_cfg` and
+        :meth:`with_weights`.
+    weight_sources : dict of str to str
+        Per structure, what its weights came from: a target name or the
+        name of an override file.
     """
 
     names: tuple
@@ -48,7 +64,8 @@ class ControlFlowGraph:
     memory: np.ndarray
     memory_bytes: dict
     edges: np.ndarray
-    weights: dict
+    weights: dict = field(default_factory=dict)
+    weight_sources: dict = field(default_factory=dict)
 
     @property
     def exit(self):
@@ -68,17 +85,78 @@ class ControlFlowGraph:
         lines += [f"#define VX_BUFFER_{b.upper()} {i}" for i, b in enumerate(BUFFERS)]
         return "\n".join(lines) + "\n"
 
-    def with_weights(self, path):
-        """A copy whose weights are replaced by the ``[weights.STRUCTURE]`` tables of a TOML file."""
+    def loop_blocks(self, header=LOOP_HEADER):
+        """Ids of the blocks of the natural loop headed by ``header``, sorted.
+
+        The natural loop of a header is the header and every block it
+        dominates from which a path inside those blocks leads back to it: the
+        loop body, without what comes before or after the loop (the sample
+        loop around the traversal loop, which also returns to the header,
+        passes through blocks the header does not dominate).
+        """
+        n = len(self.names)
+        h = self.block(header)
+        succ = [set(np.nonzero(self.edges[b, :n])[0]) for b in range(n)]
+        pred = [set(np.nonzero(self.edges[:n, b])[0]) for b in range(n)]
+        starts = [b for b in range(n) if not pred[b] and b != h]
+        dominated = set(range(n)) - _reach(succ, starts, {h})
+        return tuple(sorted(int(b) for b in _reach(pred, [h], set(range(n)) - dominated)))
+
+    def with_weights(self, path, source=None, complete=False):
+        """A copy whose weights of the structures a TOML file has ``[weights.STRUCTURE]`` tables for are replaced.
+
+        Parameters
+        ----------
+        path : path-like
+        source : str, optional
+            The name of these weights in :attr:`weight_sources` (default: the file name).
+        complete : bool
+            Require a table for every structure.
+        """
         try:
             data = tomllib.loads(Path(path).read_text())
         except FileNotFoundError:
             raise InputError(f"{path}: no such weights file") from None
         except tomllib.TOMLDecodeError as err:
             raise InputError(f"{path}: not valid TOML ({err})") from None
-        weights = dict(self.weights)
-        weights.update(_weights(data, self.names, path, required=False))
-        return ControlFlowGraph(self.names, self.docs, self.memory, self.memory_bytes, self.edges, weights)
+        new = _weights(data, self.names, path, required=complete)
+        return replace(self, weights={**self.weights, **new},
+                       weight_sources={**self.weight_sources, **dict.fromkeys(new, source or Path(path).name)})
+
+
+def weight_table_path(target):
+    """The committed weight table of a GPU target (:data:`traversal.compiled.TARGETS`)."""
+    return WEIGHTS_DIR / f"{target}.toml"
+
+
+def regenerate_command(target):
+    """The command (run in the repository's root) that writes :func:`weight_table_path` of ``target``."""
+    return f"voxtrace weights --target {target} -o {weight_table_path(target).relative_to(CFG_FILE.parents[2])}"
+
+
+@lru_cache(maxsize=None)
+def target_cfg(target):
+    """The graph with the weights of a target's committed table (every structure), named by the target.
+
+    Raises :class:`InputError`, naming the command that makes the table, if
+    the table is missing or does not fit the blocks of ``cfg.toml``.
+    """
+    try:
+        return kernel_cfg().with_weights(weight_table_path(target), source=target, complete=True)
+    except InputError as err:
+        raise InputError(f"{err} (make the table with: {regenerate_command(target)})") from None
+
+
+def _reach(succ, starts, avoid):
+    """Blocks reachable from ``starts`` without entering ``avoid``."""
+    seen = set(starts) - avoid
+    todo = list(seen)
+    while todo:
+        for s in succ[todo.pop()]:
+            if s not in seen and s not in avoid:
+                seen.add(s)
+                todo.append(s)
+    return seen
 
 
 def _weights(data, names, path, required=True):
@@ -153,7 +231,7 @@ def _ipdom(edges):
 
 @lru_cache(maxsize=1)
 def kernel_cfg():
-    """The traversal kernels' :class:`ControlFlowGraph`."""
+    """The traversal kernels' :class:`ControlFlowGraph`, without weights (see :func:`target_cfg`)."""
     data = tomllib.loads(CFG_FILE.read_text())
     names = tuple(b["name"] for b in data["blocks"])
     n = len(names)
@@ -163,5 +241,4 @@ def kernel_cfg():
     edges[names.index("exit"), n] = True
     memory = np.array([BUFFERS.index(b["memory"]) if "memory" in b else -1 for b in data["blocks"]], dtype=np.int8)
     memory_bytes = {b["name"]: b["bytes"] for b in data["blocks"] if "bytes" in b}
-    return ControlFlowGraph(names, tuple(b["doc"] for b in data["blocks"]), memory, memory_bytes, edges,
-                            _weights(data, names, CFG_FILE))
+    return ControlFlowGraph(names, tuple(b["doc"] for b in data["blocks"]), memory, memory_bytes, edges)

@@ -103,23 +103,43 @@ def compile_kernel(options, target, emit="asm"):
     str
         The compiler's output.
     """
+    return compile_source(kernel_source(options.structure), options.flags(), target, emit, what=options)
+
+
+def compile_source(source, flags, target, emit="asm", what="the source"):
+    """Compile OpenCL C source text for a GPU target, as :func:`compile_kernel` does its kernels.
+
+    Parameters
+    ----------
+    source : str
+    flags : sequence of str
+        Build options (``-cl-std=...``, ``-D...``).
+    target : str or Target
+    emit : {"asm", "llvm"}
+    what : object
+        What is compiled, for the error message.
+
+    Returns
+    -------
+    str
+    """
     t = get_target(target) if isinstance(target, str) else target
     lib = LIBCLC_DIR / t.libclc
     if not lib.exists():
         raise CompilerMissing(f"{lib}: libclc's bitcode for {t.name} is missing (Debian: apt-get install libclc-19)")
     with tempfile.TemporaryDirectory(prefix="vx-clang-") as tmp:
         src = Path(tmp, "kernel.cl")
-        src.write_text(kernel_source(options.structure))
+        src.write_text(source)
         out = Path(tmp, "kernel.out")
         cpu = f"-march={t.cpu}" if t.isa == "ptx" else f"-mcpu={t.cpu}"
         cmd = [clang(), "-x", "cl", "-target", t.triple, cpu, "-nogpulib", "-O2", "-S",
                "-Xclang", "-mlink-builtin-bitcode", "-Xclang", str(lib), "-Wno-linker-warnings",
-               *options.flags(), str(src), "-o", str(out)]
+               *flags, str(src), "-o", str(out)]
         if emit == "llvm":
             cmd.insert(-3, "-emit-llvm")
         elif emit != "asm":
             raise ValueError(f"emit must be 'asm' or 'llvm', not {emit!r}")
         run = subprocess.run(cmd, capture_output=True, text=True)
         if run.returncode:
-            raise RuntimeError(f"clang failed for {options} on {t.name}:\n{run.stderr}")
+            raise RuntimeError(f"clang failed for {what} on {t.name}:\n{run.stderr}")
         return out.read_text()

@@ -1,0 +1,235 @@
+"""Instruction weights from the compiled kernels: attribution to blocks, the committed tables, their use."""
+
+import re
+import tomllib
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from experiments.scene_input import resolve_scene
+from simt.presets import PRESETS
+from simt.run import simulate_frame
+from traversal import compiled
+from traversal.cfg import WEIGHTS_DIR, kernel_cfg, regenerate_command, target_cfg, weight_table_path
+from traversal.weights import attribute, kernel_counts, split_functions, weight_tables
+
+# Hand-written GCN: a prologue, an if without an else, a join, a loop whose header
+# has code before its marker, and block 3 twice (on the loop's two ways out).
+GCN = """\
+\t.type\tvx_t,@function
+vx_t:
+vx_t$local:
+; %bb.0:
+\ts_mov_b32 s0, 0
+\tv_mov_b32_e32 v0, 0                 ; prologue: block 0
+\t;;#ASMSTART
+\t; vx_block 0
+\t;;#ASMEND
+\tv_add_f32_e32 v0, v0, v0
+\ts_and_saveexec_b64 s[0:1], vcc
+\ts_cbranch_execz .LBB0_2
+; %bb.1:
+\tv_mov_b32_e32 v1, 1                 ; before the marker: block 0, which ran last
+\t; vx_block 1
+\tv_mul_f32_e32 v1, v1, v1
+\tv_mul_f32_e32 v1, v1, v1
+.LBB0_2:                                ; join of 0 and 1: the dominator's block, 0
+\ts_or_b64 exec, exec, s[0:1]
+\tv_readfirstlane_b32 s2, v2
+.LBB0_3:                                ; loop header: its predecessor outside the loop, 0
+\tv_add_f32_e32 v2, v2, v2
+\t; vx_block 2
+\tv_add_f32_e32 v2, v2, v2
+\ts_cbranch_vccnz .LBB0_5
+; %bb.4:
+\tv_sub_f32_e32 v2, v2, v2             ; unmarked, after 2: block 2
+\t; vx_block 3
+\tv_max_f32_e32 v3, v2, v3
+\tv_max_f32_e32 v3, v2, v3
+\ts_branch .LBB0_3
+.LBB0_5:
+\t; vx_block 3
+\tv_min_f32_e32 v3, v2, v3
+\tv_min_f32_e32 v3, v2, v3
+\tv_min_f32_e32 v3, v2, v3
+\tv_min_f32_e32 v3, v2, v3
+\tbuffer_load_dword v4, v[0:1], s[4:7], 0 addr64
+\tds_read_b32 v5, v4
+\ts_endpgm
+.Lfunc_end0:
+\t.size\tvx_t, .Lfunc_end0-vx_t
+"""
+
+PTX = """\
+.visible .entry vx_p(
+\t.param .u64 vx_p_param_0
+)
+{
+\t.reg .pred \t%p<2>;
+
+// %bb.0:
+\tld.param.u64 \t%rd1, [vx_p_param_0];
+\t// begin inline asm
+\t; vx_block 0
+\t// end inline asm
+\tsetp.eq.s32 \t%p1, %r1, 0;
+\t@%p1 bra \t$L__BB0_2;
+// %bb.1:
+\t// begin inline asm
+\t; vx_block 1
+\t// end inline asm
+\tadd.s32 \t%r2, %r1, 1;
+\tbra.uni \t$L__BB0_3;
+$L__BB0_2:
+\t// begin inline asm
+\t; vx_block 2
+\t// end inline asm
+\tmul.lo.s32 \t%r2, %r1, 3;
+$L__BB0_3:
+\tst.global.u32 \t[%rd1], %r2;
+\t// begin inline asm
+\t; vx_block 3
+\t// end inline asm
+\tret;
+}
+"""
+
+
+def test_gcn_attribution_follows_predecessors_then_dominators():
+    blocks = split_functions(GCN, "gcn")["vx_t"]
+    got = [(b, dict(c)) for b, c in attribute(blocks, "gcn")]
+    assert got == [
+        (0, {"valu": 5, "scalar": 4, "total": 9}),  # 2 in the prologue, 1 in %bb.1, 1 in the join, 1 in the header
+        (1, {"valu": 2, "total": 2}),
+        (2, {"valu": 2, "scalar": 1, "total": 3}),
+        (3, {"valu": 2, "scalar": 1, "total": 3}),
+        (3, {"valu": 4, "vmem": 1, "lds": 1, "scalar": 1, "total": 7}),
+    ]
+    counts = kernel_counts(GCN, "gcn", "vx_t", 5)
+    assert counts[3] == ({"valu": 3.0, "vmem": 0.5, "lds": 0.5, "scalar": 1.0, "total": 5.0}, 2)
+    assert counts[4] == ({"valu": 0.0, "vmem": 0.0, "lds": 0.0, "scalar": 0.0, "total": 0.0}, 0)
+
+
+def test_ptx_attribution_counts_every_instruction():
+    blocks = split_functions(PTX, "ptx")["vx_p"]
+    assert [dict(c) for _, c in attribute(blocks, "ptx")] == [{"total": 4}, {"total": 2}, {"total": 1},
+                                                             {"total": 1}]
+    with pytest.raises(ValueError, match="no kernel 'vx_q'"):
+        kernel_counts(PTX, "ptx", "vx_q", 4)
+
+
+SMALL_KERNELS = """\
+#define MARK(n) __asm__ __volatile__("; vx_block %0" ::"i"(n))
+__kernel void vx_line(__global float *x)
+{
+    size_t i = get_global_id(0);
+    MARK(0);
+    x[i] = x[i] * x[i] + 1.0f;
+    MARK(1);
+}
+__kernel void vx_branch(__global float *x, __global float *y)
+{
+    size_t i = get_global_id(0);
+    MARK(0);
+    float a = x[i];
+    if (a > 0.0f) {
+        MARK(1);
+        a = sqrt(a) * 3.0f + y[i];
+    } else {
+        MARK(2);
+        a = a * a * a - 2.0f;
+    }
+    MARK(3);
+    y[i] = a;
+}
+"""
+
+
+def _function_text(asm, name):
+    return asm[asm.index(f"\n{name}:"):asm.index(".Lfunc_end", asm.index(f"\n{name}:"))]
+
+
+def _valu_lines(text):
+    return len(re.findall(r"^\s+v_", text, re.M))
+
+
+def test_compiled_gcn_counts_agree_with_reading_the_assembly():
+    try:
+        asm = compiled.compile_source(SMALL_KERNELS, ["-cl-std=CL1.2"], "gfx701")
+    except compiled.CompilerMissing as err:
+        pytest.skip(str(err))
+    # Straight-line code: each marker's VALU instructions are the v_ lines up to the next marker
+    # (the prologue belongs to the first).
+    line = _function_text(asm, "vx_line")
+    parts = re.split(r"; vx_block \d+", line)
+    assert [c[0]["valu"] for c in kernel_counts(asm, "gcn", "vx_line", 2)] == [
+        _valu_lines(parts[0]) + _valu_lines(parts[1]), _valu_lines(parts[2])]
+    # A branch: each side is its marker's lines up to the next machine block; the joins belong to
+    # the block that branched, so it has every other line but those of the last block.
+    branch = _function_text(asm, "vx_branch")
+    side = {k: _valu_lines(re.split(r"^(?:\.LBB|; %bb)", branch.split(f"; vx_block {k}")[1], flags=re.M)[0])
+            for k in (1, 2)}
+    last = _valu_lines(branch.split("; vx_block 3")[1])
+    got = [c[0]["valu"] for c in kernel_counts(asm, "gcn", "vx_branch", 4)]
+    assert got == [_valu_lines(branch) - side[1] - side[2] - last, side[1], side[2], last]
+    assert side[1] > side[2] > 0  # sqrt and a load on one side, two multiplies on the other
+
+
+def test_committed_tables_are_those_the_compiler_makes_now():
+    names = sorted(p.stem for p in WEIGHTS_DIR.glob("*.toml"))
+    assert {"gfx701", "sm_90"} <= set(names) and set(names) <= set(compiled.TARGETS)
+    for target in names:
+        try:
+            fresh = weight_tables(target).to_toml()
+        except compiled.CompilerMissing as err:
+            pytest.skip(str(err))
+        # Compared as data: the header's compiler line may name another patch release.
+        assert tomllib.loads(fresh) == tomllib.loads(weight_table_path(target).read_text()), (
+            f"{weight_table_path(target)} is stale; regenerate it with: {regenerate_command(target)}")
+
+
+def test_tables_cover_every_block_and_structure_and_load_per_target():
+    cfg = kernel_cfg()
+    for preset in PRESETS.values():
+        loaded = target_cfg(preset.target)
+        data = tomllib.loads(weight_table_path(preset.target).read_text())
+        for structure, table in data["weights"].items():
+            assert list(table) == list(cfg.names)
+            np.testing.assert_array_equal(loaded.weights[structure], [float(table[n]) for n in cfg.names])
+            assert loaded.weight_sources[structure] == preset.target
+    assert PRESETS["gcn-w9100"].target == "gfx701" and PRESETS["h100-sxm"].target == "sm_90"
+
+
+def test_the_traversal_loop_is_the_natural_loop_of_its_header():
+    cfg = kernel_cfg()
+    loop = {cfg.names[b] for b in cfg.loop_blocks()}
+    assert {"loop", "interior", "leaf", "voxel", "push", "pop", "next"} <= loop
+    assert not loop & {"entry", "sample", "root", "done", "hit", "miss", "store", "exit"}
+
+
+@pytest.fixture(scope="module")
+def room():
+    return resolve_scene("builtin:room", 32)
+
+
+def test_simulate_uses_the_presets_table_and_the_loop_efficiency_is_the_loop_steps(room, tmp_path):
+    row = simulate_frame(room, "kd", "primary", [32], preset="h100-sxm", out=tmp_path, image=(16, 8))[0]
+    assert row["weights"] == "sm_90"
+    steps = pq.read_table(tmp_path / "warp_steps", columns=["block", "active"])
+    block, active = steps.column("block").to_numpy(), steps.column("active").to_numpy()
+    cfg = target_cfg("sm_90")
+    w = cfg.weights["kd"][block]
+    inside = np.isin(block, cfg.loop_blocks())
+    assert inside.any() and not inside.all()
+    assert row["efficiency_loop"] == pytest.approx((w * active)[inside].sum() / (w[inside].sum() * 32))
+    assert row["efficiency"] == pytest.approx((w * active).sum() / (w.sum() * 32))
+
+
+def test_an_override_file_names_itself_for_the_structures_it_has(room, tmp_path):
+    ones = tmp_path / "ones.toml"
+    ones.write_text("[weights.kd]\n" + "".join(f"{n} = 1\n" for n in kernel_cfg().names))
+    row = simulate_frame(room, "kd", "primary", [32], weights=ones, image=(16, 8))[0]
+    assert row["weights"] == "ones.toml"
+    assert row["efficiency"] == pytest.approx(row["efficiency_unweighted"])
+    assert target_cfg("gfx701").with_weights(ones).weight_sources["bvh"] == "gfx701"

@@ -1,0 +1,457 @@
+"""Instruction weights from the compiled kernels: what a target's utilisation counter counts, per block.
+
+The simulator weighs every issued step of a block by the instructions the
+block issues (:mod:`simt.run`).  This module reads those numbers off the
+kernels clang makes for a target (:mod:`traversal.compiled`), built with
+``VX_MARK`` so that every instrumentation point of ``kernels/cfg.toml`` leaves
+a ``; vx_block N`` marker in the assembly.
+
+What is counted
+---------------
+GCN (gfx701, gfx90a)
+    ``valu``: vector-ALU instructions, the ``v_*`` mnemonics (``v_readlane``
+    and ``v_readfirstlane`` included: the VALU issues them).  This is what
+    GPUPerfAPI's VALUUtilization averages active lanes over, so it is the
+    weight.  Beside it: ``vmem``, vector memory (``buffer_``, ``tbuffer_``,
+    ``global_``, ``flat_``, ``scratch_``, ``image_``: issued to the texture
+    units, not the VALU); ``lds``, local data share (``ds_``, its own unit;
+    the kernels use none today); ``scalar``, every ``s_*`` instruction
+    (scalar ALU, scalar memory, branches, waits); ``total``, all of them.
+PTX (sm_90)
+    ``total``: every instruction, the weight.  PTX is a virtual ISA, so this
+    approximates the SASS ptxas would make (which no open tool produces).
+
+Attribution
+-----------
+Each kernel function is split into machine basic blocks: at every label
+(``.LBB0_4:``, ``$L__BB0_4:``) and every ``%bb.N:`` comment LLVM prints for
+blocks entered by fall-through, and after every branch.  Successors are the
+branch targets and, unless the block ends in an unconditional branch or a
+return, the next block in layout.  Then every instruction belongs to one
+*copy* of a marker (one ``; vx_block N`` line):
+
+1. from a marker on, up to the next marker, to that marker;
+2. before the first marker of a machine block, to the copy *in effect at the
+   block's start*: the one in effect at the end of its predecessors if they
+   all agree (predecessors that come first in reverse post-order, which for
+   a loop header leaves out the back edges), else the one in effect at the
+   end of its immediate dominator; at the function's entry, the first
+   marker of the function (the kernel's prologue belongs to its first block).
+
+Why predecessors and dominators: a block after a marker with nothing of its
+own is that marker's code continued, so it belongs to whatever ran just
+before it.  Where predecessors disagree, the block is a join or a flow block
+of a branch.  GCN structurises divergent control flow: both sides of a
+branch run one after the other under EXEC masks, and the join runs with the
+lanes of both sides restored, which are the lanes of the block that
+branched, the join's dominator.  So counting a join with the dominating
+block's marker puts it under the block whose simulated steps have those
+lanes active.
+
+The ``VX_MARK`` statement has no operands and no memory clobber, so the
+compiler may schedule code across it within a machine block: the primary
+kernel's camera ray, for one, lands after the ``root`` marker that follows
+``sample`` in the same machine block.  That shifts instructions between
+blocks that run one after the other under the same EXEC mask (there is no
+branch inside a machine block), which the simulator steps with the same
+lanes, so the weighted efficiency does not change; only the per-block
+figures do.  Code moved across a branch (a branch's shared code sunk into
+the join after it, or a block's first instructions left before its marker
+in the block that branched) is the method's real error, a few instructions
+a block.
+
+A block may have several copies in one kernel (code duplicated by the
+optimiser): its count is the mean over its copies, each copy being one
+alternative path that runs the block once.  Blocks whose marker the kernel
+lacks (optimised away) count 0, and the table says so.
+
+Kernels
+-------
+The study's builds (stack of 8 entries): kernel ``vx_primary`` of the primary
+build and ``vx_secondary`` of the AO build (36 samples per pixel; the loop
+count does not change a block's code).  The table keeps one weight per
+(structure, block), since the simulator weighs every ray type alike: the
+mean of the two kernels' counts.  Their traversal blocks are the same code
+up to register allocation; they differ in the per-ray blocks (camera ray or
+AO sample, result stores), and both kernels' counts are kept in the table.
+"""
+
+import re
+from collections import Counter
+import subprocess
+from dataclasses import dataclass
+
+from accel.trees import STRUCTURES
+
+from . import compiled
+from .cfg import kernel_cfg, regenerate_command
+from .program import KernelOptions
+
+GCN_CLASSES = (("valu", ("v_",)), ("vmem", ("buffer_", "tbuffer_", "global_", "flat_", "scratch_", "image_")),
+               ("lds", ("ds_",)), ("scalar", ("s_",)))
+"""GCN mnemonic prefixes of each counted class (``total`` counts every instruction)."""
+
+QUANTITIES = {"gcn": ("valu", "vmem", "lds", "scalar", "total"), "ptx": ("total",)}
+"""The counts kept per ISA."""
+
+WEIGHT = {"gcn": "valu", "ptx": "total"}
+"""The count each ISA's weights are: what its utilisation counter averages over."""
+
+KERNELS = (("vx_primary", "primary", 1), ("vx_secondary", "ao", 36))
+"""(kernel, ray type of its build, samples per pixel): the kernels the weights are read from."""
+
+STACK_SIZE = 8
+"""Short-stack entries of the study's build."""
+
+_GCN_SYMBOL = re.compile(r"^([A-Za-z_][\w.$]*):")
+_GCN_BLOCK_LABEL = re.compile(r"^(\.LBB\d+_\d+):")
+_PTX_BLOCK_LABEL = re.compile(r"^(\$L__BB\d+_\d+):")
+_BB_COMMENT = re.compile(r"^\s*(?:;|//)\s*%bb\.\d+:")
+_GCN_FUNCTION = re.compile(r"^\s*\.type\s+([A-Za-z_]\w*),\s*@function", re.M)
+_PTX_FUNCTION = re.compile(r"^(?:\.visible\s+)?\.(?:entry|func)\s+(?:\([^)]*\)\s*)?([A-Za-z_]\w*)")
+
+
+@dataclass
+class MachineBlock:
+    """One machine basic block: its items in order and its successors.
+
+    Attributes
+    ----------
+    label : str or None
+        Its label, None for a block entered by fall-through only.
+    items : list of (str, object)
+        ``("marker", block id)`` or ``("insn", mnemonic)``.
+    successors : list
+        While parsing, ``("fall", None)`` and ``("label", target)`` entries;
+        then (:func:`_link`) the indices of the machine blocks control may
+        go to next.
+    """
+
+    label: str
+    items: list
+    successors: list
+
+
+def _instruction(isa, line):
+    """(mnemonic, operands, predicated) of an assembly line, or None if it is no instruction."""
+    code = line.split(";" if isa == "gcn" else "//", 1)[0].strip()
+    if not code or code.startswith((".", "{", "}", ";")) or code.endswith(":"):
+        return None
+    predicated = code.startswith("@")  # a PTX guard predicate
+    if predicated:
+        code = code.split(None, 1)[1]
+    name, _, operands = code.partition(" ")
+    return name, operands.strip().rstrip(";").strip(), predicated
+
+
+def _control(isa, name, operands, predicated):
+    """(branch target or None, falls through) of an instruction that ends a machine block, else None."""
+    if isa == "gcn":
+        if name == "s_branch":
+            return operands.split()[0], False
+        if name.startswith("s_cbranch_"):
+            return operands.split()[-1], True
+        if name in ("s_endpgm", "s_setpc_b64"):
+            return None, False
+    elif name.split(".")[0] == "bra":
+        return operands.split()[0], predicated
+    elif name in ("ret", "exit"):
+        return None, predicated
+    return None
+
+
+class _Splitter:
+    """The machine blocks of one function, built line by line."""
+
+    def __init__(self):
+        self.blocks = []
+        self.current = None
+        self.ended = True  # the current block ended in a branch that does not fall through
+
+    def start(self, label):
+        """Open a new machine block; an empty unlabelled one opened by a branch takes the label instead."""
+        cur = self.current
+        if cur is not None and not cur.items and cur.label is None and not self.ended:
+            cur.label = label
+            return
+        if cur is not None and not self.ended:
+            cur.successors.append(("fall", None))
+        self.current = MachineBlock(label, [], [])
+        self.blocks.append(self.current)
+        self.ended = False
+
+    def add(self, item):
+        if self.ended:
+            self.start(None)  # code after a return or an unconditional branch, without a label
+        self.current.items.append(item)
+
+
+def split_functions(asm, isa):
+    """The functions of an assembly text, each split into machine basic blocks.
+
+    Parameters
+    ----------
+    asm : str
+        GCN assembly or PTX, as :func:`traversal.compiled.compile_kernel` returns it.
+    isa : {"gcn", "ptx"}
+
+    Returns
+    -------
+    dict of str to list of MachineBlock
+        Per function name, its machine blocks in layout order (the first is the entry).
+    """
+    functions, name, body = {}, None, None
+    symbols = set(_GCN_FUNCTION.findall(asm))
+    for line in asm.splitlines():
+        if name is None:
+            # GCN: a function runs from its symbol's label to .Lfunc_endN; PTX: from its
+            # .entry line's "{" to the "}" in column 0.
+            m = _GCN_SYMBOL.match(line) if isa == "gcn" else _PTX_FUNCTION.match(line)
+            if m and (isa == "ptx" or m.group(1) in symbols):
+                name, body = m.group(1), _Splitter()
+                if isa == "gcn":
+                    body.start(name)
+            continue
+        if line.startswith(".Lfunc_end" if isa == "gcn" else "}"):
+            functions[name] = _link(body.blocks)
+            name = None
+            continue
+        if isa == "ptx" and not body.blocks:
+            if line.startswith("{"):
+                body.start(name)
+            continue
+        marker = compiled.MARKER.search(line)
+        label = (_GCN_BLOCK_LABEL if isa == "gcn" else _PTX_BLOCK_LABEL).match(line)
+        if marker:
+            body.add(("marker", int(marker.group(1))))
+        elif label:
+            body.start(label.group(1))
+        elif _BB_COMMENT.match(line):
+            body.start(None)
+        else:
+            insn = _instruction(isa, line)
+            if insn is None:
+                continue
+            body.add(("insn", insn[0]))
+            control = _control(isa, *insn)
+            if control is not None:
+                target, falls = control
+                if target is not None:
+                    body.current.successors.append(("label", target))
+                if falls:
+                    body.start(None)
+                else:
+                    body.ended = True
+    return functions
+
+
+def _link(blocks):
+    """Resolve the successors of machine blocks to indices ('fall' is the next block in layout)."""
+    index = {b.label: i for i, b in enumerate(blocks) if b.label is not None}
+    for i, b in enumerate(blocks):
+        b.successors = sorted({i + 1 if kind == "fall" else index[target] for kind, target in b.successors
+                               if kind == "label" or i + 1 < len(blocks)})
+    return blocks
+
+
+def _reverse_post_order(blocks):
+    order, seen, stack = [], {0}, [(0, iter(blocks[0].successors))]
+    while stack:
+        node, it = stack[-1]
+        nxt = next(it, None)
+        if nxt is None:
+            order.append(node)
+            stack.pop()
+        elif nxt not in seen:
+            seen.add(nxt)
+            stack.append((nxt, iter(blocks[nxt].successors)))
+    return order[::-1]
+
+
+def _immediate_dominators(blocks, rpo):
+    """Immediate dominator of each reachable machine block (Cooper, Harvey & Kennedy 2001)."""
+    index = {b: i for i, b in enumerate(rpo)}
+    preds = {b: [] for b in rpo}
+    for b in rpo:
+        for s in blocks[b].successors:
+            preds[s].append(b)
+    idom = {rpo[0]: rpo[0]}
+
+    def intersect(a, b):
+        while a != b:
+            while index[a] > index[b]:
+                a = idom[a]
+            while index[b] > index[a]:
+                b = idom[b]
+        return a
+
+    changed = True
+    while changed:
+        changed = False
+        for b in rpo[1:]:
+            done = [p for p in preds[b] if p in idom]
+            new = done[0]
+            for p in done[1:]:
+                new = intersect(p, new)
+            if idom.get(b) != new:
+                idom[b] = new
+                changed = True
+    return idom, preds
+
+
+def attribute(blocks, isa):
+    """Instruction counts of every marker copy of one function, by the rules of the module docstring.
+
+    Parameters
+    ----------
+    blocks : list of MachineBlock
+        One function, from :func:`split_functions`.
+    isa : {"gcn", "ptx"}
+
+    Returns
+    -------
+    list of (int, collections.Counter)
+        Per marker copy, in layout order: its block id and its counts of
+        :data:`QUANTITIES` ``[isa]``.
+    """
+    copies = [item[1] for b in blocks for item in b.items if item[0] == "marker"]
+    counts = [Counter() for _ in copies]
+    if not copies:
+        return []
+    copy_at = {}  # (machine block, item index) -> copy number
+    k = 0
+    for i, b in enumerate(blocks):
+        for j, item in enumerate(b.items):
+            if item[0] == "marker":
+                copy_at[(i, j)] = k
+                k += 1
+    rpo = _reverse_post_order(blocks)
+    idom, preds = _immediate_dominators(blocks, rpo)
+    position = {b: n for n, b in enumerate(rpo)}
+    at_end = {}
+    for b in rpo:
+        if b == rpo[0]:
+            current = 0
+        else:
+            earlier = {at_end[p] for p in preds[b] if position[p] < position[b]}
+            current = earlier.pop() if len(earlier) == 1 else at_end[idom[b]]
+        for j, (kind, value) in enumerate(blocks[b].items):
+            if kind == "marker":
+                current = copy_at[(b, j)]
+            else:
+                counts[current].update(_classes(isa, value))
+        at_end[b] = current
+    return list(zip(copies, counts))
+
+
+def _classes(isa, mnemonic):
+    """The counted classes an instruction falls in."""
+    if isa == "ptx":
+        return ("total",)
+    return tuple(c for c, prefixes in GCN_CLASSES if mnemonic.startswith(prefixes)) + ("total",)
+
+
+def kernel_counts(asm, isa, kernel, n_blocks):
+    """Mean counts of each block's copies in one kernel of an assembly text.
+
+    Returns
+    -------
+    list of (dict of str to float, int)
+        Per block id: its counts of :data:`QUANTITIES` ``[isa]`` (zeros where
+        the kernel has no copy) and its number of copies.
+    """
+    functions = split_functions(asm, isa)
+    if kernel not in functions:
+        raise ValueError(f"no kernel {kernel!r} in the assembly (functions: {', '.join(functions)})")
+    per_block = [[] for _ in range(n_blocks)]
+    for block, counts in attribute(functions[kernel], isa):
+        per_block[block].append(counts)
+    out = []
+    for copies in per_block:
+        mean = {q: sum(c[q] for c in copies) / len(copies) if copies else 0.0 for q in QUANTITIES[isa]}
+        out.append((mean, len(copies)))
+    return out
+
+
+@dataclass(frozen=True)
+class WeightTables:
+    """The counts of every (structure, kernel, block) for one target, and the weights made of them.
+
+    Attributes
+    ----------
+    target : traversal.compiled.Target
+    names : tuple of str
+        Block names (``kernels/cfg.toml``).
+    counts : dict of (str, str) to list of (dict, int)
+        Per (structure, kernel): :func:`kernel_counts`.
+    clang : str
+        The compiler's version line.
+    """
+
+    target: compiled.Target
+    names: tuple
+    counts: dict
+    clang: str
+
+    def weights(self, structure):
+        """The weight of each block: the mean over :data:`KERNELS` of the counted quantity."""
+        q = WEIGHT[self.target.isa]
+        return [sum(self.counts[(structure, k)][b][0][q] for k, _, _ in KERNELS) / len(KERNELS)
+                for b in range(len(self.names))]
+
+    def to_toml(self):
+        """The table file: a header, ``[weights.STRUCTURE]``, then ``[counts.STRUCTURE.KERNEL]``."""
+        t = self.target
+        q = WEIGHT[t.isa]
+        what = "vector-ALU instructions" if q == "valu" else "PTX instructions"
+        builds = "; ".join(
+            f"{k} of " + " ".join(KernelOptions("bvh", rays=r, spp=s, stack_size=STACK_SIZE, mark=True).flags())
+            .replace("VX_STRUCTURE_BVH", "VX_STRUCTURE_{BVH,KD,OCTREE}") for k, r, s in KERNELS)
+        lines = [
+            f"# Instruction weights of the traversal kernels for {t.name} ({t.doc}).",
+            "# Generated; do not edit. Regenerate with:",
+            f"#   {regenerate_command(t.name)}",
+            f"# Compiler: {self.clang}; -O2 with libclc's {t.libclc} (traversal/compiled.py).",
+            f"# Kernels and their build options: {builds}.",
+            f"# [weights.STRUCTURE]: per block, the {q} count ({what}),",
+            "# the mean of the kernels below; [counts.STRUCTURE.KERNEL]: each kernel's counts per block",
+            "# (mean over the block's copies in the kernel) and its number of copies.",
+            "# Attribution of instructions to blocks: traversal/weights.py.",
+        ]
+        missing = sorted({f"{self.names[b]} ({s}, {k})" for (s, k), rows in self.counts.items()
+                          for b, (_, n) in enumerate(rows) if n == 0})
+        if missing:
+            lines.append(f"# Blocks without a marker in a kernel (counted 0 there): {', '.join(missing)}.")
+        for s in STRUCTURES:
+            lines += ["", f"[weights.{s}]"]
+            lines += [f"{n} = {_number(w)}" for n, w in zip(self.names, self.weights(s))]
+        for s in STRUCTURES:
+            for k, _, _ in KERNELS:
+                lines += ["", f"[counts.{s}.{k}]"]
+                for n, (c, copies) in zip(self.names, self.counts[(s, k)]):
+                    fields = ", ".join(f"{x} = {_number(c[x])}" for x in QUANTITIES[t.isa])
+                    lines.append(f"{n} = {{ {fields}, copies = {copies} }}")
+        return "\n".join(lines) + "\n"
+
+
+def _number(x):
+    """A count as TOML: an integer where it is one, else at most two decimals."""
+    x = float(x)
+    return str(int(x)) if x.is_integer() else f"{x:.2f}".rstrip("0")
+
+
+def weight_tables(target):
+    """Compile the study's kernels for ``target`` and count them (:class:`WeightTables`).
+
+    Raises :class:`~accel.errors.InputError` for an unknown target and
+    :class:`~traversal.compiled.CompilerMissing` without clang or libclc.
+    """
+    t = compiled.get_target(target)
+    names = kernel_cfg().names
+    counts = {}
+    for s in STRUCTURES:
+        for kernel, rays, spp in KERNELS:
+            options = KernelOptions(s, rays=rays, spp=spp, stack_size=STACK_SIZE, mark=True)
+            counts[(s, kernel)] = kernel_counts(compiled.compile_kernel(options, t), t.isa, kernel, len(names))
+    version = subprocess.run([compiled.clang(), "--version"], capture_output=True, text=True).stdout
+    return WeightTables(t, names, counts, version.splitlines()[0].strip())
