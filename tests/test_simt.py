@@ -242,7 +242,7 @@ def replay_in_parts(model, steps, cuts):
 def tiny_preset(n_cu, resident, width, sector_bytes=None):
     line = 64 if sector_bytes is None else 128
     return GpuPreset("tiny", width, n_cu, resident, CacheLevel(8 * line, line, 2, sector_bytes),
-                     CacheLevel(64 * line, line, 4, sector_bytes))
+                     CacheLevel(64 * line, line, 4, sector_bytes), "gfx701")
 
 
 @pytest.mark.parametrize("width, n_cu, resident, sector_bytes, cuts",
@@ -304,7 +304,7 @@ def test_replay_needs_warps_in_order():
 
 
 def test_cache_model_sees_lines_in_issue_order():
-    preset = GpuPreset("tiny", 4, 1, 1, CacheLevel(256, 64, 2), CacheLevel(1024, 64, 4))
+    preset = GpuPreset("tiny", 4, 1, 1, CacheLevel(256, 64, 2), CacheLevel(1024, 64, 4), "gfx701")
     blocks, lengths = random_walks(12, seed=3)
     offsets = np.random.default_rng(0).integers(0, 4096, blocks.shape).astype(np.uint32)
     bytes_ = np.array([36 if n == "interior" else CFG.memory_bytes.get(n, 0) for n in CFG.names])
