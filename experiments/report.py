@@ -15,6 +15,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from accel.util.atomic import atomic_path
+from traversal.cfg import kernel_cfg
 
 from .cells import git_commit, read_cells, settings_key
 
@@ -77,6 +78,45 @@ def _weight_tables(cells):
     """The weight tables the cells were simulated with, for the text ("unknown" for cells from before tables)."""
     names = sorted({c["summary"][0].get("weights", "unknown") for c in cells})
     return ", ".join(f"`{n}`" for n in names) if names else "–"
+
+
+def _model(study, cells):
+    """Where each fact of the simulator's model came from, and the code that made the cells."""
+    from simt.presets import get_preset
+
+    p = get_preset(study.presets[0])
+    sectors = (f"{p.l1.sector_bytes} B sectors of {p.l1.line_bytes} B lines" if p.l1.sector_bytes != p.l1.line_bytes
+               else f"{p.l1.line_bytes} B lines")
+    codes = sorted({(c.get("code") or {}).get("commit") or "unknown" for c in cells})
+    return ["## Model", "\n".join([
+        "- Control flow and reconvergence points: `traversal/kernels/cfg.toml`, the graph of the kernels as clang "
+        "compiles them (edges and immediate post-dominators checked against the -O2 LLVM IR of every structure "
+        "and pass by `tests/test_compiled.py`).",
+        f"- Instruction weights: {_weight_tables(cells)}, counted per block in the kernels compiled for the "
+        "preset's target (`voxtrace weights`, `traversal/weights.py`).",
+        f"- Warps and caches: preset `{p.name}`: {p.compute_units} compute units of up to {p.resident_warps} "
+        f"resident warps; the warps of a 64-item work-group share one unit and its L1; {p.l1.size_bytes // 1024} "
+        f"KiB L1 and {p.l2.size_bytes // 1024} KiB L2, LRU over {sectors} (`simt/presets.py` cites the sources).",
+        f"- Code: commit {', '.join(codes)}."])]
+
+
+def _block_steps(study, cells):
+    """Warp steps per block of the largest resolution of the last scene: where the lanes of a warp wait together."""
+    if not cells or "block_steps" not in cells[-1]["summary"][0]:
+        return []
+    res = max(c["job"]["resolution"] for c in cells)
+    scene = [c["scene_name"] for c in cells if c["job"]["resolution"] == res][-1]
+    index = {(c["job"]["structure"], c["job"]["rays"]): c["summary"][0] for c in cells
+             if c["job"]["resolution"] == res and c["scene_name"] == scene}
+    cols = [(s, r) for s in study.structures for r in study.rays if (s, r) in index]
+    names = kernel_cfg().names
+    rows = [[name] + [f"{index[k]['block_steps'][b]:,}" for k in cols] for b, name in enumerate(names)]
+    rows.append(["warps"] + [f"{-(-index[k]['lanes'] // study.hardware_width):,}" for k in cols])
+    return [f"## Warp steps per block at W = {study.hardware_width}",
+            f"{scene} at {res}. A step is one block issued for the warp's active lanes; `done`, `hit`, `miss` "
+            "and `store` run once per ray for the whole warp when its lanes reconverge where the traversal "
+            "returns (block docs: `traversal/kernels/cfg.toml`).",
+            _table(["block"] + [f"{s} {r}" for s, r in cols], rows)]
 
 
 def _pyplot():
@@ -208,6 +248,7 @@ def write_report(study, out):
         f"{study.image[1]}, {study.samples} rays per pixel for soft shadows and AO, short stack of {study.stack}. "
         f"Simulated with the `{preset}` cache preset. {done} of {n_jobs} cells done. Reproduce with "
         f"`voxtrace run {study.source}`; `manifest.json` has the versions and the commit.",
+        *_model(study, at_hw),
         f"## Coherency: SIMD efficiency at W = {hw}",
         "Each cell: ISA-weighted / unweighted / traversal loop only. ISA-weighted: every block weighs as many "
         f"instructions as the compiled kernel issues for it (weight table {_weight_tables(at_hw)}, "
@@ -215,6 +256,7 @@ def write_report(study, out):
         "Table 1 form: its hardware counters measured VALU utilisation on a 64-wide GPU). Unweighted: every "
         "block weighs 1. Loop: ISA-weighted over the blocks of the traversal loop only.",
         _grid_table(study, at_hw, lambda c: _efficiencies(c["summary"][0]), lambda v: " / ".join(v)),
+        *_block_steps(study, at_hw),
         "## Execution time (ms, measured on the device)",
         "Device time of the measured pass (for secondary rays, pass 2 only), median of "
         f"{study.repeats} runs after a warm-up.",
@@ -229,10 +271,11 @@ def write_report(study, out):
     trees = {}
     for c in at_hw:
         trees[(c["scene_name"], c["job"]["resolution"], c["job"]["structure"])] = c["tree"]
-    rows = [[s, r, x, t["voxels"], t["interior_nodes"], t["leaves"], t["node_bytes"],
+    rows = [[s, r, x, t["voxels"], t["interior_nodes"], t["leaves"], t.get("empty_leaves", "–"), t["node_bytes"],
              f"{(t['interior_buffer_bytes'] + t['leaf_buffer_bytes']) / 2**20:.2f}", f"{t['leaf_depth_mean']:.2f}",
              f"{t['leaf_depth_variance']:.2f}", t["max_depth"]] for (s, r, x), t in trees.items()]
-    parts.append(_table(["scene", "res", "structure", "voxels", "interior", "leaves", "node B", "MiB",
+    parts.append("Leaf depth: mean and variance over all leaves (the KD tree's empty leaves included; root at depth 0).")
+    parts.append(_table(["scene", "res", "structure", "voxels", "interior", "leaves", "empty", "node B", "MiB",
                          "leaf depth", "variance", "max depth"], rows))
     parts.append("## Efficiency against SIMD width")
     parts.append("Mean over scenes and resolutions; W = 1 is 1 by definition.")

@@ -179,7 +179,8 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
         level times the sector size); ``resident_warps_mean`` (a unit's
         resident warps, averaged over the steps it issued) and ``occupancy``
         (that over the preset's resident warps; see
-        :attr:`simt.cache.CacheModel.occupancy`); ``block_efficiency`` (per
+        :attr:`simt.cache.CacheModel.occupancy`); ``block_steps`` (warp steps
+        issued per block of the graph); ``block_efficiency`` (per
         block of the graph, unweighted, nan where never issued); wall-clock ``seconds`` in
         all, of which ``trace_seconds`` tracing and ``simulate_seconds``
         simulating (every width); and the device.
@@ -263,6 +264,7 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
             "l1_bytes": st.lines * p.l1.sector_bytes, "l2_bytes": (st.lines - st.l1_hits) * p.l1.sector_bytes,
             "dram_bytes": (st.lines - st.l1_hits - st.l2_hits) * p.l1.sector_bytes,
             "resident_warps_mean": st.cache.resident_warps_mean, "occupancy": st.cache.occupancy,
+            "block_steps": [int(n) for n in st.block_steps],
             "block_efficiency": [float(a / (n * st.width)) if n else float("nan")
                                  for a, n in zip(st.block_active, st.block_steps)],
             "seconds": seconds, "trace_seconds": trace_seconds, "simulate_seconds": simulate_seconds,
