@@ -58,7 +58,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .cfg import _ipdom
+from .cfg import ipdom_of
 from .program import kernel_source
 
 LIBCLC_DIR = Path("/usr/lib/clc")
@@ -374,7 +374,7 @@ def marker_graph(name, blocks):
             succ[i, index[s]] = True
         if b.returns or not b.successors:
             succ[i, n] = True
-    ipdom_block = _ipdom(succ)
+    ipdom_block = ipdom_of(succ)
     ipdom, copies = {}, {}
     for i, b in enumerate(blocks):
         for m in b.markers:

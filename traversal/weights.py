@@ -77,14 +77,14 @@ AO sample, result stores), and both kernels' counts are kept in the table.
 """
 
 import re
-from collections import Counter
 import subprocess
+from collections import Counter
 from dataclasses import dataclass
 
 from accel.builders.trees import STRUCTURES
 
 from . import compiled
-from .cfg import kernel_cfg, regenerate_command
+from .cfg import immediate_dominators, kernel_cfg, regenerate_command
 from .program import KernelOptions
 
 GCN_CLASSES = (("valu", ("v_",)), ("vmem", ("buffer_", "tbuffer_", "global_", "flat_", "scratch_", "image_")),
@@ -269,34 +269,12 @@ def _reverse_post_order(blocks):
 
 
 def _immediate_dominators(blocks, rpo):
-    """Immediate dominator of each reachable machine block (Cooper, Harvey & Kennedy 2001)."""
-    index = {b: i for i, b in enumerate(rpo)}
+    """Immediate dominator and predecessors of each reachable machine block."""
     preds = {b: [] for b in rpo}
     for b in rpo:
         for s in blocks[b].successors:
             preds[s].append(b)
-    idom = {rpo[0]: rpo[0]}
-
-    def intersect(a, b):
-        while a != b:
-            while index[a] > index[b]:
-                a = idom[a]
-            while index[b] > index[a]:
-                b = idom[b]
-        return a
-
-    changed = True
-    while changed:
-        changed = False
-        for b in rpo[1:]:
-            done = [p for p in preds[b] if p in idom]
-            new = done[0]
-            for p in done[1:]:
-                new = intersect(p, new)
-            if idom.get(b) != new:
-                idom[b] = new
-                changed = True
-    return idom, preds
+    return immediate_dominators(rpo, preds), preds
 
 
 def attribute(blocks, isa):
