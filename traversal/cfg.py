@@ -180,6 +180,24 @@ def _weights(data, names, path, required=True):
     return out
 
 
+def reverse_post_order(root, successors):
+    """The nodes reachable from ``root`` in reverse post-order of a depth-first search.
+
+    ``successors(b)`` gives the successors of node ``b`` in the order to visit them.
+    """
+    order, seen, stack = [], {root}, [(root, iter(successors(root)))]
+    while stack:
+        node, it = stack[-1]
+        nxt = next(it, None)
+        if nxt is None:
+            order.append(node)
+            stack.pop()
+        elif nxt not in seen:
+            seen.add(nxt)
+            stack.append((nxt, iter(successors(nxt))))
+    return order[::-1]
+
+
 def immediate_dominators(rpo, preds):
     """Immediate dominators by the iterative data-flow algorithm (Cooper, Harvey & Kennedy 2001).
 
@@ -229,20 +247,10 @@ def ipdom_of(edges):
     n = edges.shape[0]
     exit_ = n - 1
     succ = [np.nonzero(edges[i])[0].tolist() for i in range(n)]
-    # Reverse post-order of the reversed graph from the exit.
-    order, seen = [], {exit_}
-    stack = [(exit_, iter([j for j in range(n) if edges[j, exit_] and j != exit_]))]
-    while stack:
-        node, it = stack[-1]
-        nxt = next(it, None)
-        if nxt is None:
-            order.append(node)
-            stack.pop()
-        elif nxt not in seen:
-            seen.add(nxt)
-            stack.append((nxt, iter([j for j in range(n) if edges[j, nxt] and j != nxt])))
-    # Predecessors in the reversed graph are successors in the original.
-    idom = immediate_dominators(order[::-1], succ)
+    # The reversed graph, from the exit: its successors are the original predecessors, and its predecessors
+    # the original successors.
+    rpo = reverse_post_order(exit_, lambda b: [j for j in range(n) if edges[j, b] and j != b])
+    idom = immediate_dominators(rpo, succ)
     out = np.full(n, -1, dtype=np.int64)
     for b, d in idom.items():
         out[b] = d

@@ -84,7 +84,7 @@ from dataclasses import dataclass
 from accel.builders.trees import STRUCTURES
 
 from . import compiled
-from .cfg import immediate_dominators, kernel_cfg, regenerate_command
+from .cfg import immediate_dominators, kernel_cfg, regenerate_command, reverse_post_order
 from .program import KernelOptions
 
 GCN_CLASSES = (("valu", ("v_",)), ("vmem", ("buffer_", "tbuffer_", "global_", "flat_", "scratch_", "image_")),
@@ -254,20 +254,6 @@ def _link(blocks):
     return blocks
 
 
-def _reverse_post_order(blocks):
-    order, seen, stack = [], {0}, [(0, iter(blocks[0].successors))]
-    while stack:
-        node, it = stack[-1]
-        nxt = next(it, None)
-        if nxt is None:
-            order.append(node)
-            stack.pop()
-        elif nxt not in seen:
-            seen.add(nxt)
-            stack.append((nxt, iter(blocks[nxt].successors)))
-    return order[::-1]
-
-
 def _immediate_dominators(blocks, rpo):
     """Immediate dominator and predecessors of each reachable machine block."""
     preds = {b: [] for b in rpo}
@@ -303,7 +289,7 @@ def attribute(blocks, isa):
             if item[0] == "marker":
                 copy_at[(i, j)] = k
                 k += 1
-    rpo = _reverse_post_order(blocks)
+    rpo = reverse_post_order(0, lambda b: blocks[b].successors)
     idom, preds = _immediate_dominators(blocks, rpo)
     position = {b: n for n, b in enumerate(rpo)}
     at_end = {}
