@@ -17,7 +17,7 @@ import pyarrow.parquet as pq
 from accel.util.atomic import atomic_path
 from traversal.cfg import kernel_cfg
 
-from .cells import git_commit, read_cells, settings_key
+from .cells import git_commit, read_cells, scene_name, settings_key
 
 LIBRARIES = ("numpy", "numba", "pyopencl", "pyarrow", "trimesh", "scikit-image", "matplotlib", "voxtrace")
 
@@ -80,6 +80,13 @@ def _weight_tables(cells):
     return ", ".join(f"`{n}`" for n in names) if names else "–"
 
 
+def _last_scene(study, cells):
+    """The study's last scene (in the study's order) that has cells: the studies list their largest scene last."""
+    present = {c["scene_name"] for c in cells}
+    ordered = [n for n in map(scene_name, study.scenes) if n in present]
+    return ordered[-1] if ordered else sorted(present)[-1]
+
+
 def _model(study, cells):
     """Where each fact of the simulator's model came from, and the code that made the cells."""
     from simt.presets import get_preset
@@ -105,7 +112,7 @@ def _block_steps(study, cells):
     if not cells or "block_steps" not in cells[-1]["summary"][0]:
         return []
     res = max(c["job"]["resolution"] for c in cells)
-    scene = [c["scene_name"] for c in cells if c["job"]["resolution"] == res][-1]
+    scene = _last_scene(study, [c for c in cells if c["job"]["resolution"] == res])
     index = {(c["job"]["structure"], c["job"]["rays"]): c["summary"][0] for c in cells
              if c["job"]["resolution"] == res and c["scene_name"] == scene}
     cols = [(s, r) for s in study.structures for r in study.rays if (s, r) in index]
@@ -167,8 +174,7 @@ def _heatmaps(study, out, cells, path):
     if not pick:
         return None
     res = max(c["job"]["resolution"] for c in pick)
-    # The study's last scene with data: the studies list their largest scene last.
-    scene = [c["scene_name"] for c in pick if c["job"]["resolution"] == res][-1]
+    scene = _last_scene(study, [c for c in pick if c["job"]["resolution"] == res])
     chosen = {c["job"]["structure"]: c for c in pick if c["job"]["resolution"] == res and c["scene_name"] == scene}
     width, height = study.image
     fig, axes = plt.subplots(2, len(chosen), figsize=(3.6 * len(chosen), 4.6), squeeze=False)

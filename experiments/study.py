@@ -88,6 +88,16 @@ def study_path(spec):
     return path
 
 
+def _source(spec, path):
+    """How to name the study in a report: a shipped study by its name, another as the user gave it.
+
+    So a report says how to run it again without holding a path of the machine it was made on.
+    """
+    if path.resolve().parent == STUDIES_DIR.resolve():
+        return path.stem
+    return str(spec)
+
+
 def load_study(spec, scenes=None):
     """Read and check a study; every scene is resolved (its mesh file found) here.
 
@@ -151,5 +161,5 @@ def load_study(spec, scenes=None):
         rays=_choices(path, "rays", data["rays"], RAY_TYPES), samples=data["samples"], image=image,
         simd=tuple(sorted(set(simd))), hardware_width=data["hardware_width"],
         presets=_choices(path, "presets", data["presets"], tuple(PRESETS)), device=data["device"],
-        stack=data["stack"], seed=data["seed"], repeats=data["repeats"], source=str(path), text=text,
+        stack=data["stack"], seed=data["seed"], repeats=data["repeats"], source=_source(spec, path), text=text,
     )

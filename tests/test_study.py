@@ -7,7 +7,7 @@ import pytest
 
 from accel.util.errors import InputError
 from experiments.cli import main
-from experiments.study import load_study
+from experiments.study import STUDIES_DIR, load_study
 from experiments.cells import cell_path, study_jobs
 
 TINY = """
@@ -34,6 +34,8 @@ def write(tmp_path, text, name="study.toml"):
 def test_shipped_studies_are_valid():
     quick = load_study("quick")
     assert quick.hardware_width == 64 and set(quick.structures) == {"bvh", "kd", "octree"}
+    # Reports name a shipped study by its name, not by a path of the machine they were made on.
+    assert quick.source == "quick" and load_study(str(STUDIES_DIR / "paper.toml")).source == "paper"
     assert len(study_jobs(quick)) == 4 * 2 * 3 * 4
 
 
