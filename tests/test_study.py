@@ -35,7 +35,7 @@ def test_shipped_studies_are_valid():
     quick = load_study("quick")
     assert quick.hardware_width == 64 and set(quick.structures) == {"bvh", "kd", "octree"}
     # Reports name a shipped study by its name, not by a path of the machine they were made on.
-    assert quick.source == "quick" and load_study(str(STUDIES_DIR / "paper.toml")).source == "paper"
+    assert quick.source == "quick" and load_study(str(STUDIES_DIR / "quick.toml")).source == "quick"
     assert len(study_jobs(quick)) == 4 * 2 * 3 * 4
 
 
