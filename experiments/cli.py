@@ -8,13 +8,36 @@ keeps its traceback.
 
 import argparse
 import json
+import signal
 import sys
 import time
+import warnings
 from pathlib import Path
 
+from accel.util.atomic import check_output_dir, check_output_file, display
 from accel.util.errors import InputError
 
 EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
+EXIT_TERMINATED = 143
+
+RENDER_FILES = ("image.png", "rays.parquet", "render.json")
+"""What ``render`` writes into its output folder (an existing folder holding anything else is refused)."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like SIGINT's KeyboardInterrupt so that finally-blocks (a study's report) run."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
+class _Parser(argparse.ArgumentParser):
+    """Argparse with one-line errors: ``voxtrace: error: ...`` and status 2."""
+
+    def error(self, message):
+        self.exit(EXIT_USAGE, f"voxtrace: error: {self.prog}: {message} (see {self.prog} --help)\n")
 
 
 def _ranged(low, high, what):
@@ -31,6 +54,9 @@ def _ranged(low, high, what):
 
 
 SEED = _ranged(0, 2**32 - 1, "seed")
+RES = _ranged(1, 65535, "resolution")
+SPP = _ranged(1, 1024, "samples per pixel")
+STACK = _ranged(1, 64, "stack size")
 REPEATS = _ranged(1, 100, "repeats")
 SIMD = _ranged(1, 1024, "SIMD width")
 PIXELS = _ranged(1, 16384, "image size")
@@ -43,11 +69,20 @@ def _image(args):
     return args.width, args.height
 
 
+def _check_spp(args):
+    """--spp is for the ray types with several samples a pixel; refuse it elsewhere rather than ignore it."""
+    from traversal.program import DEFAULT_SPP
+
+    if args.spp is not None and DEFAULT_SPP[args.rays] == 1:
+        raise InputError(f"--spp {args.spp}: {args.rays} rays trace one ray per pixel; --spp applies to soft and ao")
+
+
 def cmd_voxelize(args):
     from accel.scenes.description import load_scene
     from accel.files.voxels import save_voxels
     from accel.voxels.voxelize import voxelize
 
+    check_output_file(args.output)
     mesh = load_scene(args.scene, scene_dir=args.scenes, seed=args.seed).mesh()
     t0 = time.perf_counter()
     grid = voxelize(mesh, args.res)
@@ -64,6 +99,7 @@ def cmd_build(args):
     from accel.builders.trees import build_tree
     from accel.files.voxels import load_voxels
 
+    check_output_file(args.output)
     tree = build_tree(load_voxels(args.voxels), args.structure)
     save_tree(tree, args.output)
     if args.json:
@@ -101,19 +137,21 @@ def cmd_render(args):
     from accel.builders.trees import build_tree
     from experiments.scene_input import resolve_scene
     from traversal.camera import make_view
-    from traversal.outputs import save_image, save_json, save_rays
+    from accel.util.atomic import atomic_dir
+    from traversal.outputs import check_finite, save_image, save_json, save_rays
     from traversal.tracer import Tracer
 
+    _check_spp(args)
+    check_output_dir(args.output, owned=RENDER_FILES)
     src = resolve_scene(args.scene, args.res, args.scenes, args.seed)
     tree = build_tree(src.grid, args.structure)
     tracer = Tracer(tree, args.device)
     view = make_view(src.scene, src.grid.grid_to_world, src.grid.dims, args.width, args.height)
     result = tracer.trace(view, args.rays, spp=args.spp, stack_size=args.stack, seed=args.seed,
                           repeats=args.repeats)
+    check_finite(result, src.scene.source)
     out = Path(args.output)
     seconds = result.median_seconds
-    save_image(result, out / "image.png")
-    save_rays(result, view, out / "rays.parquet", seed=args.seed)
     report = {
         "scene": src.name, "source": src.scene.source, "resolution": src.grid.resolution,
         "voxels": len(src.grid), "structure": args.structure, "rays": args.rays,
@@ -123,18 +161,28 @@ def cmd_render(args):
         "rays_traced": result.n_rays, "seconds": result.seconds, "median_seconds": seconds,
         "rays_per_second": result.n_rays / seconds if seconds > 0 else None, "tree": tree.stats,
     }
-    save_json(report, out / "render.json")
+    # The folder is complete or absent: written under a temporary name, renamed when done.
+    with atomic_dir(out) as tmp:
+        save_image(result, tmp / "image.png")
+        save_rays(result, view, tmp / "rays.parquet", seed=args.seed)
+        save_json(report, tmp / "render.json")
+    rate = f"{report['rays_per_second'] / 1e6:.2f} Mrays/s" if report["rays_per_second"] else "rate n/a"
     print(f"{src.name} {args.structure} {args.rays}: {result.n_rays} rays in {seconds * 1e3:.1f} ms "
-          f"({report['rays_per_second'] / 1e6:.2f} Mrays/s) on {tracer.device_info.label} -> {out}")
+          f"({rate}) on {tracer.device_info.label} -> {display(out)}")
 
 
 def cmd_simulate(args):
     from tqdm import tqdm
 
     from experiments.scene_input import resolve_scene
+    from simt.datasets import run_scratch
     from simt.run import check_lane_events, simulate_frame
 
+    from accel.util.atomic import folder_lock
+
     check_lane_events(args.lane_events)
+    _check_spp(args)
+    check_output_dir(args.output)
     widths = sorted(set(args.simd or [64]))
     src = resolve_scene(args.scene, args.res, args.scenes, args.seed)
     image = _image(args)
@@ -144,16 +192,18 @@ def cmd_simulate(args):
         bar.total = total
         bar.update(done - bar.n)
 
-    rows = simulate_frame(src, args.structure, args.rays, widths, preset=args.preset, out=args.output,
-                          spp=args.spp, stack_size=args.stack, seed=args.seed, image=image, device=args.device,
-                          lane_events=args.lane_events, weights=args.weights, progress=progress)
+    with folder_lock(args.output), run_scratch(args.output, src.name, src.grid.resolution, args.structure,
+                                               args.rays) as scratch:
+        rows = simulate_frame(src, args.structure, args.rays, widths, preset=args.preset, out=scratch,
+                              spp=args.spp, stack_size=args.stack, seed=args.seed, image=image, device=args.device,
+                              lane_events=args.lane_events, weights=args.weights, progress=progress)
     bar.close()
     print(f"{'width':>5s} {'efficiency':>10s} {'unweighted':>10s} {'steps':>10s} {'L1 hit':>7s} {'L2 hit':>7s} "
           f"{'lines/req':>9s} {'occupancy':>9s}")
     for r in rows:
         print(f"{r['width']:5d} {r['efficiency']:10.3f} {r['efficiency_unweighted']:10.3f} {r['steps']:10d} "
               f"{r['l1_hit_rate']:7.3f} {r['l2_hit_rate']:7.3f} {r['lines_per_request']:9.2f} {r['occupancy']:9.3f}")
-    print(f"-> {args.output}")
+    print(f"-> {display(args.output)}")
 
 
 def cmd_run(args):
@@ -161,7 +211,9 @@ def cmd_run(args):
     from experiments.sweep import run_study
 
     study = load_study(args.study, scenes=args.scenes)
-    run_study(study, args.output or Path("reports") / study.name, scenes=args.scenes, quiet=args.quiet)
+    out = args.output or Path("reports") / study.name
+    check_output_dir(out)
+    run_study(study, out, scenes=args.scenes, quiet=args.quiet)
 
 
 def cmd_validate(args):
@@ -190,7 +242,12 @@ def cmd_validate(args):
 def cmd_devices(args):
     from traversal.devices import choose_device, list_devices
 
-    _, default = choose_device()
+    try:
+        _, default = choose_device()
+    except InputError as err:
+        # Listing the devices is how a user finds the right name: list them anyway.
+        print(f"voxtrace: note: {err}", file=sys.stderr)
+        default = None
     for info in list_devices():
         mark = "*" if info == default else " "
         print(f"{mark} {info.label}  [{info.kind}, {info.compute_units} compute units, {info.version}]")
@@ -213,11 +270,11 @@ def _frame_options(p):
     """The options of the commands that trace a frame: scene, image, kernel build and device."""
     from traversal.devices import DEVICE_ENV
 
-    p.add_argument("--res", type=int, help="voxelisation resolution (default: the scene's first)")
+    p.add_argument("--res", type=RES, help="voxelisation resolution (default: the scene's first)")
     p.add_argument("--width", type=PIXELS, help="image width (default: the scene camera's)")
     p.add_argument("--height", type=PIXELS, help="image height (default: the scene camera's)")
-    p.add_argument("--spp", type=int, help="rays per pixel of soft shadows and AO (default 36)")
-    p.add_argument("--stack", type=int, default=8, help="short-stack entries (default 8)")
+    p.add_argument("--spp", type=SPP, help="rays per pixel of soft shadows and AO, 1..1024 (default 36)")
+    p.add_argument("--stack", type=STACK, default=8, help="short-stack entries, 1..64 (default 8)")
     p.add_argument("--seed", type=SEED, default=0, help="seed of random rays and built-in scenes")
     p.add_argument("--device", help=f"OpenCL device name (default: ${DEVICE_ENV}, then PoCL's CPU)")
     p.add_argument("--scenes", help=SCENES_HELP)
@@ -228,7 +285,7 @@ def _parser():
     from simt.presets import PRESETS
     from traversal.program import RAY_TYPES
 
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="voxtrace",
         description="Acceleration structures for voxel ray tracing: voxelise, build, trace on OpenCL, "
                     "simulate SIMT warps, run studies.")
@@ -237,7 +294,7 @@ def _parser():
 
     v = sub.add_parser("voxelize", help="six-separating voxelisation of a mesh or scene to Parquet")
     v.add_argument("scene", metavar="MESH|SCENE", help="mesh file, scene description, shipped scene or builtin:NAME")
-    v.add_argument("--res", type=int, required=True, help="voxels along the longest axis, 1..65535")
+    v.add_argument("--res", type=RES, required=True, help="voxels along the longest axis, 1..65535")
     v.add_argument("-o", "--output", required=True, help="output voxel file (.parquet)")
     v.add_argument("--scenes", help=scenes_help)
     v.add_argument("--seed", type=SEED, default=0, help="seed of a built-in scene (default 0)")
@@ -335,20 +392,43 @@ def _parser():
 
 
 def main(argv=None):
-    """Entry point of the ``voxtrace`` console script."""
-    args = _parser().parse_args(argv)
+    """Entry point of the ``voxtrace`` console script.
+
+    Exit status: 0 done, 2 a user mistake or an unwritable output (one line
+    ``voxtrace: error: ...`` on stderr), 130 SIGINT, 143 SIGTERM; any other
+    exception is a bug and keeps its traceback.
+    """
     try:
-        args.func(args)
+        args = _parser().parse_args(argv)
+    except SystemExit as exit_:
+        return exit_.code if isinstance(exit_.code, int) else EXIT_USAGE
+    import threading
+
+    old = None
+    if threading.current_thread() is threading.main_thread():
+        old = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        with warnings.catch_warnings():
+            # Overflow in a huge mesh is refused with one line; no screenful of numpy warnings first.
+            warnings.simplefilter("ignore", RuntimeWarning)
+            args.func(args)
     except InputError as err:
         print(f"voxtrace: error: {err}", file=sys.stderr)
         return EXIT_USAGE
     except OSError as err:
         # A path the user gave that can not be read or written (a folder, no permission, a full disk).
-        print(f"voxtrace: error: {err.filename or ''}: {err.strerror or err}", file=sys.stderr)
+        name = display(err.filename) if err.filename else "output"
+        print(f"voxtrace: error: {name}: {err.strerror or err}", file=sys.stderr)
         return EXIT_USAGE
+    except Terminated:
+        print("voxtrace: terminated", file=sys.stderr)
+        return EXIT_TERMINATED
     except KeyboardInterrupt:
         print("voxtrace: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGTERM, old)
     return 0
 
 

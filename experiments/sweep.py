@@ -6,7 +6,9 @@ of the study.  Its cells are written atomically after the job's datasets are
 in place, each with the code digest and commit that made it; a re-run skips
 jobs whose cells all exist and were made with the same settings and code, so
 a killed run loses only the job in progress.  Datasets are written to a scratch folder and
-moved into ``data/`` when the job is done.
+moved into ``data/`` when the job is done (replacing that job's old partitions).
+A run holds an exclusive lock on its output folder (``OUT/.lock``, naming its
+pid): a second ``voxtrace run`` on the same folder stops at once with status 2.
 """
 
 import json
@@ -16,7 +18,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from accel.util.atomic import atomic_path
+from accel.util.atomic import atomic_path, folder_lock, replace_partitions
 from accel.builders.trees import build_tree
 from experiments.cells import (CELL_VERSION, cell_path, code_digest, git_commit, job_done, partition,
                                scene_name, settings_key, study_jobs)
@@ -78,13 +80,8 @@ def run_job(job, study, out, cache, key):
                               progress=lambda done, total: cache.status(f"{label}: simulated {done / total:.0%}"))
         for row in rows:
             summaries.setdefault(row["width"], []).append(row)
-    for name in DATASETS:
-        source = scratch.joinpath(name, *partition(job, src.name))
-        if source.exists():
-            target = Path(out, "data").joinpath(name, *partition(job, src.name))
-            shutil.rmtree(target, ignore_errors=True)
-            target.parent.mkdir(parents=True, exist_ok=True)
-            source.rename(target)
+    Path(out, "data").mkdir(parents=True, exist_ok=True)
+    replace_partitions(scratch, Path(out, "data"), Path(*partition(job, src.name)))
     shutil.rmtree(scratch, ignore_errors=True)
     timing = {"seconds": timed.seconds, "median_seconds": timed.median_seconds, "rays": timed.n_rays,
               "device": tracer.device_info.label}
@@ -107,6 +104,12 @@ def run_study(study, out, scenes=None, quiet=False):
     from experiments.report import write_manifest, write_report
 
     out = Path(out)
+    # Two runs on one folder would overwrite each other's scratch, cells and report: one at a time.
+    with folder_lock(out, "study output folder"):
+        return _run_study(study, out, scenes, quiet, write_manifest, write_report)
+
+
+def _run_study(study, out, scenes, quiet, write_manifest, write_report):
     key = settings_key(study)
     jobs = study_jobs(study)
     todo = [j for j in jobs if not job_done(out, j, study, key)]

@@ -46,15 +46,43 @@ Columns named like a partition key (``scene``, ``resolution``,
 ``structure``, ``rays``, ``width``) live in the path only.
 """
 
+import contextlib
 import json
+import shutil
+import tempfile
 from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from accel.util.atomic import atomic_path
+from accel.util.atomic import atomic_path, replace_partitions, user_path
 
 VERSION = 1
+
+
+def run_partition(scene, resolution, structure, rays):
+    """The partition path of one run, relative to a dataset's folder."""
+    return Path(f"scene={scene}", f"resolution={int(resolution)}", f"structure={structure}", f"rays={rays}")
+
+
+@contextlib.contextmanager
+def run_scratch(root, scene, resolution, structure, rays):
+    """A scratch folder for one run's datasets; on success they replace the run's partitions under ``root``.
+
+    The run's old partitions of every dataset (other widths, a ``lane_events``
+    this run does not write) go, so no dataset mixes rows of two runs; other
+    runs' partitions stay.  On an error or an interrupt the scratch folder is
+    removed and ``root`` is as it was.
+    """
+    root = Path(root)
+    with user_path(root):
+        root.mkdir(parents=True, exist_ok=True)
+        scratch = Path(tempfile.mkdtemp(prefix=".run.", suffix=".tmp", dir=root))
+    try:
+        yield scratch
+        replace_partitions(scratch, root, run_partition(scene, resolution, structure, rays))
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
 
 
 class DatasetWriter:
@@ -66,9 +94,7 @@ class DatasetWriter:
         self._parts = {}
 
     def path(self, name, width=None):
-        folder = self.root / name
-        for k, v in self.keys.items():
-            folder = folder / f"{k}={v}"
+        folder = self.root / name / run_partition(**self.keys)
         if width is not None:
             folder = folder / f"width={width}"
         return folder

@@ -62,7 +62,15 @@ def make_view(scene, grid_to_world, dims, width=None, height=None):
     for name, v in (("width", width), ("height", height)):
         if not 1 <= v <= 16384:
             raise InputError(f"image {name} {v} is outside 1..16384 pixels")
-    world_to_grid = np.linalg.inv(np.asarray(grid_to_world, dtype=np.float64))
+    where = getattr(scene, "source", None) or getattr(scene, "name", "scene")
+    m = np.asarray(grid_to_world, dtype=np.float64)
+    if m.shape != (4, 4) or not np.isfinite(m).all():
+        raise InputError(f"{where}: the grid's transform is not a finite 4x4 matrix")
+    with np.errstate(all="ignore"):
+        cond = np.linalg.cond(m[:3, :3])
+    if not np.isfinite(cond) or cond > 1e12:
+        raise InputError(f"{where}: the grid's transform is not invertible")
+    world_to_grid = np.linalg.inv(m)
 
     def point(p):
         return (world_to_grid @ np.r_[np.asarray(p, dtype=np.float64), 1.0])[:3]
@@ -70,14 +78,27 @@ def make_view(scene, grid_to_world, dims, width=None, height=None):
     def vector(v):
         return world_to_grid[:3, :3] @ np.asarray(v, dtype=np.float64)
 
-    eye, target = point(cam.eye), point(cam.target)
-    forward = target - eye
-    forward /= np.linalg.norm(forward)
-    right = np.cross(forward, vector(cam.up))
-    right /= np.linalg.norm(right)
-    up = np.cross(right, forward)
-    tan_half = np.tan(np.radians(cam.fov_deg) / 2)
+    with np.errstate(all="ignore"):
+        eye, target = point(cam.eye), point(cam.target)
+        forward = target - eye
+        forward /= np.linalg.norm(forward)
+        right = np.cross(forward, vector(cam.up))
+        right /= np.linalg.norm(right)
+        up = np.cross(right, forward)
+        tan_half = np.tan(np.radians(cam.fov_deg) / 2)
     area = scene.area_light
+    with np.errstate(all="ignore"):
+        view = _view(eye, right, up, forward, tan_half, width, height, point, vector, scene, area, dims)
+    for name in ("eye", "cam_u", "cam_v", "cam_w", "light", "area_corner", "area_u", "area_v"):
+        if not np.isfinite(getattr(view, name)).all():
+            raise InputError(f"{where}: the {name.replace('_', ' ')} of the camera or lights is not finite in the "
+                             "grid's float32 coordinates (a degenerate camera, or geometry too large or far away)")
+    if not np.any(view.cam_w) or not np.any(view.cam_u) or not np.any(view.cam_v):
+        raise InputError(f"{where}: the camera's view, up and side directions are degenerate")
+    return view
+
+
+def _view(eye, right, up, forward, tan_half, width, height, point, vector, scene, area, dims):
     return View(
         eye=_f32(eye), cam_u=_f32(right * tan_half * width / height), cam_v=_f32(up * tan_half),
         cam_w=_f32(forward), light=_f32(point(scene.point_light.position)),

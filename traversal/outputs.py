@@ -42,6 +42,17 @@ def image(result):
     return (255 * shade).astype(np.uint8).reshape(result.height, result.width)
 
 
+def check_finite(result, where):
+    """Refuse a pass whose kernel output holds NaN (never a status-0 result with non-finite values)."""
+    from accel.util.errors import InputError
+
+    for name in ("primary_t", "t"):
+        values = getattr(result, name, None)
+        if values is not None and np.isnan(values).any():
+            raise InputError(f"{where}: the trace gave NaN hit distances ({name}); the scene's camera, lights or "
+                             "transform are not usable")
+
+
 def save_image(result, path):
     """Write :func:`image` as PNG, atomically."""
     from skimage.io import imsave

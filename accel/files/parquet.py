@@ -6,11 +6,12 @@ values are JSON text so any Parquet reader can decode them.
 """
 
 import json
+from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from accel.util.atomic import atomic_path
+from accel.util.atomic import atomic_path, display
 from accel.util.errors import InputError
 
 
@@ -50,28 +51,34 @@ def read_table(path, fmt, version, columns=None):
         If the file is missing, not Parquet, or not a ``fmt`` file of
         ``version``.
     """
+    shown = display(path)
+    if Path(path).is_dir():
+        raise InputError(f"{shown}: is a folder, not a {fmt} file")
     try:
-        table = pq.read_table(path, columns=columns)
+        # A Python file object: pyarrow can not open names that are not UTF-8.
+        with open(path, "rb") as f:
+            table = pq.read_table(f, columns=columns)
     except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except (pa.ArrowInvalid, OSError) as err:
-        raise InputError(f"{path}: not a readable Parquet file ({err})") from None
+        raise InputError(f"{shown}: no such file") from None
+    except (pa.ArrowException, OSError) as err:
+        reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise InputError(f"{shown}: not a readable Parquet file ({reason})") from None
     raw = table.schema.metadata or {}
     meta = {}
     for k, v in raw.items():
-        key = k.decode()
+        key = k.decode("utf-8", "replace")
         if key.startswith("voxtrace."):
             try:
                 meta[key[len("voxtrace."):]] = json.loads(v)
             except ValueError:
-                raise InputError(f"{path}: metadata {key} is not JSON; not a voxtrace {fmt} file") from None
+                raise InputError(f"{shown}: metadata {key} is not JSON; not a voxtrace {fmt} file") from None
     if meta.get("format") != fmt:
         raise InputError(
-            f"{path}: not a voxtrace {fmt} file (its voxtrace.format is {meta.get('format')!r})"
+            f"{shown}: not a voxtrace {fmt} file (its voxtrace.format is {meta.get('format')!r})"
         )
-    if meta.get("format_version") != version:
+    if type(meta.get("format_version")) is not int or meta.get("format_version") != version:
         raise InputError(
-            f"{path}: {fmt} format version {meta.get('format_version')!r}; "
+            f"{shown}: {fmt} format version {meta.get('format_version')!r}; "
             f"this voxtrace reads version {version}"
         )
     return table, meta

@@ -12,6 +12,8 @@ uploaded to a device), ``chunk`` orders them.  Schema metadata (JSON values):
 import numpy as np
 import pyarrow as pa
 
+from accel.files import checks
+from accel.util.atomic import display
 from accel.util.errors import InputError
 from accel.builders.layouts import LAYOUTS
 from accel.files.parquet import read_table, write_table
@@ -59,24 +61,55 @@ def load_tree(path):
         from this voxtrace's.
     """
     table, meta = read_table(path, FORMAT, VERSION)
-    structure = check_structure(meta.get("structure"))
+    shown = display(path)
+    try:
+        structure = check_structure(checks.require(path, meta, "structure"))
+    except InputError as err:
+        raise InputError(f"{shown}: metadata voxtrace.structure: {err}") from None
     layout = LAYOUTS[structure]
     if meta.get("node_layout") != {"name": layout.name, "size": layout.size}:
-        raise InputError(f"{path}: node layout {meta.get('node_layout')} differs from this voxtrace's "
+        raise InputError(f"{shown}: node layout {meta.get('node_layout')} differs from this voxtrace's "
                          f"{layout.name} ({layout.size} bytes); rebuild the tree")
-    rows = sorted(zip(table.column("buffer").to_pylist(), table.column("chunk").to_pylist(),
-                      range(table.num_rows)))
+    expected = {"buffer": pa.string(), "chunk": pa.int32(), "data": pa.large_binary()}
+    for name, kind in expected.items():
+        if name not in table.column_names or table.schema.field(name).type != kind:
+            raise InputError(f"{shown}: column {name!r} must exist and be {kind}")
+        if table.column(name).null_count:
+            raise InputError(f"{shown}: column {name!r} holds nulls")
+    dims = checks.int_vector(path, meta, "dims", 1, checks.MAX_DIM)
+    root_cell = checks.int_vector(path, meta, "root_cell", 0, checks.MAX_DIM, n=6)
+    grid_to_world = checks.transform(path, meta)
+    stats = checks.require(path, meta, "stats")
+    if not isinstance(stats, dict):
+        raise InputError(f"{shown}: metadata voxtrace.stats must be a JSON object")
+    names = table.column("buffer").to_pylist()
+    chunks = table.column("chunk").to_pylist()
+    if set(names) - {"interior", "leaves"}:
+        raise InputError(f"{shown}: column 'buffer' holds {sorted(set(names) - {'interior', 'leaves'})}; "
+                         "expected only 'interior' and 'leaves'")
+    for name in ("interior", "leaves"):
+        mine = sorted(c for n, c in zip(names, chunks) if n == name)
+        if mine != list(range(len(mine))) or not mine:
+            raise InputError(f"{shown}: buffer {name!r} has chunks {mine[:8]}; expected 0, 1, ...")
+    rows = sorted(zip(names, chunks, range(table.num_rows)))
     data = table.column("data")
     buffers = {name: b"".join(data[i].as_py() for n, _, i in rows if n == name) for name in ("interior", "leaves")}
+    if len(buffers["interior"]) % layout.dtype.itemsize or len(buffers["leaves"]) % 2:
+        raise InputError(f"{shown}: buffer sizes {len(buffers['interior'])} and {len(buffers['leaves'])} bytes "
+                         f"are not whole {layout.name} nodes ({layout.dtype.itemsize} bytes) and uint16 leaves")
+    n_nodes = len(buffers["interior"]) // layout.dtype.itemsize
+    root = checks.integer(path, meta, "root", -(1 << 31), (1 << 32) - 1)
+    if n_nodes and not 0 <= root < n_nodes and root >= 0:
+        raise InputError(f"{shown}: metadata voxtrace.root {root} is outside the {n_nodes} nodes")
     return Tree(
         structure=structure,
         # bytearray, not .copy(): numpy copies structured arrays field by field,
         # leaving the padding bytes undefined.
         nodes=np.frombuffer(bytearray(buffers["interior"]), dtype=layout.dtype),
         leaves=np.frombuffer(bytearray(buffers["leaves"]), dtype="<u2"),
-        root=int(meta["root"]),
-        root_cell=np.asarray(meta["root_cell"], dtype=np.int64),
-        dims=np.asarray(meta["dims"], dtype=np.int64),
-        grid_to_world=np.asarray(meta["grid_to_world"], dtype=np.float64),
-        stats=meta["stats"],
+        root=root,
+        root_cell=root_cell,
+        dims=dims,
+        grid_to_world=grid_to_world,
+        stats=stats,
     )

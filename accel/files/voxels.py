@@ -16,7 +16,11 @@ Rows are unique voxels sorted by Morton code.  Schema metadata (JSON values):
 import numpy as np
 import pyarrow as pa
 
+from accel.files import checks
+from accel.scenes.base import MAX_RESOLUTION
+from accel.util.atomic import display
 from accel.util.errors import InputError
+from accel.voxels.morton import morton_encode
 from accel.files.parquet import read_table, write_table
 from accel.voxels.voxelize import VoxelGrid
 
@@ -51,21 +55,35 @@ def load_voxels(path):
     table, meta = read_table(path, FORMAT, VERSION)
     for axis in "xyz":
         if axis not in table.column_names or table.schema.field(axis).type != pa.uint16():
-            raise InputError(f"{path}: column {axis!r} must exist and be uint16")
-    for key in ("resolution", "dims", "grid_to_world"):
-        if key not in meta:
-            raise InputError(f"{path}: metadata key voxtrace.{key} is missing")
+            raise InputError(f"{display(path)}: column {axis!r} must exist and be uint16")
+    resolution = checks.integer(path, meta, "resolution", 1, MAX_RESOLUTION)
+    dims = checks.int_vector(path, meta, "dims", 1, checks.MAX_DIM)
+    grid_to_world = checks.transform(path, meta)
+    if int(dims.max()) > resolution:
+        raise InputError(f"{display(path)}: metadata voxtrace.dims {dims.tolist()} exceeds "
+                         f"voxtrace.resolution {resolution}")
+    checks.optional(path, meta, "source", str, "text")
+    checks.optional(path, meta, "source_sha256", str, "text")
+    for key in ("triangles", "degenerate_dropped"):
+        if key in meta:
+            checks.integer(path, meta, key, 0, 2**63 - 1)
+    if any(table.column(a).null_count for a in "xyz"):
+        raise InputError(f"{display(path)}: voxel positions hold nulls")
     positions = np.stack([table.column(a).to_numpy() for a in "xyz"], axis=1).astype(np.uint16)
-    dims = np.asarray(meta["dims"], dtype=np.int64)
     if len(positions) and np.any(positions.max(axis=0) >= dims):
-        raise InputError(f"{path}: voxel positions reach {positions.max(axis=0).tolist()}, outside the grid "
-                         f"{dims.tolist()} of its metadata")
+        raise InputError(f"{display(path)}: voxel positions reach {positions.max(axis=0).tolist()}, outside the "
+                         f"grid {dims.tolist()} of its metadata")
+    if len(positions) > 1:
+        codes = morton_encode(np.ascontiguousarray(positions))
+        if not np.all(codes[1:] > codes[:-1]):
+            raise InputError(f"{display(path)}: voxels are not unique and sorted by Morton code "
+                             "(not written by voxtrace voxelize)")
     extra = {k: v for k, v in meta.items()
              if k not in ("format", "format_version", "resolution", "dims", "grid_to_world")}
     return VoxelGrid(
         positions=np.ascontiguousarray(positions),
         dims=dims,
-        grid_to_world=np.asarray(meta["grid_to_world"], dtype=np.float64),
-        resolution=int(meta["resolution"]),
+        grid_to_world=grid_to_world,
+        resolution=resolution,
         metadata=extra,
     )

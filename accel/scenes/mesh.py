@@ -14,13 +14,19 @@ flattened into one mesh with every node transform applied.
 from __future__ import annotations
 
 import hashlib
+import io
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import trimesh
 
+from accel.util.atomic import display
 from accel.util.errors import InputError
+
+MAX_COORDINATE = 1e30
+"""Largest vertex coordinate accepted: squares of distances stay finite in float64."""
 
 #: File suffixes :func:`load_mesh` accepts (lower case, with the dot).
 MESH_SUFFIXES = (".obj", ".ply", ".stl", ".gltf", ".glb")
@@ -156,7 +162,16 @@ def load_mesh(path: str | Path) -> Mesh:
         )
     data = path.read_bytes()
     try:
-        loaded = trimesh.load(str(path), force="mesh", process=False)
+        os.fspath(path).encode("utf-8")
+        source = str(path)
+    except UnicodeEncodeError:
+        # A name that is not UTF-8: trimesh can not open it, so hand it the bytes.
+        source = dict(file_obj=io.BytesIO(data), file_type=suffix[1:])
+    try:
+        if isinstance(source, dict):
+            loaded = trimesh.load(**source, force="mesh", process=False)
+        else:
+            loaded = trimesh.load(source, force="mesh", process=False)
     except Exception as exc:  # trimesh raises many unrelated types on bad input
         raise InputError(
             f"{path}: cannot parse as {suffix[1:].upper()}: {type(exc).__name__}: {exc}"
@@ -165,7 +180,7 @@ def load_mesh(path: str | Path) -> Mesh:
         loaded.vertices,
         loaded.faces,
         path.stem,
-        str(path),
+        display(path),
         sha256=hashlib.sha256(data).hexdigest(),
     )
 
@@ -208,6 +223,13 @@ def _validated(
     if n_nonfinite:
         raise InputError(
             f"{source}: {n_nonfinite} of {len(vertices)} vertices are NaN or infinite"
+        )
+
+    big = float(np.abs(vertices).max())
+    if big > MAX_COORDINATE:
+        raise InputError(
+            f"{source}: coordinates reach {big:.3g}, beyond {MAX_COORDINATE:.0e}: "
+            "cameras and lights would not be finite; rescale the mesh"
         )
 
     a, b, c = faces[:, 0], faces[:, 1], faces[:, 2]

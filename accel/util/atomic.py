@@ -1,9 +1,118 @@
-"""Atomic file output: a result appears whole under its final name, or not at all."""
+"""Atomic output: a file or folder appears whole under its final name, or not at all.
+
+Shared by every layer that writes results:
+
+:func:`atomic_path`
+    a file, written under a hidden temporary name beside it and renamed.
+:func:`atomic_dir`
+    a folder, written as a hidden temporary sibling and renamed into place
+    (replacing an earlier output of the same command, never a folder of
+    other files).
+:func:`replace_partitions`
+    for folders that gather Hive partitions of many runs (``simulate``,
+    ``run``): one run's partitions, written to a scratch folder, replace
+    that run's old partitions of every dataset (none of the old ones is
+    kept beside the new ones).
+:func:`check_output_file`, :func:`check_output_dir`
+    checks made before any work starts, naming the user's path.
+:func:`folder_lock`
+    an exclusive lock on an output folder (``OUT/.lock``, naming the holder's pid).
+
+Errors while writing are reported under the user's path, never under a
+temporary name: :class:`~accel.util.errors.InputError` ``PATH: cannot write (REASON)``.
+"""
 
 import contextlib
+import errno
 import os
+import shutil
 import tempfile
 from pathlib import Path
+
+from accel.util.errors import InputError
+
+
+def display(path):
+    """``path`` as text that can be printed, whatever bytes its name holds."""
+    return os.fsencode(os.fspath(path)).decode("utf-8", "backslashreplace")
+
+
+def check_name(path):
+    """Refuse an output name that is not valid UTF-8 (Parquet and JSON tools can not store it)."""
+    try:
+        os.fspath(path).encode("utf-8")
+    except UnicodeEncodeError:
+        raise InputError(f"{display(path)}: the output name is not valid UTF-8; choose a UTF-8 name") from None
+
+
+def _reason(err):
+    if getattr(err, "errno", None):
+        return os.strerror(err.errno)
+    text = str(err).strip().splitlines()
+    return text[0] if text else type(err).__name__
+
+
+@contextlib.contextmanager
+def user_path(path):
+    """Report an OSError raised inside (pyarrow's carry no file name) under ``path``."""
+    try:
+        yield
+    except InputError:
+        raise
+    except OSError as err:
+        raise InputError(f"{display(path)}: cannot write ({_reason(err)})") from None
+
+
+def _writable_ancestor(path):
+    """Check that ``path`` could be created: its nearest existing ancestor is a writable folder."""
+    parent = Path(path).absolute().parent
+    while not parent.exists():
+        if parent.is_symlink():
+            raise InputError(f"{display(parent)}: a broken link in the output path {display(path)}")
+        parent = parent.parent
+    if not parent.is_dir():
+        raise InputError(f"{display(path)}: {display(parent)} is not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"{display(path)}: folder {display(parent)} is not writable")
+
+
+def check_output_file(path):
+    """Check an output file's path before the work that fills it."""
+    check_name(path)
+    path = Path(path)
+    if path.is_dir():
+        raise InputError(f"{display(path)}: is a folder; name the output file")
+    if path.exists() and not os.access(path.parent, os.W_OK | os.X_OK):
+        raise InputError(f"{display(path)}: folder {display(path.parent)} is not writable")
+    _writable_ancestor(path)
+
+
+def check_output_dir(path, owned=None):
+    """Check an output folder's path before the work that fills it.
+
+    ``owned``: for a folder replaced whole (:func:`atomic_dir`), the names an
+    earlier output of the same command holds; an existing folder holding
+    anything else is refused rather than deleted.
+    """
+    check_name(path)
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise InputError(f"{display(path)}: exists and is not a folder")
+    if path.is_dir():
+        if owned is not None:
+            others = sorted(p.name for p in path.iterdir() if p.name not in owned)
+            if others:
+                raise InputError(f"{display(path)}: the folder holds other files ({', '.join(others[:3])}); "
+                                 "name a new or empty folder, or an earlier output of this command")
+        if not os.access(path, os.W_OK | os.X_OK):
+            raise InputError(f"{display(path)}: folder is not writable")
+    _writable_ancestor(path)
+
+
+def _umask():
+    umask = os.umask(0)
+    os.umask(umask)
+    return umask
 
 
 @contextlib.contextmanager
@@ -13,19 +122,126 @@ def atomic_path(path):
     On any exception the temporary file is removed and ``path`` is left as it
     was, so an interrupted or failed write never leaves partial output.
     """
+    check_name(path)
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    # The real suffix last, for writers that pick the format from the name.
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".tmp{path.suffix}", dir=path.parent)
-    os.close(fd)
-    # mkstemp makes the file private; give the result the permissions a plain open() would.
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)
+    if path.is_dir():
+        raise InputError(f"{display(path)}: is a folder; name the output file")
+    with user_path(path):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        # The real suffix last, for writers that pick the format from the name.
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".tmp{path.suffix}", dir=path.parent)
+        os.close(fd)
+        # mkstemp makes the file private; give the result the permissions a plain open() would.
+        os.chmod(tmp, 0o666 & ~_umask())
     try:
-        yield Path(tmp)
-        os.replace(tmp, path)
+        with user_path(path):
+            yield Path(tmp)
+            os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+@contextlib.contextmanager
+def atomic_dir(path):
+    """Yield a temporary folder beside ``path``; on success it replaces ``path``.
+
+    On any exception (a full disk, SIGINT) the temporary folder is removed and
+    ``path`` is left as it was: the folder is complete or absent.
+    """
+    check_name(path)
+    path = Path(path)
+    with user_path(path):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+        os.chmod(tmp, 0o777 & ~_umask())
+    old = None
+    try:
+        with user_path(path):
+            yield tmp
+            if path.exists():
+                old = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".old", dir=path.parent))
+                os.replace(path, old / "x")
+            os.replace(tmp, path)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if old is not None and (old / "x").exists() and not path.exists():
+            os.replace(old / "x", path)
+        raise
+    finally:
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+
+
+def replace_partitions(scratch, out, partition):
+    """Move one run's partitions from ``scratch`` into ``out``, replacing that run's old ones.
+
+    ``scratch`` and ``out`` hold datasets ``NAME/PARTITION/...``; for every
+    dataset in either, ``out/NAME/PARTITION`` becomes ``scratch/NAME/PARTITION``
+    (or disappears, where this run wrote none of that dataset), so a summary
+    never mixes rows of an earlier run with other options.  The old
+    partitions are moved aside first and deleted last; on an error they are
+    put back.
+    """
+    scratch, out = Path(scratch), Path(out)
+    names = sorted({p.name for root in (scratch, out) if root.is_dir() for p in root.iterdir()
+                    if p.is_dir() and not p.name.startswith(".")})
+    with user_path(out):
+        trash = Path(tempfile.mkdtemp(prefix=".replaced.", dir=out))
+        moved, placed = [], []
+        try:
+            for i, name in enumerate(names):
+                target = out / name / partition
+                if target.exists():
+                    os.replace(target, trash / str(i))
+                    moved.append((trash / str(i), target))
+            for name in names:
+                source = scratch / name / partition
+                if source.exists():
+                    target = out / name / partition
+                    target.parent.mkdir(parents=True, exist_ok=True)
+                    os.replace(source, target)
+                    placed.append((target, source))
+        except BaseException:
+            for target, source in reversed(placed):
+                with contextlib.suppress(OSError):
+                    os.replace(target, source)
+            for aside, target in moved:
+                with contextlib.suppress(OSError):
+                    os.replace(aside, target)
+            raise
+        finally:
+            shutil.rmtree(trash, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def folder_lock(folder, what="output folder"):
+    """Hold an exclusive lock on ``folder`` (``folder/.lock``, fcntl.flock) while inside.
+
+    A second process asking for the same folder gets an :class:`InputError`
+    naming the folder and the holder's pid.  The lock goes with the process
+    (a killed holder leaves no stale lock); the file stays, holding the last
+    holder's pid.
+    """
+    import fcntl
+
+    folder = Path(folder)
+    check_name(folder)
+    with user_path(folder):
+        folder.mkdir(parents=True, exist_ok=True)
+        fd = os.open(folder / ".lock", os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as err:
+            if err.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise
+            holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "?"
+            raise InputError(f"{display(folder)}: {what} is in use by voxtrace process {holder} "
+                             f"(lock {display(folder / '.lock')}); wait for it to finish") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        os.close(fd)
