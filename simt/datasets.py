@@ -55,7 +55,7 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from accel.util.atomic import atomic_path, replace_partitions, user_path
+from accel.util.atomic import atomic_path, replace_partitions, shown_as, user_path
 
 VERSION = 1
 
@@ -79,7 +79,8 @@ def run_scratch(root, scene, resolution, structure, rays):
         root.mkdir(parents=True, exist_ok=True)
         scratch = Path(tempfile.mkdtemp(prefix=".run.", suffix=".tmp", dir=root))
     try:
-        yield scratch
+        with shown_as(scratch, root):
+            yield scratch
         replace_partitions(scratch, root, run_partition(scene, resolution, structure, rays))
     finally:
         shutil.rmtree(scratch, ignore_errors=True)

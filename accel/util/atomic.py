@@ -63,6 +63,20 @@ def user_path(path):
         raise InputError(f"{display(path)}: cannot write ({_reason(err)})") from None
 
 
+@contextlib.contextmanager
+def shown_as(tmp, path):
+    """Errors about files inside the temporary folder ``tmp`` name the user's ``path`` instead."""
+    try:
+        with user_path(path):
+            yield
+    except InputError as err:
+        text = str(err)
+        if display(tmp) in text:
+            text = f"{display(path)}: {text.split(': ', 1)[1] if ': ' in text else text}"
+            raise InputError(text) from None
+        raise
+
+
 def _writable_ancestor(path):
     """Check that ``path`` could be created: its nearest existing ancestor is a writable folder."""
     parent = Path(path).absolute().parent
@@ -158,7 +172,7 @@ def atomic_dir(path):
         os.chmod(tmp, 0o777 & ~_umask())
     old = None
     try:
-        with user_path(path):
+        with shown_as(tmp, path):
             yield tmp
             if path.exists():
                 old = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".old", dir=path.parent))
