@@ -229,12 +229,12 @@ def voxel_table_cases(voxel_file):
         "column-nulls": table.set_column(0, "x", pa.array([None] + list(x[1:]), pa.uint16())),
         "outside-grid": table.set_column(0, "x", pa.array(np.full_like(x, 1000), pa.uint16())),
         "duplicated": pa.concat_tables([table, table]),
-        "unsorted": table.take(pa.array(np.arange(len(x))[::-1])),
+        "one-repeated": pa.concat_tables([table, table.slice(3, 1)]),
     }, meta
 
 
 @pytest.mark.parametrize("case", ["column-int32", "column-missing", "column-nulls", "outside-grid", "duplicated",
-                                  "unsorted"])
+                                  "one-repeated"])
 def test_bad_voxel_table(case, voxel_file, tmp_path, capsys):
     tables, meta = voxel_table_cases(voxel_file)
     bad = tmp_path / "bad.parquet"

@@ -74,10 +74,9 @@ def test_render_rejects_a_bad_device_without_output(tmp_path, capsys):
     ["simulate", "builtin:room", "--structure", "bvh", "--rays", "primary", "--preset", "nosuch"],
 ])
 def test_out_of_range_options_are_usage_errors(tmp_path, capsys, argv):
-    with pytest.raises(SystemExit) as exit_:
-        main(argv + ["-o", str(tmp_path / "out")])
-    assert exit_.value.code == 2
-    assert "Traceback" not in capsys.readouterr().err
+    assert main(argv + ["-o", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     assert not (tmp_path / "out").exists()
 
 
@@ -96,7 +95,7 @@ def test_bad_inputs_of_the_frame_commands_are_one_line_errors(tmp_path, capsys):
         (["render", str(outside), "--structure", "bvh", "--rays", "primary"], "outside the grid"),
         (["simulate", "builtin:blob", "--res", "16", "--width", "16", "--height", "8", "--structure", "bvh",
           "--rays", "primary", "--lane-events", "999", "--quiet"], "tile 999 is outside"),
-        (["voxelize", "builtin:blob", "--res", "8"], "Is a directory"),
+        (["voxelize", "builtin:blob", "--res", "8"], "is a folder"),
     ]
     for argv, message in cases:
         out = tmp_path / "folder"

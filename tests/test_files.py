@@ -51,7 +51,7 @@ def test_failed_write_leaves_nothing_behind(grid, tmp_path, monkeypatch):
         raise OSError("disk full")
 
     monkeypatch.setattr(pq, "write_table", broken)
-    with pytest.raises(OSError):
+    with pytest.raises(InputError, match="v.parquet: cannot write"):
         save_voxels(grid, tmp_path / "v.parquet")
     assert list(tmp_path.iterdir()) == []
 

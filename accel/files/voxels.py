@@ -74,10 +74,9 @@ def load_voxels(path):
         raise InputError(f"{display(path)}: voxel positions reach {positions.max(axis=0).tolist()}, outside the "
                          f"grid {dims.tolist()} of its metadata")
     if len(positions) > 1:
-        codes = morton_encode(np.ascontiguousarray(positions))
+        codes = np.sort(morton_encode(np.ascontiguousarray(positions)))
         if not np.all(codes[1:] > codes[:-1]):
-            raise InputError(f"{display(path)}: voxels are not unique and sorted by Morton code "
-                             "(not written by voxtrace voxelize)")
+            raise InputError(f"{display(path)}: voxel positions repeat; each voxel must appear once")
     extra = {k: v for k, v in meta.items()
              if k not in ("format", "format_version", "resolution", "dims", "grid_to_world")}
     return VoxelGrid(
