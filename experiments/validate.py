@@ -50,7 +50,7 @@ def run_validate(src, structures, rays_list, out, device=None, spp=None, stack_s
     report = {"scene": src.name, "resolution": int(src.grid.resolution), "runs": []}
     for structure in structures:
         tracer = Tracer(build_tree(src.grid, structure), device)
-        support = probe_support(tracer.device)
+        support = tracer.probe_support()
         width = simd or support.width or 64
         chosen = preset or ("h100-sxm" if support.kind == "nv" else "gcn-w9100")
         report.update(device=tracer.device_info.label, probe=support.kind, probe_note=support.reason,

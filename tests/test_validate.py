@@ -10,7 +10,7 @@ import pytest
 from accel.util.errors import InputError
 from experiments.cli import main
 from simt.importers import import_profile
-from traversal.probes import STRIDE, measured_efficiency, probe_support
+from traversal.probes import STRIDE, histogram_width, measured_efficiency, probe_support
 from traversal.program import KernelOptions
 
 FIXTURES = Path(__file__).parent / "data" / "profilers"
@@ -46,21 +46,81 @@ def test_a_wrong_profiler_file_is_named():
         import_profile(FIXTURES / "missing.csv", "ncu")
 
 
-def fake_device(vendor, gpu, extensions=""):
+def fake_device(platform, vendor, gpu, extensions="", **attrs):
     import pyopencl as cl
 
     kind = cl.device_type.GPU if gpu else cl.device_type.CPU
-    return SimpleNamespace(vendor=vendor, name=f"{vendor} device", type=kind, extensions=extensions)
+    return SimpleNamespace(platform=SimpleNamespace(name=platform), vendor=vendor, name=f"{vendor} device",
+                           type=kind, extensions=extensions, **attrs)
 
 
-def test_probe_kind_follows_the_vendor_and_never_guesses():
-    assert probe_support(fake_device("NVIDIA Corporation", True)).kind == "nv"
-    assert probe_support(fake_device("Advanced Micro Devices, Inc.", True)).width == 64
-    assert probe_support(fake_device("Intel(R) Corporation", True, "cl_khr_subgroup_ballot")).kind == "ballot"
-    none = probe_support(fake_device("The pocl project", False))
-    assert none.kind is None and "lock-step" in none.reason
+class FakeKernel:
+    """Answers CL_KERNEL_MAX_SUB_GROUP_SIZE_FOR_NDRANGE, or raises what a runtime without it raises."""
+
+    def __init__(self, size=None, error=None):
+        self.size, self.error, self.asked = size, error, []
+
+    def get_sub_group_info(self, device, param, local_size):
+        import pyopencl as cl
+
+        self.asked.append((param, local_size))
+        assert param == cl.kernel_sub_group_info.MAX_SUB_GROUP_SIZE_FOR_NDRANGE
+        if self.error:
+            raise self.error
+        return self.size
+
+
+def test_probe_kind_follows_the_platform_not_the_vendor_string():
+    nv = probe_support(fake_device("NVIDIA CUDA", "NVIDIA Corporation", True))
+    assert (nv.kind, nv.width) == ("nv", 32)
+    amd = probe_support(fake_device("AMD Accelerated Parallel Processing", "Advanced Micro Devices, Inc.", True,
+                                    wavefront_width_amd=32))
+    assert (amd.kind, amd.width) == ("amd", 32)
+    assert probe_support(fake_device("AMD Accelerated Parallel Processing", "Advanced Micro Devices, Inc.",
+                                     True)).width == 64
+    # PoCL's CUDA back-end and Mesa's rusticl report the GPU vendor but compile on their own:
+    # no inline PTX, no AMD built-ins, only a ballot where they offer one.
+    pocl_cuda = fake_device("Portable Computing Language", "NVIDIA Corporation", True)
+    assert probe_support(pocl_cuda).kind is None
+    rusticl = fake_device("rusticl", "AMD", True, "cl_khr_subgroups cl_khr_subgroup_ballot")
+    kernel = FakeKernel(32)
+    ballot = probe_support(rusticl, lambda: kernel, 64)
+    assert (ballot.kind, ballot.width) == ("ballot", 32) and kernel.asked[0][1] == (64,)
+
+
+def test_the_ballot_probe_is_for_gpus_only_and_its_width_is_asked_never_guessed():
+    import pyopencl as cl
+
+    # A CPU with cl_khr_subgroup_ballot (PoCL) gets no probe, and the kernel is not even built.
+    def never():
+        raise AssertionError("no probe kernel for a CPU")
+
+    cpu = probe_support(fake_device("Portable Computing Language", "GenuineIntel", False,
+                                    "cl_khr_subgroups cl_khr_subgroup_ballot"), never)
+    assert cpu.kind is None and "lock-step" in cpu.reason
+    intel = fake_device("Intel(R) OpenCL Graphics", "Intel(R) Corporation", True, "cl_khr_subgroup_ballot")
+    assert probe_support(intel, lambda: FakeKernel(16)).width == 16
+    assert probe_support(intel).kind is None  # no kernel to ask: no width, no probe
+    # A runtime that can not answer the query raises LogicError (CL_INVALID_OPERATION): reported, not raised.
+    err = cl.LogicError(cl._cl._ErrorRecord("clGetKernelSubGroupInfo failed: INVALID_OPERATION", -59, "x"))
+    refused = probe_support(intel, lambda: FakeKernel(error=err))
+    assert refused.kind is None and "could not be read" in refused.reason and "INVALID_OPERATION" in refused.reason
+    broken = probe_support(intel, lambda: FakeKernel(error=RuntimeError("OpenCL build failed for ...")))
+    assert broken.kind is None and "build failed" in broken.reason
+    assert probe_support(intel, lambda: FakeKernel(0)).kind is None
+    none = probe_support(fake_device("Some GPU platform", "Vendor", True))
+    assert none.kind is None and "cl_khr_subgroup_ballot" in none.reason
+
+
+def test_probe_build_options():
     assert "-DVX_PROBE_NV" in KernelOptions("bvh", probe="nv").defines()
     assert KernelOptions("bvh", probe="ballot").flags()[0] == "-cl-std=CL3.0"
+
+
+def test_histogram_width_is_the_entry_blocks_fullest_warp():
+    hist = np.zeros((2, STRIDE), dtype=np.uint32)
+    hist[0, [17, 32]] = [1, 5]
+    assert histogram_width(hist, 0) == 32 and histogram_width(hist, 1) == 0
 
 
 def test_pocl_has_no_probe():

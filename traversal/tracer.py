@@ -181,6 +181,19 @@ class Tracer:
         self.queue.finish()
         return v[:, :3], t, cnt
 
+    def probe_support(self):
+        """Which active-mask probe this tracer's device has (:func:`traversal.probes.probe_support`).
+
+        For a ``cl_khr_subgroup_ballot`` device the width is the sub-group
+        size of the ballot build of ``vx_primary`` at 64 work-items a group.
+        """
+        from .probes import probe_support
+
+        def ballot_kernel():
+            return self._kernel(KernelOptions(self.tree.structure, probe="ballot"), "vx_primary")
+
+        return probe_support(self.device, ballot_kernel, TILE * TILE)
+
     def probe(self, view, rays, kind, spp=None, stack_size=8, seed=0):
         """Run the measured pass built with the hardware active-mask probe ``kind``.
 
