@@ -267,6 +267,98 @@ def test_the_amd_probe_reads_hit_and_miss_lanes_in_separate_blocks(structure):
         assert not reads["hit"] & reads["miss"], f"{kernel}: hit and miss read EXEC in the same block"
 
 
-def test_the_nvidia_probe_compiles_for_ptx():
+# Probes: each build compiled for the target it runs on holds the instructions it is meant to.
+
+PROBE_BUILDS = (("primary", 1, ("vx_primary", "vx_trace_rays")), ("ao", 2, ("vx_secondary",)))
+
+
+def _split_functions(asm, start):
+    """Per kernel, its assembly text: from the line matching ``start`` (group 1 the name) to the next."""
+    out, name = {}, None
+    for line in asm.splitlines():
+        m = re.match(start, line)
+        if m:
+            name = m.group(1)
+            out[name] = []
+        elif name:
+            out[name].append(line.strip())
+    return out
+
+
+def _blocks_of(structure, rays, spp, target, kernel):
+    return len(graphs(structure, rays, spp, target)[kernel].copies)
+
+
+@pytest.mark.parametrize("rays, spp, kernels", PROBE_BUILDS, ids=[b[0] for b in PROBE_BUILDS])
+def test_the_nvidia_probe_reads_activemask_and_laneid_in_ptx(rays, spp, kernels):
+    """PTX ISA 6.2+ for sm_70+; at every block: activemask, %laneid, the lowest lane (x & -x, clz), popc."""
+    ptx = compile_kernel(KernelOptions("bvh", rays=rays, spp=spp, probe="nv"), "sm_90")
+    version = re.search(r"^\.version (\d+)\.(\d+)", ptx, re.M)
+    assert version and tuple(map(int, version.groups())) >= (6, 2), "activemask needs PTX ISA 6.2"
+    assert re.search(r"^\.target sm_90\b", ptx, re.M)
+    functions = _split_functions(ptx, r"^\.visible \.entry (\w+)\(")
+    for kernel in kernels:
+        code = functions[kernel]
+        masks = [m.group(1) for t in code for m in [re.fullmatch(r"activemask\.b32 (%r\d+);", t)] if m]
+        lanes = [t for t in code if re.fullmatch(r"mov\.u32 %r\d+, %laneid;", t)]
+        assert len(masks) == len(lanes) >= _blocks_of("bvh", rays, spp, "sm_90", kernel), kernel
+        text = "\n".join(code)
+        for reg in masks:
+            # The count of active lanes and the lowest active lane both come from this mask.
+            assert re.search(rf"popc\.b32\s+%r\d+, {reg};", text), f"{kernel}: {reg} is never counted"
+            assert re.search(rf"neg\.s32\s+%r\d+, {reg};", text), f"{kernel}: no lowest lane of {reg}"
+        assert "atom.global" in text and "clz.b32" in text
+
+
+def test_the_nvidia_probe_assembles_with_ptxas_for_sm_90():
+    """Where the nvidia-cuda-nvcc wheel (or a CUDA toolkit) brings ptxas, the probe's PTX assembles to SASS."""
+    from traversal.cuda import PtxasMissing, assemble
+
     ptx = compile_kernel(KernelOptions("bvh", probe="nv"), "sm_90")
-    assert "activemask.b32" in ptx and "%laneid" in ptx
+    try:
+        cubin = assemble(ptx, "sm_90")
+    except PtxasMissing as err:
+        pytest.skip(str(err))
+    assert cubin[:4] == b"\x7fELF"
+
+
+@pytest.mark.parametrize("target", ["gfx701", "gfx90a"])
+@pytest.mark.parametrize("rays, spp, kernels", PROBE_BUILDS, ids=[b[0] for b in PROBE_BUILDS])
+def test_the_amd_probe_reads_exec_and_counts_it(rays, spp, kernels, target):
+    """At every block: EXEC copied to an SGPR pair, counted (s_bcnt1), its lowest lane found (s_flbit) and
+    compared with the lane id from v_mbcnt_lo / v_mbcnt_hi."""
+    asm = compile_kernel(KernelOptions("bvh", rays=rays, spp=spp, probe="amd"), target)
+    functions = _split_functions(asm, r"^(\w+):\s*(?:;.*)?$")
+    for kernel in kernels:
+        code = functions[kernel]
+        n = _blocks_of("bvh", rays, spp, target, kernel)
+        # One EXEC read per probe at least (the atomic optimiser adds reads of its own).
+        reads = [m.group(1) for t in code for m in [re.fullmatch(r"s_mov_b64 (s\[\d+:\d+\]), exec", t)] if m]
+        counted = {m.group(1) for t in code for m in [re.fullmatch(r"s_bcnt1_i32_b64 s\d+, (s\[\d+:\d+\])", t)]
+                   if m}
+        assert len(reads) >= n, (kernel, len(reads), n)
+        assert set(reads) & counted, f"{kernel}: EXEC is never counted"
+        # The lowest active lane of each read ...
+        assert sum(t.startswith("s_flbit_i32_b64") for t in code) >= n
+        # ... against the lane id, which does not change in a kernel: the optimiser computes it once.
+        assert any(re.fullmatch(r"v_mbcnt_lo_u32_b32(?:_e32|_e64)? v\d+, -1, 0", t) for t in code)
+        assert any(re.fullmatch(r"v_mbcnt_hi_u32_b32(?:_e32|_e64)? v\d+, -1, v\d+", t) for t in code)
+        assert any("atomic" in t for t in code)
+
+
+def test_the_ballot_probe_calls_the_sub_group_built_ins():
+    """Compiled for SPIR (what a runtime with its own back-end gets): the ballot, its bit count, the
+    lowest set bit and the sub-group lane id are calls the runtime's compiler implements."""
+    from traversal.compiled import SPIR64
+
+    ir = compile_kernel(KernelOptions("bvh", probe="ballot"), SPIR64, emit="llvm")
+    for kernel, blocks in ir_functions(ir).items():
+        calls = [c for b in blocks for c in b.calls]
+        n = _blocks_of("bvh", "primary", 1, "gfx90a", kernel)
+        sites = {b: sum(bool(re.fullmatch(rf"_Z\d+{b}\w*", c)) for c in calls)
+                 for b in ("sub_group_ballot", "sub_group_ballot_bit_count", "sub_group_ballot_find_lsb",
+                           "get_sub_group_local_id")}
+        # A ballot per probe; what is computed from it may be shared (the optimiser merges the
+        # leaders' atomics), the lane id computed once.
+        assert sites["sub_group_ballot"] >= n, (kernel, sites, n)
+        assert min(sites.values()) >= 1, (kernel, sites)

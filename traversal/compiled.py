@@ -110,6 +110,11 @@ TARGETS = {
 }
 
 
+SPIR64 = Target("spir64", "spir64-unknown-unknown", "", "", "spir", 0,
+                "SPIR (LLVM IR): what a runtime without a vendor back-end in clang is handed; built-ins stay calls")
+"""Not a GPU target of the study (no weights, no assembly): the ballot probe's generic build, as IR."""
+
+
 class CompilerMissing(RuntimeError):
     """clang or libclc is not installed."""
 
@@ -168,8 +173,8 @@ def compile_source(source, target, flags=(), emit="asm", what="the source"):
         The compiler's output.
     """
     t = get_target(target) if isinstance(target, str) else target
-    lib = LIBCLC_DIR / t.libclc
-    if not lib.exists():
+    lib = LIBCLC_DIR / t.libclc if t.libclc else None
+    if lib is not None and not lib.exists():
         raise CompilerMissing(f"{lib}: libclc's bitcode for {t.name} is missing (Debian: apt-get install libclc-19)")
     if emit not in ("asm", "llvm"):
         raise ValueError(f"emit must be 'asm' or 'llvm', not {emit!r}")
@@ -177,11 +182,11 @@ def compile_source(source, target, flags=(), emit="asm", what="the source"):
         src = Path(tmp, "kernel.cl")
         src.write_text(source)
         out = Path(tmp, "kernel.out")
-        cpu = f"-march={t.cpu}" if t.isa == "ptx" else f"-mcpu={t.cpu}"
-        cmd = [clang(), "-x", "cl", "-target", t.triple, cpu, "-nogpulib", "-O2", "-S",
+        cpu = [] if not t.cpu else [f"-march={t.cpu}" if t.isa == "ptx" else f"-mcpu={t.cpu}"]
+        link = [] if lib is None else ["-Xclang", "-mlink-builtin-bitcode", "-Xclang", str(lib)]
+        cmd = [clang(), "-x", "cl", "-target", t.triple, *cpu, "-nogpulib", "-O2", "-S",
                *(["-emit-llvm"] if emit == "llvm" else []),
-               "-Xclang", "-mlink-builtin-bitcode", "-Xclang", str(lib), "-Wno-linker-warnings",
-               *flags, str(src), "-o", str(out)]
+               *link, "-Wno-linker-warnings", *flags, str(src), "-o", str(out)]
         run = subprocess.run(cmd, capture_output=True, text=True)
         if run.returncode:
             raise RuntimeError(f"clang failed for {what} on {t.name}:\n{run.stderr}")

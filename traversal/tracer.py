@@ -91,21 +91,23 @@ class Tracer:
     """
 
     def __init__(self, tree, device=None):
+        self.tree = tree
+        self._kernels = {}
+        self._open(device)
+        # A tree whose root is a leaf has no interior nodes; device buffers can not be empty.
+        nodes = np.frombuffer(tree.nodes.tobytes() or b"\0\0\0\0", dtype=np.uint32)
+        self._nodes = self._upload(nodes)
+        self._leaves = self._upload(np.ascontiguousarray(tree.leaves, dtype=np.uint16))
+        cell = tree.root_cell.astype(np.float64)
+        self._scene = [self._nodes, self._leaves, np.uint32(tree.root), _float4(cell[:3]), _float4(cell[3:])]
+
+    def _open(self, device):
+        """Pick the device and make its context and queue."""
         import pyopencl as cl
 
-        self.tree = tree
         self.device, self.device_info = choose_device(device)
         self.context = cl.Context([self.device])
         self.queue = cl.CommandQueue(self.context, properties=cl.command_queue_properties.PROFILING_ENABLE)
-        mf = cl.mem_flags
-        # A tree whose root is a leaf has no interior nodes; OpenCL buffers can not be empty.
-        nodes = np.frombuffer(tree.nodes.tobytes() or b"\0\0\0\0", dtype=np.uint32)
-        self._nodes = cl.Buffer(self.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=nodes)
-        self._leaves = cl.Buffer(self.context, mf.READ_ONLY | mf.COPY_HOST_PTR,
-                                 hostbuf=np.ascontiguousarray(tree.leaves, dtype=np.uint16))
-        cell = tree.root_cell.astype(np.float64)
-        self._kernels = {}
-        self._scene = [self._nodes, self._leaves, np.uint32(tree.root), _float4(cell[:3]), _float4(cell[3:])]
 
     def _kernel(self, options, name):
         """The kernel ``name`` of the build for ``options``, created once per tracer."""
@@ -124,6 +126,22 @@ class Tracer:
         if host.nbytes == 0:
             return host, cl.Buffer(self.context, cl.mem_flags.READ_WRITE, 4)
         return host, cl.Buffer(self.context, cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR, hostbuf=host)
+
+    def _upload(self, host):
+        """A read-only device copy of the host array ``host``."""
+        import pyopencl as cl
+
+        mf = cl.mem_flags
+        return cl.Buffer(self.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=host)
+
+    def _copy_back(self, host, buf):
+        """Queue a copy of device buffer ``buf`` into ``host``; done by :meth:`_finish`."""
+        import pyopencl as cl
+
+        cl.enqueue_copy(self.queue, host, buf)
+
+    def _finish(self):
+        self.queue.finish()
 
     def _run(self, kernel, args, n, repeats):
         times = []
@@ -151,8 +169,6 @@ class Tracer:
         t : (N,) float32
         counters : (N, 7) int32 or None
         """
-        import pyopencl as cl
-
         n = len(origins)
         if n == 0:
             return np.zeros((0, 3), np.int32), np.zeros(0, np.float32), np.zeros((0, 7), np.int32) if counters else None
@@ -162,9 +178,7 @@ class Tracer:
         o[:, 3], d[:, 3] = t_min, t_max
         kernel = self._kernel(KernelOptions(self.tree.structure, stack_size=stack_size, counters=counters),
                               "vx_trace_rays")
-        mf = cl.mem_flags
-        d_o = cl.Buffer(self.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=o)
-        d_d = cl.Buffer(self.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=d)
+        d_o, d_d = self._upload(o), self._upload(d)
         v, d_v = self._buffer((n, 4), np.int32)
         t, d_t = self._buffer(n, np.float32)
         args = self._scene + [d_o, d_d, np.uint32(n), d_v, d_t]
@@ -173,12 +187,12 @@ class Tracer:
             cnt, d_cnt = self._buffer((n, 7), np.int32)
             args.append(d_cnt)
         group = TILE * TILE
-        kernel(self.queue, (-(-max(n, 1) // group) * group,), (group,), *args)
-        cl.enqueue_copy(self.queue, v, d_v)
-        cl.enqueue_copy(self.queue, t, d_t)
+        self._run(kernel, args, -(-max(n, 1) // group) * group, 0)
+        self._copy_back(v, d_v)
+        self._copy_back(t, d_t)
         if counters:
-            cl.enqueue_copy(self.queue, cnt, d_cnt)
-        self.queue.finish()
+            self._copy_back(cnt, d_cnt)
+        self._finish()
         return v[:, :3], t, cnt
 
     def probe_support(self):
@@ -202,8 +216,6 @@ class Tracer:
         (B, STRIDE) uint32
             Per block of ``kernels/cfg.toml``: warp executions with k active lanes.
         """
-        import pyopencl as cl
-
         from .cfg import kernel_cfg
         from .probes import STRIDE
 
@@ -211,8 +223,8 @@ class Tracer:
         spp = samples_for(rays, spp)
         frame = _Frame(self, view, KernelOptions(self.tree.structure, rays, stack_size, spp, probe=kind), seed)
         self._run(frame.kernel, frame.args + [d_hist], frame.n_items, 0)
-        cl.enqueue_copy(self.queue, hist, d_hist)
-        self.queue.finish()
+        self._copy_back(hist, d_hist)
+        self._finish()
         return hist
 
     def traced_pass(self, view, rays, spp=None, stack_size=8, seed=0):
@@ -243,8 +255,6 @@ class Tracer:
         -------
         TraceResult
         """
-        import pyopencl as cl
-
         spp = samples_for(rays, spp)
         options = KernelOptions(self.tree.structure, rays, stack_size, spp, counters, store_rays)
         frame = _Frame(self, view, options, seed)
@@ -264,8 +274,8 @@ class Tracer:
         frame.fetch()
         result.voxel, result.t = frame.v, frame.t
         for host, buf in hosts:
-            cl.enqueue_copy(self.queue, host, buf)
-        self.queue.finish()
+            self._copy_back(host, buf)
+        self._finish()
         if store_rays:
             result.ray_origin, result.ray_direction = hosts[0][0], hosts[1][0]
         if counters:
@@ -370,12 +380,10 @@ class _Frame:
 
     def fetch(self):
         """Copy the frame's outputs to the host arrays."""
-        import pyopencl as cl
-
-        q = self.tracer.queue
-        cl.enqueue_copy(q, self.pv, self._d_pv)
-        cl.enqueue_copy(q, self.pt, self._d_pt)
+        t = self.tracer
+        t._copy_back(self.pv, self._d_pv)
+        t._copy_back(self.pt, self._d_pt)
         if self.t is not None:
-            cl.enqueue_copy(q, self.v, self._d_v)
-            cl.enqueue_copy(q, self.t, self._d_t)
-        q.finish()
+            t._copy_back(self.v, self._d_v)
+            t._copy_back(self.t, self._d_t)
+        t._finish()
