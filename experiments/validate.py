@@ -11,16 +11,18 @@ and ``validate.json``; every measured column that is not available says why.
 
 import json
 import math
+
+import numpy as np
 from pathlib import Path
 
 from accel.util.atomic import atomic_path
 from accel.builders.trees import build_tree
-from simt.importers import import_profile
+from simt.importers import ANY_KERNEL, import_profile
 from simt.presets import get_preset
 from simt.run import simulate_frame
 from traversal.camera import make_view
 from traversal.cfg import kernel_cfg, target_cfg
-from traversal.probes import measured_efficiency, probe_support
+from traversal.probes import histogram_width, measured_efficiency
 from traversal.program import samples_for
 from traversal.tracer import Tracer
 
@@ -46,7 +48,7 @@ def run_validate(src, structures, rays_list, out, device=None, spp=None, stack_s
     """
     cfg = kernel_cfg()
     out = Path(out)
-    counters = import_profile(profile, profile_format) if profile else []
+    counters = None
     report = {"scene": src.name, "resolution": int(src.grid.resolution), "runs": []}
     for structure in structures:
         tracer = Tracer(build_tree(src.grid, structure), device)
@@ -55,6 +57,9 @@ def run_validate(src, structures, rays_list, out, device=None, spp=None, stack_s
         chosen = preset or ("h100-sxm" if support.kind == "nv" else "gcn-w9100")
         report.update(device=tracer.device_info.label, probe=support.kind, probe_note=support.reason,
                       width=width, preset=chosen)
+        if counters is None:
+            # AMD counter files without a wave size are read at the device's width.
+            counters = import_profile(profile, profile_format, wave_size=width) if profile else []
         view = make_view(src.scene, src.grid.grid_to_world, src.grid.dims, *(image or (None, None)))
         for rays in rays_list:
             n_spp = samples_for(rays, spp)
@@ -74,20 +79,46 @@ def run_validate(src, structures, rays_list, out, device=None, spp=None, stack_s
                 _, unweighted = measured_efficiency(hist, width)
                 run["probe"] = {"efficiency": overall, "unweighted": unweighted,
                                 "blocks": dict(zip(cfg.names, per_block.tolist()))}
+                run["probe"].update(_checks(hist, support.width, sim, cfg))
             else:
                 run["probe"] = {"unavailable": support.reason}
             kernel = "vx_primary" if rays == "primary" else "vx_secondary"
-            mine = [c for c in counters if kernel in c.kernel]
+            mine = [c for c in counters if kernel in c.kernel] or [c for c in counters if c.kernel == ANY_KERNEL]
             if mine:
                 c = mine[-1]
                 run["profiler"] = {"tool": c.tool, "kernel": c.kernel, "efficiency": c.efficiency,
-                                   "l1_hit_rate": c.l1_hit_rate, "l2_hit_rate": c.l2_hit_rate}
+                                   "quantity": c.quantity, "l1_hit_rate": c.l1_hit_rate, "l2_hit_rate": c.l2_hit_rate}
             else:
                 run["profiler"] = {"unavailable": f"no {kernel} launch in --profile" if profile else
                                    "no --profile file given (Nsight Compute, rocprof or GPUPerfAPI CSV)"}
             report["runs"].append(run)
     _write(report, out, cfg)
     return report
+
+
+def _checks(hist, width, sim, cfg):
+    """What the probe's histograms say beyond efficiency: the native width, and per-block execution counts.
+
+    * ``entry_width``: the fullest warp of the entry block, which every lane
+      of a full warp runs; it must be the width the probe was read at
+      (``width_ok``), else the device ran narrower or wider than assumed and
+      every measured efficiency is off by that ratio.
+    * per block, lane executions (sum of k over the histogram) against the
+      simulator's: the kernel is deterministic, so they are equal on any
+      device (``lanes_ok``) unless rays traced differently there.
+    * per block, warp executions against the simulator's: these differ by
+      how the hardware reconverges, which is what is being compared.
+    """
+    k = np.arange(hist.shape[1])
+    lanes = (np.asarray(hist, dtype=np.int64) @ k).tolist()
+    warps = np.asarray(hist, dtype=np.int64).sum(axis=1).tolist()
+    entry = histogram_width(hist, cfg.block("entry"))
+    sim_lanes, sim_warps = sim.get("block_lanes"), sim.get("block_steps")
+    return {"entry_width": entry, "width_ok": entry == width,
+            "lanes": dict(zip(cfg.names, lanes)), "warps": dict(zip(cfg.names, warps)),
+            "lanes_ok": None if sim_lanes is None else list(sim_lanes) == lanes,
+            "simulated_lanes": None if sim_lanes is None else dict(zip(cfg.names, sim_lanes)),
+            "simulated_warps": None if sim_warps is None else dict(zip(cfg.names, sim_warps))}
 
 
 def _write(report, out, cfg):
@@ -110,13 +141,28 @@ def _write(report, out, cfg):
             s, m = sim[key], probe.get(key)
             rows.append([label, _fmt(s), _fmt(m), _fmt(_diff(s, m))])
         if "efficiency" in prof:
-            rows.append([f"overall ({prof['tool']})", _fmt(sim["efficiency"]), _fmt(prof["efficiency"]),
+            # Not the simulator's quantity: the label says which one it is.
+            rows.append([f"{prof['tool']}: {prof.get('quantity') or 'efficiency'} (not block-weighted; "
+                         f"beside the simulated weighted figure)", _fmt(sim["efficiency"]), _fmt(prof["efficiency"]),
                          _fmt(_diff(sim["efficiency"], prof["efficiency"]))])
         for label, key in (("L1 hit rate", "l1_hit_rate"), ("L2 hit rate", "l2_hit_rate")):
             m = prof.get(key)
             rows.append([label, _fmt(sim[key]), _fmt(m), _fmt(_diff(sim[key], m))])
         lines.append("\n".join("| " + " | ".join(r) + " |" + ("\n|---|---|---|---|" if i == 0 else "")
                                for i, r in enumerate(rows)))
+        if "entry_width" in probe:
+            verdict = "matches" if probe["width_ok"] else "does NOT match"
+            lines.append(f"Native width: the entry block's fullest warp had {probe['entry_width']} active lanes, "
+                         f"which {verdict} the probe's width {report['width']}.")
+            counts = [["block", "lanes (simulated)", "lanes (measured)", "warps (simulated)", "warps (measured)"]]
+            for name in cfg.names:
+                counts.append([name, str((probe["simulated_lanes"] or {}).get(name, "n/a")), str(probe["lanes"][name]),
+                               str((probe["simulated_warps"] or {}).get(name, "n/a")), str(probe["warps"][name])])
+            lane_verdict = {True: "equal in every block", False: "DIFFERENT (rays traced differently?)",
+                            None: "not compared"}[probe["lanes_ok"]]
+            lines.append(f"Block executions: lane counts {lane_verdict}; warp counts differ by reconvergence.\n\n"
+                         + "\n".join("| " + " | ".join(r) + " |" + ("\n|---|---|---|---|---|" if i == 0 else "")
+                                      for i, r in enumerate(counts)))
     with atomic_path(out / "validate.md") as tmp:
         tmp.write_text("\n\n".join(lines) + "\n")
     with atomic_path(out / "validate.json") as tmp:

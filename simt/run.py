@@ -265,6 +265,7 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
             "resident_warps_mean": st.cache.resident_warps_mean, "occupancy": st.cache.occupancy,
             "block_efficiency": [float(a / (n * st.width)) if n else float("nan")
                                  for a, n in zip(st.block_active, st.block_steps)],
+            "block_steps": [int(n) for n in st.block_steps], "block_lanes": [int(a) for a in st.block_active],
             "seconds": seconds, "trace_seconds": trace_seconds, "simulate_seconds": simulate_seconds,
             "device": tracer.device_info.label,
         })

@@ -155,4 +155,71 @@ def test_validate_on_pocl_runs_through_and_says_what_is_not_measured(tmp_path, c
         assert 0 < run["simulated"]["efficiency"] <= 1
         assert run["profiler"]["tool"] == "Nsight Compute"
     table = (out / "validate.md").read_text()
-    assert "Measured active masks not available" in table and "| overall (Nsight Compute) |" in table
+    assert "Measured active masks not available" in table
+    assert "| Nsight Compute: threads per warp instruction / 32, all instructions (not block-weighted" in table
+    assert report["runs"][0]["profiler"]["quantity"].startswith("threads per warp instruction")
+
+
+def test_rocprofv3_long_format_valu_utilisation_from_raw_counters():
+    primary, secondary = import_profile(FIXTURES / "rocprofv3_counter_collection.csv", "rocprof")
+    assert (primary.tool, primary.kernel, secondary.kernel) == ("rocprofv3", "vx_primary", "vx_secondary")
+    # SQ_THREAD_CYCLES_VALU / (SQ_ACTIVE_INST_VALU * wave size)
+    assert primary.efficiency == pytest.approx(2_640_000 / (100_000 * 64))
+    assert primary.l2_hit_rate == pytest.approx(0.8875) and primary.l1_hit_rate is None
+    assert secondary.efficiency == pytest.approx(0.48)
+    (_, wave32) = import_profile(FIXTURES / "rocprofv3_counter_collection.csv", "rocprof", wave_size=32)
+    assert wave32.efficiency == pytest.approx(0.96)
+    assert "VALU instructions only" in primary.quantity
+
+
+def test_omniperf_metric_table_rows():
+    from simt.importers import ANY_KERNEL
+
+    (sol,) = import_profile(FIXTURES / "omniperf_sol.csv", "rocprof")
+    assert (sol.tool, sol.kernel) == ("Omniperf", ANY_KERNEL)
+    assert sol.efficiency == pytest.approx(40 / 64)
+    assert sol.l1_hit_rate == pytest.approx(0.615) and sol.l2_hit_rate == pytest.approx(0.9025)
+
+
+def test_every_profiler_figure_says_what_it_measures():
+    for name, fmt in (("ncu_details.csv", "ncu"), ("rocprof_results.csv", "rocprof"), ("gpa_counters.csv", "gpa"),
+                      ("omniperf_metrics.csv", "rocprof")):
+        for c in import_profile(FIXTURES / name, fmt):
+            assert c.quantity, name
+
+
+def test_probe_checks_width_and_block_executions_against_the_simulation(tmp_path):
+    from experiments.validate import _checks, _write
+    from traversal.cfg import kernel_cfg
+
+    cfg = kernel_cfg()
+    n = len(cfg.names)
+    hist = np.zeros((n, STRIDE), dtype=np.uint32)
+    entry, hit = cfg.block("entry"), cfg.block("hit")
+    hist[entry, 32] = 4                 # 4 full warps of 32 ran the entry block
+    hist[hit, [5, 27]] = [2, 1]         # 37 lanes hit, in 3 warp executions
+    sim = {"block_lanes": [0] * n, "block_steps": [0] * n}
+    sim["block_lanes"][entry], sim["block_steps"][entry] = 128, 4
+    sim["block_lanes"][hit], sim["block_steps"][hit] = 37, 2
+    c = _checks(hist, 32, sim, cfg)
+    assert c["entry_width"] == 32 and c["width_ok"] and c["lanes_ok"]
+    assert c["warps"]["hit"] == 3 and c["simulated_warps"]["hit"] == 2
+    assert not _checks(hist, 64, sim, cfg)["width_ok"]
+    sim["block_lanes"][hit] = 36
+    assert _checks(hist, 32, sim, cfg)["lanes_ok"] is False
+    per_block, overall = measured_efficiency(hist, 32)
+    blocks = dict(zip(cfg.names, [0.5] * n))
+    report = {"scene": "s", "resolution": 8, "device": "d", "width": 64, "preset": "p", "probe": "amd",
+              "probe_note": "n", "runs": [{
+                  "structure": "bvh", "rays": "primary", "milliseconds": 1.0,
+                  "simulated": {"efficiency": 0.5, "unweighted": 0.5, "blocks": blocks, "l1_hit_rate": 0.9,
+                                "l2_hit_rate": 0.8},
+                  "probe": {"efficiency": overall, "unweighted": overall, "blocks": blocks,
+                            **_checks(hist, 64, sim, cfg)},
+                  "profiler": {"tool": "rocprofv3", "efficiency": 0.4, "quantity": "VALU utilisation, VALU "
+                               "instructions only", "l1_hit_rate": None, "l2_hit_rate": 0.88}}]}
+    _write(report, tmp_path, cfg)
+    table = (tmp_path / "validate.md").read_text()
+    assert "fullest warp had 32 active lanes, which does NOT match the probe's width 64" in table
+    assert "lane counts DIFFERENT" in table
+    assert "| rocprofv3: VALU utilisation, VALU instructions only (not block-weighted" in table
