@@ -178,7 +178,7 @@ def cmd_validate(args):
     report = run_validate(src, args.structure or ["bvh", "kd", "octree"], args.rays or ["primary", "ao"],
                           args.output, device=args.device, spp=args.spp, stack_size=args.stack, seed=args.seed,
                           image=image, simd=args.simd, preset=args.preset, profile=args.profile,
-                          profile_format=args.profile_format, repeats=args.repeats)
+                          profile_format=args.profile_format, repeats=args.repeats, backend=args.backend)
     print(f"device {report['device']}, W = {report['width']}, preset {report['preset']}")
     print(f"probe: {report['probe'] or 'not available'} ({report['probe_note']})")
     for run in report["runs"]:
@@ -344,6 +344,9 @@ def _parser():
     va.add_argument("--preset", choices=list(PRESETS), help="cache preset (default: by vendor)")
     va.add_argument("--profile", help="profiler CSV to import")
     va.add_argument("--profile-format", choices=["ncu", "rocprof", "gpa"])
+    va.add_argument("--backend", choices=["opencl", "cuda"], default="opencl",
+                    help="run the timed and probed kernels through OpenCL (default) or the CUDA driver "
+                         "(PTX from clang; --device is then a CUDA ordinal)")
     va.add_argument("-o", "--output", required=True)
     va.set_defaults(func=cmd_validate)
 

@@ -38,8 +38,13 @@ def _diff(a, b):
 
 
 def run_validate(src, structures, rays_list, out, device=None, spp=None, stack_size=8, seed=0, image=None,
-                 simd=None, preset=None, profile=None, profile_format=None, repeats=3):
+                 simd=None, preset=None, profile=None, profile_format=None, repeats=3, backend="opencl"):
     """Run the three kernels per (structure, rays) and write the comparison (see the module docstring).
+
+    ``backend="cuda"`` runs the plain and probed kernels through the CUDA driver
+    (:class:`traversal.cuda.CudaTracer`, ``device`` a CUDA ordinal); the traced
+    kernel for the simulator then runs on OpenCL's default device (PoCL), which
+    records the same events.
 
     Returns
     -------
@@ -51,7 +56,13 @@ def run_validate(src, structures, rays_list, out, device=None, spp=None, stack_s
     counters = None
     report = {"scene": src.name, "resolution": int(src.grid.resolution), "runs": []}
     for structure in structures:
-        tracer = Tracer(build_tree(src.grid, structure), device)
+        tree = build_tree(src.grid, structure)
+        if backend == "cuda":
+            from traversal.cuda import CudaTracer
+
+            tracer, traces = CudaTracer(tree, int(device or 0)), Tracer(tree)
+        else:
+            tracer = traces = Tracer(tree, device)
         support = tracer.probe_support()
         width = simd or support.width or 64
         chosen = preset or ("h100-sxm" if support.kind == "nv" else "gcn-w9100")
@@ -65,7 +76,7 @@ def run_validate(src, structures, rays_list, out, device=None, spp=None, stack_s
             n_spp = samples_for(rays, spp)
             timed = tracer.trace(view, rays, spp=n_spp, stack_size=stack_size, seed=seed, repeats=repeats)
             sim = simulate_frame(src, structure, rays, [width], preset=chosen, out=out / "data", spp=n_spp,
-                                 stack_size=stack_size, seed=seed, image=image, tracer=tracer)[0]
+                                 stack_size=stack_size, seed=seed, image=image, tracer=traces)[0]
             run = {"structure": structure, "rays": rays, "milliseconds": timed.median_seconds * 1e3,
                    "simulated": {"weights": sim["weights"], "efficiency": sim["efficiency"],
                                  "unweighted": sim["efficiency_unweighted"],
