@@ -10,7 +10,7 @@ import pytest
 from accel.util.errors import InputError
 from experiments.cli import main
 from simt.importers import import_profile
-from traversal.probes import STRIDE, measured_efficiency, probe_support
+from traversal.probes import STRIDE, histogram_width, measured_efficiency, probe_support
 from traversal.program import KernelOptions
 
 FIXTURES = Path(__file__).parent / "data" / "profilers"
@@ -46,21 +46,81 @@ def test_a_wrong_profiler_file_is_named():
         import_profile(FIXTURES / "missing.csv", "ncu")
 
 
-def fake_device(vendor, gpu, extensions=""):
+def fake_device(platform, vendor, gpu, extensions="", **attrs):
     import pyopencl as cl
 
     kind = cl.device_type.GPU if gpu else cl.device_type.CPU
-    return SimpleNamespace(vendor=vendor, name=f"{vendor} device", type=kind, extensions=extensions)
+    return SimpleNamespace(platform=SimpleNamespace(name=platform), vendor=vendor, name=f"{vendor} device",
+                           type=kind, extensions=extensions, **attrs)
 
 
-def test_probe_kind_follows_the_vendor_and_never_guesses():
-    assert probe_support(fake_device("NVIDIA Corporation", True)).kind == "nv"
-    assert probe_support(fake_device("Advanced Micro Devices, Inc.", True)).width == 64
-    assert probe_support(fake_device("Intel(R) Corporation", True, "cl_khr_subgroup_ballot")).kind == "ballot"
-    none = probe_support(fake_device("The pocl project", False))
-    assert none.kind is None and "lock-step" in none.reason
+class FakeKernel:
+    """Answers CL_KERNEL_MAX_SUB_GROUP_SIZE_FOR_NDRANGE, or raises what a runtime without it raises."""
+
+    def __init__(self, size=None, error=None):
+        self.size, self.error, self.asked = size, error, []
+
+    def get_sub_group_info(self, device, param, local_size):
+        import pyopencl as cl
+
+        self.asked.append((param, local_size))
+        assert param == cl.kernel_sub_group_info.MAX_SUB_GROUP_SIZE_FOR_NDRANGE
+        if self.error:
+            raise self.error
+        return self.size
+
+
+def test_probe_kind_follows_the_platform_not_the_vendor_string():
+    nv = probe_support(fake_device("NVIDIA CUDA", "NVIDIA Corporation", True))
+    assert (nv.kind, nv.width) == ("nv", 32)
+    amd = probe_support(fake_device("AMD Accelerated Parallel Processing", "Advanced Micro Devices, Inc.", True,
+                                    wavefront_width_amd=32))
+    assert (amd.kind, amd.width) == ("amd", 32)
+    assert probe_support(fake_device("AMD Accelerated Parallel Processing", "Advanced Micro Devices, Inc.",
+                                     True)).width == 64
+    # PoCL's CUDA back-end and Mesa's rusticl report the GPU vendor but compile on their own:
+    # no inline PTX, no AMD built-ins, only a ballot where they offer one.
+    pocl_cuda = fake_device("Portable Computing Language", "NVIDIA Corporation", True)
+    assert probe_support(pocl_cuda).kind is None
+    rusticl = fake_device("rusticl", "AMD", True, "cl_khr_subgroups cl_khr_subgroup_ballot")
+    kernel = FakeKernel(32)
+    ballot = probe_support(rusticl, lambda: kernel, 64)
+    assert (ballot.kind, ballot.width) == ("ballot", 32) and kernel.asked[0][1] == (64,)
+
+
+def test_the_ballot_probe_is_for_gpus_only_and_its_width_is_asked_never_guessed():
+    import pyopencl as cl
+
+    # A CPU with cl_khr_subgroup_ballot (PoCL) gets no probe, and the kernel is not even built.
+    def never():
+        raise AssertionError("no probe kernel for a CPU")
+
+    cpu = probe_support(fake_device("Portable Computing Language", "GenuineIntel", False,
+                                    "cl_khr_subgroups cl_khr_subgroup_ballot"), never)
+    assert cpu.kind is None and "lock-step" in cpu.reason
+    intel = fake_device("Intel(R) OpenCL Graphics", "Intel(R) Corporation", True, "cl_khr_subgroup_ballot")
+    assert probe_support(intel, lambda: FakeKernel(16)).width == 16
+    assert probe_support(intel).kind is None  # no kernel to ask: no width, no probe
+    # A runtime that can not answer the query raises LogicError (CL_INVALID_OPERATION): reported, not raised.
+    err = cl.LogicError(cl._cl._ErrorRecord("clGetKernelSubGroupInfo failed: INVALID_OPERATION", -59, "x"))
+    refused = probe_support(intel, lambda: FakeKernel(error=err))
+    assert refused.kind is None and "could not be read" in refused.reason and "INVALID_OPERATION" in refused.reason
+    broken = probe_support(intel, lambda: FakeKernel(error=RuntimeError("OpenCL build failed for ...")))
+    assert broken.kind is None and "build failed" in broken.reason
+    assert probe_support(intel, lambda: FakeKernel(0)).kind is None
+    none = probe_support(fake_device("Some GPU platform", "Vendor", True))
+    assert none.kind is None and "cl_khr_subgroup_ballot" in none.reason
+
+
+def test_probe_build_options():
     assert "-DVX_PROBE_NV" in KernelOptions("bvh", probe="nv").defines()
     assert KernelOptions("bvh", probe="ballot").flags()[0] == "-cl-std=CL3.0"
+
+
+def test_histogram_width_is_the_entry_blocks_fullest_warp():
+    hist = np.zeros((2, STRIDE), dtype=np.uint32)
+    hist[0, [17, 32]] = [1, 5]
+    assert histogram_width(hist, 0) == 32 and histogram_width(hist, 1) == 0
 
 
 def test_pocl_has_no_probe():
@@ -95,4 +155,71 @@ def test_validate_on_pocl_runs_through_and_says_what_is_not_measured(tmp_path, c
         assert 0 < run["simulated"]["efficiency"] <= 1
         assert run["profiler"]["tool"] == "Nsight Compute"
     table = (out / "validate.md").read_text()
-    assert "Measured active masks not available" in table and "| overall (Nsight Compute) |" in table
+    assert "Measured active masks not available" in table
+    assert "| Nsight Compute: threads per warp instruction / 32, all instructions (not block-weighted" in table
+    assert report["runs"][0]["profiler"]["quantity"].startswith("threads per warp instruction")
+
+
+def test_rocprofv3_long_format_valu_utilisation_from_raw_counters():
+    primary, secondary = import_profile(FIXTURES / "rocprofv3_counter_collection.csv", "rocprof")
+    assert (primary.tool, primary.kernel, secondary.kernel) == ("rocprofv3", "vx_primary", "vx_secondary")
+    # SQ_THREAD_CYCLES_VALU / (SQ_ACTIVE_INST_VALU * wave size)
+    assert primary.efficiency == pytest.approx(2_640_000 / (100_000 * 64))
+    assert primary.l2_hit_rate == pytest.approx(0.8875) and primary.l1_hit_rate is None
+    assert secondary.efficiency == pytest.approx(0.48)
+    (_, wave32) = import_profile(FIXTURES / "rocprofv3_counter_collection.csv", "rocprof", wave_size=32)
+    assert wave32.efficiency == pytest.approx(0.96)
+    assert "VALU instructions only" in primary.quantity
+
+
+def test_omniperf_metric_table_rows():
+    from simt.importers import ANY_KERNEL
+
+    (sol,) = import_profile(FIXTURES / "omniperf_sol.csv", "rocprof")
+    assert (sol.tool, sol.kernel) == ("Omniperf", ANY_KERNEL)
+    assert sol.efficiency == pytest.approx(40 / 64)
+    assert sol.l1_hit_rate == pytest.approx(0.615) and sol.l2_hit_rate == pytest.approx(0.9025)
+
+
+def test_every_profiler_figure_says_what_it_measures():
+    for name, fmt in (("ncu_details.csv", "ncu"), ("rocprof_results.csv", "rocprof"), ("gpa_counters.csv", "gpa"),
+                      ("omniperf_metrics.csv", "rocprof")):
+        for c in import_profile(FIXTURES / name, fmt):
+            assert c.quantity, name
+
+
+def test_probe_checks_width_and_block_executions_against_the_simulation(tmp_path):
+    from experiments.validate import _checks, _write
+    from traversal.cfg import kernel_cfg
+
+    cfg = kernel_cfg()
+    n = len(cfg.names)
+    hist = np.zeros((n, STRIDE), dtype=np.uint32)
+    entry, hit = cfg.block("entry"), cfg.block("hit")
+    hist[entry, 32] = 4                 # 4 full warps of 32 ran the entry block
+    hist[hit, [5, 27]] = [2, 1]         # 37 lanes hit, in 3 warp executions
+    sim = {"block_lanes": [0] * n, "block_steps": [0] * n}
+    sim["block_lanes"][entry], sim["block_steps"][entry] = 128, 4
+    sim["block_lanes"][hit], sim["block_steps"][hit] = 37, 2
+    c = _checks(hist, 32, sim, cfg)
+    assert c["entry_width"] == 32 and c["width_ok"] and c["lanes_ok"]
+    assert c["warps"]["hit"] == 3 and c["simulated_warps"]["hit"] == 2
+    assert not _checks(hist, 64, sim, cfg)["width_ok"]
+    sim["block_lanes"][hit] = 36
+    assert _checks(hist, 32, sim, cfg)["lanes_ok"] is False
+    per_block, overall = measured_efficiency(hist, 32)
+    blocks = dict(zip(cfg.names, [0.5] * n))
+    report = {"scene": "s", "resolution": 8, "device": "d", "width": 64, "preset": "p", "probe": "amd",
+              "probe_note": "n", "runs": [{
+                  "structure": "bvh", "rays": "primary", "milliseconds": 1.0,
+                  "simulated": {"efficiency": 0.5, "unweighted": 0.5, "blocks": blocks, "l1_hit_rate": 0.9,
+                                "l2_hit_rate": 0.8},
+                  "probe": {"efficiency": overall, "unweighted": overall, "blocks": blocks,
+                            **_checks(hist, 64, sim, cfg)},
+                  "profiler": {"tool": "rocprofv3", "efficiency": 0.4, "quantity": "VALU utilisation, VALU "
+                               "instructions only", "l1_hit_rate": None, "l2_hit_rate": 0.88}}]}
+    _write(report, tmp_path, cfg)
+    table = (tmp_path / "validate.md").read_text()
+    assert "fullest warp had 32 active lanes, which does NOT match the probe's width 64" in table
+    assert "lane counts DIFFERENT" in table
+    assert "| rocprofv3: VALU utilisation, VALU instructions only (not block-weighted" in table
