@@ -180,7 +180,8 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
         resident warps, averaged over the steps it issued) and ``occupancy``
         (that over the preset's resident warps; see
         :attr:`simt.cache.CacheModel.occupancy`); ``block_steps`` (warp steps
-        issued per block of the graph); ``block_efficiency`` (per
+        issued per block of the graph) and ``block_lanes`` (active lanes over
+        them); ``block_efficiency`` (per
         block of the graph, unweighted, nan where never issued); wall-clock ``seconds`` in
         all, of which ``trace_seconds`` tracing and ``simulate_seconds``
         simulating (every width); and the device.
@@ -264,7 +265,6 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
             "l1_bytes": st.lines * p.l1.sector_bytes, "l2_bytes": (st.lines - st.l1_hits) * p.l1.sector_bytes,
             "dram_bytes": (st.lines - st.l1_hits - st.l2_hits) * p.l1.sector_bytes,
             "resident_warps_mean": st.cache.resident_warps_mean, "occupancy": st.cache.occupancy,
-            "block_steps": [int(n) for n in st.block_steps],
             "block_efficiency": [float(a / (n * st.width)) if n else float("nan")
                                  for a, n in zip(st.block_active, st.block_steps)],
             "block_steps": [int(n) for n in st.block_steps], "block_lanes": [int(a) for a in st.block_active],
