@@ -320,8 +320,9 @@ def _parser():
     m.add_argument("--simd", type=SIMD, action="append", help="SIMD width, 1..1024 (repeat for several; default 64)")
     m.add_argument("--preset", default="gcn-w9100", choices=list(PRESETS), help="cache preset")
     m.add_argument("--lane-events", help="also write lane_events and cache_trace: all, 8x8 tile numbers (0,5,9), or a rate (0.1)")
-    m.add_argument("--weights", help="TOML with [weights.STRUCTURE] tables overriding the block weights "
-                                     "(default: the table of the preset's target, traversal/kernels/weights/)")
+    m.add_argument("--weights", help="TOML with [weights.STRUCTURE] (every ray type) or [weights.STRUCTURE.RAYS] "
+                                     "tables overriding the block weights (default: the table of the preset's "
+                                     "target, traversal/kernels/weights/)")
     _frame_options(m)
     m.add_argument("--quiet", action="store_true", help="no progress bar")
     m.add_argument("-o", "--output", required=True, help="output folder of the datasets")

@@ -100,7 +100,7 @@ def _model(study, cells):
         "compiles them (edges and immediate post-dominators checked against the -O2 LLVM IR of every structure "
         "and pass by `tests/test_compiled.py`).",
         f"- Instruction weights: {_weight_tables(cells)}, counted per block in the kernels compiled for the "
-        "preset's target (`voxtrace weights`, `traversal/weights.py`).",
+        "preset's target, each ray type in the kernel it runs (`voxtrace weights`, `traversal/weights.py`).",
         f"- Warps and caches: preset `{p.name}`: {p.compute_units} compute units of up to {p.resident_warps} "
         f"resident warps; the warps of a 64-item work-group share one unit and its L1; {p.l1.size_bytes // 1024} "
         f"KiB L1 and {p.l2.size_bytes // 1024} KiB L2, LRU over {sectors} (`simt/presets.py` cites the sources).",
@@ -257,7 +257,7 @@ def write_report(study, out):
         *_model(study, at_hw),
         f"## Coherency: SIMD efficiency at W = {hw}",
         "Each cell: ISA-weighted / unweighted / traversal loop only. ISA-weighted: every block weighs as many "
-        f"instructions as the compiled kernel issues for it (weight table {_weight_tables(at_hw)}, "
+        f"instructions as the ray type's compiled kernel issues for it (weight table {_weight_tables(at_hw)}, "
         "`traversal/kernels/weights/`; for GCN the vector-ALU instructions, so this is the reference study's "
         "Table 1 form: its hardware counters measured VALU utilisation on a 64-wide GPU). Unweighted: every "
         "block weighs 1. Loop: ISA-weighted over the blocks of the traversal loop only.",

@@ -21,7 +21,7 @@ from simt.run import simulate_frame
 from traversal.camera import make_view
 from traversal.cfg import kernel_cfg, target_cfg
 from traversal.probes import measured_efficiency, probe_support
-from traversal.program import samples_for
+from traversal.program import KERNELS, samples_for
 from traversal.tracer import Tracer
 
 
@@ -69,14 +69,14 @@ def run_validate(src, structures, rays_list, out, device=None, spp=None, stack_s
             if support.kind:
                 hist = tracer.probe(view, rays, support.kind, spp=n_spp, stack_size=stack_size, seed=seed)
                 # The simulator's weights, so that the weighted figures compare like with like.
-                weights = target_cfg(get_preset(chosen).target).weights[structure]
+                weights = target_cfg(get_preset(chosen).target).weights_for(structure, rays)
                 per_block, overall = measured_efficiency(hist, width, weights)
                 _, unweighted = measured_efficiency(hist, width)
                 run["probe"] = {"efficiency": overall, "unweighted": unweighted,
                                 "blocks": dict(zip(cfg.names, per_block.tolist()))}
             else:
                 run["probe"] = {"unavailable": support.reason}
-            kernel = "vx_primary" if rays == "primary" else "vx_secondary"
+            kernel = KERNELS[rays]
             mine = [c for c in counters if kernel in c.kernel]
             if mine:
                 c = mine[-1]

@@ -33,10 +33,11 @@ still in progress.
     the cache model saw.
 ``blocks`` (per width)
     ``block`` int16, ``name``, ``steps`` int64, ``active_lanes`` int64,
-    ``weight`` float64, ``efficiency`` float64 (active lanes / (steps * W)).
+    ``weight`` float64 (as in ``cfg``), ``efficiency`` float64 (active
+    lanes / (steps * W)).
 ``cfg``
-    ``block`` int16, ``name``, ``doc``, ``weight`` float64 (the run's
-    structure), ``ipdom`` int16, ``ipdom_name``, ``buffer`` (or null),
+    ``block`` int16, ``name``, ``doc``, ``weight`` float64 (the weights of
+    the run's structure and ray type), ``ipdom`` int16, ``ipdom_name``, ``buffer`` (or null),
     ``successors`` (list of block names).
 ``summary``
     one row per (scene, resolution, structure, rays, width, preset): see

@@ -152,9 +152,12 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     batch_items : int
         Work-items traced per batch (a multiple of 64).
     weights : path-like, optional
-        TOML overriding the block weights (of the structures it has tables
-        for); by default the weights are the committed table of the preset's
-        target (:func:`traversal.cfg.target_cfg`).
+        TOML overriding the block weights (of the structures and ray types
+        it has tables for, :meth:`traversal.cfg.ControlFlowGraph.with_weights`);
+        by default the weights are the committed table of the preset's
+        target (:func:`traversal.cfg.target_cfg`).  Either way the frame is
+        weighed by the weights of ``rays``: those of the kernel build that
+        ray type runs.
     progress : callable, optional
         Called with (work-items done, work-items in all) after each batch.
     tracer : traversal.tracer.Tracer, optional
@@ -189,7 +192,7 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     widths = [check_width(w) for w in widths]
     p = get_preset(preset)
     cfg = target_cfg(p.target) if weights is None else target_cfg(p.target).with_weights(weights)
-    weight = cfg.weights[structure]
+    weight = cfg.weights_for(structure, rays)
     in_loop = np.zeros(len(cfg.names), dtype=bool)
     in_loop[list(cfg.loop_blocks())] = True
     if tracer is None:
@@ -253,7 +256,8 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
         rows.append({
             "scene": src.name, "resolution": int(src.grid.resolution), "structure": structure, "rays": rays,
             "width": st.width, "preset": p.name, "spp": traced.options.spp, "stack_size": stack_size,
-            "lanes": n_items, "events": total_events, "steps": st.steps, "weights": cfg.weight_sources[structure],
+            "lanes": n_items, "events": total_events, "steps": st.steps,
+            "weights": cfg.weight_sources[(structure, rays)],
             "efficiency": st.weighted_active / st.weighted_issued if st.weighted_issued else float("nan"),
             "efficiency_unweighted": st.active / (st.steps * st.width) if st.steps else float("nan"),
             "efficiency_loop": st.loop_active / st.loop_issued if st.loop_issued else float("nan"),

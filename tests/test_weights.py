@@ -7,12 +7,15 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from accel.builders.trees import STRUCTURES
+from accel.util.errors import InputError
 from experiments.scene_input import resolve_scene
 from simt.presets import PRESETS
 from simt.run import simulate_frame
 from traversal import compiled
 from traversal.cfg import WEIGHTS_DIR, kernel_cfg, regenerate_command, target_cfg, weight_table_path
-from traversal.weights import attribute, kernel_counts, split_functions, weight_tables
+from traversal.program import DEFAULT_SPP, KERNELS, RAY_TYPES, KernelOptions
+from traversal.weights import STACK_SIZE, attribute, kernel_counts, split_functions, weight_tables
 
 # Hand-written GCN: a prologue, an if without an else, a join, a loop whose header
 # has code before its marker, and block 3 twice (on the loop's two ways out).
@@ -189,15 +192,18 @@ def test_committed_tables_are_those_the_compiler_makes_now():
             f"{weight_table_path(target)} is stale; regenerate it with: {regenerate_command(target)}")
 
 
-def test_tables_cover_every_block_and_structure_and_load_per_target():
+def test_tables_cover_every_block_structure_and_ray_type_and_load_per_target():
     cfg = kernel_cfg()
     for preset in PRESETS.values():
         loaded = target_cfg(preset.target)
         data = tomllib.loads(weight_table_path(preset.target).read_text())
-        for structure, table in data["weights"].items():
-            assert list(table) == list(cfg.names)
-            np.testing.assert_array_equal(loaded.weights[structure], [float(table[n]) for n in cfg.names])
-            assert loaded.weight_sources[structure] == preset.target
+        assert list(data["weights"]) == list(STRUCTURES)
+        for structure, per_rays in data["weights"].items():
+            assert list(per_rays) == list(RAY_TYPES) and list(data["counts"][structure]) == list(RAY_TYPES)
+            for rays, table in per_rays.items():
+                assert list(table) == list(cfg.names)
+                np.testing.assert_array_equal(loaded.weights_for(structure, rays), [float(table[n]) for n in cfg.names])
+                assert loaded.weight_sources[(structure, rays)] == preset.target
     assert PRESETS["gcn-w9100"].target == "gfx701" and PRESETS["h100-sxm"].target == "sm_90"
 
 
@@ -219,17 +225,87 @@ def test_simulate_uses_the_presets_table_and_the_loop_efficiency_is_the_loop_ste
     steps = pq.read_table(tmp_path / "warp_steps", columns=["block", "active"])
     block, active = steps.column("block").to_numpy(), steps.column("active").to_numpy()
     cfg = target_cfg("sm_90")
-    w = cfg.weights["kd"][block]
+    w = cfg.weights_for("kd", "primary")[block]
     inside = np.isin(block, cfg.loop_blocks())
     assert inside.any() and not inside.all()
     assert row["efficiency_loop"] == pytest.approx((w * active)[inside].sum() / (w[inside].sum() * 32))
     assert row["efficiency"] == pytest.approx((w * active).sum() / (w.sum() * 32))
 
 
+def _counts(target, structure, rays):
+    """A ray type's weighed counts (valu: GCN targets only) in a committed table, per block."""
+    table = tomllib.loads(weight_table_path(target).read_text())["counts"][structure][rays]
+    return np.array([float(table[n]["valu"]) for n in kernel_cfg().names])
+
+
+def test_each_ray_type_is_weighed_by_the_kernel_it_runs(room, tmp_path):
+    cfg = kernel_cfg()
+    primary, ao = _counts("gfx701", "bvh", "primary"), _counts("gfx701", "bvh", "ao")
+    per_ray = [cfg.block(n) for n in ("entry", "sample", "root", "store")]
+    assert (primary[per_ray] != ao[per_ray]).all()  # else the check below could not tell the kernels apart
+    for rays, counts in (("primary", primary), ("ao", ao)):
+        out = tmp_path / rays
+        row = simulate_frame(room, "bvh", rays, [32], preset="gcn-w9100", out=out, spp=4, image=(16, 8))[0]
+        assert row["weights"] == "gfx701"
+        for dataset in ("cfg", "blocks"):
+            np.testing.assert_array_equal(pq.read_table(out / dataset).column("weight").to_numpy(), counts)
+        steps = pq.read_table(out / "warp_steps", columns=["block", "active"])
+        w = counts[steps.column("block").to_numpy()]
+        assert row["efficiency"] == pytest.approx((w * steps.column("active").to_numpy()).sum() / (w.sum() * 32))
+    # The table's counts are those of vx_primary and of the AO build of vx_secondary.
+    assert KERNELS["primary"] == "vx_primary" and KERNELS["ao"] == "vx_secondary"
+    for rays, counts in (("primary", primary), ("ao", ao)):
+        options = KernelOptions("bvh", rays=rays, spp=DEFAULT_SPP[rays], stack_size=STACK_SIZE, mark=True)
+        try:
+            asm = compiled.compile_kernel(options, compiled.get_target("gfx701"))
+        except compiled.CompilerMissing as err:
+            pytest.skip(str(err))
+        got = [c["valu"] for c, _ in kernel_counts(asm, "gcn", KERNELS[rays], len(cfg.names))]
+        np.testing.assert_array_equal(got, counts)
+
+
+def _blocks(value=1):
+    """TOML lines giving every block the weight ``value``."""
+    return "".join(f"{n} = {value}\n" for n in kernel_cfg().names)
+
+
 def test_an_override_file_names_itself_for_the_structures_it_has(room, tmp_path):
     ones = tmp_path / "ones.toml"
-    ones.write_text("[weights.kd]\n" + "".join(f"{n} = 1\n" for n in kernel_cfg().names))
+    ones.write_text("[weights.kd]\n" + _blocks())
     row = simulate_frame(room, "kd", "primary", [32], weights=ones, image=(16, 8))[0]
     assert row["weights"] == "ones.toml"
     assert row["efficiency"] == pytest.approx(row["efficiency_unweighted"])
-    assert target_cfg("gfx701").with_weights(ones).weight_sources["bvh"] == "gfx701"
+    cfg = target_cfg("gfx701").with_weights(ones)
+    assert all(cfg.weight_sources[("kd", r)] == "ones.toml" for r in RAY_TYPES)
+    assert cfg.weight_sources[("bvh", "primary")] == "gfx701"
+
+
+def test_an_override_file_may_weigh_one_ray_type(room, tmp_path):
+    ones = tmp_path / "ones.toml"
+    ones.write_text("[weights.kd.ao]\n" + _blocks())
+    row = simulate_frame(room, "kd", "ao", [32], weights=ones, spp=4, image=(16, 8))[0]
+    assert row["weights"] == "ones.toml"
+    assert row["efficiency"] == pytest.approx(row["efficiency_unweighted"])
+    cfg = target_cfg("gfx701").with_weights(ones)
+    np.testing.assert_array_equal(cfg.weights_for("kd", "ao"), np.ones(len(cfg.names)))
+    for rays in ("primary", "shadow", "soft"):
+        assert cfg.weight_sources[("kd", rays)] == "gfx701"
+        np.testing.assert_array_equal(cfg.weights_for("kd", rays), _counts("gfx701", "kd", rays))
+
+
+@pytest.mark.parametrize("text, message", [
+    ("[weights.kd.aoo]\n" + _blocks(), "weights.kd.aoo: unknown ray type; use primary, shadow, soft, ao"),
+    ("[weights.kd]\nentry = 1\n[weights.kd.ao]\n" + _blocks(),
+     "weights.kd.entry: a block weight beside per-ray-type tables (ao); give one or the other"),
+    ("[weights.kd.soft]\nentry = 1\n", "weights.kd.soft: missing blocks ["),
+    ("[weights.kd.soft]\n" + _blocks(-1), "weights.kd.soft.entry: expected a number >= 0"),
+    ("[weights.tree.ao]\n" + _blocks(), "weights.tree: unknown structure; use bvh, kd, octree"),
+    ("[weights.bvh]\n" + _blocks() + "[weights.kd.ao]\n" + _blocks(),
+     "[weights.STRUCTURE.RAYS] tables needed for every structure and ray type; missing weights.kd.primary, "),
+])
+def test_a_bad_weights_file_is_one_line_naming_file_and_field(tmp_path, text, message):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text)
+    with pytest.raises(InputError) as err:
+        kernel_cfg().with_weights(bad, complete=True)
+    assert str(err.value).startswith(f"{bad}: {message}") and "\n" not in str(err.value)

@@ -8,9 +8,11 @@ algorithm (Cooper, Harvey & Kennedy 2001) on the reversed graph.
 Block weights (instructions per execution) are not part of ``cfg.toml``:
 they are counted from the compiled kernels of each GPU target
 (:mod:`traversal.weights`) into one table file per target,
-``kernels/weights/TARGET.toml`` (:func:`target_cfg`), and any TOML of the
-same ``[weights.STRUCTURE]`` shape can override them
-(:meth:`ControlFlowGraph.with_weights`).
+``kernels/weights/TARGET.toml`` (:func:`target_cfg`), with one
+``[weights.STRUCTURE.RAYS]`` table per structure and ray type, because each
+ray type runs its own build of the kernels.  Any TOML of that shape, or with
+``[weights.STRUCTURE]`` tables that weigh every ray type of a structure
+alike, can override them (:meth:`ControlFlowGraph.with_weights`).
 """
 
 import tomllib
@@ -50,13 +52,13 @@ class ControlFlowGraph:
     edges : (B+1, B+1) bool
         ``edges[a, b]``: block b may follow block a; the last row and column
         are the virtual exit.
-    weights : dict of str to (B,) float64
-        Instructions per execution, per structure; empty in the graph of
-        :func:`kernel_cfg`, filled by :func:`target_cfg` and
-        :meth:`with_weights`.
-    weight_sources : dict of str to str
-        Per structure, what its weights came from: a target name or the
-        name of an override file.
+    weights : dict of (str, str) to (B,) float64
+        Instructions per execution, per (structure, ray type)
+        (:meth:`weights_for`); empty in the graph of :func:`kernel_cfg`,
+        filled by :func:`target_cfg` and :meth:`with_weights`.
+    weight_sources : dict of (str, str) to str
+        Per (structure, ray type), what its weights came from: a target
+        name or the name of an override file.
     """
 
     names: tuple
@@ -102,8 +104,31 @@ class ControlFlowGraph:
         dominated = set(range(n)) - _reach(succ, starts, {h})
         return tuple(sorted(int(b) for b in _reach(pred, [h], set(range(n)) - dominated)))
 
+    def weights_for(self, structure, rays):
+        """The weights of the blocks a ray type runs through a structure.
+
+        Parameters
+        ----------
+        structure : str
+            One of :data:`accel.builders.trees.STRUCTURES`.
+        rays : str
+            One of :data:`traversal.program.RAY_TYPES`.
+
+        Returns
+        -------
+        (B,) float64
+            Instructions per execution of each block in the kernel build of
+            that ray type (:data:`weights`).
+        """
+        return self.weights[(structure, rays)]
+
     def with_weights(self, path, source=None, complete=False):
-        """A copy whose weights of the structures a TOML file has ``[weights.STRUCTURE]`` tables for are replaced.
+        """A copy whose weights of the (structure, ray type) pairs a TOML file gives are replaced.
+
+        The file has, per structure it overrides, either ``[weights.STRUCTURE]``
+        (block weights for every ray type) or ``[weights.STRUCTURE.RAYS]``
+        tables (block weights for one ray type each); pairs it does not give
+        keep their weights.
 
         Parameters
         ----------
@@ -111,7 +136,13 @@ class ControlFlowGraph:
         source : str, optional
             The name of these weights in :attr:`weight_sources` (default: the file name).
         complete : bool
-            Require a table for every structure.
+            Require weights for every structure and ray type.
+
+        Raises
+        ------
+        InputError
+            One line naming the file and the field, if the file is missing,
+            is not TOML, or has a table of the wrong shape.
         """
         try:
             data = tomllib.loads(Path(path).read_text())
@@ -136,7 +167,7 @@ def regenerate_command(target):
 
 @lru_cache(maxsize=None)
 def target_cfg(target):
-    """The graph with the weights of a target's committed table (every structure), named by the target.
+    """The graph with the weights of a target's committed table (every structure and ray type), named by the target.
 
     Raises :class:`InputError`, naming the command that makes the table, if
     the table is missing or does not fit the blocks of ``cfg.toml``.
@@ -160,24 +191,65 @@ def _reach(succ, starts, avoid):
 
 
 def _weights(data, names, path, required=True):
-    tables = data.get("weights", {})
+    """The block weights of a TOML document, per (structure, ray type) it gives.
+
+    Parameters
+    ----------
+    data : dict
+        The parsed document: ``[weights.STRUCTURE]`` tables of block weights,
+        or of ``RAYS`` sub-tables of block weights (see :meth:`ControlFlowGraph.with_weights`).
+    names : tuple of str
+        Block names.
+    path : path-like
+        The file, for error messages.
+    required : bool
+        Require every structure and ray type.
+
+    Returns
+    -------
+    dict of (str, str) to (B,) float64
+    """
+    # Imported here: traversal.program imports this module for the block ids.
+    from .program import RAY_TYPES
+
     out = {}
-    for structure, table in tables.items():
+    for structure, table in data.get("weights", {}).items():
+        field_ = f"weights.{structure}"
         if structure not in STRUCTURES:
-            raise InputError(f"{path}: weights.{structure}: unknown structure; use {', '.join(STRUCTURES)}")
-        unknown = set(table) - set(names)
-        if unknown:
-            raise InputError(f"{path}: weights.{structure}: unknown blocks {sorted(unknown)}; blocks are {names}")
-        missing = set(names) - set(table)
-        if missing:
-            raise InputError(f"{path}: weights.{structure}: missing blocks {sorted(missing)}")
-        bad = [k for k, v in table.items() if isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0]
-        if bad:
-            raise InputError(f"{path}: weights.{structure}.{bad[0]}: expected a number >= 0")
-        out[structure] = np.array([float(table[n]) for n in names])
-    if required and set(out) != set(STRUCTURES):
-        raise InputError(f"{path}: [weights.*] tables needed for {', '.join(STRUCTURES)}")
+            raise InputError(f"{path}: {field_}: unknown structure; use {', '.join(STRUCTURES)}")
+        if not isinstance(table, dict):
+            raise InputError(f"{path}: {field_}: expected a table of block weights or of ray types")
+        per_rays = {k: v for k, v in table.items() if isinstance(v, dict)}
+        if not per_rays:
+            out.update(dict.fromkeys([(structure, r) for r in RAY_TYPES], _block_weights(table, names, path, field_)))
+            continue
+        flat = [k for k in table if k not in per_rays]
+        if flat:
+            raise InputError(f"{path}: {field_}.{flat[0]}: a block weight beside per-ray-type tables "
+                             f"({', '.join(per_rays)}); give one or the other")
+        for rays, sub in per_rays.items():
+            if rays not in RAY_TYPES:
+                raise InputError(f"{path}: {field_}.{rays}: unknown ray type; use {', '.join(RAY_TYPES)}")
+            out[(structure, rays)] = _block_weights(sub, names, path, f"{field_}.{rays}")
+    missing = [f"{s}.{r}" for s in STRUCTURES for r in RAY_TYPES if (s, r) not in out]
+    if required and missing:
+        raise InputError(f"{path}: [weights.STRUCTURE.RAYS] tables needed for every structure and ray type; "
+                         f"missing weights.{', weights.'.join(missing)}")
     return out
+
+
+def _block_weights(table, names, path, field_):
+    """(B,) float64 of a table with a number >= 0 for every block, else an :class:`InputError` naming ``field_``."""
+    unknown = set(table) - set(names)
+    if unknown:
+        raise InputError(f"{path}: {field_}: unknown blocks {sorted(unknown)}; blocks are {names}")
+    missing = set(names) - set(table)
+    if missing:
+        raise InputError(f"{path}: {field_}: missing blocks {sorted(missing)}")
+    bad = [k for k, v in table.items() if isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0]
+    if bad:
+        raise InputError(f"{path}: {field_}.{bad[0]}: expected a number >= 0")
+    return np.array([float(table[n]) for n in names])
 
 
 def reverse_post_order(root, successors):

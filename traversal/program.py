@@ -32,6 +32,9 @@ SECONDARY_CODES = {"shadow": 1, "soft": 2, "ao": 3}
 DEFAULT_SPP = {"primary": 1, "shadow": 1, "soft": 36, "ao": 36}
 """Rays per pixel of each type in the reference study."""
 
+KERNELS = {"primary": "vx_primary", "shadow": "vx_secondary", "soft": "vx_secondary", "ao": "vx_secondary"}
+"""The kernel whose launch is measured for each ray type (secondary rays run pass 1 first)."""
+
 
 def samples_for(rays, spp=None):
     """Rays per pixel of a ray type: 1 for primary and shadow rays, else ``spp`` (default 36)."""

@@ -67,13 +67,19 @@ lacks (optimised away) count 0, and the table says so.
 
 Kernels
 -------
-The study's builds (stack of 8 entries): kernel ``vx_primary`` of the primary
-build and ``vx_secondary`` of the AO build (36 samples per pixel; the loop
-count does not change a block's code).  The table keeps one weight per
-(structure, block), since the simulator weighs every ray type alike: the
-mean of the two kernels' counts.  Their traversal blocks are the same code
-up to register allocation; they differ in the per-ray blocks (camera ray or
-AO sample, result stores), and both kernels' counts are kept in the table.
+Each ray type runs its own build (stack of 8 entries, the study's samples per
+pixel, :data:`traversal.program.DEFAULT_SPP`), and the kernel measured for it
+(:data:`traversal.program.KERNELS`): ``vx_primary`` for primary rays,
+``vx_secondary`` built with the ray type's ``VX_RAYS`` for shadow, soft and
+AO rays.  So the table keeps one weight per (structure, ray type, block),
+each the count in that ray type's kernel, and the simulator weighs a frame
+by its ray type's.  The builds' traversal blocks are the same code up to
+register allocation; they differ in the per-ray blocks: the camera ray and
+the result stores of ``vx_primary``, and the sample of each secondary ray
+type (a shadow ray to the point light, a point on the area light, a
+cosine-weighted AO direction), which with the scheduling across markers
+described above also moves instructions between ``entry``, ``sample`` and
+``root``.
 """
 
 import re
@@ -85,7 +91,7 @@ from accel.builders.trees import STRUCTURES
 
 from . import compiled
 from .cfg import immediate_dominators, kernel_cfg, regenerate_command, reverse_post_order
-from .program import KernelOptions
+from .program import DEFAULT_SPP, KERNELS, RAY_TYPES, KernelOptions
 
 GCN_CLASSES = (("valu", ("v_",)), ("vmem", ("buffer_", "tbuffer_", "global_", "flat_", "scratch_", "image_")),
                ("lds", ("ds_",)), ("scalar", ("s_",)))
@@ -97,8 +103,6 @@ QUANTITIES = {"gcn": ("valu", "vmem", "lds", "scalar", "total"), "ptx": ("total"
 WEIGHT = {"gcn": "valu", "ptx": "total"}
 """The count each ISA's weights are: what its utilisation counter averages over."""
 
-KERNELS = (("vx_primary", "primary", 1), ("vx_secondary", "ao", 36))
-"""(kernel, ray type of its build, samples per pixel): the kernels the weights are read from."""
 
 STACK_SIZE = 8
 """Short-stack entries of the study's build."""
@@ -339,7 +343,7 @@ def kernel_counts(asm, isa, kernel, n_blocks):
 
 @dataclass(frozen=True)
 class WeightTables:
-    """The counts of every (structure, kernel, block) for one target, and the weights made of them.
+    """The counts of every (structure, ray type, block) for one target, and the weights made of them.
 
     Attributes
     ----------
@@ -347,7 +351,8 @@ class WeightTables:
     names : tuple of str
         Block names (``kernels/cfg.toml``).
     counts : dict of (str, str) to list of (dict, int)
-        Per (structure, kernel): :func:`kernel_counts`.
+        Per (structure, ray type): :func:`kernel_counts` of the kernel the
+        ray type runs (:data:`traversal.program.KERNELS`) in its build.
     clang : str
         The compiler's version line.
     """
@@ -357,42 +362,43 @@ class WeightTables:
     counts: dict
     clang: str
 
-    def weights(self, structure):
-        """The weight of each block: the mean over :data:`KERNELS` of the counted quantity."""
+    def weights(self, structure, rays):
+        """The weight of each block for a ray type: the counted quantity in the kernel it runs."""
         q = WEIGHT[self.target.isa]
-        return [sum(self.counts[(structure, k)][b][0][q] for k, _, _ in KERNELS) / len(KERNELS)
-                for b in range(len(self.names))]
+        return [c[q] for c, _ in self.counts[(structure, rays)]]
 
     def to_toml(self):
-        """The table file: a header, ``[weights.STRUCTURE]``, then ``[counts.STRUCTURE.KERNEL]``."""
+        """The table file: a header, ``[weights.STRUCTURE.RAYS]``, then ``[counts.STRUCTURE.RAYS]``."""
         t = self.target
         q = WEIGHT[t.isa]
         what = "vector-ALU instructions" if q == "valu" else "PTX instructions"
-        builds = "; ".join(
-            f"{k} of " + " ".join(KernelOptions("bvh", rays=r, spp=s, stack_size=STACK_SIZE, mark=True).flags())
-            .replace("VX_STRUCTURE_BVH", "VX_STRUCTURE_{BVH,KD,OCTREE}") for k, r, s in KERNELS)
         lines = [
             f"# Instruction weights of the traversal kernels for {t.name} ({t.doc}).",
             "# Generated; do not edit. Regenerate with:",
             f"#   {regenerate_command(t.name)}",
             f"# Compiler: {self.clang}; -O2 with libclc's {t.libclc} (traversal/compiled.py).",
-            f"# Kernels and their build options: {builds}.",
-            f"# [weights.STRUCTURE]: per block, the {q} count ({what}),",
-            "# the mean of the kernels below; [counts.STRUCTURE.KERNEL]: each kernel's counts per block",
-            "# (mean over the block's copies in the kernel) and its number of copies.",
+            "# The kernel each ray type runs, and the options of its build:",
+        ]
+        lines += [f"#   {r}: {KERNELS[r]} of " + " ".join(_options("bvh", r).flags())
+                  .replace("VX_STRUCTURE_BVH", "VX_STRUCTURE_{BVH,KD,OCTREE}") for r in RAY_TYPES]
+        lines += [
+            f"# [weights.STRUCTURE.RAYS]: per block, the {q} count ({what}) in the kernel that ray type",
+            "# runs; [counts.STRUCTURE.RAYS]: all of that kernel's counts per block (mean over the block's",
+            "# copies in the kernel) and its number of copies.",
             "# Attribution of instructions to blocks: traversal/weights.py.",
         ]
-        missing = sorted({f"{self.names[b]} ({s}, {k})" for (s, k), rows in self.counts.items()
+        missing = sorted({f"{self.names[b]} ({s}, {r})" for (s, r), rows in self.counts.items()
                           for b, (_, n) in enumerate(rows) if n == 0})
         if missing:
             lines.append(f"# Blocks without a marker in a kernel (counted 0 there): {', '.join(missing)}.")
         for s in STRUCTURES:
-            lines += ["", f"[weights.{s}]"]
-            lines += [f"{n} = {_number(w)}" for n, w in zip(self.names, self.weights(s))]
+            for r in RAY_TYPES:
+                lines += ["", f"[weights.{s}.{r}]"]
+                lines += [f"{n} = {_number(w)}" for n, w in zip(self.names, self.weights(s, r))]
         for s in STRUCTURES:
-            for k, _, _ in KERNELS:
-                lines += ["", f"[counts.{s}.{k}]"]
-                for n, (c, copies) in zip(self.names, self.counts[(s, k)]):
+            for r in RAY_TYPES:
+                lines += ["", f"[counts.{s}.{r}]"]
+                for n, (c, copies) in zip(self.names, self.counts[(s, r)]):
                     fields = ", ".join(f"{x} = {_number(c[x])}" for x in QUANTITIES[t.isa])
                     lines.append(f"{n} = {{ {fields}, copies = {copies} }}")
         return "\n".join(lines) + "\n"
@@ -402,6 +408,11 @@ def _number(x):
     """A count as TOML: an integer where it is one, else at most two decimals."""
     x = float(x)
     return str(int(x)) if x.is_integer() else f"{x:.2f}".rstrip("0")
+
+
+def _options(structure, rays):
+    """The build of a ray type's kernel that the weights are read from (the study's samples per pixel)."""
+    return KernelOptions(structure, rays=rays, spp=DEFAULT_SPP[rays], stack_size=STACK_SIZE, mark=True)
 
 
 def weight_tables(target):
@@ -414,8 +425,8 @@ def weight_tables(target):
     names = kernel_cfg().names
     counts = {}
     for s in STRUCTURES:
-        for kernel, rays, spp in KERNELS:
-            options = KernelOptions(s, rays=rays, spp=spp, stack_size=STACK_SIZE, mark=True)
-            counts[(s, kernel)] = kernel_counts(compiled.compile_kernel(options, t), t.isa, kernel, len(names))
+        for rays in RAY_TYPES:
+            asm = compiled.compile_kernel(_options(s, rays), t)
+            counts[(s, rays)] = kernel_counts(asm, t.isa, KERNELS[rays], len(names))
     version = subprocess.run([compiled.clang(), "--version"], capture_output=True, text=True).stdout
     return WeightTables(t, names, counts, version.splitlines()[0].strip())
