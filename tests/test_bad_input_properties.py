@@ -57,26 +57,19 @@ def damage(data, edits):
     return bytes(data)
 
 
+FILES = {"voxels": ("v.parquet", load_voxels, check_grid), "tree": ("t.parquet", load_tree, check_tree)}
+
+
+@pytest.mark.parametrize("kind", FILES)
 @SETTINGS
 @given(edits=st.lists(st.tuples(st.integers(0, 2**20), st.integers(0, 255)), min_size=1, max_size=8),
        cut=st.none() | st.integers(0, 4000))
-def test_damaged_voxel_bytes(files, edits, cut):
-    folder = files
-    data = damage((folder / "v.parquet").read_bytes(), edits)
-    path = folder / "damaged-v.parquet"
+def test_damaged_file_bytes(files, kind, edits, cut):
+    name, load, check = FILES[kind]
+    data = damage((files / name).read_bytes(), edits)
+    path = files / f"damaged-{name}"
     path.write_bytes(data if cut is None else data[:cut])
-    load_or_input_error(load_voxels, check_grid, path)
-
-
-@SETTINGS
-@given(edits=st.lists(st.tuples(st.integers(0, 2**20), st.integers(0, 255)), min_size=1, max_size=8),
-       cut=st.none() | st.integers(0, 4000))
-def test_damaged_tree_bytes(files, edits, cut):
-    folder = files
-    data = damage((folder / "t.parquet").read_bytes(), edits)
-    path = folder / "damaged-t.parquet"
-    path.write_bytes(data if cut is None else data[:cut])
-    load_or_input_error(load_tree, check_tree, path)
+    load_or_input_error(load, check, path)
 
 
 def rewrite(src, dst, key, value):
@@ -86,24 +79,22 @@ def rewrite(src, dst, key, value):
     pq.write_table(table.replace_schema_metadata(meta), dst)
 
 
-@SETTINGS
-@given(key=st.sampled_from(["format", "format_version", "resolution", "dims", "grid_to_world", "source",
-                            "triangles", "degenerate_dropped"]),
-       value=JSON | st.binary(max_size=12))
-def test_random_voxel_metadata(files, key, value):
-    folder = files
-    rewrite(folder / "v.parquet", folder / "meta-v.parquet", key, value)
-    load_or_input_error(load_voxels, check_grid, folder / "meta-v.parquet")
+METADATA_KEYS = {
+    "voxels": ["format", "format_version", "resolution", "dims", "grid_to_world", "source", "triangles",
+               "degenerate_dropped"],
+    "tree": ["format", "format_version", "structure", "node_layout", "root", "root_cell", "dims", "grid_to_world",
+             "stats"],
+}
 
 
+@pytest.mark.parametrize("kind", FILES)
 @SETTINGS
-@given(key=st.sampled_from(["format", "format_version", "structure", "node_layout", "root", "root_cell", "dims",
-                            "grid_to_world", "stats"]),
-       value=JSON | st.binary(max_size=12))
-def test_random_tree_metadata(files, key, value):
-    folder = files
-    rewrite(folder / "t.parquet", folder / "meta-t.parquet", key, value)
-    load_or_input_error(load_tree, check_tree, folder / "meta-t.parquet")
+@given(data=st.data(), value=JSON | st.binary(max_size=12))
+def test_random_metadata(files, kind, data, value):
+    name, load, check = FILES[kind]
+    key = data.draw(st.sampled_from(METADATA_KEYS[kind]), label="key")
+    rewrite(files / name, files / f"meta-{name}", key, value)
+    load_or_input_error(load, check, files / f"meta-{name}")
 
 
 TOML_VALUE = st.one_of(st.integers(-10**6, 10**6), st.floats(allow_nan=False), st.text(max_size=6), st.booleans(),
