@@ -11,8 +11,11 @@ A run holds an exclusive lock on its output folder (``OUT/.lock``, naming its
 pid): a second ``voxtrace run`` on the same folder stops at once with status 2.
 """
 
+import contextlib
 import json
 import shutil
+import signal
+import threading
 import time
 from pathlib import Path
 
@@ -93,6 +96,20 @@ def run_job(job, study, out, cache, key):
             tmp.write_text(json.dumps(cell, indent=1))
 
 
+@contextlib.contextmanager
+def _signals_held():
+    """Hold SIGINT and SIGTERM back (on the main thread) until the block is done; they are delivered then."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held = {signal.SIGINT, signal.SIGTERM}
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
 def run_study(study, out, scenes=None, quiet=False):
     """Run every job not yet done, then write the report.
 
@@ -124,9 +141,11 @@ def _run_study(study, out, scenes, quiet, write_manifest, write_report):
             run_job(job, study, out, cache, key)
             bar.update(1)
     finally:
-        # Also when interrupted: the report of the cells done so far.
+        # Also when interrupted: the report of the cells done so far.  A signal that comes while it is
+        # written waits until it is whole (and then ends the run as it would have).
         bar.close()
-        write_report(study, out)
+        with _signals_held():
+            write_report(study, out)
     if not quiet:
         print(f"{len(todo)} cells run in {time.perf_counter() - t0:.0f} s, {len(jobs) - len(todo)} already done "
               f"-> {out / 'REPORT.md'}")
