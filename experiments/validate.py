@@ -132,6 +132,40 @@ def _checks(hist, width, sim, cfg):
             "simulated_warps": None if sim_warps is None else dict(zip(cfg.names, sim_warps))}
 
 
+def summary_table(report):
+    """Measured against simulated efficiency per block, every run of a ``validate.json`` report, as Markdown.
+
+    One row per (structure, rays, block) the simulator or the probe saw run,
+    then the two overall figures; ``n/a`` where the probe was not available.
+
+    Parameters
+    ----------
+    report : dict
+        What :func:`run_validate` returns (``validate.json``).
+
+    Returns
+    -------
+    str
+    """
+    rows = [["structure", "rays", "block", "simulated", "measured", "difference", "warps sim/meas"]]
+    for run in report["runs"]:
+        sim, probe = run["simulated"], run["probe"]
+        for name, s in sim["blocks"].items():
+            m = probe.get("blocks", {}).get(name)
+            if (s is None or math.isnan(s)) and (m is None or math.isnan(m)):
+                continue
+            warps = (f"{(probe.get('simulated_warps') or {}).get(name, 'n/a')}/{probe['warps'][name]}"
+                     if "warps" in probe else "n/a")
+            rows.append([run["structure"], run["rays"], name, _fmt(s), _fmt(m), _fmt(_diff(s, m)), warps])
+        for label, key in (("overall (ISA-weighted)", "efficiency"), ("overall (unweighted)", "unweighted")):
+            rows.append([run["structure"], run["rays"], label, _fmt(sim[key]), _fmt(probe.get(key)),
+                         _fmt(_diff(sim[key], probe.get(key))), ""])
+    head = (f"Measured ({report['probe'] or 'no probe'}) against simulated efficiency per block; "
+            f"{report['device']}, W = {report['width']}, preset {report['preset']}.\n\n")
+    return head + "\n".join("| " + " | ".join(r) + " |" + ("\n|---|---|---|---|---|---|---|" if i == 0 else "")
+                             for i, r in enumerate(rows)) + "\n"
+
+
 def _write(report, out, cfg):
     lines = [f"# Validation: {report['scene']} at {report['resolution']}",
              f"Device {report['device']}; simulated at W = {report['width']} with preset `{report['preset']}`.",
@@ -151,16 +185,24 @@ def _write(report, out, cfg):
         for label, key in (("overall (weighted)", "efficiency"), ("overall (unweighted)", "unweighted")):
             s, m = sim[key], probe.get(key)
             rows.append([label, _fmt(s), _fmt(m), _fmt(_diff(s, m))])
-        if "efficiency" in prof:
-            # Not the simulator's quantity: the label says which one it is.
-            rows.append([f"{prof['tool']}: {prof.get('quantity') or 'efficiency'} (not block-weighted; "
-                         f"beside the simulated weighted figure)", _fmt(sim["efficiency"]), _fmt(prof["efficiency"]),
-                         _fmt(_diff(sim["efficiency"], prof["efficiency"]))])
         for label, key in (("L1 hit rate", "l1_hit_rate"), ("L2 hit rate", "l2_hit_rate")):
             m = prof.get(key)
             rows.append([label, _fmt(sim[key]), _fmt(m), _fmt(_diff(sim[key], m))])
         lines.append("\n".join("| " + " | ".join(r) + " |" + ("\n|---|---|---|---|" if i == 0 else "")
                                for i, r in enumerate(rows)))
+        if "efficiency" in prof:
+            # Not the simulator's quantity (it weighs by the instructions the GPU ran): a table of its
+            # own, beside the simulator's two figures, and no difference taken.
+            figures = [["figure", "quantity", "value"],
+                       ["simulator", "ISA-weighted efficiency (block instructions of the target)",
+                        _fmt(sim["efficiency"])],
+                       ["simulator", "unweighted efficiency (every block alike)", _fmt(sim["unweighted"])],
+                       [f"{prof['tool']} ({prof['kernel']})", prof.get("quantity") or "efficiency",
+                        _fmt(prof["efficiency"])]]
+            lines.append(f"Profiler figure: a different quantity from the simulator's, weighed by the real "
+                         f"instruction stream; shown beside, not subtracted.\n\n"
+                         + "\n".join("| " + " | ".join(r) + " |" + ("\n|---|---|---|" if i == 0 else "")
+                                      for i, r in enumerate(figures)))
         if "entry_width" in probe:
             verdict = "matches" if probe["width_ok"] else "does NOT match"
             lines.append(f"Native width: the entry block's fullest warp had {probe['entry_width']} active lanes, "

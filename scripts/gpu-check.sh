@@ -1,159 +1,141 @@
 #!/usr/bin/env bash
-# One-command GPU check.  On a Linux machine with an NVIDIA or AMD GPU and its driver:
+# The first-GPU check: measured against simulated figures in one run of under 8 minutes.
 #
-#   scripts/gpu-check.sh [OUT_DIR]          (default: gpu-check-YYYYmmdd-HHMMSS)
+#   scripts/gpu-check.sh [OUT_DIR]          (default: gpu-check)
 #
-# Installs nothing from the network: run it from a checkout where `pip install -e ".[test,cuda]"`
-# has been done, or from wheels fetched by scripts/gpu-wheels.sh (set VOXTRACE_PYTHON to that
-# venv's python).  Every step logs to OUT_DIR and a failing step does not stop the others; the
-# summary at the end lists what passed, failed or was skipped, and the exit status is 1 if any
-# step failed.  Steps:
+# Written for the machine it will meet: one NVIDIA H100, Python 3.12, no network, the NVIDIA
+# driver and CUDA (ptxas, ncu) present, numpy preinstalled.  What travels with the checkout is
+# made here first by scripts/gpu-wheels.sh, in gpu-wheels/ (git-ignored): the cuda-bindings
+# wheels, installed into a venv beside the system's packages, and the PTX of every kernel the
+# check runs, since the GPU machine has no clang.  `validate` needs the project's other
+# dependencies (numba, pyarrow, pyopencl with PoCL, scipy, ...): their wheels are far over the
+# 64 MiB that travels, so they must be there already (the venv sees the system's packages);
+# where they are not, the validate steps fail and say so, and the first two still stand.
 #
-#   env       nvidia-smi / rocm-smi, clang, ptxas, Python packages, OpenCL devices
-#   icd       the NVIDIA OpenCL ICD registered for this run (OCL_ICD_VENDORS) when the system has not
-#   tests     the CPU test files that concern the GPU path (probes, compiled kernels, CUDA launch)
-#   probe     one probed frame per structure on the GPU: entry-block width against the probe's
-#   validate  `voxtrace validate` on builtin:room (BVH, KD, octree; primary and AO rays) over OpenCL
-#   cuda      the same through the CUDA driver (--backend cuda), where cuda-bindings imports
-#   profile   an Nsight Compute (ncu) or rocprofv3 capture of the BVH's AO run, compared in validate
+# The whole run is under a hard `timeout` (470 s), each step under its own.  OUT_DIR ends up
+# with at most 8 files (README: "Checking on a GPU"):
 #
-# Nothing here has run on GPU hardware yet: read the summary and the logs, not just the status.
+#   device.txt       GPU, driver, CUDA, ptxas and ncu versions, Python and its packages
+#   probe-check.txt  the synthetic kernel of known divergence: its probe histogram against the
+#                    exact expectation (traversal/probe_check.py); the step fails unless exact
+#   ncu.csv          Nsight Compute's raw page (CSV only, from its report) of the CUDA path's
+#                    BVH AO run: the vx_secondary launches
+#   validate.md      `validate --backend cuda`: BVH, KD tree, octree; primary and AO rays;
+#   validate.json    320 x 176, 4 AO samples, ncu.csv imported
+#   summary.md       measured against simulated efficiency per block, every run
+#   gpu-check.log    every step's output, and the step table: PASS / FAIL / SKIP
+#
+# The exit status is 0 only if every step passed.
 set -uo pipefail
 
+if [[ -z ${VOXTRACE_CHECK_INNER:-} ]]; then
+    export VOXTRACE_CHECK_INNER=1
+    exec timeout --kill-after=10 470 bash "$0" "$@"
+fi
+
 here=$(cd "$(dirname "$0")/.." && pwd)
-out=${1:-gpu-check-$(date +%Y%m%d-%H%M%S)}
+out=${1:-gpu-check}
 mkdir -p "$out"
 out=$(cd "$out" && pwd)
-exec > >(tee -a "$out/gpu-check.log") 2>&1
-python=${VOXTRACE_PYTHON:-python3}
-voxtrace=("$python" -m experiments.cli)
+scratch=$(mktemp -d "${TMPDIR:-/tmp}/vx-gpu-check.XXXXXX")
+trap 'rm -rf "$scratch"' EXIT
+exec > >(tee "$out/gpu-check.log") 2>&1
 cd "$here"
-export NUMBA_CACHE_DIR="$out/cache/numba" POCL_CACHE_DIR="$out/cache/pocl"
-scene=(builtin:room --res 256 --width 640 --height 360 --spp 8)
-declare -a summary=()
+wheels=${VOXTRACE_WHEELS:-$here/gpu-wheels}
+export PYTHONPATH=$here NUMBA_CACHE_DIR=$scratch/numba POCL_CACHE_DIR=$scratch/pocl VOXTRACE_PTX_DIR=$wheels/ptx
+python=${VOXTRACE_PYTHON:-python3}
+frame=(builtin:room --res 128 --width 320 --height 176 --spp 4 --repeats 1)
+declare -a table=()
 failed=0
 
-step() {  # step NAME TIMEOUT CMD...: run one step, log it, record its outcome
+step() {  # step NAME LIMIT CMD...: run one step under its own timeout, record the outcome, return its status
     local name=$1 limit=$2
     shift 2
-    echo "== $name: $*"
-    if timeout "$limit" "$@" > "$out/$name.log" 2>&1; then
-        summary+=("PASS  $name")
+    echo "== $name ($(date -u +%T)): $*"
+    if timeout "$limit" "$@"; then
+        table+=("PASS  $name")
     else
         local rc=$?
-        summary+=("FAIL  $name (exit $rc; see $name.log)")
+        table+=("FAIL  $name (exit $rc)")
         failed=1
+        return $rc
     fi
-    tail -n 15 "$out/$name.log"
 }
 
-skip() { summary+=("SKIP  $1 ($2)"); echo "== $1 skipped: $2"; }
+skip() { table+=("SKIP  $1 ($2)"); failed=1; echo "== $1 skipped: $2"; }
 
-echo "== voxtrace GPU check, $(date -u +%FT%TZ), commit $(git rev-parse --short HEAD 2>/dev/null || echo unknown)"
+echo "== voxtrace GPU check, $(date -u +%FT%TZ), commit $(git rev-parse --short HEAD 2>/dev/null)"
 
-# env: what is there.
-{
-    command -v nvidia-smi >/dev/null && nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv
-    command -v rocm-smi >/dev/null && rocm-smi --showproductname
-    command -v clang-19 >/dev/null && clang-19 --version | head -1 || echo "clang-19 missing (PTX for --backend cuda needs it)"
-    "$python" -c "import traversal.cuda as c; print('ptxas', c.ptxas())" 2>&1
-    "$python" -m pip list 2>/dev/null | grep -Ei "pyopencl|cuda|nvidia|numpy" || true
-} > "$out/env.txt" 2>&1
-cat "$out/env.txt"
-
-# icd: NVIDIA's OpenCL ICD, where the system did not register it.
-if command -v nvidia-smi >/dev/null && ! ls /etc/OpenCL/vendors/*nvidia*.icd >/dev/null 2>&1; then
-    lib=$(ldconfig -p 2>/dev/null | awk '/libnvidia-opencl\.so\.1/ {print $NF; exit}')
-    for d in /usr/lib/x86_64-linux-gnu /usr/lib64 /usr/lib /usr/local/nvidia/lib64; do
-        [[ -z $lib && -e $d/libnvidia-opencl.so.1 ]] && lib=$d/libnvidia-opencl.so.1
-    done
-    if [[ -n $lib ]]; then
-        mkdir -p "$out/icd"
-        # Keep the ICDs the system has (PoCL among them: traces run there) beside NVIDIA's.
-        cp /etc/OpenCL/vendors/*.icd "$out/icd/" 2>/dev/null || true
-        echo "$lib" > "$out/icd/nvidia.icd"
-        export OCL_ICD_VENDORS="$out/icd"
-        summary+=("NOTE  icd: registered $lib for this run")
-    else
-        summary+=("NOTE  icd: no NVIDIA OpenCL ICD found; OpenCL steps use what is registered")
+# The cuda-bindings wheels, into a venv that also sees the system's packages (numpy).
+if compgen -G "$wheels/*.whl" >/dev/null; then
+    if step wheels 60 bash -c '"$1" -m venv --system-site-packages "$2/venv" &&
+        "$2/venv/bin/python" -m pip install -q --no-index --find-links "$3" "$3"/*.whl' _ "$python" "$scratch" "$wheels"
+    then
+        python=$scratch/venv/bin/python
     fi
-fi
-
-step devices 60 "${voxtrace[@]}" devices
-if [[ -n ${VOXTRACE_DEVICE:-} ]]; then
-    device=$VOXTRACE_DEVICE
-elif grep -qi "nvidia cuda" "$out/devices.log"; then
-    device="NVIDIA CUDA"
-elif grep -qi "amd accelerated parallel processing" "$out/devices.log"; then
-    device="AMD Accelerated Parallel Processing"
 else
-    device=""
+    skip wheels "no $wheels/*.whl: run scripts/gpu-wheels.sh where the package index is reachable"
 fi
 
-step tests 900 "$python" -m pytest -q -p no:cacheprovider tests/test_validate.py tests/test_cuda.py \
-    tests/test_compiled.py -k "probe or cuda or ptx or profiler or rocprof or omniperf or nsight"
+{
+    command -v nvidia-smi >/dev/null && nvidia-smi --query-gpu=name,driver_version,memory.total,clocks.max.sm \
+        --format=csv && nvidia-smi | head -4
+    command -v ptxas >/dev/null && ptxas --version | tail -1
+    command -v ncu >/dev/null && ncu --version | tail -1
+    "$python" --version
+    "$python" -m pip list 2>/dev/null | grep -Ei "^(numpy|numba|llvmlite|pyarrow|pyopencl|pocl|scipy|cuda)"
+    ls "$wheels"/ptx 2>/dev/null | wc -l | sed 's/$/ PTX files made ahead/'
+} > "$out/device.txt" 2>&1
+cat "$out/device.txt"
 
-if [[ -n $device ]]; then
-    # probe: the probe's width is what the GPU runs at (the entry block's fullest warp).
-    step probe 300 "$python" - "$device" <<'PY'
-import sys
+if command -v nvidia-smi >/dev/null && "$python" -c "import cuda.bindings.driver" 2>/dev/null; then
+    if [[ -f $wheels/ptx/probe_check.ptx ]]; then
+        step probe-check 45 bash -c '"$1" -m traversal.probe_check run "$2" > "$3"; rc=$?; cat "$3"; exit $rc' \
+            _ "$python" "$wheels/ptx/probe_check.ptx" "$out/probe-check.txt"
+    else
+        skip probe-check "no $wheels/ptx/probe_check.ptx (scripts/gpu-wheels.sh makes it)"
+    fi
+    if command -v ncu >/dev/null; then
+        # Only the plain kernels of one AO frame; the report's raw page as CSV, nothing else.
+        cat > "$scratch/capture.py" <<'PY'
 from accel.builders.trees import build_tree
 from experiments.scene_input import resolve_scene
 from traversal.camera import make_view
-from traversal.cfg import kernel_cfg
-from traversal.probes import histogram_width, measured_efficiency
-from traversal.tracer import Tracer
+from traversal.cuda import CudaTracer
 
 src = resolve_scene("builtin:room", 128)
-cfg = kernel_cfg()
-bad = 0
-for structure in ("bvh", "kd", "octree"):
-    t = Tracer(build_tree(src.grid, structure), sys.argv[1])
-    s = t.probe_support()
-    print(t.device_info.label, "|", s)
-    if not s.kind:
-        sys.exit(f"no probe on {t.device_info.label}: {s.reason}")
-    view = make_view(src.scene, src.grid.grid_to_world, src.grid.dims, 256, 144)
-    hist = t.probe(view, "primary", s.kind)
-    w = histogram_width(hist, cfg.block("entry"))
-    _, eff = measured_efficiency(hist, s.width)
-    print(f"{structure}: entry width {w} (probe width {s.width}), measured efficiency {eff:.3f}")
-    bad += w != s.width
-sys.exit(1 if bad else 0)
+view = make_view(src.scene, src.grid.grid_to_world, src.grid.dims, 320, 176)
+CudaTracer(build_tree(src.grid, "bvh")).trace(view, "ao", spp=4, repeats=1)
 PY
-    step validate 900 "${voxtrace[@]}" validate "${scene[@]}" --structure bvh --structure kd \
-        --structure octree --rays primary --rays ao --device "$device" -o "$out/validate"
+        step ncu 120 bash -c 'ncu --target-processes all -k "regex:^vx_secondary$" --force-overwrite \
+            --metrics smsp__thread_inst_executed_per_inst_executed.ratio,l1tex__t_sector_hit_rate.pct,lts__t_sector_hit_rate.pct \
+            --export "$2/capture" "$1" "$2/capture.py" &&
+            ncu --import "$2/capture.ncu-rep" --csv --page raw > "$3"' _ "$python" "$scratch" "$out/ncu.csv"
+    else
+        skip ncu "ncu is not on PATH"
+    fi
+    profile=()
+    [[ -s $out/ncu.csv ]] && profile=(--profile "$out/ncu.csv" --profile-format ncu)
+    step validate 220 "$python" -m experiments.cli validate "${frame[@]}" --structure bvh --structure kd \
+        --structure octree --rays primary --rays ao --backend cuda --device 0 "${profile[@]}" -o "$scratch/validate"
+    for f in validate.md validate.json; do
+        [[ -f $scratch/validate/$f ]] && cp "$scratch/validate/$f" "$out/"
+    done
+    if [[ -f $out/validate.json ]]; then
+        step summary 20 bash -c '"$1" -c "import json, sys
+from experiments.validate import summary_table
+sys.stdout.write(summary_table(json.load(open(sys.argv[1]))))" "$2" > "$3" && cat "$3"' \
+            _ "$python" "$out/validate.json" "$out/summary.md"
+    else
+        skip summary "validate wrote no validate.json"
+    fi
 else
-    skip probe "no NVIDIA or AMD OpenCL platform listed (set VOXTRACE_DEVICE to choose one)"
-    skip validate "no GPU OpenCL device"
+    skip probe-check "no nvidia-smi, or cuda-bindings does not import"
+    skip ncu "no GPU"
+    skip validate "no GPU"
+    skip summary "no GPU"
 fi
 
-if command -v nvidia-smi >/dev/null && "$python" -c "import cuda.bindings.driver" 2>/dev/null; then
-    step cuda 900 "${voxtrace[@]}" validate "${scene[@]}" --structure bvh --structure kd --structure octree \
-        --rays primary --rays ao --backend cuda --device 0 -o "$out/validate-cuda"
-else
-    skip cuda "no nvidia-smi or no cuda-bindings (pip install -e '.[cuda]')"
-fi
-
-# profile: one profiler capture of the BVH's AO run (both passes), then validate against it.
-if command -v ncu >/dev/null && [[ -n $device ]]; then
-    step ncu 600 ncu --csv --page details --target-processes all \
-        --metrics smsp__thread_inst_executed_per_inst_executed.ratio,l1tex__t_sector_hit_rate.pct,lts__t_sector_hit_rate.pct \
-        --log-file "$out/ncu.csv" "${voxtrace[@]}" render "${scene[@]}" --structure bvh --rays ao \
-        --repeats 0 --device "$device" -o "$out/ncu-render"
-    [[ -s $out/ncu.csv ]] && step validate-ncu 600 "${voxtrace[@]}" validate "${scene[@]}" --structure bvh \
-        --rays ao --device "$device" --profile "$out/ncu.csv" --profile-format ncu -o "$out/validate-ncu"
-elif command -v rocprofv3 >/dev/null && [[ -n $device ]]; then
-    step rocprofv3 600 rocprofv3 --pmc SQ_THREAD_CYCLES_VALU SQ_ACTIVE_INST_VALU --output-format csv \
-        -d "$out/rocprofv3" -o run -- "${voxtrace[@]}" render "${scene[@]}" --structure bvh --rays ao \
-        --repeats 0 --device "$device" -o "$out/rocprof-render"
-    csv=$(find "$out/rocprofv3" -name "*counter_collection.csv" | head -1)
-    [[ -n $csv ]] && step validate-rocprof 600 "${voxtrace[@]}" validate "${scene[@]}" --structure bvh \
-        --rays ao --device "$device" --profile "$csv" --profile-format rocprof -o "$out/validate-rocprof"
-else
-    skip profile "neither ncu nor rocprofv3 on PATH"
-fi
-
-echo "== summary ($out)"
-printf '%s\n' "${summary[@]}" | tee "$out/summary.txt"
+echo "== steps ($out)"
+printf '%s\n' "${table[@]}"
 exit $failed

@@ -1,22 +1,31 @@
 #!/usr/bin/env bash
-# Fetch every wheel the GPU check needs into one folder, on a machine that reaches the package
-# index, so that a GPU machine without network access can install from it:
+# Make here, where the package index and clang-19 are, what scripts/gpu-check.sh needs on a GPU
+# machine that has neither:
 #
-#   scripts/gpu-wheels.sh [WHEEL_DIR]        (default: gpu-wheels)
-#   # copy WHEEL_DIR and the checkout to the GPU machine, then there:
-#   python3 -m venv .venv && .venv/bin/pip install --no-index --find-links WHEEL_DIR -e ".[test,cuda]"
+#   scripts/gpu-wheels.sh [DIR]        (default: gpu-wheels, git-ignored)
 #
-# Wheels are for this machine's Python version and platform (run it with the same python3 minor
-# version and on x86_64 Linux, as the GPU machine has); set VOXTRACE_PYTHON to pick another interpreter.
+#   DIR/*.whl    cuda-bindings and cuda-pathfinder for CPython 3.12, manylinux x86_64 (about 8 MiB)
+#   DIR/ptx/     the PTX of the synthetic probe check and of every kernel `validate --backend cuda`
+#                runs at 4 AO samples (traversal.cuda's VOXTRACE_PTX_DIR), made by clang and libclc
+#
+# Everything that travels to the GPU machine (checkout and DIR) must stay under 64 MiB; this script
+# fails if DIR exceeds 32 MiB.  The project's other dependencies do not fit: for CPython 3.12 their
+# wheels are about 390 MiB (llvmlite 57, PoCL 55, pyarrow 52, scipy 34, numpy 16 MiB ...), so the
+# check assumes they are installed there and otherwise fails its validate steps, saying why.
 set -euo pipefail
 here=$(cd "$(dirname "$0")/.." && pwd)
 dir=${1:-gpu-wheels}
 python=${VOXTRACE_PYTHON:-python3}
-mkdir -p "$dir"
-# The project's own dependencies with the test and CUDA extras (cuda-bindings, and nvidia-cuda-nvcc
-# for ptxas), plus what building the project from its checkout needs.
-"$python" -m pip download --dest "$dir" "setuptools>=68" wheel
-"$python" -m pip download --dest "$dir" "$here[test,cuda]"
-# pip download also leaves the project's own sdist; it is installed from the checkout instead.
-rm -f "$dir"/voxtrace-*
-echo "== $(ls "$dir" | wc -l) files in $dir for $("$python" --version)"
+mkdir -p "$dir/ptx"
+"$python" -m pip download --quiet --no-deps --only-binary=:all: --dest "$dir" --implementation cp \
+    --python-version 3.12 --platform manylinux_2_28_x86_64 --platform manylinux_2_24_x86_64 \
+    --platform manylinux2014_x86_64 "cuda-bindings>=13.0,<14" "cuda-pathfinder>=1.1"
+export PYTHONPATH=$here
+"$python" -m traversal.probe_check ptx "$dir/ptx/probe_check.ptx"
+"$python" -m traversal.cuda ptx "$dir/ptx" --spp 4
+kib=$(du -sk "$dir" | cut -f1)
+echo "== $(ls "$dir"/*.whl | wc -l) wheels, $(ls "$dir/ptx" | wc -l) PTX files, $((kib / 1024)) MiB in $dir"
+if (( kib > 32 * 1024 )); then
+    echo "$dir is over 32 MiB: with the checkout it would not fit the GPU machine's 64 MiB" >&2
+    exit 1
+fi

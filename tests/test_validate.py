@@ -156,7 +156,10 @@ def test_validate_on_pocl_runs_through_and_says_what_is_not_measured(tmp_path, c
         assert run["profiler"]["tool"] == "Nsight Compute"
     table = (out / "validate.md").read_text()
     assert "Measured active masks not available" in table
-    assert "| Nsight Compute: threads per warp instruction / 32, all instructions (not block-weighted" in table
+    assert "| Nsight Compute (vx_primary) | threads per warp instruction / 32, all instructions |" in table
+    assert "| simulator | ISA-weighted efficiency" in table and "| simulator | unweighted efficiency" in table
+    # A different quantity: never in the simulated-against-measured table, never subtracted.
+    assert "Nsight Compute" not in table.split("Profiler figure")[0].split("## bvh primary")[1]
     assert report["runs"][0]["profiler"]["quantity"].startswith("threads per warp instruction")
 
 
@@ -216,10 +219,29 @@ def test_probe_checks_width_and_block_executions_against_the_simulation(tmp_path
                                 "l2_hit_rate": 0.8},
                   "probe": {"efficiency": overall, "unweighted": overall, "blocks": blocks,
                             **_checks(hist, 64, sim, cfg)},
-                  "profiler": {"tool": "rocprofv3", "efficiency": 0.4, "quantity": "VALU utilisation, VALU "
+                  "profiler": {"tool": "rocprofv3", "kernel": "vx_primary", "efficiency": 0.4, "quantity": "VALU utilisation, VALU "
                                "instructions only", "l1_hit_rate": None, "l2_hit_rate": 0.88}}]}
     _write(report, tmp_path, cfg)
     table = (tmp_path / "validate.md").read_text()
     assert "fullest warp had 32 active lanes, which does NOT match the probe's width 64" in table
     assert "lane counts DIFFERENT" in table
-    assert "| rocprofv3: VALU utilisation, VALU instructions only (not block-weighted" in table
+    assert "| rocprofv3 (vx_primary) | VALU utilisation, VALU instructions only | 0.400 |" in table
+    assert "| simulator | ISA-weighted efficiency (block instructions of the target) | 0.500 |" in table
+
+
+def test_the_summary_table_has_measured_against_simulated_per_block():
+    from experiments.validate import summary_table
+
+    report = {"device": "d", "width": 32, "preset": "h100-sxm", "probe": "nv", "runs": [
+        {"structure": "kd", "rays": "ao",
+         "simulated": {"efficiency": 0.5, "unweighted": 0.6, "blocks": {"entry": 1.0, "hit": 0.25, "miss": float("nan")}},
+         "probe": {"efficiency": 0.45, "unweighted": 0.55, "blocks": {"entry": 1.0, "hit": 0.5, "miss": float("nan")},
+                   "warps": {"entry": 4, "hit": 3, "miss": 0}, "simulated_warps": {"entry": 4, "hit": 2, "miss": 0}}},
+        {"structure": "bvh", "rays": "primary", "simulated": {"efficiency": 0.7, "unweighted": 0.8,
+                                                              "blocks": {"entry": 1.0}},
+         "probe": {"unavailable": "no probe"}}]}
+    table = summary_table(report)
+    assert "| kd | ao | hit | 0.250 | 0.500 | -0.250 | 2/3 |" in table
+    assert "| miss |" not in table                      # ran nowhere
+    assert "| kd | ao | overall (ISA-weighted) | 0.500 | 0.450 | 0.050 |  |" in table
+    assert "| bvh | primary | entry | 1.000 | n/a | n/a | n/a |" in table

@@ -29,6 +29,8 @@ and :func:`assemble` runs ptxas (the ``nvidia-cuda-nvcc`` wheel, or a CUDA
 toolkit) on the PTX to check it assembles for sm_90.
 """
 
+import hashlib
+import os
 import re
 import shutil
 import subprocess
@@ -40,6 +42,7 @@ import numpy as np
 
 from .compiled import compile_kernel
 from .probes import ProbeSupport
+from .program import kernel_source
 from .tracer import TILE, Tracer
 
 
@@ -115,6 +118,38 @@ def entry_params(ptx, kernel):
             out.append(PtxParam(name, f"{kind}{bits}", size, int(align) if align else int(bits) // 8))
         return out
     raise ValueError(f"no .entry {kernel} in the PTX")
+
+
+PTX_DIR = "VOXTRACE_PTX_DIR"
+"""Environment variable naming a folder of PTX made ahead (a GPU machine may have no clang)."""
+
+
+def kernel_ptx(options, arch="sm_90", folder=None):
+    """The PTX of ``options`` for ``arch``: read from ``folder`` where made ahead, else compiled by clang.
+
+    Parameters
+    ----------
+    options : traversal.program.KernelOptions
+    arch : str
+    folder : str or Path, optional
+        Default ``$VOXTRACE_PTX_DIR``.  Files are named by a hash of the
+        source, the build options and ``arch``, so a stale file is never
+        found; a PTX compiled here is written there for the next machine.
+
+    Returns
+    -------
+    str
+    """
+    folder = folder or os.environ.get(PTX_DIR)
+    key = hashlib.sha256("\0".join([kernel_source(options.structure), *options.flags(), arch]).encode())
+    path = Path(folder, f"{options.structure}-{key.hexdigest()[:20]}.ptx") if folder else None
+    if path is not None and path.is_file():
+        return path.read_text()
+    ptx = compile_kernel(options, arch)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(ptx)
+    return ptx
 
 
 class DeviceBuffer:
@@ -238,7 +273,7 @@ class CudaTracer(Tracer):
     def _kernel(self, options, name):
         key = (options, name)
         if key not in self._kernels:
-            ptx = compile_kernel(options, self.arch)
+            ptx = kernel_ptx(options, self.arch)
             module = self._call("cuModuleLoadData", ptx.encode() + b"\0")
             function = self._call("cuModuleGetFunction", module, name.encode())
             self._kernels[key] = CudaKernel(function, entry_params(ptx, name), name)
@@ -287,3 +322,29 @@ class CudaTracer(Tracer):
                 times.append(float(self._call("cuEventElapsedTime", start, end)) * 1e-3)
         del values
         return times
+
+
+def main(argv=None):
+    """``ptx FOLDER``: make here the PTX ``validate --backend cuda`` needs (every structure, primary and AO, plain and probed)."""
+    import argparse
+
+    from accel.builders.trees import STRUCTURES
+    from .program import KernelOptions, samples_for
+
+    p = argparse.ArgumentParser(prog="python -m traversal.cuda", description=main.__doc__)
+    sub = p.add_subparsers(dest="cmd", required=True)
+    ptx = sub.add_parser("ptx")
+    ptx.add_argument("folder")
+    ptx.add_argument("--spp", type=int, default=4, help="AO rays per pixel of the validate run")
+    ptx.add_argument("--stack", type=int, default=8)
+    args = p.parse_args(argv)
+    for structure in STRUCTURES:
+        for rays in ("primary", "ao"):
+            for probe in (None, "nv"):
+                kernel_ptx(KernelOptions(structure, rays, args.stack, samples_for(rays, args.spp), probe=probe),
+                           folder=args.folder)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
