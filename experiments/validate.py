@@ -199,8 +199,8 @@ def _write(report, out, cfg):
                        ["simulator", "unweighted efficiency (every block alike)", _fmt(sim["unweighted"])],
                        [f"{prof['tool']} ({prof['kernel']})", prof.get("quantity") or "efficiency",
                         _fmt(prof["efficiency"])]]
-            lines.append(f"Profiler figure: a different quantity from the simulator's, weighed by the real "
-                         f"instruction stream; shown beside, not subtracted.\n\n"
+            lines.append("Profiler figure: a different quantity from the simulator's, weighed by the real "
+                         "instruction stream; shown beside, not subtracted.\n\n"
                          + "\n".join("| " + " | ".join(r) + " |" + ("\n|---|---|---|" if i == 0 else "")
                                       for i, r in enumerate(figures)))
         if "entry_width" in probe:
