@@ -19,7 +19,7 @@ from accel.voxels.exposed_faces import exposed_face_triangles
 from accel.builders.trees import STRUCTURES, build_tree
 from experiments.scene_input import resolve_scene
 from traversal.camera import make_view
-from traversal.program import RAY_TYPES, samples_for
+from traversal.ray_types import RAY_TYPES, samples_for
 from traversal.rays import camera_rays, secondary_rays
 from traversal.tracer import Tracer
 

@@ -71,7 +71,7 @@ def _image(args):
 
 def _check_spp(args):
     """--spp is for the ray types with several samples a pixel; refuse it elsewhere rather than ignore it."""
-    from traversal.program import DEFAULT_SPP
+    from traversal.ray_types import DEFAULT_SPP
 
     if args.spp is not None and DEFAULT_SPP[args.rays] == 1:
         raise InputError(f"--spp {args.spp}: {args.rays} rays trace one ray per pixel; --spp applies to soft and ao")
@@ -303,7 +303,7 @@ def _parser():
     from accel.builders.trees import STRUCTURES
     from simt.presets import PRESETS
     from traversal.compiled import TARGETS
-    from traversal.program import RAY_TYPES
+    from traversal.ray_types import RAY_TYPES
 
     p = _Parser(
         prog="voxtrace",

@@ -18,7 +18,7 @@ from accel.scenes.description import load_scene
 from accel.builders.trees import STRUCTURES
 from accel.voxels.voxelize import check_resolution
 from simt.presets import PRESETS
-from traversal.program import RAY_TYPES
+from traversal.ray_types import RAY_TYPES
 
 STUDIES_DIR = Path(__file__).parent / "studies"
 

@@ -29,7 +29,7 @@ from experiments.scene_input import resolve_scene
 from simt.run import simulate_frame
 from traversal.camera import make_view
 from traversal.outputs import save_image
-from traversal.program import samples_for
+from traversal.ray_types import samples_for
 from traversal.tracer import Tracer
 
 DATASETS = ("warp_steps", "warps", "lanes", "blocks", "summary", "cfg")

@@ -23,7 +23,7 @@ from simt.run import simulate_frame
 from traversal.camera import make_view
 from traversal.cfg import kernel_cfg, target_cfg
 from traversal.probes import histogram_width, measured_efficiency
-from traversal.program import KERNELS, samples_for
+from traversal.ray_types import KERNELS, samples_for
 from traversal.tracer import Tracer
 
 

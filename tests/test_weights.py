@@ -14,7 +14,8 @@ from simt.presets import PRESETS
 from simt.run import simulate_frame
 from traversal import compiled
 from traversal.cfg import WEIGHTS_DIR, kernel_cfg, regenerate_command, target_cfg, weight_table_path
-from traversal.program import DEFAULT_SPP, KERNELS, RAY_TYPES, KernelOptions
+from traversal.program import KernelOptions
+from traversal.ray_types import DEFAULT_SPP, KERNELS, RAY_TYPES
 from traversal.weights import STACK_SIZE, attribute, kernel_counts, split_functions, weight_tables
 
 # Hand-written GCN: a prologue, an if without an else, a join, a loop whose header

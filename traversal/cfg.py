@@ -25,6 +25,8 @@ import numpy as np
 from accel.util.errors import InputError
 from accel.builders.trees import STRUCTURES
 
+from .ray_types import RAY_TYPES
+
 CFG_FILE = Path(__file__).parent / "kernels" / "cfg.toml"
 WEIGHTS_DIR = Path(__file__).parent / "kernels" / "weights"
 
@@ -112,7 +114,7 @@ class ControlFlowGraph:
         structure : str
             One of :data:`accel.builders.trees.STRUCTURES`.
         rays : str
-            One of :data:`traversal.program.RAY_TYPES`.
+            One of :data:`traversal.ray_types.RAY_TYPES`.
 
         Returns
         -------
@@ -209,9 +211,6 @@ def _weights(data, names, path, required=True):
     -------
     dict of (str, str) to (B,) float64
     """
-    # Imported here: traversal.program imports this module for the block ids.
-    from .program import RAY_TYPES
-
     out = {}
     for structure, table in data.get("weights", {}).items():
         field_ = f"weights.{structure}"

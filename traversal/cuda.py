@@ -329,7 +329,8 @@ def main(argv=None):
     import argparse
 
     from accel.builders.trees import STRUCTURES
-    from .program import KernelOptions, samples_for
+    from .program import KernelOptions
+    from .ray_types import samples_for
 
     p = argparse.ArgumentParser(prog="python -m traversal.cuda", description=main.__doc__)
     sub = p.add_subparsers(dest="cmd", required=True)

@@ -20,27 +20,9 @@ from accel.builders.layouts import opencl_header
 from accel.builders.trees import check_structure
 
 from .cfg import kernel_cfg
+from .ray_types import RAY_TYPES, SECONDARY_CODES
 
 KERNEL_DIR = Path(__file__).parent / "kernels"
-
-RAY_TYPES = ("primary", "shadow", "soft", "ao")
-"""Ray types: camera rays, and the secondary rays of pass 2."""
-
-SECONDARY_CODES = {"shadow": 1, "soft": 2, "ao": 3}
-"""Values of ``VX_RAYS`` (``VX_RAYS_SHADOW`` ... in ``vx_common.h``)."""
-
-DEFAULT_SPP = {"primary": 1, "shadow": 1, "soft": 36, "ao": 36}
-"""Rays per pixel of each type in the reference study."""
-
-KERNELS = {"primary": "vx_primary", "shadow": "vx_secondary", "soft": "vx_secondary", "ao": "vx_secondary"}
-"""The kernel whose launch is measured for each ray type (secondary rays run pass 1 first)."""
-
-
-def samples_for(rays, spp=None):
-    """Rays per pixel of a ray type: 1 for primary and shadow rays, else ``spp`` (default 36)."""
-    if DEFAULT_SPP[rays] == 1:
-        return 1
-    return DEFAULT_SPP[rays] if spp is None else int(spp)
 
 BUILD_FLAGS = ("-cl-std=CL1.2", "-cl-fp32-correctly-rounded-divide-sqrt")
 """Correctly rounded division and square root: the host regenerates rays bit for bit."""

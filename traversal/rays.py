@@ -10,7 +10,7 @@ the kernels store.  Keep the two in step.
 import numba as nb
 import numpy as np
 
-from .program import SECONDARY_CODES
+from .ray_types import SECONDARY_CODES
 from .tracer import TILE
 
 F = np.float32

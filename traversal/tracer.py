@@ -11,7 +11,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .devices import choose_device
-from .program import KernelOptions, build_program, samples_for
+from .program import KernelOptions, build_program
+from .ray_types import samples_for
 
 TILE = 8
 """Pixel tile of a work-group (``VX_TILE`` in ``vx_common.h``)."""

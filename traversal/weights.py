@@ -68,8 +68,8 @@ lacks (optimised away) count 0, and the table says so.
 Kernels
 -------
 Each ray type runs its own build (stack of 8 entries, the study's samples per
-pixel, :data:`traversal.program.DEFAULT_SPP`), and the kernel measured for it
-(:data:`traversal.program.KERNELS`): ``vx_primary`` for primary rays,
+pixel, :data:`traversal.ray_types.DEFAULT_SPP`), and the kernel measured for it
+(:data:`traversal.ray_types.KERNELS`): ``vx_primary`` for primary rays,
 ``vx_secondary`` built with the ray type's ``VX_RAYS`` for shadow, soft and
 AO rays.  So the table keeps one weight per (structure, ray type, block),
 each the count in that ray type's kernel, and the simulator weighs a frame
@@ -91,7 +91,8 @@ from accel.builders.trees import STRUCTURES
 
 from . import compiled
 from .cfg import immediate_dominators, kernel_cfg, regenerate_command, reverse_post_order
-from .program import DEFAULT_SPP, KERNELS, RAY_TYPES, KernelOptions
+from .program import KernelOptions
+from .ray_types import DEFAULT_SPP, KERNELS, RAY_TYPES
 
 GCN_CLASSES = (("valu", ("v_",)), ("vmem", ("buffer_", "tbuffer_", "global_", "flat_", "scratch_", "image_")),
                ("lds", ("ds_",)), ("scalar", ("s_",)))
@@ -352,7 +353,7 @@ class WeightTables:
         Block names (``kernels/cfg.toml``).
     counts : dict of (str, str) to list of (dict, int)
         Per (structure, ray type): :func:`kernel_counts` of the kernel the
-        ray type runs (:data:`traversal.program.KERNELS`) in its build.
+        ray type runs (:data:`traversal.ray_types.KERNELS`) in its build.
     clang : str
         The compiler's version line.
     """
