@@ -25,12 +25,16 @@ still in progress.
     ``hits`` int32.
 ``lane_events`` (optional)
     ``lane`` int64, ``seq`` int32, ``block`` int16, ``buffer`` int16 (-1 for
-    none), ``offset`` int64 (bytes).
+    none), ``index`` int64 (what the kernel recorded: the node index in
+    ``nodes``, the ushort word index in ``leaves``; 0 for none), ``offset``
+    int64 (bytes from the buffer's start: ``index`` times the buffer's
+    element size, :func:`simt.run.buffer_units`, scaled on the host in 64
+    bits; 0 for none).
 ``cache_trace`` (per width, optional)
     ``cu`` int32 (the compute unit that issued it), ``warp`` int64, ``step``
     int32, ``order`` int64 (issue position in the frame), ``line`` int64
-    (address / sector size), ``l1_hit``, ``l2_hit`` bool: the request stream
-    the cache model saw.
+    (64-bit byte address / sector size), ``l1_hit``, ``l2_hit`` bool: the
+    request stream the cache model saw.
 ``blocks`` (per width)
     ``block`` int16, ``name``, ``steps`` int64, ``active_lanes`` int64,
     ``weight`` float64 (as in ``cfg``), ``efficiency`` float64 (active
@@ -58,7 +62,11 @@ import pyarrow.parquet as pq
 
 from accel.util.atomic import atomic_path, replace_partitions, shown_as, user_path
 
-VERSION = 1
+VERSION = 2
+"""Format version of every dataset.  Version 1 had kernels record 32-bit byte
+offsets (``lane_events.offset`` and hence ``cache_trace.line`` wrapped past 4
+GiB) and no ``lane_events.index``; from version 2 kernels record element
+indices that the host scales to bytes in 64 bits."""
 
 
 def run_partition(scene, resolution, structure, rays):

@@ -47,6 +47,16 @@ def block_counts(events, lengths, n_blocks):
     return out
 
 
+def buffer_units(tree):
+    """Bytes per element of each buffer of :data:`traversal.cfg.BUFFERS`: how the host scales an event's index.
+
+    The traced kernels record the node index (nodes) or the ushort word index
+    (leaves), not bytes, so that no offset wraps in 32 bits.
+    """
+    units = {"nodes": tree.layout.size, "leaves": tree.leaves.itemsize}
+    return np.array([units[b] for b in BUFFERS], dtype=np.int64)
+
+
 @nb.njit(cache=True)
 def _pixels(first, count, width, height):
     xy = np.empty((count, 2), dtype=np.int32)
@@ -206,6 +216,7 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     check_lane_events(lane_events, n_items)
     nodes_bytes = -(-tree.nodes.nbytes // _BUFFER_ALIGN) * _BUFFER_ALIGN
     addr_base = np.array([0, nodes_bytes], dtype=np.int64)
+    addr_unit = buffer_units(tree)
     block_bytes = np.array([tree.layout.size if n == "interior" else cfg.memory_bytes.get(n, 0) for n in cfg.names])
     n_blocks = len(cfg.names)
     writer = DatasetWriter(out, src.name, src.grid.resolution, structure, rays) if out is not None else None
@@ -236,14 +247,16 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
                 seq = np.concatenate([np.arange(lengths[i]) for i in lanes_sel])
                 rows = np.repeat(lanes_sel, lengths[lanes_sel])
                 word = events[rows, seq, 0]
-                buf = (word >> 8) & 0xFF
+                buf = ((word >> 8) & 0xFF).astype(np.int16)
+                buf[buf == 255] = -1
+                index = events[rows, seq, 1].astype(np.int64)
                 writer.write("lane_events", pa.table({
                     "lane": rows + first, "seq": seq.astype(np.int32), "block": (word & 0xFF).astype(np.int16),
-                    "buffer": np.where(buf == 255, -1, buf).astype(np.int16),
-                    "offset": events[rows, seq, 1].astype(np.int64)}))
+                    "buffer": buf, "index": index,
+                    "offset": np.where(buf >= 0, index * addr_unit[np.maximum(buf, 0)], 0)}))
         tb = time.perf_counter()
         for st in states:
-            _advance(st, events, lengths, first, cfg, weight, in_loop, addr_base, block_bytes, p, writer,
+            _advance(st, events, lengths, first, cfg, weight, in_loop, addr_base, addr_unit, block_bytes, p, writer,
                      lane_events, n_items, final=first + count >= n_items)
         simulate_seconds += time.perf_counter() - tb
         if progress is not None:
@@ -302,8 +315,8 @@ def _pad(a, cap):
     return out
 
 
-def _advance(st, events, lengths, first, cfg, weight, in_loop, addr_base, block_bytes, preset, writer, lane_events,
-             n_items, final):
+def _advance(st, events, lengths, first, cfg, weight, in_loop, addr_base, addr_unit, block_bytes, preset, writer,
+             lane_events, n_items, final):
     """Simulate the complete warps now available at this width; account for the warps the cache model finished."""
     if st.pending is not None:
         cap = max(events.shape[1], st.pending[0].shape[1])
@@ -321,7 +334,7 @@ def _advance(st, events, lengths, first, cfg, weight, in_loop, addr_base, block_
         st.pending = None
     if whole == 0:
         return
-    batch = simulate_warps(events[:whole], lengths[:whole], st.width, cfg, addr_base, block_bytes,
+    batch = simulate_warps(events[:whole], lengths[:whole], st.width, cfg, addr_base, addr_unit, block_bytes,
                            preset.l1.sector_bytes, warp0=lane0 // st.width)
     done = st.cache.replay(batch, final)
     steps, step_l1, step_l2 = done.steps, done.step_l1, done.step_l2

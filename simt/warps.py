@@ -45,7 +45,7 @@ def check_width(width):
 
 @nb.njit(cache=True, nogil=True)
 def _simulate(events, lengths, n_lanes, width, ipdom, edges, exit_block, memory, mem_bytes, addr_base,
-              sector_bytes, warp0):
+              addr_unit, sector_bytes, warp0):
     """Replay every warp of a batch.
 
     Returns per step: warp, block, active lanes, mask words, sector range;
@@ -113,7 +113,8 @@ def _simulate(events, lengths, n_lanes, width, ipdom, edges, exit_block, memory,
                 active += 1
                 s_mask[n_steps, j // 64] |= np.uint64(1) << np.uint64(j % 64)
                 if memory[pc] >= 0:
-                    a = addr_base[memory[pc]] + np.int64(events[lane, pos[j], 1])
+                    # The event holds an element index: scaled in 64 bits, it stays right past 4 GiB.
+                    a = addr_base[memory[pc]] + np.int64(events[lane, pos[j], 1]) * addr_unit[memory[pc]]
                     # A read may cross sectors (a 36 B node spans up to three of 32 B).
                     for sector in range(a // sector_bytes, (a + mem_bytes[pc] - 1) // sector_bytes + 1):
                         tmp[n_tmp] = sector
@@ -235,15 +236,16 @@ class WarpSteps:
                    np.concatenate(line_start), np.concatenate([p.lines for p in parts]))
 
 
-def simulate_warps(events, lengths, width, cfg, addr_base, block_bytes, sector_bytes, warp0=0):
+def simulate_warps(events, lengths, width, cfg, addr_base, addr_unit, block_bytes, sector_bytes, warp0=0):
     """Replay the warps of ``width`` lanes over a batch of lane traces.
 
     Parameters
     ----------
     events : (L, cap, 2) uint32
         Each lane's events in order, as the traced kernels write them:
-        ``block | buffer << 8`` and the byte offset of a memory event (entries
-        past a lane's length are ignored).
+        ``block | buffer << 8`` and, for a memory event, the index of the
+        element it reads in its buffer (entries past a lane's length are
+        ignored).
     lengths : (L,) int
         Events per lane.
     width : int
@@ -251,6 +253,9 @@ def simulate_warps(events, lengths, width, cfg, addr_base, block_bytes, sector_b
     cfg : traversal.cfg.ControlFlowGraph
     addr_base : (n_buffers,) int64
         Byte address of each buffer.
+    addr_unit : (n_buffers,) int64
+        Bytes per element of each buffer: a memory event reads from byte
+        ``addr_base[b] + index * addr_unit[b]``, computed in 64 bits.
     block_bytes : (B,) int64
         Bytes each memory block reads.
     sector_bytes : int
@@ -276,7 +281,7 @@ def simulate_warps(events, lengths, width, cfg, addr_base, block_bytes, sector_b
     n_chunks = max(1, min(nb.get_num_threads(), n_warps // 64))
     bounds = [n_warps * k // n_chunks for k in range(n_chunks + 1)]
     args = (cfg.ipdom(), cfg.edges, cfg.exit, cfg.memory, np.asarray(block_bytes, dtype=np.int64),
-            np.asarray(addr_base, dtype=np.int64), int(sector_bytes))
+            np.asarray(addr_base, dtype=np.int64), np.asarray(addr_unit, dtype=np.int64), int(sector_bytes))
 
     def run(k):
         a, b = bounds[k] * width, min(bounds[k + 1] * width, len(lengths))

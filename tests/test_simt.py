@@ -10,7 +10,8 @@ import pytest
 from experiments.scene_input import resolve_scene
 from simt.cache import CacheModel, Replayed, lru_access
 from simt.presets import CacheLevel, GpuPreset, get_preset
-from simt.run import LANE_COUNTS, simulate_frame
+from simt.datasets import VERSION
+from simt.run import LANE_COUNTS, buffer_units, simulate_frame
 from simt.warps import TraceError, WarpSteps, simulate_warps
 from accel.builders.trees import build_tree
 from traversal.camera import make_view
@@ -23,7 +24,7 @@ NO_MEMORY = np.zeros(len(CFG.names), dtype=np.int64)
 
 
 def as_events(blocks, offsets=None):
-    """Blocks (and byte offsets) packed as the traced kernels write them."""
+    """Blocks (and element indices) packed as the traced kernels write them."""
     ev = np.zeros(blocks.shape + (2,), dtype=np.uint32)
     ev[:, :, 0] = blocks
     if offsets is not None:
@@ -98,14 +99,14 @@ def as_steps(result, width):
 @pytest.mark.parametrize("width", [1, 3, 5, 8, 13, 32, 70])
 def test_simulator_matches_a_plain_python_replay(width):
     blocks, lengths = random_walks(41, seed=width)
-    result = simulate_warps(as_events(blocks), lengths, width, CFG, [0, 0], NO_MEMORY, 64)
+    result = simulate_warps(as_events(blocks), lengths, width, CFG, [0, 0], [1, 1], NO_MEMORY, 64)
     assert as_steps(result, width) == reference_replay(blocks, lengths, width)
 
 
 @pytest.mark.parametrize("width", [1, 2, 7, 16, 64, 100])
 def test_every_event_is_issued_exactly_once(width):
     blocks, lengths = random_walks(50, seed=100 + width)
-    result = simulate_warps(as_events(blocks), lengths, width, CFG, [0, 0], NO_MEMORY, 64)
+    result = simulate_warps(as_events(blocks), lengths, width, CFG, [0, 0], [1, 1], NO_MEMORY, 64)
     assert result.active.sum() == lengths.sum()
     bits = sum(bin(int(x)).count("1") for x in result.mask.ravel())
     assert bits == lengths.sum()
@@ -117,7 +118,7 @@ def test_a_transition_outside_the_graph_is_an_error():
     blocks, lengths = random_walks(4, seed=1)
     blocks[2, 1] = CFG.block("voxel")
     with pytest.raises(TraceError, match="lane 2: entry -> voxel"):
-        simulate_warps(as_events(blocks), lengths, 4, CFG, [0, 0], NO_MEMORY, 64)
+        simulate_warps(as_events(blocks), lengths, 4, CFG, [0, 0], [1, 1], NO_MEMORY, 64)
 
 
 def test_the_declared_loop_reconverges_every_iteration():
@@ -308,7 +309,7 @@ def test_cache_model_sees_lines_in_issue_order():
     blocks, lengths = random_walks(12, seed=3)
     offsets = np.random.default_rng(0).integers(0, 4096, blocks.shape).astype(np.uint32)
     bytes_ = np.array([36 if n == "interior" else CFG.memory_bytes.get(n, 0) for n in CFG.names])
-    steps = simulate_warps(as_events(blocks, offsets), lengths, 4, CFG, [0, 1 << 20], bytes_, 64)
+    steps = simulate_warps(as_events(blocks, offsets), lengths, 4, CFG, [0, 1 << 20], [1, 1], bytes_, 64)
     done = CacheModel(preset, 4, TILE * TILE).replay(steps, final=True)
     np.testing.assert_array_equal(done.steps.lines, steps.lines)
     l1, l2 = PythonLRU(preset.l1.sets, preset.l1.ways), PythonLRU(preset.l2.sets, preset.l2.ways)
@@ -325,12 +326,37 @@ def test_a_read_is_coalesced_into_every_sector_it_touches():
     interior = CFG.block("interior")
     offsets = np.full(blocks.shape, 31, dtype=np.uint32)
     bytes_ = np.array([36 if n == "interior" else 0 for n in CFG.names])
-    steps = simulate_warps(as_events(blocks, offsets), lengths, 1, CFG, [0, 0], bytes_, 32)
+    steps = simulate_warps(as_events(blocks, offsets), lengths, 1, CFG, [0, 0], [1, 1], bytes_, 32)
     reads = steps.block == interior
     assert reads.any()
     # Bytes 31..66 lie in sectors 0, 1 and 2.
     assert all(steps.lines[a:b].tolist() == [0, 1, 2]
                for a, b in zip(steps.line_start[:-1][reads], steps.line_start[1:][reads]))
+
+
+def test_element_indices_are_scaled_to_addresses_in_64_bits():
+    # Node 2^27 of 36 B nodes starts at byte 4.8 G: index x size in 32 bits would wrap to 536 M.
+    blocks, lengths = random_walks(16, seed=5)
+    interior, leaf = CFG.block("interior"), CFG.block("leaf")
+    index = np.where(blocks == interior, (1 << 27) + 7 * np.arange(blocks.shape[1]), 3).astype(np.uint32)
+    base, unit = np.array([0, 1 << 33]), np.array([36, 2])
+    bytes_ = np.array([36 if n == "interior" else CFG.memory_bytes.get(n, 0) for n in CFG.names])
+    steps = simulate_warps(as_events(blocks, index), lengths, 1, CFG, base, unit, bytes_, 32)
+    assert steps.lines.max() * 32 > 1 << 32
+    pos = 0
+    for lane in range(len(lengths)):
+        for k in range(lengths[lane]):
+            b = blocks[lane, k]
+            assert steps.block[pos] == b
+            got = steps.lines[steps.line_start[pos]:steps.line_start[pos + 1]].tolist()
+            m = CFG.memory[b]
+            if m >= 0:
+                a = int(base[m]) + int(index[lane, k]) * int(unit[m])
+                assert got == list(range(a // 32, (a + int(bytes_[b]) - 1) // 32 + 1)), (lane, k)
+            else:
+                assert got == []
+            pos += 1
+    assert (steps.block == interior).any() and (steps.block == leaf).any()
 
 
 @pytest.fixture(scope="module")
@@ -361,6 +387,28 @@ def test_trace_counts_equal_the_kernels_own_counters_and_hits_do_not_change(room
         for lane_name, counter in names.items():
             expected = per_pixel[y * view.width + x, COUNTER_NAMES.index(counter)]
             assert np.count_nonzero(seq == CFG.block(LANE_COUNTS[lane_name])) == expected, (gid, lane_name)
+
+
+@pytest.mark.parametrize("structure", ["bvh", "kd", "octree"])
+def test_memory_events_carry_node_and_word_indices(room, structure):
+    tree = build_tree(room.grid, structure)
+    view = make_view(room.scene, room.grid.grid_to_world, room.grid.dims, 16, 16)
+    traced = Tracer(tree).traced_pass(view, "primary")
+    events, lengths = traced.run(0, traced.n_items, 64)
+    interior, leaf, voxel = CFG.block("interior"), CFG.block("leaf"), CFG.block("voxel")
+    seen = set()
+    for lane in range(traced.n_items):
+        ev = events[lane, :lengths[lane]]
+        blocks, index = ev[:, 0] & 0xFF, ev[:, 1].astype(np.int64)
+        assert np.all(index[blocks == interior] < len(tree.nodes))
+        # A leaf event names the leaf's count word; its voxel events name the words of each (x, y, z).
+        for k in np.nonzero(blocks == leaf)[0]:
+            w = index[k]
+            n = int(tree.leaves[w])
+            assert blocks[k + 1:k + 1 + n].tolist() == [voxel] * n
+            assert index[k + 1:k + 1 + n].tolist() == [w + 1 + 3 * i for i in range(n)]
+        seen.update(blocks.tolist())
+    assert {interior, leaf, voxel} <= seen
 
 
 def test_short_slices_are_traced_again_not_truncated(room):
@@ -401,12 +449,16 @@ def test_a_simulated_frame_writes_datasets_pandas_reads(room, tmp_path):
         assert len(hist) == w + 1 and sum(hist) == n and hist[0] == 0
     events = columns(tmp_path / "lane_events")
     assert set(events["lane"] // 64) == {0, 1}
+    unit = buffer_units(build_tree(room.grid, "octree"))
+    memory = events["buffer"] >= 0
+    assert memory.any()
+    np.testing.assert_array_equal(events["offset"][memory], events["index"][memory] * unit[events["buffer"][memory]])
     assert len(columns(tmp_path / "cache_trace")["line"]) > 0
     assert columns(tmp_path / "cfg")["name"].tolist() == list(CFG.names)
     assert sorted(columns(tmp_path / "summary")["width"]) == widths
     part = next((tmp_path / "warp_steps").glob("**/*.parquet"))
     meta = pq.read_schema(part).metadata
-    assert json.loads(meta[b"voxtrace.format"]) == "warp_steps" and json.loads(meta[b"voxtrace.format_version"]) == 1
+    assert json.loads(meta[b"voxtrace.format"]) == "warp_steps" and json.loads(meta[b"voxtrace.format_version"]) == VERSION
 
 
 def columns(path):

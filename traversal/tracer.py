@@ -315,7 +315,9 @@ class TracedPass:
         Returns
         -------
         events : (count, cap', 2) uint32
-            ``block | buffer << 8`` and the byte offset of each event.  The
+            ``block | buffer << 8`` and, for a memory event, the index of the
+            element it reads (a node, or a ushort word of the leaves: see
+            :func:`simt.run.buffer_units`).  The
             array is reused by the next call: copy what must outlive it.
         lengths : (count,) uint32
         """

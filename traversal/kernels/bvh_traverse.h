@@ -21,7 +21,7 @@ inline float2 vx_bvh_child(__global const uint *nodes, uint node, int c, const V
 inline bool vx_interior(__global const uint *nodes, VxEntry *cur, VxStack *stack, const VxRay *r, float tlo,
                         float *last_exit, VxHit *best VX_TRACE_PARAM)
 {
-    VX_MEMORY_EVENT(VX_BLOCK_INTERIOR, VX_BUFFER_NODES, cur->ref * VX_BVH_NODE_SIZE);
+    VX_MEMORY_EVENT(VX_BLOCK_INTERIOR, VX_BUFFER_NODES, cur->ref);
     float2 a = vx_bvh_child(nodes, cur->ref, 0, r, tlo);
     float2 b = vx_bvh_child(nodes, cur->ref, 1, r, tlo);
     bool hit_a = a.x < a.y, hit_b = b.x < b.y;

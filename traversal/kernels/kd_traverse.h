@@ -10,7 +10,7 @@
 inline bool vx_interior(__global const uint *nodes, VxEntry *cur, VxStack *stack, const VxRay *r, float tlo,
                         float *last_exit, VxHit *best VX_TRACE_PARAM)
 {
-    VX_MEMORY_EVENT(VX_BLOCK_INTERIOR, VX_BUFFER_NODES, cur->ref * VX_KD_NODE_SIZE);
+    VX_MEMORY_EVENT(VX_BLOCK_INTERIOR, VX_BUFFER_NODES, cur->ref);
     int axis = VX_KD_NODE_AXIS(nodes, cur->ref);
     float split = (float)VX_KD_NODE_SPLIT(nodes, cur->ref);
     float o = vx_comp(r->o, axis), d = vx_comp(r->d, axis);

@@ -52,7 +52,7 @@ inline uint vx_octant(const VxRay *r, float3 mid, float t0, float t1, float *exi
 inline bool vx_interior(__global const uint *nodes, VxEntry *cur, VxStack *stack, const VxRay *r, float tlo,
                         float *last_exit, VxHit *best VX_TRACE_PARAM)
 {
-    VX_MEMORY_EVENT(VX_BLOCK_INTERIOR, VX_BUFFER_NODES, cur->ref * VX_OCTREE_NODE_SIZE);
+    VX_MEMORY_EVENT(VX_BLOCK_INTERIOR, VX_BUFFER_NODES, cur->ref);
     uint hs = 1u << (cur->level - 1);
     float3 mid = convert_float3((uint3)(cur->lo[0] + hs, cur->lo[1] + hs, cur->lo[2] + hs));
     float exit;

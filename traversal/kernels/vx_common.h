@@ -68,10 +68,13 @@ typedef struct {
 
 /* Instrumentation at every block of kernels/cfg.toml (ids from traversal/cfg.py).
  *
- * VX_TRACE: each work-item appends (block | buffer << 8, byte offset) pairs to
- * its own slice of the trace buffer; n counts every event, so n > cap after a
- * run tells the host the slice overflowed and the batch must be traced again
- * with a larger one.
+ * VX_TRACE: each work-item appends (block | buffer << 8, index) pairs to its
+ * own slice of the trace buffer; n counts every event, so n > cap after a run
+ * tells the host the slice overflowed and the batch must be traced again with
+ * a larger one.  A memory event's index counts the buffer's own elements (a
+ * node of the nodes buffer, a ushort word of the leaves buffer), never bytes:
+ * index x element size would wrap past 4 GiB in 32 bits, so the host scales
+ * it in 64 (simt/warps.py).
  *
  * VX_PROBE_NV / VX_PROBE_AMD / VX_PROBE_BALLOT: the lowest active lane of each
  * warp adds one to hist[block * VX_PROBE_STRIDE + active lanes], the active
@@ -124,11 +127,11 @@ typedef struct {
     uint n, cap;
     __global uint *hist;
 } VxTrace;
-inline void vx_event(VxTrace *t, uint block, uint buffer, uint offset)
+inline void vx_event(VxTrace *t, uint block, uint buffer, uint index)
 {
 #ifdef VX_TRACE
     if (t->n < t->cap)
-        t->ev[t->n] = (uint2)(block | (buffer << 8), offset);
+        t->ev[t->n] = (uint2)(block | (buffer << 8), index);
     t->n++;
 #endif
 #ifdef VX_PROBE
@@ -138,17 +141,17 @@ inline void vx_event(VxTrace *t, uint block, uint buffer, uint offset)
 #define VX_TRACE_PARAM , VxTrace *trace
 #define VX_TRACE_ARG , trace
 #define VX_EVENT(block) vx_event(trace, (block), VX_NO_BUFFER, 0u)
-#define VX_MEMORY_EVENT(block, buffer, offset) vx_event(trace, (block), (buffer), (uint)(offset))
+#define VX_MEMORY_EVENT(block, buffer, index) vx_event(trace, (block), (buffer), (uint)(index))
 #elif defined(VX_MARK)
 #define VX_TRACE_PARAM
 #define VX_TRACE_ARG
 #define VX_EVENT(block) __asm__ __volatile__("; vx_block %0" ::"i"(block))
-#define VX_MEMORY_EVENT(block, buffer, offset) VX_EVENT(block)
+#define VX_MEMORY_EVENT(block, buffer, index) VX_EVENT(block)
 #else
 #define VX_TRACE_PARAM
 #define VX_TRACE_ARG
 #define VX_EVENT(block) ((void)0)
-#define VX_MEMORY_EVENT(block, buffer, offset) ((void)0)
+#define VX_MEMORY_EVENT(block, buffer, index) ((void)0)
 #endif
 
 inline VxRay vx_ray(float3 o, float3 d, float tmin, float tmax)

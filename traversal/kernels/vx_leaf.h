@@ -12,13 +12,13 @@
 inline void vx_leaf_test(__global const ushort *leaves, uint ref, const VxRay *r, VxHit *best VX_TRACE_PARAM)
 {
     uint w = ref & ~VX_LEAF_FLAG;
-    VX_MEMORY_EVENT(VX_BLOCK_LEAF, VX_BUFFER_LEAVES, 2 * w);
+    VX_MEMORY_EVENT(VX_BLOCK_LEAF, VX_BUFFER_LEAVES, w);
     uint n = leaves[w];
     VX_COUNT(best, leaves, 1);
     VX_COUNT(best, voxels, n);
     for (uint i = 0; i < n; ++i) {
         uint q = w + 1 + 3 * i;
-        VX_MEMORY_EVENT(VX_BLOCK_VOXEL, VX_BUFFER_LEAVES, 2 * q);
+        VX_MEMORY_EVENT(VX_BLOCK_VOXEL, VX_BUFFER_LEAVES, q);
         int3 p = (int3)(leaves[q], leaves[q + 1], leaves[q + 2]);
         float3 lo = convert_float3(p);
         float2 t = vx_slab(r, lo, lo + 1.0f);
