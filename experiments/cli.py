@@ -69,6 +69,15 @@ def _image(args):
     return args.width, args.height
 
 
+def _structure(args, src):
+    """--structure of render and simulate: required for a scene or voxels; for a tree file, its own (or omitted)."""
+    if src.tree is not None:
+        return src.tree_for(args.structure or src.tree.structure).structure
+    if args.structure is None:
+        raise InputError("--structure is required unless SCENE is a tree file")
+    return args.structure
+
+
 def _check_spp(args):
     """--spp is for the ray types with several samples a pixel; refuse it elsewhere rather than ignore it."""
     from traversal.program import DEFAULT_SPP
@@ -134,7 +143,6 @@ def cmd_bench(args):
 
 
 def cmd_render(args):
-    from accel.builders.trees import build_tree
     from experiments.scene_input import resolve_scene
     from traversal.camera import make_view
     from accel.util.atomic import atomic_dir
@@ -143,18 +151,19 @@ def cmd_render(args):
 
     _check_spp(args)
     check_output_dir(args.output, owned=RENDER_FILES)
-    src = resolve_scene(args.scene, args.res, args.scenes, args.seed)
-    tree = build_tree(src.grid, args.structure)
+    src = resolve_scene(args.scene, args.res, args.scenes, args.seed, args.tree_scene)
+    structure = _structure(args, src)
+    tree = src.tree_for(structure)
     tracer = Tracer(tree, args.device)
-    view = make_view(src.scene, src.grid.grid_to_world, src.grid.dims, args.width, args.height)
+    view = make_view(src.scene, src.grid_to_world, src.dims, args.width, args.height)
     result = tracer.trace(view, args.rays, spp=args.spp, stack_size=args.stack, seed=args.seed,
                           repeats=args.repeats)
     check_finite(result, src.scene.source)
     out = Path(args.output)
     seconds = result.median_seconds
     report = {
-        "scene": src.name, "source": src.scene.source, "resolution": src.grid.resolution,
-        "voxels": len(src.grid), "structure": args.structure, "rays": args.rays,
+        "scene": src.name, "source": src.scene.source, "resolution": src.resolution,
+        "voxels": src.voxels, "structure": structure, "rays": args.rays,
         "width": view.width, "height": view.height, "spp": result.options.spp, "stack_size": args.stack,
         "seed": args.seed, "device": tracer.device_info.label, "compute_units": tracer.device_info.compute_units,
         "build_options": result.options.defines(), "timed_pass": "primary" if args.rays == "primary" else "secondary",
@@ -167,7 +176,7 @@ def cmd_render(args):
         save_rays(result, view, tmp / "rays.parquet", seed=args.seed)
         save_json(report, tmp / "render.json")
     rate = f"{report['rays_per_second'] / 1e6:.2f} Mrays/s" if report["rays_per_second"] else "rate n/a"
-    print(f"{src.name} {args.structure} {args.rays}: {result.n_rays} rays in {seconds * 1e3:.1f} ms "
+    print(f"{src.name} {structure} {args.rays}: {result.n_rays} rays in {seconds * 1e3:.1f} ms "
           f"({rate}) on {tracer.device_info.label} -> {display(out)}")
 
 
@@ -184,17 +193,18 @@ def cmd_simulate(args):
     _check_spp(args)
     check_output_dir(args.output)
     widths = sorted(set(args.simd or [64]))
-    src = resolve_scene(args.scene, args.res, args.scenes, args.seed)
+    src = resolve_scene(args.scene, args.res, args.scenes, args.seed, args.tree_scene)
+    structure = _structure(args, src)
     image = _image(args)
-    bar = tqdm(total=None, unit="work-items", disable=args.quiet, desc=f"simulate {args.structure} {args.rays}")
+    bar = tqdm(total=None, unit="work-items", disable=args.quiet, desc=f"simulate {structure} {args.rays}")
 
     def progress(done, total):
         bar.total = total
         bar.update(done - bar.n)
 
-    with folder_lock(args.output), run_scratch(args.output, src.name, src.grid.resolution, args.structure,
+    with folder_lock(args.output), run_scratch(args.output, src.name, src.resolution, structure,
                                                args.rays) as scratch:
-        rows = simulate_frame(src, args.structure, args.rays, widths, preset=args.preset, out=scratch,
+        rows = simulate_frame(src, structure, args.rays, widths, preset=args.preset, out=scratch,
                               spp=args.spp, stack_size=args.stack, seed=args.seed, image=image, device=args.device,
                               lane_events=args.lane_events, weights=args.weights, progress=progress)
     bar.close()
@@ -225,9 +235,14 @@ def cmd_validate(args):
 
     if args.profile and not args.profile_format:
         raise InputError(f"--profile needs --profile-format ({', '.join(FORMATS)})")
-    src = resolve_scene(args.scene, args.res, args.scenes, args.seed)
+    src = resolve_scene(args.scene, args.res, args.scenes, args.seed, args.tree_scene)
     image = _image(args)
-    report = run_validate(src, args.structure or ["bvh", "kd", "octree"], args.rays or ["primary", "ao"],
+    structures = args.structure or ([src.tree.structure] if src.tree is not None else ["bvh", "kd", "octree"])
+    if src.tree is not None:
+        # A structure the tree file is not is refused before anything is traced or written.
+        for structure in structures:
+            src.tree_for(structure)
+    report = run_validate(src, structures, args.rays or ["primary", "ao"],
                           args.output, device=args.device, spp=args.spp, stack_size=args.stack, seed=args.seed,
                           image=image, simd=args.simd, preset=args.preset, profile=args.profile,
                           profile_format=args.profile_format, repeats=args.repeats, backend=args.backend)
@@ -282,6 +297,7 @@ def cmd_scenes(args):
         print(f"{name:24s} {path}")
 
 
+SCENE_HELP = "builtin:NAME, shipped scene, .toml, mesh file, voxel .parquet or tree .parquet ('voxtrace build')"
 SCENES_HELP = "folder holding scene meshes (default: $VOXTRACE_SCENES, then ../shared/scenes)"
 
 
@@ -297,6 +313,9 @@ def _frame_options(p):
     p.add_argument("--seed", type=SEED, default=0, help="seed of random rays and built-in scenes")
     p.add_argument("--device", help=f"OpenCL device name (default: ${DEVICE_ENV}, then PoCL's CPU)")
     p.add_argument("--scenes", help=SCENES_HELP)
+    p.add_argument("--scene", dest="tree_scene", metavar="SCENE",
+                   help="with a tree file as SCENE: the scene it was built from, for its camera, lights and name "
+                        "(default: the default camera of the tree's grid box)")
 
 
 def _parser():
@@ -362,8 +381,8 @@ def _parser():
     bs.set_defaults(func=cmd_bench_simulate)
 
     r = sub.add_parser("render", help="trace one ray type with one structure; write image, rays and timings")
-    r.add_argument("scene", metavar="SCENE", help="builtin:NAME, shipped scene, .toml, mesh file or voxel .parquet")
-    r.add_argument("--structure", required=True, choices=STRUCTURES)
+    r.add_argument("scene", metavar="SCENE", help=SCENE_HELP)
+    r.add_argument("--structure", choices=STRUCTURES, help="required unless SCENE is a tree file (its structure)")
     r.add_argument("--rays", required=True, choices=RAY_TYPES)
     _frame_options(r)
     r.add_argument("--repeats", type=REPEATS, default=3, help="timed runs after a warm-up; the median is reported")
@@ -371,8 +390,8 @@ def _parser():
     r.set_defaults(func=cmd_render)
 
     m = sub.add_parser("simulate", help="trace a frame and replay its warps at SIMD widths; write Parquet datasets")
-    m.add_argument("scene", metavar="SCENE", help="builtin:NAME, shipped scene, .toml, mesh file or voxel .parquet")
-    m.add_argument("--structure", required=True, choices=STRUCTURES)
+    m.add_argument("scene", metavar="SCENE", help=SCENE_HELP)
+    m.add_argument("--structure", choices=STRUCTURES, help="required unless SCENE is a tree file (its structure)")
     m.add_argument("--rays", required=True, choices=RAY_TYPES)
     m.add_argument("--simd", type=SIMD, action="append", help="SIMD width, 1..1024 (repeat for several; default 64)")
     m.add_argument("--preset", default="gcn-w9100", choices=list(PRESETS), help="cache preset")
@@ -393,8 +412,9 @@ def _parser():
     run.set_defaults(func=cmd_run)
 
     va = sub.add_parser("validate", help="measured counters (probes, profiler files) beside the simulator")
-    va.add_argument("scene", metavar="SCENE")
-    va.add_argument("--structure", action="append", choices=STRUCTURES, help="repeat for several (default all)")
+    va.add_argument("scene", metavar="SCENE", help=SCENE_HELP)
+    va.add_argument("--structure", action="append", choices=STRUCTURES,
+                    help="repeat for several (default all; a tree file's own)")
     va.add_argument("--rays", action="append", choices=RAY_TYPES, help="repeat for several (default primary, ao)")
     _frame_options(va)
     va.add_argument("--repeats", type=REPEATS, default=3)

@@ -1,56 +1,144 @@
-"""The SCENE argument of the tracing commands: a scene, a mesh, or a voxel file, made into a voxel grid."""
+"""The SCENE argument of the tracing commands: a scene, a mesh, a voxel file or a tree file.
+
+A scene or mesh is voxelised; a voxel file is read as it is.  A tree file
+(written by ``voxtrace build``) is traced as it is, with its own structure
+only; it holds the grid's ``dims`` and ``grid_to_world`` but no voxel
+positions, so its resolution is the longest axis of ``dims`` (as
+:func:`accel.voxels.voxelize.voxelize` makes it) and its camera and lights are
+the defaults for the grid's box in world space (:func:`default_camera`,
+:func:`default_lights`), unless ``scene`` names the scene it was built from:
+then that scene's camera, lights and name are used, once the tree's grid is
+checked to be the one the scene's mesh fits at that resolution.
+"""
 
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from accel.builders.trees import Tree, build_tree
+from accel.files.parquet import peek_format
+from accel.files.trees import FORMAT as TREE_FORMAT, load_tree
 from accel.util.errors import InputError
 from accel.scenes.base import Scene, default_camera, default_lights
 from accel.scenes.description import load_scene
 from accel.files.voxels import load_voxels
-from accel.voxels.voxelize import voxelize
+from accel.voxels.voxelize import fit_grid, voxelize
 
 
 @dataclass(frozen=True)
 class SceneInput:
-    """A scene (camera, lights) and its voxel grid."""
+    """A scene (camera, lights) and its voxel grid, or a tree built from it.
+
+    Attributes
+    ----------
+    name : str
+    scene : accel.scenes.base.Scene
+    grid : accel.voxels.voxelize.VoxelGrid or None
+        None for a tree file.
+    tree : accel.builders.trees.Tree or None
+        The tree of a tree file: the only structure this input traces.
+    """
 
     name: str
     scene: Scene
     grid: object
+    tree: Tree = None
+
+    @property
+    def grid_to_world(self):
+        return (self.tree if self.grid is None else self.grid).grid_to_world
+
+    @property
+    def dims(self):
+        return (self.tree if self.grid is None else self.grid).dims
+
+    @property
+    def resolution(self):
+        return int(max(self.tree.dims)) if self.grid is None else int(self.grid.resolution)
+
+    @property
+    def voxels(self):
+        """Voxels in the grid (for a tree file, as its statistics count them; None if they do not)."""
+        return self.tree.stats.get("voxels") if self.grid is None else len(self.grid)
+
+    def tree_for(self, structure):
+        """The ``structure`` tree: the tree file's, or built from the grid.
+
+        Raises
+        ------
+        InputError
+            If this is a tree file of another structure.
+        """
+        if self.grid is not None:
+            return build_tree(self.grid, structure)
+        if structure != self.tree.structure:
+            raise InputError(f"{self.scene.source} is a {self.tree.structure} tree file: it can not be traced "
+                             f"as a {structure}")
+        return self.tree
 
 
-def resolve_scene(spec, res=None, scenes=None, seed=0):
+def resolve_scene(spec, res=None, scenes=None, seed=0, scene=None):
     """Turn SCENE into a :class:`SceneInput`.
 
     Parameters
     ----------
     spec : str
         ``builtin:NAME``, a shipped scene, a ``.toml`` description, a mesh
-        file, or a voxel ``.parquet`` file (camera and lights then come from
-        the grid's bounding box).
+        file, a voxel ``.parquet`` file (camera and lights then come from
+        the grid's bounding box) or a tree ``.parquet`` file (see the module
+        docstring).
     res : int, optional
         Voxelisation resolution; default the scene's first resolution.
-        Not allowed with a voxel file.
+        Not allowed with a voxel or tree file.
     scenes : str, optional
         Scene folder for relative mesh paths.
     seed : int
         Seed of a built-in scene.
+    scene : str, optional
+        With a tree file: the scene it was built from, whose camera, lights
+        and name are used.  Not allowed otherwise.
     """
-    if str(spec).endswith(".parquet"):
-        if res is not None:
-            raise InputError(f"{spec} is already voxelised: --res does not apply")
+    is_file = str(spec).endswith(".parquet")
+    is_tree = is_file and peek_format(spec) == TREE_FORMAT
+    if scene is not None and not is_tree:
+        raise InputError(f"--scene {scene}: only a tree file takes a scene for its camera; {spec} is not one")
+    if is_file and res is not None:
+        raise InputError(f"{spec} is already voxelised: --res does not apply")
+    if is_tree:
+        return _tree_input(spec, scene, scenes, seed)
+    if is_file:
         grid = load_voxels(spec)
         if len(grid) == 0:
             raise InputError(f"{spec}: the voxel file holds no voxels: there is nothing to trace")
         lo = grid.grid_to_world @ np.r_[grid.positions.min(axis=0), 1.0]
         hi = grid.grid_to_world @ np.r_[grid.positions.max(axis=0) + 1.0, 1.0]
-        bounds = np.stack([lo[:3], hi[:3]])
-        point, area = default_lights(bounds)
-        scene = Scene(Path(spec).stem, lambda: None, default_camera(bounds), point, area,
-                      (grid.resolution,), str(spec))
-        return SceneInput(scene.name, scene, grid)
-    scene = load_scene(spec, scene_dir=scenes, seed=seed)
-    grid = voxelize(scene.mesh(), res if res is not None else scene.resolutions[0])
-    return SceneInput(scene.name, scene, grid)
+        return SceneInput(Path(spec).stem, _default_scene(spec, lo, hi, grid.resolution), grid)
+    loaded = load_scene(spec, scene_dir=scenes, seed=seed)
+    grid = voxelize(loaded.mesh(), res if res is not None else loaded.resolutions[0])
+    return SceneInput(loaded.name, loaded, grid)
+
+
+def _default_scene(spec, lo, hi, resolution):
+    """A scene named after the file, with the default camera and lights of the world box ``lo .. hi``."""
+    bounds = np.stack([lo[:3], hi[:3]])
+    point, area = default_lights(bounds)
+    return Scene(Path(spec).stem, lambda: None, default_camera(bounds), point, area, (resolution,), str(spec))
+
+
+def _tree_input(spec, scene, scenes, seed):
+    tree = load_tree(spec)
+    resolution = int(max(tree.dims))
+    if scene is None:
+        lo = tree.grid_to_world @ np.r_[0.0, 0.0, 0.0, 1.0]
+        hi = tree.grid_to_world @ np.r_[tree.dims.astype(np.float64), 1.0]
+        return SceneInput(Path(spec).stem, _default_scene(spec, lo, hi, resolution), None, tree)
+    loaded = load_scene(scene, scene_dir=scenes, seed=seed)
+    # The scene's mesh is only read for its bounds (not voxelised): a camera of another scene would
+    # label and frame the results wrongly.
+    points = loaded.mesh().triangles.reshape(-1, 3)
+    fit = fit_grid(points.min(axis=0), points.max(axis=0), resolution)
+    if not (np.array_equal(fit.dims, tree.dims) and np.allclose(fit.grid_to_world, tree.grid_to_world)):
+        raise InputError(f"{spec}: its grid ({' x '.join(map(str, tree.dims))}) is not {loaded.name}'s at "
+                         f"resolution {resolution}: --scene must name the scene the tree was built from")
+    return SceneInput(loaded.name, loaded, None, tree)

@@ -16,7 +16,6 @@ import numpy as np
 from pathlib import Path
 
 from accel.util.atomic import atomic_path
-from accel.builders.trees import build_tree
 from simt.importers import ANY_KERNEL, import_profile
 from simt.presets import get_preset
 from simt.run import simulate_frame
@@ -54,9 +53,9 @@ def run_validate(src, structures, rays_list, out, device=None, spp=None, stack_s
     cfg = kernel_cfg()
     out = Path(out)
     counters = None
-    report = {"scene": src.name, "resolution": int(src.grid.resolution), "runs": []}
+    report = {"scene": src.name, "resolution": src.resolution, "runs": []}
     for structure in structures:
-        tree = build_tree(src.grid, structure)
+        tree = src.tree_for(structure)
         if backend == "cuda":
             from traversal.cuda import CudaTracer
 
@@ -71,7 +70,7 @@ def run_validate(src, structures, rays_list, out, device=None, spp=None, stack_s
         if counters is None:
             # AMD counter files without a wave size are read at the device's width.
             counters = import_profile(profile, profile_format, wave_size=width) if profile else []
-        view = make_view(src.scene, src.grid.grid_to_world, src.grid.dims, *(image or (None, None)))
+        view = make_view(src.scene, src.grid_to_world, src.dims, *(image or (None, None)))
         for rays in rays_list:
             n_spp = samples_for(rays, spp)
             timed = tracer.trace(view, rays, spp=n_spp, stack_size=stack_size, seed=seed, repeats=repeats)

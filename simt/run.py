@@ -16,7 +16,6 @@ import numpy as np
 import pyarrow as pa
 
 from accel.util.errors import InputError
-from accel.builders.trees import build_tree
 from traversal.camera import make_view
 from traversal.cfg import BUFFERS, target_cfg
 from traversal.rays import pixel_of
@@ -171,7 +170,7 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     progress : callable, optional
         Called with (work-items done, work-items in all) after each batch.
     tracer : traversal.tracer.Tracer, optional
-        A tracer of ``structure`` over ``src.grid`` to reuse (then ``device``
+        A tracer of ``structure`` over ``src``'s grid to reuse (then ``device``
         is ignored).
 
     Returns
@@ -207,10 +206,10 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     in_loop = np.zeros(len(cfg.names), dtype=bool)
     in_loop[list(cfg.loop_blocks())] = True
     if tracer is None:
-        tracer = Tracer(build_tree(src.grid, structure), device)
+        tracer = Tracer(src.tree_for(structure), device)
     tree = tracer.tree
     w_px, h_px = image or (None, None)
-    view = make_view(src.scene, src.grid.grid_to_world, src.grid.dims, w_px, h_px)
+    view = make_view(src.scene, src.grid_to_world, src.dims, w_px, h_px)
     traced = tracer.traced_pass(view, rays, spp=spp, stack_size=stack_size, seed=seed)
     n_items = traced.n_items
     check_lane_events(lane_events, n_items)
@@ -219,7 +218,7 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     addr_unit = buffer_units(tree)
     block_bytes = np.array([tree.layout.size if n == "interior" else cfg.memory_bytes.get(n, 0) for n in cfg.names])
     n_blocks = len(cfg.names)
-    writer = DatasetWriter(out, src.name, src.grid.resolution, structure, rays) if out is not None else None
+    writer = DatasetWriter(out, src.name, src.resolution, structure, rays) if out is not None else None
     states = [_WidthState(w, CacheModel(p, w, TILE * TILE), block_steps=np.zeros(n_blocks, np.int64),
                           block_active=np.zeros(n_blocks, np.int64)) for w in widths]
     count_cols = {k: cfg.block(b) for k, b in LANE_COUNTS.items()}
@@ -268,7 +267,7 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     rows = []
     for st in states:
         rows.append({
-            "scene": src.name, "resolution": int(src.grid.resolution), "structure": structure, "rays": rays,
+            "scene": src.name, "resolution": src.resolution, "structure": structure, "rays": rays,
             "width": st.width, "preset": p.name, "spp": traced.options.spp, "stack_size": stack_size,
             "lanes": n_items, "events": total_events, "steps": st.steps,
             "weights": cfg.weight_sources[(structure, rays)],

@@ -212,9 +212,12 @@ def test_bad_voxel_metadata(case, voxel_file, tmp_path, capsys):
         # JSON has no NaN literal but Python's json writes one; readers decode it.
         changes = {"grid_to_world": b"[[NaN, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]"}
     bad = rewrite_meta(voxel_file, tmp_path / "bad.parquet", **changes)
-    for argv in (["build", bad, "--structure", "bvh", "-o", tmp_path / "out" / "t.parquet"],
-                 ["render", bad, "--structure", "bvh", "--rays", "primary", *FRAME, "-o", tmp_path / "out" / "r"]):
-        err = cli(argv, capsys, message=message)
+    # render takes tree files too: a file that says it is one is read as one, and lacks a tree's keys.
+    render_message = "voxtrace.structure" if case == "format-wrong" else message
+    for argv, expected in ((["build", bad, "--structure", "bvh", "-o", tmp_path / "out" / "t.parquet"], message),
+                           (["render", bad, "--structure", "bvh", "--rays", "primary", *FRAME,
+                             "-o", tmp_path / "out" / "r"], render_message)):
+        err = cli(argv, capsys, message=expected)
         assert "bad.parquet" in err
     assert not (tmp_path / "out").exists()
 

@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 
 from accel.files.trees import load_tree
@@ -82,8 +83,6 @@ def test_out_of_range_options_are_usage_errors(tmp_path, capsys, argv):
 
 
 def test_bad_inputs_of_the_frame_commands_are_one_line_errors(tmp_path, capsys):
-    import numpy as np
-
     from accel.files.voxels import save_voxels
     from accel.voxels.voxelize import VoxelGrid
 
@@ -104,3 +103,65 @@ def test_bad_inputs_of_the_frame_commands_are_one_line_errors(tmp_path, capsys):
         assert main(argv + ["-o", str(out)]) == 2, argv
         err = capsys.readouterr().err
         assert message in err and "Traceback" not in err, err
+
+
+@pytest.fixture(scope="module")
+def room_tree(tmp_path_factory):
+    """A kd tree file of builtin:room at 32, as ``voxtrace voxelize`` then ``voxtrace build`` write it."""
+    folder = tmp_path_factory.mktemp("tree")
+    assert main(["voxelize", "builtin:room", "--res", "32", "-o", str(folder / "room.parquet")]) == 0
+    assert main(["build", str(folder / "room.parquet"), "--structure", "kd", "-o", str(folder / "kd.parquet")]) == 0
+    return folder / "kd.parquet"
+
+
+def test_a_tree_file_renders_like_its_scene(tmp_path, room_tree):
+    from skimage.io import imread
+
+    frame = ["--rays", "primary", "--width", "32", "--height", "24", "--repeats", "1"]
+    assert main(["render", "builtin:room", "--res", "32", "--structure", "kd"] + frame + ["-o", str(tmp_path / "a")]) == 0
+    # With --scene: the scene's camera, so the very same image; the structure is the tree's.
+    assert main(["render", str(room_tree), "--scene", "builtin:room"] + frame + ["-o", str(tmp_path / "b")]) == 0
+    np.testing.assert_array_equal(imread(tmp_path / "a" / "image.png"), imread(tmp_path / "b" / "image.png"))
+    a, b = (json.loads((tmp_path / d / "render.json").read_text()) for d in "ab")
+    assert (b["scene"], b["structure"], b["resolution"], b["voxels"]) == ("room", "kd", 32, a["voxels"])
+    # Without: the default camera of the grid's box, and the file's name.
+    assert main(["render", str(room_tree)] + frame + ["-o", str(tmp_path / "c")]) == 0
+    c = json.loads((tmp_path / "c" / "render.json").read_text())
+    assert c["scene"] == "kd" and c["structure"] == "kd" and c["rays_traced"] == 32 * 24
+
+
+def test_a_tree_file_simulates_and_validates_like_its_scene(tmp_path, room_tree):
+    import pyarrow.parquet as pq
+
+    frame = ["--rays", "ao", "--spp", "2", "--width", "16", "--height", "16"]
+    assert main(["simulate", "builtin:room", "--res", "32", "--structure", "kd", "--quiet"] + frame
+                + ["-o", str(tmp_path / "a")]) == 0
+    assert main(["simulate", str(room_tree), "--scene", "builtin:room", "--quiet"] + frame
+                + ["-o", str(tmp_path / "b")]) == 0
+    a, b = (pq.read_table(tmp_path / d / "summary").to_pydict() for d in "ab")
+    for column in ("scene", "resolution", "structure", "efficiency", "steps", "l1_hit_rate"):
+        assert a[column] == b[column], column
+    assert main(["validate", str(room_tree), "--scene", "builtin:room", "--repeats", "1", "--rays", "primary",
+                 "--width", "16", "--height", "16", "-o", str(tmp_path / "v")]) == 0
+    report = json.loads((tmp_path / "v" / "validate.json").read_text())
+    assert [(r["structure"], r["rays"]) for r in report["runs"]] == [("kd", "primary")]
+
+
+def test_tree_file_mistakes_are_one_line_errors(tmp_path, capsys, room_tree):
+    frame = ["--rays", "primary", "--width", "8", "--height", "8"]
+    cases = [
+        (["render", str(room_tree), "--structure", "bvh"] + frame, "is a kd tree file"),
+        (["simulate", str(room_tree), "--structure", "octree", "--quiet"] + frame, "is a kd tree file"),
+        (["validate", str(room_tree), "--structure", "bvh"] + frame, "is a kd tree file"),
+        (["render", str(room_tree), "--res", "64", "--structure", "kd"] + frame, "--res does not apply"),
+        (["render", str(room_tree), "--scene", "builtin:blob"] + frame, "--scene must name the scene"),
+        (["render", "builtin:room", "--res", "32", "--scene", "builtin:room", "--structure", "kd"] + frame,
+         "only a tree file"),
+        (["render", "builtin:room", "--res", "32"] + frame, "--structure is required"),
+    ]
+    for argv, message in cases:
+        out = tmp_path / "out"
+        assert main(argv + ["-o", str(out)]) == 2, argv
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+        assert not out.exists()

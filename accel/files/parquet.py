@@ -36,6 +36,19 @@ def write_table(table, path, fmt, version, meta):
         pq.write_table(table, tmp, compression="zstd")
 
 
+def peek_format(path):
+    """The ``voxtrace.format`` of a Parquet file, read from its footer alone; None if it has none or can not be read.
+
+    For choosing a reader: the reader then reports what is wrong with the file.
+    """
+    try:
+        with open(path, "rb") as f:
+            raw = (pq.read_schema(f).metadata or {}).get(b"voxtrace.format")
+        return json.loads(raw) if raw is not None else None
+    except (pa.ArrowException, OSError, ValueError):
+        return None
+
+
 def read_table(path, fmt, version, columns=None):
     """Read a voxtrace Parquet file, checking its format and version.
 

@@ -62,8 +62,9 @@ def load_tree(path):
     """
     table, meta = read_table(path, FORMAT, VERSION)
     shown = display(path)
+    structure = checks.require(path, meta, "structure")
     try:
-        structure = check_structure(checks.require(path, meta, "structure"))
+        structure = check_structure(structure)
     except InputError as err:
         raise InputError(f"{shown}: metadata voxtrace.structure: {err}") from None
     layout = LAYOUTS[structure]
