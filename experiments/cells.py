@@ -42,6 +42,21 @@ def study_jobs(study):
             for k in study.rays]
 
 
+BUILDER_PACKAGES = ("accel/builders", "accel/voxels")
+"""Folders whose files decide the bytes of a voxel or tree file made from a mesh: the builder version of a
+study's cached files (:mod:`experiments.study_files`)."""
+
+
+def _source_digest(root, packages):
+    h = hashlib.sha256()
+    for package in packages:
+        for path in sorted(Path(root, package).rglob("*")):
+            if path.suffix in _CODE_SUFFIXES and "__pycache__" not in path.parts:
+                h.update(path.relative_to(root).as_posix().encode() + b"\0")
+                h.update(path.read_bytes() + b"\0")
+    return h.hexdigest()[:16]
+
+
 @lru_cache(maxsize=4)
 def code_digest(root=_ROOT):
     """Digest of every source file of :data:`CODE_PACKAGES` under ``root``, by path and content.
@@ -51,13 +66,17 @@ def code_digest(root=_ROOT):
     hand-kept version number would be forgotten sooner or later.  The report
     and the command line are left out: they do not change a cell's numbers.
     """
-    h = hashlib.sha256()
-    for package in CODE_PACKAGES:
-        for path in sorted(Path(root, package).rglob("*")):
-            if path.suffix in _CODE_SUFFIXES and "__pycache__" not in path.parts:
-                h.update(path.relative_to(root).as_posix().encode() + b"\0")
-                h.update(path.read_bytes() + b"\0")
-    return h.hexdigest()[:16]
+    return _source_digest(root, CODE_PACKAGES)
+
+
+@lru_cache(maxsize=4)
+def builder_version(root=_ROOT):
+    """Digest of the source files of :data:`BUILDER_PACKAGES` under ``root``, as :func:`code_digest` makes it.
+
+    Narrower than :func:`code_digest`: a change to a kernel or the simulator
+    makes the cells again but keeps the voxel and tree files.
+    """
+    return _source_digest(root, BUILDER_PACKAGES)
 
 
 def settings_key(study):

@@ -310,6 +310,6 @@ def write_report(study, out):
     parts.append("## Data")
     parts.append("`data/` holds the simulator's datasets (`warp_steps`, `warps`, `lanes`, `blocks`, `summary`, "
                  "`cfg`; schemas in `simt/datasets.py`), `cells/` one JSON per (scene, resolution, structure, "
-                 "rays, width).")
+                 "rays, width), `cache/` the voxel and tree files a re-run loads instead of making them again.")
     with atomic_path(out / "REPORT.md") as tmp:
         tmp.write_text("\n\n".join(parts) + "\n")

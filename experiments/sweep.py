@@ -9,6 +9,8 @@ a killed run loses only the job in progress.  Datasets are written to a scratch 
 moved into ``data/`` when the job is done (replacing that job's old partitions).
 A run holds an exclusive lock on its output folder (``OUT/.lock``, naming its
 pid): a second ``voxtrace run`` on the same folder stops at once with status 2.
+Voxel grids and trees are kept in ``OUT/cache/`` (:mod:`experiments.study_files`),
+so a resumed or repeated run loads them instead of voxelising and building again.
 """
 
 import contextlib
@@ -22,10 +24,9 @@ from pathlib import Path
 from tqdm import tqdm
 
 from accel.util.atomic import atomic_path, folder_lock, replace_partitions
-from accel.builders.trees import build_tree
 from experiments.cells import (CELL_VERSION, cell_path, code_digest, git_commit, job_done, partition,
                                scene_name, settings_key, study_jobs)
-from experiments.scene_input import resolve_scene
+from experiments.study_files import StudyFiles
 from simt.run import simulate_frame
 from traversal.camera import make_view
 from traversal.outputs import save_image
@@ -36,27 +37,27 @@ DATASETS = ("warp_steps", "warps", "lanes", "blocks", "summary", "cfg")
 
 
 class _Cache:
-    """Voxel grids and tracers shared by the jobs of one run."""
+    """Voxel grids and tracers shared by the jobs of one run; their files are kept in the output folder's
+    cache (:mod:`experiments.study_files`) for the next run."""
 
-    def __init__(self, study, scenes, status):
+    def __init__(self, study, scenes, status, out):
         self.study, self.scenes, self.status = study, scenes, status
+        self.files = StudyFiles(out, status)
         self.grids, self.tracers = {}, {}
 
     def grid(self, scene, resolution):
         key = (scene, resolution)
         if key not in self.grids:
             self.grids = {k: v for k, v in self.grids.items() if k[1] == resolution}
-            self.status(f"voxelising {scene_name(scene)} at {resolution}")
-            self.grids[key] = resolve_scene(scene, resolution, self.scenes, self.study.seed)
+            self.grids[key] = self.files.scene_input(scene, resolution, self.scenes, self.study.seed)
         return self.grids[key]
 
     def tracer(self, job):
         key = (job.scene, job.resolution, job.structure)
         if key not in self.tracers:
             self.tracers = {}
-            self.status(f"building the {job.structure} of {scene_name(job.scene)} at {job.resolution}")
-            self.tracers[key] = Tracer(build_tree(self.grid(job.scene, job.resolution).grid, job.structure),
-                                       self.study.device or None)
+            tree = self.files.tree(self.grid(job.scene, job.resolution), job.structure)
+            self.tracers[key] = Tracer(tree, self.study.device or None)
         return self.tracers[key]
 
 
@@ -133,7 +134,7 @@ def _run_study(study, out, scenes, quiet, write_manifest, write_report):
     write_manifest(study, out)
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), unit="cell", disable=quiet,
                desc=f"study {study.name}")
-    cache = _Cache(study, scenes, bar.set_postfix_str)
+    cache = _Cache(study, scenes, bar.set_postfix_str, out)
     t0 = time.perf_counter()
     try:
         for job in todo:

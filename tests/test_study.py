@@ -111,3 +111,53 @@ def test_the_cells_key_follows_the_code(tmp_path):
         assert code_digest.__wrapped__(tmp_path) != base, changed
         path.write_bytes(original)
     assert code_digest.__wrapped__(tmp_path) == base
+
+
+def test_a_second_run_loads_the_cached_voxels_and_trees(tmp_path, monkeypatch):
+    import experiments.study_files as study_files
+    from experiments.cells import read_cell, settings_key
+    from experiments.sweep import run_study
+
+    study = load_study(str(write(tmp_path, TINY)))
+    out = tmp_path / "out"
+    run_study(study, out, quiet=True)
+    voxels = sorted((out / "cache" / "voxels").iterdir())
+    trees = sorted((out / "cache" / "trees").iterdir())
+    assert [p.name.rsplit("-", 1)[0] for p in voxels] == ["blob-32"]
+    assert [p.name.rsplit("-", 1)[0] for p in trees] == ["blob-32-bvh", "blob-32-octree"]
+    key = settings_key(study)
+    before = {p: read_cell(p, key)["summary"] for p in (out / "cells").rglob("*.json")}
+    for p in before:
+        p.unlink()
+
+    def refuse(*args):
+        raise AssertionError("voxelised or built again")
+
+    monkeypatch.setattr(study_files, "voxelize", refuse)
+    monkeypatch.setattr(study_files, "build_tree", refuse)
+    assert run_study(study, out, quiet=True) == (len(study_jobs(study)), 0)
+    for p, summary in before.items():
+        again = read_cell(p, key)["summary"]
+        strip = [{k: v for k, v in row.items() if "seconds" not in k} for row in summary]
+        assert [{k: v for k, v in row.items() if "seconds" not in k} for row in again] == strip, p
+
+    # A damaged file is made again (and only that one).
+    from accel.builders.trees import build_tree
+
+    built = []
+
+    def counted(grid, structure):
+        built.append(structure)
+        return build_tree(grid, structure)
+
+    monkeypatch.setattr(study_files, "build_tree", counted)
+    trees[0].write_bytes(b"not parquet")
+    # Writing it removes the bvh of other builder versions, and nothing else.
+    stale, other = (out / "cache" / "trees" / name for name in ("blob-32-bvh-0123456789abcdef.parquet",
+                                                                  "blob-32-bvhx-0123456789abcdef.parquet"))
+    stale.write_bytes(b"old")
+    other.write_bytes(b"other")
+    for p in (out / "cells").rglob("*.json"):
+        p.unlink()
+    run_study(study, out, quiet=True)
+    assert built == ["bvh"] and sorted((out / "cache" / "trees").iterdir()) == sorted(trees + [other])
