@@ -224,6 +224,12 @@ def cmd_run(args):
 
     study = load_study(args.study, scenes=args.scenes)
     out = args.output or Path("reports") / study.name
+    if args.dry_run:
+        from experiments.estimate import format_plan, plan
+
+        # Reads the cells only: no lock, no manifest, no folder made.
+        print(format_plan(study, display(out), plan(study, out)))
+        return
     check_output_dir(out)
     run_study(study, out, scenes=args.scenes, quiet=args.quiet)
 
@@ -409,6 +415,8 @@ def _parser():
     run.add_argument("-o", "--output", help="output folder (default: reports/NAME)")
     run.add_argument("--scenes", help=scenes_help)
     run.add_argument("--quiet", action="store_true", help="no progress bars or summary line")
+    run.add_argument("--dry-run", action="store_true",
+                     help="list the jobs still to run with their time estimated from the jobs done; write nothing")
     run.set_defaults(func=cmd_run)
 
     va = sub.add_parser("validate", help="measured counters (probes, profiler files) beside the simulator")

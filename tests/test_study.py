@@ -161,3 +161,42 @@ def test_a_second_run_loads_the_cached_voxels_and_trees(tmp_path, monkeypatch):
         p.unlink()
     run_study(study, out, quiet=True)
     assert built == ["bvh"] and sorted((out / "cache" / "trees").iterdir()) == sorted(trees + [other])
+
+
+def test_estimates_scale_by_samples_and_resolution_from_the_most_alike_jobs():
+    from experiments.cells import Job
+    from experiments.estimate import estimate
+
+    study = load_study("quick")  # 128 x 72 pixels, 4 samples of soft and AO rays
+    done = [(Job("builtin:blob", 64, "bvh", "primary"), 6.0), (Job("builtin:blob", 64, "kd", "ao"), 100.0)]
+    assert estimate(study, Job("builtin:room", 64, "bvh", "primary"), done) == pytest.approx(6.0)
+    # Four samples a pixel, and log2(128) / log2(64) deeper.
+    assert estimate(study, Job("builtin:room", 128, "bvh", "ao"), done) == pytest.approx(6.0 * 4 * 7 / 6)
+    assert estimate(study, Job("builtin:room", 64, "octree", "primary"), done) == pytest.approx((6.0 + 25.0) / 2)
+    assert estimate(study, Job("builtin:room", 64, "octree", "primary"), []) is None
+
+
+def test_dry_run_lists_the_jobs_to_run_and_writes_nothing(tmp_path, capsys):
+    path = write(tmp_path, TINY)
+    out = tmp_path / "out"
+    assert main(["run", str(path), "-o", str(out), "--dry-run"]) == 0
+    text = capsys.readouterr().out
+    assert "4 of 4 jobs to run" in text and "no estimate yet" in text
+    assert not out.exists()
+
+    assert main(["run", str(path), "-o", str(out), "--quiet"]) == 0
+    study = load_study(str(path))
+    jobs = study_jobs(study)
+    for w in study.simd:
+        cell_path(out, jobs[0], w).unlink()
+    cell_path(out, jobs[1], 64).unlink()
+    snapshot = {p: (p.stat().st_mtime_ns, p.stat().st_size) for p in out.rglob("*")}
+    capsys.readouterr()
+    assert main(["run", str(path), "-o", str(out), "--dry-run"]) == 0
+    text = capsys.readouterr().out
+    lines = text.strip().splitlines()
+    assert "2 of 4 jobs to run" in lines[0]
+    assert lines[1].split()[:4] == ["blob", "32", jobs[0].structure, jobs[0].rays] and "W = 8, 64" in lines[1]
+    assert lines[2].split()[:4] == ["blob", "32", jobs[1].structure, jobs[1].rays] and "W = 64" in lines[2]
+    assert re.match(r"estimated \d+ s in all, from 2 jobs done", lines[3]), text
+    assert {p: (p.stat().st_mtime_ns, p.stat().st_size) for p in out.rglob("*")} == snapshot
