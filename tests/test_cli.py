@@ -118,7 +118,8 @@ def test_a_tree_file_renders_like_its_scene(tmp_path, room_tree):
     from skimage.io import imread
 
     frame = ["--rays", "primary", "--width", "32", "--height", "24", "--repeats", "1"]
-    assert main(["render", "builtin:room", "--res", "32", "--structure", "kd"] + frame + ["-o", str(tmp_path / "a")]) == 0
+    assert main(["render", "builtin:room", "--res", "32", "--structure", "kd"] + frame
+                + ["-o", str(tmp_path / "a")]) == 0
     # With --scene: the scene's camera, so the very same image; the structure is the tree's.
     assert main(["render", str(room_tree), "--scene", "builtin:room"] + frame + ["-o", str(tmp_path / "b")]) == 0
     np.testing.assert_array_equal(imread(tmp_path / "a" / "image.png"), imread(tmp_path / "b" / "image.png"))

@@ -458,7 +458,8 @@ def test_a_simulated_frame_writes_datasets_pandas_reads(room, tmp_path):
     assert sorted(columns(tmp_path / "summary")["width"]) == widths
     part = next((tmp_path / "warp_steps").glob("**/*.parquet"))
     meta = pq.read_schema(part).metadata
-    assert json.loads(meta[b"voxtrace.format"]) == "warp_steps" and json.loads(meta[b"voxtrace.format_version"]) == VERSION
+    assert json.loads(meta[b"voxtrace.format"]) == "warp_steps"
+    assert json.loads(meta[b"voxtrace.format_version"]) == VERSION
 
 
 def columns(path):
