@@ -17,7 +17,7 @@ import math
 from dataclasses import dataclass
 
 from experiments.cells import Job, cell_path, job_done, read_cell, read_cells, scene_name, settings_key, study_jobs
-from traversal.program import samples_for
+from traversal.ray_types import samples_for
 
 
 @dataclass(frozen=True)

@@ -564,7 +564,9 @@ def test_signal_during_run_writes_the_report_of_finished_cells(sig, status, tmp_
 def test_sigterm_from_outside_ends_run_like_sigint(tmp_path):
     """A real scheduler's SIGTERM to a `voxtrace run` process: status 143 and the report is written."""
     study = tmp_path / "study.toml"
-    study.write_text(STUDY.replace("resolutions = [16]", "resolutions = [16, 24, 32, 40]"))
+    # Enough cells that the run is still going when the signal comes, however loaded the machine.
+    study.write_text(STUDY.replace("resolutions = [16]", "resolutions = [16, 20, 24, 28, 32, 36, 40, 44, 48]")
+                     .replace('rays = ["primary"]', 'rays = ["primary", "shadow", "ao"]'))
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "experiments.cli", "run", str(study), "--quiet", "-o", str(out)],
                             cwd=ROOT, stderr=subprocess.PIPE, text=True)
@@ -575,7 +577,7 @@ def test_sigterm_from_outside_ends_run_like_sigint(tmp_path):
         time.sleep(0.2)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=120)
-    assert proc.returncode in (0, 143), err
+    assert proc.returncode == 143, err
     assert "Traceback" not in err
     assert (out / "REPORT.md").exists()
 
