@@ -13,7 +13,7 @@ other.
 import hashlib
 import json
 import subprocess
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from functools import lru_cache
 from pathlib import Path
 
@@ -21,9 +21,10 @@ CELL_VERSION = 2
 
 _ROOT = Path(__file__).resolve().parent.parent
 
-CODE_PACKAGES = ("accel", "traversal", "simt")
-"""Packages whose files decide a cell's numbers: builders and layouts, kernels, ``cfg.toml`` and the weight
-tables, the simulator and its presets."""
+CODE_PACKAGES = ("accel", "traversal", "simt", "experiments/sweep.py", "experiments/scene_input.py",
+                 "experiments/study_files.py")
+"""Packages and files whose code decides a cell's numbers: builders and layouts, kernels, ``cfg.toml`` and the
+weight tables, the simulator and its presets, and how a study's jobs call them."""
 
 _CODE_SUFFIXES = {".py", ".h", ".cl", ".toml"}
 
@@ -50,7 +51,8 @@ study's cached files (:mod:`experiments.study_files`)."""
 def _source_digest(root, packages):
     h = hashlib.sha256()
     for package in packages:
-        for path in sorted(Path(root, package).rglob("*")):
+        top = Path(root, package)
+        for path in [top] if top.is_file() else sorted(top.rglob("*")):
             if path.suffix in _CODE_SUFFIXES and "__pycache__" not in path.parts:
                 h.update(path.relative_to(root).as_posix().encode() + b"\0")
                 h.update(path.read_bytes() + b"\0")
@@ -126,12 +128,45 @@ def read_cell(path, key):
     return cell
 
 
-def job_done(out, job, study, key):
-    return all(read_cell(cell_path(out, job, w), key) is not None for w in study.simd)
+def scene_digest(scene):
+    """Digest of what a scene gives its cells: the mesh's geometry, the camera and the lights.
+
+    Parameters
+    ----------
+    scene : accel.scenes.base.Scene
+    """
+    view = {"mesh": scene.mesh().sha256, "camera": asdict(scene.camera), "point_light": asdict(scene.point_light),
+            "area_light": asdict(scene.area_light)}
+    return hashlib.sha256(json.dumps(view, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def read_cells(study, out):
-    """The study's current cells in ``out`` (those made with its settings and this code)."""
-    key = settings_key(study)
-    cells = [read_cell(p, key) for p in sorted(Path(out, "cells").glob("**/*.json"))]
+def study_keys(study, scenes=None):
+    """The key of each scene's cells: the study's settings and code (:func:`settings_key`) and the scene's content.
+
+    So a mesh edited, a scene description's camera moved, or ``--scenes`` pointing at another file of the same
+    name makes that scene's cells again.
+
+    Returns
+    -------
+    dict of str to str
+        By scene spec, as the study lists it.
+    """
+    from accel.scenes.description import load_scene
+
+    base = settings_key(study)
+    keys = {}
+    for spec in study.scenes:
+        scene = scene_digest(load_scene(spec, scene_dir=scenes, seed=study.seed))
+        keys[spec] = hashlib.sha256(json.dumps([base, scene]).encode()).hexdigest()[:16]
+    return keys
+
+
+def job_done(out, job, study, keys):
+    """Whether every width's cell of ``job`` is in ``out``, made with its scene's key (:func:`study_keys`)."""
+    return all(read_cell(cell_path(out, job, w), keys[job.scene]) is not None for w in study.simd)
+
+
+def read_cells(study, out, keys):
+    """The study's current cells in ``out``: of its jobs and widths, made with its settings, code and scenes."""
+    cells = [read_cell(cell_path(out, job, w), keys[job.scene]) for job in study_jobs(study) for w in study.simd]
     return [c for c in cells if c is not None]

@@ -228,7 +228,7 @@ def cmd_run(args):
         from experiments.estimate import format_plan, plan
 
         # Reads the cells only: no lock, no manifest, no folder made.
-        print(format_plan(study, display(out), plan(study, out)))
+        print(format_plan(study, display(out), plan(study, out, args.scenes)))
         return
     check_output_dir(out)
     run_study(study, out, scenes=args.scenes, quiet=args.quiet)

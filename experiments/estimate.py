@@ -16,7 +16,7 @@ done there is no estimate.
 import math
 from dataclasses import dataclass
 
-from experiments.cells import Job, cell_path, job_done, read_cell, read_cells, scene_name, settings_key, study_jobs
+from experiments.cells import Job, cell_path, job_done, read_cell, read_cells, scene_name, study_jobs, study_keys
 from traversal.ray_types import samples_for
 
 
@@ -52,19 +52,20 @@ def _depth(resolution):
     return max(1.0, math.log2(resolution))
 
 
-def plan(study, out):
+def plan(study, out, scenes=None):
     """The jobs of ``study`` still to run in ``out``, each with an estimate (see the module docstring).
 
-    Reads ``out`` only; a missing folder has no job done.
+    Reads ``out`` only; a missing folder has no job done.  ``scenes`` is the folder of scene meshes, as for
+    :func:`experiments.sweep.run_study`.
     """
-    key = settings_key(study)
+    keys = study_keys(study, scenes)
     done = {}
-    for cell in read_cells(study, out):
+    for cell in read_cells(study, out, keys):
         job = Job(**cell["job"])
         done.setdefault(job, _cost(cell))
-    todo = [j for j in study_jobs(study) if not job_done(out, j, study, key)]
-    finished = [(j, s) for j, s in done.items() if job_done(out, j, study, key)]
-    return [Planned(j, tuple(w for w in study.simd if read_cell(cell_path(out, j, w), key) is None),
+    todo = [j for j in study_jobs(study) if not job_done(out, j, study, keys)]
+    finished = [(j, s) for j, s in done.items() if job_done(out, j, study, keys)]
+    return [Planned(j, tuple(w for w in study.simd if read_cell(cell_path(out, j, w), keys[j.scene]) is None),
                     estimate(study, j, finished)) for j in todo]
 
 

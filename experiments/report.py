@@ -17,7 +17,7 @@ import pyarrow.parquet as pq
 from accel.util.atomic import atomic_path
 from traversal.cfg import kernel_cfg
 
-from .cells import git_commit, read_cells, scene_name, settings_key
+from .cells import git_commit, read_cells, scene_name, settings_key, study_keys
 
 LIBRARIES = ("numpy", "numba", "pyopencl", "pyarrow", "trimesh", "scikit-image", "matplotlib", "voxtrace")
 
@@ -237,10 +237,10 @@ def _renders(study, out, path):
     return True
 
 
-def write_report(study, out):
+def write_report(study, out, keys=None):
     """Write ``REPORT.md`` and its figures from what the run has produced so far."""
     out = Path(out)
-    cells = read_cells(study, out)
+    cells = read_cells(study, out, study_keys(study) if keys is None else keys)
     hw = study.hardware_width
     at_hw = [c for c in cells if c["width"] == hw]
     manifest = json.loads(Path(out, "manifest.json").read_text())

@@ -15,6 +15,7 @@ so a resumed or repeated run loads them instead of voxelising and building again
 
 import contextlib
 import json
+import os
 import shutil
 import signal
 import threading
@@ -25,7 +26,7 @@ from tqdm import tqdm
 
 from accel.util.atomic import atomic_path, folder_lock, replace_partitions
 from experiments.cells import (CELL_VERSION, cell_path, code_digest, git_commit, job_done, partition,
-                               scene_name, settings_key, study_jobs)
+                               scene_name, study_jobs, study_keys)
 from experiments.study_files import StudyFiles
 from simt.run import simulate_frame
 from traversal.camera import make_view
@@ -99,16 +100,29 @@ def run_job(job, study, out, cache, key):
 
 @contextlib.contextmanager
 def _signals_held():
-    """Hold SIGINT and SIGTERM back (on the main thread) until the block is done; they are delivered then."""
+    """Hold SIGINT and SIGTERM back until the block is done, then act on the first one that came.
+
+    Python runs signal handlers on the main thread whichever thread the signal
+    was delivered to (numba's and PoCL's threads included), so a blocking mask
+    on the main thread alone would not hold it: handlers that only take note
+    do.
+    """
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    held = {signal.SIGINT, signal.SIGTERM}
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    came = []
+    old = {sig: signal.signal(sig, lambda signum, frame: came.append(signum)) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+        if came:
+            handler = old[came[0]]
+            if callable(handler):
+                handler(came[0], None)
+            elif handler == signal.SIG_DFL:
+                os.kill(os.getpid(), came[0])
 
 
 def run_study(study, out, scenes=None, quiet=False):
@@ -128,9 +142,9 @@ def run_study(study, out, scenes=None, quiet=False):
 
 
 def _run_study(study, out, scenes, quiet, write_manifest, write_report):
-    key = settings_key(study)
+    keys = study_keys(study, scenes)
     jobs = study_jobs(study)
-    todo = [j for j in jobs if not job_done(out, j, study, key)]
+    todo = [j for j in jobs if not job_done(out, j, study, keys)]
     write_manifest(study, out)
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), unit="cell", disable=quiet,
                desc=f"study {study.name}")
@@ -139,14 +153,14 @@ def _run_study(study, out, scenes, quiet, write_manifest, write_report):
     try:
         for job in todo:
             bar.set_postfix_str(f"{scene_name(job.scene)} {job.resolution} {job.structure} {job.rays}")
-            run_job(job, study, out, cache, key)
+            run_job(job, study, out, cache, keys[job.scene])
             bar.update(1)
     finally:
         # Also when interrupted: the report of the cells done so far.  A signal that comes while it is
         # written waits until it is whole (and then ends the run as it would have).
         bar.close()
         with _signals_held():
-            write_report(study, out)
+            write_report(study, out, keys)
     if not quiet:
         print(f"{len(todo)} cells run in {time.perf_counter() - t0:.0f} s, {len(jobs) - len(todo)} already done "
               f"-> {out / 'REPORT.md'}")

@@ -261,6 +261,8 @@ class CacheModel:
         # _NEXT holds the global id of the first warp not dispatched.
         self.state = np.zeros(6, dtype=np.int64)
         self.pending = Replayed.fresh(WarpSteps.empty(self.width))
+        # Warps must come in order across calls; the last one handed in so far.
+        self.last_warp = -1
 
     @property
     def issued(self):
@@ -302,8 +304,10 @@ class CacheModel:
             The warps that finished in this call (of this batch or earlier ones).
         """
         new = Replayed.fresh(steps)
-        if len(steps) and len(self.pending.steps) and steps.warp[0] <= self.pending.steps.warp[-1]:
-            raise ValueError(f"warp {steps.warp[0]} comes after warp {self.pending.steps.warp[-1]}")
+        if len(steps) and steps.warp[0] <= self.last_warp:
+            raise ValueError(f"warp {steps.warp[0]} comes after warp {self.last_warp}")
+        if len(steps):
+            self.last_warp = int(steps.warp[-1])
         work = Replayed.concatenate([self.pending, new]) if len(self.pending.steps) else new
         ws = work.steps
         first = np.r_[0, np.flatnonzero(np.diff(ws.warp)) + 1] if len(ws) else np.zeros(0, np.int64)

@@ -561,6 +561,29 @@ def test_signal_during_run_writes_the_report_of_finished_cells(sig, status, tmp_
     assert len(cells) == 1
 
 
+@pytest.mark.parametrize("sig, status", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_signal_while_the_report_is_written_lets_it_finish(sig, status, tmp_path, capsys, monkeypatch):
+    # Sent from another thread, as the kernel may deliver a process's signal to any of its threads.
+    import threading
+
+    import experiments.report as report
+
+    original = report.write_report
+
+    def signalled(*args, **kwargs):
+        sender = threading.Thread(target=os.kill, args=(os.getpid(), sig))
+        sender.start()
+        sender.join()
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(report, "write_report", signalled)
+    study = tmp_path / "study.toml"
+    study.write_text(STUDY)
+    out = tmp_path / "out"
+    cli(["run", study, "--quiet", "-o", out], capsys, status=status)
+    assert "cells done" in (out / "REPORT.md").read_text()
+
+
 def test_sigterm_from_outside_ends_run_like_sigint(tmp_path):
     """A real scheduler's SIGTERM to a `voxtrace run` process: status 143 and the report is written."""
     study = tmp_path / "study.toml"

@@ -99,12 +99,17 @@ def test_the_cells_key_follows_the_code(tmp_path):
     from experiments.cells import CODE_PACKAGES, _ROOT, code_digest
 
     for package in CODE_PACKAGES:
-        shutil.copytree(_ROOT / package, tmp_path / package, ignore=shutil.ignore_patterns("__pycache__"))
+        if (_ROOT / package).is_file():
+            (tmp_path / package).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy(_ROOT / package, tmp_path / package)
+        else:
+            shutil.copytree(_ROOT / package, tmp_path / package, ignore=shutil.ignore_patterns("__pycache__"))
     base = code_digest(tmp_path)
     assert base == code_digest(_ROOT)
     (tmp_path / "notes.md").write_text("not code")
     assert code_digest.__wrapped__(tmp_path) == base
-    for changed in ("traversal/kernels/cfg.toml", "traversal/kernels/vx_leaf.h", "accel/builders/layouts.py"):
+    for changed in ("traversal/kernels/cfg.toml", "traversal/kernels/vx_leaf.h", "accel/builders/layouts.py",
+                    "experiments/sweep.py"):
         path = tmp_path / changed
         original = path.read_bytes()
         path.write_bytes(original + b"\n")
@@ -115,7 +120,7 @@ def test_the_cells_key_follows_the_code(tmp_path):
 
 def test_a_second_run_loads_the_cached_voxels_and_trees(tmp_path, monkeypatch):
     import experiments.study_files as study_files
-    from experiments.cells import read_cell, settings_key
+    from experiments.cells import read_cell, study_keys
     from experiments.sweep import run_study
 
     study = load_study(str(write(tmp_path, TINY)))
@@ -125,7 +130,7 @@ def test_a_second_run_loads_the_cached_voxels_and_trees(tmp_path, monkeypatch):
     trees = sorted((out / "cache" / "trees").iterdir())
     assert [p.name.rsplit("-", 1)[0] for p in voxels] == ["blob-32"]
     assert [p.name.rsplit("-", 1)[0] for p in trees] == ["blob-32-bvh", "blob-32-octree"]
-    key = settings_key(study)
+    key = study_keys(study)[study.scenes[0]]
     before = {p: read_cell(p, key)["summary"] for p in (out / "cells").rglob("*.json")}
     for p in before:
         p.unlink()
@@ -200,3 +205,33 @@ def test_dry_run_lists_the_jobs_to_run_and_writes_nothing(tmp_path, capsys):
     assert lines[2].split()[:4] == ["blob", "32", jobs[1].structure, jobs[1].rays] and "W = 64" in lines[2]
     assert re.match(r"estimated \d+ s in all, from 2 jobs done", lines[3]), text
     assert {p: (p.stat().st_mtime_ns, p.stat().st_size) for p in out.rglob("*")} == snapshot
+
+
+def test_cells_of_a_changed_scene_are_made_again(tmp_path):
+    # The same file name with other geometry: its cells must not count as done.
+    import trimesh
+
+    from experiments.sweep import run_study
+
+    mesh = tmp_path / "thing.obj"
+    trimesh.creation.icosphere(subdivisions=2).export(mesh)
+    text = TINY.replace('scenes = ["builtin:blob"]', f"scenes = [{str(mesh)!r}]")
+    study = load_study(str(write(tmp_path, text)))
+    out = tmp_path / "out"
+    jobs = len(study_jobs(study))
+    assert run_study(study, out, quiet=True) == (jobs, 0)
+    assert run_study(study, out, quiet=True) == (0, jobs)
+    trimesh.creation.box(extents=(1.0, 0.5, 0.8)).export(mesh)
+    assert run_study(load_study(str(write(tmp_path, text))), out, quiet=True) == (jobs, 0)
+
+
+def test_the_report_shows_only_the_studys_cells(tmp_path):
+    from experiments.sweep import run_study
+
+    out = tmp_path / "out"
+    run_study(load_study(str(write(tmp_path, TINY))), out, quiet=True)
+    fewer = load_study(str(write(tmp_path, TINY.replace('structures = ["bvh", "octree"]', 'structures = ["bvh"]'))))
+    assert run_study(fewer, out, quiet=True) == (0, len(study_jobs(fewer)))
+    report = (out / "REPORT.md").read_text()
+    assert f"{len(study_jobs(fewer))} of {len(study_jobs(fewer))} cells done" in report
+    assert "octree" not in report.split("## Tree statistics")[1].split("##")[0]

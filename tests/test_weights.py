@@ -159,10 +159,7 @@ def _valu_lines(text):
 
 
 def test_compiled_gcn_counts_agree_with_reading_the_assembly():
-    try:
-        asm = compiled.compile_source(SMALL_KERNELS, "gfx701", ["-cl-std=CL1.2"])
-    except compiled.CompilerMissing as err:
-        pytest.skip(str(err))
+    asm = compiled.compile_source(SMALL_KERNELS, "gfx701", ["-cl-std=CL1.2"])
     # Straight-line code: each marker's VALU instructions are the v_ lines up to the next marker
     # (the prologue belongs to the first).
     line = _function_text(asm, "vx_line")
@@ -184,10 +181,7 @@ def test_committed_tables_are_those_the_compiler_makes_now():
     names = sorted(p.stem for p in WEIGHTS_DIR.glob("*.toml"))
     assert {"gfx701", "sm_90"} <= set(names) and set(names) <= set(compiled.TARGETS)
     for target in names:
-        try:
-            fresh = weight_tables(target).to_toml()
-        except compiled.CompilerMissing as err:
-            pytest.skip(str(err))
+        fresh = weight_tables(target).to_toml()
         # Compared as data: the header's compiler line may name another patch release.
         assert tomllib.loads(fresh) == tomllib.loads(weight_table_path(target).read_text()), (
             f"{weight_table_path(target)} is stale; regenerate it with: {regenerate_command(target)}")
@@ -257,10 +251,7 @@ def test_each_ray_type_is_weighed_by_the_kernel_it_runs(room, tmp_path):
     assert KERNELS["primary"] == "vx_primary" and KERNELS["ao"] == "vx_secondary"
     for rays, counts in (("primary", primary), ("ao", ao)):
         options = KernelOptions("bvh", rays=rays, spp=DEFAULT_SPP[rays], stack_size=STACK_SIZE, mark=True)
-        try:
-            asm = compiled.compile_kernel(options, compiled.get_target("gfx701"))
-        except compiled.CompilerMissing as err:
-            pytest.skip(str(err))
+        asm = compiled.compile_kernel(options, compiled.get_target("gfx701"))
         got = [c["valu"] for c, _ in kernel_counts(asm, "gcn", KERNELS[rays], len(cfg.names))]
         np.testing.assert_array_equal(got, counts)
 

@@ -102,8 +102,7 @@ class ControlFlowGraph:
         h = self.block(header)
         succ = [set(np.nonzero(self.edges[b, :n])[0]) for b in range(n)]
         pred = [set(np.nonzero(self.edges[:n, b])[0]) for b in range(n)]
-        starts = [b for b in range(n) if not pred[b] and b != h]
-        dominated = set(range(n)) - _reach(succ, starts, {h})
+        dominated = set(range(n)) - _reach(succ, [self.block("entry")], {h})
         return tuple(sorted(int(b) for b in _reach(pred, [h], set(range(n)) - dominated)))
 
     def weights_for(self, structure, rays):

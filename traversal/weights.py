@@ -145,8 +145,9 @@ def _instruction(isa, line):
     predicated = code.startswith("@")  # a PTX guard predicate
     if predicated:
         code = code.split(None, 1)[1]
-    name, _, operands = code.partition(" ")
-    return name, operands.strip().rstrip(";").strip(), predicated
+    # PTX ends instructions with ";", also those without operands ("ret;").
+    name, _, operands = code.rstrip(";").strip().partition(" ")
+    return name, operands.strip(), predicated
 
 
 def _control(isa, name, operands, predicated):
