@@ -42,8 +42,9 @@ def run_validate(src, structures, rays_list, out, device=None, spp=None, stack_s
 
     ``backend="cuda"`` runs the plain and probed kernels through the CUDA driver
     (:class:`traversal.cuda.CudaTracer`, ``device`` a CUDA ordinal); the traced
-    kernel for the simulator then runs on OpenCL's default device (PoCL), which
-    records the same events.
+    kernel for the simulator then runs on OpenCL's default device (PoCL's CPU
+    where PoCL is installed, else the first device: on the GPU machine, NVIDIA's
+    OpenCL), which records the same events.
 
     Returns
     -------

@@ -4,18 +4,22 @@
 #   scripts/gpu-check.sh [OUT_DIR]          (default: gpu-check)
 #
 # Written for the machine it will meet: one NVIDIA H100, Python 3.12, no network, the NVIDIA
-# driver and CUDA (ptxas, ncu) present, numpy preinstalled.  What travels with the checkout is
-# made here first by scripts/gpu-wheels.sh, in gpu-wheels/ (git-ignored): the cuda-bindings
-# wheels, installed into a venv beside the system's packages, and the PTX of every kernel the
-# check runs, since the GPU machine has no clang.  `validate` needs the project's other
-# dependencies (numba, pyarrow, pyopencl with PoCL, scipy, ...): their wheels are far over the
-# 64 MiB that travels, so they must be there already (the venv sees the system's packages);
-# where they are not, the validate steps fail and say so, and the first two still stand.
+# driver (with its OpenCL ICD) and CUDA (ptxas, ncu) present.  Its image already holds numpy,
+# numba, llvmlite, scipy, scikit-image, pyarrow, matplotlib, psutil, tqdm, cuda-bindings and
+# cuda-pathfinder (as last read on 2026-11-17; README: "Checking on a GPU").  What travels with
+# the checkout is made here first by scripts/gpu-wheels.sh, in gpu-wheels/ (git-ignored): the
+# wheels the image lacks (pyopencl, pytools, platformdirs, siphash24, trimesh), installed into a
+# folder of the scratch directory put on PYTHONPATH, and the PTX of every kernel the check runs,
+# since the GPU machine has no clang.  No PoCL travels: validate's traced kernel (the simulator's
+# input) runs on OpenCL's default device, there NVIDIA's OpenCL on the GPU; where the driver's
+# ICD is not registered in /etc/OpenCL/vendors, the check registers libnvidia-opencl.so.1 itself
+# (OCL_ICD_VENDORS).  Where an import still fails, the validate steps fail and say so, and the
+# first two still stand.
 #
 # The whole run is under a hard `timeout` (470 s), each step under its own.  OUT_DIR ends up
 # with at most 8 files (README: "Checking on a GPU"):
 #
-#   device.txt       GPU, driver, CUDA, ptxas and ncu versions, Python and its packages
+#   device.txt       GPU, driver, CUDA, ptxas and ncu versions, Python and its packages, OpenCL devices
 #   probe-check.txt  the synthetic kernel of known divergence: its probe histogram against the
 #                    exact expectation (traversal/probe_check.py); the step fails unless exact
 #   ncu.csv          Nsight Compute's raw page (CSV only, from its report) of the CUDA path's
@@ -66,15 +70,28 @@ skip() { table+=("SKIP  $1 ($2)"); failed=1; echo "== $1 skipped: $2"; }
 
 echo "== voxtrace GPU check, $(date -u +%FT%TZ), commit $(git rev-parse --short HEAD 2>/dev/null)"
 
-# The cuda-bindings wheels, into a venv that also sees the system's packages (numpy).
+# The wheels the image lacks, into a folder of the scratch directory, ahead of the system's packages.
 if compgen -G "$wheels/*.whl" >/dev/null; then
-    if step wheels 60 bash -c '"$1" -m venv --system-site-packages "$2/venv" &&
-        "$2/venv/bin/python" -m pip install -q --no-index --find-links "$3" "$3"/*.whl' _ "$python" "$scratch" "$wheels"
+    if step wheels 60 "$python" -m pip install -q --no-index --no-deps --no-compile --target "$scratch/site" \
+        "$wheels"/*.whl
     then
-        python=$scratch/venv/bin/python
+        export PYTHONPATH=$PYTHONPATH:$scratch/site
     fi
 else
     skip wheels "no $wheels/*.whl: run scripts/gpu-wheels.sh where the package index is reachable"
+fi
+
+# NVIDIA's OpenCL for the traced kernel: pyopencl's ICD loader reads /etc/OpenCL/vendors, which a
+# container's driver mount may leave out; then the driver's library is registered here.
+if [[ -z ${OCL_ICD_VENDORS:-} ]] && ! compgen -G "/etc/OpenCL/vendors/*.icd" >/dev/null; then
+    nvcl=$( { ldconfig -p 2>/dev/null | awk '/libnvidia-opencl\.so\.1 /{print $NF}'
+              ls /usr/lib/x86_64-linux-gnu/libnvidia-opencl.so.1 /usr/lib64/libnvidia-opencl.so.1 \
+                 /usr/local/nvidia/lib64/libnvidia-opencl.so.1 2>/dev/null; } | head -1)
+    if [[ -n $nvcl ]]; then
+        mkdir -p "$scratch/icd" && echo "$nvcl" > "$scratch/icd/nvidia.icd"
+        export OCL_ICD_VENDORS=$scratch/icd
+        echo "== no /etc/OpenCL/vendors/*.icd: NVIDIA's OpenCL registered from $nvcl"
+    fi
 fi
 
 {
@@ -83,7 +100,14 @@ fi
     command -v ptxas >/dev/null && ptxas --version | tail -1
     command -v ncu >/dev/null && ncu --version | tail -1
     "$python" --version
-    "$python" -m pip list 2>/dev/null | grep -Ei "^(numpy|numba|llvmlite|pyarrow|pyopencl|pocl|scipy|cuda)"
+    "$python" -m pip list 2>/dev/null |
+        grep -Ei "^(numpy|numba|llvmlite|pyarrow|pyopencl|pocl|pytools|platformdirs|siphash24|trimesh|scipy|scikit-image|cuda)"
+    timeout 30 "$python" -c "from traversal.devices import choose_device, list_devices
+try:
+    print('OpenCL devices:', '; '.join(f'{d.label} ({d.kind}, {d.version})' for d in list_devices()))
+    print('traced kernel on:', choose_device()[1].label)
+except Exception as err:
+    print('OpenCL:', err)"
     ls "$wheels"/ptx 2>/dev/null | wc -l | sed 's/$/ PTX files made ahead/'
 } > "$out/device.txt" 2>&1
 cat "$out/device.txt"

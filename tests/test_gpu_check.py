@@ -186,3 +186,13 @@ def test_the_check_script_leaves_at_most_8_known_files(tmp_path):
             assert "FAIL  validate" in log or "cuda-bindings does not import" in log
     assert not list(tmp_path.glob("vx-gpu-check.*")), "the scratch folder is removed"
 
+
+
+def test_the_wheels_script_carries_only_what_the_image_lacks():
+    """The image holds numpy, numba, scipy, pyarrow, cuda-bindings ...; PoCL would not fit, nor is it needed."""
+    text = (ROOT / "scripts" / "gpu-wheels.sh").read_text()
+    specs = set(re.findall(r"([a-z0-9_-]+)==[0-9][\w.]*", text))
+    assert specs == {"pyopencl", "siphash24", "pytools", "platformdirs", "trimesh"}, specs
+    assert int(re.search(r"budget_mib=(\d+)", text).group(1)) <= 62
+    check = SCRIPT.read_text()
+    assert "pip install -q --no-index --no-deps --no-compile --target" in check and "OCL_ICD_VENDORS" in check
