@@ -16,6 +16,7 @@ import pyarrow.parquet as pq
 
 from accel.util.atomic import atomic_path
 from traversal.cfg import kernel_cfg
+from traversal.ray_types import DEFAULT_SPP
 
 from .cells import git_commit, read_cells, scene_name, settings_key, study_keys
 
@@ -247,11 +248,13 @@ def write_report(study, out, keys=None):
     n_jobs = len(study.scenes) * len(study.resolutions) * len(study.structures) * len(study.rays)
     done = len({tuple(c["job"].values()) for c in at_hw})
     preset = study.presets[0]
+    paper = DEFAULT_SPP["ao"]
+    fewer = "" if study.samples == paper else f" (the reference study: {paper})"
     parts = [
         f"# Study `{study.name}`",
         study.description,
         f"Device: {manifest['device']} ({manifest['compute_units']} compute units). Image {study.image[0]} x "
-        f"{study.image[1]}, {study.samples} rays per pixel for soft shadows and AO, short stack of {study.stack}. "
+        f"{study.image[1]}, {study.samples} rays per pixel for soft shadows and AO{fewer}, short stack of {study.stack}. "
         f"Simulated with the `{preset}` cache preset. {done} of {n_jobs} cells done. Reproduce with "
         f"`voxtrace run {study.source}`; `manifest.json` has the versions and the commit.",
         *_model(study, at_hw),
