@@ -206,7 +206,8 @@ def cmd_simulate(args):
                                                args.rays) as scratch:
         rows = simulate_frame(src, structure, args.rays, widths, preset=args.preset, out=scratch,
                               spp=args.spp, stack_size=args.stack, seed=args.seed, image=image, device=args.device,
-                              lane_events=args.lane_events, weights=args.weights, progress=progress)
+                              lane_events=args.lane_events, weights=args.weights, progress=progress,
+                              step_datasets=args.steps)
     bar.close()
     print(f"weights: {rows[0]['weights']}")
     print(f"{'width':>5s} {'efficiency':>10s} {'unweighted':>10s} {'loop':>7s} {'steps':>10s} {'L1 hit':>7s} "
@@ -401,6 +402,7 @@ def _parser():
     m.add_argument("--rays", required=True, choices=RAY_TYPES)
     m.add_argument("--simd", type=SIMD, action="append", help="SIMD width, 1..1024 (repeat for several; default 64)")
     m.add_argument("--preset", default="gcn-w9100", choices=list(PRESETS), help="cache preset")
+    m.add_argument("--steps", action="store_true", help="also write warp_steps, a row per warp step (large)")
     m.add_argument("--lane-events", help="also write lane_events and cache_trace: all, 8x8 tile numbers (0,5,9), or a rate (0.1)")
     m.add_argument("--weights", help="TOML with [weights.STRUCTURE] (every ray type) or [weights.STRUCTURE.RAYS] "
                                      "tables overriding the block weights (default: the table of the preset's "

@@ -311,7 +311,8 @@ def write_report(study, out, keys=None):
         parts.append("## Renders")
         parts.append("![renders](renders.png)")
     parts.append("## Data")
-    parts.append("`data/` holds the simulator's datasets (`warp_steps`, `warps`, `lanes`, `blocks`, `summary`, "
+    steps = "`warp_steps`, " if study.step_datasets else ""
+    parts.append(f"`data/` holds the simulator's datasets ({steps}`warps`, `lanes`, `blocks`, `summary`, "
                  "`cfg`; schemas in `simt/datasets.py`), `cells/` one JSON per (scene, resolution, structure, "
                  "rays, width), `cache/` the voxel and tree files a re-run loads instead of making them again.")
     with atomic_path(out / "REPORT.md") as tmp:

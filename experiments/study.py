@@ -6,7 +6,8 @@ Keys (all required but ``description``, ``device``, ``stack``, ``seed`` and
 ``samples`` (rays per pixel of soft shadows and AO), ``image`` ([width,
 height]), ``simd`` (widths), ``hardware_width`` (the width of the coherency
 table; one of ``simd``), ``presets`` (cache presets), ``device`` (OpenCL
-device name; default PoCL's CPU), ``stack``, ``seed``, ``repeats``.
+device name; default PoCL's CPU), ``stack``, ``seed``, ``repeats``, ``step_datasets`` (true: also write
+the per-step ``warp_steps`` dataset, which is as large as the simulation; default false).
 """
 
 import tomllib
@@ -42,6 +43,7 @@ class Study:
     stack: int
     seed: int
     repeats: int
+    step_datasets: bool
     source: str
     text: str
 
@@ -49,9 +51,9 @@ class Study:
 _FIELDS = {
     "name": str, "description": str, "scenes": list, "resolutions": list, "structures": list, "rays": list,
     "samples": int, "image": list, "simd": list, "hardware_width": int, "presets": list, "device": str,
-    "stack": int, "seed": int, "repeats": int,
+    "stack": int, "seed": int, "repeats": int, "step_datasets": bool,
 }
-_OPTIONAL = {"description": "", "device": "", "stack": 8, "seed": 0, "repeats": 3}
+_OPTIONAL = {"description": "", "device": "", "stack": 8, "seed": 0, "repeats": 3, "step_datasets": False}
 
 
 def _fail(path, field, message):
@@ -124,7 +126,7 @@ def load_study(spec, scenes=None):
                 data[key] = _OPTIONAL[key]
                 continue
             _fail(path, key, "missing")
-        if not isinstance(data[key], kind) or isinstance(data[key], bool):
+        if not isinstance(data[key], kind) or (kind is not bool and isinstance(data[key], bool)):
             _fail(path, key, f"expected {kind.__name__}, got {type(data[key]).__name__} {data[key]!r}")
     names = {}
     for spec_ in data["scenes"]:
@@ -161,5 +163,6 @@ def load_study(spec, scenes=None):
         rays=_choices(path, "rays", data["rays"], RAY_TYPES), samples=data["samples"], image=image,
         simd=tuple(sorted(set(simd))), hardware_width=data["hardware_width"],
         presets=_choices(path, "presets", data["presets"], tuple(PRESETS)), device=data["device"],
-        stack=data["stack"], seed=data["seed"], repeats=data["repeats"], source=_source(spec, path), text=text,
+        stack=data["stack"], seed=data["seed"], repeats=data["repeats"], step_datasets=data["step_datasets"],
+        source=_source(spec, path), text=text,
     )

@@ -34,9 +34,6 @@ from traversal.outputs import save_image
 from traversal.ray_types import samples_for
 from traversal.tracer import Tracer
 
-DATASETS = ("warp_steps", "warps", "lanes", "blocks", "summary", "cfg")
-
-
 class _Cache:
     """Voxel grids and tracers shared by the jobs of one run; their files are kept in the output folder's
     cache (:mod:`experiments.study_files`) for the next run."""
@@ -81,7 +78,7 @@ def run_job(job, study, out, cache, key):
         label = f"{src.name} {job.resolution} {job.structure} {job.rays}"
         rows = simulate_frame(src, job.structure, job.rays, study.simd, preset=preset,
                               out=scratch if i == 0 else None, spp=spp, stack_size=study.stack, seed=study.seed,
-                              image=study.image, tracer=tracer,
+                              image=study.image, tracer=tracer, step_datasets=study.step_datasets,
                               progress=lambda done, total: cache.status(f"{label}: simulated {done / total:.0%}"))
         for row in rows:
             summaries.setdefault(row["width"], []).append(row)

@@ -214,9 +214,10 @@ class Replayed:
 
     def take(self, keep):
         """The steps where ``keep`` (S,) bool is set (whole warps)."""
-        keep_line = np.repeat(keep, np.diff(self.steps.line_start))
-        return Replayed(self.steps.take(keep), self.rank[keep], self.cu[keep], self.step_l1[keep],
-                        self.step_l2[keep], self.line_l1[keep_line], self.line_l2[keep_line])
+        idx = np.flatnonzero(keep)
+        steps, line_idx = self.steps.select(idx)
+        return Replayed(steps, self.rank[idx], self.cu[idx], self.step_l1[idx], self.step_l2[idx],
+                        self.line_l1[line_idx], self.line_l2[line_idx])
 
     @classmethod
     def concatenate(cls, parts):

@@ -20,11 +20,12 @@ from traversal.camera import make_view
 from traversal.cfg import BUFFERS, target_cfg
 from traversal.rays import pixel_of
 from traversal.tracer import TILE, Tracer
+from traversal.traces import CHUNK, LaneTraces
 
 from .cache import CacheModel
 from .datasets import DatasetWriter, mask_columns
 from .presets import get_preset
-from .warps import check_width, simulate_warps
+from .warps import WarpSteps, check_width, simulate_warps
 
 LANE_COUNTS = {"samples": "sample", "interior": "interior", "leaves": "leaf", "voxels": "voxel", "pushes": "push",
                "pops": "pop", "drops": "drop", "restarts": "restart", "hits": "hit"}
@@ -32,18 +33,8 @@ LANE_COUNTS = {"samples": "sample", "interior": "interior", "leaves": "leaf", "v
 
 _BUFFER_ALIGN = 1 << 12
 
-EVENT_BUDGET = 1 << 25
-"""Trace-buffer events per batch (8 bytes each): bounds the memory of a frame."""
-
-
-@nb.njit(cache=True, parallel=True)
-def block_counts(events, lengths, n_blocks):
-    """(L, n_blocks) int32: how often each lane ran each block."""
-    out = np.zeros((events.shape[0], n_blocks), dtype=np.int32)
-    for lane in nb.prange(events.shape[0]):
-        for k in range(lengths[lane]):
-            out[lane, events[lane, k, 0] & 0xFF] += 1
-    return out
+EVENT_BUDGET = 1 << 24
+"""Trace events per batch (8 bytes each, in chunks of :data:`traversal.traces.CHUNK`): bounds a frame's memory."""
 
 
 def buffer_units(tree):
@@ -137,8 +128,8 @@ def check_lane_events(spec, n_items=None):
 
 
 def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, spp=None, stack_size=8, seed=0,
-                   image=None, device=None, lane_events=None, batch_items=1 << 14, weights=None, progress=None,
-                   tracer=None):
+                   image=None, device=None, lane_events=None, batch_items=1 << 20, weights=None, progress=None,
+                   tracer=None, step_datasets=False):
     """Trace one frame and simulate it at every SIMD width.
 
     Parameters
@@ -172,6 +163,10 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     tracer : traversal.tracer.Tracer, optional
         A tracer of ``structure`` over ``src``'s grid to reuse (then ``device``
         is ignored).
+    step_datasets : bool
+        Also write ``warp_steps``, a row per warp step (as large as the
+        simulation: gigabytes for a many-sample frame); ``lane_events`` and
+        ``cache_trace`` are written for the lanes ``lane_events`` names.
 
     Returns
     -------
@@ -222,19 +217,19 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     states = [_WidthState(w, CacheModel(p, w, TILE * TILE), block_steps=np.zeros(n_blocks, np.int64),
                           block_active=np.zeros(n_blocks, np.int64)) for w in widths]
     count_cols = {k: cfg.block(b) for k, b in LANE_COUNTS.items()}
-    cap, t0, total_events = 256, time.perf_counter(), 0
+    t0, total_events = time.perf_counter(), 0
     trace_seconds = simulate_seconds = 0.0
-    first, batch = 0, batch_items
+    # A first batch small enough for any trace length; then batches sized by the mean length so far.
+    first, batch = 0, min(batch_items, 1 << 14)
     while first < n_items:
         count = min(batch, n_items - first)
         tb = time.perf_counter()
-        events, lengths = traced.run(first, count, cap)
+        traces = traced.run(first, count)
         trace_seconds += time.perf_counter() - tb
-        cap = max(cap, int(lengths.max(initial=1)))
-        lengths = lengths.astype(np.int64)
+        lengths = traces.lengths
         total_events += int(lengths.sum())
-        counts = block_counts(events, lengths, n_blocks)
         if writer is not None:
+            counts = traces.block_counts(n_blocks)
             xy = _pixels(first, count, view.width, view.height)
             cols = {"lane": pa.array(np.arange(first, first + count)), "x": xy[:, 0], "y": xy[:, 1],
                     "events": lengths.astype(np.int32)}
@@ -243,26 +238,28 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
             chosen = _lane_selection(lane_events, np.arange(first, first + count))
             if chosen.any():
                 lanes_sel = np.nonzero(chosen)[0]
-                seq = np.concatenate([np.arange(lengths[i]) for i in lanes_sel])
-                rows = np.repeat(lanes_sel, lengths[lanes_sel])
-                word = events[rows, seq, 0]
+                picked, _ = traces.compact(lanes_sel)
+                seq = np.concatenate([np.arange(n) for n in picked.lengths])
+                rows = np.repeat(lanes_sel, picked.lengths)
+                word = picked.pool[:, 0]
                 buf = ((word >> 8) & 0xFF).astype(np.int16)
                 buf[buf == 255] = -1
-                index = events[rows, seq, 1].astype(np.int64)
+                index = picked.pool[:, 1].astype(np.int64)
                 writer.write("lane_events", pa.table({
                     "lane": rows + first, "seq": seq.astype(np.int32), "block": (word & 0xFF).astype(np.int16),
                     "buffer": buf, "index": index,
                     "offset": np.where(buf >= 0, index * addr_unit[np.maximum(buf, 0)], 0)}))
         tb = time.perf_counter()
         for st in states:
-            _advance(st, events, lengths, first, cfg, weight, in_loop, addr_base, addr_unit, block_bytes, p, writer,
-                     lane_events, n_items, final=first + count >= n_items)
+            _advance(st, traces, first, cfg, weight, in_loop, addr_base, addr_unit, block_bytes, p, writer,
+                     lane_events, n_items, step_datasets, final=first + count >= n_items)
         simulate_seconds += time.perf_counter() - tb
         if progress is not None:
             progress(first + count, n_items)
         first += count
-        # Slices are as long as the longest trace so far: keep a batch's buffer near the budget.
-        batch = max(64, min(batch_items, EVENT_BUDGET // cap) // 64 * 64)
+        # Keep a batch's events near the budget: the pool holds a lane's events and a chunk's links.
+        mean = total_events / first
+        batch = max(64, min(batch_items, int(EVENT_BUDGET / (mean * (1 + 1 / CHUNK) + CHUNK))) // 64 * 64)
     seconds = time.perf_counter() - t0
     rows = []
     for st in states:
@@ -306,36 +303,35 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     return rows
 
 
-def _pad(a, cap):
-    if a.shape[1] == cap:
-        return a
-    out = np.zeros((a.shape[0], cap) + a.shape[2:], dtype=a.dtype)
-    out[:, :a.shape[1]] = a
-    return out
+def _advance(st, traces, first, cfg, weight, in_loop, addr_base, addr_unit, block_bytes, preset, writer,
+             lane_events, n_items, step_datasets, final):
+    """Simulate the complete warps now available at this width; account for the warps the cache model finished.
 
-
-def _advance(st, events, lengths, first, cfg, weight, in_loop, addr_base, addr_unit, block_bytes, preset, writer,
-             lane_events, n_items, final):
-    """Simulate the complete warps now available at this width; account for the warps the cache model finished."""
+    The lanes of a warp cut by the batch's end wait in ``st.pending`` (a copy: the pool is reused) and are
+    replayed with the head of the next batch.
+    """
+    segments, take = [], 0
     if st.pending is not None:
-        cap = max(events.shape[1], st.pending[0].shape[1])
-        events = np.concatenate([_pad(st.pending[0], cap), _pad(events, cap)])
-        lengths = np.concatenate([st.pending[1], lengths])
-        lane0 = st.pending_first
-    else:
-        lane0 = first
-    n = len(lengths)
-    whole = n if final else (n // st.width) * st.width
-    if whole < n:
-        st.pending = (events[whole:].copy(), lengths[whole:])
-        st.pending_first = lane0 + whole
-    else:
+        take = min(st.width - len(st.pending), len(traces))
+        segments.append((LaneTraces.concatenate([st.pending, traces.lanes(0, take)]), st.pending_first))
         st.pending = None
-    if whole == 0:
-        return
-    batch = simulate_warps(events[:whole], lengths[:whole], st.width, cfg, addr_base, addr_unit, block_bytes,
-                           preset.l1.sector_bytes, warp0=lane0 // st.width)
-    done = st.cache.replay(batch, final)
+    segments.append((traces.lanes(take, len(traces)), first + take))
+    for k, (seg, lane0) in enumerate(segments):
+        last = final and k == len(segments) - 1
+        n = len(seg)
+        whole = n if final else n // st.width * st.width
+        if whole < n:
+            st.pending, st.pending_first = seg.lanes(whole, n).compact()[0], lane0 + whole
+        if whole == 0 and not last:
+            continue
+        steps = simulate_warps(seg.lanes(0, whole), st.width, cfg, addr_base, addr_unit, block_bytes,
+                               preset.l1.sector_bytes, warp0=lane0 // st.width) if whole else WarpSteps.empty(st.width)
+        _account(st, st.cache.replay(steps, last), cfg, weight, in_loop, writer, lane_events, n_items,
+                 step_datasets)
+
+
+def _account(st, done, cfg, weight, in_loop, writer, lane_events, n_items, step_datasets):
+    """Add the warps the cache model finished to the width's totals (and datasets)."""
     steps, step_l1, step_l2 = done.steps, done.step_l1, done.step_l2
     if len(steps) == 0:
         return
@@ -358,12 +354,13 @@ def _advance(st, events, lengths, first, cfg, weight, in_loop, addr_base, addr_u
         return
     warp_first = np.r_[0, np.nonzero(np.diff(steps.warp))[0] + 1]
     step_in_warp = np.arange(len(steps)) - np.repeat(warp_first, np.diff(np.r_[warp_first, len(steps)]))
-    mask, mask_wide = mask_columns(steps.mask, st.width)
-    writer.write("warp_steps", pa.table({
-        "warp": steps.warp, "step": step_in_warp.astype(np.int32), "block": steps.block,
-        "active": steps.active.astype(np.int16), "mask": mask, "mask_wide": mask_wide,
-        "lines": n_lines.astype(np.int16), "l1_hits": step_l1.astype(np.int16), "l2_hits": step_l2.astype(np.int16),
-    }), width=st.width)
+    if step_datasets:
+        mask, mask_wide = mask_columns(steps.mask, st.width)
+        writer.write("warp_steps", pa.table({
+            "warp": steps.warp, "step": step_in_warp.astype(np.int32), "block": steps.block,
+            "active": steps.active.astype(np.int16), "mask": mask, "mask_wide": mask_wide,
+            "lines": n_lines.astype(np.int16), "l1_hits": step_l1.astype(np.int16),
+            "l2_hits": step_l2.astype(np.int16)}), width=st.width)
     warp_ids, warp_index = np.unique(steps.warp, return_inverse=True)
     hist = np.zeros((len(warp_ids), st.width + 1), dtype=np.int32)
     np.add.at(hist, (warp_index, steps.active), 1)

@@ -27,6 +27,7 @@ import numpy as np
 
 from accel.util.arrays import grow
 from accel.util.errors import InputError
+from traversal.traces import next_slot
 
 
 class TraceError(ValueError):
@@ -43,16 +44,31 @@ def check_width(width):
     return int(width)
 
 
+_DE_BRUIJN = np.uint64(0x03F79D71B4CB0A89)
+_DE_BRUIJN_BIT = np.zeros(64, dtype=np.int64)
+_DE_BRUIJN_BIT[(((1 << np.arange(64, dtype=object)) * int(_DE_BRUIJN)) % (1 << 64) >> 58).astype(np.int64)] = np.arange(64)
+
+
+@nb.njit(cache=True, inline="always")
+def _bit_index(low):
+    """The index of the single set bit of ``low`` (uint64)."""
+    return _DE_BRUIJN_BIT[(low * _DE_BRUIJN) >> np.uint64(58)]
+
+
 @nb.njit(cache=True, nogil=True)
-def _simulate(events, lengths, n_lanes, width, ipdom, edges, exit_block, memory, mem_bytes, addr_base,
+def _simulate(pool, start, lengths, chunk, n_lanes, width, ipdom, edges, exit_block, memory, mem_bytes, addr_base,
               addr_unit, sector_bytes, warp0):
-    """Replay every warp of a batch.
+    """Replay every warp of a batch (lane traces as :class:`traversal.traces.LaneTraces` holds them).
+
+    Masks are words of 64 lanes and a step visits only its active lanes (by
+    their set bits), so a step costs its active lanes, not the width.
 
     Returns per step: warp, block, active lanes, mask words, sector range;
     the sectors; an error triple (lane, from, to) or (-1, ...).
     """
     n_words = (width + 63) // 64
     n_warps = (n_lanes + width - 1) // width
+    n_targets = exit_block + 1
     cap = 1024
     s_warp = np.empty(cap, dtype=np.int64)
     s_block = np.empty(cap, dtype=np.int16)
@@ -67,25 +83,29 @@ def _simulate(events, lengths, n_lanes, width, ipdom, edges, exit_block, memory,
     depth_cap = 64
     spc = np.empty(depth_cap, dtype=np.int64)
     srpc = np.empty(depth_cap, dtype=np.int64)
-    smask = np.empty((depth_cap, width), dtype=np.bool_)
+    smask = np.zeros((depth_cap, n_words), dtype=np.uint64)
+    # The lanes going to each target block from this step, and the targets taken.
+    tmask = np.zeros((n_targets, n_words), dtype=np.uint64)
+    taken = np.empty(n_targets, dtype=np.int64)
+    is_taken = np.zeros(n_targets, dtype=np.bool_)
     pos = np.zeros(width, dtype=np.int64)
-    nxt = np.empty(width, dtype=np.int64)
+    slot = np.zeros(width, dtype=np.int64)
     tmp = np.empty(width * (max(mem_bytes.max(), 1) // sector_bytes + 2), dtype=np.int64)
+    one = np.uint64(1)
     for w in range(n_warps):
         first = w * width
         depth = 1
-        spc[0] = 0
         srpc[0] = exit_block
+        spc[0] = exit_block
+        for k in range(n_words):
+            smask[0, k] = 0
         for j in range(width):
             pos[j] = 0
-            smask[0, j] = False
-            if first + j < n_lanes:
-                smask[0, j] = lengths[first + j] > 0
-        spc[0] = exit_block
-        for j in range(width):
-            if smask[0, j]:
-                spc[0] = events[first + j, 0, 0] & 0xFF
-                break
+            if first + j < n_lanes and lengths[first + j] > 0:
+                smask[0, j // 64] |= one << np.uint64(j % 64)
+                slot[j] = start[first + j]
+                if spc[0] == exit_block:
+                    spc[0] = pool[slot[j], 0] & 0xFF
         while depth > 0:
             top = depth - 1
             pc = spc[top]
@@ -99,38 +119,56 @@ def _simulate(events, lengths, n_lanes, width, ipdom, edges, exit_block, memory,
                 s_mask = grow(s_mask, n_steps + 2)
                 s_lines = grow(s_lines, s_warp.shape[0] + 1)
             active = 0
-            for k in range(n_words):
-                s_mask[n_steps, k] = 0
             n_tmp = 0
-            for j in range(width):
-                if not smask[top, j]:
-                    continue
-                lane = first + j
-                if (events[lane, pos[j], 0] & 0xFF) != pc:
-                    error[0], error[1], error[2] = lane, pc, events[lane, pos[j], 0] & 0xFF
-                    return s_warp[:n_steps], s_block[:n_steps], s_active[:n_steps], s_mask[:n_steps], \
-                        s_lines[:n_steps + 1], lines[:n_lines], error
-                active += 1
-                s_mask[n_steps, j // 64] |= np.uint64(1) << np.uint64(j % 64)
-                if memory[pc] >= 0:
-                    # The event holds an element index: scaled in 64 bits, it stays right past 4 GiB.
-                    a = addr_base[memory[pc]] + np.int64(events[lane, pos[j], 1]) * addr_unit[memory[pc]]
-                    # A read may cross sectors (a 36 B node spans up to three of 32 B).
-                    for sector in range(a // sector_bytes, (a + mem_bytes[pc] - 1) // sector_bytes + 1):
-                        tmp[n_tmp] = sector
-                        n_tmp += 1
-                p = pos[j] + 1
-                nxt[j] = (events[lane, p, 0] & 0xFF) if p < lengths[lane] else exit_block
-                pos[j] = p
-                if not edges[pc, nxt[j]]:
-                    error[0], error[1], error[2] = lane, pc, nxt[j]
-                    return s_warp[:n_steps], s_block[:n_steps], s_active[:n_steps], s_mask[:n_steps], \
-                        s_lines[:n_steps + 1], lines[:n_lines], error
+            n_taken = 0
+            mem = memory[pc]
+            for k in range(n_words):
+                m = smask[top, k]
+                s_mask[n_steps, k] = m
+                while m:
+                    low = m & (~m + one)
+                    m ^= low
+                    j = k * 64 + _bit_index(low)
+                    lane = first + j
+                    here = slot[j]
+                    if (pool[here, 0] & 0xFF) != pc:
+                        error[0], error[1], error[2] = lane, pc, pool[here, 0] & 0xFF
+                        return s_warp[:n_steps], s_block[:n_steps], s_active[:n_steps], s_mask[:n_steps], \
+                            s_lines[:n_steps + 1], lines[:n_lines], error
+                    active += 1
+                    if mem >= 0:
+                        # The event holds an element index: scaled in 64 bits, it stays right past 4 GiB.
+                        a = addr_base[mem] + np.int64(pool[here, 1]) * addr_unit[mem]
+                        # A read may cross sectors (a 36 B node spans up to three of 32 B); a lane reading the
+                        # sectors of the lane before it adds nothing.
+                        for sector in range(a // sector_bytes, (a + mem_bytes[pc] - 1) // sector_bytes + 1):
+                            if n_tmp == 0 or tmp[n_tmp - 1] != sector:
+                                tmp[n_tmp] = sector
+                                n_tmp += 1
+                    p = pos[j] + 1
+                    pos[j] = p
+                    if p < lengths[lane]:
+                        here = next_slot(pool, here, chunk)
+                        slot[j] = here
+                        t = np.int64(pool[here, 0] & 0xFF)
+                    else:
+                        t = exit_block
+                    if not edges[pc, t]:
+                        error[0], error[1], error[2] = lane, pc, t
+                        return s_warp[:n_steps], s_block[:n_steps], s_active[:n_steps], s_mask[:n_steps], \
+                            s_lines[:n_steps + 1], lines[:n_lines], error
+                    if not is_taken[t]:
+                        is_taken[t] = True
+                        taken[n_taken] = t
+                        n_taken += 1
+                    tmask[t, k] |= low
             s_warp[n_steps] = warp0 + w
             s_block[n_steps] = pc
             s_active[n_steps] = active
             if n_tmp > 0:
-                srt = np.sort(tmp[:n_tmp])
+                # Coalesce: the distinct sectors, ascending (sorted in place: no allocation per step).
+                srt = tmp[:n_tmp]
+                srt.sort()
                 lines = grow(lines, n_lines + n_tmp)
                 lines[n_lines] = srt[0]
                 n_lines += 1
@@ -140,45 +178,57 @@ def _simulate(events, lengths, n_lanes, width, ipdom, edges, exit_block, memory,
                         n_lines += 1
             n_steps += 1
             s_lines[n_steps] = n_lines
-            # Where do the active lanes go next?
-            target = -1
-            diverged = False
-            for j in range(width):
-                if smask[top, j]:
-                    if target < 0:
-                        target = nxt[j]
-                    elif nxt[j] != target:
-                        diverged = True
-            if not diverged:
-                spc[top] = target
+            for q in range(n_taken):
+                is_taken[taken[q]] = False
+            if n_taken == 1:
+                spc[top] = taken[0]
+                for k in range(n_words):
+                    tmask[taken[0], k] = 0
                 continue
             r = ipdom[pc]
-            base_mask = smask[top].copy()
             if srpc[top] == r:
                 depth -= 1
             else:
                 spc[top] = r
-            for t in range(exit_block, -1, -1):
-                if t == r:
-                    continue
-                any_lane = False
-                for j in range(width):
-                    if base_mask[j] and nxt[j] == t:
-                        any_lane = True
-                        break
-                if not any_lane:
-                    continue
-                if depth == spc.shape[0]:
-                    spc = grow(spc, depth + 1)
-                    srpc = grow(srpc, depth + 1)
-                    smask = grow(smask, depth + 1)
-                spc[depth] = t
-                srpc[depth] = r
-                for j in range(width):
-                    smask[depth, j] = base_mask[j] and nxt[j] == t
-                depth += 1
+            # Targets are pushed in descending block id (the lowest runs first).
+            for q in range(1, n_taken):
+                v = taken[q]
+                i = q - 1
+                while i >= 0 and taken[i] < v:
+                    taken[i + 1] = taken[i]
+                    i -= 1
+                taken[i + 1] = v
+            for q in range(n_taken):
+                t = taken[q]
+                if t != r:
+                    if depth == spc.shape[0]:
+                        spc = grow(spc, depth + 1)
+                        srpc = grow(srpc, depth + 1)
+                        smask = grow(smask, depth + 1)
+                    spc[depth] = t
+                    srpc[depth] = r
+                    for k in range(n_words):
+                        smask[depth, k] = tmask[t, k]
+                    depth += 1
+                for k in range(n_words):
+                    tmask[t, k] = 0
     return s_warp[:n_steps], s_block[:n_steps], s_active[:n_steps], s_mask[:n_steps], s_lines[:n_steps + 1], \
         lines[:n_lines], error
+
+
+@nb.njit(cache=True)
+def _line_index(line_start, idx):
+    """The lines of steps ``idx`` in order, and where each step's lines start among them."""
+    start = np.empty(len(idx) + 1, dtype=np.int64)
+    start[0] = 0
+    for k in range(len(idx)):
+        start[k + 1] = start[k] + line_start[idx[k] + 1] - line_start[idx[k]]
+    out = np.empty(start[-1], dtype=np.int64)
+    for k in range(len(idx)):
+        base = line_start[idx[k]]
+        for q in range(start[k + 1] - start[k]):
+            out[start[k] + q] = base + q
+    return out, start
 
 
 class WarpSteps:
@@ -219,10 +269,13 @@ class WarpSteps:
 
     def take(self, keep):
         """The steps where ``keep`` (S,) bool is set, in order, with their lines."""
-        n_lines = np.diff(self.line_start)
-        return WarpSteps(self.warp[keep], self.block[keep], self.active[keep], self.mask[keep],
-                         np.r_[0, np.cumsum(n_lines[keep])].astype(np.int64),
-                         self.lines[np.repeat(keep, n_lines)])
+        return self.select(np.flatnonzero(keep))[0]
+
+    def select(self, idx):
+        """The steps ``idx`` (int array, ascending), with their lines; and the indices of those lines here."""
+        line_idx, line_start = _line_index(self.line_start, idx)
+        return WarpSteps(self.warp[idx], self.block[idx], self.active[idx], self.mask[idx], line_start,
+                         self.lines[line_idx]), line_idx
 
     @classmethod
     def concatenate(cls, parts):
@@ -236,18 +289,15 @@ class WarpSteps:
                    np.concatenate(line_start), np.concatenate([p.lines for p in parts]))
 
 
-def simulate_warps(events, lengths, width, cfg, addr_base, addr_unit, block_bytes, sector_bytes, warp0=0):
+def simulate_warps(traces, width, cfg, addr_base, addr_unit, block_bytes, sector_bytes, warp0=0):
     """Replay the warps of ``width`` lanes over a batch of lane traces.
 
     Parameters
     ----------
-    events : (L, cap, 2) uint32
+    traces : traversal.traces.LaneTraces
         Each lane's events in order, as the traced kernels write them:
         ``block | buffer << 8`` and, for a memory event, the index of the
-        element it reads in its buffer (entries past a lane's length are
-        ignored).
-    lengths : (L,) int
-        Events per lane.
+        element it reads in its buffer.
     width : int
         SIMD width, 1..1024.
     cfg : traversal.cfg.ControlFlowGraph
@@ -274,8 +324,9 @@ def simulate_warps(events, lengths, width, cfg, addr_base, addr_unit, block_byte
         If a lane's trace leaves the control-flow graph.
     """
     width = check_width(width)
-    events = np.ascontiguousarray(events, dtype=np.uint32)
-    lengths = np.asarray(lengths, dtype=np.int64)
+    pool, chunk = traces.pool, int(traces.chunk)
+    start = np.asarray(traces.start, dtype=np.int64)
+    lengths = np.asarray(traces.lengths, dtype=np.int64)
     n_warps = -(-len(lengths) // width)
     # Warps are independent: replay contiguous runs of them on numba's threads (the loop releases the GIL).
     n_chunks = max(1, min(nb.get_num_threads(), n_warps // 64))
@@ -285,13 +336,13 @@ def simulate_warps(events, lengths, width, cfg, addr_base, addr_unit, block_byte
 
     def run(k):
         a, b = bounds[k] * width, min(bounds[k + 1] * width, len(lengths))
-        return _simulate(events[a:b], lengths[a:b], b - a, int(width), *args, int(warp0 + bounds[k]))
+        return _simulate(pool, start[a:b], lengths[a:b], chunk, b - a, int(width), *args, int(warp0 + bounds[k]))
 
     if n_chunks == 1:
         parts = [run(0)]
     else:
-        with ThreadPoolExecutor(n_chunks) as pool:
-            parts = list(pool.map(run, range(n_chunks)))
+        with ThreadPoolExecutor(n_chunks) as executor:
+            parts = list(executor.map(run, range(n_chunks)))
     for k, part in enumerate(parts):
         error = part[-1]
         if error[0] >= 0:

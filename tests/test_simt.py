@@ -13,6 +13,7 @@ from simt.presets import CacheLevel, GpuPreset, get_preset
 from simt.datasets import VERSION
 from simt.run import LANE_COUNTS, buffer_units, simulate_frame
 from simt.warps import TraceError, WarpSteps, simulate_warps
+from traversal.traces import CHUNK, LaneTraces, chunks_needed
 from accel.builders.trees import build_tree
 from traversal.camera import make_view
 from traversal.cfg import kernel_cfg
@@ -23,13 +24,13 @@ CFG = kernel_cfg()
 NO_MEMORY = np.zeros(len(CFG.names), dtype=np.int64)
 
 
-def as_events(blocks, offsets=None):
-    """Blocks (and element indices) packed as the traced kernels write them."""
+def as_traces(blocks, lengths, index=None):
+    """Lanes of blocks (and element indices), packed as the traced kernels write events."""
     ev = np.zeros(blocks.shape + (2,), dtype=np.uint32)
     ev[:, :, 0] = blocks
-    if offsets is not None:
-        ev[:, :, 1] = offsets
-    return ev
+    if index is not None:
+        ev[:, :, 1] = index
+    return LaneTraces.from_dense(ev, lengths)
 
 
 def random_walks(n_lanes, seed, max_len=400):
@@ -99,14 +100,14 @@ def as_steps(result, width):
 @pytest.mark.parametrize("width", [1, 3, 5, 8, 13, 32, 70])
 def test_simulator_matches_a_plain_python_replay(width):
     blocks, lengths = random_walks(41, seed=width)
-    result = simulate_warps(as_events(blocks), lengths, width, CFG, [0, 0], [1, 1], NO_MEMORY, 64)
+    result = simulate_warps(as_traces(blocks, lengths), width, CFG, [0, 0], [1, 1], NO_MEMORY, 64)
     assert as_steps(result, width) == reference_replay(blocks, lengths, width)
 
 
 @pytest.mark.parametrize("width", [1, 2, 7, 16, 64, 100])
 def test_every_event_is_issued_exactly_once(width):
     blocks, lengths = random_walks(50, seed=100 + width)
-    result = simulate_warps(as_events(blocks), lengths, width, CFG, [0, 0], [1, 1], NO_MEMORY, 64)
+    result = simulate_warps(as_traces(blocks, lengths), width, CFG, [0, 0], [1, 1], NO_MEMORY, 64)
     assert result.active.sum() == lengths.sum()
     bits = sum(bin(int(x)).count("1") for x in result.mask.ravel())
     assert bits == lengths.sum()
@@ -118,7 +119,7 @@ def test_a_transition_outside_the_graph_is_an_error():
     blocks, lengths = random_walks(4, seed=1)
     blocks[2, 1] = CFG.block("voxel")
     with pytest.raises(TraceError, match="lane 2: entry -> voxel"):
-        simulate_warps(as_events(blocks), lengths, 4, CFG, [0, 0], [1, 1], NO_MEMORY, 64)
+        simulate_warps(as_traces(blocks, lengths), 4, CFG, [0, 0], [1, 1], NO_MEMORY, 64)
 
 
 def test_the_declared_loop_reconverges_every_iteration():
@@ -309,7 +310,7 @@ def test_cache_model_sees_lines_in_issue_order():
     blocks, lengths = random_walks(12, seed=3)
     offsets = np.random.default_rng(0).integers(0, 4096, blocks.shape).astype(np.uint32)
     bytes_ = np.array([36 if n == "interior" else CFG.memory_bytes.get(n, 0) for n in CFG.names])
-    steps = simulate_warps(as_events(blocks, offsets), lengths, 4, CFG, [0, 1 << 20], [1, 1], bytes_, 64)
+    steps = simulate_warps(as_traces(blocks, lengths, offsets), 4, CFG, [0, 1 << 20], [1, 1], bytes_, 64)
     done = CacheModel(preset, 4, TILE * TILE).replay(steps, final=True)
     np.testing.assert_array_equal(done.steps.lines, steps.lines)
     l1, l2 = PythonLRU(preset.l1.sets, preset.l1.ways), PythonLRU(preset.l2.sets, preset.l2.ways)
@@ -326,7 +327,7 @@ def test_a_read_is_coalesced_into_every_sector_it_touches():
     interior = CFG.block("interior")
     offsets = np.full(blocks.shape, 31, dtype=np.uint32)
     bytes_ = np.array([36 if n == "interior" else 0 for n in CFG.names])
-    steps = simulate_warps(as_events(blocks, offsets), lengths, 1, CFG, [0, 0], [1, 1], bytes_, 32)
+    steps = simulate_warps(as_traces(blocks, lengths, offsets), 1, CFG, [0, 0], [1, 1], bytes_, 32)
     reads = steps.block == interior
     assert reads.any()
     # Bytes 31..66 lie in sectors 0, 1 and 2.
@@ -341,7 +342,7 @@ def test_element_indices_are_scaled_to_addresses_in_64_bits():
     index = np.where(blocks == interior, (1 << 27) + 7 * np.arange(blocks.shape[1]), 3).astype(np.uint32)
     base, unit = np.array([0, 1 << 33]), np.array([36, 2])
     bytes_ = np.array([36 if n == "interior" else CFG.memory_bytes.get(n, 0) for n in CFG.names])
-    steps = simulate_warps(as_events(blocks, index), lengths, 1, CFG, base, unit, bytes_, 32)
+    steps = simulate_warps(as_traces(blocks, lengths, index), 1, CFG, base, unit, bytes_, 32)
     assert steps.lines.max() * 32 > 1 << 32
     pos = 0
     for lane in range(len(lengths)):
@@ -370,11 +371,11 @@ def test_trace_counts_equal_the_kernels_own_counters_and_hits_do_not_change(room
     view = make_view(room.scene, room.grid.grid_to_world, room.grid.dims, 24, 16)
     counted = tracer.trace(view, "soft", spp=3, repeats=0, counters=True, stack_size=2)
     traced = tracer.traced_pass(view, "soft", spp=3, stack_size=2)
-    events, lengths = traced.run(0, traced.n_items, 8)
+    traces = traced.run(0, traced.n_items)
     voxel, t = traced.results()
     np.testing.assert_array_equal(voxel, counted.voxel)
     np.testing.assert_array_equal(t, counted.t)
-    blocks = events[:, :, 0] & 0xFF
+    lengths = traces.lengths
     per_pixel = counted.counters.reshape(view.width * view.height, 3, 7).sum(axis=1)
     names = {"interior": "interior", "leaves": "leaves", "voxels": "voxels", "pushes": "pushes", "pops": "pops",
              "drops": "drops", "restarts": "restarts"}
@@ -383,7 +384,7 @@ def test_trace_counts_equal_the_kernels_own_counters_and_hits_do_not_change(room
         if x >= view.width or y >= view.height:
             assert lengths[gid] == 2
             continue
-        seq = blocks[gid, :lengths[gid]]
+        seq = traces.lane(gid)[:, 0] & 0xFF
         for lane_name, counter in names.items():
             expected = per_pixel[y * view.width + x, COUNTER_NAMES.index(counter)]
             assert np.count_nonzero(seq == CFG.block(LANE_COUNTS[lane_name])) == expected, (gid, lane_name)
@@ -394,11 +395,11 @@ def test_memory_events_carry_node_and_word_indices(room, structure):
     tree = build_tree(room.grid, structure)
     view = make_view(room.scene, room.grid.grid_to_world, room.grid.dims, 16, 16)
     traced = Tracer(tree).traced_pass(view, "primary")
-    events, lengths = traced.run(0, traced.n_items, 64)
+    traces = traced.run(0, traced.n_items)
     interior, leaf, voxel = CFG.block("interior"), CFG.block("leaf"), CFG.block("voxel")
     seen = set()
     for lane in range(traced.n_items):
-        ev = events[lane, :lengths[lane]]
+        ev = traces.lane(lane)
         blocks, index = ev[:, 0] & 0xFF, ev[:, 1].astype(np.int64)
         assert np.all(index[blocks == interior] < len(tree.nodes))
         # A leaf event names the leaf's count word; its voxel events name the words of each (x, y, z).
@@ -411,23 +412,54 @@ def test_memory_events_carry_node_and_word_indices(room, structure):
     assert {interior, leaf, voxel} <= seen
 
 
-def test_short_slices_are_traced_again_not_truncated(room):
+def test_a_pool_that_runs_out_is_traced_again_not_truncated(room):
     tracer = Tracer(build_tree(room.grid, "bvh"))
     view = make_view(room.scene, room.grid.grid_to_world, room.grid.dims, 16, 16)
     traced = tracer.traced_pass(view, "primary")
-    short, short_len = traced.run(0, traced.n_items, 4)
-    short, short_len = short.copy(), short_len.copy()
-    long_, long_len = traced.run(0, traced.n_items, 4096)
-    np.testing.assert_array_equal(short_len, long_len)
-    assert short.shape[1] == short_len.max() > 4
+    ample = traced.run(0, traced.n_items, pool_chunks=chunks_needed([4096] * traced.n_items)).compact()[0]
+    # Only each lane's first chunk: every lane longer than one chunk runs out.
+    short = traced.run(0, traced.n_items, pool_chunks=traced.n_items)
+    assert short.lengths.max() > CHUNK
+    np.testing.assert_array_equal(short.lengths, ample.lengths)
     for lane in range(traced.n_items):
-        np.testing.assert_array_equal(short[lane, :short_len[lane]], long_[lane, :long_len[lane]])
+        np.testing.assert_array_equal(short.lane(lane), ample.lane(lane))
+
+
+def test_chunked_traces_read_as_their_contiguous_copy():
+    rng = np.random.default_rng(5)
+    lengths = rng.integers(0, 4 * CHUNK, 50)
+    lengths[:3] = [0, CHUNK - 1, CHUNK]
+    events = [rng.integers(0, 1 << 32, (n, 2), dtype=np.uint64).astype(np.uint32) for n in lengths]
+    # Lay the lanes out as the kernel does: first chunks in lane order, later chunks in a shuffled order.
+    extra = np.maximum(-(-lengths // (CHUNK - 1)) - 1, 0)
+    order = rng.permutation(int(extra.sum())) + len(lengths)
+    pool = np.zeros((chunks_needed(lengths) * CHUNK, 2), dtype=np.uint32)
+    k = 0
+    for lane, ev in enumerate(events):
+        slot = lane * CHUNK
+        for e in range(len(ev)):
+            if slot % CHUNK == CHUNK - 1:
+                pool[slot] = (order[k], 0)
+                slot = order[k] * CHUNK
+                k += 1
+            pool[slot] = ev[e]
+            slot += 1
+    traces = LaneTraces(pool, np.arange(len(lengths)) * CHUNK, lengths, CHUNK)
+    compact, begin = traces.compact()
+    np.testing.assert_array_equal(compact.pool, np.concatenate(events))
+    np.testing.assert_array_equal(np.diff(begin), lengths)
+    for lane, ev in enumerate(events):
+        np.testing.assert_array_equal(traces.lane(lane), ev)
+    expected = np.zeros((len(lengths), 256), dtype=np.int32)
+    for lane, ev in enumerate(events):
+        np.add.at(expected[lane], ev[:, 0] & 0xFF, 1)
+    np.testing.assert_array_equal(traces.block_counts(256), expected)
 
 
 def test_a_simulated_frame_writes_datasets_pandas_reads(room, tmp_path):
     widths = [1, 16, 64, 96]
     rows = simulate_frame(room, "octree", "ao", widths, out=tmp_path, spp=2, image=(24, 16), lane_events="0,1",
-                          batch_items=128)
+                          batch_items=128, step_datasets=True)
     by_width = {r["width"]: r for r in rows}
     assert by_width[1]["efficiency"] == 1.0
     assert all(0 < r["efficiency"] <= 1 and 0 <= r["l1_hit_rate"] <= 1 for r in rows)

@@ -215,7 +215,8 @@ def room():
 
 
 def test_simulate_uses_the_presets_table_and_the_loop_efficiency_is_the_loop_steps(room, tmp_path):
-    row = simulate_frame(room, "kd", "primary", [32], preset="h100-sxm", out=tmp_path, image=(16, 8))[0]
+    row = simulate_frame(room, "kd", "primary", [32], preset="h100-sxm", out=tmp_path, image=(16, 8),
+                         step_datasets=True)[0]
     assert row["weights"] == "sm_90"
     steps = pq.read_table(tmp_path / "warp_steps", columns=["block", "active"])
     block, active = steps.column("block").to_numpy(), steps.column("active").to_numpy()
@@ -240,7 +241,8 @@ def test_each_ray_type_is_weighed_by_the_kernel_it_runs(room, tmp_path):
     assert (primary[per_ray] != ao[per_ray]).all()  # else the check below could not tell the kernels apart
     for rays, counts in (("primary", primary), ("ao", ao)):
         out = tmp_path / rays
-        row = simulate_frame(room, "bvh", rays, [32], preset="gcn-w9100", out=out, spp=4, image=(16, 8))[0]
+        row = simulate_frame(room, "bvh", rays, [32], preset="gcn-w9100", out=out, spp=4, image=(16, 8),
+                             step_datasets=True)[0]
         assert row["weights"] == "gfx701"
         for dataset in ("cfg", "blocks"):
             np.testing.assert_array_equal(pq.read_table(out / dataset).column("weight").to_numpy(), counts)

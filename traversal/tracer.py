@@ -13,6 +13,7 @@ import numpy as np
 from .devices import choose_device
 from .program import KernelOptions, build_program
 from .ray_types import samples_for
+from .traces import CHUNK, LaneTraces, chunks_needed
 
 TILE = 8
 """Pixel tile of a work-group (``VX_TILE`` in ``vx_common.h``)."""
@@ -94,6 +95,7 @@ class Tracer:
     def __init__(self, tree, device=None):
         self.tree = tree
         self._kernels = {}
+        self._trace_pool = _TracePool(self)
         self._open(device)
         # A tree whose root is a leaf has no interior nodes; device buffers can not be empty.
         nodes = np.frombuffer(tree.nodes.tobytes() or b"\0\0\0\0", dtype=np.uint32)
@@ -295,7 +297,7 @@ class TracedPass:
 
     def __init__(self, tracer, view, rays, spp, stack_size, seed):
         self.tracer = tracer
-        self._events = self._d_events = None
+        self._chunks_per_lane = 4.0
         spp = samples_for(rays, spp)
         self.options = KernelOptions(tracer.tree.structure, rays, stack_size, spp, trace=True)
         self._frame = _Frame(tracer, view, self.options, seed)
@@ -307,20 +309,20 @@ class TracedPass:
         self._frame.fetch()
         return self._frame.v, self._frame.t
 
-    def run(self, first, count, cap):
-        """Trace work-items ``first .. first+count`` (multiples of 64) with slices of ``cap`` events.
+    def run(self, first, count, pool_chunks=None):
+        """Trace work-items ``first .. first+count`` (multiples of 64).
 
-        A slice that overflows is never truncated silently: the batch is
-        traced again with slices as long as the longest trace.
+        The pool has ``pool_chunks`` chunks (default: as many as the chunks
+        per lane of the batches so far ask for); a batch that runs out of
+        chunks is never truncated silently: it is traced again with a pool of
+        the size its counts ask for.
 
         Returns
         -------
-        events : (count, cap', 2) uint32
-            ``block | buffer << 8`` and, for a memory event, the index of the
-            element it reads (a node, or a ushort word of the leaves: see
-            :func:`simt.run.buffer_units`).  The
-            array is reused by the next call: copy what must outlive it.
-        lengths : (count,) uint32
+        traversal.traces.LaneTraces
+            The batch's events, read where the kernel wrote them (mapped, not
+            copied, on a device sharing the host's memory); the pool is reused
+            by the next call: copy what must outlive it.
         """
         import pyopencl as cl
 
@@ -328,24 +330,62 @@ class TracedPass:
         group = TILE * TILE
         if first % group or count % group:
             raise ValueError("batches must cover whole work-groups of 64 work-items")
+        pool = t._trace_pool
+        pool.unmap()
+        want = pool_chunks or count + int(count * self._chunks_per_lane * 1.25) + group
+        want = max(want, count)
         while True:
-            need = count * cap * 2
-            if self._events is None or self._events.size < need:
-                # Kept between batches: fresh host pages would cost a page fault each.
-                self._events = np.empty(need, dtype=np.uint32)
-                self._d_events = cl.Buffer(t.context, cl.mem_flags.WRITE_ONLY, self._events.nbytes)
+            pool.reserve(want)
             lengths, d_len = t._buffer(count, np.uint32)
-            args = self._args + [self._d_events, d_len, np.uint32(cap), np.uint32(first)]
+            handed, d_handed = t._buffer(1, np.uint32)
+            cl.enqueue_copy(t.queue, d_handed, np.array([count], dtype=np.uint32))
+            args = self._args + [pool.buffer, d_handed, np.uint32(pool.chunks), d_len, np.uint32(first)]
             self._kernel(t.queue, (count,), (group,), *args, global_offset=(first,)).wait()
             cl.enqueue_copy(t.queue, lengths, d_len)
+            cl.enqueue_copy(t.queue, handed, d_handed)
             t.queue.finish()
-            longest = int(lengths.max(initial=0))
-            if longest <= cap:
-                events = self._events[:need].reshape(count, cap, 2)
-                cl.enqueue_copy(t.queue, events, self._d_events)
-                t.queue.finish()
-                return events, lengths
-            cap = longest
+            lengths = lengths.astype(np.int64)
+            need = chunks_needed(lengths)
+            if int(handed[0]) <= pool.chunks:
+                break
+            want = need
+        self._chunks_per_lane = max(need / count - 1.0, 0.0)
+        return LaneTraces(pool.map(need), np.arange(count, dtype=np.int64) * CHUNK, lengths, CHUNK)
+
+
+class _TracePool:
+    """A tracer's trace pool, kept across batches and passes: fresh pages would cost a page fault each."""
+
+    def __init__(self, tracer):
+        self.tracer = tracer
+        self.buffer, self.chunks, self._mapped = None, 0, None
+
+    def reserve(self, chunks):
+        """Hold at least ``chunks`` chunks (the slot index of the kernels is 32-bit)."""
+        import pyopencl as cl
+
+        if chunks * CHUNK >= 1 << 32:
+            raise ValueError(f"a batch of {chunks} trace chunks is past the kernels' 32-bit slot index")
+        if self.chunks < chunks:
+            self.buffer = self.chunks = None
+            self.buffer = cl.Buffer(self.tracer.context, cl.mem_flags.READ_WRITE | cl.mem_flags.ALLOC_HOST_PTR,
+                                    chunks * CHUNK * 8)
+            self.chunks = chunks
+
+    def map(self, chunks):
+        """(chunks * CHUNK, 2) uint32: the first ``chunks`` chunks, readable on the host until :meth:`unmap`."""
+        import pyopencl as cl
+
+        self._mapped, _ = cl.enqueue_map_buffer(self.tracer.queue, self.buffer, cl.map_flags.READ, 0,
+                                                (chunks * CHUNK, 2), np.uint32, is_blocking=True)
+        return self._mapped
+
+    def unmap(self):
+        """Give the pool back to the device (before a kernel writes it again)."""
+        if self._mapped is not None:
+            self._mapped.base.release(self.tracer.queue)
+            self.tracer.queue.finish()
+            self._mapped = None
 
 
 class _Frame:

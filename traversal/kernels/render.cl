@@ -53,16 +53,18 @@ inline void vx_store_counters(__global int *c, size_t slot, const VxHit *h)
 #endif
 
 #if defined(VX_TRACE)
-#define VX_TRACE_ARGS , __global uint2 *trace_events, __global uint *trace_counts, uint trace_cap, uint trace_first
-/* This work-item's slice of the trace buffer (the launch covers trace_first onwards). */
+#define VX_TRACE_ARGS , __global uint2 *trace_pool, __global uint *trace_chunks, uint trace_pool_chunks, \
+                      __global uint *trace_counts, uint trace_first
+/* This work-item starts in the pool's chunk of its index in the launch (which covers trace_first onwards). */
 #define VX_TRACE_BEGIN(gid) \
-    VxTrace trace_slice = {trace_events + ((gid) - trace_first) * (size_t)trace_cap, 0u, trace_cap, 0}; \
+    VxTrace trace_slice = {trace_pool, trace_chunks, trace_pool_chunks, ((gid) - trace_first) * VX_TRACE_CHUNK, \
+                           0u, 0}; \
     VxTrace *trace = &trace_slice
 #define VX_TRACE_END(gid) (trace_counts[(gid) - trace_first] = trace_slice.n)
 #elif defined(VX_PROBE)
 #define VX_TRACE_ARGS , __global uint *probe_hist
 #define VX_TRACE_BEGIN(gid) \
-    VxTrace trace_slice = {0, 0u, 0u, probe_hist}; \
+    VxTrace trace_slice = {0, 0, 0u, 0u, 0u, probe_hist}; \
     VxTrace *trace = &trace_slice
 #define VX_TRACE_END(gid) ((void)0)
 #else

@@ -69,9 +69,13 @@ typedef struct {
 /* Instrumentation at every block of kernels/cfg.toml (ids from traversal/cfg.py).
  *
  * VX_TRACE: each work-item appends (block | buffer << 8, index) pairs to its
- * own slice of the trace buffer; n counts every event, so n > cap after a run
- * tells the host the slice overflowed and the batch must be traced again with
- * a larger one.  A memory event's index counts the buffer's own elements (a
+ * chunks of the trace pool (traversal/traces.py): it starts in the chunk of
+ * its own index in the launch, and when a chunk's VX_TRACE_CHUNK - 1 event
+ * slots are full it takes the next free chunk from the pool's counter and
+ * links to it from the last slot.  n counts every event, written or not: once
+ * the pool has no chunk left a work-item only counts, and the counter past
+ * the pool's size tells the host to trace the batch again with a pool of the
+ * size the counts ask for.  A memory event's index counts the buffer's own elements (a
  * node of the nodes buffer, a ushort word of the leaves buffer), never bytes:
  * index x element size would wrap past 4 GiB in 32 bits, so the host scales
  * it in 64 (simt/warps.py).
@@ -122,16 +126,29 @@ inline void vx_probe(__global uint *hist, uint block)
 #endif
 
 #if defined(VX_TRACE) || defined(VX_PROBE)
+#define VX_TRACE_FULL 0xFFFFFFFFu
 typedef struct {
-    __global uint2 *ev;
-    uint n, cap;
+    __global uint2 *pool;
+    __global uint *chunks;  /* chunks handed out so far */
+    uint pool_chunks;
+    uint at;                /* slot of the next event, VX_TRACE_FULL once the pool has run out */
+    uint n;
     __global uint *hist;
 } VxTrace;
 inline void vx_event(VxTrace *t, uint block, uint buffer, uint index)
 {
 #ifdef VX_TRACE
-    if (t->n < t->cap)
-        t->ev[t->n] = (uint2)(block | (buffer << 8), index);
+    if (t->at != VX_TRACE_FULL && t->at % VX_TRACE_CHUNK == VX_TRACE_CHUNK - 1) {
+        uint k = atomic_inc(t->chunks);
+        if (k < t->pool_chunks) {
+            t->pool[t->at] = (uint2)(k, 0u);
+            t->at = k * VX_TRACE_CHUNK;
+        } else {
+            t->at = VX_TRACE_FULL;
+        }
+    }
+    if (t->at != VX_TRACE_FULL)
+        t->pool[t->at++] = (uint2)(block | (buffer << 8), index);
     t->n++;
 #endif
 #ifdef VX_PROBE
