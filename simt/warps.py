@@ -92,6 +92,10 @@ def _simulate(pool, start, lengths, chunk, n_lanes, width, ipdom, edges, exit_bl
     slot = np.zeros(width, dtype=np.int64)
     tmp = np.empty(width * (max(mem_bytes.max(), 1) // sector_bytes + 2), dtype=np.int64)
     one = np.uint64(1)
+    # Sector sizes are powers of two: shifts, not divisions, per lane.
+    sector_shift = 0
+    while (1 << sector_shift) < sector_bytes:
+        sector_shift += 1
     for w in range(n_warps):
         first = w * width
         depth = 1
@@ -122,6 +126,9 @@ def _simulate(pool, start, lengths, chunk, n_lanes, width, ipdom, edges, exit_bl
             n_tmp = 0
             n_taken = 0
             mem = memory[pc]
+            span = mem_bytes[pc] - 1 + sector_bytes
+            base = addr_base[max(mem, 0)]
+            unit = addr_unit[max(mem, 0)]
             for k in range(n_words):
                 m = smask[top, k]
                 s_mask[n_steps, k] = m
@@ -138,10 +145,10 @@ def _simulate(pool, start, lengths, chunk, n_lanes, width, ipdom, edges, exit_bl
                     active += 1
                     if mem >= 0:
                         # The event holds an element index: scaled in 64 bits, it stays right past 4 GiB.
-                        a = addr_base[mem] + np.int64(pool[here, 1]) * addr_unit[mem]
+                        a = base + np.int64(pool[here, 1]) * unit
                         # A read may cross sectors (a 36 B node spans up to three of 32 B); a lane reading the
                         # sectors of the lane before it adds nothing.
-                        for sector in range(a // sector_bytes, (a + mem_bytes[pc] - 1) // sector_bytes + 1):
+                        for sector in range(a >> sector_shift, (a + span) >> sector_shift):
                             if n_tmp == 0 or tmp[n_tmp - 1] != sector:
                                 tmp[n_tmp] = sector
                                 n_tmp += 1
@@ -309,8 +316,8 @@ def simulate_warps(traces, width, cfg, addr_base, addr_unit, block_bytes, sector
     block_bytes : (B,) int64
         Bytes each memory block reads.
     sector_bytes : int
-        Coalescing granule, bytes: the caches' sector size (their line size
-        where lines have no sectors).
+        Coalescing granule, bytes, a power of two: the caches' sector size
+        (their line size where lines have no sectors).
     warp0 : int
         Global index of the batch's first warp.
 
@@ -324,6 +331,8 @@ def simulate_warps(traces, width, cfg, addr_base, addr_unit, block_bytes, sector
         If a lane's trace leaves the control-flow graph.
     """
     width = check_width(width)
+    if sector_bytes <= 0 or sector_bytes & (sector_bytes - 1):
+        raise ValueError(f"sector size {sector_bytes} is not a power of two")
     pool, chunk = traces.pool, int(traces.chunk)
     start = np.asarray(traces.start, dtype=np.int64)
     lengths = np.asarray(traces.lengths, dtype=np.int64)
