@@ -219,9 +219,12 @@ def cmd_simulate(args):
 
 
 def cmd_run(args):
+    from experiments.cluster import parse_cluster
     from experiments.study import load_study
     from experiments.sweep import run_study
 
+    # Checked also with --dry-run, which does not use it: a mistyped value is told before a long run is planned.
+    cluster = parse_cluster(args.cluster) if args.cluster is not None else None
     study = load_study(args.study, scenes=args.scenes)
     out = args.output or Path("reports") / study.name
     if args.dry_run:
@@ -231,7 +234,7 @@ def cmd_run(args):
         print(format_plan(study, display(out), plan(study, out, args.scenes)))
         return
     check_output_dir(out)
-    run_study(study, out, scenes=args.scenes, quiet=args.quiet)
+    run_study(study, out, scenes=args.scenes, quiet=args.quiet, cluster=cluster)
 
 
 def cmd_validate(args):
@@ -417,6 +420,10 @@ def _parser():
     run.add_argument("--quiet", action="store_true", help="no progress bars or summary line")
     run.add_argument("--dry-run", action="store_true",
                      help="list the jobs still to run with their time estimated from the jobs done; write nothing")
+    run.add_argument("--cluster", metavar="local[:N]|tcp://HOST:PORT",
+                     help="run the jobs as Dask tasks: on N worker processes of this machine (local: one per core) "
+                          "or on the workers of a running dask scheduler (default: one after another in this "
+                          "process)")
     run.set_defaults(func=cmd_run)
 
     va = sub.add_parser("validate", help="measured counters (probes, profiler files) beside the simulator")

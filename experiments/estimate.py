@@ -52,6 +52,14 @@ def _depth(resolution):
     return max(1.0, math.log2(resolution))
 
 
+def _finished(study, out, keys):
+    """The jobs of ``study`` done in ``out``, each with the seconds its cells recorded: a list of (job, seconds)."""
+    done = {}
+    for cell in read_cells(study, out, keys):
+        done.setdefault(Job(**cell["job"]), _cost(cell))
+    return [(j, s) for j, s in done.items() if job_done(out, j, study, keys)]
+
+
 def plan(study, out, scenes=None):
     """The jobs of ``study`` still to run in ``out``, each with an estimate (see the module docstring).
 
@@ -59,14 +67,29 @@ def plan(study, out, scenes=None):
     :func:`experiments.sweep.run_study`.
     """
     keys = study_keys(study, scenes)
-    done = {}
-    for cell in read_cells(study, out, keys):
-        job = Job(**cell["job"])
-        done.setdefault(job, _cost(cell))
     todo = [j for j in study_jobs(study) if not job_done(out, j, study, keys)]
-    finished = [(j, s) for j, s in done.items() if job_done(out, j, study, keys)]
+    finished = _finished(study, out, keys)
     return [Planned(j, tuple(w for w in study.simd if read_cell(cell_path(out, j, w), keys[j.scene]) is None),
                     estimate(study, j, finished)) for j in todo]
+
+
+def job_costs(study, out, keys, jobs):
+    """The expected cost of each of ``jobs``, to weigh them against each other (the progress bar of a run).
+
+    Estimated seconds (:func:`estimate`) where some job of the study is done
+    in ``out``; else the same model with one rate for every job (samples x
+    ``log2`` of the resolution), which tells a cheap primary frame from a
+    many-sample AO frame but not one structure from another.
+
+    Returns
+    -------
+    list of float
+        In the order of ``jobs``; in one unit for all of them.
+    """
+    finished = _finished(study, out, keys)
+    if finished:
+        return [estimate(study, j, finished) for j in jobs]
+    return [_samples(study, j.rays) * _depth(j.resolution) for j in jobs]
 
 
 def format_plan(study, out, planned):

@@ -20,11 +20,15 @@ from traversal.ray_types import DEFAULT_SPP
 
 from .cells import git_commit, read_cells, scene_name, settings_key, study_keys
 
-LIBRARIES = ("numpy", "numba", "pyopencl", "pyarrow", "trimesh", "scikit-image", "matplotlib", "voxtrace")
+LIBRARIES = ("numpy", "numba", "pyopencl", "pyarrow", "trimesh", "scikit-image", "matplotlib", "distributed",
+             "voxtrace")
 
 
-def write_manifest(study, out):
-    """``manifest.json``: the study file, device, library versions and git commit of this run."""
+def write_manifest(study, out, workers="in this process"):
+    """``manifest.json``: the study file, device, library versions and git commit of this run.
+
+    ``workers`` says where the jobs ran (``in this process``, or the cluster and its workers' threads).
+    """
     from traversal.devices import choose_device
 
     _, info = choose_device(study.device or None)
@@ -37,8 +41,8 @@ def write_manifest(study, out):
     manifest = {
         "study": study.name, "study_file": study.source, "study_text": study.text,
         "settings": settings_key(study), "device": info.label, "device_version": info.version,
-        "compute_units": info.compute_units, "libraries": versions, "python": platform.python_version(),
-        "machine": platform.platform(), "git_commit": git_commit(),
+        "compute_units": info.compute_units, "workers": workers, "libraries": versions,
+        "python": platform.python_version(), "machine": platform.platform(), "git_commit": git_commit(),
         "written": datetime.now(timezone.utc).isoformat(timespec="seconds"),
     }
     with atomic_path(Path(out, "manifest.json")) as tmp:

@@ -1,0 +1,142 @@
+"""``voxtrace run --cluster``: jobs as Dask tasks on worker processes give the cells of the in-process loop."""
+
+import json
+import os
+import socket
+
+import pyarrow.parquet as pq
+import pytest
+
+from experiments.cells import cell_path, study_jobs
+from experiments.cli import main
+from experiments.cluster import (check_workers, close_cluster, local_cores, open_cluster, parse_cluster,
+                                 thread_share)
+from experiments.study import load_study
+from test_study import TINY, write
+
+TIMING = {"seconds", "trace_seconds", "simulate_seconds", "median_seconds", "timing", "build_seconds"}
+"""What a run's timing decides: the fields of a cell, and the columns of a dataset, left out of the comparison."""
+
+
+def _untimed(value):
+    """``value`` without the fields named in :data:`TIMING`, NaN as a string (so that it equals itself)."""
+    if isinstance(value, dict):
+        return {k: _untimed(v) for k, v in value.items() if k not in TIMING}
+    if isinstance(value, list):
+        return [_untimed(v) for v in value]
+    if isinstance(value, float) and value != value:
+        return "NaN"
+    return value
+
+
+def _outputs(out):
+    """Every cell (without timing), dataset table (without timing columns) and render of a study folder."""
+    found = {}
+    for path in sorted(p for p in out.rglob("*") if p.is_file()):
+        rel = path.relative_to(out).as_posix()
+        if rel.startswith("cells/"):
+            found[rel] = _untimed(json.loads(path.read_text()))
+        elif rel.startswith("data/") and path.suffix == ".parquet":
+            found[rel] = _untimed(pq.read_table(path).to_pydict())
+        elif rel.startswith("renders/"):
+            found[rel] = path.read_bytes()
+    return found
+
+
+def test_a_local_cluster_gives_the_cells_and_datasets_of_a_serial_run(tmp_path, monkeypatch):
+    import experiments.sweep as sweep
+
+    study = load_study(str(write(tmp_path, TINY)))
+    serial, spread = tmp_path / "serial", tmp_path / "spread"
+    jobs = len(study_jobs(study))
+    assert sweep.run_study(study, serial, quiet=True) == (jobs, 0)
+
+    def refuse(*args):
+        raise AssertionError("a job ran in the client process")
+
+    # Workers are processes of their own (spawned), so this reaches the client only.
+    monkeypatch.setattr(sweep, "run_job", refuse)
+    assert sweep.run_study(study, spread, quiet=True, cluster="local:2") == (jobs, 0)
+    expected = _outputs(serial)
+    assert sum(k.startswith("cells/") for k in expected) == jobs * len(study.simd)
+    assert {k.split("/")[1] for k in expected if k.startswith("data/")} >= {"summary", "warps", "warp_steps"}
+    assert _outputs(spread) == expected
+    assert not (spread / ".scratch").exists()
+    assert json.loads((spread / "manifest.json").read_text())["workers"].startswith("on local:2 (2 workers")
+
+    # A resumed cluster run makes only the missing job again, and the same.
+    cell_path(spread, study_jobs(study)[-1], study.simd[0]).unlink()
+    assert sweep.run_study(study, spread, quiet=True, cluster="local:2") == (1, jobs - 1)
+    assert _outputs(spread) == expected
+
+
+@pytest.mark.parametrize("how", ["local", "address"])
+def test_workers_split_the_cores(tmp_path, how):
+    # Two workers on this machine take half its cores each: PoCL's device and numba see that many threads.
+    from distributed import LocalCluster
+
+    def worker_threads():
+        # Nested, so that it goes to the workers by value (they can not import this test module).
+        import numba
+
+        from traversal.devices import choose_device
+
+        return os.getpid(), choose_device()[1].compute_units, numba.config.NUMBA_NUM_THREADS
+
+    share = thread_share(local_cores(), 2)
+    if how == "local":
+        spec, running = parse_cluster("local:2"), None
+    else:
+        # A running scheduler whose workers were started without a thread count: the run gives them theirs.
+        running = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                               dashboard_address=None, memory_limit=0)
+        spec = parse_cluster(running.scheduler_address)
+    try:
+        with open_cluster(spec) as client:
+            assert check_workers(client, spec, tmp_path) == {"workers": 2, "threads": [share, share]}
+            facts = client.run(worker_threads)
+            close_cluster(client)
+    finally:
+        if running is not None:
+            running.close()
+    pids = {pid for pid, _, _ in facts.values()}
+    assert len(pids) == 2 and os.getpid() not in pids
+    assert [(units, numba) for _, units, numba in facts.values()] == [(share, share)] * 2
+
+
+@pytest.mark.parametrize("value", ["locl", "local:0", "local:two", f"local:{local_cores() + 1}", "tcp://host",
+                                   "tcp://host:99999", "http://host:8786", ""])
+def test_a_bad_cluster_value_is_one_line(tmp_path, capsys, value):
+    out = tmp_path / "out"
+    assert main(["run", str(write(tmp_path, TINY)), "-o", str(out), "--quiet", "--cluster", value]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"--cluster {value}:" in err and "local:N" in err
+    assert not out.exists()
+
+
+def test_a_scheduler_that_does_not_answer_is_one_line(tmp_path, capsys, monkeypatch):
+    import experiments.cluster as cluster
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    # Nothing listens on the port now (bound, never listened on, closed).
+    monkeypatch.setattr(cluster, "CONNECT_TIMEOUT", 1)
+    out = tmp_path / "out"
+    assert main(["run", str(write(tmp_path, TINY)), "-o", str(out), "--quiet",
+                 "--cluster", f"tcp://127.0.0.1:{port}"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no dask scheduler answers there" in err
+    assert not out.exists()
+
+
+def test_the_progress_weighs_jobs_by_their_samples_before_any_is_done(tmp_path):
+    from experiments.cells import study_keys
+    from experiments.estimate import job_costs
+
+    study = load_study(str(write(tmp_path, TINY)))  # AO at 2 samples a pixel, primary at one
+    jobs = study_jobs(study)
+    costs = dict(zip(jobs, job_costs(study, tmp_path / "none", study_keys(study), jobs)))
+    for job, cost in costs.items():
+        primary = costs[type(job)(job.scene, job.resolution, job.structure, "primary")]
+        assert cost == pytest.approx(primary * (2 if job.rays == "ao" else 1))
