@@ -144,7 +144,7 @@ def _sigint_ignored_by_children():
     A Ctrl-C at the terminal goes to the whole process group: the client
     alone should act on it (and shut the workers down), not every worker with
     a traceback of its own.  This process ignores SIGINT meanwhile, for the
-    second or so the workers take to start.
+    seconds the workers take to start (a Ctrl-C then is lost; SIGTERM is not).
     """
     if threading.current_thread() is not threading.main_thread():
         yield

@@ -114,29 +114,39 @@ def test_a_bad_cluster_value_is_one_line(tmp_path, capsys, value):
     assert not out.exists()
 
 
-def test_a_scheduler_that_does_not_answer_is_one_line(tmp_path, capsys, monkeypatch):
+@pytest.mark.parametrize("scheduler", ["none", "without workers"])
+def test_a_scheduler_that_does_not_answer_or_has_no_workers_is_one_line(tmp_path, capsys, monkeypatch, scheduler):
     import experiments.cluster as cluster
+    from distributed import LocalCluster
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    # Nothing listens on the port now (bound, never listened on, closed).
+    running = None
+    if scheduler == "none":
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            # Nothing listens on the port once it is closed (bound, never listened on).
+            address, message = f"tcp://127.0.0.1:{s.getsockname()[1]}", "no dask scheduler answers there"
+    else:
+        running = LocalCluster(n_workers=0, processes=True, host="127.0.0.1", dashboard_address=None)
+        address, message = running.scheduler_address, "the scheduler has no workers"
     monkeypatch.setattr(cluster, "CONNECT_TIMEOUT", 1)
     out = tmp_path / "out"
-    assert main(["run", str(write(tmp_path, TINY)), "-o", str(out), "--quiet",
-                 "--cluster", f"tcp://127.0.0.1:{port}"]) == 2
+    try:
+        assert main(["run", str(write(tmp_path, TINY)), "-o", str(out), "--quiet", "--cluster", address]) == 2
+    finally:
+        if running is not None:
+            running.close()
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "no dask scheduler answers there" in err
+    assert err.count("\n") == 1 and message in err, err
     assert not out.exists()
 
 
 def test_the_progress_weighs_jobs_by_their_samples_before_any_is_done(tmp_path):
-    from experiments.cells import study_keys
+    from experiments.cells import Job, study_keys
     from experiments.estimate import job_costs
 
     study = load_study(str(write(tmp_path, TINY)))  # AO at 2 samples a pixel, primary at one
     jobs = study_jobs(study)
     costs = dict(zip(jobs, job_costs(study, tmp_path / "none", study_keys(study), jobs)))
     for job, cost in costs.items():
-        primary = costs[type(job)(job.scene, job.resolution, job.structure, "primary")]
+        primary = costs[Job(job.scene, job.resolution, job.structure, "primary")]
         assert cost == pytest.approx(primary * (2 if job.rays == "ao" else 1))
