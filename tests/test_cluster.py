@@ -59,7 +59,7 @@ def test_a_local_cluster_gives_the_cells_and_datasets_of_a_serial_run(tmp_path, 
     assert sweep.run_study(study, spread, quiet=True, cluster="local:2") == (jobs, 0)
     expected = _outputs(serial)
     assert sum(k.startswith("cells/") for k in expected) == jobs * len(study.simd)
-    assert {k.split("/")[1] for k in expected if k.startswith("data/")} >= {"summary", "warps", "warp_steps"}
+    assert {k.split("/")[1] for k in expected if k.startswith("data/")} >= {"summary", "warps", "lanes", "blocks"}
     assert _outputs(spread) == expected
     assert not (spread / ".scratch").exists()
     assert json.loads((spread / "manifest.json").read_text())["workers"].startswith("on local:2 (2 workers")
