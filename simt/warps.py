@@ -44,6 +44,7 @@ def check_width(width):
     return int(width)
 
 
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _DE_BRUIJN = np.uint64(0x03F79D71B4CB0A89)
 _DE_BRUIJN_BIT = np.zeros(64, dtype=np.int64)
 _DE_BRUIJN_BIT[(((1 << np.arange(64, dtype=object)) * int(_DE_BRUIJN)) % (1 << 64) >> 58).astype(np.int64)] = np.arange(64)
@@ -91,6 +92,14 @@ def _simulate(pool, start, lengths, chunk, n_lanes, width, ipdom, edges, exit_bl
     pos = np.zeros(width, dtype=np.int64)
     slot = np.zeros(width, dtype=np.int64)
     tmp = np.empty(width * (max(mem_bytes.max(), 1) // sector_bytes + 2), dtype=np.int64)
+    # Open addressing at most half full: a power of two of at least twice the sectors a step can read.
+    hash_bits = 1
+    while (1 << hash_bits) < 2 * tmp.shape[0]:
+        hash_bits += 1
+    hash_mask = (1 << hash_bits) - 1
+    hash_shift = np.uint64(64 - hash_bits)
+    seen = np.empty(1 << hash_bits, dtype=np.int64)
+    seen_step = np.full(1 << hash_bits, -1, dtype=np.int64)
     one = np.uint64(1)
     # Sector sizes are powers of two: shifts, not divisions, per lane.
     sector_shift = 0
@@ -146,10 +155,17 @@ def _simulate(pool, start, lengths, chunk, n_lanes, width, ipdom, edges, exit_bl
                     if mem >= 0:
                         # The event holds an element index: scaled in 64 bits, it stays right past 4 GiB.
                         a = base + np.int64(pool[here, 1]) * unit
-                        # A read may cross sectors (a 36 B node spans up to three of 32 B); a lane reading the
-                        # sectors of the lane before it adds nothing.
+                        # A read may cross sectors (a 36 B node spans up to three of 32 B).  The step's distinct
+                        # sectors are kept in a hash set stamped with the step, so none is cleared or sorted twice.
                         for sector in range(a >> sector_shift, (a + span) >> sector_shift):
-                            if n_tmp == 0 or tmp[n_tmp - 1] != sector:
+                            if n_tmp and tmp[n_tmp - 1] == sector:
+                                continue
+                            h = np.int64((np.uint64(sector) * _GOLDEN) >> hash_shift)
+                            while seen_step[h] == n_steps and seen[h] != sector:
+                                h = (h + 1) & hash_mask
+                            if seen_step[h] != n_steps:
+                                seen_step[h] = n_steps
+                                seen[h] = sector
                                 tmp[n_tmp] = sector
                                 n_tmp += 1
                     p = pos[j] + 1
@@ -173,16 +189,12 @@ def _simulate(pool, start, lengths, chunk, n_lanes, width, ipdom, edges, exit_bl
             s_block[n_steps] = pc
             s_active[n_steps] = active
             if n_tmp > 0:
-                # Coalesce: the distinct sectors, ascending (sorted in place: no allocation per step).
+                # Coalesced: the distinct sectors, ascending (sorted in place: no allocation per step).
                 srt = tmp[:n_tmp]
                 srt.sort()
                 lines = grow(lines, n_lines + n_tmp)
-                lines[n_lines] = srt[0]
-                n_lines += 1
-                for q in range(1, n_tmp):
-                    if srt[q] != srt[q - 1]:
-                        lines[n_lines] = srt[q]
-                        n_lines += 1
+                lines[n_lines:n_lines + n_tmp] = srt
+                n_lines += n_tmp
             n_steps += 1
             s_lines[n_steps] = n_lines
             for q in range(n_taken):
