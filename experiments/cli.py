@@ -232,8 +232,16 @@ def cmd_run(args):
         from experiments.estimate import format_plan, plan
 
         # Reads the cells only: no lock, no manifest, no folder made.
-        print(format_plan(study, display(out), plan(study, out, args.scenes)))
+        planned = plan(study, out, args.scenes)
+        calibration = None
+        if args.calibrate and any(p.seconds is None for p in planned):
+            from experiments.estimate import calibrate
+
+            calibration = calibrate(study, args.scenes)
+        print(format_plan(study, display(out), planned, calibration))
         return
+    if args.calibrate:
+        raise InputError("--calibrate goes with --dry-run")
     check_output_dir(out)
     run_study(study, out, scenes=args.scenes, quiet=args.quiet, cluster=cluster)
 
@@ -422,6 +430,9 @@ def _parser():
     run.add_argument("--quiet", action="store_true", help="no progress bars or summary line")
     run.add_argument("--dry-run", action="store_true",
                      help="list the jobs still to run with their time estimated from the jobs done; write nothing")
+    run.add_argument("--calibrate", action="store_true",
+                     help="with --dry-run and no job done: time the jobs on the first scene at the smallest "
+                          "resolution and a 16th of the image, and estimate from that")
     run.add_argument("--cluster", metavar="local[:N]|tcp://HOST:PORT",
                      help="run the jobs as Dask tasks: on N worker processes of this machine (local: one per core) "
                           "or on the workers of a running dask scheduler (default: one after another in this "

@@ -9,11 +9,18 @@ averaged, scaled by the job's samples and by ``log2`` of the resolution
 over theirs, since a ray visits about one more tree level per doubling of
 the resolution.  That is a rough model: the cost of a frame also follows
 how much of it the scene covers.  Voxelising and building are not counted
-(a study keeps their files, :mod:`experiments.study_files`).  With no job
-done there is no estimate.
+(a study keeps their files, :mod:`experiments.study_files`).
+
+With no job done, ``--calibrate`` measures instead (:func:`calibrate`): the
+study's first scene at its smallest resolution is voxelised and each
+structure built, and every (structure, ray type) job is timed as the study
+would run it on the image shrunk 4x along each side (8 pixels at least),
+then scaled to the whole image.  It also times voxelising and building, and scales them to the other
+resolutions by the voxel count, 4x per doubling for a surface.
 """
 
 import math
+import time
 from dataclasses import dataclass
 
 from experiments.cells import Job, cell_path, job_done, read_cell, read_cells, scene_name, study_jobs, study_keys
@@ -92,9 +99,85 @@ def job_costs(study, out, keys, jobs):
     return [_samples(study, j.rays) * _depth(j.resolution) for j in jobs]
 
 
-def format_plan(study, out, planned):
-    """The ``--dry-run`` text: one line per job still to run, then the total."""
+CALIBRATION_SHRINK = 4
+"""A calibration frame is the study's image shrunk this many times along each side."""
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """What :func:`calibrate` measured.
+
+    Attributes
+    ----------
+    jobs : list of (Job, float)
+        Each (structure, ray type) job of the first scene at the smallest
+        resolution, with its seconds scaled to the study's whole image.
+    scene : str
+    resolution : int
+    voxels : int
+        Voxels of that grid.
+    build_seconds : float
+        Voxelising it and building every structure.
+    scale : float
+        The study's pixels over the calibration frame's.
+    """
+
+    jobs: list
+    scene: str
+    resolution: int
+    voxels: int
+    build_seconds: float
+    scale: float
+
+    def build_estimate(self, study):
+        """Seconds of voxelising and building every scene at every resolution of ``study``."""
+        return len(study.scenes) * sum(self.build_seconds * (r / self.resolution) ** 2 for r in study.resolutions)
+
+
+def calibrate(study, scenes=None):
+    """Time the study's jobs on its first scene at its smallest resolution and a shrunk image (module docstring).
+
+    Returns
+    -------
+    Calibration
+    """
+    from experiments.scene_input import resolve_scene
+    from simt.run import simulate_frame
+    from traversal.camera import make_view
+    from traversal.tracer import Tracer
+
+    scene, res = study.scenes[0], study.resolutions[0]
+    image = tuple(max(8, n // CALIBRATION_SHRINK) for n in study.image)
+    scale = study.image[0] * study.image[1] / (image[0] * image[1])
+    t0 = time.perf_counter()
+    src = resolve_scene(scene, res, scenes, study.seed)
+    trees = {x: src.tree_for(x) for x in study.structures}
+    build = time.perf_counter() - t0
+    jobs = []
+    for structure in study.structures:
+        tracer = Tracer(trees[structure], study.device or None)
+        view = make_view(src.scene, src.grid_to_world, src.dims, *image)
+        for rays in study.rays:
+            spp = samples_for(rays, study.samples)
+            t = time.perf_counter()
+            tracer.trace(view, rays, spp=spp, stack_size=study.stack, seed=study.seed, repeats=study.repeats)
+            for preset in study.presets:
+                simulate_frame(src, structure, rays, study.simd, preset=preset, spp=spp, stack_size=study.stack,
+                               seed=study.seed, image=image, tracer=tracer)
+            jobs.append((Job(scene, res, structure, rays), (time.perf_counter() - t) * scale))
+    return Calibration(jobs, scene_name(scene), res, len(src.grid), build, scale)
+
+
+def format_plan(study, out, planned, calibration=None):
+    """The ``--dry-run`` text: one line per job still to run, then the total.
+
+    ``calibration`` (a :class:`Calibration`) stands in for the jobs done where none is.
+    """
     n_jobs = len(study_jobs(study))
+    if calibration is not None and any(p.seconds is None for p in planned):
+        planned = [Planned(p.job, p.widths, estimate(study, p.job, calibration.jobs)) for p in planned]
+    else:
+        calibration = None
     lines = [f"study {study.name}: {len(planned)} of {n_jobs} jobs to run in {out}"]
     for p in planned:
         j = p.job
@@ -104,7 +187,13 @@ def format_plan(study, out, planned):
     if not planned:
         lines.append("nothing to run: every cell is done")
     elif any(p.seconds is None for p in planned):
-        lines.append("no estimate yet: no job of this study is done in this folder")
+        lines.append("no estimate yet: no job of this study is done in this folder (--calibrate measures one)")
+    elif calibration is not None:
+        c = calibration
+        lines.append(f"estimated {_duration(sum(p.seconds for p in planned))} in all, from a calibration on "
+                     f"{c.scene} at {c.resolution} ({c.voxels:,} voxels) with 1/{c.scale:.0f} of the "
+                     f"image's pixels; voxelising and building: {_duration(c.build_seconds)} there, about "
+                     f"{_duration(c.build_estimate(study))} for every scene and resolution (4x per doubling)")
     else:
         done = n_jobs - len(planned)
         lines.append(f"estimated {_duration(sum(p.seconds for p in planned))} in all, from {done} jobs done "

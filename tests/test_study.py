@@ -207,6 +207,35 @@ def test_dry_run_lists_the_jobs_to_run_and_writes_nothing(tmp_path, capsys):
     assert {p: (p.stat().st_mtime_ns, p.stat().st_size) for p in out.rglob("*")} == snapshot
 
 
+def test_a_calibrated_dry_run_estimates_every_job_from_a_shrunk_frame_and_writes_nothing(tmp_path, capsys,
+                                                                                       monkeypatch):
+    import simt.run
+
+    path = write(tmp_path, TINY)
+    out = tmp_path / "out"
+    frames = []
+    original = simt.run.simulate_frame
+
+    def recorded(*args, **kwargs):
+        frames.append(kwargs["image"])
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(simt.run, "simulate_frame", recorded)
+    assert main(["run", str(path), "-o", str(out), "--dry-run", "--calibrate"]) == 0
+    text = capsys.readouterr().out
+    study = load_study(str(path))
+    lines = text.strip().splitlines()
+    assert "4 of 4 jobs to run" in lines[0] and "no estimate" not in text
+    assert all(re.search(r"\d+ s$", line) for line in lines[1:5]), text
+    assert "from a calibration on blob at 32" in lines[5]
+    # One shrunk frame per job and preset: a quarter of each side, 8 pixels at least.
+    shrunk = (max(8, study.image[0] // 4), max(8, study.image[1] // 4))
+    assert frames == [shrunk] * len(study_jobs(study)) * len(study.presets)
+    assert not out.exists()
+    assert main(["run", str(path), "-o", str(out), "--calibrate"]) == 2
+    assert "--calibrate goes with --dry-run" in capsys.readouterr().err
+
+
 def test_cells_of_a_changed_scene_are_made_again(tmp_path):
     # The same file name with other geometry: its cells must not count as done.
     import trimesh
