@@ -19,6 +19,7 @@ from accel.voxels.exposed_faces import exposed_face_triangles
 from accel.builders.trees import STRUCTURES, build_tree
 from experiments.scene_input import resolve_scene
 from traversal.camera import make_view
+from traversal.lane_maps import get_lane_map
 from traversal.ray_types import RAY_TYPES, samples_for
 from traversal.rays import camera_rays, secondary_rays
 from traversal.tracer import Tracer
@@ -50,8 +51,10 @@ def _rays_of(result, view):
 
 
 def run_trace_benchmark(scene, res=512, width=640, height=360, spp=8, repeats=3, device=None, scenes=None,
-                        rays=RAY_TYPES):
-    """Run the benchmark and print its table (see the module docstring)."""
+                        rays=RAY_TYPES, lane_map=None):
+    """Run the benchmark and print its table (see the module docstring); the kernels launch with
+    ``lane_map`` (:mod:`traversal.lane_maps`, default the default map)."""
+    lanes = get_lane_map(lane_map)
     src = resolve_scene(scene, res, scenes)
     grid = src.grid
     triangles = exposed_face_triangles(grid.positions)
@@ -60,7 +63,7 @@ def run_trace_benchmark(scene, res=512, width=640, height=360, spp=8, repeats=3,
     embree_build = time.perf_counter() - t0
     occupancy = build_occupancy(grid.positions, grid.dims)
     print(f"scene {scene} at {res}: {len(grid)} voxels, {len(triangles)} exposed-face triangles; "
-          f"image {width} x {height}, {spp} rays per pixel for soft and ao")
+          f"image {width} x {height}, {spp} rays per pixel for soft and ao, lane map {lanes.name}")
     if embree is None:
         print("embreex is not installed (pip install -e '.[bench]'): no Embree column")
     else:
@@ -77,7 +80,8 @@ def run_trace_benchmark(scene, res=512, width=640, height=360, spp=8, repeats=3,
         per = {}
         result = None
         for s, tracer in tracers.items():
-            result = tracer.trace(view, ray_type, spp=samples_for(ray_type, spp), repeats=repeats)
+            result = tracer.trace(view, ray_type, spp=samples_for(ray_type, spp), repeats=repeats,
+                                  lane_map=lanes.name)
             per[s] = result.n_rays / result.median_seconds
         o, d, tmax = _rays_of(result, view)
         line = f"{ray_type:8s} {len(o):9d} " + " ".join(f"{per[s] / 1e6:12.2f}" for s in STRUCTURES)

@@ -1,7 +1,10 @@
 """A study's cells: jobs, where their files live, the key that says which code and settings made them.
 
-A *job* is one (scene, resolution, structure, ray type); it leaves one *cell*
-per SIMD width, ``cells/scene=S/resolution=N/structure=X/rays=R/width=W.json``.
+A *job* is one (scene, resolution, structure, ray type), and lane map where
+the study has a lane-map axis (``lane_maps`` other than the default alone);
+it leaves one *cell* per SIMD width,
+``cells/scene=S/resolution=N/structure=X/rays=R[/lane_map=L]/width=W.json``.
+A study of the default lane map alone keeps the paths without ``lane_map``.
 A cell is used again only if its settings key matches the study's, and the
 key covers the code as well as the study's settings, so that a resumed study
 never mixes cells made by different kernels, graphs, weights or builders.
@@ -17,6 +20,9 @@ from dataclasses import asdict, dataclass
 from functools import lru_cache
 from pathlib import Path
 
+from simt.datasets import run_partition
+from traversal.lane_maps import DEFAULT_LANE_MAP
+
 CELL_VERSION = 2
 
 _ROOT = Path(__file__).resolve().parent.parent
@@ -31,16 +37,35 @@ _CODE_SUFFIXES = {".py", ".h", ".cl", ".toml"}
 
 @dataclass(frozen=True)
 class Job:
+    """One frame of a study; ``lane_map`` None: the study has no lane-map axis (the default map, not in paths)."""
+
     scene: str
     resolution: int
     structure: str
     rays: str
+    lane_map: str = None
+
+    @property
+    def lanes(self):
+        """The name of the lane map the job runs with."""
+        return self.lane_map or DEFAULT_LANE_MAP
+
+
+def study_lane_maps(study):
+    """The ``lane_map`` values of the study's jobs: (None,) where it has the default map alone."""
+    return (None,) if tuple(study.lane_maps) == (DEFAULT_LANE_MAP,) else tuple(study.lane_maps)
+
+
+def cell_lane_map(cell):
+    """The lane map a cell was made with (cells of studies without the axis name none: the default)."""
+    return cell["job"].get("lane_map") or DEFAULT_LANE_MAP
 
 
 def study_jobs(study):
-    """All jobs, smallest resolution first (so a long study shows results early)."""
-    return [Job(s, r, x, k) for r in study.resolutions for s in study.scenes for x in study.structures
-            for k in study.rays]
+    """All jobs, smallest resolution first (so a long study shows results early); a job's lane maps one
+    after the other (they share its tracer)."""
+    return [Job(s, r, x, k, m) for r in study.resolutions for s in study.scenes for x in study.structures
+            for k in study.rays for m in study_lane_maps(study)]
 
 
 BUILDER_PACKAGES = ("accel/builders", "accel/voxels")
@@ -108,9 +133,9 @@ def scene_name(spec):
 
 
 def partition(job, src_name=None):
-    """The Hive partition folders of a job's datasets and cells."""
-    return (f"scene={src_name or scene_name(job.scene)}", f"resolution={job.resolution}",
-            f"structure={job.structure}", f"rays={job.rays}")
+    """The Hive partition folders of a job's datasets and cells (:func:`simt.datasets.run_partition`)."""
+    return run_partition(src_name or scene_name(job.scene), job.resolution, job.structure, job.rays,
+                         job.lane_map).parts
 
 
 def cell_path(out, job, width):

@@ -122,7 +122,7 @@ def cmd_bench_trace(args):
     from experiments.bench_trace import run_trace_benchmark
 
     run_trace_benchmark(args.scene, args.res, args.width, args.height, args.spp, args.repeats, args.device,
-                        args.scenes)
+                        args.scenes, lane_map=args.lane_map)
 
 
 def cmd_bench_simulate(args):
@@ -146,6 +146,7 @@ def cmd_render(args):
     from experiments.scene_input import resolve_scene
     from traversal.camera import make_view
     from accel.util.atomic import atomic_dir
+    from traversal.lane_maps import DEFAULT_LANE_MAP
     from traversal.outputs import check_finite, save_image, save_json, save_rays
     from traversal.tracer import Tracer
 
@@ -157,7 +158,7 @@ def cmd_render(args):
     tracer = Tracer(tree, args.device)
     view = make_view(src.scene, src.grid_to_world, src.dims, args.width, args.height)
     result = tracer.trace(view, args.rays, spp=args.spp, stack_size=args.stack, seed=args.seed,
-                          repeats=args.repeats)
+                          repeats=args.repeats, lane_map=args.lane_map or DEFAULT_LANE_MAP)
     check_finite(result, src.scene.source)
     out = Path(args.output)
     seconds = result.median_seconds
@@ -165,7 +166,8 @@ def cmd_render(args):
         "scene": src.name, "source": src.scene.source, "resolution": src.resolution,
         "voxels": src.voxels, "structure": structure, "rays": args.rays,
         "width": view.width, "height": view.height, "spp": result.options.spp, "stack_size": args.stack,
-        "seed": args.seed, "device": tracer.device_info.label, "compute_units": tracer.device_info.compute_units,
+        "seed": args.seed, "lane_map": result.options.lane_map, "device": tracer.device_info.label,
+        "compute_units": tracer.device_info.compute_units,
         "build_options": result.options.defines(), "timed_pass": "primary" if args.rays == "primary" else "secondary",
         "rays_traced": result.n_rays, "seconds": result.seconds, "median_seconds": seconds,
         "rays_per_second": result.n_rays / seconds if seconds > 0 else None, "tree": tree.stats,
@@ -203,13 +205,13 @@ def cmd_simulate(args):
         bar.update(done - bar.n)
 
     with folder_lock(args.output), run_scratch(args.output, src.name, src.resolution, structure,
-                                               args.rays) as scratch:
+                                               args.rays, args.lane_map) as scratch:
         rows = simulate_frame(src, structure, args.rays, widths, preset=args.preset, out=scratch,
                               spp=args.spp, stack_size=args.stack, seed=args.seed, image=image, device=args.device,
                               lane_events=args.lane_events, weights=args.weights, progress=progress,
-                              step_datasets=args.steps)
+                              step_datasets=args.steps, lane_map=args.lane_map)
     bar.close()
-    print(f"weights: {rows[0]['weights']}")
+    print(f"lane map: {rows[0]['lane_map']}; weights: {rows[0]['weights']}")
     print(f"{'width':>5s} {'efficiency':>10s} {'unweighted':>10s} {'loop':>7s} {'steps':>10s} {'L1 hit':>7s} "
           f"{'L2 hit':>7s} {'lines/req':>9s} {'occupancy':>9s}")
     for r in rows:
@@ -252,7 +254,8 @@ def cmd_validate(args):
     report = run_validate(src, structures, args.rays or ["primary", "ao"],
                           args.output, device=args.device, spp=args.spp, stack_size=args.stack, seed=args.seed,
                           image=image, simd=args.simd, preset=args.preset, profile=args.profile,
-                          profile_format=args.profile_format, repeats=args.repeats, backend=args.backend)
+                          profile_format=args.profile_format, repeats=args.repeats, backend=args.backend,
+                          lane_map=args.lane_map)
     print(f"device {report['device']}, W = {report['width']}, preset {report['preset']}")
     print(f"probe: {report['probe'] or 'not available'} ({report['probe_note']})")
     for run in report["runs"]:
@@ -308,8 +311,16 @@ SCENE_HELP = "builtin:NAME, shipped scene, .toml, mesh file, voxel .parquet or t
 SCENES_HELP = "folder holding scene meshes (default: $VOXTRACE_SCENES, then ../shared/scenes)"
 
 
+def _lane_map_option(p):
+    from traversal.lane_maps import DEFAULT_LANE_MAP, LANE_MAPS
+
+    p.add_argument("--lane-map", choices=list(LANE_MAPS),
+                   help=f"which pixel each work-item traces, so which pixels share a warp (default "
+                        f"{DEFAULT_LANE_MAP}: 8x8 Morton tiles; traversal/lane_maps.py)")
+
+
 def _frame_options(p):
-    """The options of the commands that trace a frame: scene, image, kernel build and device."""
+    """The options of the commands that trace a frame: scene, image, kernel build, lane map and device."""
     from traversal.devices import DEVICE_ENV
 
     p.add_argument("--res", type=RES, help="voxelisation resolution (default: the scene's first)")
@@ -318,6 +329,7 @@ def _frame_options(p):
     p.add_argument("--spp", type=SPP, help="rays per pixel of soft shadows and AO, 1..1024 (default 36)")
     p.add_argument("--stack", type=STACK, default=8, help="short-stack entries, 1..64 (default 8)")
     p.add_argument("--seed", type=SEED, default=0, help="seed of random rays and built-in scenes")
+    _lane_map_option(p)
     p.add_argument("--device", help=f"OpenCL device name (default: ${DEVICE_ENV}, then PoCL's CPU)")
     p.add_argument("--scenes", help=SCENES_HELP)
     p.add_argument("--scene", dest="tree_scene", metavar="SCENE",
@@ -373,6 +385,7 @@ def _parser():
     bt.add_argument("--spp", type=int, default=8, help="rays per pixel of soft shadows and AO")
     bt.add_argument("--repeats", type=REPEATS, default=3)
     bt.add_argument("--device", help="OpenCL device name")
+    _lane_map_option(bt)
     bt.add_argument("--scenes", help=scenes_help)
     bt.set_defaults(func=cmd_bench_trace)
     bs = bsub.add_parser("simulate", help="traced-and-simulated time against the plain kernel; AO-frame memory")
@@ -403,7 +416,8 @@ def _parser():
     m.add_argument("--simd", type=SIMD, action="append", help="SIMD width, 1..1024 (repeat for several; default 64)")
     m.add_argument("--preset", default="gcn-w9100", choices=list(PRESETS), help="cache preset")
     m.add_argument("--steps", action="store_true", help="also write warp_steps, a row per warp step (large)")
-    m.add_argument("--lane-events", help="also write lane_events and cache_trace: all, 8x8 tile numbers (0,5,9), or a rate (0.1)")
+    m.add_argument("--lane-events", help="also write lane_events and cache_trace: all, work-group numbers (0,5,9; "
+                                         "8x8 tiles by default), or a rate (0.1)")
     m.add_argument("--weights", help="TOML with [weights.STRUCTURE] (every ray type) or [weights.STRUCTURE.RAYS] "
                                      "tables overriding the block weights (default: the table of the preset's "
                                      "target, traversal/kernels/weights/)")

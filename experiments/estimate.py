@@ -76,7 +76,8 @@ def format_plan(study, out, planned):
     for p in planned:
         j = p.job
         when = "no estimate yet" if p.seconds is None else _duration(p.seconds)
-        lines.append(f"  {scene_name(j.scene)} {j.resolution} {j.structure} {j.rays}  "
+        lane = f" {j.lane_map}" if j.lane_map else ""
+        lines.append(f"  {scene_name(j.scene)} {j.resolution} {j.structure} {j.rays}{lane}  "
                      f"W = {', '.join(map(str, p.widths))}  {when}")
     if not planned:
         lines.append("nothing to run: every cell is done")

@@ -18,7 +18,11 @@ from accel.util.atomic import atomic_path
 from traversal.cfg import kernel_cfg
 from traversal.ray_types import DEFAULT_SPP
 
-from .cells import git_commit, read_cells, scene_name, settings_key, study_keys
+from simt.datasets import run_partition
+from traversal.lane_maps import get_lane_map
+
+from .cells import (cell_lane_map, git_commit, read_cells, scene_name, settings_key, study_jobs, study_keys,
+                    study_lane_maps)
 
 LIBRARIES = ("numpy", "numba", "pyopencl", "pyarrow", "trimesh", "scikit-image", "matplotlib", "voxtrace")
 
@@ -93,6 +97,7 @@ def _model(study, cells):
     from simt.presets import get_preset
 
     p = get_preset(study.presets[0])
+    lanes = get_lane_map(study.lane_maps[0])
     sectors = (f"{p.l1.sector_bytes} B sectors of {p.l1.line_bytes} B lines" if p.l1.sector_bytes != p.l1.line_bytes
                else f"{p.l1.line_bytes} B lines")
     codes = sorted({(c.get("code") or {}).get("commit") or "unknown" for c in cells})
@@ -103,7 +108,9 @@ def _model(study, cells):
         f"- Instruction weights: {_weight_tables(cells)}, counted per block in the kernels compiled for the "
         "preset's target, each ray type in the kernel it runs (`voxtrace weights`, `traversal/weights.py`).",
         f"- Warps and caches: preset `{p.name}`: {p.compute_units} compute units of up to {p.resident_warps} "
-        f"resident warps; the warps of a 64-item work-group share one unit and its L1; {p.l1.size_bytes // 1024} "
+        f"resident warps; the warps of a work-group ({lanes.group_items} work-items, {lanes.group_w} x "
+        f"{lanes.group_h} pixels: lane map `{lanes.name}`, `traversal/lane_maps.py`) share one unit and its L1; "
+        f"{p.l1.size_bytes // 1024} "
         f"KiB L1 and {p.l2.size_bytes // 1024} KiB L2, LRU over {sectors} (`simt/presets.py` cites the sources).",
         f"- Code: commit {', '.join(codes)}."])]
 
@@ -181,7 +188,7 @@ def _heatmaps(study, out, cells, path):
     fig, axes = plt.subplots(2, len(chosen), figsize=(3.6 * len(chosen), 4.6), squeeze=False)
     for k, (structure, c) in enumerate(chosen.items()):
         part = Path(out, "data")
-        keys = (f"scene={scene}", f"resolution={res}", f"structure={structure}", f"rays={study.rays[0]}")
+        keys = run_partition(scene, res, structure, study.rays[0], study_lane_maps(study)[0]).parts
         lanes = pq.read_table(part.joinpath("lanes", *keys), columns=["lane", "x", "y", "interior", "leaves"])
         warps = pq.read_table(part.joinpath("warps", *keys, f"width={w_hw}"),
                               columns=["warp", "steps", "active_histogram"])
@@ -238,15 +245,85 @@ def _renders(study, out, path):
     return True
 
 
+def _mean_efficiency(cells, structure, rays, width, key="efficiency"):
+    """Mean of a summary value over the cells of (structure, rays, width): over scenes and resolutions; None if
+    there are none."""
+    v = [c["summary"][0][key] for c in cells
+         if c["width"] == width and c["job"]["structure"] == structure and c["job"]["rays"] == rays]
+    return float(np.mean(v)) if v else None
+
+
+def _figure_lane_maps(study, cells, path):
+    """Efficiency against width per lane map: a panel per structure and ray type."""
+    plt = _pyplot()
+
+    rows, cols = len(study.structures), len(study.rays)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.0 * cols, 2.5 * rows), sharex=True, sharey=True, squeeze=False)
+    for i, structure in enumerate(study.structures):
+        for j, rays in enumerate(study.rays):
+            ax = axes[i][j]
+            for name in study.lane_maps:
+                mine = [c for c in cells if cell_lane_map(c) == name]
+                pts = [(w, _mean_efficiency(mine, structure, rays, w)) for w in study.simd]
+                pts = [(1, 1.0)] + [(w, e) for w, e in pts if e is not None]
+                if len(pts) > 1:
+                    ax.plot(*zip(*pts), marker="o", markersize=3, label=name)
+            ax.set_xscale("log", base=2)
+            ax.set_ylim(0, 1.05)
+            ax.grid(alpha=0.3)
+            ax.set_title(f"{structure} {rays}", fontsize=9)
+            if i == rows - 1:
+                ax.set_xlabel("SIMD width")
+            if j == 0:
+                ax.set_ylabel("SIMD efficiency")
+    axes[0][-1].legend(fontsize=7)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+
+
+def _lane_map_section(study, cells, out):
+    """Efficiency by lane map and width, with its figure; nothing for a study of one lane map."""
+    if len(study.lane_maps) < 2:
+        return []
+    hw = study.hardware_width
+    maps = [get_lane_map(n) for n in study.lane_maps]
+    rows = []
+    for s in study.structures:
+        for r in study.rays:
+            for m in maps:
+                mine = [c for c in cells if cell_lane_map(c) == m.name]
+                vals = [_mean_efficiency(mine, s, r, w) for w in study.simd]
+                l1 = _mean_efficiency(mine, s, r, hw, "l1_hit_rate")
+                if any(v is not None for v in vals):
+                    rows.append([s, r, m.name] + [f"{v:.3f}" if v is not None else "–" for v in vals]
+                                + [f"{l1:.2f}" if l1 is not None else "–"])
+    _figure_lane_maps(study, cells, out / "lane_maps.png")
+    described = "; ".join(f"`{m.name}`: {m.doc}" for m in maps)
+    return ["## Efficiency by lane map and SIMD width",
+            "Which pixels share a warp (`traversal/lane_maps.py`): " + described + ". The rays and hits are the "
+            "same under every map; only their grouping into warps and work-groups changes. ISA-weighted "
+            f"efficiency, mean over scenes and resolutions; L1 hit rate at W = {hw}.",
+            _table(["structure", "rays", "lane map"] + [f"W={w}" for w in study.simd] + [f"L1 W={hw}"], rows),
+            "![efficiency against SIMD width per lane map](lane_maps.png)"]
+
+
 def write_report(study, out, keys=None):
-    """Write ``REPORT.md`` and its figures from what the run has produced so far."""
+    """Write ``REPORT.md`` and its figures from what the run has produced so far.
+
+    The tables that do not compare lane maps are of the study's first lane map.
+    """
     out = Path(out)
-    cells = read_cells(study, out, study_keys(study) if keys is None else keys)
+    every = read_cells(study, out, study_keys(study) if keys is None else keys)
+    cells = [c for c in every if cell_lane_map(c) == study.lane_maps[0]]
     hw = study.hardware_width
     at_hw = [c for c in cells if c["width"] == hw]
     manifest = json.loads(Path(out, "manifest.json").read_text())
-    n_jobs = len(study.scenes) * len(study.resolutions) * len(study.structures) * len(study.rays)
-    done = len({tuple(c["job"].values()) for c in at_hw})
+    n_jobs = len(study_jobs(study))
+    done = len({tuple(c["job"].values()) for c in every if c["width"] == hw})
+    lanes = "" if len(study.lane_maps) < 2 else (
+        f" Lane maps {', '.join(study.lane_maps)}; tables without a lane-map column are of `{study.lane_maps[0]}`.")
     preset = study.presets[0]
     paper = DEFAULT_SPP["ao"]
     fewer = "" if study.samples == paper else f" (the reference study: {paper})"
@@ -255,7 +332,7 @@ def write_report(study, out, keys=None):
         study.description,
         f"Device: {manifest['device']} ({manifest['compute_units']} compute units). Image {study.image[0]} x "
         f"{study.image[1]}, {study.samples} rays per pixel for soft shadows and AO{fewer}, short stack of {study.stack}. "
-        f"Simulated with the `{preset}` cache preset. {done} of {n_jobs} cells done. Reproduce with "
+        f"Simulated with the `{preset}` cache preset.{lanes} {done} of {n_jobs} cells done. Reproduce with "
         f"`voxtrace run {study.source}`; `manifest.json` has the versions and the commit.",
         *_model(study, at_hw),
         f"## Coherency: SIMD efficiency at W = {hw}",
@@ -294,13 +371,10 @@ def write_report(study, out, keys=None):
     rows = []
     for s in study.structures:
         for r in study.rays:
-            vals = []
-            for w in study.simd:
-                v = [c["summary"][0]["efficiency"] for c in cells
-                     if c["width"] == w and c["job"]["structure"] == s and c["job"]["rays"] == r]
-                vals.append(f"{np.mean(v):.3f}" if v else "–")
-            rows.append([s, r] + vals)
+            vals = [_mean_efficiency(cells, s, r, w) for w in study.simd]
+            rows.append([s, r] + [f"{v:.3f}" if v is not None else "–" for v in vals])
     parts.append(_table(header, rows))
+    parts += _lane_map_section(study, every, out)
     shown = _heatmaps(study, out, cells, out / "heatmaps.png")
     if shown:
         parts.append("## Per-pixel heatmaps")
@@ -312,8 +386,9 @@ def write_report(study, out, keys=None):
         parts.append("![renders](renders.png)")
     parts.append("## Data")
     steps = "`warp_steps`, " if study.step_datasets else ""
+    axis = ", lane map" if study_lane_maps(study) != (None,) else ""
     parts.append(f"`data/` holds the simulator's datasets ({steps}`warps`, `lanes`, `blocks`, `summary`, "
                  "`cfg`; schemas in `simt/datasets.py`), `cells/` one JSON per (scene, resolution, structure, "
-                 "rays, width), `cache/` the voxel and tree files a re-run loads instead of making them again.")
+                 f"rays{axis}, width), `cache/` the voxel and tree files a re-run loads instead of making them again.")
     with atomic_path(out / "REPORT.md") as tmp:
         tmp.write_text("\n\n".join(parts) + "\n")

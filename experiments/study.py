@@ -1,13 +1,15 @@
 """Study descriptions (TOML in ``experiments/studies/``), checked whole before anything runs.
 
-Keys (all required but ``description``, ``device``, ``stack``, ``seed`` and
-``repeats``): ``name``, ``scenes`` (scene specs, see
+Keys (all required but ``description``, ``device``, ``stack``, ``seed``,
+``repeats``, ``step_datasets`` and ``lane_maps``): ``name``, ``scenes`` (scene specs, see
 :func:`accel.scenes.description.load_scene`), ``resolutions``, ``structures``, ``rays``,
 ``samples`` (rays per pixel of soft shadows and AO), ``image`` ([width,
 height]), ``simd`` (widths), ``hardware_width`` (the width of the coherency
 table; one of ``simd``), ``presets`` (cache presets), ``device`` (OpenCL
 device name; default PoCL's CPU), ``stack``, ``seed``, ``repeats``, ``step_datasets`` (true: also write
-the per-step ``warp_steps`` dataset, which is as large as the simulation; default false).
+the per-step ``warp_steps`` dataset, which is as large as the simulation; default false), ``lane_maps``
+(which pixels share a warp, :mod:`traversal.lane_maps`: an axis of the study, every job run with each;
+default ``["morton8"]``, the first the one of the tables that do not compare lane maps).
 """
 
 import tomllib
@@ -19,6 +21,7 @@ from accel.scenes.description import load_scene
 from accel.builders.trees import STRUCTURES
 from accel.voxels.voxelize import check_resolution
 from simt.presets import PRESETS
+from traversal.lane_maps import DEFAULT_LANE_MAP, LANE_MAPS
 from traversal.ray_types import RAY_TYPES
 
 STUDIES_DIR = Path(__file__).parent / "studies"
@@ -46,14 +49,16 @@ class Study:
     step_datasets: bool
     source: str
     text: str
+    lane_maps: tuple = (DEFAULT_LANE_MAP,)
 
 
 _FIELDS = {
     "name": str, "description": str, "scenes": list, "resolutions": list, "structures": list, "rays": list,
     "samples": int, "image": list, "simd": list, "hardware_width": int, "presets": list, "device": str,
-    "stack": int, "seed": int, "repeats": int, "step_datasets": bool,
+    "stack": int, "seed": int, "repeats": int, "step_datasets": bool, "lane_maps": list,
 }
-_OPTIONAL = {"description": "", "device": "", "stack": 8, "seed": 0, "repeats": 3, "step_datasets": False}
+_OPTIONAL = {"description": "", "device": "", "stack": 8, "seed": 0, "repeats": 3, "step_datasets": False,
+             "lane_maps": [DEFAULT_LANE_MAP]}
 
 
 def _fail(path, field, message):
@@ -156,6 +161,9 @@ def load_study(spec, scenes=None):
         _fail(path, "image", f"expected [width, height], got {data['image']!r}")
     for key, low, high in (("samples", 1, 1024), ("stack", 1, 64), ("repeats", 1, 100), ("seed", 0, 2**32 - 1)):
         _ints(path, key, [data[key]], low, high)
+    lane_maps = _choices(path, "lane_maps", data["lane_maps"], tuple(LANE_MAPS))
+    if len(set(lane_maps)) != len(lane_maps):
+        _fail(path, "lane_maps", f"{list(lane_maps)} names a lane map twice")
     return Study(
         name=data["name"], description=data["description"], scenes=tuple(data["scenes"]),
         resolutions=tuple(sorted(data["resolutions"])), structures=_choices(path, "structures", data["structures"],
@@ -164,5 +172,5 @@ def load_study(spec, scenes=None):
         simd=tuple(sorted(set(simd))), hardware_width=data["hardware_width"],
         presets=_choices(path, "presets", data["presets"], tuple(PRESETS)), device=data["device"],
         stack=data["stack"], seed=data["seed"], repeats=data["repeats"], step_datasets=data["step_datasets"],
-        source=_source(spec, path), text=text,
+        source=_source(spec, path), text=text, lane_maps=lane_maps,
     )

@@ -68,17 +68,20 @@ def run_job(job, study, out, cache, key):
     tracer = cache.tracer(job)
     view = make_view(src.scene, src.grid.grid_to_world, src.grid.dims, *study.image)
     spp = samples_for(job.rays, study.samples)
-    timed = tracer.trace(view, job.rays, spp=spp, stack_size=study.stack, seed=study.seed, repeats=study.repeats)
-    if job.structure == study.structures[0]:
+    timed = tracer.trace(view, job.rays, spp=spp, stack_size=study.stack, seed=study.seed, repeats=study.repeats,
+                         lane_map=job.lanes)
+    # Renders do not depend on the lane map: one per (scene, resolution, rays).
+    if job.structure == study.structures[0] and job.lanes == study.lane_maps[0]:
         save_image(timed, Path(out, "renders", f"{src.name}-{job.resolution}-{job.rays}.png"))
     scratch = Path(out, ".scratch")
     shutil.rmtree(scratch, ignore_errors=True)
     summaries = {}
     for i, preset in enumerate(study.presets):
-        label = f"{src.name} {job.resolution} {job.structure} {job.rays}"
+        label = " ".join(str(v) for v in (src.name, job.resolution, job.structure, job.rays, job.lane_map) if v)
         rows = simulate_frame(src, job.structure, job.rays, study.simd, preset=preset,
                               out=scratch if i == 0 else None, spp=spp, stack_size=study.stack, seed=study.seed,
                               image=study.image, tracer=tracer, step_datasets=study.step_datasets,
+                              lane_map=job.lane_map,
                               progress=lambda done, total: cache.status(f"{label}: simulated {done / total:.0%}"))
         for row in rows:
             summaries.setdefault(row["width"], []).append(row)

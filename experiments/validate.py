@@ -21,6 +21,7 @@ from simt.presets import get_preset
 from simt.run import simulate_frame
 from traversal.camera import make_view
 from traversal.cfg import kernel_cfg, target_cfg
+from traversal.lane_maps import get_lane_map
 from traversal.probes import histogram_width, measured_efficiency
 from traversal.ray_types import KERNELS, samples_for
 from traversal.tracer import Tracer
@@ -37,8 +38,11 @@ def _diff(a, b):
 
 
 def run_validate(src, structures, rays_list, out, device=None, spp=None, stack_size=8, seed=0, image=None,
-                 simd=None, preset=None, profile=None, profile_format=None, repeats=3, backend="opencl"):
+                 simd=None, preset=None, profile=None, profile_format=None, repeats=3, backend="opencl",
+                 lane_map=None):
     """Run the three kernels per (structure, rays) and write the comparison (see the module docstring).
+
+    All three launch with ``lane_map`` (:mod:`traversal.lane_maps`; default the default map).
 
     ``backend="cuda"`` runs the plain and probed kernels through the CUDA driver
     (:class:`traversal.cuda.CudaTracer`, ``device`` a CUDA ordinal); the traced
@@ -54,7 +58,8 @@ def run_validate(src, structures, rays_list, out, device=None, spp=None, stack_s
     cfg = kernel_cfg()
     out = Path(out)
     counters = None
-    report = {"scene": src.name, "resolution": src.resolution, "runs": []}
+    lanes = get_lane_map(lane_map).name
+    report = {"scene": src.name, "resolution": src.resolution, "lane_map": lanes, "runs": []}
     for structure in structures:
         tree = src.tree_for(structure)
         if backend == "cuda":
@@ -63,7 +68,7 @@ def run_validate(src, structures, rays_list, out, device=None, spp=None, stack_s
             tracer, traces = CudaTracer(tree, int(device or 0)), Tracer(tree)
         else:
             tracer = traces = Tracer(tree, device)
-        support = tracer.probe_support()
+        support = tracer.probe_support(lanes)
         width = simd or support.width or 64
         chosen = preset or ("h100-sxm" if support.kind == "nv" else "gcn-w9100")
         report.update(device=tracer.device_info.label, probe=support.kind, probe_note=support.reason,
@@ -74,16 +79,18 @@ def run_validate(src, structures, rays_list, out, device=None, spp=None, stack_s
         view = make_view(src.scene, src.grid_to_world, src.dims, *(image or (None, None)))
         for rays in rays_list:
             n_spp = samples_for(rays, spp)
-            timed = tracer.trace(view, rays, spp=n_spp, stack_size=stack_size, seed=seed, repeats=repeats)
+            timed = tracer.trace(view, rays, spp=n_spp, stack_size=stack_size, seed=seed, repeats=repeats,
+                                 lane_map=lanes)
             sim = simulate_frame(src, structure, rays, [width], preset=chosen, out=out / "data", spp=n_spp,
-                                 stack_size=stack_size, seed=seed, image=image, tracer=traces)[0]
+                                 stack_size=stack_size, seed=seed, image=image, tracer=traces, lane_map=lane_map)[0]
             run = {"structure": structure, "rays": rays, "milliseconds": timed.median_seconds * 1e3,
                    "simulated": {"weights": sim["weights"], "efficiency": sim["efficiency"],
                                  "unweighted": sim["efficiency_unweighted"],
                                  "blocks": dict(zip(cfg.names, sim["block_efficiency"])),
                                  "l1_hit_rate": sim["l1_hit_rate"], "l2_hit_rate": sim["l2_hit_rate"]}}
             if support.kind:
-                hist = tracer.probe(view, rays, support.kind, spp=n_spp, stack_size=stack_size, seed=seed)
+                hist = tracer.probe(view, rays, support.kind, spp=n_spp, stack_size=stack_size, seed=seed,
+                                    lane_map=lanes)
                 # The simulator's weights, so that the weighted figures compare like with like.
                 weights = target_cfg(get_preset(chosen).target).weights_for(structure, rays)
                 per_block, overall = measured_efficiency(hist, width, weights)
@@ -168,7 +175,8 @@ def summary_table(report):
 
 def _write(report, out, cfg):
     lines = [f"# Validation: {report['scene']} at {report['resolution']}",
-             f"Device {report['device']}; simulated at W = {report['width']} with preset `{report['preset']}`.",
+             f"Device {report['device']}; simulated at W = {report['width']} with preset `{report['preset']}`; "
+             f"lane map `{report['lane_map']}`.",
              f"Probe: {report['probe'] or 'not available'} — {report['probe_note']}."]
     for run in report["runs"]:
         probe, prof, sim = run["probe"], run["profiler"], run["simulated"]

@@ -2,9 +2,9 @@
 
 Dispatch
     The warps whose first work-item lies in work-group ``g`` (``group_items``
-    work-items, 64 for these kernels) form one dispatch group: the work-group's
-    ``G/W`` warps where ``W`` divides ``G``, a single warp (one slot) where
-    ``W > G``.  Groups go out in
+    work-items, the launch's lane map's: 64, or 256 for ``wg16``) form one
+    dispatch group: the work-group's ``G/W`` warps where ``W`` divides ``G``,
+    a single warp (one slot) where ``W > G``.  Groups go out in
     order; each goes to the first compute unit, round-robin from the one after
     the last unit served, with free warp slots for all of its warps; when none
     has room the dispatcher waits until warps finish (slots free per warp).  A
@@ -236,7 +236,8 @@ class CacheModel:
     width : int
         SIMD width of the warps it is given.
     group_items : int
-        Work-items per work-group (``traversal.tracer.TILE ** 2``).
+        Work-items per work-group: the lane map's
+        (:attr:`traversal.lane_maps.LaneMap.group_items`).
 
     Attributes
     ----------

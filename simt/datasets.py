@@ -1,4 +1,10 @@
-"""The simulator's Parquet datasets, Hive-partitioned ``NAME/scene=S/resolution=N/structure=X/rays=R[/width=W]/part-K.parquet``.
+"""The simulator's Parquet datasets, Hive-partitioned
+``NAME/scene=S/resolution=N/structure=X/rays=R[/lane_map=L][/width=W]/part-K.parquet``.
+
+``lane_map=L`` is there where the run named its lane map
+(:mod:`traversal.lane_maps`; a study with a lane-map axis, ``simulate
+--lane-map``): runs of the default map that named none keep the shorter path,
+so one output folder should hold runs of one kind.
 
 Every file carries ``voxtrace.format`` (the dataset name) and
 ``voxtrace.format_version`` (:data:`VERSION`) in its schema metadata and is
@@ -48,7 +54,8 @@ still in progress.
     :func:`simt.run.simulate_frame`.
 
 Columns named like a partition key (``scene``, ``resolution``,
-``structure``, ``rays``, ``width``) live in the path only.
+``structure``, ``rays``, ``lane_map`` where it is one, ``width``) live in the
+path only.
 """
 
 import contextlib
@@ -69,13 +76,15 @@ GiB) and no ``lane_events.index``; from version 2 kernels record element
 indices that the host scales to bytes in 64 bits."""
 
 
-def run_partition(scene, resolution, structure, rays):
-    """The partition path of one run, relative to a dataset's folder."""
-    return Path(f"scene={scene}", f"resolution={int(resolution)}", f"structure={structure}", f"rays={rays}")
+def run_partition(scene, resolution, structure, rays, lane_map=None):
+    """The partition path of one run, relative to a dataset's folder; ``lane_map=NAME`` last where the run
+    names its lane map."""
+    keys = [f"scene={scene}", f"resolution={int(resolution)}", f"structure={structure}", f"rays={rays}"]
+    return Path(*keys, *([f"lane_map={lane_map}"] if lane_map is not None else []))
 
 
 @contextlib.contextmanager
-def run_scratch(root, scene, resolution, structure, rays):
+def run_scratch(root, scene, resolution, structure, rays, lane_map=None):
     """A scratch folder for one run's datasets; on success they replace the run's partitions under ``root``.
 
     The run's old partitions of every dataset (other widths, a ``lane_events``
@@ -90,17 +99,19 @@ def run_scratch(root, scene, resolution, structure, rays):
     try:
         with shown_as(scratch, root):
             yield scratch
-        replace_partitions(scratch, root, run_partition(scene, resolution, structure, rays))
+        replace_partitions(scratch, root, run_partition(scene, resolution, structure, rays, lane_map))
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
 
 
 class DatasetWriter:
-    """Appends part files to the datasets of one (scene, resolution, structure, rays) run."""
+    """Appends part files to the datasets of one (scene, resolution, structure, rays[, lane map]) run."""
 
-    def __init__(self, root, scene, resolution, structure, rays):
+    def __init__(self, root, scene, resolution, structure, rays, lane_map=None):
         self.root = Path(root)
         self.keys = {"scene": scene, "resolution": int(resolution), "structure": structure, "rays": rays}
+        if lane_map is not None:
+            self.keys["lane_map"] = lane_map
         self._parts = {}
 
     def path(self, name, width=None):

@@ -11,15 +11,14 @@ warps, whatever the widths.
 import time
 from dataclasses import dataclass
 
-import numba as nb
 import numpy as np
 import pyarrow as pa
 
 from accel.util.errors import InputError
 from traversal.camera import make_view
 from traversal.cfg import BUFFERS, target_cfg
-from traversal.rays import pixel_of
-from traversal.tracer import TILE, Tracer
+from traversal.lane_maps import get_lane_map
+from traversal.tracer import Tracer
 from traversal.traces import CHUNK, LaneTraces
 
 from .cache import CacheModel
@@ -47,17 +46,6 @@ def buffer_units(tree):
     return np.array([units[b] for b in BUFFERS], dtype=np.int64)
 
 
-@nb.njit(cache=True)
-def _pixels(first, count, width, height):
-    xy = np.empty((count, 2), dtype=np.int32)
-    for i in range(count):
-        x, y = pixel_of(first + i, width)
-        inside = x < width and y < height
-        xy[i, 0] = x if inside else -1
-        xy[i, 1] = y if inside else -1
-    return xy
-
-
 @dataclass
 class _WidthState:
     """Per-width accumulators and the lanes waiting for a complete warp (the cache model holds unfinished warps)."""
@@ -80,48 +68,50 @@ class _WidthState:
     block_active: np.ndarray = None
 
 
-def _tiles(spec):
-    """The tile numbers of a ``--lane-events`` value, or None if it is "all" or a rate."""
+def _groups(spec):
+    """The work-group numbers of a ``--lane-events`` value, or None if it is "all" or a rate."""
     if spec == "all" or "." in spec:
         return None
     return [int(t) for t in spec.split(",")]
 
 
-def _lane_selection(spec, lanes):
-    """Which of ``lanes`` (int array, any shape) ``lane_events`` keeps (see :func:`check_lane_events`)."""
+def _lane_selection(spec, lanes, group_items):
+    """Which of ``lanes`` (int array, any shape) ``lane_events`` keeps (see :func:`check_lane_events`), in
+    work-groups of ``group_items``."""
     lanes = np.asarray(lanes, dtype=np.int64)
     if spec is None:
         return np.zeros(lanes.shape, dtype=bool)
     if spec == "all":
         return np.ones(lanes.shape, dtype=bool)
-    tiles = _tiles(spec)
-    if tiles is not None:
-        return np.isin(lanes // (TILE * TILE), tiles)
+    groups = _groups(spec)
+    if groups is not None:
+        return np.isin(lanes // group_items, groups)
     rate = float(spec)
     h = (lanes.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(40)
     return h.astype(np.float64) / float(1 << 24) < rate
 
 
-def check_lane_events(spec, n_items=None):
-    """Validate a ``--lane-events`` value: "all", 8x8 tile numbers ("0,5,9"), or a rate with a decimal point ("0.1").
+def check_lane_events(spec, n_items=None, group_items=None):
+    """Validate a ``--lane-events`` value: "all", work-group numbers ("0,5,9"; of the lane map's
+    work-groups, so 8x8 tiles by default), or a rate with a decimal point ("0.1").
 
-    Raises :class:`InputError` if it is none of these, or names a tile outside
-    a frame of ``n_items`` work-items.
+    Raises :class:`InputError` if it is none of these, or names a work-group
+    outside a frame of ``n_items`` work-items in groups of ``group_items``.
     """
     if spec is None or spec == "all":
         return spec
-    bad = InputError(f"--lane-events {spec!r}: expected 'all', tile numbers like '0,5,9', "
+    bad = InputError(f"--lane-events {spec!r}: expected 'all', work-group numbers like '0,5,9', "
                      "or a sampling rate with a decimal point in (0, 1] like '0.1'")
     try:
-        tiles = _tiles(spec)
-        rate = None if tiles is not None else float(spec)
+        groups = _groups(spec)
+        rate = None if groups is not None else float(spec)
     except ValueError:
         raise bad from None
-    if tiles is not None:
-        last = None if n_items is None else n_items // (TILE * TILE) - 1
-        out = [t for t in tiles if t < 0 or (last is not None and t > last)]
+    if groups is not None:
+        last = None if n_items is None else n_items // group_items - 1
+        out = [g for g in groups if g < 0 or (last is not None and g > last)]
         if out:
-            raise InputError(f"--lane-events: tile {out[0]} is outside the frame's tiles 0..{last}")
+            raise InputError(f"--lane-events: work-group {out[0]} is outside the frame's work-groups 0..{last}")
     elif not 0.0 < rate <= 1.0:
         raise bad
     return spec
@@ -129,7 +119,7 @@ def check_lane_events(spec, n_items=None):
 
 def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, spp=None, stack_size=8, seed=0,
                    image=None, device=None, lane_events=None, batch_items=1 << 20, weights=None, progress=None,
-                   tracer=None, step_datasets=False):
+                   tracer=None, step_datasets=False, lane_map=None):
     """Trace one frame and simulate it at every SIMD width.
 
     Parameters
@@ -147,10 +137,10 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     image : (int, int), optional
         Image size; default the scene camera's.
     lane_events : str, optional
-        "all", a sampling rate, or tile numbers: which lanes get ``lane_events``
-        and ``cache_trace`` rows.
+        "all", a sampling rate, or work-group numbers: which lanes get
+        ``lane_events`` and ``cache_trace`` rows.
     batch_items : int
-        Work-items traced per batch (a multiple of 64).
+        Work-items traced per batch (rounded down to whole work-groups).
     weights : path-like, optional
         TOML overriding the block weights (of the structures and ray types
         it has tables for, :meth:`traversal.cfg.ControlFlowGraph.with_weights`);
@@ -167,11 +157,17 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
         Also write ``warp_steps``, a row per warp step (as large as the
         simulation: gigabytes for a many-sample frame); ``lane_events`` and
         ``cache_trace`` are written for the lanes ``lane_events`` names.
+    lane_map : str, optional
+        Which pixel each work-item traces, hence which pixels share a warp
+        (:data:`traversal.lane_maps.LANE_MAPS`; its work-groups are the cache
+        model's dispatch groups).  Default the default map; when named, the
+        datasets are partitioned by it too (``lane_map=NAME`` below ``rays=``).
 
     Returns
     -------
     list of dict
-        The ``summary`` rows, one per width: the run's options, ``lanes``,
+        The ``summary`` rows, one per width: the run's options (the lane
+        map's name in ``lane_map``), ``lanes``,
         ``events`` and ``steps``; ``weights`` (the weight table: the preset's
         target, or the name of the ``weights`` file); ``efficiency`` (sum of
         weight x active lanes over sum of weight x W, over all issued steps),
@@ -194,6 +190,8 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
         simulating (every width); and the device.
     """
     lane_events = check_lane_events(lane_events)
+    lanes_map = get_lane_map(lane_map)
+    group = lanes_map.group_items
     widths = [check_width(w) for w in widths]
     p = get_preset(preset)
     cfg = target_cfg(p.target) if weights is None else target_cfg(p.target).with_weights(weights)
@@ -205,22 +203,22 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     tree = tracer.tree
     w_px, h_px = image or (None, None)
     view = make_view(src.scene, src.grid_to_world, src.dims, w_px, h_px)
-    traced = tracer.traced_pass(view, rays, spp=spp, stack_size=stack_size, seed=seed)
+    traced = tracer.traced_pass(view, rays, spp=spp, stack_size=stack_size, seed=seed, lane_map=lanes_map.name)
     n_items = traced.n_items
-    check_lane_events(lane_events, n_items)
+    check_lane_events(lane_events, n_items, group)
     nodes_bytes = -(-tree.nodes.nbytes // _BUFFER_ALIGN) * _BUFFER_ALIGN
     addr_base = np.array([0, nodes_bytes], dtype=np.int64)
     addr_unit = buffer_units(tree)
     block_bytes = np.array([tree.layout.size if n == "interior" else cfg.memory_bytes.get(n, 0) for n in cfg.names])
     n_blocks = len(cfg.names)
-    writer = DatasetWriter(out, src.name, src.resolution, structure, rays) if out is not None else None
-    states = [_WidthState(w, CacheModel(p, w, TILE * TILE), block_steps=np.zeros(n_blocks, np.int64),
+    writer = DatasetWriter(out, src.name, src.resolution, structure, rays, lane_map) if out is not None else None
+    states = [_WidthState(w, CacheModel(p, w, group), block_steps=np.zeros(n_blocks, np.int64),
                           block_active=np.zeros(n_blocks, np.int64)) for w in widths]
     count_cols = {k: cfg.block(b) for k, b in LANE_COUNTS.items()}
     t0, total_events = time.perf_counter(), 0
     trace_seconds = simulate_seconds = 0.0
     # A first batch small enough for any trace length; then batches sized by the mean length so far.
-    first, batch = 0, min(batch_items, 1 << 14)
+    first, batch = 0, max(group, min(batch_items, 1 << 14) // group * group)
     while first < n_items:
         count = min(batch, n_items - first)
         tb = time.perf_counter()
@@ -230,12 +228,12 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
         total_events += int(lengths.sum())
         if writer is not None:
             counts = traces.block_counts(n_blocks)
-            xy = _pixels(first, count, view.width, view.height)
+            xy = lanes_map.pixels(first, count, view.width, view.height)
             cols = {"lane": pa.array(np.arange(first, first + count)), "x": xy[:, 0], "y": xy[:, 1],
                     "events": lengths.astype(np.int32)}
             cols.update({k: counts[:, b] for k, b in count_cols.items()})
             writer.write("lanes", pa.table(cols))
-            chosen = _lane_selection(lane_events, np.arange(first, first + count))
+            chosen = _lane_selection(lane_events, np.arange(first, first + count), group)
             if chosen.any():
                 lanes_sel = np.nonzero(chosen)[0]
                 picked, _ = traces.compact(lanes_sel)
@@ -259,13 +257,14 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
         first += count
         # Keep a batch's events near the budget: the pool holds a lane's events and a chunk's links.
         mean = total_events / first
-        batch = max(64, min(batch_items, int(EVENT_BUDGET / (mean * (1 + 1 / CHUNK) + CHUNK))) // 64 * 64)
+        batch = max(group, min(batch_items, int(EVENT_BUDGET / (mean * (1 + 1 / CHUNK) + CHUNK))) // group * group)
     seconds = time.perf_counter() - t0
     rows = []
     for st in states:
         rows.append({
             "scene": src.name, "resolution": src.resolution, "structure": structure, "rays": rays,
             "width": st.width, "preset": p.name, "spp": traced.options.spp, "stack_size": stack_size,
+            "lane_map": lanes_map.name,
             "lanes": n_items, "events": total_events, "steps": st.steps,
             "weights": cfg.weight_sources[(structure, rays)],
             "efficiency": st.weighted_active / st.weighted_issued if st.weighted_issued else float("nan"),
@@ -375,7 +374,7 @@ def _account(st, done, cfg, weight, in_loop, writer, lane_events, n_items, step_
     if lane_events is None:
         return
     lanes = warp_ids[:, None] * st.width + np.arange(st.width)
-    warps_sel = warp_ids[(_lane_selection(lane_events, lanes) & (lanes < n_items)).any(axis=1)]
+    warps_sel = warp_ids[(_lane_selection(lane_events, lanes, st.cache.group_items) & (lanes < n_items)).any(axis=1)]
     if len(warps_sel):
         step_of_line = np.repeat(np.arange(len(steps)), n_lines)
         keep = np.isin(steps.warp[step_of_line], warps_sel)

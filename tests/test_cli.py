@@ -94,7 +94,7 @@ def test_bad_inputs_of_the_frame_commands_are_one_line_errors(tmp_path, capsys):
         (["render", str(empty), "--structure", "bvh", "--rays", "primary"], "holds no voxels"),
         (["render", str(outside), "--structure", "bvh", "--rays", "primary"], "outside the grid"),
         (["simulate", "builtin:blob", "--res", "16", "--width", "16", "--height", "8", "--structure", "bvh",
-          "--rays", "primary", "--lane-events", "999", "--quiet"], "tile 999 is outside"),
+          "--rays", "primary", "--lane-events", "999", "--quiet"], "work-group 999 is outside"),
         (["voxelize", "builtin:blob", "--res", "8"], "is a folder"),
     ]
     for argv, message in cases:

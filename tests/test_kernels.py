@@ -14,7 +14,7 @@ from accel.builders.trees import STRUCTURES, build_tree
 from accel.voxels.voxelize import VoxelGrid
 from experiments.scene_input import resolve_scene
 from traversal.camera import make_view
-from traversal.rays import camera_rays, pixel_of, secondary_rays
+from traversal.rays import camera_rays, secondary_rays
 from traversal.tracer import Tracer
 from traversal.validation import compare_hits
 
@@ -207,17 +207,6 @@ def test_counters_do_not_change_the_hits(scene, tracers):
         np.testing.assert_array_equal(plain.voxel, counted.voxel)
         np.testing.assert_array_equal(plain.t, counted.t)
         assert counted.counters[counted.voxel[:, 3] == 1, 0].mean() > 0
-
-
-def test_work_items_cover_each_pixel_once_in_compact_blocks():
-    width, height = 20, 13
-    tiles = -(-width // 8) * -(-height // 8)
-    pixels = np.array([pixel_of(g, width) for g in range(tiles * 64)])
-    inside = (pixels[:, 0] < width) & (pixels[:, 1] < height)
-    assert len({tuple(p) for p in pixels[inside]}) == width * height == inside.sum()
-    for size, shape in ((64, (8, 8)), (32, (8, 4)), (16, (4, 4)), (8, (4, 2))):
-        block = pixels[:size]
-        assert tuple(block.max(axis=0) - block.min(axis=0) + 1) == shape
 
 
 def test_unknown_device_and_missing_platform_are_clear_errors(monkeypatch):

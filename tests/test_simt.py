@@ -17,11 +17,12 @@ from traversal.traces import CHUNK, LaneTraces, chunks_needed
 from accel.builders.trees import build_tree
 from traversal.camera import make_view
 from traversal.cfg import kernel_cfg
-from traversal.rays import pixel_of
-from traversal.tracer import COUNTER_NAMES, TILE, Tracer
+from traversal.lane_maps import get_lane_map
+from traversal.tracer import COUNTER_NAMES, Tracer
 
 CFG = kernel_cfg()
 NO_MEMORY = np.zeros(len(CFG.names), dtype=np.int64)
+GROUP = get_lane_map().group_items
 
 
 def as_traces(blocks, lengths, index=None):
@@ -253,9 +254,9 @@ def tiny_preset(n_cu, resident, width, sector_bytes=None):
 def test_dispatch_issue_and_caches_agree_with_a_brute_force_model(width, n_cu, resident, sector_bytes, cuts):
     steps = synthetic_steps(70, width, seed=width + n_cu)
     preset = tiny_preset(n_cu, resident, width, sector_bytes)
-    model = CacheModel(preset, width, TILE * TILE)
+    model = CacheModel(preset, width, GROUP)
     got = replay_in_parts(model, steps, cuts)
-    ref = reference_issue(steps, width, TILE * TILE, n_cu, resident)
+    ref = reference_issue(steps, width, GROUP, n_cu, resident)
     assert [s for s, _, _ in ref] == np.argsort(got.rank).tolist()
     assert [c for _, c, _ in ref] == got.cu[np.argsort(got.rank)].tolist()
     assert model.resident_sum == sum(n for _, _, n in ref) and model.issued == len(steps)
@@ -275,11 +276,11 @@ def test_dispatch_issue_and_caches_agree_with_a_brute_force_model(width, n_cu, r
 
 @pytest.mark.parametrize("width", [8, 16, 32, 64])
 def test_a_work_group_runs_on_one_compute_unit(width):
-    n_warps = 50 * TILE * TILE // width
+    n_warps = 50 * GROUP // width
     steps = synthetic_steps(n_warps, width, seed=width)
     preset = get_preset("gcn-w9100")
-    got = replay_in_parts(CacheModel(preset, width, TILE * TILE), steps, [n_warps // 3, n_warps // 2 + 1])
-    group = got.steps.warp * width // (TILE * TILE)
+    got = replay_in_parts(CacheModel(preset, width, GROUP), steps, [n_warps // 3, n_warps // 2 + 1])
+    group = got.steps.warp * width // GROUP
     for g in np.unique(group):
         assert len(np.unique(got.cu[group == g])) == 1
     # Work-groups fill units round-robin: the first 44 go to units 0..43.
@@ -291,14 +292,14 @@ def test_occupancy_of_two_units_of_four_warps_running_sixteen_equal_warps():
     # Each unit runs two waves of four 10-step warps: every step sees four resident warps except the last
     # three, which see 3, 2 and 1.
     length = 10
-    model = CacheModel(tiny_preset(2, 4, 64), 64, TILE * TILE)
+    model = CacheModel(tiny_preset(2, 4, 64), 64, GROUP)
     model.replay(synthetic_steps(16, 64, seed=0, equal=length), final=True)
     assert model.issued == 16 * length
     assert model.occupancy == pytest.approx((32 * length - 6) / (32 * length))
 
 
 def test_replay_needs_warps_in_order():
-    model = CacheModel(tiny_preset(1, 1, 64), 64, TILE * TILE)
+    model = CacheModel(tiny_preset(1, 1, 64), 64, GROUP)
     steps = synthetic_steps(4, 64, seed=1)
     model.replay(steps.take(steps.warp >= 2))
     with pytest.raises(ValueError, match="comes after"):
@@ -311,7 +312,7 @@ def test_cache_model_sees_lines_in_issue_order():
     offsets = np.random.default_rng(0).integers(0, 4096, blocks.shape).astype(np.uint32)
     bytes_ = np.array([36 if n == "interior" else CFG.memory_bytes.get(n, 0) for n in CFG.names])
     steps = simulate_warps(as_traces(blocks, lengths, offsets), 4, CFG, [0, 1 << 20], [1, 1], bytes_, 64)
-    done = CacheModel(preset, 4, TILE * TILE).replay(steps, final=True)
+    done = CacheModel(preset, 4, GROUP).replay(steps, final=True)
     np.testing.assert_array_equal(done.steps.lines, steps.lines)
     l1, l2 = PythonLRU(preset.l1.sets, preset.l1.ways), PythonLRU(preset.l2.sets, preset.l2.ways)
     for s in np.argsort(done.rank):
@@ -380,7 +381,7 @@ def test_trace_counts_equal_the_kernels_own_counters_and_hits_do_not_change(room
     names = {"interior": "interior", "leaves": "leaves", "voxels": "voxels", "pushes": "pushes", "pops": "pops",
              "drops": "drops", "restarts": "restarts"}
     for gid in range(traced.n_items):
-        x, y = pixel_of(gid, view.width)
+        x, y = get_lane_map().pixel_of(gid, view.width)
         if x >= view.width or y >= view.height:
             assert lengths[gid] == 2
             continue

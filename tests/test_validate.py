@@ -212,7 +212,7 @@ def test_probe_checks_width_and_block_executions_against_the_simulation(tmp_path
     assert _checks(hist, 32, sim, cfg)["lanes_ok"] is False
     per_block, overall = measured_efficiency(hist, 32)
     blocks = dict(zip(cfg.names, [0.5] * n))
-    report = {"scene": "s", "resolution": 8, "device": "d", "width": 64, "preset": "p", "probe": "amd",
+    report = {"scene": "s", "resolution": 8, "lane_map": "morton8", "device": "d", "width": 64, "preset": "p", "probe": "amd",
               "probe_note": "n", "runs": [{
                   "structure": "bvh", "rays": "primary", "milliseconds": 1.0,
                   "simulated": {"efficiency": 0.5, "unweighted": 0.5, "blocks": blocks, "l1_hit_rate": 0.9,

@@ -43,7 +43,7 @@ import numpy as np
 from .compiled import compile_kernel
 from .probes import ProbeSupport
 from .program import kernel_source
-from .tracer import TILE, Tracer
+from .tracer import Tracer
 
 
 class PtxasMissing(RuntimeError):
@@ -263,7 +263,7 @@ class CudaTracer(Tracer):
         self.device_info = DeviceInfo("CUDA driver", name.strip(), "GPU", 0, f"PTX {self.arch} via clang")
         self.queue = None
 
-    def probe_support(self):
+    def probe_support(self, lane_map=None):
         return ProbeSupport("nv", 32, f"{self.device_info.name} through the CUDA driver: inline PTX activemask "
                                       "and %laneid")
 
@@ -304,8 +304,7 @@ class CudaTracer(Tracer):
     def _finish(self):
         self._call("cuCtxSynchronize")
 
-    def _run(self, kernel, args, n, repeats):
-        group = TILE * TILE
+    def _run(self, kernel, args, n, repeats, group):
         if n % group:
             raise ValueError(f"{n} work-items is not a whole number of work-groups of {group}")
         values, pointers = pack_args(kernel.params, args)

@@ -11,7 +11,6 @@ import numba as nb
 import numpy as np
 
 from .ray_types import SECONDARY_CODES
-from .tracer import TILE
 
 F = np.float32
 _OFFSET = F(1.0 / 32.0)
@@ -67,17 +66,6 @@ def _cosine_hemisphere(u1, u2, axis, sign, out):
         out[0], out[1], out[2] = py, h, px
     else:
         out[0], out[1], out[2] = px, py, h
-
-
-@nb.njit(cache=True)
-def pixel_of(gid, width):
-    """``vx_pixel_of``: the pixel (x, y) of work-item ``gid``."""
-    tiles_x = (width + TILE - 1) // TILE
-    tile = gid // (TILE * TILE)
-    lid = gid % (TILE * TILE)
-    mx = (lid & 1) | ((lid >> 1) & 2) | ((lid >> 2) & 4)
-    my = ((lid >> 1) & 1) | ((lid >> 2) & 2) | ((lid >> 3) & 4)
-    return (tile % tiles_x) * TILE + mx, (tile // tiles_x) * TILE + my
 
 
 @nb.njit(cache=True)

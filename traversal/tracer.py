@@ -11,20 +11,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .devices import choose_device
+from .lane_maps import DEFAULT_LANE_MAP, get_lane_map
 from .program import KernelOptions, build_program
 from .ray_types import samples_for
 from .traces import CHUNK, LaneTraces, chunks_needed
 
-TILE = 8
-"""Pixel tile of a work-group (``VX_TILE`` in ``vx_common.h``)."""
-
 COUNTER_NAMES = ("interior", "leaves", "voxels", "pushes", "pops", "drops", "restarts")
 """Per-ray counters, in the order the kernels store them."""
-
-
-def work_items(width, height):
-    """Global work size: one 8x8 tile of work-items per work-group, tiles covering the image."""
-    return -(-width // TILE) * -(-height // TILE) * TILE * TILE
 
 
 @dataclass
@@ -146,10 +139,11 @@ class Tracer:
     def _finish(self):
         self.queue.finish()
 
-    def _run(self, kernel, args, n, repeats):
+    def _run(self, kernel, args, n, repeats, group):
+        """Launch ``n`` work-items in work-groups of ``group``, ``repeats`` timed runs after a warm-up."""
         times = []
         for i in range(repeats + 1):
-            event = kernel(self.queue, (n,), (TILE * TILE,), *args)
+            event = kernel(self.queue, (n,), (group,), *args)
             event.wait()
             if i:
                 times.append((event.profile.end - event.profile.start) * 1e-9)
@@ -189,8 +183,9 @@ class Tracer:
         if counters:
             cnt, d_cnt = self._buffer((n, 7), np.int32)
             args.append(d_cnt)
-        group = TILE * TILE
-        self._run(kernel, args, -(-max(n, 1) // group) * group, 0)
+        # Given rays have no pixels: any work-group size does; the default map's.
+        group = get_lane_map().group_items
+        self._run(kernel, args, -(-max(n, 1) // group) * group, 0, group)
         self._copy_back(v, d_v)
         self._copy_back(t, d_t)
         if counters:
@@ -198,20 +193,21 @@ class Tracer:
         self._finish()
         return v[:, :3], t, cnt
 
-    def probe_support(self):
+    def probe_support(self, lane_map=DEFAULT_LANE_MAP):
         """Which active-mask probe this tracer's device has (:func:`traversal.probes.probe_support`).
 
         For a ``cl_khr_subgroup_ballot`` device the width is the sub-group
-        size of the ballot build of ``vx_primary`` at 64 work-items a group.
+        size of the ballot build of ``vx_primary`` at the work-group size of
+        ``lane_map``.
         """
         from .probes import probe_support
 
         def ballot_kernel():
-            return self._kernel(KernelOptions(self.tree.structure, probe="ballot"), "vx_primary")
+            return self._kernel(KernelOptions(self.tree.structure, probe="ballot", lane_map=lane_map), "vx_primary")
 
-        return probe_support(self.device, ballot_kernel, TILE * TILE)
+        return probe_support(self.device, ballot_kernel, get_lane_map(lane_map).group_items)
 
-    def probe(self, view, rays, kind, spp=None, stack_size=8, seed=0):
+    def probe(self, view, rays, kind, spp=None, stack_size=8, seed=0, lane_map=DEFAULT_LANE_MAP):
         """Run the measured pass built with the hardware active-mask probe ``kind``.
 
         Returns
@@ -224,20 +220,22 @@ class Tracer:
 
         hist, d_hist = self._buffer((len(kernel_cfg().names), STRIDE), np.uint32)
         spp = samples_for(rays, spp)
-        frame = _Frame(self, view, KernelOptions(self.tree.structure, rays, stack_size, spp, probe=kind), seed)
-        self._run(frame.kernel, frame.args + [d_hist], frame.n_items, 0)
+        frame = _Frame(self, view, KernelOptions(self.tree.structure, rays, stack_size, spp, probe=kind,
+                                                 lane_map=lane_map), seed)
+        frame.run(frame.args + [d_hist], 0)
         self._copy_back(hist, d_hist)
         self._finish()
         return hist
 
-    def traced_pass(self, view, rays, spp=None, stack_size=8, seed=0):
+    def traced_pass(self, view, rays, spp=None, stack_size=8, seed=0, lane_map=DEFAULT_LANE_MAP):
         """The measured pass of ``rays`` built with ``VX_TRACE``, ready to run over work-item ranges.
 
         For secondary rays, pass 1 runs here, once, untraced.
         """
-        return TracedPass(self, view, rays, spp, stack_size, seed)
+        return TracedPass(self, view, rays, spp, stack_size, seed, lane_map)
 
-    def trace(self, view, rays, spp=None, stack_size=8, seed=0, repeats=1, counters=False, store_rays=False):
+    def trace(self, view, rays, spp=None, stack_size=8, seed=0, repeats=1, counters=False, store_rays=False,
+              lane_map=DEFAULT_LANE_MAP):
         """Trace one ray type over the image.
 
         Parameters
@@ -253,13 +251,16 @@ class Tracer:
             Timed runs after the warm-up.
         counters, store_rays : bool
             Build with per-ray counters / ray stores (see :class:`TraceResult`).
+        lane_map : str
+            Which pixel each work-item traces (:data:`traversal.lane_maps.LANE_MAPS`);
+            the outputs, indexed by pixel, do not depend on it.
 
         Returns
         -------
         TraceResult
         """
         spp = samples_for(rays, spp)
-        options = KernelOptions(self.tree.structure, rays, stack_size, spp, counters, store_rays)
+        options = KernelOptions(self.tree.structure, rays, stack_size, spp, counters, store_rays, lane_map=lane_map)
         frame = _Frame(self, view, options, seed)
         slots = len(frame.t) if frame.t is not None else view.width * view.height
         extra, hosts = [], []
@@ -273,7 +274,7 @@ class Tracer:
             extra.append(d_cnt)
             hosts.append((cnt, d_cnt))
         result = TraceResult(rays, options, view.width, view.height, frame.pv, frame.pt)
-        result.seconds = self._run(frame.kernel, frame.args + extra, frame.n_items, repeats)
+        result.seconds = frame.run(frame.args + extra, repeats)
         frame.fetch()
         result.voxel, result.t = frame.v, frame.t
         for host, buf in hosts:
@@ -292,14 +293,16 @@ class TracedPass:
     Attributes
     ----------
     n_items : int
-        Work-items of the frame (whole 8x8 tiles).
+        Work-items of the frame (whole work-groups of its lane map).
+    lane_map : traversal.lane_maps.LaneMap
     """
 
-    def __init__(self, tracer, view, rays, spp, stack_size, seed):
+    def __init__(self, tracer, view, rays, spp, stack_size, seed, lane_map):
         self.tracer = tracer
         self._chunks_per_lane = 4.0
         spp = samples_for(rays, spp)
-        self.options = KernelOptions(tracer.tree.structure, rays, stack_size, spp, trace=True)
+        self.options = KernelOptions(tracer.tree.structure, rays, stack_size, spp, trace=True, lane_map=lane_map)
+        self.lane_map = self.options.lanes
         self._frame = _Frame(tracer, view, self.options, seed)
         self.n_items = self._frame.n_items
         self._kernel, self._args = self._frame.kernel, self._frame.args
@@ -310,7 +313,7 @@ class TracedPass:
         return self._frame.v, self._frame.t
 
     def run(self, first, count, pool_chunks=None):
-        """Trace work-items ``first .. first+count`` (multiples of 64).
+        """Trace work-items ``first .. first+count`` (multiples of the lane map's work-group size).
 
         The pool has ``pool_chunks`` chunks (default: as many as the chunks
         per lane of the batches so far ask for); a batch that runs out of
@@ -327,9 +330,9 @@ class TracedPass:
         import pyopencl as cl
 
         t = self.tracer
-        group = TILE * TILE
+        group = self.lane_map.group_items
         if first % group or count % group:
-            raise ValueError("batches must cover whole work-groups of 64 work-items")
+            raise ValueError(f"batches must cover whole work-groups of {group} work-items")
         pool = t._trace_pool
         pool.unmap()
         want = pool_chunks or count + int(count * self._chunks_per_lane * 1.25) + group
@@ -400,7 +403,8 @@ class _Frame:
     def __init__(self, tracer, view, options, seed):
         w, h = view.width, view.height
         self.tracer = tracer
-        self.n_items = work_items(w, h)
+        self.group = options.lanes.group_items
+        self.n_items = options.lanes.work_items(w, h)
         cam = [np.uint32(w), np.uint32(h), _float4(view.eye), _float4(view.cam_u), _float4(view.cam_v),
                _float4(view.cam_w)]
         self.pv, self._d_pv = tracer._buffer((w * h, 4), np.int32)
@@ -411,8 +415,9 @@ class _Frame:
             self.kernel, self.args = tracer._kernel(options, "vx_primary"), primary
             return
         # Pass 1 without the options of the measured pass: they belong to pass 2.
-        plain = KernelOptions(options.structure, options.rays, options.stack_size, options.spp)
-        tracer._run(tracer._kernel(plain, "vx_primary"), primary, self.n_items, 0)
+        plain = KernelOptions(options.structure, options.rays, options.stack_size, options.spp,
+                              lane_map=options.lane_map)
+        tracer._run(tracer._kernel(plain, "vx_primary"), primary, self.n_items, 0, self.group)
         slots = w * h * options.spp
         self.v, self._d_v = tracer._buffer((slots, 4), np.int32)
         self.t, self._d_t = tracer._buffer(slots, np.float32)
@@ -420,6 +425,10 @@ class _Frame:
         self.kernel = tracer._kernel(options, "vx_secondary")
         self.args = primary + [_float4(light), _float4(view.area_u), _float4(view.area_v), np.float32(view.ao_length),
                                np.uint32(seed), self._d_v, self._d_t]
+
+    def run(self, args, repeats):
+        """Launch the measured pass over the whole frame with ``args``; its timed runs' seconds."""
+        return self.tracer._run(self.kernel, args, self.n_items, repeats, self.group)
 
     def fetch(self):
         """Copy the frame's outputs to the host arrays."""
