@@ -274,13 +274,15 @@ def test_dispatch_issue_and_caches_agree_with_a_brute_force_model(width, n_cu, r
         assert (got.step_l1[s], got.step_l2[s]) == (got.line_l1[a:b].sum(), got.line_l2[a:b].sum())
 
 
+@pytest.mark.parametrize("lane_map", ["morton8", "wg16"])
 @pytest.mark.parametrize("width", [8, 16, 32, 64])
-def test_a_work_group_runs_on_one_compute_unit(width):
-    n_warps = 50 * GROUP // width
+def test_a_work_group_runs_on_one_compute_unit(width, lane_map):
+    items = get_lane_map(lane_map).group_items
+    n_warps = 50 * items // width
     steps = synthetic_steps(n_warps, width, seed=width)
     preset = get_preset("gcn-w9100")
-    got = replay_in_parts(CacheModel(preset, width, GROUP), steps, [n_warps // 3, n_warps // 2 + 1])
-    group = got.steps.warp * width // GROUP
+    got = replay_in_parts(CacheModel(preset, width, items), steps, [n_warps // 3, n_warps // 2 + 1])
+    group = got.steps.warp * width // items
     for g in np.unique(group):
         assert len(np.unique(got.cu[group == g])) == 1
     # Work-groups fill units round-robin: the first 44 go to units 0..43.

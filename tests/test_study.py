@@ -8,7 +8,7 @@ import pytest
 from accel.util.errors import InputError
 from experiments.cli import main
 from experiments.study import STUDIES_DIR, load_study
-from experiments.cells import cell_path, study_jobs
+from experiments.cells import Job, cell_path, study_jobs
 
 TINY = """
 name = "tiny"
@@ -47,6 +47,9 @@ def test_shipped_studies_are_valid():
     ('scenes = ["missing/scene.toml"]', "scenes:"),
     ('hardware_width = 32', "hardware_width: 32 is not one of simd"),
     ('resolutions = [0]', "resolutions:"),
+    ('lane_maps = ["morton8", "hilbert"]', "lane_maps: unknown 'hilbert'; choose from morton8, rows8, wg16, scanline"),
+    ('lane_maps = ["wg16", "wg16"]', "lane_maps: .* names a lane map twice"),
+    ('lane_maps = []', "lane_maps: expected a non-empty list"),
 ])
 def test_a_bad_study_is_rejected_before_anything_runs(tmp_path, change, message):
     key = change.split(" =")[0]
@@ -90,6 +93,51 @@ def test_run_writes_the_report_and_resumes(tmp_path, capsys):
         if job != victim:
             assert all(p.stat().st_mtime_ns == mtimes[p] for p in paths)
     assert run_study(study, out, quiet=True) == (0, len(cells))
+
+    # Cells of a study without a lane-map axis keep the paths and job of before lane maps, and such cells
+    # (no lane_map in their job) make the same report.
+    report = (out / "REPORT.md").read_text()
+    job = Job("builtin:blob", 32, "bvh", "primary")
+    assert job in cells
+    assert cell_path(out, job, 64) == out / "cells/scene=blob/resolution=32/structure=bvh/rays=primary/width=64.json"
+    for paths in cells.values():
+        for p in paths:
+            cell = json.loads(p.read_text())
+            assert cell["job"].pop("lane_map") is None
+            p.write_text(json.dumps(cell))
+    from experiments.report import write_report
+
+    write_report(study, out)
+    assert (out / "REPORT.md").read_text() == report
+    assert "lane map" not in report.split("## Model")[0] and not (out / "lane_maps.png").exists()
+
+
+def test_a_study_of_lane_maps_reports_efficiency_by_lane_map_and_width(tmp_path):
+    from experiments.sweep import run_study
+
+    text = (TINY.replace('structures = ["bvh", "octree"]', 'structures = ["kd"]').replace("image = [32, 16]", "image = [64, 16]")
+            + 'lane_maps = ["rows8", "scanline"]\n')
+    study = load_study(str(write(tmp_path, text)))
+    jobs = study_jobs(study)
+    assert [j.lane_map for j in jobs] == ["rows8", "scanline"] * 2
+    out = tmp_path / "out"
+    assert run_study(study, out, quiet=True) == (4, 0)
+    for job in jobs:
+        assert cell_path(out, job, 8).parent.name == f"lane_map={job.lane_map}"
+        lanes = out / "data" / "lanes" / "scene=blob" / "resolution=32" / "structure=kd" / f"rays={job.rays}"
+        assert (lanes / f"lane_map={job.lane_map}").is_dir()
+    report = (out / "REPORT.md").read_text()
+    section = report.split("## Efficiency by lane map and SIMD width")[1].split("##")[0]
+    rows = [line.split("|")[1:-1] for line in section.splitlines() if line.startswith("| kd")]
+    assert [(r[1].strip(), r[2].strip()) for r in rows] == [(k, m) for k in ("primary", "ao")
+                                                            for m in ("rows8", "scanline")]
+    # At W = 8 both maps make warps of the same 8x1 runs of a row (64 pixels wide: no work-item outside the
+    # image), in another order: the same warps, the same efficiency.
+    assert all(rows[i][3] == rows[i + 1][3] for i in (0, 2))
+    assert (out / "lane_maps.png").stat().st_size > 0
+    assert "4 of 4 cells done" in report and "tables without a lane-map column are of `rows8`" in report
+    # The heatmaps and the other tables are of the first lane map.
+    assert "lane map `rows8`" in report.split("## Model")[1].split("##")[0]
 
 
 def test_the_cells_key_follows_the_code(tmp_path):
