@@ -304,7 +304,9 @@ def _lane_map_section(study, cells, out):
     return ["## Efficiency by lane map and SIMD width",
             "Which pixels share a warp (`traversal/lane_maps.py`): " + described + ". The rays and hits are the "
             "same under every map; only their grouping into warps and work-groups changes. ISA-weighted "
-            f"efficiency, mean over scenes and resolutions; L1 hit rate at W = {hw}.",
+            f"efficiency, mean over scenes and resolutions; L1 hit rate at W = {hw}. The block weights are those "
+            "of the default map's build: another map changes only the entry block's pixel arithmetic, run once "
+            "per work-item.",
             _table(["structure", "rays", "lane map"] + [f"W={w}" for w in study.simd] + [f"L1 W={hw}"], rows),
             "![efficiency against SIMD width per lane map](lane_maps.png)"]
 

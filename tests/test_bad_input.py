@@ -387,6 +387,8 @@ OPTIONS = {
     "simd-2000": (["simulate", *SCENE_ARGS, "--simd", "2000"], "2000"),
     "preset-bad": (["simulate", *SCENE_ARGS, "--preset", "vax"], "--preset"),
     "lane-events-bad": (["simulate", *SCENE_ARGS, "--lane-events", "sometimes"], "--lane-events"),
+    "lane-map-bad": (["simulate", *SCENE_ARGS, "--lane-map", "hilbert"], "--lane-map"),
+    "lane-map-bad-render": (["render", *SCENE_ARGS, "--lane-map", "zigzag"], "--lane-map"),
     "res-with-voxel-file": (None, "--res"),
 }
 

@@ -58,6 +58,28 @@ def test_render_writes_image_rays_and_timings(tmp_path, capsys):
     assert set(rays.column_names) >= {"pixel", "sample", "origin_x", "direction_z", "hit_x", "t"}
     assert rays.column("sample").to_numpy().max() == 2
 
+    # Another lane map: built with its define, the same image and rays.
+    other = tmp_path / "render-wg16"
+    assert main(argv[:-1] + [str(other), "--lane-map", "wg16"]) == 0
+    report = json.loads((other / "render.json").read_text())
+    assert report["lane_map"] == "wg16" and "-DVX_LANE_MAP_WG16" in report["build_options"]
+    assert (other / "image.png").read_bytes() == (out / "image.png").read_bytes()
+    assert pq.read_table(other / "rays.parquet").equals(rays)
+
+
+def test_simulate_with_a_lane_map_partitions_its_datasets_by_it(tmp_path, capsys):
+    out = tmp_path / "sim"
+    base = ["simulate", "builtin:blob", "--res", "16", "--width", "40", "--height", "8", "--structure", "bvh",
+            "--rays", "primary", "--simd", "64", "--quiet", "-o", str(out)]
+    assert main(base + ["--lane-map", "scanline"]) == 0
+    assert "lane map: scanline" in capsys.readouterr().out
+    lanes = out / "lanes" / "scene=blob" / "resolution=16" / "structure=bvh" / "rays=primary" / "lane_map=scanline"
+    assert any(lanes.glob("*.parquet"))
+    # Without --lane-map: the default map, and the paths of before lane maps.
+    assert main(base) == 0
+    assert "lane map: morton8" in capsys.readouterr().out
+    assert any(lanes.parent.glob("*.parquet")) and not lanes.exists()
+
 
 def test_render_rejects_a_bad_device_without_output(tmp_path, capsys):
     out = tmp_path / "render"
