@@ -598,7 +598,8 @@ def test_sigterm_from_outside_ends_run_like_sigint(tmp_path):
     import time
 
     deadline = time.time() + 120
-    while time.time() < deadline and not list(out.rglob("cells/**/*.json")):
+    # Only cells/ is walked: the run removes its .scratch folder while a walk of out/ could be inside it.
+    while time.time() < deadline and not ((out / "cells").is_dir() and list((out / "cells").rglob("*.json"))):
         time.sleep(0.2)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=120)
