@@ -387,6 +387,8 @@ OPTIONS = {
     "simd-2000": (["simulate", *SCENE_ARGS, "--simd", "2000"], "2000"),
     "preset-bad": (["simulate", *SCENE_ARGS, "--preset", "vax"], "--preset"),
     "lane-events-bad": (["simulate", *SCENE_ARGS, "--lane-events", "sometimes"], "--lane-events"),
+    "lane-map-bad": (["simulate", *SCENE_ARGS, "--lane-map", "hilbert"], "--lane-map"),
+    "lane-map-bad-render": (["render", *SCENE_ARGS, "--lane-map", "zigzag"], "--lane-map"),
     "res-with-voxel-file": (None, "--res"),
 }
 
@@ -596,7 +598,8 @@ def test_sigterm_from_outside_ends_run_like_sigint(tmp_path):
     import time
 
     deadline = time.time() + 120
-    while time.time() < deadline and not list(out.rglob("cells/**/*.json")):
+    # Only cells/ is walked: the run removes its .scratch folder while a walk of out/ could be inside it.
+    while time.time() < deadline and not ((out / "cells").is_dir() and list((out / "cells").rglob("*.json"))):
         time.sleep(0.2)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=120)
