@@ -15,25 +15,14 @@ other.
 
 import hashlib
 import json
-import subprocess
 from dataclasses import asdict, dataclass
-from functools import lru_cache
 from pathlib import Path
 
+from experiments.code_version import code_digest
 from simt.datasets import run_partition
 from traversal.lane_maps import DEFAULT_LANE_MAP
 
 CELL_VERSION = 2
-
-_ROOT = Path(__file__).resolve().parent.parent
-
-CODE_PACKAGES = ("accel", "traversal", "simt", "experiments/sweep.py", "experiments/scene_input.py",
-                 "experiments/study_files.py")
-"""Packages and files whose code decides a cell's numbers: builders and layouts, kernels, ``cfg.toml`` and the
-weight tables, the simulator and its presets, and how a study's jobs call them."""
-
-_CODE_SUFFIXES = {".py", ".h", ".cl", ".toml"}
-
 
 @dataclass(frozen=True)
 class Job:
@@ -68,63 +57,12 @@ def study_jobs(study):
             for k in study.rays for m in study_lane_maps(study)]
 
 
-BUILDER_PACKAGES = ("accel/builders", "accel/voxels")
-"""Folders whose files decide the bytes of a voxel or tree file made from a mesh: the builder version of a
-study's cached files (:mod:`experiments.study_files`)."""
-
-
-def _source_digest(root, packages):
-    h = hashlib.sha256()
-    for package in packages:
-        top = Path(root, package)
-        for path in [top] if top.is_file() else sorted(top.rglob("*")):
-            if path.suffix in _CODE_SUFFIXES and "__pycache__" not in path.parts:
-                h.update(path.relative_to(root).as_posix().encode() + b"\0")
-                h.update(path.read_bytes() + b"\0")
-    return h.hexdigest()[:16]
-
-
-@lru_cache(maxsize=4)
-def code_digest(root=_ROOT):
-    """Digest of every source file of :data:`CODE_PACKAGES` under ``root``, by path and content.
-
-    Deliberately wide: any change to a kernel, the control-flow graph, a
-    weight table, a builder or the simulator makes the cells again, where a
-    hand-kept version number would be forgotten sooner or later.  The report
-    and the command line are left out: they do not change a cell's numbers.
-    """
-    return _source_digest(root, CODE_PACKAGES)
-
-
-@lru_cache(maxsize=4)
-def builder_version(root=_ROOT):
-    """Digest of the source files of :data:`BUILDER_PACKAGES` under ``root``, as :func:`code_digest` makes it.
-
-    Narrower than :func:`code_digest`: a change to a kernel or the simulator
-    makes the cells again but keeps the voxel and tree files.
-    """
-    return _source_digest(root, BUILDER_PACKAGES)
-
-
 def settings_key(study):
     """Digest of what a cell depends on: the study's settings and :func:`code_digest`."""
     keys = {"image": study.image, "samples": study.samples, "simd": study.simd, "presets": study.presets,
             "device": study.device, "stack": study.stack, "seed": study.seed, "repeats": study.repeats,
             "step_datasets": study.step_datasets, "code": code_digest()}
     return hashlib.sha256(json.dumps(keys, sort_keys=True).encode()).hexdigest()[:16]
-
-
-def git_commit():
-    """The commit of the checkout the code runs from, with ``+dirty`` where the code packages differ from it;
-    None outside a git checkout."""
-    def git(*args):
-        return subprocess.run(["git", *args], capture_output=True, text=True, check=True, cwd=_ROOT).stdout.strip()
-
-    try:
-        commit = git("rev-parse", "HEAD")
-        return commit + "+dirty" if git("status", "--porcelain", "--", *CODE_PACKAGES) else commit
-    except (OSError, subprocess.CalledProcessError):
-        return None
 
 
 def scene_name(spec):

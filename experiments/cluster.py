@@ -176,7 +176,7 @@ def check_workers(client, spec, out):
         ``workers`` (how many), ``threads`` (the threads of each worker, sorted; None where its environment
         does not say).
     """
-    from experiments.cells import code_digest
+    from experiments.code_version import code_digest
 
     probe = Path(out, ".scratch", f"probe-{uuid.uuid4().hex}")
     token = uuid.uuid4().hex
@@ -212,7 +212,7 @@ def check_workers(client, spec, out):
 
 def _worker_facts(probe, dask_worker):
     """On a worker: its host, cores, task slots, threads, code digest and the content of the file ``probe``."""
-    from experiments.cells import code_digest
+    from experiments.code_version import code_digest
 
     try:
         token = Path(probe).read_text() if probe else None

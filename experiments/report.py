@@ -21,7 +21,8 @@ from traversal.ray_types import DEFAULT_SPP
 from simt.datasets import run_partition
 from traversal.lane_maps import get_lane_map
 
-from .cells import (cell_lane_map, git_commit, read_cells, scene_name, settings_key, study_jobs, study_keys,
+from .code_version import git_commit
+from .cells import (cell_lane_map, read_cells, scene_name, settings_key, study_jobs, study_keys,
                     study_lane_maps)
 
 LIBRARIES = ("numpy", "numba", "pyopencl", "pyarrow", "trimesh", "scikit-image", "matplotlib", "distributed",

@@ -9,7 +9,7 @@ Files are content-addressed::
 ``KEY`` digests the scene's geometry (:attr:`accel.scenes.mesh.Mesh.sha256`:
 a mesh file's bytes, a built-in scene's generated triangles, so the seed is
 covered), the resolution and the builder version
-(:func:`experiments.cells.builder_version`, the sources of
+(:func:`experiments.code_version.builder_version`, the sources of
 ``accel/builders`` and ``accel/voxels``); ``SCENE`` and ``RES`` only make the
 folder readable.  The mesh is loaded to be digested (far cheaper than
 voxelising it).  Files are written atomically (a killed run leaves none half
@@ -29,7 +29,7 @@ from accel.files.voxels import load_voxels, save_voxels
 from accel.scenes.description import load_scene
 from accel.util.errors import InputError
 from accel.voxels.voxelize import voxelize
-from experiments.cells import builder_version
+from experiments.code_version import builder_version
 from experiments.scene_input import SceneInput
 
 CACHE = "cache"

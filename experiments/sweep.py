@@ -37,7 +37,8 @@ from pathlib import Path
 from tqdm import tqdm
 
 from accel.util.atomic import atomic_path, folder_lock, replace_partitions
-from experiments.cells import (CELL_VERSION, cell_path, code_digest, git_commit, job_done, partition,
+from experiments.code_version import code_digest, git_commit
+from experiments.cells import (CELL_VERSION, cell_path, job_done, partition,
                                scene_name, study_jobs, study_keys)
 from experiments.cluster import check_workers, close_cluster, open_cluster, parse_cluster
 from experiments.estimate import job_costs

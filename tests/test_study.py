@@ -144,7 +144,7 @@ def test_the_cells_key_follows_the_code(tmp_path):
     # A copy of the code packages: changing a kernel, the graph or a builder changes the digest; a README does not.
     import shutil
 
-    from experiments.cells import CODE_PACKAGES, _ROOT, code_digest
+    from experiments.code_version import CODE_PACKAGES, _ROOT, code_digest
 
     for package in CODE_PACKAGES:
         if (_ROOT / package).is_file():

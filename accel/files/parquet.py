@@ -71,9 +71,12 @@ def read_table(path, fmt, version, columns=None):
         # A Python file object: pyarrow can not open names that are not UTF-8.
         with open(path, "rb") as f:
             table = pq.read_table(f, columns=columns)
+        # A damaged file can hold names and strings that are not UTF-8, which pyarrow decodes only when asked.
+        table.column_names
+        table.validate(full=True)
     except FileNotFoundError:
         raise InputError(f"{shown}: no such file") from None
-    except (pa.ArrowException, OSError) as err:
+    except (pa.ArrowException, OSError, UnicodeDecodeError) as err:
         reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise InputError(f"{shown}: not a readable Parquet file ({reason})") from None
     raw = table.schema.metadata or {}
