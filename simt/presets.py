@@ -99,7 +99,9 @@ PRESETS = {
 
 
 def get_preset(name):
-    """A preset by name, or :class:`InputError` naming the valid ones."""
+    """A preset by name (a :class:`GpuPreset` is returned as it is), or :class:`InputError` naming the valid ones."""
+    if isinstance(name, GpuPreset):
+        return name
     if name not in PRESETS:
         raise InputError(f"unknown GPU preset {name!r}; choose one of {', '.join(PRESETS)}")
     return PRESETS[name]

@@ -1,0 +1,229 @@
+"""Sampled simulation: a seeded random subset of a frame's dispatch windows, and 95 % intervals for its ratios.
+
+Windows
+    A *dispatch window* is a run of consecutive work-groups that fills the
+    GPU once: the preset's compute units times the work-groups one unit holds
+    at the preset's own SIMD width (``resident_warps * width / group_items``),
+    :func:`window_items` work-items in all (112,640 for ``gcn-w9100``,
+    270,336 for ``h100-sxm``); the frame's last window may be shorter.  The
+    window is a unit of the frame, not of a width: one traced run feeds every
+    width, so at a narrower width a window holds more warps than fit at once
+    and at a wider one fewer.  A sampled width must divide the window
+    (:func:`check_sample_widths`), so that every warp lies in one window.
+Choice
+    ``n = ceil(F * N)`` of the frame's ``N`` windows (at least 2, at most
+    ``N``), drawn without replacement by a generator seeded with the run's
+    seed (:func:`choose_windows`).  Only the chosen windows are traced, so the
+    cost of tracing falls with ``F`` as well as that of simulating; for
+    secondary rays the untraced first pass (the primary hits the secondary
+    rays start from) still covers the whole frame.  With ``n = N`` the run
+    is the unsampled one, number for number.
+Cache model state
+    The chosen windows are dispatched one after another, in frame order, to
+    one cache model: caches stay warm and units keep their resident warps
+    from one window to the next, as when the windows between them are
+    skipped.  A window fills the GPU exactly once, so on its own (cold caches,
+    flushed at its end) it would spend its whole life draining: occupancy
+    falling from full to nothing instead of the frame's steady state, fewer
+    co-resident warps sharing each L1, and every line of the top of the tree
+    a compulsory miss, lines that every window of a frame reads.  Kept warm,
+    a sampled window differs from the frame's only in that its predecessor is
+    another part of the image (less locality between the two at its start).
+    That bias is not in the intervals (they are sampling error only), and the
+    intervals of the cache ratios treat windows as independent though their
+    caches are not; efficiencies do not depend on the cache model at all.
+Estimator
+    Every ratio metric (:data:`RATIOS`) of the frame is ``R = Y / X``, sums
+    over windows.  It is estimated by the ratio of the sampled windows' sums,
+    ``r = sum(y) / sum(x)``, with the linearised variance of simple random
+    sampling without replacement: ``v = (1 - n/N) s_d^2 / (n xbar^2)``, where
+    ``d_i = y_i - r x_i``, ``s_d^2 = sum(d^2) / (n - 1)`` and ``xbar`` the
+    mean of the sampled ``x``; the 95 % interval is ``r +- t(0.975, n-1)
+    sqrt(v)`` (Cochran, *Sampling Techniques*, 3rd ed., section 6.4), not
+    clipped to the metric's range.  The finite-population correction makes
+    it of zero width when every window is simulated.
+"""
+
+import math
+
+import numpy as np
+from scipy.stats import t as student_t
+
+from accel.util.errors import InputError
+
+LEVEL = 0.95
+"""Confidence level of the intervals."""
+
+RATIOS = {
+    "efficiency": ("weighted_active", "weighted_issued"),
+    "efficiency_unweighted": ("active", "lane_slots"),
+    "efficiency_loop": ("loop_active", "loop_issued"),
+    "lines_per_request": ("lines", "requests"),
+    "l1_hit_rate": ("l1_hits", "lines"),
+    "l2_hit_rate": ("l2_hits", "l1_misses"),
+}
+"""The summary's ratio metrics (:func:`simt.run.simulate_frame`): numerator and denominator, counts of
+:class:`WindowCounts`."""
+
+COUNTS = ("weighted_active", "weighted_issued", "active", "lane_slots", "loop_active", "loop_issued", "requests",
+          "lines", "l1_hits", "l1_misses", "l2_hits")
+"""What :class:`WindowCounts` sums per window (see :meth:`WindowCounts.add`)."""
+
+_WEIGHTED = {"weighted_active", "weighted_issued", "loop_active", "loop_issued"}
+"""The counts of :data:`COUNTS` that are sums of weights (the others are integers)."""
+
+_SALT = 0x5A4D_504C
+"""Mixed into the seed so that the windows drawn do not follow the kernel's random numbers."""
+
+
+def window_items(preset, group_items):
+    """Work-items of one dispatch window of ``preset``: its compute units times the work-groups a unit holds.
+
+    Parameters
+    ----------
+    preset : simt.presets.GpuPreset
+    group_items : int
+        Work-items per work-group (``traversal.tracer.TILE ** 2``).
+    """
+    groups_per_unit = max(1, preset.resident_warps * preset.width // group_items)
+    return preset.compute_units * groups_per_unit * group_items
+
+
+def check_sample(value, name="--sample"):
+    """``value`` as a float if it is a fraction in (0, 1]; else :class:`InputError` naming it."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 < value <= 1.0:
+        raise InputError(f"{name} {value!r}: expected a fraction of the frame's dispatch windows in (0, 1]")
+    return float(value)
+
+
+def check_sample_widths(widths, preset, group_items):
+    """Refuse a width that does not divide the dispatch window (its warps would straddle two windows)."""
+    items = window_items(preset, group_items)
+    for w in widths:
+        if items % w:
+            raise InputError(f"--sample: SIMD width {w} does not divide the {items} work-items of a "
+                             f"{preset.name} dispatch window; sampled widths must (powers of two up to "
+                             f"{items & -items} do)")
+
+
+def n_windows(n_items, items):
+    """Windows of a frame of ``n_items`` work-items, ``items`` each (the last one may be shorter)."""
+    return -(-n_items // items)
+
+
+def choose_windows(total, fraction, seed):
+    """The windows a run samples: ``ceil(fraction * total)`` of ``0 .. total-1`` (2 at least), ascending.
+
+    Returns
+    -------
+    (n,) int64
+        Window indices; all of them where ``n`` reaches ``total``.
+    """
+    n = min(total, max(2, math.ceil(fraction * total)))
+    if n == total:
+        return np.arange(total, dtype=np.int64)
+    rng = np.random.default_rng([int(seed), _SALT])
+    return np.sort(rng.choice(total, size=n, replace=False)).astype(np.int64)
+
+
+def window_ranges(windows, items, n_items):
+    """The work-item ranges ``(first, end)`` of ``windows`` (ascending), adjacent windows joined into one range."""
+    ranges = []
+    for k in windows:
+        first, end = int(k) * items, min((int(k) + 1) * items, n_items)
+        if ranges and ranges[-1][1] == first:
+            ranges[-1] = (ranges[-1][0], end)
+        else:
+            ranges.append((first, end))
+    return ranges
+
+
+def ratio_interval(estimate, y, x, total, level=LEVEL):
+    """The interval of a ratio estimate from the sampled windows' numerators and denominators.
+
+    Parameters
+    ----------
+    estimate : float
+        ``sum(y) / sum(x)`` (passed in so that it is exactly the figure the
+        interval is reported beside).
+    y, x : (n,) array_like of float
+        Numerator and denominator of each sampled window.
+    total : int
+        Windows of the frame, ``N >= n``.
+
+    Returns
+    -------
+    [float, float]
+        Lower and upper bound; ``[estimate, estimate]`` where ``n == N``, and
+        nan bounds where the estimate is nan.
+    """
+    y, x = np.asarray(y, dtype=np.float64), np.asarray(x, dtype=np.float64)
+    n = len(y)
+    if n == total or not math.isfinite(estimate):
+        return [estimate, estimate]
+    d = y - estimate * x
+    var = (1.0 - n / total) * float(d @ d) / (n - 1) / (n * x.mean() ** 2)
+    half = float(student_t.ppf(0.5 + level / 2, n - 1)) * math.sqrt(var)
+    return [estimate - half, estimate + half]
+
+
+class WindowCounts:
+    """Per sampled window, the sums behind the summary's ratios at one width.
+
+    The same sums as the totals :func:`simt.run.simulate_frame` keeps
+    (``efficiency`` is ``weighted_active / weighted_issued`` of each), split
+    by the window of each step's warp.
+
+    Parameters
+    ----------
+    windows : (n,) int64
+        The sampled windows, ascending.
+    items : int
+        Work-items per window (:func:`window_items`).
+    width : int
+    weight : (B,) float64
+        Weight of each block.
+    in_loop : (B,) bool
+        Blocks of the traversal loop.
+
+    Attributes
+    ----------
+    sums : dict of str to (n,) float64
+        By :data:`COUNTS`: ``weighted_active`` (weight x active lanes),
+        ``weighted_issued`` (weight x W), ``active``, ``lane_slots`` (W per
+        step), ``loop_active``, ``loop_issued`` (the same over loop blocks),
+        ``requests`` (memory steps), ``lines`` (sectors), ``l1_hits``,
+        ``l1_misses``, ``l2_hits``.
+    """
+
+    def __init__(self, windows, items, width, weight, in_loop):
+        self.windows, self.items, self.width = np.asarray(windows, np.int64), int(items), int(width)
+        self.weight, self.in_loop = weight, in_loop
+        self.sums = {k: np.zeros(len(self.windows)) for k in COUNTS}
+
+    def add(self, done):
+        """Count the finished warps of one :meth:`simt.cache.CacheModel.replay` call (a :class:`simt.cache.Replayed`)."""
+        steps = done.steps
+        if len(steps) == 0:
+            return
+        slot = np.searchsorted(self.windows, steps.warp * self.width // self.items)
+        w = self.weight[steps.block]
+        w_loop = np.where(self.in_loop[steps.block], w, 0.0)
+        active = steps.active.astype(np.float64)
+        n_lines = np.diff(steps.line_start)
+        parts = {"weighted_active": w * active, "weighted_issued": w * self.width, "active": active,
+                 "lane_slots": np.full(len(steps), float(self.width)), "loop_active": w_loop * active,
+                 "loop_issued": w_loop * self.width, "requests": n_lines > 0, "lines": n_lines,
+                 "l1_hits": done.step_l1, "l1_misses": n_lines - done.step_l1, "l2_hits": done.step_l2}
+        n = len(self.windows)
+        for k, v in parts.items():
+            self.sums[k] += np.bincount(slot, weights=v, minlength=n)
+
+    def columns(self):
+        """The ``windows`` dataset's columns (:mod:`simt.datasets`): ``window``, ``first_lane`` and :data:`COUNTS`."""
+        return {"window": self.windows, "first_lane": self.windows * self.items,
+                **{k: v if k in _WEIGHTED else v.astype(np.int64) for k, v in self.sums.items()}}
+
+    def intervals(self, row, total):
+        """``{metric}_ci`` of every :data:`RATIOS` metric of a summary ``row`` over a frame of ``total`` windows."""
+        return {f"{m}_ci": ratio_interval(row[m], self.sums[y], self.sums[x], total) for m, (y, x) in RATIOS.items()}
