@@ -281,7 +281,8 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     chosen = choose_windows(total_windows, sample, seed)
     ranges = window_ranges(chosen, items, n_items)
     sampled = len(chosen) < total_windows
-    n_lanes = sum(end - first for first, end in ranges)
+    n_lanes = sum(end - first for first, end, counted in ranges if counted)
+    n_traced = sum(end - first for first, end, _ in ranges)
     addr_base, addr_unit, block_bytes = memory_layout(tree, cfg)
     n_blocks = len(cfg.names)
     writer = DatasetWriter(out, src.name, src.resolution, structure, rays) if out is not None else None
@@ -293,7 +294,7 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     cap, t0, total_events = 256, time.perf_counter(), 0
     trace_seconds = simulate_seconds = 0.0
     batch, lanes_done = batch_items, 0
-    for r, (first, end) in enumerate(ranges):
+    for r, (first, end, counted) in enumerate(ranges):
         last_range = r == len(ranges) - 1
         while first < end:
             count = min(batch, end - first)
@@ -302,9 +303,10 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
             trace_seconds += time.perf_counter() - tb
             cap = max(cap, int(lengths.max(initial=1)))
             lengths = lengths.astype(np.int64)
-            total_events += int(lengths.sum())
-            counts = block_counts(events, lengths, n_blocks)
-            if writer is not None:
+            if counted:
+                total_events += int(lengths.sum())
+            if writer is not None and counted:
+                counts = block_counts(events, lengths, n_blocks)
                 _write_lanes(writer, events, lengths, counts, count_cols, first, count, view, lane_events, addr_unit)
             tb = time.perf_counter()
             for st in states:
@@ -313,7 +315,7 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
             simulate_seconds += time.perf_counter() - tb
             lanes_done += count
             if progress is not None:
-                progress(lanes_done, n_lanes)
+                progress(lanes_done, n_traced)
             first += count
             # Slices are as long as the longest trace so far: keep a batch's buffer near the budget.
             batch = max(64, min(batch_items, EVENT_BUDGET // cap) // 64 * 64)
@@ -341,10 +343,10 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
             "seconds": seconds, "trace_seconds": trace_seconds, "simulate_seconds": simulate_seconds,
             "device": tracer.device_info.label,
             "sample": sample, "window_items": items, "windows": total_windows, "windows_sampled": len(chosen),
-            "sampled_windows": [int(k) for k in chosen],
+            "sampled_windows": [int(k) for k in chosen], "traced_lanes": n_traced,
         })
         row = rows[-1]
-        row.update(st.windows.intervals(row, total_windows) if sampled else
+        row.update(st.windows.intervals(row, total_windows, seed) if sampled else
                    {f"{m}_ci": [row[m], row[m]] for m in RATIOS})
         if writer is not None:
             eff = np.where(st.block_steps > 0, st.block_active / np.maximum(st.block_steps * st.width, 1), np.nan)
@@ -398,7 +400,7 @@ def _advance(st, events, lengths, first, cfg, weight, in_loop, addr_base, addr_u
                            preset.l1.sector_bytes, warp0=lane0 // st.width)
     done = st.cache.replay(batch, final)
     if st.windows is not None:
-        st.windows.add(done)
+        done = st.windows.count(done)
     steps, step_l1, step_l2 = done.steps, done.step_l1, done.step_l2
     if len(steps) == 0:
         return

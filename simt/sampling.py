@@ -13,35 +13,56 @@ Windows
 Choice
     ``n = ceil(F * N)`` of the frame's ``N`` windows (at least 2, at most
     ``N``), drawn without replacement by a generator seeded with the run's
-    seed (:func:`choose_windows`).  Only the chosen windows are traced, so the
-    cost of tracing falls with ``F`` as well as that of simulating; for
-    secondary rays the untraced first pass (the primary hits the secondary
-    rays start from) still covers the whole frame.  With ``n = N`` the run
-    is the unsampled one, number for number.
+    seed (:func:`choose_windows`).  Only the chosen windows and their warm-up
+    windows are traced (:func:`window_ranges`), at most ``2n``, so the cost of
+    tracing falls with ``F`` as well as that of simulating; for secondary
+    rays the untraced first pass (the primary hits the secondary rays start
+    from) still covers the whole frame.  With ``n = N`` the run is the
+    unsampled one, number for number.
 Cache model state
-    The chosen windows are dispatched one after another, in frame order, to
-    one cache model: caches stay warm and units keep their resident warps
-    from one window to the next, as when the windows between them are
-    skipped.  A window fills the GPU exactly once, so on its own (cold caches,
-    flushed at its end) it would spend its whole life draining: occupancy
-    falling from full to nothing instead of the frame's steady state, fewer
-    co-resident warps sharing each L1, and every line of the top of the tree
-    a compulsory miss, lines that every window of a frame reads.  Kept warm,
-    a sampled window differs from the frame's only in that its predecessor is
-    another part of the image (less locality between the two at its start).
-    That bias is not in the intervals (they are sampling error only), and the
-    intervals of the cache ratios treat windows as independent though their
-    caches are not; efficiencies do not depend on the cache model at all.
+    The traced windows go one after another, in frame order, through one
+    cache model, and each sampled window is preceded by its predecessor in
+    the frame, simulated as a *warm-up* window whose warps are not counted
+    (nor written to any dataset): a sampled window starts with the caches
+    and the resident warps the frame's own predecessor leaves, and its last
+    warps share the units with the next traced window's first, as in the
+    whole frame.  The alternatives are worse.  A window fills the GPU
+    exactly once, so on its own (cold caches, flushed at its end) it would
+    spend its whole life draining: occupancy falling from full to nothing,
+    fewer co-resident warps sharing each L1, every line a compulsory miss.
+    Kept warm but without warm-up, a window starts with the lines of
+    another part of the image.  On the built-in room (KD tree, primary
+    rays, 150 windows of a 2-unit preset with an 8 KiB L2, 30 draws of 15
+    windows) the frame's L2 hit rate of 0.94 came out 0.72 cold, 0.89 warm
+    and 0.925 with the warm-up; L1 hit rates were within 0.01 warm, 0.08
+    cold.  What is left, lines an L2 keeps from further back than one
+    window, is the smaller the more traffic a window makes against the L2's
+    size (a ``gcn-w9100`` window is 112,640 rays against 16,384 lines).
+    This bias is not in the intervals (they are sampling error only), and
+    the intervals of the cache ratios treat windows as independent though
+    their caches are not; efficiencies do not depend on the cache model at
+    all.
 Estimator
     Every ratio metric (:data:`RATIOS`) of the frame is ``R = Y / X``, sums
     over windows.  It is estimated by the ratio of the sampled windows' sums,
-    ``r = sum(y) / sum(x)``, with the linearised variance of simple random
-    sampling without replacement: ``v = (1 - n/N) s_d^2 / (n xbar^2)``, where
-    ``d_i = y_i - r x_i``, ``s_d^2 = sum(d^2) / (n - 1)`` and ``xbar`` the
-    mean of the sampled ``x``; the 95 % interval is ``r +- t(0.975, n-1)
-    sqrt(v)`` (Cochran, *Sampling Techniques*, 3rd ed., section 6.4), not
-    clipped to the metric's range.  The finite-population correction makes
-    it of zero width when every window is simulated.
+    ``r = sum(y) / sum(x)``, whose standard error is the linearised one of
+    simple random sampling without replacement, ``se^2 = (1 - n/N) s_d^2 /
+    (n xbar^2)`` with ``d_i = y_i - r x_i``, ``s_d^2 = sum(d^2) / (n - 1)``
+    and ``xbar`` the mean of the sampled ``x`` (Cochran, *Sampling
+    Techniques*, 3rd ed., section 6.4).  The 95 % interval is the
+    bootstrap-t one over windows: ``[r - q(0.975) se, r - q(0.025) se]``,
+    ``q`` the quantiles of ``(r* - r) / se*`` over :data:`RESAMPLES`
+    resamples of the sampled windows with replacement, drawn with the run's
+    seed (Efron & Tibshirani, *An Introduction to the Bootstrap*, section
+    12.5).  Windows' ratios are skewed (a few costly windows where the
+    efficiency drops), and the symmetric ``r +- t(0.975, n-1) se`` covered
+    the frame's efficiency in 86-90 % of the draws of 5-15 windows where
+    the bootstrap-t covered 89-93 % (the KD tree's primary rays, the
+    hardest case of ``tests/test_sampling.py``); with fewer than
+    :data:`BOOTSTRAP_MIN` windows, too few to resample, it is the
+    symmetric interval.  Either is not clipped to the metric's range, and
+    the finite-population correction makes it of zero width when every
+    window is simulated.
 """
 
 import math
@@ -53,6 +74,12 @@ from accel.util.errors import InputError
 
 LEVEL = 0.95
 """Confidence level of the intervals."""
+
+RESAMPLES = 1999
+"""Bootstrap resamples of an interval."""
+
+BOOTSTRAP_MIN = 5
+"""Fewest sampled windows for a bootstrap-t interval; below, the symmetric Student-t one."""
 
 RATIOS = {
     "efficiency": ("weighted_active", "weighted_issued"),
@@ -127,18 +154,38 @@ def choose_windows(total, fraction, seed):
 
 
 def window_ranges(windows, items, n_items):
-    """The work-item ranges ``(first, end)`` of ``windows`` (ascending), adjacent windows joined into one range."""
+    """What a run traces: the work-item ranges of ``windows`` (ascending) and of their warm-up windows.
+
+    Returns
+    -------
+    list of (int, int, bool)
+        ``(first, end, counted)`` in frame order; ``counted`` is False for
+        a warm-up window (the one before a sampled window, where that one is
+        not sampled itself).  Adjacent windows of one kind form one range.
+    """
+    chosen = set(int(k) for k in windows)
+    warm = {k - 1 for k in chosen if k > 0} - chosen
     ranges = []
-    for k in windows:
-        first, end = int(k) * items, min((int(k) + 1) * items, n_items)
-        if ranges and ranges[-1][1] == first:
-            ranges[-1] = (ranges[-1][0], end)
+    for k in sorted(chosen | warm):
+        first, end, counted = k * items, min((k + 1) * items, n_items), k in chosen
+        if ranges and ranges[-1][1] == first and ranges[-1][2] == counted:
+            ranges[-1] = (ranges[-1][0], end, counted)
         else:
-            ranges.append((first, end))
+            ranges.append((first, end, counted))
     return ranges
 
 
-def ratio_interval(estimate, y, x, total, level=LEVEL):
+def _standard_errors(estimate, y, x):
+    """Linearised standard errors of ratio estimates, without the finite-population correction.
+
+    ``estimate`` (...), ``y`` and ``x`` (..., n): one estimate per row of windows.
+    """
+    n = y.shape[-1]
+    d = y - estimate[..., None] * x
+    return np.sqrt((d * d).sum(axis=-1) / ((n - 1) * n)) / x.mean(axis=-1)
+
+
+def ratio_interval(estimate, y, x, total, seed, level=LEVEL):
     """The interval of a ratio estimate from the sampled windows' numerators and denominators.
 
     Parameters
@@ -150,6 +197,8 @@ def ratio_interval(estimate, y, x, total, level=LEVEL):
         Numerator and denominator of each sampled window.
     total : int
         Windows of the frame, ``N >= n``.
+    seed : int
+        Seed of the bootstrap resamples (the run's).
 
     Returns
     -------
@@ -161,10 +210,20 @@ def ratio_interval(estimate, y, x, total, level=LEVEL):
     n = len(y)
     if n == total or not math.isfinite(estimate):
         return [estimate, estimate]
-    d = y - estimate * x
-    var = (1.0 - n / total) * float(d @ d) / (n - 1) / (n * x.mean() ** 2)
-    half = float(student_t.ppf(0.5 + level / 2, n - 1)) * math.sqrt(var)
-    return [estimate - half, estimate + half]
+    se = math.sqrt(1.0 - n / total) * float(_standard_errors(np.float64(estimate), y, x))
+    if se == 0:
+        return [estimate, estimate]
+    if n < BOOTSTRAP_MIN:
+        half = float(student_t.ppf(0.5 + level / 2, n - 1)) * se
+        return [estimate - half, estimate + half]
+    pick = np.random.default_rng([int(seed), _SALT, 1]).integers(0, n, (RESAMPLES, n))
+    yb, xb = y[pick], x[pick]
+    rb = yb.sum(axis=1) / xb.sum(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tb = (rb - estimate) / _standard_errors(rb, yb, xb)
+    # A resample of one window over and over has no spread: it says nothing of the ratio's.
+    q_lo, q_hi = np.quantile(tb[np.isfinite(tb)], [0.5 - level / 2, 0.5 + level / 2])
+    return [estimate - float(q_hi) * se, estimate - float(q_lo) * se]
 
 
 class WindowCounts:
@@ -201,12 +260,26 @@ class WindowCounts:
         self.weight, self.in_loop = weight, in_loop
         self.sums = {k: np.zeros(len(self.windows)) for k in COUNTS}
 
-    def add(self, done):
-        """Count the finished warps of one :meth:`simt.cache.CacheModel.replay` call (a :class:`simt.cache.Replayed`)."""
+    def count(self, done):
+        """Count the finished warps of one :meth:`simt.cache.CacheModel.replay` call; return those of sampled windows.
+
+        Parameters
+        ----------
+        done : simt.cache.Replayed
+
+        Returns
+        -------
+        simt.cache.Replayed
+            ``done`` without the warps of warm-up windows.
+        """
+        window = done.steps.warp * self.width // self.items
+        slot = np.minimum(np.searchsorted(self.windows, window), len(self.windows) - 1)
+        keep = self.windows[slot] == window
+        if not keep.all():
+            done, slot = done.take(keep), slot[keep]
         steps = done.steps
         if len(steps) == 0:
-            return
-        slot = np.searchsorted(self.windows, steps.warp * self.width // self.items)
+            return done
         w = self.weight[steps.block]
         w_loop = np.where(self.in_loop[steps.block], w, 0.0)
         active = steps.active.astype(np.float64)
@@ -218,12 +291,14 @@ class WindowCounts:
         n = len(self.windows)
         for k, v in parts.items():
             self.sums[k] += np.bincount(slot, weights=v, minlength=n)
+        return done
 
     def columns(self):
         """The ``windows`` dataset's columns (:mod:`simt.datasets`): ``window``, ``first_lane`` and :data:`COUNTS`."""
         return {"window": self.windows, "first_lane": self.windows * self.items,
                 **{k: v if k in _WEIGHTED else v.astype(np.int64) for k, v in self.sums.items()}}
 
-    def intervals(self, row, total):
+    def intervals(self, row, total, seed):
         """``{metric}_ci`` of every :data:`RATIOS` metric of a summary ``row`` over a frame of ``total`` windows."""
-        return {f"{m}_ci": ratio_interval(row[m], self.sums[y], self.sums[x], total) for m, (y, x) in RATIOS.items()}
+        return {f"{m}_ci": ratio_interval(row[m], self.sums[y], self.sums[x], total, seed)
+                for m, (y, x) in RATIOS.items()}

@@ -1,0 +1,238 @@
+"""Sampled simulation (simt.sampling): the windows it traces, its counts, and the coverage of its intervals."""
+
+import math
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from accel.builders.trees import build_tree
+from accel.util.errors import InputError
+from experiments.scene_input import resolve_scene
+from simt.cache import CacheModel, Replayed
+from simt.presets import PRESETS, CacheLevel, GpuPreset
+from simt.run import memory_layout, simulate_frame
+from simt.sampling import (check_sample, check_sample_widths, choose_windows, n_windows, ratio_interval,
+                           window_items)
+from simt.warps import WarpSteps, simulate_warps
+from traversal.camera import make_view
+from traversal.cfg import target_cfg
+from traversal.tracer import TILE, TracedPass, Tracer
+
+GROUP = TILE * TILE
+
+# Two units of four resident 64-wide warps: a window of 8 work-groups (512 work-items), so that a small
+# image has many windows; small caches, so that hit rates are far from 0 and 1.
+TINY = GpuPreset("tiny", width=64, compute_units=2, resident_warps=4, l1=CacheLevel(1024, 64, 2),
+                 l2=CacheLevel(8192, 64, 4), target="gfx701")
+
+
+@pytest.fixture(scope="module")
+def room():
+    return resolve_scene("builtin:room", 64)
+
+
+def test_a_window_fills_every_unit_of_its_preset_once():
+    for p in [TINY, *PRESETS.values()]:
+        items = window_items(p, GROUP)
+        assert items % GROUP == 0
+        assert items // p.width == p.compute_units * p.resident_warps
+
+
+def test_windows_are_drawn_by_the_seed_without_replacement():
+    for total, fraction in [(150, 0.1), (9, 0.1), (30, 0.5), (7, 0.99), (1, 0.3)]:
+        got = choose_windows(total, fraction, seed=4)
+        n = min(total, max(2, math.ceil(fraction * total)))
+        assert len(got) == len(np.unique(got)) == n and np.all(np.diff(got) > 0)
+        assert 0 <= got.min() and got.max() < total
+        np.testing.assert_array_equal(got, choose_windows(total, fraction, seed=4))
+    draws = {tuple(choose_windows(150, 0.1, seed)) for seed in range(20)}
+    assert len(draws) == 20
+    # Every window is as likely as any other.
+    hits = np.bincount(np.concatenate([choose_windows(40, 0.25, s) for s in range(2000)]), minlength=40)
+    expected = 2000 * 10 / 40
+    assert np.all(np.abs(hits - expected) < 5 * math.sqrt(expected))
+
+
+@pytest.mark.parametrize("value", [0, 0.0, -0.1, 1.5, float("nan"), True, "0.1"])
+def test_a_fraction_outside_zero_to_one_is_refused_naming_it(value):
+    with pytest.raises(InputError, match="--sample"):
+        check_sample(value)
+
+
+def test_a_sampled_width_must_divide_the_window():
+    check_sample_widths([8, 64, 128, 1024], PRESETS["gcn-w9100"], GROUP)
+    with pytest.raises(InputError, match="SIMD width 96 does not divide the 112640"):
+        check_sample_widths([64, 96], PRESETS["gcn-w9100"], GROUP)
+
+
+def test_an_interval_has_zero_width_when_every_window_is_in_it_or_windows_agree():
+    rng = np.random.default_rng(0)
+    x = rng.uniform(1, 5, 12)
+    y = 0.3 * x + rng.normal(0, 0.1, 12)
+    r = y.sum() / x.sum()
+    assert ratio_interval(r, y, x, total=12, seed=0) == [r, r]
+    for n in (3, 12):
+        lo, hi = ratio_interval(y[:n].sum() / x[:n].sum(), y[:n], x[:n], total=40, seed=0)
+        assert lo < y[:n].sum() / x[:n].sum() < hi
+    assert ratio_interval(0.3, 0.3 * x, x, total=40, seed=0) == pytest.approx([0.3, 0.3], abs=1e-15)
+
+
+def test_the_cache_model_replays_warps_with_gaps_like_the_same_warps_without():
+    # Sampled windows reach the cache model with the skipped windows' warp ids missing: the dispatch must
+    # depend on the ids only through their work-groups and order.
+    width, per_window = 16, 24
+    rng = np.random.default_rng(3)
+    n_warps = 5 * per_window
+    lengths = rng.integers(1, 12, n_warps)
+    warp = np.repeat(np.arange(n_warps), lengths)
+    per_step = [np.unique(rng.integers(0, 500, rng.integers(0, 4))) for _ in warp]
+    line_start = np.r_[0, np.cumsum([len(v) for v in per_step])].astype(np.int64)
+    steps = WarpSteps(warp, np.zeros(len(warp), np.int16), np.ones(len(warp), np.int32),
+                      np.zeros((len(warp), 1), np.uint64), line_start, np.concatenate(per_step).astype(np.int64))
+    windows = np.array([1, 2, 6, 9, 10])
+    gapped = WarpSteps(windows[warp // per_window] * per_window + warp % per_window, *(
+        getattr(steps, k) for k in ("block", "active", "mask", "line_start", "lines")))
+    preset = GpuPreset("t", 16, 3, 5, CacheLevel(512, 64, 2), CacheLevel(4096, 64, 4), "gfx701")
+    results = []
+    for s in (steps, gapped):
+        model = CacheModel(preset, width, GROUP)
+        parts = [model.replay(s.take(warp // per_window == k), final=k == 4) for k in range(5)]
+        done = Replayed.concatenate(parts)
+        order = np.argsort(done.steps.warp, kind="stable")
+        results.append((done, order, model.resident_sum))
+    (a, oa, ra), (b, ob, rb) = results
+    for k in ("rank", "cu", "step_l1", "step_l2"):
+        np.testing.assert_array_equal(getattr(a, k)[oa], getattr(b, k)[ob])
+    assert ra == rb
+
+
+def _frame(room, structure, rays, image, spp=None, seed=0):
+    tracer = Tracer(build_tree(room.grid, structure))
+    view = make_view(room.scene, room.grid.grid_to_world, room.grid.dims, *image)
+    return tracer, tracer.traced_pass(view, rays, spp=spp, seed=seed)
+
+
+def _steps(tracer, events, lengths, width, first):
+    """Warp steps of traced work-items from ``first`` on, all in one batch."""
+    cfg = target_cfg(TINY.target)
+    return simulate_warps(events, lengths.astype(np.int64), width, cfg, *memory_layout(tracer.tree, cfg),
+                          TINY.l1.sector_bytes, warp0=first // width)
+
+
+def test_a_sampled_run_equals_the_frame_restricted_to_its_windows(room, tmp_path, monkeypatch):
+    structure, rays, spp, image, widths, seed = "bvh", "ao", 2, (160, 96), [8, 64, 128], 5
+    launched = []
+    run = TracedPass.run
+
+    def recording(self, first, count, cap):
+        launched.append((first, count))
+        return run(self, first, count, cap)
+
+    monkeypatch.setattr(TracedPass, "run", recording)
+    tracer, traced = _frame(room, structure, rays, image, spp, seed)
+    rows = simulate_frame(room, structure, rays, widths, preset=TINY, out=tmp_path, spp=spp, image=image,
+                          tracer=tracer, seed=seed, sample=0.2, batch_items=192)
+    items = window_items(TINY, GROUP)
+    total = n_windows(traced.n_items, items)
+    chosen = choose_windows(total, 0.2, seed)
+    assert total == 30 and len(chosen) == 6 and np.any(np.diff(chosen) == 1) and np.any(np.diff(chosen) > 2)
+    # Only the chosen windows and the window before each were traced.
+    warm = sorted({k - 1 for k in chosen if k > 0} - set(chosen))
+    run_windows = sorted(set(chosen) | set(warm))
+
+    def lanes_of(windows):
+        return np.concatenate([np.arange(k * items, min((k + 1) * items, traced.n_items)) for k in windows])
+
+    np.testing.assert_array_equal(np.sort(np.concatenate([np.arange(f, f + c) for f, c in launched])),
+                                  lanes_of(run_windows))
+    window_lanes = lanes_of(chosen)
+    events, lengths = traced.run(0, traced.n_items, 256)
+    cfg = target_cfg(TINY.target)
+    weight = cfg.weights_for(structure, rays)
+    for row in rows:
+        w = row["width"]
+        assert row["sampled_windows"] == chosen.tolist()
+        assert (row["windows"], row["windows_sampled"], row["lanes"]) == (total, 6, len(window_lanes))
+        assert row["traced_lanes"] == len(lanes_of(run_windows)) and row["events"] == lengths[window_lanes].sum()
+        # The reference: the chosen windows and their warm-up windows, each in one piece, one after another
+        # through one cache model; the warm-up windows' steps left out.
+        model = CacheModel(TINY, w, GROUP)
+        done = [model.replay(_steps(tracer, events[k * items:(k + 1) * items], lengths[k * items:(k + 1) * items],
+                                    w, k * items), final=i == len(run_windows) - 1) for i, k in enumerate(run_windows)]
+        done = Replayed.concatenate(done)
+        done = done.take(np.isin(done.steps.warp * w // items, chosen))
+        s = done.steps
+        n_lines = np.diff(s.line_start)
+        l1, l2 = int(done.step_l1.sum()), int(done.step_l2.sum())
+        sector = TINY.l1.sector_bytes
+        assert row["steps"] == len(s)
+        assert row["memory_requests"] == np.count_nonzero(n_lines) and row["lines"] == n_lines.sum()
+        assert (row["l2_bytes"], row["dram_bytes"]) == ((n_lines.sum() - l1) * sector,
+                                                         (n_lines.sum() - l1 - l2) * sector)
+        assert row["block_steps"] == np.bincount(s.block, minlength=len(cfg.names)).tolist()
+        assert row["block_lanes"] == np.bincount(s.block, weights=s.active, minlength=len(cfg.names)).tolist()
+        wt = weight[s.block]
+        assert row["efficiency"] == pytest.approx((wt * s.active).sum() / (wt.sum() * w), rel=1e-12)
+        assert row["l1_hit_rate"] == l1 / n_lines.sum()
+        # The windows dataset splits the same counts by window.
+        table = pq.read_table(next(tmp_path.glob(f"windows/**/width={w}")))
+        assert table.column("window").to_pylist() == chosen.tolist()
+        for name, total_ in [("lines", n_lines.sum()), ("l1_hits", l1), ("l2_hits", l2), ("active", s.active.sum())]:
+            assert table.column(name).to_numpy().sum() == total_
+        assert table.column("weighted_active").to_numpy().sum() == pytest.approx((wt * s.active).sum(), rel=1e-12)
+        lo, hi = row["efficiency_ci"]
+        assert lo < row["efficiency"] < hi
+        warps = pq.read_table(next(tmp_path.glob(f"warps/**/width={w}"))).column("warp").to_numpy()
+        assert set(np.unique(warps * w // items)) == set(chosen.tolist())
+        assert pq.read_table(tmp_path / "warp_steps", filters=[("width", "=", w)]).num_rows == row["steps"]
+    lanes = pq.read_table(tmp_path / "lanes").column("lane").to_numpy()
+    np.testing.assert_array_equal(np.sort(lanes), window_lanes)
+
+
+COVERAGE_SEEDS = 200
+
+
+def test_the_frame_efficiency_lies_in_95_percent_of_the_intervals_at_one_tenth(room):
+    # 320 x 240 is 150 windows of the tiny preset: 15 sampled at F = 0.1.  The windows' counts come from
+    # the whole frame, once; the estimator is then applied to the windows of many seeds.  The KD tree's
+    # primary rays have the most skewed windows of the built-in cases (simt.sampling).
+    structure, rays, image, widths, fraction = "kd", "primary", (320, 240), [8, 32, 64], 0.1
+    tracer, traced = _frame(room, structure, rays, image)
+    events, lengths = traced.run(0, traced.n_items, 256)
+    items = window_items(TINY, GROUP)
+    total = n_windows(traced.n_items, items)
+    assert total == 150
+    full = {r["width"]: r for r in simulate_frame(room, structure, rays, widths, preset=TINY, image=image,
+                                                   tracer=tracer)}
+    weight = target_cfg(TINY.target).weights_for(structure, rays)
+    sampled = {s: {r["width"]: r for r in simulate_frame(room, structure, rays, widths, preset=TINY, image=image,
+                                                         tracer=tracer, seed=s, sample=fraction)}
+               for s in (1, 2)}
+    for w in widths:
+        s = _steps(tracer, events, lengths, w, 0)
+        window = s.warp * w // items
+        counts = {"efficiency": (np.bincount(window, weights=weight[s.block] * s.active, minlength=total),
+                                 np.bincount(window, weights=weight[s.block] * w, minlength=total)),
+                  "efficiency_unweighted": (np.bincount(window, weights=s.active, minlength=total),
+                                            np.bincount(window, minlength=total) * float(w))}
+        for metric, (y, x) in counts.items():
+            truth = full[w][metric]
+            assert y.sum() / x.sum() == pytest.approx(truth, rel=1e-12)
+            # Real sampled runs agree with the estimator applied to their windows.
+            for seed, rows in sampled.items():
+                j = choose_windows(total, fraction, seed)
+                assert rows[w]["sampled_windows"] == j.tolist()
+                r = y[j].sum() / x[j].sum()
+                assert rows[w][metric] == pytest.approx(r, rel=1e-12)
+                assert rows[w][f"{metric}_ci"] == pytest.approx(ratio_interval(r, y[j], x[j], total, seed),
+                                                                         rel=1e-12)
+            covered = 0
+            for seed in range(COVERAGE_SEEDS):
+                j = choose_windows(total, fraction, seed)
+                r = y[j].sum() / x[j].sum()
+                lo, hi = ratio_interval(r, y[j], x[j], total, seed)
+                covered += lo <= truth <= hi
+            # Binomial: 95 % of 200 is 190 +- 3.1.  The bounds leave room for the estimator's shortfall on skewed
+            # windows (simt.sampling); intervals too wide to say anything would cover every time.
+            assert 0.88 * COVERAGE_SEEDS <= covered <= 0.99 * COVERAGE_SEEDS, (w, metric, covered)
