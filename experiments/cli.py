@@ -62,6 +62,16 @@ SIMD = _ranged(1, 1024, "SIMD width")
 PIXELS = _ranged(1, 16384, "image size")
 
 
+def _fraction(text):
+    """An argparse type: a fraction in (0, 1] (``--sample``)."""
+    from simt.sampling import check_sample
+
+    try:
+        return check_sample(float(text), name="")
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a fraction in (0, 1], got {text!r}") from None
+
+
 def _image(args):
     """The --width/--height pair for the frame commands; None keeps the scene camera's size."""
     if args.width is None and args.height is None:
@@ -185,7 +195,10 @@ def cmd_simulate(args):
 
     from experiments.scene_input import resolve_scene
     from simt.datasets import run_scratch
+    from simt.presets import get_preset
     from simt.run import check_lane_events, simulate_frame
+    from simt.sampling import check_sample_widths, half_width
+    from traversal.tracer import TILE
 
     from accel.util.atomic import folder_lock
 
@@ -193,6 +206,8 @@ def cmd_simulate(args):
     _check_spp(args)
     check_output_dir(args.output)
     widths = sorted(set(args.simd or [64]))
+    if args.sample < 1:
+        check_sample_widths(widths, get_preset(args.preset), TILE * TILE)
     src = resolve_scene(args.scene, args.res, args.scenes, args.seed, args.tree_scene)
     structure = _structure(args, src)
     image = _image(args)
@@ -206,15 +221,28 @@ def cmd_simulate(args):
                                                args.rays) as scratch:
         rows = simulate_frame(src, structure, args.rays, widths, preset=args.preset, out=scratch,
                               spp=args.spp, stack_size=args.stack, seed=args.seed, image=image, device=args.device,
-                              lane_events=args.lane_events, weights=args.weights, progress=progress)
+                              lane_events=args.lane_events, weights=args.weights, progress=progress,
+                              sample=args.sample)
     bar.close()
     print(f"weights: {rows[0]['weights']}")
-    print(f"{'width':>5s} {'efficiency':>10s} {'unweighted':>10s} {'loop':>7s} {'steps':>10s} {'L1 hit':>7s} "
-          f"{'L2 hit':>7s} {'lines/req':>9s} {'occupancy':>9s}")
-    for r in rows:
-        print(f"{r['width']:5d} {r['efficiency']:10.3f} {r['efficiency_unweighted']:10.3f} {r['efficiency_loop']:7.3f} "
-              f"{r['steps']:10d} {r['l1_hit_rate']:7.3f} {r['l2_hit_rate']:7.3f} {r['lines_per_request']:9.2f} "
-              f"{r['occupancy']:9.3f}")
+    sampled = rows[0]["windows_sampled"] < rows[0]["windows"]
+    if sampled:
+        print(f"sampled {rows[0]['windows_sampled']} of {rows[0]['windows']} dispatch windows "
+              f"({rows[0]['window_items']} work-items each); ± the 95 % interval")
+
+    def cell(r, key, digits):
+        if not sampled or key + "_ci" not in r:
+            return f"{r[key]:.{digits}f}" if digits is not None else f"{r[key]}"
+        return f"{r[key]:.{digits}f}±{half_width(r[key], r[key + '_ci']):.{digits}f}"
+
+    cols = [("efficiency", "efficiency", 3), ("unweighted", "efficiency_unweighted", 3), ("loop", "efficiency_loop", 3),
+            ("steps", "steps", None), ("L1 hit", "l1_hit_rate", 3), ("L2 hit", "l2_hit_rate", 3),
+            ("lines/req", "lines_per_request", 2), ("occupancy", "occupancy", 3)]
+    table = [[str(r["width"])] + [cell(r, key, digits) for _, key, digits in cols] for r in rows]
+    header = ["width"] + [name for name, _, _ in cols]
+    size = [max(len(v) for v in column) for column in zip(header, *table)]
+    for line in [header] + table:
+        print(" ".join(f"{v:>{n}s}" for v, n in zip(line, size)))
     print(f"-> {display(args.output)}")
 
 
@@ -402,6 +430,9 @@ def _parser():
     m.add_argument("--simd", type=SIMD, action="append", help="SIMD width, 1..1024 (repeat for several; default 64)")
     m.add_argument("--preset", default="gcn-w9100", choices=list(PRESETS), help="cache preset")
     m.add_argument("--lane-events", help="also write lane_events and cache_trace: all, 8x8 tile numbers (0,5,9), or a rate (0.1)")
+    m.add_argument("--sample", type=_fraction, default=1.0, metavar="F",
+                   help="trace and simulate a seeded random fraction F in (0, 1] of the frame's dispatch windows and "
+                        "give every ratio a 95 %% interval (default 1: the whole frame; simt/sampling.py)")
     m.add_argument("--weights", help="TOML with [weights.STRUCTURE] (every ray type) or [weights.STRUCTURE.RAYS] "
                                      "tables overriding the block weights (default: the table of the preset's "
                                      "target, traversal/kernels/weights/)")

@@ -69,10 +69,55 @@ def _grid_table(study, cells, value, fmt):
     return _table(header, rows)
 
 
+def _sampled(row):
+    """Whether a summary row comes from a sampled frame (its ratios then have intervals)."""
+    return row.get("windows_sampled", 1) < row.get("windows", 1)
+
+
+def _figure(row, key, digits):
+    """A ratio of a summary row formatted, with "± h" (:func:`simt.sampling.half_width`) where it was sampled."""
+    from simt.sampling import half_width
+
+    value = row.get(key, float("nan"))
+    if value is None:
+        return "–"
+    if not _sampled(row):
+        return f"{value:.{digits}f}"
+    return f"{value:.{digits}f} ± {half_width(value, row[key + '_ci']):.{digits}f}"
+
+
 def _efficiencies(row):
     """The ISA-weighted, unweighted and loop-only efficiencies of a summary row, formatted ("–" where absent)."""
     keys = ("efficiency", "efficiency_unweighted", "efficiency_loop")
-    return [f"{row[k]:.3f}" if row.get(k) is not None else "–" for k in keys]
+    return [_figure(row, k, 3) if row.get(k) is not None else "–" for k in keys]
+
+
+def _mean_efficiency(rows):
+    """Mean efficiency of summary rows and, where any was sampled, the half-width of its 95 % interval.
+
+    The rows' frames are sampled independently, so the half-widths add in quadrature.
+    """
+    from simt.sampling import half_width
+
+    mean = float(np.mean([r["efficiency"] for r in rows]))
+    if not any(_sampled(r) for r in rows):
+        return mean, None
+    halves = [half_width(r["efficiency"], r["efficiency_ci"]) if _sampled(r) else 0.0 for r in rows]
+    return mean, float(np.sqrt(np.sum(np.square(halves)))) / len(rows)
+
+
+def _sampling(study, cells):
+    """What the report says about sampling: nothing where every frame was simulated whole."""
+    rows = [c["summary"][0] for c in cells]
+    if not any(_sampled(r) for r in rows):
+        return []
+    n = sorted({(r["windows_sampled"], r["windows"]) for r in rows})
+    counts = ", ".join(f"{a} of {b}" for a, b in n)
+    return [f"Sampled: each frame's warps were simulated in a fraction {study.sample:g} of its dispatch windows "
+            f"({rows[0]['window_items']:,} work-items, one fill of the preset's GPU; {counts} windows), each after "
+            "a warm-up window, and every ratio is given as the estimate ± the half-width of its 95 % interval "
+            "over windows (bootstrap-t; sampling error only, see `simt/sampling.py`). Step and request counts "
+            "are those of the sampled windows."]
 
 
 def _weight_tables(cells):
@@ -145,14 +190,20 @@ def _figure_efficiency(study, cells, path):
         for structure in study.structures:
             widths = [1]
             effs = [1.0]
+            errs = [0.0]
             for w in study.simd:
-                vals = [c["summary"][0]["efficiency"] for c in cells
+                rows = [c["summary"][0] for c in cells
                         if c["width"] == w and c["job"]["rays"] == rays and c["job"]["structure"] == structure]
-                if vals:
+                if rows:
+                    mean, half = _mean_efficiency(rows)
                     widths.append(w)
-                    effs.append(float(np.mean(vals)))
+                    effs.append(mean)
+                    errs.append(half or 0.0)
             if len(widths) > 1:
-                ax.plot(widths, effs, marker="o", label=structure)
+                if any(errs):
+                    ax.errorbar(widths, effs, yerr=errs, marker="o", capsize=2, label=structure)
+                else:
+                    ax.plot(widths, effs, marker="o", label=structure)
         ax.set_xscale("log", base=2)
         ax.set_title(rays)
         ax.set_xlabel("SIMD width")
@@ -253,6 +304,7 @@ def write_report(study, out, keys=None):
     parts = [
         f"# Study `{study.name}`",
         study.description,
+        *_sampling(study, cells),
         f"Device: {manifest['device']} ({manifest['compute_units']} compute units). Image {study.image[0]} x "
         f"{study.image[1]}, {study.samples} rays per pixel for soft shadows and AO{fewer}, short stack of {study.stack}. "
         f"Simulated with the `{preset}` cache preset. {done} of {n_jobs} cells done. Reproduce with "
@@ -272,9 +324,9 @@ def write_report(study, out, keys=None):
         _grid_table(study, at_hw, lambda c: c["timing"]["median_seconds"] * 1e3, lambda v: f"{v:.1f}"),
         f"## Cache hit rates at W = {hw} (L1 / L2, achieved occupancy)",
         # Cells simulated before occupancy was modelled have none.
-        _grid_table(study, at_hw, lambda c: (c["summary"][0]["l1_hit_rate"], c["summary"][0]["l2_hit_rate"],
-                                             c["summary"][0].get("occupancy", float("nan"))),
-                    lambda v: f"{v[0]:.2f} / {v[1]:.2f} ({v[2]:.2f})"),
+        _grid_table(study, at_hw, lambda c: c["summary"][0],
+                    lambda r: f"{_figure(r, 'l1_hit_rate', 2)} / {_figure(r, 'l2_hit_rate', 2)} "
+                              f"({r.get('occupancy', float('nan')):.2f})"),
         "## Tree statistics",
     ]
     trees = {}
@@ -287,7 +339,8 @@ def write_report(study, out, keys=None):
     parts.append(_table(["scene", "res", "structure", "voxels", "interior", "leaves", "empty", "node B", "MiB",
                          "leaf depth", "variance", "max depth"], rows))
     parts.append("## Efficiency against SIMD width")
-    parts.append("Mean over scenes and resolutions; W = 1 is 1 by definition.")
+    parts.append("Mean over scenes and resolutions; W = 1 is 1 by definition."
+                 + (" Intervals of sampled frames combined as independent." if _sampling(study, cells) else ""))
     _figure_efficiency(study, cells, out / "efficiency_vs_width.png")
     parts.append("![efficiency against SIMD width](efficiency_vs_width.png)")
     header = ["structure", "rays"] + [f"W={w}" for w in study.simd]
@@ -296,9 +349,13 @@ def write_report(study, out, keys=None):
         for r in study.rays:
             vals = []
             for w in study.simd:
-                v = [c["summary"][0]["efficiency"] for c in cells
+                v = [c["summary"][0] for c in cells
                      if c["width"] == w and c["job"]["structure"] == s and c["job"]["rays"] == r]
-                vals.append(f"{np.mean(v):.3f}" if v else "–")
+                if not v:
+                    vals.append("–")
+                    continue
+                mean, half = _mean_efficiency(v)
+                vals.append(f"{mean:.3f}" if half is None else f"{mean:.3f} ± {half:.3f}")
             rows.append([s, r] + vals)
     parts.append(_table(header, rows))
     shown = _heatmaps(study, out, cells, out / "heatmaps.png")

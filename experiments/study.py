@@ -1,12 +1,14 @@
 """Study descriptions (TOML in ``experiments/studies/``), checked whole before anything runs.
 
-Keys (all required but ``description``, ``device``, ``stack``, ``seed`` and
-``repeats``): ``name``, ``scenes`` (scene specs, see
+Keys (all required but ``description``, ``device``, ``stack``, ``seed``,
+``repeats`` and ``sample``): ``name``, ``scenes`` (scene specs, see
 :func:`accel.scenes.description.load_scene`), ``resolutions``, ``structures``, ``rays``,
 ``samples`` (rays per pixel of soft shadows and AO), ``image`` ([width,
 height]), ``simd`` (widths), ``hardware_width`` (the width of the coherency
 table; one of ``simd``), ``presets`` (cache presets), ``device`` (OpenCL
-device name; default PoCL's CPU), ``stack``, ``seed``, ``repeats``.
+device name; default PoCL's CPU), ``stack``, ``seed``, ``repeats``, and
+``sample`` (the fraction in (0, 1] of each frame's dispatch windows that is
+traced and simulated, :mod:`simt.sampling`; default 1, the whole frame).
 """
 
 import tomllib
@@ -18,7 +20,9 @@ from accel.scenes.description import load_scene
 from accel.builders.trees import STRUCTURES
 from accel.voxels.voxelize import check_resolution
 from simt.presets import PRESETS
+from simt.sampling import check_sample, check_sample_widths
 from traversal.ray_types import RAY_TYPES
+from traversal.tracer import TILE
 
 STUDIES_DIR = Path(__file__).parent / "studies"
 
@@ -42,6 +46,7 @@ class Study:
     stack: int
     seed: int
     repeats: int
+    sample: float
     source: str
     text: str
 
@@ -49,9 +54,9 @@ class Study:
 _FIELDS = {
     "name": str, "description": str, "scenes": list, "resolutions": list, "structures": list, "rays": list,
     "samples": int, "image": list, "simd": list, "hardware_width": int, "presets": list, "device": str,
-    "stack": int, "seed": int, "repeats": int,
+    "stack": int, "seed": int, "repeats": int, "sample": (int, float),
 }
-_OPTIONAL = {"description": "", "device": "", "stack": 8, "seed": 0, "repeats": 3}
+_OPTIONAL = {"description": "", "device": "", "stack": 8, "seed": 0, "repeats": 3, "sample": 1.0}
 
 
 def _fail(path, field, message):
@@ -125,7 +130,8 @@ def load_study(spec, scenes=None):
                 continue
             _fail(path, key, "missing")
         if not isinstance(data[key], kind) or isinstance(data[key], bool):
-            _fail(path, key, f"expected {kind.__name__}, got {type(data[key]).__name__} {data[key]!r}")
+            expected = kind.__name__ if isinstance(kind, type) else "a number"
+            _fail(path, key, f"expected {expected}, got {type(data[key]).__name__} {data[key]!r}")
     names = {}
     for spec_ in data["scenes"]:
         if not isinstance(spec_, str):
@@ -154,12 +160,23 @@ def load_study(spec, scenes=None):
         _fail(path, "image", f"expected [width, height], got {data['image']!r}")
     for key, low, high in (("samples", 1, 1024), ("stack", 1, 64), ("repeats", 1, 100), ("seed", 0, 2**32 - 1)):
         _ints(path, key, [data[key]], low, high)
+    try:
+        check_sample(data["sample"], name="")
+    except InputError as err:
+        _fail(path, "sample", str(err))
+    presets = _choices(path, "presets", data["presets"], tuple(PRESETS))
+    if data["sample"] < 1:
+        for preset in presets:
+            try:
+                check_sample_widths(simd, PRESETS[preset], TILE * TILE)
+            except InputError as err:
+                _fail(path, "simd", str(err))
     return Study(
         name=data["name"], description=data["description"], scenes=tuple(data["scenes"]),
         resolutions=tuple(sorted(data["resolutions"])), structures=_choices(path, "structures", data["structures"],
                                                                              STRUCTURES),
         rays=_choices(path, "rays", data["rays"], RAY_TYPES), samples=data["samples"], image=image,
         simd=tuple(sorted(set(simd))), hardware_width=data["hardware_width"],
-        presets=_choices(path, "presets", data["presets"], tuple(PRESETS)), device=data["device"],
-        stack=data["stack"], seed=data["seed"], repeats=data["repeats"], source=_source(spec, path), text=text,
+        presets=presets, device=data["device"], stack=data["stack"], seed=data["seed"], repeats=data["repeats"],
+        sample=float(data["sample"]), source=_source(spec, path), text=text,
     )

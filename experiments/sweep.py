@@ -81,7 +81,7 @@ def run_job(job, study, out, cache, key):
         label = f"{src.name} {job.resolution} {job.structure} {job.rays}"
         rows = simulate_frame(src, job.structure, job.rays, study.simd, preset=preset,
                               out=scratch if i == 0 else None, spp=spp, stack_size=study.stack, seed=study.seed,
-                              image=study.image, tracer=tracer,
+                              image=study.image, tracer=tracer, sample=study.sample,
                               progress=lambda done, total: cache.status(f"{label}: simulated {done / total:.0%}"))
         for row in rows:
             summaries.setdefault(row["width"], []).append(row)

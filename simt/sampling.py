@@ -11,8 +11,8 @@ Windows
     and at a wider one fewer.  A sampled width must divide the window
     (:func:`check_sample_widths`), so that every warp lies in one window.
 Choice
-    ``n = ceil(F * N)`` of the frame's ``N`` windows (at least 2, at most
-    ``N``), drawn without replacement by a generator seeded with the run's
+    ``n = ceil(F * N)`` of the frame's ``N`` windows (at least
+    :data:`MIN_WINDOWS`, at most ``N``), drawn without replacement by a generator seeded with the run's
     seed (:func:`choose_windows`).  Only the chosen windows and their warm-up
     windows are traced (:func:`window_ranges`), at most ``2n``, so the cost of
     tracing falls with ``F`` as well as that of simulating; for secondary
@@ -58,17 +58,14 @@ Estimator
     efficiency drops), and the symmetric ``r +- t(0.975, n-1) se`` covered
     the frame's efficiency in 86-90 % of the draws of 5-15 windows where
     the bootstrap-t covered 89-93 % (the KD tree's primary rays, the
-    hardest case of ``tests/test_sampling.py``); with fewer than
-    :data:`BOOTSTRAP_MIN` windows, too few to resample, it is the
-    symmetric interval.  Either is not clipped to the metric's range, and
-    the finite-population correction makes it of zero width when every
-    window is simulated.
+    hardest case of ``tests/test_sampling.py``).  The interval is not
+    clipped to the metric's range; the finite-population correction makes
+    it of zero width when every window is simulated.
 """
 
 import math
 
 import numpy as np
-from scipy.stats import t as student_t
 
 from accel.util.errors import InputError
 
@@ -78,8 +75,9 @@ LEVEL = 0.95
 RESAMPLES = 1999
 """Bootstrap resamples of an interval."""
 
-BOOTSTRAP_MIN = 5
-"""Fewest sampled windows for a bootstrap-t interval; below, the symmetric Student-t one."""
+MIN_WINDOWS = 5
+"""Fewest windows a sampled run draws: with fewer, resamples are too few and too alike to bound a ratio
+(of two windows, a zero-width interval wherever one of them has none of a ratio's denominator)."""
 
 RATIOS = {
     "efficiency": ("weighted_active", "weighted_issued"),
@@ -117,10 +115,16 @@ def window_items(preset, group_items):
 
 
 def check_sample(value, name="--sample"):
-    """``value`` as a float if it is a fraction in (0, 1]; else :class:`InputError` naming it."""
+    """``value`` as a float if it is a fraction in (0, 1]; else :class:`InputError` naming it (as ``name``)."""
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 < value <= 1.0:
-        raise InputError(f"{name} {value!r}: expected a fraction of the frame's dispatch windows in (0, 1]")
+        named = f"{name} {value!r}" if name else repr(value)
+        raise InputError(f"{named}: expected a fraction of the frame's dispatch windows in (0, 1]")
     return float(value)
+
+
+def half_width(value, interval):
+    """The larger distance from ``value`` to either bound of its ``interval``: what a report prints after "±"."""
+    return max(interval[1] - value, value - interval[0])
 
 
 def check_sample_widths(widths, preset, group_items):
@@ -128,8 +132,8 @@ def check_sample_widths(widths, preset, group_items):
     items = window_items(preset, group_items)
     for w in widths:
         if items % w:
-            raise InputError(f"--sample: SIMD width {w} does not divide the {items} work-items of a "
-                             f"{preset.name} dispatch window; sampled widths must (powers of two up to "
+            raise InputError(f"SIMD width {w} does not divide the {items} work-items of a {preset.name} "
+                             f"dispatch window, as the widths of a sampled run must (powers of two up to "
                              f"{items & -items} do)")
 
 
@@ -139,14 +143,15 @@ def n_windows(n_items, items):
 
 
 def choose_windows(total, fraction, seed):
-    """The windows a run samples: ``ceil(fraction * total)`` of ``0 .. total-1`` (2 at least), ascending.
+    """The windows a run samples: ``ceil(fraction * total)`` of ``0 .. total-1`` (:data:`MIN_WINDOWS` at least),
+    ascending.
 
     Returns
     -------
     (n,) int64
         Window indices; all of them where ``n`` reaches ``total``.
     """
-    n = min(total, max(2, math.ceil(fraction * total)))
+    n = min(total, max(MIN_WINDOWS, math.ceil(fraction * total)))
     if n == total:
         return np.arange(total, dtype=np.int64)
     rng = np.random.default_rng([int(seed), _SALT])
@@ -203,25 +208,27 @@ def ratio_interval(estimate, y, x, total, seed, level=LEVEL):
     Returns
     -------
     [float, float]
-        Lower and upper bound; ``[estimate, estimate]`` where ``n == N``, and
-        nan bounds where the estimate is nan.
+        Lower and upper bound; ``[estimate, estimate]`` where ``n == N`` or
+        every sampled window has the same ratio; nan bounds where the
+        estimate is nan or fewer than two sampled windows have any of the
+        denominator (one window's ratio says nothing of the others').
     """
     y, x = np.asarray(y, dtype=np.float64), np.asarray(x, dtype=np.float64)
     n = len(y)
     if n == total or not math.isfinite(estimate):
         return [estimate, estimate]
+    if np.count_nonzero(x) < 2:
+        return [math.nan, math.nan]
     se = math.sqrt(1.0 - n / total) * float(_standard_errors(np.float64(estimate), y, x))
     if se == 0:
         return [estimate, estimate]
-    if n < BOOTSTRAP_MIN:
-        half = float(student_t.ppf(0.5 + level / 2, n - 1)) * se
-        return [estimate - half, estimate + half]
     pick = np.random.default_rng([int(seed), _SALT, 1]).integers(0, n, (RESAMPLES, n))
     yb, xb = y[pick], x[pick]
-    rb = yb.sum(axis=1) / xb.sum(axis=1)
+    # A resample of windows without any of the denominator has no ratio, one of a window over and over no
+    # spread: neither says anything of the ratio's.
     with np.errstate(divide="ignore", invalid="ignore"):
+        rb = yb.sum(axis=1) / xb.sum(axis=1)
         tb = (rb - estimate) / _standard_errors(rb, yb, xb)
-    # A resample of one window over and over has no spread: it says nothing of the ratio's.
     q_lo, q_hi = np.quantile(tb[np.isfinite(tb)], [0.5 - level / 2, 0.5 + level / 2])
     return [estimate - float(q_hi) * se, estimate - float(q_lo) * se]
 

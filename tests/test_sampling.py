@@ -1,7 +1,5 @@
 """Sampled simulation (simt.sampling): the windows it traces, its counts, and the coverage of its intervals."""
 
-import math
-
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
@@ -40,9 +38,10 @@ def test_a_window_fills_every_unit_of_its_preset_once():
 
 
 def test_windows_are_drawn_by_the_seed_without_replacement():
-    for total, fraction in [(150, 0.1), (9, 0.1), (30, 0.5), (7, 0.99), (1, 0.3)]:
+    # ceil(F N) of N, at least MIN_WINDOWS (5), at most N.
+    for total, fraction, n in [(150, 0.1, 15), (200, 0.101, 21), (9, 0.1, 5), (30, 0.5, 15), (7, 0.99, 7),
+                               (3, 0.3, 3)]:
         got = choose_windows(total, fraction, seed=4)
-        n = min(total, max(2, math.ceil(fraction * total)))
         assert len(got) == len(np.unique(got)) == n and np.all(np.diff(got) > 0)
         assert 0 <= got.min() and got.max() < total
         np.testing.assert_array_equal(got, choose_windows(total, fraction, seed=4))
@@ -51,7 +50,7 @@ def test_windows_are_drawn_by_the_seed_without_replacement():
     # Every window is as likely as any other.
     hits = np.bincount(np.concatenate([choose_windows(40, 0.25, s) for s in range(2000)]), minlength=40)
     expected = 2000 * 10 / 40
-    assert np.all(np.abs(hits - expected) < 5 * math.sqrt(expected))
+    assert np.all(np.abs(hits - expected) < 5 * np.sqrt(expected))
 
 
 @pytest.mark.parametrize("value", [0, 0.0, -0.1, 1.5, float("nan"), True, "0.1"])
@@ -72,10 +71,13 @@ def test_an_interval_has_zero_width_when_every_window_is_in_it_or_windows_agree(
     y = 0.3 * x + rng.normal(0, 0.1, 12)
     r = y.sum() / x.sum()
     assert ratio_interval(r, y, x, total=12, seed=0) == [r, r]
-    for n in (3, 12):
+    for n in (5, 12):
         lo, hi = ratio_interval(y[:n].sum() / x[:n].sum(), y[:n], x[:n], total=40, seed=0)
         assert lo < y[:n].sum() / x[:n].sum() < hi
     assert ratio_interval(0.3, 0.3 * x, x, total=40, seed=0) == pytest.approx([0.3, 0.3], abs=1e-15)
+    # A ratio whose denominator only one sampled window has is not bounded by the others.
+    alone = np.array([0.0, 0.0, 2.0, 0.0, 0.0])
+    assert np.isnan(ratio_interval(0.5, alone / 4, alone, total=40, seed=0)).all()
 
 
 def test_the_cache_model_replays_warps_with_gaps_like_the_same_warps_without():

@@ -47,10 +47,14 @@ def test_shipped_studies_are_valid():
     ('scenes = ["missing/scene.toml"]', "scenes:"),
     ('hardware_width = 32', "hardware_width: 32 is not one of simd"),
     ('resolutions = [0]', "resolutions:"),
+    ('sample = 0', "sample: 0: expected a fraction of the frame's dispatch windows in \\(0, 1\\]"),
+    ('sample = 1.5', "sample: 1.5: expected a fraction"),
+    ('sample = "all"', "sample: expected a number, got str 'all'"),
+    ('sample = 0.5\nsimd = [8, 48, 64]', "simd: SIMD width 48 does not divide the 112640 work-items"),
 ])
 def test_a_bad_study_is_rejected_before_anything_runs(tmp_path, change, message):
-    key = change.split(" =")[0]
-    lines = [line for line in TINY.strip().splitlines() if not line.startswith(key + " ")]
+    keys = [line.split(" =")[0] for line in change.splitlines()]
+    lines = [line for line in TINY.strip().splitlines() if line.split(" =")[0] not in keys]
     path = write(tmp_path, "\n".join(lines + [change]))
     with pytest.raises(InputError, match=message):
         load_study(str(path))
@@ -235,3 +239,27 @@ def test_the_report_shows_only_the_studys_cells(tmp_path):
     report = (out / "REPORT.md").read_text()
     assert f"{len(study_jobs(fewer))} of {len(study_jobs(fewer))} cells done" in report
     assert "octree" not in report.split("## Tree statistics")[1].split("##")[0]
+
+
+def test_a_sampled_study_prints_intervals_and_keys_its_cells_by_the_fraction(tmp_path):
+    from experiments.cells import settings_key
+    from experiments.sweep import run_study
+    from simt.sampling import half_width
+
+    # 1024 x 704 is seven gcn-w9100 dispatch windows: five of them sampled at one half.
+    text = TINY.replace('structures = ["bvh", "octree"]', 'structures = ["bvh"]').replace(
+        'rays = ["primary", "ao"]', 'rays = ["primary"]').replace("image = [32, 16]", "image = [1024, 704]").replace(
+        "simd = [8, 64]", "simd = [64]")
+    study = load_study(str(write(tmp_path, text + "sample = 0.5\n")))
+    assert study.sample == 0.5 and settings_key(study) != settings_key(load_study(str(write(tmp_path, text))))
+    out = tmp_path / "out"
+    run_study(study, out, quiet=True)
+    (job,) = study_jobs(study)
+    row = json.loads(cell_path(out, job, 64).read_text())["summary"][0]
+    assert (row["sample"], row["windows_sampled"], row["windows"]) == (0.5, 5, 7)
+    lo, hi = row["efficiency_ci"]
+    assert lo < row["efficiency"] < hi
+    report = (out / "REPORT.md").read_text()
+    assert f"{row['efficiency']:.3f} ± {half_width(row['efficiency'], row['efficiency_ci']):.3f} / " in report
+    assert f"{row['l1_hit_rate']:.2f} ± {half_width(row['l1_hit_rate'], row['l1_hit_rate_ci']):.2f} / " in report
+    assert "5 of 7 windows" in report
