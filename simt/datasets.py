@@ -43,6 +43,14 @@ still in progress.
     ``block`` int16, ``name``, ``doc``, ``weight`` float64 (the weights of
     the run's structure and ray type), ``ipdom`` int16, ``ipdom_name``, ``buffer`` (or null),
     ``successors`` (list of block names).
+``windows`` (per width, sampled runs only)
+    one row per sampled dispatch window (:mod:`simt.sampling`): ``window``
+    int64, ``first_lane`` int64, and the sums of :data:`simt.sampling.COUNTS`
+    over its warps' steps (``weighted_active``, ``weighted_issued``,
+    ``loop_active``, ``loop_issued`` float64; ``active``, ``lane_slots``,
+    ``requests``, ``lines``, ``l1_hits``, ``l1_misses``, ``l2_hits``
+    int64): the numerators and denominators the summary's intervals come
+    from.
 ``summary``
     one row per (scene, resolution, structure, rays, width, preset): see
     :func:`simt.run.simulate_frame`.

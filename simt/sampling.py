@@ -12,13 +12,14 @@ Windows
     (:func:`check_sample_widths`), so that every warp lies in one window.
 Choice
     ``n = ceil(F * N)`` of the frame's ``N`` windows (at least
-    :data:`MIN_WINDOWS`, at most ``N``), drawn without replacement by a generator seeded with the run's
-    seed (:func:`choose_windows`).  Only the chosen windows and their warm-up
-    windows are traced (:func:`window_ranges`), at most ``2n``, so the cost of
-    tracing falls with ``F`` as well as that of simulating; for secondary
-    rays the untraced first pass (the primary hits the secondary rays start
-    from) still covers the whole frame.  With ``n = N`` the run is the
-    unsampled one, number for number.
+    :data:`MIN_WINDOWS`, at most ``N``), drawn without replacement by a
+    generator seeded with the run's seed (:func:`choose_windows`).  Only the
+    chosen windows and their warm-up windows are traced
+    (:func:`window_ranges`), at most ``2n``, so the cost of tracing falls
+    with ``F`` as well as that of simulating; for secondary rays the
+    untraced first pass (the primary hits the secondary rays start from)
+    still covers the whole frame.  With ``n = N`` the run is the unsampled
+    one, number for number.
 Cache model state
     The traced windows go one after another, in frame order, through one
     cache model, and each sampled window is preceded by its predecessor in
@@ -31,14 +32,16 @@ Cache model state
     spend its whole life draining: occupancy falling from full to nothing,
     fewer co-resident warps sharing each L1, every line a compulsory miss.
     Kept warm but without warm-up, a window starts with the lines of
-    another part of the image.  On the built-in room (KD tree, primary
-    rays, 150 windows of a 2-unit preset with an 8 KiB L2, 30 draws of 15
-    windows) the frame's L2 hit rate of 0.94 came out 0.72 cold, 0.89 warm
-    and 0.925 with the warm-up; L1 hit rates were within 0.01 warm, 0.08
-    cold.  What is left, lines an L2 keeps from further back than one
-    window, is the smaller the more traffic a window makes against the L2's
-    size (a ``gcn-w9100`` window is 112,640 rays against 16,384 lines).
-    This bias is not in the intervals (they are sampling error only), and
+    another part of the image.  On the built-in room at 64 (KD tree,
+    primary rays, W = 64, 150 windows of a 2-unit preset with a 1 KiB L1
+    and an 8 KiB L2, 30 draws of 15 windows) the frame's L1 and L2 hit
+    rates of 0.751 and 0.938 came out 0.836 and 0.719 cold, 0.767 and 0.889
+    warm, 0.758 and 0.925 with the warm-up.  What is left, lines an L2
+    keeps from further back than one window, is the smaller the more
+    traffic a window makes against the L2's size: with ``gcn-w9100`` (the
+    room at 128, 2560 x 1440, 33 windows, six draws of four) the frame's
+    0.950 and 0.984 came out 0.943-0.962 and 0.967-0.990, inside the
+    sampling error.  This bias is not in the intervals (they are sampling error only), and
     the intervals of the cache ratios treat windows as independent though
     their caches are not; efficiencies do not depend on the cache model at
     all.
@@ -56,9 +59,12 @@ Estimator
     seed (Efron & Tibshirani, *An Introduction to the Bootstrap*, section
     12.5).  Windows' ratios are skewed (a few costly windows where the
     efficiency drops), and the symmetric ``r +- t(0.975, n-1) se`` covered
-    the frame's efficiency in 86-90 % of the draws of 5-15 windows where
+    the frame's efficiency in 85-90 % of the draws of 5-15 windows where
     the bootstrap-t covered 89-93 % (the KD tree's primary rays, the
-    hardest case of ``tests/test_sampling.py``).  The interval is not
+    hardest case of ``tests/test_sampling.py``).  Over the three structures,
+    primary and AO rays and W = 8, 32, 64 of that room (1000 draws each), the
+    bootstrap-t covered it in 89-96 % of draws of 8 windows, 91-97 % of 15
+    and 93-96 % of 30.  The interval is not
     clipped to the metric's range; the finite-population correction makes
     it of zero width when every window is simulated.
 """
