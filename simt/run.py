@@ -25,8 +25,8 @@ from traversal.tracer import TILE, Tracer
 from .cache import CacheModel
 from .datasets import DatasetWriter, mask_columns
 from .presets import get_preset
-from .sampling import RATIOS, WindowCounts, check_sample, check_sample_widths, choose_windows, n_windows, window_items, \
-    window_ranges
+from .sampling import (RATIOS, WindowCounts, check_sample, check_sample_widths, choose_windows, n_windows,
+                       window_items, window_ranges)
 from .warps import check_width, simulate_warps
 
 LANE_COUNTS = {"samples": "sample", "interior": "interior", "leaves": "leaf", "voxels": "voxel", "pushes": "push",
@@ -232,7 +232,8 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
         ``sample`` (the fraction asked for), ``window_items`` (work-items per
         dispatch window, :func:`simt.sampling.window_items`), ``windows``
         (the frame's), ``windows_sampled`` and ``sampled_windows`` (their
-        indices); ``weights`` (the weight table: the preset's
+        indices), ``traced_lanes`` (work-items traced: with the warm-up
+        windows'); ``weights`` (the weight table: the preset's
         target, or the name of the ``weights`` file); ``efficiency`` (sum of
         weight x active lanes over sum of weight x W, over all issued steps),
         ``efficiency_unweighted`` (the same with every weight 1) and
@@ -256,7 +257,9 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
         ``lines_per_request`` and the hit rates) has ``M_ci``, its 95 %
         interval [low, high] over the sampled windows; the counts (``steps``,
         ``lines``, the bytes, ``block_steps`` ...) are those of the sampled
-        windows, and ``occupancy`` that of their stream, with no interval.
+        windows, and ``occupancy`` that of the stream of traced windows, with
+        no interval.  A sampled run with ``out`` also writes the ``windows``
+        dataset (:mod:`simt.datasets`).
     """
     sample = check_sample(sample)
     lane_events = check_lane_events(lane_events)

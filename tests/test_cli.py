@@ -74,6 +74,10 @@ def test_render_rejects_a_bad_device_without_output(tmp_path, capsys):
     ["render", "builtin:room", "--structure", "bvh", "--rays", "primary", "--seed", str(2**32)],
     ["simulate", "builtin:room", "--structure", "bvh", "--rays", "primary", "--simd", "2000"],
     ["simulate", "builtin:room", "--structure", "bvh", "--rays", "primary", "--preset", "nosuch"],
+    ["simulate", "builtin:room", "--structure", "bvh", "--rays", "primary", "--sample", "0"],
+    ["simulate", "builtin:room", "--structure", "bvh", "--rays", "primary", "--sample", "1.5"],
+    ["simulate", "builtin:room", "--structure", "bvh", "--rays", "primary", "--sample", "nan"],
+    ["simulate", "builtin:room", "--structure", "bvh", "--rays", "primary", "--sample", "0.5", "--simd", "96"],
 ])
 def test_out_of_range_options_are_usage_errors(tmp_path, capsys, argv):
     assert main(argv + ["-o", str(tmp_path / "out")]) == 2

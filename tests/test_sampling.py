@@ -238,3 +238,19 @@ def test_the_frame_efficiency_lies_in_95_percent_of_the_intervals_at_one_tenth(r
             # Binomial: 95 % of 200 is 190 +- 3.1.  The bounds leave room for the estimator's shortfall on skewed
             # windows (simt.sampling); intervals too wide to say anything would cover every time.
             assert 0.88 * COVERAGE_SEEDS <= covered <= 0.99 * COVERAGE_SEEDS, (w, metric, covered)
+
+
+def test_simulate_prints_the_intervals_of_a_sampled_frame(tmp_path, capsys, monkeypatch):
+    from experiments.cli import main
+
+    monkeypatch.setitem(PRESETS, "tiny", TINY)
+    out = tmp_path / "sim"
+    assert main(["simulate", "builtin:room", "--res", "32", "--structure", "bvh", "--rays", "primary", "--width",
+                 "160", "--height", "96", "--simd", "32", "--preset", "tiny", "--sample", "0.2", "--quiet",
+                 "-o", str(out)]) == 0
+    printed = capsys.readouterr().out
+    row = pq.read_table(out / "summary").to_pylist()[0]
+    assert (row["windows_sampled"], row["windows"], row["sample"]) == (6, 30, 0.2)
+    assert "sampled 6 of 30 dispatch windows" in printed
+    lo, hi = row["efficiency_ci"]
+    assert f"{row['efficiency']:.3f}±{max(hi - row['efficiency'], row['efficiency'] - lo):.3f}" in printed
