@@ -117,7 +117,7 @@ def _sampling(study, cells):
             f"({rows[0]['window_items']:,} work-items, one fill of the preset's GPU; {counts} windows), each after "
             "a warm-up window, and every ratio is given as the estimate ± the half-width of its 95 % interval "
             "over windows (bootstrap-t; sampling error only, see `simt/sampling.py`). Step and request counts "
-            "are those of the sampled windows."]
+            "are those of the sampled windows; `data/windows` holds each sampled window's counts."]
 
 
 def _weight_tables(cells):

@@ -98,7 +98,7 @@ RATIOS = {
 
 COUNTS = ("weighted_active", "weighted_issued", "active", "lane_slots", "loop_active", "loop_issued", "requests",
           "lines", "l1_hits", "l1_misses", "l2_hits")
-"""What :class:`WindowCounts` sums per window (see :meth:`WindowCounts.add`)."""
+"""What :class:`WindowCounts` sums per window (see :meth:`WindowCounts.count`)."""
 
 _WEIGHTED = {"weighted_active", "weighted_issued", "loop_active", "loop_issued"}
 """The counts of :data:`COUNTS` that are sums of weights (the others are integers)."""
@@ -126,11 +126,6 @@ def check_sample(value, name="--sample"):
         named = f"{name} {value!r}" if name else repr(value)
         raise InputError(f"{named}: expected a fraction of the frame's dispatch windows in (0, 1]")
     return float(value)
-
-
-def half_width(value, interval):
-    """The larger distance from ``value`` to either bound of its ``interval``: what a report prints after "±"."""
-    return max(interval[1] - value, value - interval[0])
 
 
 def check_sample_widths(widths, preset, group_items):
@@ -237,6 +232,11 @@ def ratio_interval(estimate, y, x, total, seed, level=LEVEL):
         tb = (rb - estimate) / _standard_errors(rb, yb, xb)
     q_lo, q_hi = np.quantile(tb[np.isfinite(tb)], [0.5 - level / 2, 0.5 + level / 2])
     return [estimate - float(q_hi) * se, estimate - float(q_lo) * se]
+
+
+def half_width(value, interval):
+    """The larger distance from ``value`` to either bound of its ``interval``: what a report prints after "±"."""
+    return max(interval[1] - value, value - interval[0])
 
 
 class WindowCounts:
