@@ -39,9 +39,9 @@ Cache model state
     warm, 0.758 and 0.925 with the warm-up.  What is left, lines an L2
     keeps from further back than one window, is the smaller the more
     traffic a window makes against the L2's size: with ``gcn-w9100`` (the
-    room at 128, 2560 x 1440, 33 windows, six draws of four) the frame's
-    0.950 and 0.984 came out 0.943-0.962 and 0.967-0.990, inside the
-    sampling error.  This bias is not in the intervals (they are sampling error only), and
+    room at 128, 2560 x 1440, W = 64, 33 windows, six draws of five) the
+    frame's 0.950 and 0.984 came out 0.944-0.962 (mean 0.951) and
+    0.967-0.989 (mean 0.984), inside the sampling error.  This bias is not in the intervals (they are sampling error only), and
     the intervals of the cache ratios treat windows as independent though
     their caches are not; efficiencies do not depend on the cache model at
     all.
@@ -61,10 +61,12 @@ Estimator
     efficiency drops), and the symmetric ``r +- t(0.975, n-1) se`` covered
     the frame's efficiency in 85-90 % of the draws of 5-15 windows where
     the bootstrap-t covered 89-93 % (the KD tree's primary rays, the
-    hardest case of ``tests/test_sampling.py``).  Over the three structures,
-    primary and AO rays and W = 8, 32, 64 of that room (1000 draws each), the
-    bootstrap-t covered it in 89-96 % of draws of 8 windows, 91-97 % of 15
-    and 93-96 % of 30.  The interval is not
+    hardest case of ``tests/test_sampling.py``), at the price of wider
+    intervals (median width 1.4 times the symmetric one's of 5 windows, 1.2
+    times of 15, and a long tail of very wide ones from few windows).  Over
+    the three structures, primary and AO rays and W = 8, 32, 64 of that
+    room (1000 draws each), the bootstrap-t covered it in 89-96 % of draws
+    of 8 windows, 91-97 % of 15 and 93-96 % of 30.  The interval is not
     clipped to the metric's range; the finite-population correction makes
     it of zero width when every window is simulated.
 """
