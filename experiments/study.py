@@ -1,7 +1,7 @@
 """Study descriptions (TOML in ``experiments/studies/``), checked whole before anything runs.
 
 Keys (all required but ``description``, ``device``, ``stack``, ``seed``,
-``repeats``, ``step_datasets`` and ``lane_maps``): ``name``, ``scenes`` (scene specs, see
+``repeats``, ``step_datasets``, ``lane_maps`` and ``sample``): ``name``, ``scenes`` (scene specs, see
 :func:`accel.scenes.description.load_scene`), ``resolutions``, ``structures``, ``rays``,
 ``samples`` (rays per pixel of soft shadows and AO), ``image`` ([width,
 height]), ``simd`` (widths), ``hardware_width`` (the width of the coherency
@@ -9,7 +9,9 @@ table; one of ``simd``), ``presets`` (cache presets), ``device`` (OpenCL
 device name; default PoCL's CPU), ``stack``, ``seed``, ``repeats``, ``step_datasets`` (true: also write
 the per-step ``warp_steps`` dataset, which is as large as the simulation; default false), ``lane_maps``
 (which pixels share a warp, :mod:`traversal.lane_maps`: an axis of the study, every job run with each;
-default ``["morton8"]``, the first the one of the tables that do not compare lane maps).
+default ``["morton8"]``, the first the one of the tables that do not compare lane maps), and ``sample``
+(the fraction in (0, 1] of each frame's dispatch windows that is traced and simulated,
+:mod:`simt.sampling`; default 1, the whole frame).
 """
 
 import tomllib
@@ -21,6 +23,7 @@ from accel.scenes.description import load_scene
 from accel.builders.trees import STRUCTURES
 from accel.voxels.voxelize import check_resolution
 from simt.presets import PRESETS
+from simt.sampling import check_sample, check_sample_widths
 from traversal.lane_maps import DEFAULT_LANE_MAP, LANE_MAPS
 from traversal.ray_types import RAY_TYPES
 
@@ -47,6 +50,7 @@ class Study:
     seed: int
     repeats: int
     step_datasets: bool
+    sample: float
     source: str
     text: str
     lane_maps: tuple = (DEFAULT_LANE_MAP,)
@@ -55,10 +59,10 @@ class Study:
 _FIELDS = {
     "name": str, "description": str, "scenes": list, "resolutions": list, "structures": list, "rays": list,
     "samples": int, "image": list, "simd": list, "hardware_width": int, "presets": list, "device": str,
-    "stack": int, "seed": int, "repeats": int, "step_datasets": bool, "lane_maps": list,
+    "stack": int, "seed": int, "repeats": int, "step_datasets": bool, "lane_maps": list, "sample": (int, float),
 }
 _OPTIONAL = {"description": "", "device": "", "stack": 8, "seed": 0, "repeats": 3, "step_datasets": False,
-             "lane_maps": [DEFAULT_LANE_MAP]}
+             "lane_maps": [DEFAULT_LANE_MAP], "sample": 1.0}
 
 
 def _fail(path, field, message):
@@ -132,7 +136,8 @@ def load_study(spec, scenes=None):
                 continue
             _fail(path, key, "missing")
         if not isinstance(data[key], kind) or (kind is not bool and isinstance(data[key], bool)):
-            _fail(path, key, f"expected {kind.__name__}, got {type(data[key]).__name__} {data[key]!r}")
+            expected = kind.__name__ if isinstance(kind, type) else "a number"
+            _fail(path, key, f"expected {expected}, got {type(data[key]).__name__} {data[key]!r}")
     names = {}
     for spec_ in data["scenes"]:
         if not isinstance(spec_, str):
@@ -164,13 +169,25 @@ def load_study(spec, scenes=None):
     lane_maps = _choices(path, "lane_maps", data["lane_maps"], tuple(LANE_MAPS))
     if len(set(lane_maps)) != len(lane_maps):
         _fail(path, "lane_maps", f"{list(lane_maps)} names a lane map twice")
+    try:
+        check_sample(data["sample"], name="")
+    except InputError as err:
+        _fail(path, "sample", str(err))
+    presets = _choices(path, "presets", data["presets"], tuple(PRESETS))
+    if data["sample"] < 1:
+        for preset in presets:
+            for name in lane_maps:
+                try:
+                    check_sample_widths(simd, PRESETS[preset], LANE_MAPS[name].group_items)
+                except InputError as err:
+                    _fail(path, "simd", str(err))
     return Study(
         name=data["name"], description=data["description"], scenes=tuple(data["scenes"]),
         resolutions=tuple(sorted(data["resolutions"])), structures=_choices(path, "structures", data["structures"],
                                                                              STRUCTURES),
         rays=_choices(path, "rays", data["rays"], RAY_TYPES), samples=data["samples"], image=image,
         simd=tuple(sorted(set(simd))), hardware_width=data["hardware_width"],
-        presets=_choices(path, "presets", data["presets"], tuple(PRESETS)), device=data["device"],
-        stack=data["stack"], seed=data["seed"], repeats=data["repeats"], step_datasets=data["step_datasets"],
-        source=_source(spec, path), text=text, lane_maps=lane_maps,
+        presets=presets, device=data["device"], stack=data["stack"], seed=data["seed"], repeats=data["repeats"],
+        step_datasets=data["step_datasets"], sample=float(data["sample"]), source=_source(spec, path), text=text,
+        lane_maps=lane_maps,
     )

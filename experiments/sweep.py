@@ -102,7 +102,7 @@ def run_job(job, study, out, cache, key):
         rows = simulate_frame(src, job.structure, job.rays, study.simd, preset=preset,
                               out=scratch if i == 0 else None, spp=spp, stack_size=study.stack, seed=study.seed,
                               image=study.image, tracer=tracer, step_datasets=study.step_datasets,
-                              lane_map=job.lane_map,
+                              lane_map=job.lane_map, sample=study.sample,
                               progress=lambda done, total: cache.status(f"{label}: simulated {done / total:.0%}"))
         for row in rows:
             summaries.setdefault(row["width"], []).append(row)

@@ -1,11 +1,12 @@
 """One simulated frame: trace the kernel in batches, replay its warps at every width, write the datasets.
 
 One traced run feeds every requested SIMD width.  Work-items are traced in
-batches of ``batch_items``; a batch's complete warps are simulated at once
-and the lanes of an incomplete last warp wait for the next batch; the cache
-model keeps its unfinished warps for the next batch too (see
-:mod:`simt.cache`), so memory stays bounded by the batch and the resident
-warps, whatever the widths.
+batches of ``batch_items`` (with ``sample`` below 1, only those of the
+sampled dispatch windows: :mod:`simt.sampling`); a batch's complete warps
+are simulated at once and the lanes of an incomplete last warp wait for the
+next batch; the cache model keeps its unfinished warps for the next batch too
+(see :mod:`simt.cache`), so memory stays bounded by the batch and the
+resident warps, whatever the widths.
 """
 
 import time
@@ -24,6 +25,8 @@ from traversal.traces import CHUNK, LaneTraces
 from .cache import CacheModel
 from .datasets import DatasetWriter, mask_columns
 from .presets import get_preset
+from .sampling import (RATIOS, WindowCounts, check_sample, check_sample_widths, choose_windows, n_windows,
+                       window_items, window_ranges)
 from .warps import WarpSteps, check_width, simulate_warps
 
 LANE_COUNTS = {"samples": "sample", "interior": "interior", "leaves": "leaf", "voxels": "voxel", "pushes": "push",
@@ -46,6 +49,25 @@ def buffer_units(tree):
     return np.array([units[b] for b in BUFFERS], dtype=np.int64)
 
 
+def memory_layout(tree, cfg):
+    """Where the simulated warps read: the arguments of :func:`simt.warps.simulate_warps` that place requests.
+
+    Returns
+    -------
+    addr_base : (2,) int64
+        Byte address of each buffer of :data:`traversal.cfg.BUFFERS` (the
+        leaves after the nodes, on a 4 KiB boundary).
+    addr_unit : (2,) int64
+        :func:`buffer_units`.
+    block_bytes : (B,) int
+        Bytes each block of ``cfg`` reads.
+    """
+    nodes_bytes = -(-tree.nodes.nbytes // _BUFFER_ALIGN) * _BUFFER_ALIGN
+    block_bytes = np.array([tree.layout.size if n == "interior" else cfg.memory_bytes.get(n, 0) for n in cfg.names])
+    return np.array([0, nodes_bytes], dtype=np.int64), buffer_units(tree), block_bytes
+
+
+
 @dataclass
 class _WidthState:
     """Per-width accumulators and the lanes waiting for a complete warp (the cache model holds unfinished warps)."""
@@ -66,6 +88,7 @@ class _WidthState:
     l2_hits: int = 0
     block_steps: np.ndarray = None
     block_active: np.ndarray = None
+    windows: WindowCounts = None
 
 
 def _groups(spec):
@@ -117,9 +140,33 @@ def check_lane_events(spec, n_items=None, group_items=None):
     return spec
 
 
+def _write_lanes(writer, traces, count_cols, first, count, view, lane_events, addr_unit, lanes_map, group, n_blocks):
+    """The ``lanes`` rows of a traced batch, and its ``lane_events`` rows of the lanes ``lane_events`` selects."""
+    counts = traces.block_counts(n_blocks)
+    xy = lanes_map.pixels(first, count, view.width, view.height)
+    cols = {"lane": pa.array(np.arange(first, first + count)), "x": xy[:, 0], "y": xy[:, 1],
+            "events": traces.lengths.astype(np.int32)}
+    cols.update({k: counts[:, b] for k, b in count_cols.items()})
+    writer.write("lanes", pa.table(cols))
+    chosen = _lane_selection(lane_events, np.arange(first, first + count), group)
+    if chosen.any():
+        lanes_sel = np.nonzero(chosen)[0]
+        picked, _ = traces.compact(lanes_sel)
+        seq = np.concatenate([np.arange(n) for n in picked.lengths])
+        rows = np.repeat(lanes_sel, picked.lengths)
+        word = picked.pool[:, 0]
+        buf = ((word >> 8) & 0xFF).astype(np.int16)
+        buf[buf == 255] = -1
+        index = picked.pool[:, 1].astype(np.int64)
+        writer.write("lane_events", pa.table({
+            "lane": rows + first, "seq": seq.astype(np.int32), "block": (word & 0xFF).astype(np.int16),
+            "buffer": buf, "index": index,
+            "offset": np.where(buf >= 0, index * addr_unit[np.maximum(buf, 0)], 0)}))
+
+
 def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, spp=None, stack_size=8, seed=0,
                    image=None, device=None, lane_events=None, batch_items=1 << 20, weights=None, progress=None,
-                   tracer=None, step_datasets=False, lane_map=None):
+                   tracer=None, step_datasets=False, lane_map=None, sample=1.0):
     """Trace one frame and simulate it at every SIMD width.
 
     Parameters
@@ -128,9 +175,9 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     structure, rays : str
     widths : sequence of int
         SIMD widths, 1..1024.
-    preset : str
-        Cache preset (:data:`simt.presets.PRESETS`); its caches, compute
-        units and resident warps are used at every width.
+    preset : str or simt.presets.GpuPreset
+        Cache preset (by name, :data:`simt.presets.PRESETS`); its caches,
+        compute units and resident warps are used at every width.
     out : path-like, optional
         Root of the datasets; nothing is written without it.
     spp, stack_size, seed : kernel options (see :meth:`traversal.tracer.Tracer.trace`).
@@ -162,13 +209,25 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
         (:data:`traversal.lane_maps.LANE_MAPS`; its work-groups are the cache
         model's dispatch groups).  Default the default map; when named, the
         datasets are partitioned by it too (``lane_map=NAME`` below ``rays=``).
+    sample : float
+        Fraction in (0, 1] of the frame's dispatch windows to trace and
+        simulate, drawn with ``seed`` (:mod:`simt.sampling`); below 1 every
+        width must divide the window.  With 1, or a fraction that takes
+        every window, the whole frame is simulated and every interval has
+        zero width.
 
     Returns
     -------
     list of dict
         The ``summary`` rows, one per width: the run's options (the lane
-        map's name in ``lane_map``), ``lanes``,
-        ``events`` and ``steps``; ``weights`` (the weight table: the preset's
+        map's name in ``lane_map``), ``lanes``
+        (work-items simulated: the sampled windows'), ``frame_lanes`` (the
+        frame's), ``events`` and ``steps`` (of the work-items simulated);
+        ``sample`` (the fraction asked for), ``window_items`` (work-items per
+        dispatch window, :func:`simt.sampling.window_items`), ``windows``
+        (the frame's), ``windows_sampled`` and ``sampled_windows`` (their
+        indices), ``traced_lanes`` (work-items traced: with the warm-up
+        windows'); ``weights`` (the weight table: the preset's
         target, or the name of the ``weights`` file); ``efficiency`` (sum of
         weight x active lanes over sum of weight x W, over all issued steps),
         ``efficiency_unweighted`` (the same with every weight 1) and
@@ -187,13 +246,23 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
         them); ``block_efficiency`` (per
         block of the graph, unweighted, nan where never issued); wall-clock ``seconds`` in
         all, of which ``trace_seconds`` tracing and ``simulate_seconds``
-        simulating (every width); and the device.
+        simulating (every width); and the device.  Every ratio ``M`` of
+        :data:`simt.sampling.RATIOS` (the three efficiencies,
+        ``lines_per_request`` and the hit rates) has ``M_ci``, its 95 %
+        interval [low, high] over the sampled windows; the counts (``steps``,
+        ``lines``, the bytes, ``block_steps`` ...) are those of the sampled
+        windows, and ``occupancy`` that of the stream of traced windows, with
+        no interval.  A sampled run with ``out`` also writes the ``windows``
+        dataset (:mod:`simt.datasets`).
     """
+    sample = check_sample(sample)
     lane_events = check_lane_events(lane_events)
     lanes_map = get_lane_map(lane_map)
     group = lanes_map.group_items
     widths = [check_width(w) for w in widths]
     p = get_preset(preset)
+    if sample < 1:
+        check_sample_widths(widths, p, group)
     cfg = target_cfg(p.target) if weights is None else target_cfg(p.target).with_weights(weights)
     weight = cfg.weights_for(structure, rays)
     in_loop = np.zeros(len(cfg.names), dtype=bool)
@@ -206,58 +275,51 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     traced = tracer.traced_pass(view, rays, spp=spp, stack_size=stack_size, seed=seed, lane_map=lanes_map.name)
     n_items = traced.n_items
     check_lane_events(lane_events, n_items, group)
-    nodes_bytes = -(-tree.nodes.nbytes // _BUFFER_ALIGN) * _BUFFER_ALIGN
-    addr_base = np.array([0, nodes_bytes], dtype=np.int64)
-    addr_unit = buffer_units(tree)
-    block_bytes = np.array([tree.layout.size if n == "interior" else cfg.memory_bytes.get(n, 0) for n in cfg.names])
+    items = window_items(p, group)
+    total_windows = n_windows(n_items, items)
+    chosen = choose_windows(total_windows, sample, seed)
+    ranges = window_ranges(chosen, items, n_items)
+    sampled = len(chosen) < total_windows
+    n_lanes = sum(end - first for first, end, counted in ranges if counted)
+    n_traced = sum(end - first for first, end, _ in ranges)
+    addr_base, addr_unit, block_bytes = memory_layout(tree, cfg)
     n_blocks = len(cfg.names)
     writer = DatasetWriter(out, src.name, src.resolution, structure, rays, lane_map) if out is not None else None
     states = [_WidthState(w, CacheModel(p, w, group), block_steps=np.zeros(n_blocks, np.int64),
-                          block_active=np.zeros(n_blocks, np.int64)) for w in widths]
+                          block_active=np.zeros(n_blocks, np.int64),
+                          windows=WindowCounts(chosen, items, w, weight, in_loop) if sampled else None)
+              for w in widths]
     count_cols = {k: cfg.block(b) for k, b in LANE_COUNTS.items()}
     t0, total_events = time.perf_counter(), 0
     trace_seconds = simulate_seconds = 0.0
     # A first batch small enough for any trace length; then batches sized by the mean length so far.
-    first, batch = 0, max(group, min(batch_items, 1 << 14) // group * group)
-    while first < n_items:
-        count = min(batch, n_items - first)
-        tb = time.perf_counter()
-        traces = traced.run(first, count)
-        trace_seconds += time.perf_counter() - tb
-        lengths = traces.lengths
-        total_events += int(lengths.sum())
-        if writer is not None:
-            counts = traces.block_counts(n_blocks)
-            xy = lanes_map.pixels(first, count, view.width, view.height)
-            cols = {"lane": pa.array(np.arange(first, first + count)), "x": xy[:, 0], "y": xy[:, 1],
-                    "events": lengths.astype(np.int32)}
-            cols.update({k: counts[:, b] for k, b in count_cols.items()})
-            writer.write("lanes", pa.table(cols))
-            chosen = _lane_selection(lane_events, np.arange(first, first + count), group)
-            if chosen.any():
-                lanes_sel = np.nonzero(chosen)[0]
-                picked, _ = traces.compact(lanes_sel)
-                seq = np.concatenate([np.arange(n) for n in picked.lengths])
-                rows = np.repeat(lanes_sel, picked.lengths)
-                word = picked.pool[:, 0]
-                buf = ((word >> 8) & 0xFF).astype(np.int16)
-                buf[buf == 255] = -1
-                index = picked.pool[:, 1].astype(np.int64)
-                writer.write("lane_events", pa.table({
-                    "lane": rows + first, "seq": seq.astype(np.int32), "block": (word & 0xFF).astype(np.int16),
-                    "buffer": buf, "index": index,
-                    "offset": np.where(buf >= 0, index * addr_unit[np.maximum(buf, 0)], 0)}))
-        tb = time.perf_counter()
-        for st in states:
-            _advance(st, traces, first, cfg, weight, in_loop, addr_base, addr_unit, block_bytes, p, writer,
-                     lane_events, n_items, step_datasets, final=first + count >= n_items)
-        simulate_seconds += time.perf_counter() - tb
-        if progress is not None:
-            progress(first + count, n_items)
-        first += count
-        # Keep a batch's events near the budget: the pool holds a lane's events and a chunk's links.
-        mean = total_events / first
-        batch = max(group, min(batch_items, int(EVENT_BUDGET / (mean * (1 + 1 / CHUNK) + CHUNK))) // group * group)
+    batch, lanes_done, traced_events = max(group, min(batch_items, 1 << 14) // group * group), 0, 0
+    for r, (first, end, counted) in enumerate(ranges):
+        last_range = r == len(ranges) - 1
+        while first < end:
+            count = min(batch, end - first)
+            tb = time.perf_counter()
+            traces = traced.run(first, count)
+            trace_seconds += time.perf_counter() - tb
+            events = int(traces.lengths.sum())
+            traced_events += events
+            if counted:
+                total_events += events
+            if writer is not None and counted:
+                _write_lanes(writer, traces, count_cols, first, count, view, lane_events, addr_unit, lanes_map,
+                             group, n_blocks)
+            tb = time.perf_counter()
+            for st in states:
+                _advance(st, traces, first, cfg, weight, in_loop, addr_base, addr_unit, block_bytes, p, writer,
+                         lane_events, n_items, step_datasets, final=last_range and first + count >= end)
+            simulate_seconds += time.perf_counter() - tb
+            lanes_done += count
+            if progress is not None:
+                progress(lanes_done, n_traced)
+            first += count
+            # Keep a batch's events near the budget: the pool holds a lane's events and a chunk's links.
+            mean = traced_events / lanes_done
+            batch = max(group, min(batch_items, int(EVENT_BUDGET / (mean * (1 + 1 / CHUNK) + CHUNK))) // group * group)
     seconds = time.perf_counter() - t0
     rows = []
     for st in states:
@@ -265,7 +327,7 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
             "scene": src.name, "resolution": src.resolution, "structure": structure, "rays": rays,
             "width": st.width, "preset": p.name, "spp": traced.options.spp, "stack_size": stack_size,
             "lane_map": lanes_map.name,
-            "lanes": n_items, "events": total_events, "steps": st.steps,
+            "lanes": n_lanes, "frame_lanes": n_items, "events": total_events, "steps": st.steps,
             "weights": cfg.weight_sources[(structure, rays)],
             "efficiency": st.weighted_active / st.weighted_issued if st.weighted_issued else float("nan"),
             "efficiency_unweighted": st.active / (st.steps * st.width) if st.steps else float("nan"),
@@ -282,12 +344,19 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
             "block_steps": [int(n) for n in st.block_steps], "block_lanes": [int(a) for a in st.block_active],
             "seconds": seconds, "trace_seconds": trace_seconds, "simulate_seconds": simulate_seconds,
             "device": tracer.device_info.label,
+            "sample": sample, "window_items": items, "windows": total_windows, "windows_sampled": len(chosen),
+            "sampled_windows": [int(k) for k in chosen], "traced_lanes": n_traced,
         })
+        row = rows[-1]
+        row.update(st.windows.intervals(row, total_windows, seed) if sampled else
+                   {f"{m}_ci": [row[m], row[m]] for m in RATIOS})
         if writer is not None:
             eff = np.where(st.block_steps > 0, st.block_active / np.maximum(st.block_steps * st.width, 1), np.nan)
             writer.write("blocks", pa.table({
                 "block": np.arange(n_blocks, dtype=np.int16), "name": list(cfg.names), "steps": st.block_steps,
                 "active_lanes": st.block_active, "weight": weight, "efficiency": eff}), width=st.width)
+            if sampled:
+                writer.write("windows", pa.table(st.windows.columns()), width=st.width)
     if writer is not None:
         ipdom = cfg.ipdom()
         names = cfg.names + ("(exit)",)
@@ -330,7 +399,10 @@ def _advance(st, traces, first, cfg, weight, in_loop, addr_base, addr_unit, bloc
 
 
 def _account(st, done, cfg, weight, in_loop, writer, lane_events, n_items, step_datasets):
-    """Add the warps the cache model finished to the width's totals (and datasets)."""
+    """Add the warps the cache model finished to the width's totals (and datasets); a sampled run's warm-up
+    windows count for nothing."""
+    if st.windows is not None:
+        done = st.windows.count(done)
     steps, step_l1, step_l2 = done.steps, done.step_l1, done.step_l2
     if len(steps) == 0:
         return
