@@ -275,6 +275,13 @@ def cmd_run(args):
     run_study(study, out, scenes=args.scenes, quiet=args.quiet, cluster=cluster)
 
 
+def cmd_beyond(args):
+    from experiments.beyond import run_beyond
+
+    check_output_dir(args.output)
+    run_beyond(args.output, scenes=args.scenes, sections=args.section, scene_names=args.scene, quiet=args.quiet)
+
+
 def cmd_validate(args):
     from experiments.scene_input import resolve_scene
     from experiments.validate import run_validate
@@ -482,6 +489,15 @@ def _parser():
                           "or on the workers of a running dask scheduler (default: one after another in this "
                           "process)")
     run.set_defaults(func=cmd_run)
+
+    by = sub.add_parser("beyond", help="warp shapes, loop variants and re-packing across SIMD widths: "
+                                       "cells and a report (experiments/beyond.py)")
+    by.add_argument("-o", "--output", default="reports/beyond", help="output folder (default: reports/beyond)")
+    by.add_argument("--scenes", help=scenes_help)
+    by.add_argument("--section", action="append", help="only this section (repeat for several)")
+    by.add_argument("--scene", action="append", help="only this scene, by name (repeat for several)")
+    by.add_argument("--quiet", action="store_true", help="no progress lines")
+    by.set_defaults(func=cmd_beyond)
 
     va = sub.add_parser("validate", help="measured counters (probes, profiler files) beside the simulator")
     va.add_argument("scene", metavar="SCENE", help=SCENE_HELP)

@@ -292,8 +292,10 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     count_cols = {k: cfg.block(b) for k, b in LANE_COUNTS.items()}
     t0, total_events = time.perf_counter(), 0
     trace_seconds = simulate_seconds = 0.0
-    # A first batch small enough for any trace length; then batches sized by the mean length so far.
-    batch, lanes_done, traced_events = max(group, min(batch_items, 1 << 14) // group * group), 0, 0
+    # A first batch small for the rays a work-item traces (a few thousand events each at most); then batches
+    # sized by the mean length so far.
+    first_batch = min(batch_items, EVENT_BUDGET // (4096 * traced.options.spp))
+    batch, lanes_done, traced_events = max(group, first_batch // group * group), 0, 0
     for r, (first, end, counted) in enumerate(ranges):
         last_range = r == len(ranges) - 1
         while first < end:

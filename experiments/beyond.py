@@ -1,0 +1,249 @@
+"""``voxtrace beyond``: what the reference study could not measure on its one GPU, measured in the simulator.
+
+Each *section* compares the variants of one choice (:data:`SECTIONS`): which
+pixels share a warp (lane maps), the shape of the traversal loop, and
+re-packing rays into full warps in the simulator.  A *cell* is one frame of
+one variant, simulated at every SIMD width of :data:`WIDTHS`, over a scene,
+structure and ray type; it is kept as JSON in ``OUT/cells/`` with a key of its
+settings and the code that made it (:func:`experiments.code_version.code_digest`),
+so a run resumes where it stopped and never mixes cells of other code.  The
+report, ``OUT/REPORT.md``, has a table and a figure per section; its text
+says what each shows, from the figures of that run.
+"""
+
+import hashlib
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from accel.util.atomic import atomic_path, display, folder_lock
+from experiments.code_version import code_digest, git_commit
+
+WIDTHS = (4, 8, 16, 32, 64)
+"""The SIMD widths of every cell: the CPUs' 4 and 8 lanes of the study's closing claim, up to the GCN's 64."""
+
+STRUCTURES = ("bvh", "kd", "octree")
+RAYS = ("primary", "shadow", "soft", "ao")
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A scene of the report: its spec, resolution, image, samples of soft and AO rays, and sampled fraction."""
+
+    spec: str
+    resolution: int
+    image: tuple
+    spp: int
+    sample: float = 1.0
+
+    @property
+    def name(self):
+        return self.spec.split(":", 1)[1] if self.spec.startswith("builtin:") else Path(self.spec).stem
+
+
+SCENES = (Scene("builtin:courtyard", 256, (320, 180), 4), Scene("builtin:room", 128, (320, 180), 4),
+          Scene("conference", 1024, (640, 360), 4))
+"""The built-in scenes, and the reference study's Conference room at 1024 (a quarter of its pixels, 4 samples)."""
+
+
+def _lane_maps():
+    from traversal.lane_maps import LANE_MAPS
+
+    return [{"lane_map": name} for name in LANE_MAPS]
+
+
+SECTIONS = {"lane_maps": _lane_maps}
+"""Section name: a function giving its variants, each the keyword arguments of
+:func:`simt.run.simulate_frame` that make it."""
+
+TITLES = {"lane_maps": "Warp shapes (lane maps)"}
+
+
+def _label(variant):
+    return ", ".join(f"{k} {v}" for k, v in variant.items())
+
+
+def _key(section, scene, structure, rays, variant):
+    settings = {"section": section, "scene": asdict(scene), "structure": structure, "rays": rays,
+                "variant": variant, "widths": WIDTHS, "code": code_digest()}
+    return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _cell_path(out, section, scene, structure, rays, variant):
+    tag = "-".join(f"{k}={v}" for k, v in variant.items())
+    return Path(out, "cells", section, f"{scene.name}-{structure}-{rays}-{tag}.json")
+
+
+def _run_cell(scene, structure, rays, variant, scenes, cache):
+    from experiments.scene_input import resolve_scene
+    from simt.run import simulate_frame
+    from traversal.tracer import Tracer
+
+    key = (scene.spec, scene.resolution)
+    if key not in cache:
+        cache.clear()
+        cache[key] = resolve_scene(scene.spec, scene.resolution, scenes)
+    src = cache[key]
+    tracers = cache.setdefault("tracers", {})
+    if structure not in tracers:
+        tracers.clear()
+        tracers[structure] = Tracer(src.tree_for(structure))
+    spp = scene.spp if rays in ("soft", "ao") else None
+    t0 = time.perf_counter()
+    rows = simulate_frame(src, structure, rays, WIDTHS, spp=spp, image=scene.image, tracer=tracers[structure],
+                          sample=scene.sample, **variant)
+    keep = ("width", "efficiency", "efficiency_unweighted", "efficiency_loop", "l1_hit_rate", "lines_per_request",
+            "steps", "events", "lanes", "efficiency_ci", "regroups", "lanes_moved")
+    return {"rows": [{k: r[k] for k in keep if k in r} for r in rows], "seconds": time.perf_counter() - t0}
+
+
+def run_beyond(out, scenes=None, sections=None, scene_names=None, quiet=False, scene_list=SCENES,
+               structures=STRUCTURES, rays_list=RAYS):
+    """Run every cell not yet done, then write the report.
+
+    Parameters
+    ----------
+    out : path-like
+        Output folder (cells and report).
+    scenes : path-like, optional
+        Folder of the real scenes (``../shared/scenes``).
+    sections, scene_names : sequence of str, optional
+        Only these sections / scenes (by name); default all.
+    scene_list, structures, rays_list : sequence
+        The scenes (:class:`Scene`), structures and ray types of the cells.
+
+    Returns
+    -------
+    (int, int)
+        Cells run now, cells already done.
+    """
+    out = Path(out)
+    chosen = [s for s in SECTIONS if sections is None or s in sections]
+    todo_scenes = [s for s in scene_list if scene_names is None or s.name in scene_names]
+    ran = skipped = 0
+    with folder_lock(out, "report folder"):
+        cache = {}
+        for scene in todo_scenes:
+            for structure in structures:
+                for rays in rays_list:
+                    for section in chosen:
+                        for variant in SECTIONS[section]():
+                            path = _cell_path(out, section, scene, structure, rays, variant)
+                            key = _key(section, scene, structure, rays, variant)
+                            if path.exists() and json.loads(path.read_text()).get("key") == key:
+                                skipped += 1
+                                continue
+                            if not quiet:
+                                print(f"{section}: {scene.name} {structure} {rays} {_label(variant)}", flush=True)
+                            cell = _run_cell(scene, structure, rays, variant, scenes, cache)
+                            cell.update(key=key, section=section, scene=scene.name, structure=structure, rays=rays,
+                                        variant=variant)
+                            path.parent.mkdir(parents=True, exist_ok=True)
+                            with atomic_path(path) as tmp:
+                                tmp.write_text(json.dumps(cell, indent=1))
+                            ran += 1
+        write_report(out, scene_list)
+    if not quiet:
+        print(f"{ran} cells run, {skipped} already done -> {display(out / 'REPORT.md')}")
+    return ran, skipped
+
+
+def _cells(out):
+    cells = [json.loads(p.read_text()) for p in sorted(Path(out, "cells").rglob("*.json"))]
+    return [c for c in cells if c["section"] in SECTIONS]
+
+
+def _efficiency(cell, width):
+    return next((r["efficiency"] for r in cell["rows"] if r["width"] == width), None)
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _figure(cells, section, path):
+    """Mean efficiency against width per variant: a panel per ray type, means over scenes and structures."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(RAYS), figsize=(3.2 * len(RAYS), 2.8), sharey=True, squeeze=False)
+    variants = sorted({json.dumps(c["variant"], sort_keys=True) for c in cells})
+    for ax, rays in zip(axes[0], RAYS):
+        for v in variants:
+            mine = [c for c in cells if c["rays"] == rays and json.dumps(c["variant"], sort_keys=True) == v]
+            pts = [(w, np.mean([_efficiency(c, w) for c in mine])) for w in WIDTHS if mine]
+            if pts:
+                ax.plot(*zip(*pts), marker="o", markersize=3, label=_label(json.loads(v)))
+        ax.set_xscale("log", base=2)
+        ax.set_xticks(WIDTHS, [str(w) for w in WIDTHS])
+        ax.set_ylim(0, 1.05)
+        ax.set_title(rays)
+        ax.set_xlabel("SIMD width")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("SIMD efficiency")
+    axes[0][-1].legend(fontsize=7)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+
+
+def _section_table(cells):
+    """Rows of scene, structure, rays, variant and the efficiency at every width."""
+    rows = []
+    for c in sorted(cells, key=lambda c: (c["scene"], STRUCTURES.index(c["structure"]), RAYS.index(c["rays"]),
+                                          json.dumps(c["variant"], sort_keys=True))):
+        rows.append([c["scene"], c["structure"], c["rays"], _label(c["variant"])]
+                    + [f"{_efficiency(c, w):.3f}" for w in WIDTHS])
+    return rows
+
+
+def _table(header, rows):
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return "\n".join(lines + ["| " + " | ".join(str(v) for v in row) + " |" for row in rows])
+
+
+def _findings(section, cells):
+    """What the section's figures show, in words computed from them."""
+    by_variant = {}
+    for c in cells:
+        by_variant.setdefault(_label(c["variant"]), []).append(c)
+    means = {v: {w: float(np.mean([_efficiency(c, w) for c in cs])) for w in WIDTHS} for v, cs in by_variant.items()}
+    best64 = max(means, key=lambda v: means[v][64])
+    worst64 = min(means, key=lambda v: means[v][64])
+    text = (f"Averaged over scenes, structures and ray types, {best64} gives the highest efficiency at W = 64 "
+            f"({means[best64][64]:.3f}) and {worst64} the lowest ({means[worst64][64]:.3f}); at W = 4 they give "
+            f"{means[best64][4]:.3f} and {means[worst64][4]:.3f}.")
+    return text
+
+
+def write_report(out, scene_list=SCENES):
+    """``REPORT.md`` and its figures from the cells in ``out`` (made over the scenes of ``scene_list``)."""
+    out = Path(out)
+    cells = _cells(out)
+    parts = ["# Beyond the study: warp shapes, loop variants and re-packing",
+             "Made by `voxtrace beyond -o reports/beyond --scenes ../shared/scenes` at commit "
+             f"`{(git_commit() or 'unknown')[:12]}`; every cell is one frame simulated at W = "
+             f"{', '.join(map(str, WIDTHS))} with the `gcn-w9100` preset's caches and gfx701 weights.",
+             "Scenes: " + "; ".join(f"{s.name} at {s.resolution}, {s.image[0]} x {s.image[1]}, {s.spp} samples "
+                                    f"of soft and AO rays" + (f", sampled {s.sample:g}" if s.sample < 1 else "")
+                                    for s in scene_list) + "."]
+    for section in SECTIONS:
+        mine = [c for c in cells if c["section"] == section]
+        if not mine:
+            continue
+        parts.append(f"## {TITLES[section]}")
+        parts.append(_findings(section, mine))
+        figure = out / f"{section}.png"
+        _figure(mine, section, figure)
+        parts.append(f"![{section}]({figure.name})")
+        parts.append(_table(["scene", "structure", "rays", "variant"] + [f"W = {w}" for w in WIDTHS],
+                            _section_table(mine)))
+    with atomic_path(out / "REPORT.md") as tmp:
+        tmp.write_text("\n\n".join(parts) + "\n")

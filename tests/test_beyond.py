@@ -1,0 +1,49 @@
+"""``voxtrace beyond``: cells per variant at every width, resumed, and a report of them."""
+
+import json
+
+import pytest
+
+from experiments.beyond import WIDTHS, Scene, run_beyond
+
+TINY = (Scene("builtin:blob", 32, (32, 16), 2),)
+
+
+@pytest.fixture(scope="module")
+def beyond(tmp_path_factory):
+    out = tmp_path_factory.mktemp("beyond")
+    ran = run_beyond(out, sections=["lane_maps"], quiet=True, scene_list=TINY, structures=("bvh",),
+                     rays_list=("primary", "ao"))
+    return out, ran
+
+
+def _cell(out, rays, lane_map):
+    return json.loads(next(out.glob(f"cells/lane_maps/blob-bvh-{rays}-lane_map={lane_map}.json")).read_text())
+
+
+def test_rows_and_morton_tiles_make_the_same_warps_from_w32_and_scanline_differs(beyond):
+    out, (ran, skipped) = beyond
+    assert (ran, skipped) == (2 * 4, 0)
+    for rays in ("primary", "ao"):
+        morton, rows8 = _cell(out, rays, "morton8"), _cell(out, rays, "rows8")
+        assert [r["width"] for r in morton["rows"]] == list(WIDTHS)
+        # 32 lanes are the same 8 x 4 pixels in either order of the 8 x 8 tile, 64 the whole tile.
+        for w in (32, 64):
+            a = next(r for r in morton["rows"] if r["width"] == w)
+            b = next(r for r in rows8["rows"] if r["width"] == w)
+            assert a["efficiency"] == b["efficiency"] and a["steps"] == b["steps"]
+        # Every map traces the same rays; its work-items off the image (whole groups cover it) run entry and exit.
+        pixels = TINY[0].image[0] * TINY[0].image[1]
+        rows = [_cell(out, rays, m)["rows"][0] for m in ("morton8", "rows8", "wg16", "scanline")]
+        assert len({r["events"] - 2 * (r["lanes"] - pixels) for r in rows}) == 1
+        assert len({r["lanes"] for r in rows}) > 1
+
+
+def test_a_second_run_skips_every_cell_and_the_report_has_a_table_and_figure(beyond):
+    out, _ = beyond
+    assert run_beyond(out, sections=["lane_maps"], quiet=True, scene_list=TINY, structures=("bvh",),
+                      rays_list=("primary", "ao")) == (0, 8)
+    text = (out / "REPORT.md").read_text()
+    assert "## Warp shapes (lane maps)" in text and "![lane_maps](lane_maps.png)" in text
+    assert (out / "lane_maps.png").stat().st_size > 0
+    assert text.count("| blob | bvh |") == 8
