@@ -185,12 +185,15 @@ def cmd_simulate(args):
 
     from experiments.scene_input import resolve_scene
     from simt.datasets import run_scratch
-    from simt.run import check_lane_events, simulate_frame
+    from simt.run import check_lane_events, check_repack, simulate_frame
 
     from accel.util.atomic import folder_lock
 
     check_lane_events(args.lane_events)
     _check_spp(args)
+    if args.repack_policy and args.repack is None:
+        raise InputError("--repack-policy needs --repack P (warps per pool)")
+    check_repack(args.repack, args.repack_policy or "dwf", args.lane_events, args.steps)
     check_output_dir(args.output)
     widths = sorted(set(args.simd or [64]))
     src = resolve_scene(args.scene, args.res, args.scenes, args.seed, args.tree_scene)
@@ -207,7 +210,7 @@ def cmd_simulate(args):
         rows = simulate_frame(src, structure, args.rays, widths, preset=args.preset, out=scratch,
                               spp=args.spp, stack_size=args.stack, seed=args.seed, image=image, device=args.device,
                               lane_events=args.lane_events, weights=args.weights, progress=progress,
-                              step_datasets=args.steps)
+                              step_datasets=args.steps, repack=args.repack, repack_policy=args.repack_policy or "dwf")
     bar.close()
     print(f"weights: {rows[0]['weights']}")
     print(f"{'width':>5s} {'efficiency':>10s} {'unweighted':>10s} {'loop':>7s} {'steps':>10s} {'L1 hit':>7s} "
@@ -216,6 +219,11 @@ def cmd_simulate(args):
         print(f"{r['width']:5d} {r['efficiency']:10.3f} {r['efficiency_unweighted']:10.3f} {r['efficiency_loop']:7.3f} "
               f"{r['steps']:10d} {r['l1_hit_rate']:7.3f} {r['l2_hit_rate']:7.3f} {r['lines_per_request']:9.2f} "
               f"{r['occupancy']:9.3f}")
+    if args.repack is not None:
+        print(f"re-packing ({rows[0]['repack_policy']}, pools of {args.repack} warps; no cache model):")
+        print(f"{'width':>5s} {'regroups':>10s} {'lanes moved':>12s}")
+        for r in rows:
+            print(f"{r['width']:5d} {r['regroups']:10d} {r['lanes_moved']:12d}")
     print(f"-> {display(args.output)}")
 
 
@@ -328,6 +336,7 @@ def _frame_options(p):
 def _parser():
     from accel.builders.trees import STRUCTURES
     from simt.presets import PRESETS
+    from simt.repack import MAX_POOL, POLICIES
     from traversal.compiled import TARGETS
     from traversal.ray_types import RAY_TYPES
 
@@ -407,6 +416,12 @@ def _parser():
     m.add_argument("--weights", help="TOML with [weights.STRUCTURE] (every ray type) or [weights.STRUCTURE.RAYS] "
                                      "tables overriding the block weights (default: the table of the preset's "
                                      "target, traversal/kernels/weights/)")
+    m.add_argument("--repack", type=_ranged(1, MAX_POOL, "re-packing pool"), metavar="P",
+                   help="re-pack rays at the traversal-loop head in pools of P warps (P = 1: no re-packing); "
+                        "runs no cache model")
+    m.add_argument("--repack-policy", choices=POLICIES,
+                   help="dwf: dynamic warp formation, partial warps regroup, lanes keep their SIMD slot (default); "
+                        "wavefront: every iteration, lanes compacted into any slot")
     _frame_options(m)
     m.add_argument("--quiet", action="store_true", help="no progress bar")
     m.add_argument("-o", "--output", required=True, help="output folder of the datasets")

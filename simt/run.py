@@ -22,9 +22,10 @@ from traversal.rays import pixel_of
 from traversal.tracer import TILE, Tracer
 from traversal.traces import CHUNK, LaneTraces
 
-from .cache import CacheModel
+from .cache import CacheModel, Replayed
 from .datasets import DatasetWriter, mask_columns
 from .presets import get_preset
+from .repack import check_pool, simulate_repacked
 from .warps import WarpSteps, check_width, simulate_warps
 
 LANE_COUNTS = {"samples": "sample", "interior": "interior", "leaves": "leaf", "voxels": "voxel", "pushes": "push",
@@ -78,6 +79,10 @@ class _WidthState:
     l2_hits: int = 0
     block_steps: np.ndarray = None
     block_active: np.ndarray = None
+    repack: tuple = None
+    next_warp: int = 0
+    regroups: int = 0
+    lanes_moved: int = 0
 
 
 def _tiles(spec):
@@ -127,9 +132,25 @@ def check_lane_events(spec, n_items=None):
     return spec
 
 
+def check_repack(repack, policy="dwf", lane_events=None, step_datasets=False):
+    """Validate the re-packing options of :func:`simulate_frame`: (pool warps, policy), or None without ``repack``.
+
+    Raises :class:`InputError` for a bad pool or policy, or with
+    ``lane_events`` or ``step_datasets``: re-packing runs no cache model and
+    its warps mix lanes.
+    """
+    if repack is None:
+        return None
+    repack = check_pool(repack, policy)
+    if lane_events is not None or step_datasets:
+        raise InputError(f"--repack runs no cache model and mixes lanes across warps: "
+                         f"{'--lane-events' if lane_events is not None else '--steps'} can not go with it")
+    return repack
+
+
 def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, spp=None, stack_size=8, seed=0,
                    image=None, device=None, lane_events=None, batch_items=1 << 20, weights=None, progress=None,
-                   tracer=None, step_datasets=False):
+                   tracer=None, step_datasets=False, repack=None, repack_policy="dwf"):
     """Trace one frame and simulate it at every SIMD width.
 
     Parameters
@@ -167,6 +188,14 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
         Also write ``warp_steps``, a row per warp step (as large as the
         simulation: gigabytes for a many-sample frame); ``lane_events`` and
         ``cache_trace`` are written for the lanes ``lane_events`` names.
+    repack : int, optional
+        Re-pack rays in pools of this many warps at the traversal-loop head
+        (:mod:`simt.repack`); then the cache model is not run (its dispatch
+        of fixed warps to compute units does not fit warps that exchange
+        lanes), so the hit rates, the L2 and DRAM bytes and the occupancy
+        are nan, and ``lane_events`` and ``step_datasets`` are refused.
+    repack_policy : str
+        One of :data:`simt.repack.POLICIES`.
 
     Returns
     -------
@@ -191,9 +220,12 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
         them); ``block_efficiency`` (per
         block of the graph, unweighted, nan where never issued); wall-clock ``seconds`` in
         all, of which ``trace_seconds`` tracing and ``simulate_seconds``
-        simulating (every width); and the device.
+        simulating (every width); and the device.  With ``repack``, also
+        ``repack_policy``, ``repack_pool`` (warps per pool), ``regroups`` and
+        ``lanes_moved`` (:class:`simt.repack.RepackStats`).
     """
     lane_events = check_lane_events(lane_events)
+    repack = check_repack(repack, repack_policy, lane_events, step_datasets)
     widths = [check_width(w) for w in widths]
     p = get_preset(preset)
     cfg = target_cfg(p.target) if weights is None else target_cfg(p.target).with_weights(weights)
@@ -215,7 +247,7 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     n_blocks = len(cfg.names)
     writer = DatasetWriter(out, src.name, src.resolution, structure, rays) if out is not None else None
     states = [_WidthState(w, CacheModel(p, w, TILE * TILE), block_steps=np.zeros(n_blocks, np.int64),
-                          block_active=np.zeros(n_blocks, np.int64)) for w in widths]
+                          block_active=np.zeros(n_blocks, np.int64), repack=repack) for w in widths]
     count_cols = {k: cfg.block(b) for k, b in LANE_COUNTS.items()}
     t0, total_events = time.perf_counter(), 0
     trace_seconds = simulate_seconds = 0.0
@@ -284,6 +316,11 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
             "seconds": seconds, "trace_seconds": trace_seconds, "simulate_seconds": simulate_seconds,
             "device": tracer.device_info.label,
         })
+        if st.repack:
+            nan = float("nan")
+            rows[-1].update({"l1_hit_rate": nan, "l2_hit_rate": nan, "l2_bytes": nan, "dram_bytes": nan,
+                             "resident_warps_mean": nan, "occupancy": nan, "repack_policy": st.repack[1],
+                             "repack_pool": st.repack[0], "regroups": st.regroups, "lanes_moved": st.lanes_moved})
         if writer is not None:
             eff = np.where(st.block_steps > 0, st.block_active / np.maximum(st.block_steps * st.width, 1), np.nan)
             writer.write("blocks", pa.table({
@@ -307,22 +344,31 @@ def _advance(st, traces, first, cfg, weight, in_loop, addr_base, addr_unit, bloc
              lane_events, n_items, step_datasets, final):
     """Simulate the complete warps now available at this width; account for the warps the cache model finished.
 
-    The lanes of a warp cut by the batch's end wait in ``st.pending`` (a copy: the pool is reused) and are
-    replayed with the head of the next batch.
+    The lanes of a warp (a re-packing pool) cut by the batch's end wait in ``st.pending`` (a copy: the pool is
+    reused) and are replayed with the head of the next batch.
     """
+    unit = st.width * (st.repack[0] if st.repack else 1)
     segments, take = [], 0
     if st.pending is not None:
-        take = min(st.width - len(st.pending), len(traces))
+        take = min(unit - len(st.pending), len(traces))
         segments.append((LaneTraces.concatenate([st.pending, traces.lanes(0, take)]), st.pending_first))
         st.pending = None
     segments.append((traces.lanes(take, len(traces)), first + take))
     for k, (seg, lane0) in enumerate(segments):
         last = final and k == len(segments) - 1
         n = len(seg)
-        whole = n if final else n // st.width * st.width
+        whole = n if final else n // unit * unit
         if whole < n:
             st.pending, st.pending_first = seg.lanes(whole, n).compact()[0], lane0 + whole
         if whole == 0 and not last:
+            continue
+        if st.repack:
+            steps, stats = simulate_repacked(seg.lanes(0, whole), st.width, st.repack[0], cfg, addr_base, addr_unit,
+                                             block_bytes, preset.l1.sector_bytes, st.repack[1], st.next_warp, lane0)
+            st.next_warp += stats.warps
+            st.regroups += stats.regroups
+            st.lanes_moved += stats.lanes_moved
+            _account(st, Replayed.fresh(steps), cfg, weight, in_loop, writer, lane_events, n_items, step_datasets)
             continue
         steps = simulate_warps(seg.lanes(0, whole), st.width, cfg, addr_base, addr_unit, block_bytes,
                                preset.l1.sector_bytes, warp0=lane0 // st.width) if whole else WarpSteps.empty(st.width)
