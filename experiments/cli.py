@@ -419,8 +419,9 @@ def _parser():
     m.add_argument("--repack", type=_ranged(1, MAX_POOL, "re-packing pool"), metavar="P",
                    help="re-pack rays at the traversal-loop head in pools of P warps (P = 1: no re-packing); "
                         "runs no cache model")
-    m.add_argument("--repack-policy", choices=POLICIES,
+    m.add_argument("--repack-policy", choices=list(POLICIES),
                    help="dwf: dynamic warp formation, partial warps regroup, lanes keep their SIMD slot (default); "
+                        "compact: the same, lanes take any slot; "
                         "wavefront: every iteration, lanes compacted into any slot")
     _frame_options(m)
     m.add_argument("--quiet", action="store_true", help="no progress bar")

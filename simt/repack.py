@@ -18,7 +18,8 @@ Warps
 Parking
     A warp whose top entry is about to run the loop head *parks* there,
     without issuing it, if
-    ``dwf``: that entry has fewer than ``W`` active lanes (a full warp runs on);
+    ``dwf``, ``compact``: that entry has fewer than ``W`` active lanes (a
+    full warp runs on);
     ``wavefront``: always (every iteration ends at a barrier).
     A warp that has issued no step since the last barrier does not park (so
     every barrier is followed by progress).
@@ -35,9 +36,9 @@ Barrier
     wait lower (rays that have left the loop wait at ``done``, work-items
     that have finished at ``exit``).  Let ``m`` be the parked warps and
     ``n`` the fewest warps that can hold the ``K`` loop lanes: ``ceil(K /
-    W)`` where a lane may take any slot (``wavefront``); the most loop lanes
-    of one home slot (a lane's slot in its static warp) where lanes keep
-    their home slot (``dwf``).  If ``n < m`` the pool *regroups*; otherwise
+    W)`` where a lane may take any slot (``compact``, ``wavefront``); the
+    most loop lanes of one home slot (a lane's slot in its static warp)
+    where lanes keep their home slot (``dwf``).  If ``n < m`` the pool *regroups*; otherwise
     every warp resumes as it was (so a pool of one warp never regroups).
 Regrouping
     The lanes are regrouped by the block they resume at: the loop lanes
@@ -54,9 +55,9 @@ Regrouping
       left with no lanes is gone.
     * The lanes given up are *moved*, in lane order, into the receivers in
       rank order, then into new warps made as needed (ids after all others;
-      one entry: ``b``, reconverging at the virtual exit).  ``wavefront``: a
-      lane takes the lowest free slot of the first warp that has one (lanes
-      are compacted).  ``dwf``: a lane keeps its home slot and goes to the
+      one entry: ``b``, reconverging at the virtual exit).  ``compact``,
+      ``wavefront``: a lane takes the lowest free slot of the first warp that
+      has one (lanes are compacted).  ``dwf``: a lane keeps its home slot and goes to the
       first warp where it is free (Fung's DWF keeps a thread in its home
       SIMD lane so that its registers stay in their bank; moving a ray to
       another slot is what a software queue does, through memory).  Either
@@ -97,8 +98,8 @@ from traversal.traces import next_slot
 
 from .warps import TraceError, WarpSteps, _bit_index, check_width
 
-POLICIES = ("dwf", "wavefront")
-"""Re-packing policies (see the module's docstring): dynamic warp formation, wavefront compaction."""
+POLICIES = {"dwf": (False, True), "compact": (False, False), "wavefront": (True, False)}
+"""Re-packing policies (see the module's docstring): (park at every loop head, lanes keep their home slot)."""
 
 MAX_POOL = 1024
 
@@ -639,7 +640,7 @@ def simulate_repacked(traces, width, pool_warps, cfg, addr_base, addr_unit, bloc
     # Pools are independent: replay contiguous runs of them on numba's threads (the loop releases the GIL).
     n_chunks = max(1, min(nb.get_num_threads(), n_pools // 16))
     bounds = [n_pools * k // n_chunks for k in range(n_chunks + 1)]
-    args = (cfg.block("loop"), policy == "wavefront", policy == "dwf", cfg.ipdom(), cfg.edges, cfg.exit, cfg.memory,
+    args = (cfg.block("loop"), *POLICIES[policy], cfg.ipdom(), cfg.edges, cfg.exit, cfg.memory,
             np.asarray(block_bytes, dtype=np.int64), np.asarray(addr_base, dtype=np.int64),
             np.asarray(addr_unit, dtype=np.int64), int(sector_bytes))
 

@@ -387,6 +387,12 @@ OPTIONS = {
     "simd-2000": (["simulate", *SCENE_ARGS, "--simd", "2000"], "2000"),
     "preset-bad": (["simulate", *SCENE_ARGS, "--preset", "vax"], "--preset"),
     "lane-events-bad": (["simulate", *SCENE_ARGS, "--lane-events", "sometimes"], "--lane-events"),
+    "repack-0": (["simulate", *SCENE_ARGS, "--repack", "0"], "re-packing pool 0"),
+    "repack-2000": (["simulate", *SCENE_ARGS, "--repack", "2000"], "2000"),
+    "repack-policy-bad": (["simulate", *SCENE_ARGS, "--repack", "2", "--repack-policy", "swap"], "--repack-policy"),
+    "repack-policy-alone": (["simulate", *SCENE_ARGS, "--repack-policy", "dwf"], "--repack-policy needs --repack"),
+    "repack-with-steps": (["simulate", *SCENE_ARGS, "--repack", "2", "--steps"], "--steps"),
+    "repack-with-lane-events": (["simulate", *SCENE_ARGS, "--repack", "2", "--lane-events", "all"], "--lane-events"),
     "res-with-voxel-file": (None, "--res"),
 }
 

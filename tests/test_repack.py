@@ -208,16 +208,3 @@ def test_simulate_repack_on_the_command_line(tmp_path, capsys):
                  "--width", "16", "--height", "16", "--simd", "8", "--repack", "4", "--quiet", "-o", str(out)]) == 0
     assert "regroups" in capsys.readouterr().out
     assert (out / "summary").is_dir()
-
-
-@pytest.mark.parametrize("extra, message", [(["--repack", "0"], "re-packing pool 0 is outside"),
-                                            (["--repack", "2", "--repack-policy", "x"], "invalid choice"),
-                                            (["--repack", "2", "--steps"], "--steps"),
-                                            (["--repack", "2", "--lane-events", "all"], "--lane-events"),
-                                            (["--repack-policy", "dwf"], "--repack-policy needs --repack")])
-def test_bad_repack_options_are_refused(tmp_path, capsys, extra, message):
-    code = main(["simulate", "builtin:room", "--res", "32", "--structure", "bvh", "--rays", "primary",
-                 "--width", "8", "--height", "8", "--quiet", "-o", str(tmp_path / "x")] + extra)
-    assert code == 2
-    assert message in capsys.readouterr().err
-    assert not (tmp_path / "x" / "summary").exists()
