@@ -11,7 +11,7 @@ from experiments.scene_input import resolve_scene
 from simt.repack import POLICIES, simulate_repacked
 from simt.run import simulate_frame
 from simt.warps import TraceError, simulate_warps
-from tests.test_simt import CFG, NO_MEMORY, as_steps, as_traces, random_walks
+from test_simt import CFG, NO_MEMORY, as_steps, as_traces, random_walks
 
 BYTES = np.array([36 if n == "interior" else CFG.memory_bytes.get(n, 0) for n in CFG.names])
 
