@@ -198,7 +198,7 @@ def cmd_simulate(args):
     from experiments.scene_input import resolve_scene
     from simt.datasets import run_scratch
     from simt.presets import get_preset
-    from simt.run import check_lane_events, simulate_frame
+    from simt.run import check_lane_events, check_repack, simulate_frame
     from simt.sampling import check_sample_widths, half_width
     from traversal.lane_maps import get_lane_map
 
@@ -206,6 +206,9 @@ def cmd_simulate(args):
 
     check_lane_events(args.lane_events)
     _check_spp(args)
+    if args.repack_policy and args.repack is None:
+        raise InputError("--repack-policy needs --repack P (warps per pool)")
+    check_repack(args.repack, args.repack_policy or "dwf", args.lane_events, args.steps, args.sample)
     check_output_dir(args.output)
     widths = sorted(set(args.simd or [64]))
     if args.sample < 1:
@@ -224,7 +227,8 @@ def cmd_simulate(args):
         rows = simulate_frame(src, structure, args.rays, widths, preset=args.preset, out=scratch,
                               spp=args.spp, stack_size=args.stack, seed=args.seed, image=image, device=args.device,
                               lane_events=args.lane_events, weights=args.weights, progress=progress,
-                              step_datasets=args.steps, lane_map=args.lane_map, sample=args.sample)
+                              step_datasets=args.steps, lane_map=args.lane_map, sample=args.sample,
+                              repack=args.repack, repack_policy=args.repack_policy or "dwf")
     bar.close()
     print(f"lane map: {rows[0]['lane_map']}; weights: {rows[0]['weights']}")
     sampled = rows[0]["windows_sampled"] < rows[0]["windows"]
@@ -245,6 +249,11 @@ def cmd_simulate(args):
     size = [max(len(v) for v in column) for column in zip(header, *table)]
     for line in [header] + table:
         print(" ".join(f"{v:>{n}s}" for v, n in zip(line, size)))
+    if args.repack is not None:
+        print(f"re-packing ({rows[0]['repack_policy']}, pools of {args.repack} warps; no cache model):")
+        print(f"{'width':>5s} {'regroups':>10s} {'lanes moved':>12s}")
+        for r in rows:
+            print(f"{r['width']:5d} {r['regroups']:10d} {r['lanes_moved']:12d}")
     print(f"-> {display(args.output)}")
 
 
@@ -385,6 +394,7 @@ def _frame_options(p):
 def _parser():
     from accel.builders.trees import STRUCTURES
     from simt.presets import PRESETS
+    from simt.repack import MAX_POOL, POLICIES
     from traversal.compiled import TARGETS
     from traversal.ray_types import RAY_TYPES
 
@@ -469,6 +479,13 @@ def _parser():
     m.add_argument("--weights", help="TOML with [weights.STRUCTURE] (every ray type) or [weights.STRUCTURE.RAYS] "
                                      "tables overriding the block weights (default: the table of the preset's "
                                      "target, traversal/kernels/weights/)")
+    m.add_argument("--repack", type=_ranged(1, MAX_POOL, "re-packing pool"), metavar="P",
+                   help="re-pack rays at the traversal-loop head in pools of P warps (P = 1: no re-packing); "
+                        "runs no cache model")
+    m.add_argument("--repack-policy", choices=list(POLICIES),
+                   help="dwf: dynamic warp formation, partial warps regroup, lanes keep their SIMD slot (default); "
+                        "compact: the same, lanes take any slot; "
+                        "wavefront: every iteration, lanes compacted into any slot")
     _frame_options(m)
     m.add_argument("--quiet", action="store_true", help="no progress bar")
     m.add_argument("-o", "--output", required=True, help="output folder of the datasets")

@@ -22,9 +22,10 @@ from traversal.lane_maps import get_lane_map
 from traversal.tracer import Tracer
 from traversal.traces import CHUNK, LaneTraces
 
-from .cache import CacheModel
+from .cache import CacheModel, Replayed
 from .datasets import DatasetWriter, mask_columns
 from .presets import get_preset
+from .repack import check_pool, simulate_repacked
 from .sampling import (RATIOS, WindowCounts, check_sample, check_sample_widths, choose_windows, n_windows,
                        window_items, window_ranges)
 from .warps import WarpSteps, check_width, simulate_warps
@@ -89,6 +90,10 @@ class _WidthState:
     block_steps: np.ndarray = None
     block_active: np.ndarray = None
     windows: WindowCounts = None
+    repack: tuple = None
+    next_warp: int = 0
+    regroups: int = 0
+    lanes_moved: int = 0
 
 
 def _groups(spec):
@@ -164,9 +169,27 @@ def _write_lanes(writer, traces, count_cols, first, count, view, lane_events, ad
             "offset": np.where(buf >= 0, index * addr_unit[np.maximum(buf, 0)], 0)}))
 
 
+def check_repack(repack, policy="dwf", lane_events=None, step_datasets=False, sample=1.0):
+    """Validate the re-packing options of :func:`simulate_frame`: (pool warps, policy), or None without ``repack``.
+
+    Raises :class:`InputError` for a bad pool or policy, or with
+    ``lane_events``, ``step_datasets`` or a ``sample`` below 1: re-packing
+    runs no cache model, its warps mix lanes, and they are numbered as they
+    form, not by the dispatch window their lanes came from.
+    """
+    if repack is None:
+        return None
+    repack = check_pool(repack, policy)
+    clash = [name for name, on in (("--lane-events", lane_events is not None), ("--steps", step_datasets),
+                                   ("--sample", sample < 1)) if on]
+    if clash:
+        raise InputError(f"--repack runs no cache model and mixes lanes across warps: {clash[0]} can not go with it")
+    return repack
+
+
 def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, spp=None, stack_size=8, seed=0,
                    image=None, device=None, lane_events=None, batch_items=1 << 20, weights=None, progress=None,
-                   tracer=None, step_datasets=False, lane_map=None, sample=1.0):
+                   tracer=None, step_datasets=False, lane_map=None, sample=1.0, repack=None, repack_policy="dwf"):
     """Trace one frame and simulate it at every SIMD width.
 
     Parameters
@@ -215,6 +238,14 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
         width must divide the window.  With 1, or a fraction that takes
         every window, the whole frame is simulated and every interval has
         zero width.
+    repack : int, optional
+        Re-pack rays in pools of this many warps at the traversal-loop head
+        (:mod:`simt.repack`); then the cache model is not run (its dispatch
+        of fixed warps to compute units does not fit warps that exchange
+        lanes), so the hit rates, the L2 and DRAM bytes and the occupancy
+        are nan, and ``lane_events`` and ``step_datasets`` are refused.
+    repack_policy : str
+        One of :data:`simt.repack.POLICIES`.
 
     Returns
     -------
@@ -254,11 +285,15 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
         windows, and ``occupancy`` that of the stream of traced windows, with
         no interval.  A sampled run with ``out`` also writes the ``windows``
         dataset (:mod:`simt.datasets`).
+        With ``repack``, also
+        ``repack_policy``, ``repack_pool`` (warps per pool), ``regroups`` and
+        ``lanes_moved`` (:class:`simt.repack.RepackStats`).
     """
     sample = check_sample(sample)
     lane_events = check_lane_events(lane_events)
     lanes_map = get_lane_map(lane_map)
     group = lanes_map.group_items
+    repack = check_repack(repack, repack_policy, lane_events, step_datasets, sample)
     widths = [check_width(w) for w in widths]
     p = get_preset(preset)
     if sample < 1:
@@ -287,7 +322,8 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     writer = DatasetWriter(out, src.name, src.resolution, structure, rays, lane_map) if out is not None else None
     states = [_WidthState(w, CacheModel(p, w, group), block_steps=np.zeros(n_blocks, np.int64),
                           block_active=np.zeros(n_blocks, np.int64),
-                          windows=WindowCounts(chosen, items, w, weight, in_loop) if sampled else None)
+                          windows=WindowCounts(chosen, items, w, weight, in_loop) if sampled else None,
+                          repack=repack)
               for w in widths]
     count_cols = {k: cfg.block(b) for k, b in LANE_COUNTS.items()}
     t0, total_events = time.perf_counter(), 0
@@ -350,6 +386,11 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
             "sampled_windows": [int(k) for k in chosen], "traced_lanes": n_traced,
         })
         row = rows[-1]
+        if st.repack:
+            nan = float("nan")
+            row.update({"l1_hit_rate": nan, "l2_hit_rate": nan, "l2_bytes": nan, "dram_bytes": nan,
+                        "resident_warps_mean": nan, "occupancy": nan, "repack_policy": st.repack[1],
+                        "repack_pool": st.repack[0], "regroups": st.regroups, "lanes_moved": st.lanes_moved})
         row.update(st.windows.intervals(row, total_windows, seed) if sampled else
                    {f"{m}_ci": [row[m], row[m]] for m in RATIOS})
         if writer is not None:
@@ -377,22 +418,31 @@ def _advance(st, traces, first, cfg, weight, in_loop, addr_base, addr_unit, bloc
              lane_events, n_items, step_datasets, final):
     """Simulate the complete warps now available at this width; account for the warps the cache model finished.
 
-    The lanes of a warp cut by the batch's end wait in ``st.pending`` (a copy: the pool is reused) and are
-    replayed with the head of the next batch.
+    The lanes of a warp (a re-packing pool) cut by the batch's end wait in ``st.pending`` (a copy: the pool is
+    reused) and are replayed with the head of the next batch.
     """
+    unit = st.width * (st.repack[0] if st.repack else 1)
     segments, take = [], 0
     if st.pending is not None:
-        take = min(st.width - len(st.pending), len(traces))
+        take = min(unit - len(st.pending), len(traces))
         segments.append((LaneTraces.concatenate([st.pending, traces.lanes(0, take)]), st.pending_first))
         st.pending = None
     segments.append((traces.lanes(take, len(traces)), first + take))
     for k, (seg, lane0) in enumerate(segments):
         last = final and k == len(segments) - 1
         n = len(seg)
-        whole = n if final else n // st.width * st.width
+        whole = n if final else n // unit * unit
         if whole < n:
             st.pending, st.pending_first = seg.lanes(whole, n).compact()[0], lane0 + whole
         if whole == 0 and not last:
+            continue
+        if st.repack:
+            steps, stats = simulate_repacked(seg.lanes(0, whole), st.width, st.repack[0], cfg, addr_base, addr_unit,
+                                             block_bytes, preset.l1.sector_bytes, st.repack[1], st.next_warp, lane0)
+            st.next_warp += stats.warps
+            st.regroups += stats.regroups
+            st.lanes_moved += stats.lanes_moved
+            _account(st, Replayed.fresh(steps), cfg, weight, in_loop, writer, lane_events, n_items, step_datasets)
             continue
         steps = simulate_warps(seg.lanes(0, whole), st.width, cfg, addr_base, addr_unit, block_bytes,
                                preset.l1.sector_bytes, warp0=lane0 // st.width) if whole else WarpSteps.empty(st.width)

@@ -389,6 +389,13 @@ OPTIONS = {
     "lane-events-bad": (["simulate", *SCENE_ARGS, "--lane-events", "sometimes"], "--lane-events"),
     "lane-map-bad": (["simulate", *SCENE_ARGS, "--lane-map", "hilbert"], "--lane-map"),
     "lane-map-bad-render": (["render", *SCENE_ARGS, "--lane-map", "zigzag"], "--lane-map"),
+    "repack-0": (["simulate", *SCENE_ARGS, "--repack", "0"], "re-packing pool 0"),
+    "repack-2000": (["simulate", *SCENE_ARGS, "--repack", "2000"], "2000"),
+    "repack-policy-bad": (["simulate", *SCENE_ARGS, "--repack", "2", "--repack-policy", "swap"], "--repack-policy"),
+    "repack-policy-alone": (["simulate", *SCENE_ARGS, "--repack-policy", "dwf"], "--repack-policy needs --repack"),
+    "repack-with-steps": (["simulate", *SCENE_ARGS, "--repack", "2", "--steps"], "--steps"),
+    "repack-with-lane-events": (["simulate", *SCENE_ARGS, "--repack", "2", "--lane-events", "all"], "--lane-events"),
+    "repack-with-sample": (["simulate", *SCENE_ARGS, "--repack", "2", "--sample", "0.5"], "--sample can not go"),
     "res-with-voxel-file": (None, "--res"),
 }
 
