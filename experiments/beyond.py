@@ -55,15 +55,29 @@ def _lane_maps():
     return [{"lane_map": name} for name in LANE_MAPS]
 
 
-SECTIONS = {"lane_maps": _lane_maps}
+REPACK_POOL = 8
+"""Warps per re-packing pool of the report."""
+
+
+def _repacking():
+    from simt.repack import POLICIES
+
+    return [{}] + [{"repack": REPACK_POOL, "repack_policy": p} for p in POLICIES]
+
+
+SECTIONS = {"lane_maps": _lane_maps, "repacking": _repacking}
 """Section name: a function giving its variants, each the keyword arguments of
 :func:`simt.run.simulate_frame` that make it."""
 
-TITLES = {"lane_maps": "Warp shapes (lane maps)"}
+TITLES = {"lane_maps": "Warp shapes (lane maps)", "repacking": f"Ray re-packing (pools of {REPACK_POOL} warps)"}
 
 
 def _label(variant):
-    return ", ".join(f"{k} {v}" for k, v in variant.items())
+    if not variant:
+        return "none"
+    if "repack" in variant:
+        return f"{variant['repack_policy']} P={variant['repack']}"
+    return ", ".join(f"{v}" for v in variant.values())
 
 
 def _key(section, scene, structure, rays, variant):
@@ -73,7 +87,7 @@ def _key(section, scene, structure, rays, variant):
 
 
 def _cell_path(out, section, scene, structure, rays, variant):
-    tag = "-".join(f"{k}={v}" for k, v in variant.items())
+    tag = "-".join(f"{k}={v}" for k, v in variant.items()) or "none"
     return Path(out, "cells", section, f"{scene.name}-{structure}-{rays}-{tag}.json")
 
 
@@ -209,6 +223,10 @@ def _table(header, rows):
     return "\n".join(lines + ["| " + " | ".join(str(v) for v in row) + " |" for row in rows])
 
 
+def _value(cell, width, key="efficiency"):
+    return next((r[key] for r in cell["rows"] if r["width"] == width), None)
+
+
 def _findings(section, cells):
     """What the section's figures show, in words computed from them."""
     by_variant = {}
@@ -217,10 +235,25 @@ def _findings(section, cells):
     means = {v: {w: float(np.mean([_efficiency(c, w) for c in cs])) for w in WIDTHS} for v, cs in by_variant.items()}
     best64 = max(means, key=lambda v: means[v][64])
     worst64 = min(means, key=lambda v: means[v][64])
-    text = (f"Averaged over scenes, structures and ray types, {best64} gives the highest efficiency at W = 64 "
+    text = [f"Averaged over scenes, structures and ray types, {best64} gives the highest efficiency at W = 64 "
             f"({means[best64][64]:.3f}) and {worst64} the lowest ({means[worst64][64]:.3f}); at W = 4 they give "
-            f"{means[best64][4]:.3f} and {means[worst64][4]:.3f}.")
-    return text
+            f"{means[best64][4]:.3f} and {means[worst64][4]:.3f}."]
+    if section == "repacking" and "none" in by_variant:
+        best4 = max(means, key=lambda v: means[v][4])
+        lowest = min(_efficiency(c, 4) for c in by_variant[best4])
+        worst_cell = min(by_variant[best4], key=lambda c: _efficiency(c, 4))
+        text.append(f"The reference study expected re-packing to bring 4- and 8-wide SIMD near full utilisation: "
+                    f"with the best policy here ({best4}) the mean efficiency is {means[best4][4]:.3f} at W = 4 "
+                    f"(without re-packing {means['none'][4]:.3f}) and {means[best4][8]:.3f} at W = 8 "
+                    f"({means['none'][8]:.3f}); its lowest cell at W = 4 is {lowest:.3f} "
+                    f"({worst_cell['scene']} {worst_cell['structure']} {worst_cell['rays']}). Re-packing at the "
+                    "loop head leaves the divergence inside an iteration (interior node or leaf, the voxel loop, "
+                    "push and pop), and mixing rays makes that worse where rays take different paths.")
+        lines = {v: float(np.mean([_value(c, 32, "lines_per_request") for c in cs])) for v, cs in by_variant.items()}
+        text.append("Sectors per memory request at W = 32 (what mixing rays costs in coalescing): "
+                    + ", ".join(f"{v} {x:.2f}" for v, x in lines.items()) + ". Re-packed runs have no cache "
+                    "model (their warps exchange lanes), so the table has no hit rates.")
+    return " ".join(text)
 
 
 def write_report(out, scene_list=SCENES):

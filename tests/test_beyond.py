@@ -47,3 +47,18 @@ def test_a_second_run_skips_every_cell_and_the_report_has_a_table_and_figure(bey
     assert "## Warp shapes (lane maps)" in text and "![lane_maps](lane_maps.png)" in text
     assert (out / "lane_maps.png").stat().st_size > 0
     assert text.count("| blob | bvh |") == 8
+
+
+def test_the_re_packing_section_compares_every_policy_with_none_on_the_same_events(tmp_path):
+    from simt.repack import POLICIES
+
+    assert run_beyond(tmp_path, sections=["repacking"], quiet=True, scene_list=TINY, structures=("octree",),
+                      rays_list=("ao",)) == (1 + len(POLICIES), 0)
+    cells = [json.loads(p.read_text()) for p in (tmp_path / "cells" / "repacking").glob("*.json")]
+    none = next(c for c in cells if not c["variant"])
+    for c in cells:
+        assert [r["events"] for r in c["rows"]] == [r["events"] for r in none["rows"]]
+        if c["variant"]:
+            assert c["rows"][-1]["regroups"] > 0 and c["variant"]["repack"] == 8
+    text = (tmp_path / "REPORT.md").read_text()
+    assert "## Ray re-packing (pools of 8 warps)" in text and "near full utilisation" in text
