@@ -45,8 +45,8 @@ class Scene:
 
 
 SCENES = (Scene("builtin:courtyard", 256, (320, 180), 4), Scene("builtin:room", 128, (320, 180), 4),
-          Scene("conference", 1024, (640, 360), 4))
-"""The built-in scenes, and the reference study's Conference room at 1024 (a quarter of its pixels, 4 samples)."""
+          Scene("conference", 1024, (320, 180), 4))
+"""The built-in scenes, and the reference study's Conference room at 1024 (a sixteenth of its pixels, 4 samples)."""
 
 
 def _lane_maps():
