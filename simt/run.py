@@ -337,7 +337,9 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
         while first < end:
             count = min(batch, end - first)
             tb = time.perf_counter()
-            traces = traced.run(first, count)
+            # At most the budget's events in the pool: a batch whose traces are longer comes back shorter.
+            traces = traced.run(first, count, max_chunks=EVENT_BUDGET // (CHUNK - 1) + count)
+            count = len(traces)
             trace_seconds += time.perf_counter() - tb
             events = int(traces.lengths.sum())
             traced_events += events
@@ -357,7 +359,9 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
             first += count
             # Keep a batch's events near the budget: the pool holds a lane's events and a chunk's links.
             mean = traced_events / lanes_done
-            batch = max(group, min(batch_items, int(EVENT_BUDGET / (mean * (1 + 1 / CHUNK) + CHUNK))) // group * group)
+            # (and at most twice the last: the first lanes, the top of the image, may be sky).
+            batch = min(2 * count, batch_items, int(EVENT_BUDGET / (mean * (1 + 1 / CHUNK) + CHUNK)))
+            batch = max(group, batch // group * group)
     seconds = time.perf_counter() - t0
     rows = []
     for st in states:

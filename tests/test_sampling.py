@@ -128,9 +128,10 @@ def test_a_sampled_run_equals_the_frame_restricted_to_its_windows(room, tmp_path
     launched = []
     run = TracedPass.run
 
-    def recording(self, first, count, pool_chunks=None):
-        launched.append((first, count))
-        return run(self, first, count, pool_chunks)
+    def recording(self, first, count, pool_chunks=None, max_chunks=None):
+        traces = run(self, first, count, pool_chunks, max_chunks)
+        launched.append((first, len(traces)))
+        return traces
 
     monkeypatch.setattr(TracedPass, "run", recording)
     tracer, traced = _frame(room, structure, rays, image, spp, seed)

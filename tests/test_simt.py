@@ -426,6 +426,14 @@ def test_a_pool_that_runs_out_is_traced_again_not_truncated(room):
     np.testing.assert_array_equal(short.lengths, ample.lengths)
     for lane in range(traced.n_items):
         np.testing.assert_array_equal(short.lane(lane), ample.lane(lane))
+    # Bounded: only the first work-groups whose chunks fit come back, the same traces.
+    group = 64
+    per_group = np.maximum(-(-ample.lengths // (CHUNK - 1)), 1).reshape(-1, group).sum(axis=1)
+    limit = int(per_group[:2].sum())
+    part = traced.run(0, traced.n_items, pool_chunks=traced.n_items, max_chunks=limit)
+    assert len(part) == 2 * group < traced.n_items
+    for lane in range(len(part)):
+        np.testing.assert_array_equal(part.lane(lane), ample.lane(lane))
 
 
 def test_chunked_traces_read_as_their_contiguous_copy():

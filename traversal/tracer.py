@@ -312,20 +312,24 @@ class TracedPass:
         self._frame.fetch()
         return self._frame.v, self._frame.t
 
-    def run(self, first, count, pool_chunks=None):
-        """Trace work-items ``first .. first+count`` (multiples of the lane map's work-group size).
+    def run(self, first, count, pool_chunks=None, max_chunks=None):
+        """Trace work-items ``first .. first+count`` (multiples of the lane map's work-group size), or fewer.
 
         The pool has ``pool_chunks`` chunks (default: as many as the chunks
         per lane of the batches so far ask for); a batch that runs out of
         chunks is never truncated silently: it is traced again with a pool of
-        the size its counts ask for.
+        the size its counts ask for, or, where that would pass
+        ``max_chunks``, only its first work-groups whose traces fit (one
+        work-group at least), so that memory stays bounded whatever the
+        traces' lengths.
 
         Returns
         -------
         traversal.traces.LaneTraces
-            The batch's events, read where the kernel wrote them (mapped, not
-            copied, on a device sharing the host's memory); the pool is reused
-            by the next call: copy what must outlive it.
+            The events of the work-items traced (``len`` of it: ``count`` or
+            fewer), read where the kernel wrote them (mapped, not copied, on a
+            device sharing the host's memory); the pool is reused by the next
+            call: copy what must outlive it.
         """
         import pyopencl as cl
 
@@ -336,21 +340,28 @@ class TracedPass:
         pool = t._trace_pool
         pool.unmap()
         want = pool_chunks or count + int(count * self._chunks_per_lane * 1.25) + group
-        want = max(want, count)
+        want = max(want, count) if max_chunks is None else max(min(want, max_chunks), count)
         while True:
             pool.reserve(want)
             lengths, d_len = t._buffer(count, np.uint32)
             handed, d_handed = t._buffer(1, np.uint32)
             cl.enqueue_copy(t.queue, d_handed, np.array([count], dtype=np.uint32))
-            args = self._args + [pool.buffer, d_handed, np.uint32(pool.chunks), d_len, np.uint32(first)]
+            # The kernel may use ``want`` chunks of the buffer (it may hold more, from an earlier batch).
+            args = self._args + [pool.buffer, d_handed, np.uint32(want), d_len, np.uint32(first)]
             self._kernel(t.queue, (count,), (group,), *args, global_offset=(first,)).wait()
             cl.enqueue_copy(t.queue, lengths, d_len)
             cl.enqueue_copy(t.queue, handed, d_handed)
             t.queue.finish()
             lengths = lengths.astype(np.int64)
             need = chunks_needed(lengths)
-            if int(handed[0]) <= pool.chunks:
+            if int(handed[0]) <= want:
                 break
+            if max_chunks is not None and need > max_chunks:
+                # The work-groups whose chunks fit, counted as the kernel hands them out (one per lane first).
+                per_group = (np.maximum(-(-lengths // (CHUNK - 1)), 1)).reshape(-1, group).sum(axis=1)
+                fit = int(np.searchsorted(np.cumsum(per_group), max_chunks, side="right"))
+                count = max(1, fit) * group
+                need = chunks_needed(lengths[:count])
             want = need
         self._chunks_per_lane = max(need / count - 1.0, 0.0)
         return LaneTraces(pool.map(need), np.arange(count, dtype=np.int64) * CHUNK, lengths, CHUNK)
