@@ -10,7 +10,15 @@ The loop is iterative (an explicit stack, so no recursion limit), permutes a
 private copy of the positions in place, and lays nodes out depth first with
 child 0 directly after its parent.  For each interior node it records the
 tight bounds of both children (what a BVH node stores) and the split plane
-(what a KD node stores).
+(what a KD node stores); the partition writes them straight into the
+children's stack entries.  The order the partition leaves the voxels in is
+the order of the voxels in the leaves, so it is part of the trees' bytes.
+
+Each level of the tree costs one pass over its voxels for the BVH (the
+partition, which also bounds both sides) and two for the KD tree (binning,
+then the partition), except where a SAH plane lies at the voxels' bounds and
+cuts off empty space: the partition's outcome is known without looking at
+the voxels there (:func:`_cut_empty_side`).
 
 Nodes with more than :data:`~accel.builders.layouts.MAX_LEAF_VOXELS` voxels are split.
 The SAH rule may leave a side without voxels; that side becomes an empty leaf,
@@ -25,85 +33,122 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from accel.builders.common import (
-    NodeRecords,
-    add_leaf,
-    bounds_of,
-    box_area,
-    emit_leaf,
-    leaf_words_guess,
-    leaves_guess,
-    partition,
-    record_leaf,
-)
-from accel.util.arrays import grow
-from accel.builders.layouts import MAX_LEAF_VOXELS
+from accel.builders.common import NodeRecords, bounds_of, box_area, partition
+from accel.builders.layouts import LEAF_FLAG, MAX_LEAF_VOXELS
 from accel.builders.split_rules import MIDDLE, middle_split, sah_split
+from accel.util.arrays import grow
+
+# Columns of a stack entry: voxel range, slot in the parent (2 * parent + side, -1 for the root),
+# depth, the voxels' tight bounds, the node's cell.
+_S, _E, _SLOT, _DEPTH, _TIGHT, _CELL, _WIDTH = 0, 1, 2, 3, 4, 10, 16
+
+
+@nb.njit(cache=True)
+def _cut_empty_side(P, s, e, all_above, tight, st, lo_row, hi_row):
+    """:func:`~accel.builders.common.partition` by a plane at the voxels' bounds, without looking at them.
+
+    A plane at ``tight[axis]`` puts every voxel above it, a plane at
+    ``tight[3 + axis] + 1`` every voxel below; the partition would leave the
+    voxels in place below, and rotate them by one above (each voxel it
+    examines is swapped with the last unexamined one).  Returns the split
+    index.
+    """
+    full, empty = (hi_row, lo_row) if all_above else (lo_row, hi_row)
+    for k in range(3):
+        st[full, _TIGHT + k] = tight[k]
+        st[full, _TIGHT + 3 + k] = tight[3 + k]
+        st[empty, _TIGHT + k] = 65535
+        st[empty, _TIGHT + 3 + k] = 0
+    if not all_above:
+        return e
+    x, y, z = P[s, 0], P[s, 1], P[s, 2]
+    for i in range(s, e - 1):
+        P[i, 0] = P[i + 1, 0]
+        P[i, 1] = P[i + 1, 1]
+        P[i, 2] = P[i + 1, 2]
+    P[e - 1, 0], P[e - 1, 1], P[e - 1, 2] = x, y, z
+    return s
 
 
 @nb.njit(cache=True)
 def _build(P, root_cell, rule):
     n = P.shape[0]
-    cap = max(n // MAX_LEAF_VOXELS, 1)
+    # First guesses, grown on demand: leaves hold about six voxels, so a quarter of n
+    # covers the nodes and leaves of most grids; the leaf buffer is three words per
+    # voxel and a header per leaf.
+    cap = n // 4 + 1
     child = np.empty((cap, 2), dtype=np.uint32)
-    box = np.empty((cap, 2, 6), dtype=np.uint16)
+    box = np.empty((cap if rule == MIDDLE else 0, 12), dtype=np.uint16)
     split = np.empty(cap, dtype=np.uint16)
     axis = np.empty(cap, dtype=np.uint8)
     in_depth = np.empty(cap, dtype=np.int32)
-    in_area = np.empty((cap, 2), dtype=np.float64)
-    words = np.empty(leaf_words_guess(n), dtype=np.uint16)
-    lf_depth = np.empty(leaves_guess(n), dtype=np.int32)
-    lf_count = np.empty(leaves_guess(n), dtype=np.int32)
-    lf_area = np.empty((leaves_guess(n), 2), dtype=np.float64)
+    in_area = np.empty(cap, dtype=np.float64)
+    words = np.empty(3 * n + cap, dtype=np.uint16)
+    lf_depth = np.empty(cap, dtype=np.int32)
+    lf_count = np.empty(cap, dtype=np.int32)
+    lf_area = np.empty(cap, dtype=np.float64)
+    counts = np.empty((3, 32), dtype=np.int64)
 
-    st_range = np.empty((64, 2), dtype=np.int64)
-    st_slot = np.empty(64, dtype=np.int64)
-    st_depth = np.empty(64, dtype=np.int32)
-    st_tight = np.empty((64, 6), dtype=np.int64)
-    st_cell = np.empty((64, 6), dtype=np.int64)
-    st_range[0, 0] = 0
-    st_range[0, 1] = n
-    st_slot[0] = -1
-    st_depth[0] = 0
-    st_tight[0] = bounds_of(P, 0, n)
-    st_cell[0] = root_cell
+    st = np.empty((64, _WIDTH), dtype=np.int64)
+    st[0, _S] = 0
+    st[0, _E] = n
+    st[0, _SLOT] = -1
+    st[0, _DEPTH] = 0
+    root_tight = bounds_of(P)
+    st[0, _TIGHT:_TIGHT + 6] = root_tight
+    st[0, _CELL:_CELL + 6] = root_cell
     top = 1
     n_nodes = 0
     n_leaves = 0
     wpos = 0
     root = np.uint32(0)
-    have_empty = False
-    empty_ref = np.uint32(0)
-    lb = np.empty(6, dtype=np.int64)
-    hb = np.empty(6, dtype=np.int64)
+    empty_ref = np.int64(-1)
     tight = np.empty(6, dtype=np.int64)
     cell = np.empty(6, dtype=np.int64)
     while top > 0:
         top -= 1
-        s, e = st_range[top, 0], st_range[top, 1]
-        slot, depth = st_slot[top], st_depth[top]
-        tight[:] = st_tight[top]
-        cell[:] = st_cell[top]
+        s, e = st[top, _S], st[top, _E]
+        slot, depth = st[top, _SLOT], st[top, _DEPTH]
+        for k in range(6):
+            tight[k] = st[top, _TIGHT + k]
+            cell[k] = st[top, _CELL + k]
         # The bounds of an empty side are not a box (lo 65535, hi 0); its record says 0.
-        tight_area = box_area(tight[0], tight[1], tight[2], tight[3] + 1, tight[4] + 1, tight[5] + 1)
-        cell_area = box_area(cell[0], cell[1], cell[2], cell[3], cell[4], cell[5])
-        if e == s:
-            # An empty side of a SAH split: a leaf of its own in the records,
-            # the one count-0 leaf of the buffer (accel.builders.layouts) as reference.
-            if not have_empty:
-                words = grow(words, wpos + 1)
-                empty_ref, wpos = emit_leaf(words, wpos, P, s, e)
-                have_empty = True
-            ref = empty_ref
-            lf_depth, lf_count, lf_area, n_leaves = record_leaf(
-                lf_depth, lf_count, lf_area, n_leaves, depth, 0, 0.0, cell_area)
-        elif e - s <= MAX_LEAF_VOXELS:
-            ref, words, wpos, lf_depth, lf_count, lf_area, n_leaves = add_leaf(
-                words, wpos, lf_depth, lf_count, lf_area, n_leaves, P, s, e, depth, tight_area, cell_area)
+        if rule == MIDDLE:
+            area = box_area(tight[0], tight[1], tight[2], tight[3] + 1, tight[4] + 1, tight[5] + 1)
+        else:
+            area = box_area(cell[0], cell[1], cell[2], cell[3], cell[4], cell[5])
+        if e - s <= MAX_LEAF_VOXELS:
+            if n_leaves == lf_depth.shape[0]:
+                lf_depth = grow(lf_depth, n_leaves + 1)
+                lf_count = grow(lf_count, n_leaves + 1)
+                lf_area = grow(lf_area, n_leaves + 1)
+            lf_depth[n_leaves] = depth
+            lf_count[n_leaves] = e - s
+            lf_area[n_leaves] = area if e > s or rule != MIDDLE else 0.0
+            n_leaves += 1
+            if e == s and empty_ref >= 0:
+                # An empty side of a SAH split: a leaf of its own in the records, the one
+                # count-0 leaf of the buffer (accel.builders.layouts) as reference.
+                ref = np.uint32(empty_ref)
+            else:
+                if wpos + 1 + 3 * (e - s) > words.shape[0]:
+                    words = grow(words, wpos + 1 + 3 * (e - s))
+                ref = np.uint32(LEAF_FLAG | wpos)
+                if e == s:
+                    empty_ref = ref
+                words[wpos] = e - s
+                w = wpos + 1
+                for i in range(s, e):
+                    words[w] = P[i, 0]
+                    words[w + 1] = P[i, 1]
+                    words[w + 2] = P[i, 2]
+                    w += 3
+                wpos = w
         else:
             if n_nodes == child.shape[0]:
                 child = grow(child, n_nodes + 1)
-                box = grow(box, n_nodes + 1)
+                if rule == MIDDLE:
+                    box = grow(box, n_nodes + 1)
                 split = grow(split, n_nodes + 1)
                 axis = grow(axis, n_nodes + 1)
                 in_depth = grow(in_depth, n_nodes + 1)
@@ -112,39 +157,41 @@ def _build(P, root_cell, rule):
             n_nodes += 1
             ref = np.uint32(node)
             if rule == MIDDLE:
-                a, plane = middle_split(P, s, e, tight, cell)
+                a, plane = middle_split(tight)
             else:
-                a, plane = sah_split(P, s, e, tight, cell)
-            m = partition(P, s, e, a, plane, lb, hb)
+                a, plane = sah_split(P, s, e, tight, cell, counts)
+            if top + 2 > st.shape[0]:
+                st = grow(st, top + 2)
+            # Child 1 goes below child 0 on the stack so that child 0 is built next.
+            if rule != MIDDLE and (plane == tight[a] or plane == tight[3 + a] + 1):
+                m = _cut_empty_side(P, s, e, plane == tight[a], tight, st, top + 1, top)
+            else:
+                m = partition(P, s, e, a, plane, st, top + 1, top, _TIGHT)
             axis[node] = a
             split[node] = plane
-            for k in range(6):
-                box[node, 0, k] = lb[k]
-                box[node, 1, k] = hb[k]
+            if rule == MIDDLE:
+                for k in range(6):
+                    box[node, k] = st[top + 1, _TIGHT + k]
+                    box[node, 6 + k] = st[top, _TIGHT + k]
             in_depth[node] = depth
-            in_area[node, 0] = tight_area
-            in_area[node, 1] = cell_area
-            if top + 2 > st_range.shape[0]:
-                st_range = grow(st_range, top + 2)
-                st_slot = grow(st_slot, top + 2)
-                st_depth = grow(st_depth, top + 2)
-                st_tight = grow(st_tight, top + 2)
-                st_cell = grow(st_cell, top + 2)
-            # Child 1 goes below child 0 on the stack so that child 0 is built next.
-            for side, lo_s, hi_s, bnd in ((1, m, e, hb), (0, s, m, lb)):
-                st_range[top, 0], st_range[top, 1] = lo_s, hi_s
-                st_slot[top] = 2 * node + side
-                st_depth[top] = depth + 1
-                st_tight[top] = bnd
-                st_cell[top] = cell
-                st_cell[top, a + 3 * (1 - side)] = plane
-                top += 1
+            in_area[node] = area
+            for side in range(2):
+                row = top + 1 - side
+                st[row, _S] = s if side == 0 else m
+                st[row, _E] = m if side == 0 else e
+                st[row, _SLOT] = 2 * node + side
+                st[row, _DEPTH] = depth + 1
+                for k in range(6):
+                    st[row, _CELL + k] = cell[k]
+                st[row, _CELL + a + 3 * (1 - side)] = plane
+            top += 2
         if slot < 0:
             root = ref
         else:
             child[slot // 2, slot % 2] = ref
     return (child[:n_nodes], box[:n_nodes], split[:n_nodes], axis[:n_nodes], in_depth[:n_nodes],
-            in_area[:n_nodes], words[:wpos], root, lf_depth[:n_leaves], lf_count[:n_leaves], lf_area[:n_leaves])
+            in_area[:n_nodes], words[:wpos], root, lf_depth[:n_leaves], lf_count[:n_leaves], lf_area[:n_leaves],
+            root_tight)
 
 
 @dataclass(frozen=True)
@@ -152,8 +199,10 @@ class BinaryBuild:
     """The arrays of a finished binary build (see :func:`build_binary`).
 
     ``child`` (I, 2) uint32, ``box`` (I, 12) uint16 (both children's
-    inclusive bounds), ``split`` (I,) uint16, ``axis`` (I,) uint8, the leaf
-    buffer ``words``, the ``root`` reference and the node ``records``.
+    inclusive bounds; (0, 12) for SAH, whose nodes store none), ``split``
+    (I,) uint16, ``axis`` (I,) uint8, the leaf buffer ``words``, the
+    ``root`` reference, the node ``records`` and ``tight``, the voxels'
+    inclusive bounds (6,) int64 (lo x, y, z, hi x, y, z).
     """
 
     child: np.ndarray
@@ -163,6 +212,7 @@ class BinaryBuild:
     words: np.ndarray
     root: int
     records: NodeRecords
+    tight: np.ndarray
 
 
 def build_binary(positions, root_cell, rule):
@@ -185,12 +235,7 @@ def build_binary(positions, root_cell, rule):
     """
     P = np.array(positions, dtype=np.uint16, order="C")
     cell = np.asarray(root_cell, dtype=np.int64)
-    child, box, split, axis, idep, iarea, words, root, ldep, lcnt, larea = _build(P, cell, rule)
-    col = 0 if rule == MIDDLE else 1
-    if rule == MIDDLE:
-        lo, hi = positions.min(axis=0).astype(np.int64), positions.max(axis=0).astype(np.int64) + 1
-        root_area = box_area(*lo, *hi)
-    else:
-        root_area = box_area(*cell)
-    records = NodeRecords(idep, iarea[:, col], ldep, lcnt, larea[:, col], root_area)
-    return BinaryBuild(child, box.reshape(-1, 12), split, axis, words, int(root), records)
+    child, box, split, axis, idep, iarea, words, root, ldep, lcnt, larea, tight = _build(P, cell, rule)
+    root_area = box_area(*tight[:3], *(tight[3:] + 1)) if rule == MIDDLE else box_area(*cell)
+    records = NodeRecords(idep, iarea, ldep, lcnt, larea, root_area)
+    return BinaryBuild(child, box, split, axis, words, int(root), records, tight)

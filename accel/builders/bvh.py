@@ -32,6 +32,10 @@ def build_bvh(positions, dims):
         Child reference of the root.
     records : NodeRecords
         Depths, and areas of the nodes' boxes.
+    root_cell : (6,) int64
+        The voxels' bounds, ``lo x, y, z`` and ``hi x, y, z`` exclusive (the
+        root's box, stored in no node).
     """
     b = build_binary(positions, np.r_[0, 0, 0, dims], MIDDLE)
-    return BVH_NODE.pack(child=b.child, box=b.box, axis=b.axis), b.words, b.root, b.records
+    root_cell = np.r_[b.tight[:3], b.tight[3:] + 1].astype(np.int64)
+    return BVH_NODE.pack(child=b.child, box=b.box, axis=b.axis), b.words, b.root, b.records, root_cell

@@ -1,9 +1,9 @@
-"""numba helpers shared by the three builders: leaf output, partitioning, node records.
+"""numba helpers shared by the builders: the partition, surface areas, node records.
 
-Builders work on a private copy of the voxel positions that they permute in
-place, and record for every node its depth and surface area (grid units) so
-that :mod:`accel.builders.statistics` can compute the statistics without walking
-the finished buffers.
+The binary builders work on a private copy of the voxel positions that they
+permute in place, and every builder records for every node its depth and
+surface area (grid units) so that :mod:`accel.builders.statistics` can
+compute the statistics without walking the finished buffers.
 """
 
 from dataclasses import dataclass
@@ -11,116 +11,65 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from accel.builders.layouts import LEAF_FLAG
-from accel.util.arrays import grow
-
 
 @nb.njit(cache=True)
-def leaves_guess(n):
-    """Initial capacity of the leaf records for ``n`` voxels (grown on demand).
-
-    Leaves hold 1..8 voxels, so there are between n/8 and n of them, plus
-    the KD tree's empty leaves (records only: they share one leaf); surface
-    voxels fill leaves well, and starting small keeps the peak memory low.
-    """
-    return n // 4 + 1
-
-
-@nb.njit(cache=True)
-def leaf_words_guess(n):
-    """Initial capacity of the leaf buffer: three words per voxel and a header per leaf."""
-    return 3 * n + leaves_guess(n) + 1
-
-
-@nb.njit(cache=True)
-def emit_leaf(words, wpos, positions, s, e):
-    """Write voxels ``s:e`` as a leaf at word ``wpos``; return (child reference, next word)."""
-    words[wpos] = e - s
-    w = wpos + 1
-    for i in range(s, e):
-        words[w] = positions[i, 0]
-        words[w + 1] = positions[i, 1]
-        words[w + 2] = positions[i, 2]
-        w += 3
-    return np.uint32(LEAF_FLAG | wpos), w
-
-
-@nb.njit(cache=True)
-def record_leaf(depths, counts, areas, n_leaves, depth, count, area0, area1):
-    """Append a leaf's record, growing the arrays as needed.
-
-    Returns ``(depths, counts, areas, leaves)``; ``areas`` has two columns,
-    for builders that record two kinds of area.
-    """
-    if n_leaves == depths.shape[0]:
-        depths = grow(depths, n_leaves + 1)
-        counts = grow(counts, n_leaves + 1)
-        areas = grow(areas, n_leaves + 1)
-    depths[n_leaves] = depth
-    counts[n_leaves] = count
-    areas[n_leaves, 0] = area0
-    areas[n_leaves, 1] = area1
-    return depths, counts, areas, n_leaves + 1
-
-
-@nb.njit(cache=True)
-def add_leaf(words, wpos, depths, counts, areas, n_leaves, positions, s, e, depth, area0, area1):
-    """Append voxels ``s:e`` as a leaf and its record (:func:`record_leaf`), growing the arrays as needed.
-
-    Returns ``(reference, words, next word, depths, counts, areas, leaves)``.
-    """
-    words = grow(words, wpos + 1 + 3 * (e - s))
-    ref, wpos = emit_leaf(words, wpos, positions, s, e)
-    depths, counts, areas, n_leaves = record_leaf(depths, counts, areas, n_leaves, depth, e - s, area0, area1)
-    return ref, words, wpos, depths, counts, areas, n_leaves
-
-
-@nb.njit(cache=True)
-def bounds_of(positions, s, e):
-    """Inclusive voxel bounds (lo x, y, z, hi x, y, z) of positions ``s:e``."""
-    b = np.empty(6, dtype=np.int64)
-    b[:3] = 65535
-    b[3:] = 0
-    for i in range(s, e):
-        for k in range(3):
-            v = np.int64(positions[i, k])
-            b[k] = min(b[k], v)
-            b[3 + k] = max(b[3 + k], v)
-    return b
-
-
-@nb.njit(cache=True)
-def partition(positions, s, e, axis, split, lo_bounds, hi_bounds):
+def partition(positions, s, e, axis, split, bounds, lo_row, hi_row, col):
     """Move voxels with ``positions[:, axis] < split`` to the front of ``s:e``.
 
-    Fills ``lo_bounds`` and ``hi_bounds`` (6 entries each, as
-    :func:`bounds_of`) with the bounds of the two sides in the same pass.
-    Returns the index of the first voxel of the upper side.
+    Writes the inclusive bounds (lo x, y, z, hi x, y, z) of the two sides
+    to ``bounds[lo_row, col:col + 6]`` and ``bounds[hi_row, col:col + 6]`` in
+    the same pass; a side without voxels gets lo 65535 and hi 0.  Returns the index of the
+    first voxel of the upper side.
+
+    The order the voxels are left in is part of the trees' bytes (it is the
+    order of the voxels in the leaves): a voxel of the upper side at the
+    front is swapped with the last unexamined voxel, which is examined next.
     """
-    for k in range(3):
-        lo_bounds[k] = 65535
-        hi_bounds[k] = 65535
-        lo_bounds[3 + k] = 0
-        hi_bounds[3 + k] = 0
-    i = s
-    j = e - 1
-    while i <= j:
-        if positions[i, axis] < split:
-            for k in range(3):
-                v = np.int64(positions[i, k])
-                lo_bounds[k] = min(lo_bounds[k], v)
-                lo_bounds[3 + k] = max(lo_bounds[3 + k], v)
-            i += 1
+    l0 = l1 = l2 = h0 = h1 = h2 = np.uint16(65535)
+    u0 = u1 = u2 = g0 = g1 = g2 = np.uint16(0)
+    # Unsigned indices spare numba's negative-index wrap-around in the loop; j is exclusive.
+    i = np.uint64(s)
+    j = np.uint64(e)
+    a = np.uint64(axis)
+    x0, x1, x2 = np.uint64(0), np.uint64(1), np.uint64(2)
+    plane = np.uint16(split)
+    while i < j:
+        x = positions[i, x0]
+        y = positions[i, x1]
+        z = positions[i, x2]
+        if positions[i, a] < plane:
+            l0, l1, l2 = min(l0, x), min(l1, y), min(l2, z)
+            u0, u1, u2 = max(u0, x), max(u1, y), max(u2, z)
+            i += x1
         else:
-            for k in range(3):
-                t = positions[i, k]
-                positions[i, k] = positions[j, k]
-                positions[j, k] = t
-                v = np.int64(t)
-                hi_bounds[k] = min(hi_bounds[k], v)
-                hi_bounds[3 + k] = max(hi_bounds[3 + k], v)
-            j -= 1
-    return i
+            j -= x1
+            positions[i, x0] = positions[j, x0]
+            positions[i, x1] = positions[j, x1]
+            positions[i, x2] = positions[j, x2]
+            positions[j, x0] = x
+            positions[j, x1] = y
+            positions[j, x2] = z
+            h0, h1, h2 = min(h0, x), min(h1, y), min(h2, z)
+            g0, g1, g2 = max(g0, x), max(g1, y), max(g2, z)
+    bounds[lo_row, col], bounds[lo_row, col + 1], bounds[lo_row, col + 2] = l0, l1, l2
+    bounds[lo_row, col + 3], bounds[lo_row, col + 4], bounds[lo_row, col + 5] = u0, u1, u2
+    bounds[hi_row, col], bounds[hi_row, col + 1], bounds[hi_row, col + 2] = h0, h1, h2
+    bounds[hi_row, col + 3], bounds[hi_row, col + 4], bounds[hi_row, col + 5] = g0, g1, g2
+    return np.int64(i)
+
+
+@nb.njit(cache=True)
+def bounds_of(positions):
+    """Inclusive voxel bounds (lo x, y, z, hi x, y, z) of all positions, (6,) int64."""
+    b = np.empty(6, dtype=np.int64)
+    l0 = l1 = l2 = np.uint16(65535)
+    u0 = u1 = u2 = np.uint16(0)
+    for i in range(positions.shape[0]):
+        x, y, z = positions[i, 0], positions[i, 1], positions[i, 2]
+        l0, l1, l2 = min(l0, x), min(l1, y), min(l2, z)
+        u0, u1, u2 = max(u0, x), max(u1, y), max(u2, z)
+    b[0], b[1], b[2], b[3], b[4], b[5] = l0, l1, l2, u0, u1, u2
+    return b
 
 
 @nb.njit(cache=True)

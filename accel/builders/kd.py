@@ -42,6 +42,9 @@ def build_kd(positions, dims):
         Child reference of the root.
     records : NodeRecords
         Depths, and areas of the nodes' cells.
+    root_cell : (6,) int64
+        The grid, ``0, 0, 0, dims``.
     """
-    b = build_binary(positions, np.r_[0, 0, 0, dims], SAH)
-    return KD_NODE.pack(child=b.child, split=b.split, axis=b.axis), b.words, b.root, b.records
+    root_cell = np.r_[0, 0, 0, dims].astype(np.int64)
+    b = build_binary(positions, root_cell, SAH)
+    return KD_NODE.pack(child=b.child, split=b.split, axis=b.axis), b.words, b.root, b.records, root_cell

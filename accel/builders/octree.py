@@ -192,6 +192,8 @@ def build_octree(positions, dims):
         Child reference of the root.
     records : NodeRecords
         Depths, and areas of the nodes' cells.
+    root_cell : (6,) int64
+        The power-of-two cube at the origin.
     """
     P = np.ascontiguousarray(positions, dtype=np.uint16)
     levels = octree_levels(dims)
@@ -203,4 +205,5 @@ def build_octree(positions, dims):
     _, _, root = _walk(P, levels, True, child, in_depth, in_area, words, lf_depth, lf_count, lf_area)
     side = 1 << levels
     records = NodeRecords(in_depth, in_area, lf_depth, lf_count, lf_area, box_area(0, 0, 0, side, side, side))
-    return OCTREE_NODE.pack(child=child), words, int(root), records
+    root_cell = np.array([0, 0, 0, side, side, side], dtype=np.int64)
+    return OCTREE_NODE.pack(child=child), words, int(root), records, root_cell

@@ -1,10 +1,11 @@
 """The split rules of the binary builders (see :mod:`accel.builders.binary`).
 
 Each rule maps the voxels ``s:e`` of a node, their inclusive bounds ``tight``
-and the node's cell to ``(axis, plane)``: voxels with coordinate ``< plane``
-on ``axis`` go to child 0.  :func:`middle_split` leaves both sides non-empty;
-:func:`sah_split` may leave one side empty, but its plane lies strictly
-inside the cell, so both children's cells are smaller than their parent's.
+and the node's cell (both ``lo x, y, z, hi x, y, z``) to ``(axis, plane)``:
+voxels with coordinate ``< plane`` on ``axis`` go to child 0.
+:func:`middle_split` leaves both sides non-empty; :func:`sah_split` may
+leave one side empty, but its plane lies strictly inside the cell, so both
+children's cells are smaller than their parent's.
 """
 
 import numba as nb
@@ -18,8 +19,8 @@ SAH = 1
 
 
 @nb.njit(cache=True)
-def middle_split(P, s, e, tight, cell):
-    """Middle of the longest axis of the voxels' bounds ``tight``."""
+def middle_split(tight):
+    """Middle of the longest axis of the voxels' bounds ``tight`` (ties to the lower axis)."""
     a = 0
     for k in range(1, 3):
         if tight[3 + k] - tight[k] > tight[3 + a] - tight[a]:
@@ -30,24 +31,19 @@ def middle_split(P, s, e, tight, cell):
 N_BINS = 32
 """Bins per axis of the SAH rule."""
 
+_BIN_SHIFT = 37
+"""``x // d == (x * ceil(2**37 / d)) >> 37`` for ``0 <= x < 2**21`` and ``1 <= d < 2**16``.
 
-@nb.njit(cache=True)
-def _split_cost(cell, k, plane, below, above):
-    """``V_below * below + V_above * above`` for the plane ``plane`` on axis ``k`` of ``cell``."""
-    vol_below = 1.0
-    vol_above = 1.0
-    for q in range(3):
-        if q == k:
-            vol_below *= plane - cell[q]
-            vol_above *= cell[3 + q] - plane
-        else:
-            vol_below *= cell[3 + q] - cell[q]
-            vol_above *= cell[3 + q] - cell[q]
-    return vol_below * below + vol_above * above
+With ``M = ceil(2**37 / d) = (2**37 + r) / d``, ``0 <= r < d``, the product is
+``x / d + x r / (d 2**37)`` and the second term is below ``1 / d`` because
+``x r < 2**37``, so the floor is that of ``x / d``.  Bin numbers are
+``(c - lo) * nbins // extent`` with ``(c - lo) * nbins < 65535 * 32 < 2**21``:
+one multiply and one shift per axis instead of a division.
+"""
 
 
 @nb.njit(cache=True)
-def sah_split(P, s, e, tight, cell):
+def sah_split(P, s, e, tight, cell, counts):
     """(axis, plane) of the lowest-cost binned-SAH split of voxels ``s:e`` in ``cell``.
 
     The candidates on each axis are the boundaries of ``min(32, extent)``
@@ -61,37 +57,61 @@ def sah_split(P, s, e, tight, cell):
     below the lower bound (above the upper one) costs more than that bound.
 
     A cell holding more than one voxel is longer than 1 on some axis, so there
-    is always a candidate.
+    is always a candidate.  ``counts`` is (3, 32) int64 scratch.
     """
-    counts = np.zeros((3, N_BINS), dtype=np.int64)
-    nbins = np.empty(3, dtype=np.int64)
+    one = np.int64(1) << _BIN_SHIFT
+    mult = np.empty(3, dtype=np.uint64)
     for k in range(3):
-        nbins[k] = min(N_BINS, cell[3 + k] - cell[k])
-    for i in range(s, e):
-        for k in range(3):
-            ext = cell[3 + k] - cell[k]
-            counts[k, (np.int64(P[i, k]) - cell[k]) * nbins[k] // ext] += 1
+        ext = cell[3 + k] - cell[k]
+        mult[k] = min(N_BINS, ext) * ((one + ext - 1) // ext)
+    # Unsigned indices spare numba's negative-index wrap-around in the loop.
+    c0, c1, c2 = np.uint64(cell[0]), np.uint64(cell[1]), np.uint64(cell[2])
+    m0, m1, m2 = mult[0], mult[1], mult[2]
+    x0, x1, x2 = np.uint64(0), np.uint64(1), np.uint64(2)
+    shift = np.uint64(_BIN_SHIFT)
+    counts[:, :] = 0
+    for i in range(np.uint64(s), np.uint64(e)):
+        counts[x0, ((np.uint64(P[i, x0]) - c0) * m0) >> shift] += 1
+        counts[x1, ((np.uint64(P[i, x1]) - c1) * m1) >> shift] += 1
+        counts[x2, ((np.uint64(P[i, x2]) - c2) * m2) >> shift] += 1
+    n = e - s
     best_cost = np.inf
     best_axis = -1
     best_plane = 0
-    n = e - s
     for k in range(3):
         lo, hi = cell[k], cell[3 + k]
         ext = hi - lo
+        nbins = min(N_BINS, ext)
+        # Cell volumes are integers below 2**53, exact in float64 whatever the order of the product.
+        cross = np.int64(1)
+        for q in range(3):
+            if q != k:
+                cross *= cell[3 + q] - cell[q]
         if lo < tight[k]:
-            cost = _split_cost(cell, k, tight[k], 0, n)
+            cost = float(cross * (tight[k] - lo)) * 0 + float(cross * (hi - tight[k])) * n
             if cost < best_cost:
                 best_cost, best_axis, best_plane = cost, k, tight[k]
         below = 0
-        for j in range(1, nbins[k]):
+        # Plane j (the smallest coordinate whose bin is >= j) is lo + ceil(j * ext / nbins), stepped
+        # without a division: ext = step * nbins + rest.
+        step = ext // nbins
+        rest = ext - step * nbins
+        whole = 0
+        frac = 0
+        for j in range(1, nbins):
             below += counts[k, j - 1]
-            # Smallest coordinate whose bin is >= j: the plane between bins j-1 and j.
-            plane = lo + (j * ext + nbins[k] - 1) // nbins[k]
-            cost = _split_cost(cell, k, plane, below, n - below)
+            whole += step
+            frac += rest
+            if frac >= nbins:
+                frac -= nbins
+                whole += 1
+            plane = lo + whole + (1 if frac > 0 else 0)
+            cost = float(cross * (plane - lo)) * below + float(cross * (hi - plane)) * (n - below)
             if cost < best_cost:
                 best_cost, best_axis, best_plane = cost, k, plane
         if tight[3 + k] + 1 < hi:
-            cost = _split_cost(cell, k, tight[3 + k] + 1, n, 0)
+            plane = tight[3 + k] + 1
+            cost = float(cross * (plane - lo)) * n + float(cross * (hi - plane)) * 0
             if cost < best_cost:
-                best_cost, best_axis, best_plane = cost, k, tight[3 + k] + 1
+                best_cost, best_axis, best_plane = cost, k, plane
     return best_axis, best_plane

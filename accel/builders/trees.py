@@ -9,7 +9,7 @@ from accel.builders.bvh import build_bvh
 from accel.util.errors import InputError
 from accel.builders.kd import build_kd
 from accel.builders.layouts import LAYOUTS
-from accel.builders.octree import build_octree, octree_levels
+from accel.builders.octree import build_octree
 from accel.builders.statistics import tree_statistics
 
 STRUCTURES = ("bvh", "kd", "octree")
@@ -80,14 +80,8 @@ def build_tree(grid, structure):
     dims = np.asarray(grid.dims, dtype=np.int64)
     builder = {"bvh": build_bvh, "kd": build_kd, "octree": build_octree}[structure]
     t0 = time.perf_counter()
-    nodes, leaves, root, records = builder(positions, dims)
+    nodes, leaves, root, records, root_cell = builder(positions, dims)
     seconds = time.perf_counter() - t0
-    if structure == "bvh":
-        root_cell = np.r_[positions.min(axis=0), positions.max(axis=0).astype(np.int64) + 1]
-    elif structure == "kd":
-        root_cell = np.r_[0, 0, 0, dims]
-    else:
-        root_cell = np.r_[0, 0, 0, [1 << octree_levels(dims)] * 3]
     stats = tree_statistics(structure, LAYOUTS[structure], nodes, leaves, records, seconds)
-    return Tree(structure, nodes, leaves, root, root_cell.astype(np.int64), dims,
+    return Tree(structure, nodes, leaves, root, root_cell, dims,
                 np.asarray(grid.grid_to_world, dtype=np.float64), stats)
