@@ -4,7 +4,10 @@ import numpy as np
 import pytest
 
 from accel.util.errors import InputError
+from accel.builders.binary import build_binary
 from accel.builders.layouts import LEAF_FLAG, MAX_LEAF_VOXELS
+from accel.builders.octree import build_octree
+from accel.builders.split_rules import MIDDLE, SAH
 from accel.builders.trees import STRUCTURES, build_tree
 from accel.voxels.voxelize import VoxelGrid
 from tree_walk import leaf_voxels, walk
@@ -289,6 +292,25 @@ def test_builds_are_deterministic():
     for structure in STRUCTURES:
         a, b = build_tree(grid, structure), build_tree(grid, structure)
         assert a.nodes.tobytes() == b.nodes.tobytes() and a.leaves.tobytes() == b.leaves.tobytes()
+
+
+@pytest.mark.parametrize("structure", STRUCTURES)
+def test_a_build_that_grows_its_arrays_gives_the_same_tree(grid, structure):
+    # One-row first arrays: every growable array grows many times, and the build resumes after each.
+    dims = np.asarray(grid.dims)
+    if structure == "octree":
+        (nodes_a, leaves_a, root_a, rec_a, _), (nodes_b, leaves_b, root_b, rec_b, _) = (
+            build_octree(grid.positions, dims, capacity=c) for c in (None, 1))
+    else:
+        rule = MIDDLE if structure == "bvh" else SAH
+        a, b = (build_binary(grid.positions, np.r_[0, 0, 0, dims], rule, capacity=c) for c in (None, 1))
+        nodes_a, nodes_b = (np.concatenate([x.child.view(np.uint8).ravel(), x.box.view(np.uint8).ravel(),
+                                            x.split.view(np.uint8), x.axis]) for x in (a, b))
+        leaves_a, root_a, rec_a, leaves_b, root_b, rec_b = a.words, a.root, a.records, b.words, b.root, b.records
+    assert nodes_a.tobytes() == nodes_b.tobytes() and leaves_a.tobytes() == leaves_b.tobytes()
+    assert root_a == root_b
+    for field in ("interior_depth", "interior_area", "leaf_depth", "leaf_count", "leaf_area"):
+        np.testing.assert_array_equal(getattr(rec_a, field), getattr(rec_b, field))
 
 
 def test_octree_accepts_voxels_in_any_order():

@@ -70,42 +70,23 @@ def _cut_empty_side(P, s, e, all_above, tight, st, lo_row, hi_row):
     return s
 
 
-@nb.njit(cache=True)
-def _build(P, root_cell, rule):
-    n = P.shape[0]
-    # First guesses, grown on demand: leaves hold about six voxels, so a quarter of n
-    # covers the nodes and leaves of most grids; the leaf buffer is three words per
-    # voxel and a header per leaf.
-    cap = n // 4 + 1
-    child = np.empty((cap, 2), dtype=np.uint32)
-    box = np.empty((cap if rule == MIDDLE else 0, 12), dtype=np.uint16)
-    split = np.empty(cap, dtype=np.uint16)
-    axis = np.empty(cap, dtype=np.uint8)
-    in_depth = np.empty(cap, dtype=np.int32)
-    in_area = np.empty(cap, dtype=np.float64)
-    words = np.empty(3 * n + cap, dtype=np.uint16)
-    lf_depth = np.empty(cap, dtype=np.int32)
-    lf_count = np.empty(cap, dtype=np.int32)
-    lf_area = np.empty(cap, dtype=np.float64)
-    counts = np.empty((3, 32), dtype=np.int64)
+# Entries of the build's state (see _build_from).
+_TOP, _NODES, _LEAVES, _WPOS, _ROOT, _EMPTY = range(6)
 
-    st = np.empty((64, _WIDTH), dtype=np.int64)
-    st[0, _S] = 0
-    st[0, _E] = n
-    st[0, _SLOT] = -1
-    st[0, _DEPTH] = 0
-    root_tight = bounds_of(P)
-    st[0, _TIGHT:_TIGHT + 6] = root_tight
-    st[0, _CELL:_CELL + 6] = root_cell
-    top = 1
-    n_nodes = 0
-    n_leaves = 0
-    wpos = 0
-    root = np.uint32(0)
-    empty_ref = np.int64(-1)
+
+@nb.njit(cache=True)
+def _build_from(P, rule, state, st, child, box, split, axis, in_depth, in_area, words, lf_depth, lf_count,
+                lf_area, counts):
+    """Go on with the build from ``state`` until the stack is empty (True) or an array may be full (False).
+
+    Kept apart from the growing of the arrays (:func:`_build`): numba
+    compiles a loop that may replace an array it writes into far slower.
+    """
+    top, n_nodes, n_leaves = state[_TOP], state[_NODES], state[_LEAVES]
+    wpos, root, empty_ref = state[_WPOS], state[_ROOT], state[_EMPTY]
     tight = np.empty(6, dtype=np.int64)
     cell = np.empty(6, dtype=np.int64)
-    while top > 0:
+    while top > 0 and top < st.shape[0] and n_nodes < child.shape[0] and n_leaves < lf_depth.shape[0]:
         top -= 1
         s, e = st[top, _S], st[top, _E]
         slot, depth = st[top, _SLOT], st[top, _DEPTH]
@@ -118,10 +99,6 @@ def _build(P, root_cell, rule):
         else:
             area = box_area(cell[0], cell[1], cell[2], cell[3], cell[4], cell[5])
         if e - s <= MAX_LEAF_VOXELS:
-            if n_leaves == lf_depth.shape[0]:
-                lf_depth = grow(lf_depth, n_leaves + 1)
-                lf_count = grow(lf_count, n_leaves + 1)
-                lf_area = grow(lf_area, n_leaves + 1)
             lf_depth[n_leaves] = depth
             lf_count[n_leaves] = e - s
             lf_area[n_leaves] = area if e > s or rule != MIDDLE else 0.0
@@ -129,11 +106,9 @@ def _build(P, root_cell, rule):
             if e == s and empty_ref >= 0:
                 # An empty side of a SAH split: a leaf of its own in the records, the one
                 # count-0 leaf of the buffer (accel.builders.layouts) as reference.
-                ref = np.uint32(empty_ref)
+                ref = empty_ref
             else:
-                if wpos + 1 + 3 * (e - s) > words.shape[0]:
-                    words = grow(words, wpos + 1 + 3 * (e - s))
-                ref = np.uint32(LEAF_FLAG | wpos)
+                ref = LEAF_FLAG | wpos
                 if e == s:
                     empty_ref = ref
                 words[wpos] = e - s
@@ -145,23 +120,13 @@ def _build(P, root_cell, rule):
                     w += 3
                 wpos = w
         else:
-            if n_nodes == child.shape[0]:
-                child = grow(child, n_nodes + 1)
-                if rule == MIDDLE:
-                    box = grow(box, n_nodes + 1)
-                split = grow(split, n_nodes + 1)
-                axis = grow(axis, n_nodes + 1)
-                in_depth = grow(in_depth, n_nodes + 1)
-                in_area = grow(in_area, n_nodes + 1)
             node = n_nodes
             n_nodes += 1
-            ref = np.uint32(node)
+            ref = node
             if rule == MIDDLE:
                 a, plane = middle_split(tight)
             else:
                 a, plane = sah_split(P, s, e, tight, cell, counts)
-            if top + 2 > st.shape[0]:
-                st = grow(st, top + 2)
             # Child 1 goes below child 0 on the stack so that child 0 is built next.
             if rule != MIDDLE and (plane == tight[a] or plane == tight[3 + a] + 1):
                 m = _cut_empty_side(P, s, e, plane == tight[a], tight, st, top + 1, top)
@@ -189,9 +154,62 @@ def _build(P, root_cell, rule):
             root = ref
         else:
             child[slot // 2, slot % 2] = ref
+    state[_TOP], state[_NODES], state[_LEAVES] = top, n_nodes, n_leaves
+    state[_WPOS], state[_ROOT], state[_EMPTY] = wpos, root, empty_ref
+    return top == 0
+
+
+@nb.njit(cache=True)
+def _build(P, root_cell, rule, cap):
+    """The build; ``cap`` is the first size of the nodes' and leaves' arrays and of the stack (grown on demand)."""
+    n = P.shape[0]
+    # Leaves hold at most MAX_LEAF_VOXELS voxels and one count-0 leaf serves all empty ones, so
+    # the leaf buffer holds at most four words per voxel and one: made that large, it is only
+    # resident where written.
+    child = np.empty((cap, 2), dtype=np.uint32)
+    box = np.empty((cap if rule == MIDDLE else 0, 12), dtype=np.uint16)
+    split = np.empty(cap, dtype=np.uint16)
+    axis = np.empty(cap, dtype=np.uint8)
+    in_depth = np.empty(cap, dtype=np.int32)
+    in_area = np.empty(cap, dtype=np.float64)
+    words = np.empty(4 * n + 1, dtype=np.uint16)
+    lf_depth = np.empty(cap + 1, dtype=np.int32)
+    lf_count = np.empty(cap + 1, dtype=np.int32)
+    lf_area = np.empty(cap + 1, dtype=np.float64)
+    counts = np.empty((3, 32), dtype=np.int64)
+    st = np.empty((min(cap, 64) + 1, _WIDTH), dtype=np.int64)
+    root_tight = bounds_of(P)
+    st[0, _S] = 0
+    st[0, _E] = n
+    st[0, _SLOT] = -1
+    st[0, _DEPTH] = 0
+    st[0, _TIGHT:_TIGHT + 6] = root_tight
+    st[0, _CELL:_CELL + 6] = root_cell
+    state = np.zeros(6, dtype=np.int64)
+    state[_TOP] = 1
+    state[_EMPTY] = -1
+    while not _build_from(P, rule, state, st, child, box, split, axis, in_depth, in_area, words, lf_depth,
+                          lf_count, lf_area, counts):
+        if state[_TOP] >= st.shape[0]:
+            st = grow(st, 2 * st.shape[0])
+        if state[_NODES] >= child.shape[0]:
+            cap = 2 * child.shape[0]
+            child = grow(child, cap)
+            if rule == MIDDLE:
+                box = grow(box, cap)
+            split = grow(split, cap)
+            axis = grow(axis, cap)
+            in_depth = grow(in_depth, cap)
+            in_area = grow(in_area, cap)
+        if state[_LEAVES] >= lf_depth.shape[0]:
+            cap = 2 * lf_depth.shape[0]
+            lf_depth = grow(lf_depth, cap)
+            lf_count = grow(lf_count, cap)
+            lf_area = grow(lf_area, cap)
+    n_nodes, n_leaves, wpos = state[_NODES], state[_LEAVES], state[_WPOS]
     return (child[:n_nodes], box[:n_nodes], split[:n_nodes], axis[:n_nodes], in_depth[:n_nodes],
-            in_area[:n_nodes], words[:wpos], root, lf_depth[:n_leaves], lf_count[:n_leaves], lf_area[:n_leaves],
-            root_tight)
+            in_area[:n_nodes], words[:wpos], np.uint32(state[_ROOT]), lf_depth[:n_leaves], lf_count[:n_leaves],
+            lf_area[:n_leaves], root_tight)
 
 
 @dataclass(frozen=True)
@@ -215,7 +233,7 @@ class BinaryBuild:
     tight: np.ndarray
 
 
-def build_binary(positions, root_cell, rule):
+def build_binary(positions, root_cell, rule, capacity=None):
     """Run the shared top-down build.
 
     Parameters
@@ -228,6 +246,10 @@ def build_binary(positions, root_cell, rule):
         The split rule.  The node records carry the areas of the voxels'
         bounds for MIDDLE (a BVH node's box) and of the nodes' cells for SAH
         (a KD node's cell); an empty leaf's box area is 0.
+    capacity : int, optional
+        First size of the arrays that grow during the build (default a
+        quarter of N: leaves hold about six voxels); any size gives the same
+        tree.
 
     Returns
     -------
@@ -235,7 +257,8 @@ def build_binary(positions, root_cell, rule):
     """
     P = np.array(positions, dtype=np.uint16, order="C")
     cell = np.asarray(root_cell, dtype=np.int64)
-    child, box, split, axis, idep, iarea, words, root, ldep, lcnt, larea, tight = _build(P, cell, rule)
+    cap = P.shape[0] // 4 + 1 if capacity is None else max(int(capacity), 1)
+    child, box, split, axis, idep, iarea, words, root, ldep, lcnt, larea, tight = _build(P, cell, rule, cap)
     root_area = box_area(*tight[:3], *(tight[3:] + 1)) if rule == MIDDLE else box_area(*cell)
     records = NodeRecords(idep, iarea, ldep, lcnt, larea, root_area)
     return BinaryBuild(child, box, split, axis, words, int(root), records, tight)

@@ -10,15 +10,15 @@ Because the voxels are sorted by Morton code, every cell's voxels are one
 contiguous run, and a depth-first walk meets the voxels in their stored
 order.  So the build walks the voxels once, keeping the path of open cells
 from the root.  Two voxels share the cell of level ``l`` (side ``2**l``)
-exactly when the OR of their coordinates' XORs is below ``2**l``, so no
-Morton code is computed.  Voxel ``i`` starts a cell below the deepest open
+exactly when the OR of their coordinates' XORs is below ``2**l``, so the walk
+computes no Morton code.  Voxel ``i`` starts a cell below the deepest open
 cell that holds voxel ``i - 1`` too; that cell holds more than
 ``MAX_LEAF_VOXELS`` voxels exactly when voxel ``i + MAX_LEAF_VOXELS`` shares
 it (a node, opened and descended into), and otherwise is a leaf of the
 voxels that share it (at most ``MAX_LEAF_VOXELS`` compared).  Every node and
-every leaf costs O(1), so the walk is linear in the voxels.  A first walk
-counts the nodes and leaves (and checks the order), so that the second
-writes into arrays of their exact sizes.
+every leaf costs O(1), so the walk is linear in the voxels.  Voxels that are
+not in strictly increasing Morton order (checked in a pass of its own) are
+sorted first.
 """
 
 import numba as nb
@@ -26,103 +26,68 @@ import numpy as np
 
 from accel.builders.common import NodeRecords, box_area
 from accel.builders.layouts import EMPTY_CHILD, LEAF_FLAG, MAX_LEAF_VOXELS, OCTREE_NODE
-from accel.voxels.morton import morton_decode, morton_encode
+from accel.util.arrays import grow
+from accel.voxels.morton import morton_code, morton_decode, morton_encode
 
 
 @nb.njit(cache=True, inline="always")
-def _apart(P, i, j):
-    """OR of the coordinate differences (XOR) of voxels ``i`` and ``j``: they share the cell of level
-    ``l`` (side ``2**l``) exactly when this is below ``2**l``."""
-    return (np.int64(P[i, 0] ^ P[j, 0]) | np.int64(P[i, 1] ^ P[j, 1])) | np.int64(P[i, 2] ^ P[j, 2])
-
-
-@nb.njit(cache=True, inline="always")
-def _below_msb(p, q):
-    """Whether the highest set bit of ``p`` is below that of ``q``."""
-    return p < q and p < (p ^ q)
-
-
-@nb.njit(cache=True, inline="always")
-def _morton_before(P, i, j):
-    """Whether voxel ``i``'s Morton code is below voxel ``j``'s.
-
-    Two positions compare as their codes do on the axis whose coordinates
-    differ in the highest bit (z before y before x on a tie, as the codes
-    interleave them), so no code is computed.
-    """
-    k = 2
-    d = P[i, 2] ^ P[j, 2]
-    dy = P[i, 1] ^ P[j, 1]
-    if _below_msb(d, dy):
-        k, d = 1, dy
-    dx = P[i, 0] ^ P[j, 0]
-    if _below_msb(d, dx):
-        k, d = 0, dx
-    return d != 0 and P[i, k] < P[j, k]
+def _apart(F, i, j):
+    """OR of the coordinate XORs of voxels ``i`` and ``j`` (``F`` the flat positions): they share the
+    cell of level ``l`` (side ``2**l``) exactly when this is below ``2**l``."""
+    return (np.int64(F[3 * i] ^ F[3 * j]) | np.int64(F[3 * i + 1] ^ F[3 * j + 1])) | np.int64(F[3 * i + 2] ^ F[3 * j + 2])
 
 
 @nb.njit(cache=True)
-def _walk(P, levels, write, child, in_depth, in_area, words, lf_depth, lf_count, lf_area):
-    """The linear walk (see the module docstring); returns ``(nodes, leaves, root)``.
+def _morton_sorted(F):
+    """Whether the voxels (``F`` the flat positions) are in strictly increasing Morton order.
 
-    With ``write`` False only counts, and checks that the voxels are in
-    strictly increasing Morton order (each consecutive pair once): nodes is
-    -1 where they are not.  With ``write`` True fills the arrays,
-    which must have the sizes a counting walk returned: ``child`` (I, 8),
-    ``in_depth`` and ``in_area`` (I,), ``words`` (3 N + L,), ``lf_depth``,
-    ``lf_count`` and ``lf_area`` (L,).
+    No early exit, so that the loop vectorises.
     """
-    n = P.shape[0]
+    bad = 0
+    for i in range(1, F.shape[0] // 3):
+        a = morton_code(F[3 * i - 3], F[3 * i - 2], F[3 * i - 1])
+        c = morton_code(F[3 * i], F[3 * i + 1], F[3 * i + 2])
+        bad += c <= a
+    return bad == 0
+
+
+@nb.njit(cache=True, inline="always")
+def _octant(F, i, level):
+    """Octant of voxel ``i`` in its cell of level ``level + 1``: bit 0 = +x half, bit 1 = +y, bit 2 = +z."""
+    return ((F[3 * i] >> level) & 1) | (((F[3 * i + 1] >> level) & 1) << 1) | (((F[3 * i + 2] >> level) & 1) << 2)
+
+
+# Entries of the walk's state (see _walk_from).
+_I, _TOP, _NODES, _LEAVES, _WORDS = range(5)
+
+
+@nb.njit(cache=True)
+def _walk_from(F, levels, state, st_node, st_level, child, in_depth, in_area, words, lf_depth, lf_count, lf_area):
+    """Go on with the walk from ``state`` until the voxels are done (True) or ``child`` may be full (False).
+
+    Kept apart from the growing of the node arrays (:func:`_walk`): numba
+    compiles a loop that may replace an array it writes into far slower.
+    """
+    n = F.shape[0] // 3
     m = MAX_LEAF_VOXELS
-    if n <= m:
-        # The whole grid in one leaf, at the root.
-        for i in range(1, n):
-            if not write and not _morton_before(P, i - 1, i):
-                return -1, 0, np.uint32(0)
-        if write:
-            side = np.int64(1) << levels
-            words[0] = n
-            for i in range(n):
-                for k in range(3):
-                    words[1 + 3 * i + k] = P[i, k]
-            lf_depth[0] = 0
-            lf_count[0] = n
-            lf_area[0] = box_area(0, 0, 0, side, side, side)
-        return 0, 1, np.uint32(LEAF_FLAG)
-    # The open cells from the root down to the parent of the last leaf: node index and level.
-    st_node = np.empty(levels + 1, dtype=np.int64)
-    st_level = np.empty(levels + 1, dtype=np.int64)
-    st_node[0] = 0
-    st_level[0] = levels
-    top = 0
-    n_nodes = 1
-    n_leaves = 0
-    wpos = 0
-    if write:
-        child[0, :] = EMPTY_CHILD
-        side = np.int64(1) << levels
-        in_depth[0] = 0
-        in_area[0] = box_area(0, 0, 0, side, side, side)
-    i = 0
-    while i < n:
+    i, top, n_nodes, n_leaves, wpos = state[_I], state[_TOP], state[_NODES], state[_LEAVES], state[_WORDS]
+    while i < n and n_nodes + levels <= child.shape[0]:
         # Voxel i starts a cell below the deepest open cell that holds voxel i - 1 too.
         if i > 0:
-            if not write and not _morton_before(P, i - 1, i):
-                return -1, 0, np.uint32(0)
-            d = _apart(P, i - 1, i)
+            d = _apart(F, i - 1, i)
             while (d >> st_level[top]) != 0:
                 top -= 1
-        ahead = _apart(P, i, i + m) if i + m < n else np.int64(-1)
+        ahead = _apart(F, i, i + m) if i + m < n else np.int64(-1)
         node = st_node[top]
         level = st_level[top] - 1
-        # Cells holding voxels i..i+m hold more than m voxels: nodes.
+        # Cells holding voxels i..i+m hold more than m voxels: nodes (at most `levels` of them).
         while level > 0 and ahead >= 0 and (ahead >> level) == 0:
-            if write:
-                child[node, _octant(P, i, level)] = n_nodes
-                child[n_nodes, :] = EMPTY_CHILD
-                side = np.int64(1) << level
-                in_depth[n_nodes] = levels - level
-                in_area[n_nodes] = box_area(0, 0, 0, side, side, side)
+            child[node, _octant(F, i, level)] = n_nodes
+            for o in range(8):
+                child[n_nodes, o] = EMPTY_CHILD
+            side = np.int64(1) << level
+            in_depth[n_nodes] = levels - level
+            in_area[n_nodes] = box_area(0, 0, 0, side, side, side)
             top += 1
             st_node[top] = n_nodes
             st_level[top] = level
@@ -131,40 +96,71 @@ def _walk(P, levels, write, child, in_depth, in_area, words, lf_depth, lf_count,
             level -= 1
         j = i + 1
         end = min(i + m, n)
-        while j < end and (_apart(P, i, j) >> level) == 0:
-            if not write and not _morton_before(P, j - 1, j):
-                return -1, 0, np.uint32(0)
+        while j < end and (_apart(F, i, j) >> level) == 0:
             j += 1
-        if write:
-            child[node, _octant(P, i, level)] = LEAF_FLAG | wpos
-            side = np.int64(1) << level
-            words[wpos] = j - i
-            for v in range(i, j):
-                w = wpos + 1 + 3 * (v - i)
-                words[w] = P[v, 0]
-                words[w + 1] = P[v, 1]
-                words[w + 2] = P[v, 2]
-            lf_depth[n_leaves] = levels - level
-            lf_count[n_leaves] = j - i
-            lf_area[n_leaves] = box_area(0, 0, 0, side, side, side)
+        child[node, _octant(F, i, level)] = LEAF_FLAG | wpos
+        side = np.int64(1) << level
+        words[wpos] = j - i
+        for w in range(3 * (j - i)):
+            words[wpos + 1 + w] = F[3 * i + w]
+        lf_depth[n_leaves] = levels - level
+        lf_count[n_leaves] = j - i
+        lf_area[n_leaves] = box_area(0, 0, 0, side, side, side)
         wpos += 1 + 3 * (j - i)
         n_leaves += 1
         i = j
-    return n_nodes, n_leaves, np.uint32(0)
+    state[_I], state[_TOP], state[_NODES], state[_LEAVES], state[_WORDS] = i, top, n_nodes, n_leaves, wpos
+    return i == n
 
 
-@nb.njit(cache=True, inline="always")
-def _octant(P, i, level):
-    """Octant of voxel ``i`` in its cell of level ``level + 1``: bit 0 = +x half, bit 1 = +y, bit 2 = +z."""
-    return ((P[i, 0] >> level) & 1) | (((P[i, 1] >> level) & 1) << 1) | (((P[i, 2] >> level) & 1) << 2)
+@nb.njit(cache=True)
+def _walk(F, levels, cap):
+    """The linear walk over Morton-sorted voxels (``F`` the flat positions; see the module docstring).
 
-
-def _arrays(n_nodes, n_leaves, n_voxels):
-    """The output arrays of :func:`_walk` for a tree of that many nodes, leaves and voxels."""
-    return (np.empty((n_nodes, 8), dtype=np.uint32), np.empty(n_nodes, dtype=np.int32),
-            np.empty(n_nodes, dtype=np.float64), np.empty(3 * n_voxels + n_leaves, dtype=np.uint16),
-            np.empty(n_leaves, dtype=np.int32), np.empty(n_leaves, dtype=np.int32),
-            np.empty(n_leaves, dtype=np.float64))
+    Returns ``(child, in_depth, in_area, words, lf_depth, lf_count, lf_area, root)``.  Leaves
+    are at most one per voxel and their words at most four per voxel: those arrays are made that
+    large and only the part written is ever touched (resident); the nodes start at ``cap`` and grow
+    on demand.
+    """
+    n = F.shape[0] // 3
+    words = np.empty(4 * n, dtype=np.uint16)
+    lf_depth = np.empty(n, dtype=np.int32)
+    lf_count = np.empty(n, dtype=np.int32)
+    lf_area = np.empty(n, dtype=np.float64)
+    cap = max(cap, levels + 1)
+    child = np.empty((cap, 8), dtype=np.uint32)
+    in_depth = np.empty(cap, dtype=np.int32)
+    in_area = np.empty(cap, dtype=np.float64)
+    side = np.int64(1) << levels
+    if n <= MAX_LEAF_VOXELS:
+        # The whole grid in one leaf, at the root.
+        words[0] = n
+        for w in range(3 * n):
+            words[1 + w] = F[w]
+        lf_depth[0] = 0
+        lf_count[0] = n
+        lf_area[0] = box_area(0, 0, 0, side, side, side)
+        return (child[:0], in_depth[:0], in_area[:0], words[:1 + 3 * n], lf_depth[:1], lf_count[:1], lf_area[:1],
+                np.uint32(LEAF_FLAG))
+    # The open cells from the root down to the parent of the last leaf: node index and level.
+    st_node = np.empty(levels + 1, dtype=np.int64)
+    st_level = np.empty(levels + 1, dtype=np.int64)
+    st_node[0] = 0
+    st_level[0] = levels
+    for o in range(8):
+        child[0, o] = EMPTY_CHILD
+    in_depth[0] = 0
+    in_area[0] = box_area(0, 0, 0, side, side, side)
+    state = np.zeros(5, dtype=np.int64)
+    state[_NODES] = 1
+    while not _walk_from(F, levels, state, st_node, st_level, child, in_depth, in_area, words, lf_depth, lf_count,
+                         lf_area):
+        child = grow(child, child.shape[0] + max(child.shape[0], levels))
+        in_depth = grow(in_depth, child.shape[0])
+        in_area = grow(in_area, child.shape[0])
+    n_nodes, n_leaves, wpos = state[_NODES], state[_LEAVES], state[_WORDS]
+    return (child[:n_nodes], in_depth[:n_nodes], in_area[:n_nodes], words[:wpos], lf_depth[:n_leaves],
+            lf_count[:n_leaves], lf_area[:n_leaves], np.uint32(0))
 
 
 def octree_levels(dims):
@@ -172,7 +168,7 @@ def octree_levels(dims):
     return int(np.ceil(np.log2(max(int(max(dims)), 1))))
 
 
-def build_octree(positions, dims):
+def build_octree(positions, dims, capacity=None):
     """Build an octree over voxels.
 
     Parameters
@@ -183,6 +179,9 @@ def build_octree(positions, dims):
         :func:`~accel.voxels.voxelize.voxelize` store them).
     dims : (3,) int
         Grid size.
+    capacity : int, optional
+        First size of the node arrays, grown on demand (default N / 8);
+        any size gives the same tree.
 
     Returns
     -------
@@ -196,13 +195,11 @@ def build_octree(positions, dims):
         The power-of-two cube at the origin.
     """
     P = np.ascontiguousarray(positions, dtype=np.uint16)
-    levels = octree_levels(dims)
-    n_nodes, n_leaves, _ = _walk(P, levels, False, *_arrays(0, 0, 0))
-    if n_nodes < 0:
+    if not _morton_sorted(P.reshape(-1)):
         P = morton_decode(np.sort(morton_encode(P)))
-        n_nodes, n_leaves, _ = _walk(P, levels, False, *_arrays(0, 0, 0))
-    child, in_depth, in_area, words, lf_depth, lf_count, lf_area = _arrays(n_nodes, n_leaves, P.shape[0])
-    _, _, root = _walk(P, levels, True, child, in_depth, in_area, words, lf_depth, lf_count, lf_area)
+    levels = octree_levels(dims)
+    cap = P.shape[0] // 8 if capacity is None else int(capacity)
+    child, in_depth, in_area, words, lf_depth, lf_count, lf_area, root = _walk(P.reshape(-1), levels, cap)
     side = 1 << levels
     records = NodeRecords(in_depth, in_area, lf_depth, lf_count, lf_area, box_area(0, 0, 0, side, side, side))
     root_cell = np.array([0, 0, 0, side, side, side], dtype=np.int64)
