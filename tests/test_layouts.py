@@ -3,7 +3,12 @@
 import numpy as np
 import pytest
 
-from accel.builders.layouts import BVH_NODE, EMPTY_CHILD, KD_NODE, LAYOUTS, LEAF_FLAG, OCTREE_NODE, opencl_header
+from accel.builders import layouts
+from accel.builders.layouts import (BVH_NODE, EMPTY_CHILD, KD_NODE, LAYOUTS, LEAF_FLAG, OCTREE_NODE, REFERENCE_LIMIT,
+                                    check_references, opencl_header)
+from accel.builders.trees import STRUCTURES, build_tree
+from accel.util.errors import InputError
+from accel.voxels.voxelize import VoxelGrid
 
 
 def offsets(layout):
@@ -34,6 +39,41 @@ def test_octree_node_is_eight_32_bit_offsets():
 def test_child_reference_flags_do_not_collide():
     assert LEAF_FLAG == 1 << 31
     assert EMPTY_CHILD & LEAF_FLAG and EMPTY_CHILD == 0xFFFFFFFF
+
+
+def test_every_reference_the_limit_allows_reads_back_unambiguously():
+    most = REFERENCE_LIMIT - 1
+    check_references("octree", most, most)
+    last_node, last_leaf = np.uint32(most - 1), np.uint32(LEAF_FLAG | (most - 1))
+    assert not last_node & LEAF_FLAG and last_leaf != EMPTY_CHILD and last_leaf & ~np.uint32(LEAF_FLAG) == most - 1
+    for n_nodes, n_words, what in ((most + 1, 1, "interior nodes"), (1, most + 1, "leaf-buffer words")):
+        with pytest.raises(InputError, match=f"needs {most + 1} {what}, more than the {most} a 32-bit"):
+            check_references("kd", n_nodes, n_words)
+
+
+def small_grid():
+    rng = np.random.default_rng(5)
+    flat = rng.choice(40 * 40 * 40, size=2000, replace=False)
+    return VoxelGrid(np.stack(np.unravel_index(flat, (40, 40, 40)), -1).astype(np.uint16), np.array([40, 40, 40]),
+                     np.eye(4), 40)
+
+
+@pytest.mark.parametrize("structure", STRUCTURES)
+def test_a_tree_that_would_overflow_a_child_reference_is_refused(structure, monkeypatch):
+    # The limit lowered to this grid's leaf buffer stands in for a grid of a billion voxels (the
+    # leaf buffer, three words per voxel, reaches it long before the nodes do).
+    grid = small_grid()
+    words = build_tree(grid, structure).leaves.size
+    monkeypatch.setattr(layouts, "REFERENCE_LIMIT", words + 1)
+    build_tree(grid, structure)
+    monkeypatch.setattr(layouts, "REFERENCE_LIMIT", words)
+    with pytest.raises(InputError, match=f"the {structure} tree of this grid needs {words} leaf-buffer words"):
+        build_tree(grid, structure)
+    # Where even three words per voxel and a header per eight overflow, nothing is built.
+    monkeypatch.setattr(layouts, "REFERENCE_LIMIT", 3 * len(grid) + len(grid) // 8)
+    monkeypatch.setattr(f"accel.builders.trees.build_{structure}", lambda *a: pytest.fail("built anyway"))
+    with pytest.raises(InputError, match="leaf-buffer words"):
+        build_tree(grid, structure)
 
 
 def test_pack_zeroes_padding_and_rejects_missing_fields():

@@ -37,6 +37,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from accel.util.errors import InputError
+
 LEAF_FLAG = 0x80000000
 """Set in a child reference that points into the leaf buffer."""
 
@@ -45,6 +47,36 @@ EMPTY_CHILD = 0xFFFFFFFF
 
 MAX_LEAF_VOXELS = 8
 """Largest number of voxels in a leaf (the reference study's leaf size)."""
+
+REFERENCE_LIMIT = LEAF_FLAG
+"""Interior nodes, and leaf-buffer words, that a child reference can address.
+
+A reference holds an interior-node index or ``LEAF_FLAG | w`` for a leaf at
+word ``w``, so both stay below ``2**31``; with at most ``2**31 - 1`` words no
+leaf starts at ``0x7FFFFFFF`` (which would read as ``EMPTY_CHILD``).  About
+``2**31 / 3.2`` = 670 M voxels.
+"""
+
+
+def check_references(structure, n_nodes, n_words):
+    """Refuse a tree whose child references would overflow their 32 bits.
+
+    Parameters
+    ----------
+    structure : str
+    n_nodes, n_words : int
+        Interior nodes and leaf-buffer words of the tree (or lower bounds of them).
+
+    Raises
+    ------
+    InputError
+        If either reaches :data:`REFERENCE_LIMIT`.
+    """
+    limit = REFERENCE_LIMIT - 1
+    for count, what in ((n_nodes, "interior nodes"), (n_words, "leaf-buffer words")):
+        if count > limit:
+            raise InputError(f"the {structure} tree of this grid needs {count} {what}, more than the {limit} a "
+                             f"32-bit child reference addresses (bit 31 flags a leaf); lower the resolution")
 
 _CTYPES = {"u32": ("uint", np.uint32, 4), "u16": ("ushort", np.uint16, 2), "u8": ("uchar", np.uint8, 1)}
 

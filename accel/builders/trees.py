@@ -8,7 +8,7 @@ import numpy as np
 from accel.builders.bvh import build_bvh
 from accel.util.errors import InputError
 from accel.builders.kd import build_kd
-from accel.builders.layouts import LAYOUTS
+from accel.builders.layouts import LAYOUTS, MAX_LEAF_VOXELS, check_references
 from accel.builders.octree import build_octree
 from accel.builders.statistics import tree_statistics
 
@@ -79,9 +79,14 @@ def build_tree(grid, structure):
         raise InputError("the voxel grid is empty: there is nothing to build a tree over")
     dims = np.asarray(grid.dims, dtype=np.int64)
     builder = {"bvh": build_bvh, "kd": build_kd, "octree": build_octree}[structure]
+    # Three words per voxel and a header per leaf of at most MAX_LEAF_VOXELS: refused before
+    # the build where even that overflows a reference, and checked exactly after it.
+    n = positions.shape[0]
+    check_references(structure, 0, 3 * n + -(-n // MAX_LEAF_VOXELS))
     t0 = time.perf_counter()
     nodes, leaves, root, records, root_cell = builder(positions, dims)
     seconds = time.perf_counter() - t0
+    check_references(structure, nodes.shape[0], leaves.shape[0])
     stats = tree_statistics(structure, LAYOUTS[structure], nodes, leaves, records, seconds)
     return Tree(structure, nodes, leaves, root, root_cell, dims,
                 np.asarray(grid.grid_to_world, dtype=np.float64), stats)
