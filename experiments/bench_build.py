@@ -1,29 +1,45 @@
-"""``voxtrace bench build``: the voxeliser and the builders against floors measured in the same run.
+"""``voxtrace bench build``: the voxeliser and the builders against floors measured in the same run,
+and the peak resident memory of every stage.
 
-Absolute times on shared machines mean little, so every figure is a ratio
-against a peer measured in the same process: each builder against ``np.sort``
-of as many uint64 keys as there are voxels, the voxeliser against trimesh's
-own voxeliser on the same mesh at the same resolution.  Peak memory of each
-builder is measured in a fresh process, as the growth of its peak resident
-set over the resident set just before the build (input positions loaded,
-builder compiled).
+Absolute times on shared machines mean little, so every time is a ratio
+against a peer measured in the same run: each builder against ``np.sort`` of
+the grid's own Morton keys, the voxeliser against trimesh's own voxeliser on
+the same mesh at the same resolution.
+
+The floor's keys are stated as they are.  Voxel files and grids store the
+voxels in Morton order, so the stored keys are already sorted (strictly
+increasing), and ``np.sort`` of sorted keys measures how adaptive the
+library's sort is rather than a unit of work: numpy's vectorised quicksort is
+not adaptive, a radix or merge sort would be close to a copy.  So both times
+are printed, and the ratios use the sort of the same keys in a seeded random
+order: the cost of ordering N keys from scratch on this CPU, what the
+targets (k sorts per build) mean.
+
+Every stage runs in a fresh process (``spawn``): voxelising the mesh (and
+writing the voxel file), the floor, and each structure's build (and writing
+its tree file).  The process holds the stage's inputs, compiles its code on
+a small input, has its peak resident set reset (Linux ``clear_refs``; where
+that is not allowed, the peak is the process's whole-life peak) and runs the
+stage; the report gives the peak resident set during the stage and its
+growth over the resident set just before it (the stage's own working
+memory), both in MiB and in bytes per voxel.
 """
 
 import multiprocessing as mp
 import os
+import queue as queues
+import re
 import resource
 import statistics
 import tempfile
 import time
+import traceback
 
 import numba
 import numpy as np
 import psutil
 
 from accel.util.errors import InputError
-from accel.scenes.description import load_scene
-from accel.builders.trees import STRUCTURES, build_tree
-from accel.voxels.voxelize import VoxelGrid, fit_grid, voxelize, voxelize_triangles
 
 TARGETS = {"octree": 2.0, "bvh": 4.0, "kd": 10.0}
 """Builder time / sort time targets of issue 2."""
@@ -31,39 +47,138 @@ TARGETS = {"octree": 2.0, "bvh": 4.0, "kd": 10.0}
 VOXELISER_TARGET = 0.1
 """Voxeliser time / trimesh voxeliser time target."""
 
+_MIB = 1 << 20
 
-def _median_seconds(fn, repeat):
+
+def _reset_peak():
+    """Reset this process's peak resident set; whether the kernel allowed it."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:
+        return False
+
+
+def _peak_bytes():
+    """Peak resident set of this process (since the last reset), in bytes."""
+    try:
+        with open("/proc/self/status") as f:
+            return int(re.search(r"VmHWM:\s+(\d+) kB", f.read()).group(1)) * 1024
+    except (OSError, AttributeError):
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
+def _measure(fn, repeat):
+    """Run ``fn`` ``repeat`` times; (result of the last run, median seconds, peak bytes, bytes before).
+
+    The peak is that of the first run, whose result is dropped before the
+    next run starts, so that no run holds two results.
+    """
     times = []
-    for _ in range(repeat):
+    peak = before = 0
+    result = None
+    for k in range(repeat):
+        result = None
+        if k == 0:
+            _reset_peak()
+            before = psutil.Process().memory_info().rss
         t0 = time.perf_counter()
-        fn()
+        result = fn()
         times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+        if k == 0:
+            peak = _peak_bytes()
+    return result, statistics.median(times), peak, before
 
 
-def _peak_build_bytes(path, dims, structure, queue):
-    positions = np.load(path)
-    small = VoxelGrid(positions[:1024].copy(), dims, np.eye(4), int(max(dims)))
-    build_tree(small, structure)
-    grid = VoxelGrid(positions, dims, np.eye(4), int(max(dims)))
-    before = psutil.Process().memory_info().rss
-    build_tree(grid, structure)
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-    queue.put(max(peak - before, 0))
+def _stage_voxelise(scene, scenes, res, repeat, path):
+    from accel.files.voxels import save_voxels
+    from accel.scenes.description import load_scene
+    from accel.voxels.voxelize import voxelize
+
+    mesh = load_scene(scene, scene_dir=scenes).mesh()
+    voxelize(mesh, min(res, 64))
+    grid, secs, peak, before = _measure(lambda: voxelize(mesh, res), repeat)
+    out = {"voxelise": (secs, peak, before), "voxels": len(grid), "triangles": int(mesh.triangles.shape[0]),
+           "dims": [int(d) for d in grid.dims]}
+    _, secs, peak, before = _measure(lambda: save_voxels(grid, path), 1)
+    out["write voxels"] = (secs, peak, before)
+    return out
 
 
-def peak_build_bytes(grid, structure):
-    """Peak extra resident memory of building ``structure`` over ``grid``, in bytes (fresh process)."""
+def _stage_floor(path, repeat):
+    from accel.files.voxels import load_voxels
+    from accel.voxels.morton import morton_encode
+
+    keys = morton_encode(load_voxels(path).positions)
+    strictly = bool(np.all(keys[1:] > keys[:-1]))
+    stored = _measure(lambda: np.sort(keys), repeat)[1]
+    np.random.default_rng(0).shuffle(keys)
+    shuffled = _measure(lambda: np.sort(keys), repeat)[1]
+    return {"stored": stored, "shuffled": shuffled, "strictly_increasing": strictly}
+
+
+def _stage_build(path, structure, repeat, tree_path):
+    from accel.builders.trees import build_tree
+    from accel.files.trees import save_tree
+    from accel.files.voxels import load_voxels
+    from accel.voxels.voxelize import VoxelGrid
+
+    grid = load_voxels(path)
+    build_tree(VoxelGrid(grid.positions[:1024].copy(), grid.dims, grid.grid_to_world, grid.resolution), structure)
+    tree, secs, peak, before = _measure(lambda: build_tree(grid, structure), repeat)
+    out = {"build": (secs, peak, before), "nodes": len(tree.nodes), "leaf_words": int(tree.leaves.size)}
+    _, secs, peak, before = _measure(lambda: save_tree(tree, tree_path), 1)
+    out["write"] = (secs, peak, before)
+    return out
+
+
+def _child(fn, args, results):
+    try:
+        results.put(("ok", fn(*args)))
+    except InputError as err:
+        results.put(("input", str(err)))
+    except BaseException:  # a bug: the parent raises it with this traceback
+        results.put(("error", traceback.format_exc()))
+
+
+def in_fresh_process(stage, fn, *args):
+    """``fn(*args)`` in a fresh spawned process; its result.
+
+    Raises
+    ------
+    InputError
+        If ``fn`` raised one, or the process was killed (as for memory) or
+        died: naming ``stage``.
+    RuntimeError
+        With the process's traceback, if ``fn`` raised anything else.
+    """
     ctx = mp.get_context("spawn")
-    with tempfile.TemporaryDirectory() as tmp:
-        path = os.path.join(tmp, "positions.npy")
-        np.save(path, grid.positions)
-        queue = ctx.Queue()
-        proc = ctx.Process(target=_peak_build_bytes, args=(path, grid.dims, structure, queue))
-        proc.start()
-        result = queue.get()
-        proc.join()
-    return result
+    results = ctx.Queue()
+    proc = ctx.Process(target=_child, args=(fn, args, results))
+    proc.start()
+    while True:
+        try:
+            status, value = results.get(timeout=1.0)
+            break
+        except queues.Empty:
+            if not proc.is_alive():
+                proc.join()
+                cause = (f"killed by signal {-proc.exitcode}" + (" (out of memory?)" if proc.exitcode == -9 else "")
+                         if proc.exitcode < 0 else f"exit status {proc.exitcode}")
+                raise InputError(f"bench build: the {stage} stage's process died ({cause}); "
+                                 "try a lower --res") from None
+    proc.join()
+    if status == "input":
+        raise InputError(value)
+    if status != "ok":
+        raise RuntimeError(f"bench build: the {stage} stage failed:\n{value}")
+    return value
+
+
+def _memory(peak, before, n):
+    grown = max(peak - before, 0)
+    return f"{peak / _MIB:9.1f} {peak / n:7.1f} {grown / _MIB:9.1f} {grown / n:7.1f}"
 
 
 def run_build_benchmark(scene, res, scenes=None, repeat=3, min_voxels=5_000_000, peer_res=256):
@@ -72,53 +187,78 @@ def run_build_benchmark(scene, res, scenes=None, repeat=3, min_voxels=5_000_000,
     Parameters
     ----------
     scene : str
-        Scene spec (see :func:`accel.scenes.description.load_scene`).
+        Scene spec or mesh path (see :func:`accel.scenes.description.load_scene`).
     res : int
         Resolution of the voxeliser and builder measurements.
     scenes : str, optional
         Scene folder for relative mesh paths.
     repeat : int
-        Runs per measurement; medians are reported.
+        Runs per measurement; medians are reported (the peak memory is the first run's).
     min_voxels : int
         Smallest voxel count accepted for the builder measurements.
     peer_res : int
-        Resolution of the comparison with trimesh's voxeliser.
+        Resolution of the comparison with trimesh's voxeliser; 0 leaves it out.
     """
+    from accel.builders.trees import STRUCTURES
+    from accel.scenes.description import load_scene
+    from accel.voxels.voxelize import check_resolution
+
     if repeat < 1:
         raise InputError(f"--repeat must be at least 1, got {repeat}")
-    mesh = load_scene(scene, scene_dir=scenes).mesh()
-    tris = mesh.triangles
-    voxelize(mesh, min(res, 64))
-    vox_s = _median_seconds(lambda: voxelize(mesh, res), repeat)
-    grid = voxelize(mesh, res)
-    n = len(grid)
-    if n < min_voxels:
-        raise InputError(f"{scene} at resolution {res} gives {n} voxels, fewer than --min-voxels "
-                         f"{min_voxels}; raise --res")
-    print(f"scene {scene}: {tris.shape[0]} triangles, resolution {res}, {n} voxels, "
-          f"grid {' x '.join(str(int(d)) for d in grid.dims)}")
-    print(f"threads: voxeliser {numba.get_num_threads()} (numba), builders 1, np.sort 1; "
-          f"{os.cpu_count()} cores; medians of {repeat} runs")
+    if peer_res < 0:
+        raise InputError(f"--peer-res must be 0 (no trimesh comparison) or a resolution, got {peer_res}")
+    check_resolution(res)
+    mesh = load_scene(scene, scene_dir=scenes).mesh()  # a bad scene fails here, before any process starts
+    resets = _reset_peak()
+    with tempfile.TemporaryDirectory(prefix="voxtrace-bench-") as tmp:
+        vox_path = os.path.join(tmp, "voxels.parquet")
+        vox = in_fresh_process("voxelise", _stage_voxelise, scene, scenes, res, repeat, vox_path)
+        n = vox["voxels"]
+        if n < min_voxels:
+            raise InputError(f"{scene} at resolution {res} gives {n} voxels, fewer than --min-voxels "
+                             f"{min_voxels}; raise --res")
+        print(f"scene {scene}: {vox['triangles']} triangles, resolution {res}, {n} voxels, "
+              f"grid {' x '.join(str(d) for d in vox['dims'])}")
+        print(f"threads: voxeliser {numba.get_num_threads()} (numba), builders 1, np.sort 1; "
+              f"{os.cpu_count()} cores; medians of {repeat} runs")
+        floor = in_fresh_process("floor", _stage_floor, vox_path, repeat)
+        order = "strictly increasing" if floor["strictly_increasing"] else "NOT sorted"
+        print(f"\nfloor: np.sort of the grid's {n} uint64 Morton keys: as stored ({order}, as voxel files "
+              f"keep them) {floor['stored']:.3f} s; shuffled (seeded) {floor['shuffled']:.3f} s.")
+        print("Ratios use the shuffled keys: ordering N keys from scratch is the unit of work the targets "
+              "count in;\nthe sort of already sorted keys measures how adaptive np.sort is, not the CPU.")
+        sort_s = floor["shuffled"]
+        print(f"\n{'stage':14s} {'seconds':>8s} {'/ sort':>7s} {'target':>7s} "
+              f"{'peak MiB':>9s} {'B/voxel':>7s} {'+MiB':>9s} {'B/voxel':>7s}")
+        for name in ("voxelise", "write voxels"):
+            secs, peak, before = vox[name]
+            print(f"{name:14s} {secs:8.3f} {'':7s} {'':7s} {_memory(peak, before, n)}")
+        for structure in STRUCTURES:
+            tree_path = os.path.join(tmp, f"{structure}.parquet")
+            out = in_fresh_process(f"{structure} build", _stage_build, vox_path, structure, repeat, tree_path)
+            os.remove(tree_path)
+            secs, peak, before = out["build"]
+            ratio = secs / sort_s
+            verdict = "ok" if ratio <= TARGETS[structure] else "MISSED"
+            print(f"{structure + ' build':14s} {secs:8.3f} {ratio:7.2f} {'<= ' + str(TARGETS[structure]):>7s} "
+                  f"{_memory(peak, before, n)}  {verdict}")
+            secs, peak, before = out["write"]
+            print(f"{structure + ' write':14s} {secs:8.3f} {'':7s} {'':7s} {_memory(peak, before, n)}")
+    print("peak: the stage's peak resident set; +: its growth over what the process held before the stage "
+          "(its inputs)" + ("" if resets else " (peaks are whole-process: this kernel refused clear_refs)"))
 
-    keys = np.random.default_rng(0).integers(0, 2**63, n, dtype=np.uint64)
-    sort_s = _median_seconds(lambda: np.sort(keys), repeat)
-    print(f"\nfloor: np.sort of {n} uint64 keys: {sort_s:.3f} s")
-    print(f"{'builder':8s} {'seconds':>8s} {'/ sort':>7s} {'target':>7s} {'peak MiB':>9s} {'B/voxel':>8s}")
-    for structure in STRUCTURES:
-        build_tree(VoxelGrid(grid.positions[:1024].copy(), grid.dims, grid.grid_to_world, res), structure)
-        secs = _median_seconds(lambda: build_tree(grid, structure), repeat)
-        peak = peak_build_bytes(grid, structure)
-        ratio = secs / sort_s
-        verdict = "ok" if ratio <= TARGETS[structure] else "MISSED"
-        print(f"{structure:8s} {secs:8.3f} {ratio:7.2f} {'<= ' + str(TARGETS[structure]):>7s} "
-              f"{peak / 2**20:9.1f} {peak / n:8.1f}  {verdict}")
-
-    print(f"\nvoxeliser at {res}: {vox_s:.3f} s, {tris.shape[0] / vox_s:,.0f} triangles/s")
+    if peer_res == 0:
+        return
     import trimesh
 
+    from accel.voxels.voxelize import fit_grid, voxelize_triangles
+
+    tris = mesh.triangles
+    print(f"\nvoxeliser at {res}: {vox['voxelise'][0]:.3f} s, {tris.shape[0] / vox['voxelise'][0]:,.0f} triangles/s")
     tm = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
     fit = fit_grid(tris.reshape(-1, 3).min(axis=0), tris.reshape(-1, 3).max(axis=0), peer_res)
-    ours = _median_seconds(lambda: voxelize_triangles(tris, fit), repeat)
+    voxelize_triangles(tris, fit_grid(tris.reshape(-1, 3).min(axis=0), tris.reshape(-1, 3).max(axis=0), 16))
+    ours = _measure(lambda: voxelize_triangles(tris, fit), repeat)[1]
     t0 = time.perf_counter()
     tm.voxelized(pitch=fit.voxel_size)
     theirs = time.perf_counter() - t0

@@ -354,13 +354,14 @@ def _parser():
 
     bench = sub.add_parser("bench", help="benchmarks that print ratios against floors measured in the same run")
     bsub = bench.add_subparsers(dest="bench", required=True, metavar="BENCH")
-    bb = bsub.add_parser("build", help="voxeliser and builders against np.sort and trimesh")
-    bb.add_argument("--scene", default="builtin:courtyard")
-    bb.add_argument("--res", type=int, default=2048, help="resolution of the builder benchmark")
+    bb = bsub.add_parser("build", help="voxeliser and builders against np.sort and trimesh; peak memory per stage")
+    bb.add_argument("--scene", default="builtin:courtyard", help="scene or mesh file (default builtin:courtyard)")
+    bb.add_argument("--res", "--resolution", dest="res", type=RES, default=2048,
+                    help="resolution of the voxeliser and builder measurements (default 2048)")
     bb.add_argument("--min-voxels", type=int, default=5_000_000, help="refuse smaller benchmark scenes")
     bb.add_argument("--peer-res", type=int, default=256,
-                    help="resolution of the trimesh comparison (trimesh's voxeliser needs minutes and "
-                         "tens of GB beyond 512)")
+                    help="resolution of the trimesh comparison, 0 for none (trimesh's voxeliser needs minutes "
+                         "and tens of GB beyond 512)")
     bb.add_argument("--repeat", type=REPEATS, default=3, help="runs per measurement (the median is kept)")
     bb.add_argument("--scenes", help=scenes_help)
     bb.set_defaults(func=cmd_bench)
