@@ -8,6 +8,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from accel.util.errors import InputError
+from accel.files import trees as trees_file
 from accel.files.trees import load_tree, save_tree
 from accel.builders.trees import STRUCTURES, build_tree
 from accel.files.voxels import load_voxels, save_voxels
@@ -56,9 +57,14 @@ def test_failed_write_leaves_nothing_behind(grid, tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize("chunk", [None, 1000], ids=["one chunk", "many chunks"])
 @pytest.mark.parametrize("structure", STRUCTURES)
-def test_tree_file_round_trip(grid, structure, tmp_path):
+def test_tree_file_round_trip(grid, structure, chunk, tmp_path, monkeypatch):
+    if chunk:
+        # Chunks of 1000 bytes (of 64 MiB in a file): buffers of several row groups, split inside nodes.
+        monkeypatch.setattr(trees_file, "_CHUNK", chunk)
     tree = build_tree(grid, structure)
+    assert not chunk or tree.nodes.nbytes > 2 * chunk and tree.leaves.nbytes > 2 * chunk
     save_tree(tree, tmp_path / "t.parquet")
     back = load_tree(tmp_path / "t.parquet")
     assert back.nodes.tobytes() == tree.nodes.tobytes()

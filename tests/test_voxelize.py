@@ -6,7 +6,7 @@ import trimesh
 from scipy import ndimage
 
 from accel.util.errors import InputError
-from accel.voxels.morton import morton_decode, morton_encode
+from accel.voxels.morton import morton_decode, morton_encode, morton_increasing
 from accel.voxels.voxelize import GridFit, check_resolution, fit_grid, voxelize_triangles
 
 
@@ -162,6 +162,17 @@ def test_output_is_unique_and_morton_sorted(sphere_at_256):
     _, _, positions = sphere_at_256
     codes = morton_encode(positions)
     assert np.all(np.diff(codes.astype(np.int64)) > 0)
+    assert morton_increasing(positions)
+
+
+def test_morton_order_check_agrees_with_the_codes():
+    rng = np.random.default_rng(2)
+    for _ in range(300):
+        positions = rng.integers(0, int(rng.choice([2, 16, 65535])) + 1, (int(rng.integers(0, 12)), 3)).astype(np.uint16)
+        if rng.random() < 0.5:
+            positions = positions[np.argsort(morton_encode(positions), kind="stable")]
+        codes = morton_encode(positions).astype(np.float64)
+        assert morton_increasing(positions) == bool(np.all(np.diff(codes) > 0))
 
 
 def test_small_batches_give_the_same_voxels():

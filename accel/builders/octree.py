@@ -27,7 +27,7 @@ import numpy as np
 from accel.builders.common import NodeRecords, box_area
 from accel.builders.layouts import EMPTY_CHILD, LEAF_FLAG, MAX_LEAF_VOXELS, OCTREE_NODE
 from accel.util.arrays import grow
-from accel.voxels.morton import morton_code, morton_decode, morton_encode
+from accel.voxels.morton import morton_decode, morton_encode, morton_increasing
 
 
 @nb.njit(cache=True, inline="always")
@@ -35,20 +35,6 @@ def _apart(F, i, j):
     """OR of the coordinate XORs of voxels ``i`` and ``j`` (``F`` the flat positions): they share the
     cell of level ``l`` (side ``2**l``) exactly when this is below ``2**l``."""
     return (np.int64(F[3 * i] ^ F[3 * j]) | np.int64(F[3 * i + 1] ^ F[3 * j + 1])) | np.int64(F[3 * i + 2] ^ F[3 * j + 2])
-
-
-@nb.njit(cache=True)
-def _morton_sorted(F):
-    """Whether the voxels (``F`` the flat positions) are in strictly increasing Morton order.
-
-    No early exit, so that the loop vectorises.
-    """
-    bad = 0
-    for i in range(1, F.shape[0] // 3):
-        a = morton_code(F[3 * i - 3], F[3 * i - 2], F[3 * i - 1])
-        c = morton_code(F[3 * i], F[3 * i + 1], F[3 * i + 2])
-        bad += c <= a
-    return bad == 0
 
 
 @nb.njit(cache=True, inline="always")
@@ -195,7 +181,7 @@ def build_octree(positions, dims, capacity=None):
         The power-of-two cube at the origin.
     """
     P = np.ascontiguousarray(positions, dtype=np.uint16)
-    if not _morton_sorted(P.reshape(-1)):
+    if not morton_increasing(P):
         P = morton_decode(np.sort(morton_encode(P)))
     levels = octree_levels(dims)
     cap = P.shape[0] // 8 if capacity is None else int(capacity)

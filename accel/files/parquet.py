@@ -15,7 +15,7 @@ from accel.util.atomic import atomic_path, display
 from accel.util.errors import InputError
 
 
-def write_table(table, path, fmt, version, meta):
+def write_table(table, path, fmt, version, meta, **options):
     """Write ``table`` atomically with voxtrace metadata.
 
     Parameters
@@ -28,12 +28,14 @@ def write_table(table, path, fmt, version, meta):
         Value of ``voxtrace.format_version``.
     meta : dict of str to JSON-serialisable
         Stored under ``voxtrace.<key>``.
+    **options
+        Passed to :func:`pyarrow.parquet.write_table` (row groups, dictionaries).
     """
     kv = {"voxtrace.format": fmt, "voxtrace.format_version": version}
     kv.update({f"voxtrace.{k}": v for k, v in meta.items()})
     table = table.replace_schema_metadata({k: json.dumps(v) for k, v in kv.items()})
     with atomic_path(path) as tmp:
-        pq.write_table(table, tmp, compression="zstd")
+        pq.write_table(table, tmp, compression="zstd", **options)
 
 
 def peek_format(path):

@@ -24,19 +24,25 @@ VERSION = 1
 _CHUNK = 64 << 20
 
 
-def _chunks(name, data):
-    raw = data.tobytes()
-    n = max(1, -(-len(raw) // _CHUNK))
-    return [(name, i, raw[i * _CHUNK:(i + 1) * _CHUNK]) for i in range(n)]
+def _chunks(data):
+    """``data``'s bytes as a large-binary array of chunks of up to 64 MiB, without a copy."""
+    raw = np.ascontiguousarray(data).view(np.uint8).reshape(-1)
+    n = max(1, -(-raw.size // _CHUNK))
+    offsets = np.minimum(np.arange(n + 1, dtype=np.int64) * _CHUNK, raw.size)
+    return pa.LargeBinaryArray.from_buffers(pa.large_binary(), n, [None, pa.py_buffer(offsets), pa.py_buffer(raw)])
 
 
 def save_tree(tree, path):
-    """Write a :class:`~accel.builders.trees.Tree` to ``path`` atomically."""
-    rows = _chunks("interior", tree.nodes) + _chunks("leaves", tree.leaves)
+    """Write a :class:`~accel.builders.trees.Tree` to ``path`` atomically.
+
+    The chunks are views of the tree's buffers, and each is a row group of
+    its own, so that writing holds about one chunk beside the tree.
+    """
+    parts = {"interior": _chunks(tree.nodes), "leaves": _chunks(tree.leaves)}
     table = pa.table({
-        "buffer": pa.array([r[0] for r in rows], pa.string()),
-        "chunk": pa.array([r[1] for r in rows], pa.int32()),
-        "data": pa.array([r[2] for r in rows], pa.large_binary()),
+        "buffer": pa.array([name for name, part in parts.items() for _ in range(len(part))], pa.string()),
+        "chunk": pa.array([i for part in parts.values() for i in range(len(part))], pa.int32()),
+        "data": pa.chunked_array(list(parts.values()), pa.large_binary()),
     })
     meta = {
         "structure": tree.structure,
@@ -48,7 +54,9 @@ def save_tree(tree, path):
         # Without the build time, so that the same voxels give the same bytes.
         "stats": {k: v for k, v in tree.stats.items() if k != "build_seconds"},
     }
-    write_table(table, path, FORMAT, VERSION, meta)
+    # No dictionary or statistics for the chunks: each would hash or copy 64 MiB values.
+    write_table(table, path, FORMAT, VERSION, meta, row_group_size=1, use_dictionary=["buffer"],
+                write_statistics=["buffer", "chunk"])
 
 
 def load_tree(path):
@@ -94,20 +102,30 @@ def load_tree(path):
             raise InputError(f"{shown}: buffer {name!r} has chunks {mine[:8]}; expected 0, 1, ...")
     rows = sorted(zip(names, chunks, range(table.num_rows)))
     data = table.column("data")
-    buffers = {name: b"".join(data[i].as_py() for n, _, i in rows if n == name) for name in ("interior", "leaves")}
-    if len(buffers["interior"]) % layout.dtype.itemsize or len(buffers["leaves"]) % 2:
-        raise InputError(f"{shown}: buffer sizes {len(buffers['interior'])} and {len(buffers['leaves'])} bytes "
+    # Each buffer is copied once, chunk by chunk, from the table's memory into its own array.
+    buffers = {}
+    for name in ("interior", "leaves"):
+        pieces = [data[i].as_buffer() for n, _, i in rows if n == name]
+        out = np.empty(sum(p.size for p in pieces), dtype=np.uint8)
+        at = 0
+        for piece in pieces:
+            out[at:at + piece.size] = np.frombuffer(piece, dtype=np.uint8)
+            at += piece.size
+        buffers[name] = out
+    del table, data
+    if buffers["interior"].size % layout.dtype.itemsize or buffers["leaves"].size % 2:
+        raise InputError(f"{shown}: buffer sizes {buffers['interior'].size} and {buffers['leaves'].size} bytes "
                          f"are not whole {layout.name} nodes ({layout.dtype.itemsize} bytes) and uint16 leaves")
-    n_nodes = len(buffers["interior"]) // layout.dtype.itemsize
+    n_nodes = buffers["interior"].size // layout.dtype.itemsize
     root = checks.integer(path, meta, "root", -(1 << 31), (1 << 32) - 1)
     if n_nodes and not 0 <= root < n_nodes and root >= 0:
         raise InputError(f"{shown}: metadata voxtrace.root {root} is outside the {n_nodes} nodes")
     return Tree(
         structure=structure,
-        # bytearray, not .copy(): numpy copies structured arrays field by field,
-        # leaving the padding bytes undefined.
-        nodes=np.frombuffer(bytearray(buffers["interior"]), dtype=layout.dtype),
-        leaves=np.frombuffer(bytearray(buffers["leaves"]), dtype="<u2"),
+        # Views of the bytes, not .astype or .copy: numpy copies structured arrays field by
+        # field, leaving the padding bytes undefined.
+        nodes=buffers["interior"].view(layout.dtype),
+        leaves=buffers["leaves"].view("<u2"),
         root=root,
         root_cell=root_cell,
         dims=dims,

@@ -15,12 +15,13 @@ Rows are unique voxels sorted by Morton code.  Schema metadata (JSON values):
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from accel.files import checks
 from accel.scenes.base import MAX_RESOLUTION
 from accel.util.atomic import display
 from accel.util.errors import InputError
-from accel.voxels.morton import morton_encode
+from accel.voxels.morton import morton_encode, morton_increasing
 from accel.files.parquet import read_table, write_table
 from accel.voxels.voxelize import VoxelGrid
 
@@ -69,18 +70,25 @@ def load_voxels(path):
             checks.integer(path, meta, key, 0, 2**63 - 1)
     if any(table.column(a).null_count for a in "xyz"):
         raise InputError(f"{display(path)}: voxel positions hold nulls")
-    positions = np.stack([table.column(a).to_numpy() for a in "xyz"], axis=1).astype(np.uint16)
-    if len(positions) and np.any(positions.max(axis=0) >= dims):
-        raise InputError(f"{display(path)}: voxel positions reach {positions.max(axis=0).tolist()}, outside the "
-                         f"grid {dims.tolist()} of its metadata")
-    if len(positions) > 1:
-        codes = np.sort(morton_encode(np.ascontiguousarray(positions)))
+    if table.num_rows:
+        reach = [pc.max(table.column(a)).as_py() for a in "xyz"]
+        if np.any(np.array(reach) >= dims):
+            raise InputError(f"{display(path)}: voxel positions reach {reach}, outside the "
+                             f"grid {dims.tolist()} of its metadata")
+    # Column by column into one array, so that the file's voxels are held about twice at most.
+    positions = np.empty((table.num_rows, 3), dtype=np.uint16)
+    for k, axis in enumerate("xyz"):
+        positions[:, k] = table.column(axis).to_numpy()
+    del table
+    # Files keep the voxels in Morton order: then they are unique without a sort.
+    if len(positions) > 1 and not morton_increasing(positions):
+        codes = np.sort(morton_encode(positions))
         if not np.all(codes[1:] > codes[:-1]):
             raise InputError(f"{display(path)}: voxel positions repeat; each voxel must appear once")
     extra = {k: v for k, v in meta.items()
              if k not in ("format", "format_version", "resolution", "dims", "grid_to_world")}
     return VoxelGrid(
-        positions=np.ascontiguousarray(positions),
+        positions=positions,
         dims=dims,
         grid_to_world=grid_to_world,
         resolution=resolution,

@@ -87,3 +87,31 @@ def morton_decode(codes):
     out = np.empty((codes.shape[0], 3), dtype=np.uint16)
     _decode(codes, out)
     return out
+
+
+@nb.njit(cache=True)
+def _increasing(flat):
+    # No early exit, so that the loop vectorises.
+    bad = 0
+    for i in range(1, flat.shape[0] // 3):
+        a = morton_code(flat[3 * i - 3], flat[3 * i - 2], flat[3 * i - 1])
+        c = morton_code(flat[3 * i], flat[3 * i + 1], flat[3 * i + 2])
+        bad += c <= a
+    return bad == 0
+
+
+def morton_increasing(xyz):
+    """Whether voxel positions are in strictly increasing Morton order (so sorted, and each once).
+
+    Parameters
+    ----------
+    xyz : (N, 3) array of uint16
+
+    Returns
+    -------
+    bool
+    """
+    xyz = np.ascontiguousarray(xyz, dtype=np.uint16)
+    if xyz.ndim != 2 or xyz.shape[1] != 3:
+        raise ValueError(f"positions must have shape (N, 3), got {xyz.shape}")
+    return bool(_increasing(xyz.reshape(-1)))

@@ -252,19 +252,27 @@ def _write_codes(tris, dims, offsets, out):
         _voxelize_triangle(tris[t], dims, out, offsets[t], True)
 
 
-def sorted_unique(codes):
-    """Sorted unique values of a uint64 array.
-
-    Sort-and-compare: ``np.unique`` takes over ten times as long on tens of
-    millions of Morton codes (numpy 2.4).
-    """
-    codes = np.sort(codes)
+@nb.njit(cache=True)
+def _drop_repeats(codes):
+    """Length of the sorted ``codes`` with repeats moved out of the front, in place."""
     if codes.size == 0:
-        return codes
-    keep = np.empty(codes.size, dtype=bool)
-    keep[0] = True
-    np.not_equal(codes[1:], codes[:-1], out=keep[1:])
-    return codes[keep]
+        return 0
+    k = 1
+    for i in range(1, codes.size):
+        if codes[i] != codes[k - 1]:
+            codes[k] = codes[i]
+            k += 1
+    return k
+
+
+def sorted_unique(codes):
+    """Sorted unique values of a uint64 array, sorted in place (``codes`` is overwritten).
+
+    Sort-and-compact: ``np.unique`` takes over ten times as long on tens of
+    millions of Morton codes (numpy 2.4), and needs two more copies.
+    """
+    codes.sort()
+    return codes[:_drop_repeats(codes)]
 
 
 def _batches(counts, budget):
@@ -305,10 +313,24 @@ def voxelize_triangles(triangles, fit, batch_codes=_BATCH_CODES):
         offsets = np.concatenate(([0], np.cumsum(counts[a:b])[:-1])).astype(np.int64)
         out = np.empty(int(counts[a:b].sum()), dtype=np.uint64)
         _write_codes(tris[a:b], dims, offsets, out)
-        parts.append(sorted_unique(out))
+        # A copy of the unique codes only, so that the batch's repeats are not kept.
+        parts.append(sorted_unique(out).copy())
+        del out
     if not parts:
         return np.empty(0, dtype=np.uint64)
-    return parts[0] if len(parts) == 1 else sorted_unique(np.concatenate(parts))
+    if len(parts) == 1:
+        return parts[0]
+    # Each part is moved into one array and freed; the array's pages become resident as they
+    # are written, so the parts are held about once, not twice.
+    codes = np.empty(sum(p.size for p in parts), dtype=np.uint64)
+    at = 0
+    parts.reverse()
+    while parts:
+        part = parts.pop()
+        codes[at:at + part.size] = part
+        at += part.size
+        del part
+    return sorted_unique(codes)
 
 
 def voxelize(mesh, resolution):
