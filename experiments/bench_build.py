@@ -4,7 +4,10 @@ and the peak resident memory of every stage.
 Absolute times on shared machines mean little, so every time is a ratio
 against a peer measured in the same run: each builder against ``np.sort`` of
 the grid's own Morton keys, the voxeliser against trimesh's own voxeliser on
-the same mesh at the same resolution.
+the same mesh at the same resolution.  The builders and the sort run on one
+thread, and their ratio is of CPU seconds (the process's, the kernel's work
+for it included), which other processes on a shared machine do not inflate
+as they do wall seconds; both are printed.
 
 The floor's keys are stated as they are.  Voxel files and grids store the
 voxels in Morton order, so the stored keys are already sorted (strictly
@@ -70,12 +73,15 @@ def _peak_bytes():
 
 
 def _measure(fn, repeat):
-    """Run ``fn`` ``repeat`` times; (result of the last run, median seconds, peak bytes, bytes before).
+    """Run ``fn`` ``repeat`` times; (result of the last run, median (wall, CPU) seconds, peak bytes, bytes before).
 
-    The peak is that of the first run, whose result is dropped before the
-    next run starts, so that no run holds two results.
+    CPU seconds are this process's (all its threads, the kernel's work for
+    it included): on a shared machine they do not count the time other
+    processes hold the cores.  The peak is that of the first run, whose
+    result is dropped before the next run starts, so that no run holds two
+    results.
     """
-    times = []
+    wall, cpu = [], []
     peak = before = 0
     result = None
     for k in range(repeat):
@@ -83,12 +89,13 @@ def _measure(fn, repeat):
         if k == 0:
             _reset_peak()
             before = psutil.Process().memory_info().rss
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         result = fn()
-        times.append(time.perf_counter() - t0)
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
         if k == 0:
             peak = _peak_bytes()
-    return result, statistics.median(times), peak, before
+    return result, (statistics.median(wall), statistics.median(cpu)), peak, before
 
 
 def _stage_voxelise(scene, scenes, res, repeat, path):
@@ -112,9 +119,9 @@ def _stage_floor(path, repeat):
 
     keys = morton_encode(load_voxels(path).positions)
     strictly = bool(np.all(keys[1:] > keys[:-1]))
-    stored = _measure(lambda: np.sort(keys), repeat)[1]
+    stored = _measure(lambda: np.sort(keys), repeat)[1][1]
     np.random.default_rng(0).shuffle(keys)
-    shuffled = _measure(lambda: np.sort(keys), repeat)[1]
+    shuffled = _measure(lambda: np.sort(keys), repeat)[1][1]
     return {"stored": stored, "shuffled": shuffled, "strictly_increasing": strictly}
 
 
@@ -176,9 +183,10 @@ def in_fresh_process(stage, fn, *args):
     return value
 
 
-def _memory(peak, before, n):
+def _row(name, times, peak, before, n, ratio=""):
     grown = max(peak - before, 0)
-    return f"{peak / _MIB:9.1f} {peak / n:7.1f} {grown / _MIB:9.1f} {grown / n:7.1f}"
+    return (f"{name:14s} {times[0]:7.3f} {times[1]:7.3f} {ratio:14s} "
+            f"{peak / _MIB:9.1f} {peak / n:7.1f} {grown / _MIB:9.1f} {grown / n:7.1f}")
 
 
 def run_build_benchmark(scene, res, scenes=None, repeat=3, min_voxels=5_000_000, peer_res=256):
@@ -223,29 +231,28 @@ def run_build_benchmark(scene, res, scenes=None, repeat=3, min_voxels=5_000_000,
               f"{os.cpu_count()} cores; medians of {repeat} runs")
         floor = in_fresh_process("floor", _stage_floor, vox_path, repeat)
         order = "strictly increasing" if floor["strictly_increasing"] else "NOT sorted"
-        print(f"\nfloor: np.sort of the grid's {n} uint64 Morton keys: as stored ({order}, as voxel files "
-              f"keep them) {floor['stored']:.3f} s; shuffled (seeded) {floor['shuffled']:.3f} s.")
+        print(f"\nfloor: np.sort of the grid's {n} uint64 Morton keys, CPU seconds: as stored ({order}, as voxel "
+              f"files keep them) {floor['stored']:.3f} s; shuffled (seeded) {floor['shuffled']:.3f} s.")
         print("Ratios use the shuffled keys: ordering N keys from scratch is the unit of work the targets "
               "count in;\nthe sort of already sorted keys measures how adaptive np.sort is, not the CPU.")
         sort_s = floor["shuffled"]
-        print(f"\n{'stage':14s} {'seconds':>8s} {'/ sort':>7s} {'target':>7s} "
+        print(f"\n{'stage':14s} {'wall s':>7s} {'CPU s':>7s} {'CPU / sort':14s} "
               f"{'peak MiB':>9s} {'B/voxel':>7s} {'+MiB':>9s} {'B/voxel':>7s}")
         for name in ("voxelise", "write voxels"):
-            secs, peak, before = vox[name]
-            print(f"{name:14s} {secs:8.3f} {'':7s} {'':7s} {_memory(peak, before, n)}")
+            print(_row(name, *vox[name], n))
         for structure in STRUCTURES:
             tree_path = os.path.join(tmp, f"{structure}.parquet")
             out = in_fresh_process(f"{structure} build", _stage_build, vox_path, structure, repeat, tree_path)
             os.remove(tree_path)
-            secs, peak, before = out["build"]
-            ratio = secs / sort_s
+            times, peak, before = out["build"]
+            ratio = times[1] / sort_s
             verdict = "ok" if ratio <= TARGETS[structure] else "MISSED"
-            print(f"{structure + ' build':14s} {secs:8.3f} {ratio:7.2f} {'<= ' + str(TARGETS[structure]):>7s} "
-                  f"{_memory(peak, before, n)}  {verdict}")
-            secs, peak, before = out["write"]
-            print(f"{structure + ' write':14s} {secs:8.3f} {'':7s} {'':7s} {_memory(peak, before, n)}")
-    print("peak: the stage's peak resident set; +: its growth over what the process held before the stage "
-          "(its inputs)" + ("" if resets else " (peaks are whole-process: this kernel refused clear_refs)"))
+            print(_row(f"{structure} build", times, peak, before, n, f"{ratio:5.2f} <= {TARGETS[structure]:<4}")
+                  + f"  {verdict}")
+            print(_row(f"{structure} write", *out["write"], n))
+    print("CPU s: the stage process's CPU time (the voxeliser's over its threads); peak: the stage's peak "
+          "resident set;\n+: its growth over what the process held before the stage (its inputs)"
+          + ("" if resets else " (peaks are whole-process: this kernel refused clear_refs)"))
 
     if peer_res == 0:
         return
@@ -254,11 +261,12 @@ def run_build_benchmark(scene, res, scenes=None, repeat=3, min_voxels=5_000_000,
     from accel.voxels.voxelize import fit_grid, voxelize_triangles
 
     tris = mesh.triangles
-    print(f"\nvoxeliser at {res}: {vox['voxelise'][0]:.3f} s, {tris.shape[0] / vox['voxelise'][0]:,.0f} triangles/s")
+    wall = vox["voxelise"][0][0]
+    print(f"\nvoxeliser at {res}: {wall:.3f} s, {tris.shape[0] / wall:,.0f} triangles/s")
     tm = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
     fit = fit_grid(tris.reshape(-1, 3).min(axis=0), tris.reshape(-1, 3).max(axis=0), peer_res)
     voxelize_triangles(tris, fit_grid(tris.reshape(-1, 3).min(axis=0), tris.reshape(-1, 3).max(axis=0), 16))
-    ours = _measure(lambda: voxelize_triangles(tris, fit), repeat)[1]
+    ours = _measure(lambda: voxelize_triangles(tris, fit), repeat)[1][0]
     t0 = time.perf_counter()
     tm.voxelized(pitch=fit.voxel_size)
     theirs = time.perf_counter() - t0
