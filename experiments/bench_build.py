@@ -171,10 +171,10 @@ def in_fresh_process(stage, fn, *args):
         except queues.Empty:
             if not proc.is_alive():
                 proc.join()
-                cause = (f"killed by signal {-proc.exitcode}" + (" (out of memory?)" if proc.exitcode == -9 else "")
-                         if proc.exitcode < 0 else f"exit status {proc.exitcode}")
-                raise InputError(f"bench build: the {stage} stage's process died ({cause}); "
-                                 "try a lower --res") from None
+                cause = (f"killed by signal {-proc.exitcode}" if proc.exitcode < 0
+                         else f"exit status {proc.exitcode}")
+                hint = ": out of memory? try a lower --res" if proc.exitcode == -9 else ""
+                raise InputError(f"bench build: the {stage} stage's process died ({cause}){hint}") from None
     proc.join()
     if status == "input":
         raise InputError(value)
