@@ -36,7 +36,7 @@ import numpy as np
 from accel.builders.common import NodeRecords, bounds_of, box_area, partition
 from accel.builders.layouts import LEAF_FLAG, MAX_LEAF_VOXELS
 from accel.builders.split_rules import MIDDLE, middle_split, sah_split
-from accel.util.arrays import grow
+from accel.util.arrays import grown
 
 # Columns of a stack entry: voxel range, slot in the parent (2 * parent + side, -1 for the root),
 # depth, the voxels' tight bounds, the node's cell.
@@ -159,9 +159,11 @@ def _build_from(P, rule, state, st, child, box, split, axis, in_depth, in_area, 
     return top == 0
 
 
-@nb.njit(cache=True)
 def _build(P, root_cell, rule, cap):
-    """The build; ``cap`` is the first size of the nodes' and leaves' arrays and of the stack (grown on demand)."""
+    """The build; ``cap`` is the first size of the nodes' and leaves' arrays and of the stack (grown on demand).
+
+    The arrays are numpy's (see :func:`accel.util.arrays.grown`).
+    """
     n = P.shape[0]
     # Leaves hold at most MAX_LEAF_VOXELS voxels and one count-0 leaf serves all empty ones, so
     # the leaf buffer holds at most four words per voxel and one: made that large, it is only
@@ -179,10 +181,7 @@ def _build(P, root_cell, rule, cap):
     counts = np.empty((3, 32), dtype=np.int64)
     st = np.empty((min(cap, 64) + 1, _WIDTH), dtype=np.int64)
     root_tight = bounds_of(P)
-    st[0, _S] = 0
-    st[0, _E] = n
-    st[0, _SLOT] = -1
-    st[0, _DEPTH] = 0
+    st[0, [_S, _E, _SLOT, _DEPTH]] = 0, n, -1, 0
     st[0, _TIGHT:_TIGHT + 6] = root_tight
     st[0, _CELL:_CELL + 6] = root_cell
     state = np.zeros(6, dtype=np.int64)
@@ -191,24 +190,18 @@ def _build(P, root_cell, rule, cap):
     while not _build_from(P, rule, state, st, child, box, split, axis, in_depth, in_area, words, lf_depth,
                           lf_count, lf_area, counts):
         if state[_TOP] >= st.shape[0]:
-            st = grow(st, 2 * st.shape[0])
+            st = grown(st, 2 * st.shape[0])
         if state[_NODES] >= child.shape[0]:
-            cap = 2 * child.shape[0]
-            child = grow(child, cap)
-            if rule == MIDDLE:
-                box = grow(box, cap)
-            split = grow(split, cap)
-            axis = grow(axis, cap)
-            in_depth = grow(in_depth, cap)
-            in_area = grow(in_area, cap)
+            rows = 2 * child.shape[0]
+            child, split, axis = grown(child, rows), grown(split, rows), grown(axis, rows)
+            box = grown(box, rows) if rule == MIDDLE else box
+            in_depth, in_area = grown(in_depth, rows), grown(in_area, rows)
         if state[_LEAVES] >= lf_depth.shape[0]:
-            cap = 2 * lf_depth.shape[0]
-            lf_depth = grow(lf_depth, cap)
-            lf_count = grow(lf_count, cap)
-            lf_area = grow(lf_area, cap)
+            rows = 2 * lf_depth.shape[0]
+            lf_depth, lf_count, lf_area = grown(lf_depth, rows), grown(lf_count, rows), grown(lf_area, rows)
     n_nodes, n_leaves, wpos = state[_NODES], state[_LEAVES], state[_WPOS]
     return (child[:n_nodes], box[:n_nodes], split[:n_nodes], axis[:n_nodes], in_depth[:n_nodes],
-            in_area[:n_nodes], words[:wpos], np.uint32(state[_ROOT]), lf_depth[:n_leaves], lf_count[:n_leaves],
+            in_area[:n_nodes], words[:wpos], int(state[_ROOT]), lf_depth[:n_leaves], lf_count[:n_leaves],
             lf_area[:n_leaves], root_tight)
 
 

@@ -26,7 +26,7 @@ import numpy as np
 
 from accel.builders.common import NodeRecords, box_area
 from accel.builders.layouts import EMPTY_CHILD, LEAF_FLAG, MAX_LEAF_VOXELS, OCTREE_NODE
-from accel.util.arrays import grow
+from accel.util.arrays import grown
 from accel.voxels.morton import morton_decode, morton_encode, morton_increasing
 
 
@@ -99,14 +99,13 @@ def _walk_from(F, levels, state, st_node, st_level, child, in_depth, in_area, wo
     return i == n
 
 
-@nb.njit(cache=True)
 def _walk(F, levels, cap):
     """The linear walk over Morton-sorted voxels (``F`` the flat positions; see the module docstring).
 
     Returns ``(child, in_depth, in_area, words, lf_depth, lf_count, lf_area, root)``.  Leaves
     are at most one per voxel and their words at most four per voxel: those arrays are made that
     large and only the part written is ever touched (resident); the nodes start at ``cap`` and grow
-    on demand.
+    on demand.  The arrays are numpy's (see :func:`accel.util.arrays.grown`).
     """
     n = F.shape[0] // 3
     words = np.empty(4 * n, dtype=np.uint16)
@@ -117,36 +116,28 @@ def _walk(F, levels, cap):
     child = np.empty((cap, 8), dtype=np.uint32)
     in_depth = np.empty(cap, dtype=np.int32)
     in_area = np.empty(cap, dtype=np.float64)
-    side = np.int64(1) << levels
+    side = 1 << levels
     if n <= MAX_LEAF_VOXELS:
         # The whole grid in one leaf, at the root.
         words[0] = n
-        for w in range(3 * n):
-            words[1 + w] = F[w]
-        lf_depth[0] = 0
-        lf_count[0] = n
-        lf_area[0] = box_area(0, 0, 0, side, side, side)
+        words[1:1 + 3 * n] = F
+        lf_depth[0], lf_count[0], lf_area[0] = 0, n, box_area(0, 0, 0, side, side, side)
         return (child[:0], in_depth[:0], in_area[:0], words[:1 + 3 * n], lf_depth[:1], lf_count[:1], lf_area[:1],
-                np.uint32(LEAF_FLAG))
+                LEAF_FLAG)
     # The open cells from the root down to the parent of the last leaf: node index and level.
-    st_node = np.empty(levels + 1, dtype=np.int64)
-    st_level = np.empty(levels + 1, dtype=np.int64)
-    st_node[0] = 0
-    st_level[0] = levels
-    for o in range(8):
-        child[0, o] = EMPTY_CHILD
-    in_depth[0] = 0
-    in_area[0] = box_area(0, 0, 0, side, side, side)
+    st_node = np.zeros(levels + 1, dtype=np.int64)
+    st_level = np.full(levels + 1, levels, dtype=np.int64)
+    child[0] = EMPTY_CHILD
+    in_depth[0], in_area[0] = 0, box_area(0, 0, 0, side, side, side)
     state = np.zeros(5, dtype=np.int64)
     state[_NODES] = 1
     while not _walk_from(F, levels, state, st_node, st_level, child, in_depth, in_area, words, lf_depth, lf_count,
                          lf_area):
-        child = grow(child, child.shape[0] + max(child.shape[0], levels))
-        in_depth = grow(in_depth, child.shape[0])
-        in_area = grow(in_area, child.shape[0])
+        rows = child.shape[0] + max(child.shape[0], levels)
+        child, in_depth, in_area = grown(child, rows), grown(in_depth, rows), grown(in_area, rows)
     n_nodes, n_leaves, wpos = state[_NODES], state[_LEAVES], state[_WORDS]
     return (child[:n_nodes], in_depth[:n_nodes], in_area[:n_nodes], words[:wpos], lf_depth[:n_leaves],
-            lf_count[:n_leaves], lf_area[:n_leaves], np.uint32(0))
+            lf_count[:n_leaves], lf_area[:n_leaves], 0)
 
 
 def octree_levels(dims):

@@ -1,4 +1,4 @@
-"""Growable arrays for numba loops that do not know their output size in advance."""
+"""Growable arrays for loops that do not know their output size in advance."""
 
 import numba as nb
 import numpy as np
@@ -13,3 +13,15 @@ def grow(a, need):
     b = np.empty(shape, dtype=a.dtype)
     b[: a.shape[0]] = a
     return b
+
+
+def grown(a, rows):
+    """A copy of ``a`` with ``rows`` rows (at least as many as ``a``), the first of them ``a``'s.
+
+    For the Python side of a numba loop: arrays numpy makes are backed by huge
+    pages where the kernel allows them, which numba's own allocations are
+    not, so their first touch costs far fewer page faults.
+    """
+    out = np.empty((rows,) + a.shape[1:], dtype=a.dtype)
+    out[:a.shape[0]] = a
+    return out
