@@ -113,16 +113,25 @@ def _stage_voxelise(scene, scenes, res, repeat, path):
     return out
 
 
+def _shuffled_sort_seconds(positions, repeat):
+    """Median CPU seconds of ``np.sort`` of the positions' Morton keys in a seeded random order."""
+    from accel.voxels.morton import morton_encode
+
+    keys = morton_encode(positions)
+    np.random.default_rng(0).shuffle(keys)
+    return _measure(lambda: np.sort(keys), repeat)[1][1]
+
+
 def _stage_floor(path, repeat):
     from accel.files.voxels import load_voxels
     from accel.voxels.morton import morton_encode
 
-    keys = morton_encode(load_voxels(path).positions)
+    positions = load_voxels(path).positions
+    keys = morton_encode(positions)
     strictly = bool(np.all(keys[1:] > keys[:-1]))
     stored = _measure(lambda: np.sort(keys), repeat)[1][1]
-    np.random.default_rng(0).shuffle(keys)
-    shuffled = _measure(lambda: np.sort(keys), repeat)[1][1]
-    return {"stored": stored, "shuffled": shuffled, "strictly_increasing": strictly}
+    keys = None  # not held beside the shuffled copy
+    return {"stored": stored, "shuffled": _shuffled_sort_seconds(positions, repeat), "strictly_increasing": strictly}
 
 
 def _stage_build(path, structure, repeat, tree_path):
@@ -133,8 +142,12 @@ def _stage_build(path, structure, repeat, tree_path):
 
     grid = load_voxels(path)
     build_tree(VoxelGrid(grid.positions[:1024].copy(), grid.dims, grid.grid_to_world, grid.resolution), structure)
+    # The floor again, in this process just before the build: a shared machine's memory bandwidth
+    # and caches change from minute to minute, and the sort feels that as the builders do.
+    sort_s = _shuffled_sort_seconds(grid.positions, repeat)
     tree, secs, peak, before = _measure(lambda: build_tree(grid, structure), repeat)
-    out = {"build": (secs, peak, before), "nodes": len(tree.nodes), "leaf_words": int(tree.leaves.size)}
+    out = {"build": (secs, peak, before), "sort": sort_s, "nodes": len(tree.nodes),
+           "leaf_words": int(tree.leaves.size)}
     _, secs, peak, before = _measure(lambda: save_tree(tree, tree_path), 1)
     out["write"] = (secs, peak, before)
     return out
@@ -185,7 +198,7 @@ def in_fresh_process(stage, fn, *args):
 
 def _row(name, times, peak, before, n, ratio=""):
     grown = max(peak - before, 0)
-    return (f"{name:14s} {times[0]:7.3f} {times[1]:7.3f} {ratio:14s} "
+    return (f"{name:14s} {times[0]:7.3f} {times[1]:7.3f} {ratio:21s} "
             f"{peak / _MIB:9.1f} {peak / n:7.1f} {grown / _MIB:9.1f} {grown / n:7.1f}")
 
 
@@ -234,9 +247,10 @@ def run_build_benchmark(scene, res, scenes=None, repeat=3, min_voxels=5_000_000,
         print(f"\nfloor: np.sort of the grid's {n} uint64 Morton keys, CPU seconds: as stored ({order}, as voxel "
               f"files keep them) {floor['stored']:.3f} s; shuffled (seeded) {floor['shuffled']:.3f} s.")
         print("Ratios use the shuffled keys: ordering N keys from scratch is the unit of work the targets "
-              "count in;\nthe sort of already sorted keys measures how adaptive np.sort is, not the CPU.")
-        sort_s = floor["shuffled"]
-        print(f"\n{'stage':14s} {'wall s':>7s} {'CPU s':>7s} {'CPU / sort':14s} "
+              "count in;\nthe sort of already sorted keys measures how adaptive np.sort is, not the CPU. "
+              "Each build's ratio is to the\nshuffled sort timed again in its own process just before it "
+              "(sort s).")
+        print(f"\n{'stage':14s} {'wall s':>7s} {'CPU s':>7s} {'sort s':>6s} {'CPU / sort':14s} "
               f"{'peak MiB':>9s} {'B/voxel':>7s} {'+MiB':>9s} {'B/voxel':>7s}")
         for name in ("voxelise", "write voxels"):
             print(_row(name, *vox[name], n))
@@ -245,10 +259,10 @@ def run_build_benchmark(scene, res, scenes=None, repeat=3, min_voxels=5_000_000,
             out = in_fresh_process(f"{structure} build", _stage_build, vox_path, structure, repeat, tree_path)
             os.remove(tree_path)
             times, peak, before = out["build"]
-            ratio = times[1] / sort_s
+            ratio = times[1] / out["sort"]
             verdict = "ok" if ratio <= TARGETS[structure] else "MISSED"
-            print(_row(f"{structure} build", times, peak, before, n, f"{ratio:5.2f} <= {TARGETS[structure]:<4}")
-                  + f"  {verdict}")
+            print(_row(f"{structure} build", times, peak, before, n,
+                       f"{out['sort']:6.3f} {ratio:5.2f} <= {TARGETS[structure]:<4}") + f"  {verdict}")
             print(_row(f"{structure} write", *out["write"], n))
     print("CPU s: the stage process's CPU time (the voxeliser's over its threads); peak: the stage's peak "
           "resident set;\n+: its growth over what the process held before the stage (its inputs)"
