@@ -266,7 +266,7 @@ def write_report(out, scene_list=SCENES):
              f"{', '.join(map(str, WIDTHS))} with the `gcn-w9100` preset's caches and gfx701 weights.",
              "Scenes: " + "; ".join(f"{s.name} at {s.resolution}, {s.image[0]} x {s.image[1]}, {s.spp} samples "
                                     f"of soft and AO rays" + (f", sampled {s.sample:g}" if s.sample < 1 else "")
-                                    for s in scene_list) + "."]
+                                    for s in scene_list if s.name in {c["scene"] for c in cells}) + "."]
     for section in SECTIONS:
         mine = [c for c in cells if c["section"] == section]
         if not mine:
