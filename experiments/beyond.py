@@ -154,7 +154,7 @@ def run_beyond(out, scenes=None, sections=None, scene_names=None, quiet=False, s
                                 print(f"{section}: {scene.name} {structure} {rays} {_label(variant)}", flush=True)
                             cell = _run_cell(scene, structure, rays, variant, scenes, cache)
                             cell.update(key=key, section=section, scene=scene.name, structure=structure, rays=rays,
-                                        variant=variant)
+                                        variant=variant, commit=git_commit())
                             path.parent.mkdir(parents=True, exist_ok=True)
                             with atomic_path(path) as tmp:
                                 tmp.write_text(json.dumps(cell, indent=1))
@@ -247,8 +247,8 @@ def _findings(section, cells):
                     f"(without re-packing {means['none'][4]:.3f}) and {means[best4][8]:.3f} at W = 8 "
                     f"({means['none'][8]:.3f}); its lowest cell at W = 4 is {lowest:.3f} "
                     f"({worst_cell['scene']} {worst_cell['structure']} {worst_cell['rays']}). Re-packing at the "
-                    "loop head leaves the divergence inside an iteration (interior node or leaf, the voxel loop, "
-                    "push and pop), and mixing rays makes that worse where rays take different paths.")
+                    "loop head only leaves the divergence inside an iteration (interior node or leaf, the voxel "
+                    "loop, push and pop) as it was.")
         lines = {v: float(np.mean([_value(c, 32, "lines_per_request") for c in cs])) for v, cs in by_variant.items()}
         text.append("Sectors per memory request at W = 32 (what mixing rays costs in coalescing): "
                     + ", ".join(f"{v} {x:.2f}" for v, x in lines.items()) + ". Re-packed runs have no cache "
@@ -260,10 +260,13 @@ def write_report(out, scene_list=SCENES):
     """``REPORT.md`` and its figures from the cells in ``out`` (made over the scenes of ``scene_list``)."""
     out = Path(out)
     cells = _cells(out)
-    parts = ["# Beyond the study: warp shapes, loop variants and re-packing",
-             "Made by `voxtrace beyond -o reports/beyond --scenes ../shared/scenes` at commit "
-             f"`{(git_commit() or 'unknown')[:12]}`; every cell is one frame simulated at W = "
-             f"{', '.join(map(str, WIDTHS))} with the `gcn-w9100` preset's caches and gfx701 weights.",
+    present = [s for s in SECTIONS if any(c["section"] == s for c in cells)]
+    commits = sorted({(c.get("commit") or "unknown")[:12] for c in cells})
+    parts = ["# Beyond the study: " + ", ".join(TITLES[s].split(" (")[0].lower() for s in present),
+             "Made by `voxtrace beyond -o reports/beyond --scenes ../shared/scenes`; its cells were made at commit "
+             f"{', '.join(f'`{c}`' for c in commits)} and this report at `{(git_commit() or 'unknown')[:12]}`. "
+             f"Every cell is one frame simulated at W = {', '.join(map(str, WIDTHS))} with the `gcn-w9100` preset's "
+             "caches and gfx701 weights (the default lane map's and loop's for every variant).",
              "Scenes: " + "; ".join(f"{s.name} at {s.resolution}, {s.image[0]} x {s.image[1]}, {s.spp} samples "
                                     f"of soft and AO rays" + (f", sampled {s.sample:g}" if s.sample < 1 else "")
                                     for s in scene_list if s.name in {c["scene"] for c in cells}) + "."]
