@@ -157,7 +157,7 @@ def cmd_render(args):
     tracer = Tracer(tree, args.device)
     view = make_view(src.scene, src.grid_to_world, src.dims, args.width, args.height)
     result = tracer.trace(view, args.rays, spp=args.spp, stack_size=args.stack, seed=args.seed,
-                          repeats=args.repeats)
+                          repeats=args.repeats, loop=args.loop)
     check_finite(result, src.scene.source)
     out = Path(args.output)
     seconds = result.median_seconds
@@ -165,7 +165,7 @@ def cmd_render(args):
         "scene": src.name, "source": src.scene.source, "resolution": src.resolution,
         "voxels": src.voxels, "structure": structure, "rays": args.rays,
         "width": view.width, "height": view.height, "spp": result.options.spp, "stack_size": args.stack,
-        "seed": args.seed, "device": tracer.device_info.label, "compute_units": tracer.device_info.compute_units,
+        "loop": args.loop, "seed": args.seed, "device": tracer.device_info.label, "compute_units": tracer.device_info.compute_units,
         "build_options": result.options.defines(), "timed_pass": "primary" if args.rays == "primary" else "secondary",
         "rays_traced": result.n_rays, "seconds": result.seconds, "median_seconds": seconds,
         "rays_per_second": result.n_rays / seconds if seconds > 0 else None, "tree": tree.stats,
@@ -207,9 +207,9 @@ def cmd_simulate(args):
         rows = simulate_frame(src, structure, args.rays, widths, preset=args.preset, out=scratch,
                               spp=args.spp, stack_size=args.stack, seed=args.seed, image=image, device=args.device,
                               lane_events=args.lane_events, weights=args.weights, progress=progress,
-                              step_datasets=args.steps)
+                              step_datasets=args.steps, loop=args.loop)
     bar.close()
-    print(f"weights: {rows[0]['weights']}")
+    print(f"loop: {args.loop}; weights: {rows[0]['weights']}")
     print(f"{'width':>5s} {'efficiency':>10s} {'unweighted':>10s} {'loop':>7s} {'steps':>10s} {'L1 hit':>7s} "
           f"{'L2 hit':>7s} {'lines/req':>9s} {'occupancy':>9s}")
     for r in rows:
@@ -272,7 +272,7 @@ def cmd_weights(args):
     from traversal.weights import weight_tables
 
     try:
-        text = weight_tables(args.target).to_toml()
+        text = weight_tables(args.target, args.loop).to_toml()
     except CompilerMissing as err:
         raise InputError(str(err)) from None
     if args.output is None:
@@ -280,7 +280,7 @@ def cmd_weights(args):
         return
     with atomic_path(Path(args.output)) as tmp:
         tmp.write_text(text)
-    print(f"{args.target} -> {args.output}")
+    print(f"{args.target} {args.loop} -> {args.output}")
 
 
 def cmd_devices(args):
@@ -308,6 +308,8 @@ def cmd_scenes(args):
 
 
 SCENE_HELP = "builtin:NAME, shipped scene, .toml, mesh file, voxel .parquet or tree .parquet ('voxtrace build')"
+LOOP_HELP = ("kernel loop variant: the traversal loop (if-if, while-while), with persistent threads fetching "
+             "the work-group's rays or not (default if-if)")
 SCENES_HELP = "folder holding scene meshes (default: $VOXTRACE_SCENES, then ../shared/scenes)"
 
 
@@ -331,6 +333,7 @@ def _frame_options(p):
 def _parser():
     from accel.builders.trees import STRUCTURES
     from simt.presets import PRESETS
+    from traversal.cfg import DEFAULT_LOOP, LOOPS
     from traversal.compiled import TARGETS
     from traversal.ray_types import RAY_TYPES
 
@@ -394,6 +397,7 @@ def _parser():
     r.add_argument("scene", metavar="SCENE", help=SCENE_HELP)
     r.add_argument("--structure", choices=STRUCTURES, help="required unless SCENE is a tree file (its structure)")
     r.add_argument("--rays", required=True, choices=RAY_TYPES)
+    r.add_argument("--loop", choices=LOOPS, default=DEFAULT_LOOP, help=LOOP_HELP)
     _frame_options(r)
     r.add_argument("--repeats", type=REPEATS, default=3, help="timed runs after a warm-up; the median is reported")
     r.add_argument("-o", "--output", required=True, help="output folder")
@@ -403,6 +407,8 @@ def _parser():
     m.add_argument("scene", metavar="SCENE", help=SCENE_HELP)
     m.add_argument("--structure", choices=STRUCTURES, help="required unless SCENE is a tree file (its structure)")
     m.add_argument("--rays", required=True, choices=RAY_TYPES)
+    m.add_argument("--loop", choices=LOOPS, default=DEFAULT_LOOP,
+                   help=LOOP_HELP + "; persistent threads take widths that divide 64 or are multiples of it")
     m.add_argument("--simd", type=SIMD, action="append", help="SIMD width, 1..1024 (repeat for several; default 64)")
     m.add_argument("--preset", default="gcn-w9100", choices=list(PRESETS), help="cache preset")
     m.add_argument("--steps", action="store_true", help="also write warp_steps, a row per warp step (large)")
@@ -448,6 +454,7 @@ def _parser():
     wt = sub.add_parser("weights", help="count the compiled kernels' instructions per block: a weight table (TOML)")
     wt.add_argument("--target", required=True,
                     help=f"clang GPU target: {', '.join(TARGETS)} (needs clang-19 and libclc-19)")
+    wt.add_argument("--loop", choices=LOOPS, default=DEFAULT_LOOP, help=f"loop variant (default {DEFAULT_LOOP})")
     wt.add_argument("-o", "--output", help="output TOML (default: standard output)")
     wt.set_defaults(func=cmd_weights)
 

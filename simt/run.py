@@ -17,7 +17,7 @@ import pyarrow as pa
 
 from accel.util.errors import InputError
 from traversal.camera import make_view
-from traversal.cfg import BUFFERS, target_cfg
+from traversal.cfg import BUFFERS, DEFAULT_LOOP, check_loop, target_cfg
 from traversal.rays import pixel_of
 from traversal.tracer import TILE, Tracer
 from traversal.traces import CHUNK, LaneTraces
@@ -25,7 +25,7 @@ from traversal.traces import CHUNK, LaneTraces
 from .cache import CacheModel
 from .datasets import DatasetWriter, mask_columns
 from .presets import get_preset
-from .warps import WarpSteps, check_width, simulate_warps
+from .warps import WarpSteps, check_persistent_width, check_width, simulate_warps
 
 LANE_COUNTS = {"samples": "sample", "interior": "interior", "leaves": "leaf", "voxels": "voxel", "pushes": "push",
                "pops": "pop", "drops": "drop", "restarts": "restart", "hits": "hit"}
@@ -129,7 +129,7 @@ def check_lane_events(spec, n_items=None):
 
 def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, spp=None, stack_size=8, seed=0,
                    image=None, device=None, lane_events=None, batch_items=1 << 20, weights=None, progress=None,
-                   tracer=None, step_datasets=False):
+                   tracer=None, step_datasets=False, loop=DEFAULT_LOOP):
     """Trace one frame and simulate it at every SIMD width.
 
     Parameters
@@ -167,6 +167,14 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
         Also write ``warp_steps``, a row per warp step (as large as the
         simulation: gigabytes for a many-sample frame); ``lane_events`` and
         ``cache_trace`` are written for the lanes ``lane_events`` names.
+    loop : str
+        The kernels' loop variant (:data:`traversal.cfg.LOOPS`); its graph and
+        weight table weigh the frame.  With persistent threads the rays are
+        dealt to lanes by the replay (:func:`simt.warps.simulate_warps`), so
+        the widths must divide the work-group or be multiples of it; the
+        ``lanes`` and ``lane_events`` datasets then hold each work-item's
+        events as the tracing device ran them (on a CPU the first work-item
+        of a group traces all of its rays), not as the replay dealt them.
 
     Returns
     -------
@@ -189,14 +197,19 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
         :attr:`simt.cache.CacheModel.occupancy`); ``block_steps`` (warp steps
         issued per block of the graph) and ``block_lanes`` (active lanes over
         them); ``block_efficiency`` (per
-        block of the graph, unweighted, nan where never issued); wall-clock ``seconds`` in
+        block of the graph, unweighted, nan where never issued); ``loop``; wall-clock ``seconds`` in
         all, of which ``trace_seconds`` tracing and ``simulate_seconds``
         simulating (every width); and the device.
     """
     lane_events = check_lane_events(lane_events)
     widths = [check_width(w) for w in widths]
     p = get_preset(preset)
-    cfg = target_cfg(p.target) if weights is None else target_cfg(p.target).with_weights(weights)
+    cfg = target_cfg(p.target, check_loop(loop))
+    if weights is not None:
+        cfg = cfg.with_weights(weights)
+    if "fetch" in cfg.names:
+        for w in widths:
+            check_persistent_width(w, TILE * TILE)
     weight = cfg.weights_for(structure, rays)
     in_loop = np.zeros(len(cfg.names), dtype=bool)
     in_loop[list(cfg.loop_blocks())] = True
@@ -205,7 +218,7 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     tree = tracer.tree
     w_px, h_px = image or (None, None)
     view = make_view(src.scene, src.grid_to_world, src.dims, w_px, h_px)
-    traced = tracer.traced_pass(view, rays, spp=spp, stack_size=stack_size, seed=seed)
+    traced = tracer.traced_pass(view, rays, spp=spp, stack_size=stack_size, seed=seed, loop=loop)
     n_items = traced.n_items
     check_lane_events(lane_events, n_items)
     nodes_bytes = -(-tree.nodes.nbytes // _BUFFER_ALIGN) * _BUFFER_ALIGN
@@ -265,7 +278,7 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     for st in states:
         rows.append({
             "scene": src.name, "resolution": src.resolution, "structure": structure, "rays": rays,
-            "width": st.width, "preset": p.name, "spp": traced.options.spp, "stack_size": stack_size,
+            "width": st.width, "preset": p.name, "spp": traced.options.spp, "stack_size": stack_size, "loop": loop,
             "lanes": n_items, "events": total_events, "steps": st.steps,
             "weights": cfg.weight_sources[(structure, rays)],
             "efficiency": st.weighted_active / st.weighted_issued if st.weighted_issued else float("nan"),
@@ -325,7 +338,8 @@ def _advance(st, traces, first, cfg, weight, in_loop, addr_base, addr_unit, bloc
         if whole == 0 and not last:
             continue
         steps = simulate_warps(seg.lanes(0, whole), st.width, cfg, addr_base, addr_unit, block_bytes,
-                               preset.l1.sector_bytes, warp0=lane0 // st.width) if whole else WarpSteps.empty(st.width)
+                               preset.l1.sector_bytes, warp0=lane0 // st.width,
+                               work_group=TILE * TILE) if whole else WarpSteps.empty(st.width)
         _account(st, st.cache.replay(steps, last), cfg, weight, in_loop, writer, lane_events, n_items,
                  step_datasets)
 

@@ -15,6 +15,9 @@ GPGPU-Sim models pre-Volta GPUs:
   id, so **the path to the lowest block id runs first**;
 * an entry whose ``pc`` reaches its reconvergence pc is popped.
 
+Persistent-thread traces (a ``fetch`` block) are dealt again: see
+:func:`simulate_warps`.
+
 A lane whose trace has ended is at the virtual exit block, which
 post-dominates every block.  A transition missing from the control-flow graph
 is an error (:class:`TraceError`).
@@ -44,6 +47,15 @@ def check_width(width):
     return int(width)
 
 
+def check_persistent_width(width, work_group):
+    """Validate a SIMD width for persistent threads, whose queue is a work-group's (``work_group`` lanes):
+    :class:`InputError` unless the width divides the work-group or is a multiple of it."""
+    if work_group % width and width % work_group:
+        raise InputError(f"SIMD width {width}: persistent threads share a work-group's queue of {work_group} "
+                         f"lanes, so the width must divide {work_group} or be a multiple of it")
+    return width
+
+
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _DE_BRUIJN = np.uint64(0x03F79D71B4CB0A89)
 _DE_BRUIJN_BIT = np.zeros(64, dtype=np.int64)
@@ -58,11 +70,21 @@ def _bit_index(low):
 
 @nb.njit(cache=True, nogil=True)
 def _simulate(pool, start, lengths, chunk, n_lanes, width, ipdom, edges, exit_block, memory, mem_bytes, addr_base,
-              addr_unit, sector_bytes, warp0):
+              addr_unit, sector_bytes, warp0, set_warps, fetch, runs, lane_exit, group_lanes, queue_first, queue_slot,
+              queue_len):
     """Replay every warp of a batch (lane traces as :class:`traversal.traces.LaneTraces` holds them).
 
     Masks are words of 64 lanes and a step visits only its active lanes (by
     their set bits), so a step costs its active lanes, not the width.
+
+    Warps are replayed ``set_warps`` at a time, taking turns one step each;
+    the steps are returned warp by warp.  With ``fetch >= 0`` (persistent
+    threads, see :func:`simulate_warps`) a lane runs ``runs[lane]`` events of
+    its own trace, up to its first fetch; at every fetch it then takes the
+    next ray of its work-group's queue (``queue_slot`` and ``queue_len`` of
+    the group's entries from ``queue_first``: its events up to the next
+    fetch), or, the queue empty, its own trace's last event
+    (``lane_exit``).
 
     Returns per step: warp, block, active lanes, mask words, sector range;
     the sectors; an error triple (lane, from, to) or (-1, ...).
@@ -81,16 +103,21 @@ def _simulate(pool, start, lengths, chunk, n_lanes, width, ipdom, edges, exit_bl
     n_lines = 0
     s_lines[0] = 0
     error = np.full(3, -1, dtype=np.int64)
+    # Each warp of a set has its own reconvergence stack.
     depth_cap = 64
-    spc = np.empty(depth_cap, dtype=np.int64)
-    srpc = np.empty(depth_cap, dtype=np.int64)
-    smask = np.zeros((depth_cap, n_words), dtype=np.uint64)
+    depth = np.zeros(set_warps, dtype=np.int64)
+    spc = np.empty((set_warps, depth_cap), dtype=np.int64)
+    srpc = np.empty((set_warps, depth_cap), dtype=np.int64)
+    smask = np.zeros((set_warps, depth_cap, n_words), dtype=np.uint64)
     # The lanes going to each target block from this step, and the targets taken.
     tmask = np.zeros((n_targets, n_words), dtype=np.uint64)
     taken = np.empty(n_targets, dtype=np.int64)
     is_taken = np.zeros(n_targets, dtype=np.bool_)
-    pos = np.zeros(width, dtype=np.int64)
-    slot = np.zeros(width, dtype=np.int64)
+    # Per lane of the set: events left of the run it is on, and the slot of its next one.
+    left = np.zeros(set_warps * width, dtype=np.int64)
+    slot = np.zeros(set_warps * width, dtype=np.int64)
+    n_groups = len(queue_first) - 1
+    queue_next = queue_first[:-1].copy()
     tmp = np.empty(width * (max(mem_bytes.max(), 1) // sector_bytes + 2), dtype=np.int64)
     # Open addressing at most half full: a power of two of at least twice the sectors a step can read.
     hash_bits = 1
@@ -105,25 +132,42 @@ def _simulate(pool, start, lengths, chunk, n_lanes, width, ipdom, edges, exit_bl
     sector_shift = 0
     while (1 << sector_shift) < sector_bytes:
         sector_shift += 1
-    for w in range(n_warps):
-        first = w * width
-        depth = 1
-        srpc[0] = exit_block
-        spc[0] = exit_block
-        for k in range(n_words):
-            smask[0, k] = 0
-        for j in range(width):
-            pos[j] = 0
-            if first + j < n_lanes and lengths[first + j] > 0:
-                smask[0, j // 64] |= one << np.uint64(j % 64)
-                slot[j] = start[first + j]
-                if spc[0] == exit_block:
-                    spc[0] = pool[slot[j], 0] & 0xFF
-        while depth > 0:
-            top = depth - 1
-            pc = spc[top]
-            if pc == srpc[top] or pc == exit_block:
-                depth -= 1
+    for w0 in range(0, n_warps, set_warps):
+        set_begin = n_steps
+        live = 0
+        for g in range(set_warps):
+            depth[g] = 0
+            if w0 + g >= n_warps:
+                continue
+            first = (w0 + g) * width
+            depth[g] = 1
+            live += 1
+            srpc[g, 0] = exit_block
+            spc[g, 0] = exit_block
+            for k in range(n_words):
+                smask[g, 0, k] = 0
+            for j in range(width):
+                lane = first + j
+                left[g * width + j] = 0
+                if lane < n_lanes and lengths[lane] > 0:
+                    left[g * width + j] = runs[lane]
+                    smask[g, 0, j // 64] |= one << np.uint64(j % 64)
+                    slot[g * width + j] = start[lane]
+                    if spc[g, 0] == exit_block:
+                        spc[g, 0] = pool[slot[g * width + j], 0] & 0xFF
+        g = 0
+        while live > 0:
+            if depth[g] == 0:
+                g = (g + 1) % set_warps
+                continue
+            first = (w0 + g) * width
+            lane0 = g * width
+            top = depth[g] - 1
+            pc = spc[g, top]
+            if pc == srpc[g, top] or pc == exit_block:
+                depth[g] -= 1
+                if depth[g] == 0:
+                    live -= 1
                 continue
             if n_steps + 1 >= s_warp.shape[0]:
                 s_warp = grow(s_warp, n_steps + 2)
@@ -139,14 +183,14 @@ def _simulate(pool, start, lengths, chunk, n_lanes, width, ipdom, edges, exit_bl
             base = addr_base[max(mem, 0)]
             unit = addr_unit[max(mem, 0)]
             for k in range(n_words):
-                m = smask[top, k]
+                m = smask[g, top, k]
                 s_mask[n_steps, k] = m
                 while m:
                     low = m & (~m + one)
                     m ^= low
                     j = k * 64 + _bit_index(low)
                     lane = first + j
-                    here = slot[j]
+                    here = slot[lane0 + j]
                     if (pool[here, 0] & 0xFF) != pc:
                         error[0], error[1], error[2] = lane, pc, pool[here, 0] & 0xFF
                         return s_warp[:n_steps], s_block[:n_steps], s_active[:n_steps], s_mask[:n_steps], \
@@ -168,14 +212,26 @@ def _simulate(pool, start, lengths, chunk, n_lanes, width, ipdom, edges, exit_bl
                                 seen[h] = sector
                                 tmp[n_tmp] = sector
                                 n_tmp += 1
-                    p = pos[j] + 1
-                    pos[j] = p
-                    if p < lengths[lane]:
+                    rest = left[lane0 + j] - 1
+                    if rest == 0 and pc == fetch:
+                        # Lanes take the queue's rays in lane order, as an atomic counter hands them out.
+                        q = lane // group_lanes
+                        if q < n_groups and queue_next[q] < queue_first[q + 1]:
+                            here = queue_slot[queue_next[q]]
+                            rest = queue_len[queue_next[q]]
+                            queue_next[q] += 1
+                        else:
+                            here = lane_exit[lane]
+                            rest = 1
+                        slot[lane0 + j] = here
+                        t = np.int64(pool[here, 0] & 0xFF)
+                    elif rest > 0:
                         here = next_slot(pool, here, chunk)
-                        slot[j] = here
+                        slot[lane0 + j] = here
                         t = np.int64(pool[here, 0] & 0xFF)
                     else:
                         t = exit_block
+                    left[lane0 + j] = rest
                     if not edges[pc, t]:
                         error[0], error[1], error[2] = lane, pc, t
                         return s_warp[:n_steps], s_block[:n_steps], s_active[:n_steps], s_mask[:n_steps], \
@@ -185,7 +241,7 @@ def _simulate(pool, start, lengths, chunk, n_lanes, width, ipdom, edges, exit_bl
                         taken[n_taken] = t
                         n_taken += 1
                     tmask[t, k] |= low
-            s_warp[n_steps] = warp0 + w
+            s_warp[n_steps] = warp0 + w0 + g
             s_block[n_steps] = pc
             s_active[n_steps] = active
             if n_tmp > 0:
@@ -199,16 +255,19 @@ def _simulate(pool, start, lengths, chunk, n_lanes, width, ipdom, edges, exit_bl
             s_lines[n_steps] = n_lines
             for q in range(n_taken):
                 is_taken[taken[q]] = False
+            # The set's warps take turns, one step each.
+            g_next = (g + 1) % set_warps
             if n_taken == 1:
-                spc[top] = taken[0]
+                spc[g, top] = taken[0]
                 for k in range(n_words):
                     tmask[taken[0], k] = 0
+                g = g_next
                 continue
             r = ipdom[pc]
-            if srpc[top] == r:
-                depth -= 1
+            if srpc[g, top] == r:
+                depth[g] -= 1
             else:
-                spc[top] = r
+                spc[g, top] = r
             # Targets are pushed in descending block id (the lowest runs first).
             for q in range(1, n_taken):
                 v = taken[q]
@@ -220,19 +279,128 @@ def _simulate(pool, start, lengths, chunk, n_lanes, width, ipdom, edges, exit_bl
             for q in range(n_taken):
                 t = taken[q]
                 if t != r:
-                    if depth == spc.shape[0]:
-                        spc = grow(spc, depth + 1)
-                        srpc = grow(srpc, depth + 1)
-                        smask = grow(smask, depth + 1)
-                    spc[depth] = t
-                    srpc[depth] = r
+                    if depth[g] == spc.shape[1]:
+                        spc = _grow_columns(spc, depth[g] + 1)
+                        srpc = _grow_columns(srpc, depth[g] + 1)
+                        smask = _grow_columns(smask, depth[g] + 1)
+                    spc[g, depth[g]] = t
+                    srpc[g, depth[g]] = r
                     for k in range(n_words):
-                        smask[depth, k] = tmask[t, k]
-                    depth += 1
+                        smask[g, depth[g], k] = tmask[t, k]
+                    depth[g] += 1
                 for k in range(n_words):
                     tmask[t, k] = 0
+            if depth[g] == 0:
+                live -= 1
+            g = g_next
+        if set_warps > 1:
+            _by_warp(s_warp, s_block, s_active, s_mask, s_lines, lines, set_begin, n_steps)
     return s_warp[:n_steps], s_block[:n_steps], s_active[:n_steps], s_mask[:n_steps], s_lines[:n_steps + 1], \
         lines[:n_lines], error
+
+
+@nb.njit(cache=True)
+def _grow_columns(a, n):
+    """``a`` with room for at least ``n`` entries along axis 1 (doubling), the entries kept."""
+    if a.shape[1] >= n:
+        return a
+    shape = (a.shape[0], max(n, 2 * a.shape[1])) + a.shape[2:]
+    out = np.zeros(shape, dtype=a.dtype)
+    out[:, :a.shape[1]] = a
+    return out
+
+
+@nb.njit(cache=True)
+def _by_warp(s_warp, s_block, s_active, s_mask, s_lines, lines, a, b):
+    """Reorder steps ``a .. b-1`` (with their lines) warp by warp, each warp's in their order (stable)."""
+    order = np.argsort(s_warp[a:b], kind="mergesort") + a
+    warp, block, active, mask = s_warp[order], s_block[order], s_active[order], s_mask[order]
+    line0 = s_lines[a]
+    new_lines = np.empty(s_lines[b] - line0, dtype=np.int64)
+    starts = np.empty(b - a + 1, dtype=np.int64)
+    starts[0] = line0
+    n = 0
+    for i in range(b - a):
+        s = order[i]
+        for x in range(s_lines[s], s_lines[s + 1]):
+            new_lines[n] = lines[x]
+            n += 1
+        starts[i + 1] = line0 + n
+    s_warp[a:b] = warp
+    s_block[a:b] = block
+    s_active[a:b] = active
+    s_mask[a:b] = mask
+    s_lines[a:b + 1] = starts
+    lines[line0:line0 + n] = new_lines
+
+
+@nb.njit(cache=True)
+def _queues(pool, start, lengths, chunk, fetch, exit_id, group_lanes):
+    """The work-groups' queues of rays in a persistent-threads trace (see :func:`simulate_warps`).
+
+    Returns
+    -------
+    runs : (L,) int64
+        Events of each lane's own trace up to and including its first fetch
+        (all of them where it has none).
+    lane_exit : (L,) int64
+        Slot of each lane's last event.
+    queue_first : (G+1,) int64
+        Where each work-group's rays start in ``queue_slot`` and ``queue_len``.
+    queue_slot, queue_len : (R,) int64
+        Per ray, in queue order: the slot of its first event (the one after
+        the fetch that took it) and its events up to and including the next
+        fetch.
+    error : (2,) int64
+        (lane, queue position) of a fetch that breaks the queue (a position
+        taken twice, or past the group's rays), else (-1, -1).
+    """
+    n = len(lengths)
+    n_groups = (n + group_lanes - 1) // group_lanes
+    runs = lengths.copy()
+    lane_exit = np.zeros(n, dtype=np.int64)
+    counts = np.zeros(n_groups + 1, dtype=np.int64)
+    error = np.full(2, -1, dtype=np.int64)
+    # Pass 1: the rays of each group (fetches followed by a ray, not by the end).
+    for lane in range(n):
+        here = start[lane]
+        for e in range(lengths[lane]):
+            if e:
+                here = next_slot(pool, here, chunk)
+            if (pool[here, 0] & 0xFF) == fetch:
+                if runs[lane] == lengths[lane]:
+                    runs[lane] = e + 1
+                if e + 1 < lengths[lane] and (pool[next_slot(pool, here, chunk), 0] & 0xFF) != exit_id:
+                    counts[lane // group_lanes + 1] += 1
+        lane_exit[lane] = here
+    queue_first = np.cumsum(counts)
+    queue_slot = np.full(queue_first[-1], -1, dtype=np.int64)
+    queue_len = np.zeros(queue_first[-1], dtype=np.int64)
+    # Pass 2: each ray at its queue position, as long as the next fetch (the one after it) is away.
+    for lane in range(n):
+        here = start[lane]
+        at = -1
+        for e in range(lengths[lane]):
+            if e:
+                here = next_slot(pool, here, chunk)
+            if (pool[here, 0] & 0xFF) != fetch:
+                continue
+            if at >= 0:
+                queue_len[at] = e - queue_len[at]
+                at = -1
+            if e + 1 < lengths[lane] and (pool[next_slot(pool, here, chunk), 0] & 0xFF) != exit_id:
+                q = lane // group_lanes
+                k = np.int64(pool[here, 1])
+                if k >= queue_first[q + 1] - queue_first[q] or queue_slot[queue_first[q] + k] >= 0:
+                    error[0], error[1] = lane, k
+                    return runs, lane_exit, queue_first, queue_slot, queue_len, error
+                at = queue_first[q] + k
+                queue_slot[at] = next_slot(pool, here, chunk)
+                queue_len[at] = e
+        if at >= 0:
+            # A ray whose trace ends without a fetch after it: it runs to the end of the trace.
+            queue_len[at] = lengths[lane] - 1 - queue_len[at]
+    return runs, lane_exit, queue_first, queue_slot, queue_len, error
 
 
 @nb.njit(cache=True)
@@ -308,7 +476,7 @@ class WarpSteps:
                    np.concatenate(line_start), np.concatenate([p.lines for p in parts]))
 
 
-def simulate_warps(traces, width, cfg, addr_base, addr_unit, block_bytes, sector_bytes, warp0=0):
+def simulate_warps(traces, width, cfg, addr_base, addr_unit, block_bytes, sector_bytes, warp0=0, work_group=64):
     """Replay the warps of ``width`` lanes over a batch of lane traces.
 
     Parameters
@@ -320,6 +488,7 @@ def simulate_warps(traces, width, cfg, addr_base, addr_unit, block_bytes, sector
     width : int
         SIMD width, 1..1024.
     cfg : traversal.cfg.ControlFlowGraph
+        The graph of the loop variant that made the traces.
     addr_base : (n_buffers,) int64
         Byte address of each buffer.
     addr_unit : (n_buffers,) int64
@@ -332,6 +501,9 @@ def simulate_warps(traces, width, cfg, addr_base, addr_unit, block_bytes, sector
         (their line size where lines have no sectors).
     warp0 : int
         Global index of the batch's first warp.
+    work_group : int
+        Work-items of a work-group (the launch's local size): the scope of
+        a persistent-threads queue.
 
     Returns
     -------
@@ -340,7 +512,24 @@ def simulate_warps(traces, width, cfg, addr_base, addr_unit, block_bytes, sector
     Raises
     ------
     TraceError
-        If a lane's trace leaves the control-flow graph.
+        If a lane's trace leaves the control-flow graph, or a fetch breaks
+        its work-group's queue.
+    InputError
+        For persistent threads at a width that neither divides the
+        work-group nor is a multiple of it.
+
+    Notes
+    -----
+    Persistent threads (a graph with a ``fetch`` block): which lane traces
+    which ray is decided by timing, so the tracing device's assignment (on
+    a CPU, where a work-group's work-items run one after the other, the
+    first takes every ray) is not replayed.  Each fetch event records its
+    position in the work-group's queue, and a ray's events run from the
+    fetch that took it to the next fetch; the replay deals the rays again:
+    a lane at a fetch step takes the queue's next ray, lanes of a step in
+    lane order, or ends if none is left.  The warps of a work-group share
+    its queue, so they are replayed together, taking turns one step each
+    (equal issue rates: a model of the warp scheduler).
     """
     width = check_width(width)
     if sector_bytes <= 0 or sector_bytes & (sector_bytes - 1):
@@ -349,26 +538,47 @@ def simulate_warps(traces, width, cfg, addr_base, addr_unit, block_bytes, sector
     start = np.asarray(traces.start, dtype=np.int64)
     lengths = np.asarray(traces.lengths, dtype=np.int64)
     n_warps = -(-len(lengths) // width)
-    # Warps are independent: replay contiguous runs of them on numba's threads (the loop releases the GIL).
-    n_chunks = max(1, min(nb.get_num_threads(), n_warps // 64))
-    bounds = [n_warps * k // n_chunks for k in range(n_chunks + 1)]
+    fetch = cfg.block("fetch") if "fetch" in cfg.names else -1
+    set_warps = 1
+    if fetch >= 0:
+        check_persistent_width(width, work_group)
+        if warp0 * width % work_group:
+            raise ValueError(f"warp {warp0} of {width} lanes does not start a work-group")
+        set_warps = max(1, work_group // width)
+    # Sets of warps are independent: replay contiguous runs of them on numba's threads (the loop releases the GIL).
+    n_sets = -(-n_warps // set_warps)
+    n_chunks = max(1, min(nb.get_num_threads(), n_sets // 64))
+    bounds = [min(n_sets * k // n_chunks * set_warps, n_warps) for k in range(n_chunks + 1)]
     args = (cfg.ipdom(), cfg.edges, cfg.exit, cfg.memory, np.asarray(block_bytes, dtype=np.int64),
             np.asarray(addr_base, dtype=np.int64), np.asarray(addr_unit, dtype=np.int64), int(sector_bytes))
 
     def run(k):
         a, b = bounds[k] * width, min(bounds[k + 1] * width, len(lengths))
-        return _simulate(pool, start[a:b], lengths[a:b], chunk, b - a, int(width), *args, int(warp0 + bounds[k]))
+        if fetch >= 0:
+            *queues, error = _queues(pool, start[a:b], lengths[a:b], chunk, fetch, cfg.block("exit"), work_group)
+            if error[0] >= 0:
+                return None, (a + error[0], error[1])
+        else:
+            queues = (lengths[a:b], np.zeros(0, np.int64), np.zeros(1, np.int64), np.zeros(0, np.int64),
+                      np.zeros(0, np.int64))
+        runs, lane_exit, queue_first, queue_slot, queue_len = queues
+        return _simulate(pool, start[a:b], lengths[a:b], chunk, b - a, int(width), *args, int(warp0 + bounds[k]),
+                         set_warps, fetch, runs, lane_exit, work_group, queue_first, queue_slot, queue_len), None
 
     if n_chunks == 1:
         parts = [run(0)]
     else:
         with ThreadPoolExecutor(n_chunks) as executor:
             parts = list(executor.map(run, range(n_chunks)))
-    for k, part in enumerate(parts):
+    for k, (part, bad_fetch) in enumerate(parts):
+        if bad_fetch is not None:
+            lane, position = bad_fetch
+            raise TraceError(f"lane {warp0 * width + lane}: a fetch of queue position {position}, taken twice or "
+                             "past its work-group's rays")
         error = part[-1]
         if error[0] >= 0:
             names = cfg.names + ("(end of trace)",)
             raise TraceError(f"lane {(warp0 + bounds[k]) * width + error[0]}: {names[error[1]]} -> "
                              f"{names[error[2]]} is not an edge of the control-flow graph (or the lane is not "
                              "where its warp is)")
-    return WarpSteps.concatenate([WarpSteps(*part[:-1]) for part in parts])
+    return WarpSteps.concatenate([WarpSteps(*part[:-1]) for part, _ in parts])

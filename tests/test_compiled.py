@@ -2,7 +2,8 @@
 
 Needs clang-19 and libclc-19 (.ci/run installs them); without them these
 tests fail, they do not skip: the graph the simulator reconverges on is only
-known to be the compiled one while they run.
+known to be the compiled one while they run.  Every loop variant has its own
+graph and builds, and is checked alike.
 """
 
 import re
@@ -10,7 +11,7 @@ from functools import lru_cache
 
 import pytest
 
-from traversal.cfg import kernel_cfg
+from traversal.cfg import LOOPS, kernel_cfg
 from traversal.compiled import (FUNCTION_ENTRY, FUNCTION_RETURN, TARGETS, compile_kernel, compile_source,
                                 ir_functions, marker_graphs)
 from traversal.program import KERNEL_DIR, KernelOptions
@@ -21,60 +22,73 @@ STRUCTURES = ("bvh", "kd", "octree")
 # the secondary pass of each ray type, with a sample loop where it has one.
 BUILDS = (("primary", 1, ("vx_primary", "vx_trace_rays")), ("ao", 4, ("vx_secondary",)),
           ("soft", 2, ("vx_secondary",)), ("shadow", 1, ("vx_secondary",)))
-DECLARED = {(a, b) for a in range(len(CFG.names) + 1) for b in range(len(CFG.names) + 1) if CFG.edges[a, b]}
+ABSENT = {"kd": {"up"}}
+"""Blocks a structure's kernels lack: the kd step never finishes a node (it always descends into a side), so
+while-while's pop inside the descent is never compiled for it."""
 
 
-def name(block):
-    return "<virtual exit>" if block == CFG.exit else CFG.names[block]
+def declared(loop):
+    cfg = kernel_cfg(loop)
+    return {(a, b) for a in range(len(cfg.names) + 1) for b in range(len(cfg.names) + 1) if cfg.edges[a, b]}
+
+
+def name(block, loop=LOOPS[0]):
+    cfg = kernel_cfg(loop)
+    return "<virtual exit>" if block == cfg.exit else cfg.names[block]
 
 
 @lru_cache(maxsize=None)
-def graphs(structure, rays, spp, target):
-    ir = compile_kernel(KernelOptions(structure, rays=rays, spp=spp, mark=True), target, emit="llvm")
+def graphs(structure, rays, spp, target, loop=LOOPS[0]):
+    ir = compile_kernel(KernelOptions(structure, rays=rays, spp=spp, mark=True, loop=loop), target, emit="llvm")
     return marker_graphs(ir)
 
 
-def compiled(structure, rays, spp, kernel, target):
+def compiled(structure, rays, spp, kernel, target, loop=LOOPS[0]):
     """Edges and ipdoms of one compiled kernel, the function's return as cfg.py's virtual exit."""
-    g = graphs(structure, rays, spp, target)[kernel]
-    ret = {FUNCTION_RETURN: CFG.exit}
+    g = graphs(structure, rays, spp, target, loop)[kernel]
+    ret = {FUNCTION_RETURN: kernel_cfg(loop).exit}
     edges = {(a, ret.get(b, b)) for a, b in g.edges}
     ipdom = {m: {ret.get(d, d) for d in ds} for m, ds in g.ipdom.items()}
     return g, edges, ipdom
 
 
-CASES = [(s, rays, spp, k, t) for t in TARGETS for s in STRUCTURES for rays, spp, kernels in BUILDS for k in kernels]
-IDS = [f"{t}-{s}-{rays}-{k}" for s, rays, spp, k, t in CASES]
+CASES = [(s, rays, spp, k, t, loop) for loop in LOOPS for t in TARGETS for s in STRUCTURES
+         for rays, spp, kernels in BUILDS for k in kernels]
+IDS = [f"{loop}-{t}-{s}-{rays}-{k}" for s, rays, spp, k, t, loop in CASES]
 
 
-@pytest.mark.parametrize("structure, rays, spp, kernel, target", CASES, ids=IDS)
-def test_every_compiled_transition_is_a_declared_edge(structure, rays, spp, kernel, target):
-    g, edges, _ = compiled(structure, rays, spp, kernel, target)
-    assert set(g.copies) == set(range(len(CFG.names))), "every block keeps its code"
-    assert {b for a, b in edges if a == FUNCTION_ENTRY} == {CFG.block("entry")}
+@pytest.mark.parametrize("structure, rays, spp, kernel, target, loop", CASES, ids=IDS)
+def test_every_compiled_transition_is_a_declared_edge(structure, rays, spp, kernel, target, loop):
+    cfg = kernel_cfg(loop)
+    g, edges, _ = compiled(structure, rays, spp, kernel, target, loop)
+    expected = {b for b in range(len(cfg.names)) if cfg.names[b] not in ABSENT.get(structure, ())}
+    assert set(g.copies) == expected, "every block keeps its code"
+    assert {b for a, b in edges if a == FUNCTION_ENTRY} == {cfg.block("entry")}
     inner = {(a, b) for a, b in edges if a != FUNCTION_ENTRY}
-    undeclared = sorted(f"{name(a)} -> {name(b)}" for a, b in inner - DECLARED)
-    assert not undeclared, f"compiled transitions missing from cfg.toml: {undeclared}"
+    undeclared = sorted(f"{name(a, loop)} -> {name(b, loop)}" for a, b in inner - declared(loop))
+    assert not undeclared, f"compiled transitions missing from cfg.toml ({loop}): {undeclared}"
 
 
+@pytest.mark.parametrize("loop", LOOPS)
 @pytest.mark.parametrize("target", TARGETS)
-def test_every_declared_edge_is_compiled(target):
+def test_every_declared_edge_is_compiled(target, loop):
     seen = set()
-    for s, rays, spp, k, t in CASES:
-        if t == target:
-            seen |= compiled(s, rays, spp, k, t)[1]
-    unseen = sorted(f"{name(a)} -> {name(b)}" for a, b in DECLARED - seen)
-    assert not unseen, f"declared edges no compiled kernel has: {unseen}"
+    for s, rays, spp, k, t, lp in CASES:
+        if t == target and lp == loop:
+            seen |= compiled(s, rays, spp, k, t, loop)[1]
+    unseen = sorted(f"{name(a, loop)} -> {name(b, loop)}" for a, b in declared(loop) - seen)
+    assert not unseen, f"declared edges no compiled kernel has ({loop}): {unseen}"
 
 
-@pytest.mark.parametrize("structure, rays, spp, kernel, target", CASES, ids=IDS)
-def test_compiled_reconvergence_points_are_the_declared_ipdoms(structure, rays, spp, kernel, target):
-    _, _, ipdom = compiled(structure, rays, spp, kernel, target)
-    declared = CFG.ipdom()
-    branching = [b for b in range(len(CFG.names)) if CFG.edges[b].sum() > 1]
-    assert "join" in {CFG.names[b] for b in branching}
-    wrong = {CFG.names[b]: (sorted(map(name, ipdom[b])), name(declared[b]))
-             for b in branching if ipdom[b] != {declared[b]}}
+@pytest.mark.parametrize("structure, rays, spp, kernel, target, loop", CASES, ids=IDS)
+def test_compiled_reconvergence_points_are_the_declared_ipdoms(structure, rays, spp, kernel, target, loop):
+    cfg = kernel_cfg(loop)
+    _, _, ipdom = compiled(structure, rays, spp, kernel, target, loop)
+    declared_ipdom = cfg.ipdom()
+    branching = [b for b in range(len(cfg.names)) if cfg.edges[b].sum() > 1]
+    assert "join" in {cfg.names[b] for b in branching}
+    wrong = {cfg.names[b]: (sorted(name(d, loop) for d in ipdom[b]), name(declared_ipdom[b], loop))
+             for b in branching if ipdom[b] != {declared_ipdom[b]}}
     assert not wrong, f"block: (compiled ipdoms, declared ipdom): {wrong}"
 
 
@@ -84,6 +98,32 @@ def test_the_sample_loop_is_compiled_as_a_loop():
     assert (CFG.block("store"), CFG.block("sample")) in edges
     _, edges, _ = compiled("bvh", "primary", 1, "vx_primary", "gfx701")
     assert (CFG.block("store"), CFG.block("sample")) not in edges
+
+
+@pytest.mark.parametrize("loop", [lp for lp in LOOPS if "fetch" in kernel_cfg(lp).names])
+@pytest.mark.parametrize("rays, spp, kernel", [("ao", 4, "vx_secondary"), ("primary", 1, "vx_primary"),
+                                               ("primary", 1, "vx_trace_rays")])
+def test_persistent_threads_fetch_after_every_ray_and_loop_over_the_traversal(loop, rays, spp, kernel):
+    cfg = kernel_cfg(loop)
+    _, edges, ipdom = compiled("bvh", rays, spp, kernel, "gfx90a", loop)
+    b = cfg.block
+    assert {(b("entry"), b("fetch")), (b("fetch"), b("sample")), (b("fetch"), b("exit")),
+            (b("store"), b("fetch"))} <= edges
+    assert not {(b("store"), b("sample")), (b("store"), b("exit")), (b("entry"), b("exit"))} & edges
+    # A lane whose queue ran empty waits at the work-item's end for the lanes still tracing.
+    assert ipdom[b("fetch")] == {b("exit")}
+
+
+@pytest.mark.parametrize("loop", [lp for lp in LOOPS if "descend" in kernel_cfg(lp).names])
+@pytest.mark.parametrize("structure", STRUCTURES)
+def test_while_while_descends_in_an_inner_loop_and_meets_before_the_leaf(structure, loop):
+    cfg = kernel_cfg(loop)
+    _, edges, ipdom = compiled(structure, "primary", 1, "vx_primary", "gfx90a", loop)
+    b = cfg.block
+    assert (b("descend"), b("interior")) in edges and (b("found"), b("leaf")) in edges
+    assert (b("loop"), b("leaf")) not in edges
+    # Lanes that reach a leaf wait at found for the warp's descent; the descent's step joins at descend.
+    assert ipdom[b("descend")] == {b("found")} and ipdom[b("interior")] == {b("descend")}
 
 
 # The extractor itself, on control flow whose answer is known.

@@ -13,7 +13,7 @@ from experiments.scene_input import resolve_scene
 from simt.presets import PRESETS
 from simt.run import simulate_frame
 from traversal import compiled
-from traversal.cfg import WEIGHTS_DIR, kernel_cfg, regenerate_command, target_cfg, weight_table_path
+from traversal.cfg import LOOPS, WEIGHTS_DIR, kernel_cfg, regenerate_command, target_cfg, weight_table_path
 from traversal.program import KernelOptions
 from traversal.ray_types import DEFAULT_SPP, KERNELS, RAY_TYPES
 from traversal.weights import STACK_SIZE, attribute, kernel_counts, split_functions, weight_tables
@@ -178,20 +178,23 @@ def test_compiled_gcn_counts_agree_with_reading_the_assembly():
 
 
 def test_committed_tables_are_those_the_compiler_makes_now():
-    names = sorted(p.stem for p in WEIGHTS_DIR.glob("*.toml"))
-    assert {"gfx701", "sm_90"} <= set(names) and set(names) <= set(compiled.TARGETS)
-    for target in names:
-        fresh = weight_tables(target).to_toml()
+    # A table per target and loop variant, and no other.
+    tables = {weight_table_path(t, loop): (t, loop) for t in compiled.TARGETS for loop in LOOPS}
+    assert set(WEIGHTS_DIR.glob("*.toml")) == set(tables)
+    for path, (target, loop) in tables.items():
+        fresh = weight_tables(target, loop).to_toml()
         # Compared as data: the header's compiler line may name another patch release.
-        assert tomllib.loads(fresh) == tomllib.loads(weight_table_path(target).read_text()), (
-            f"{weight_table_path(target)} is stale; regenerate it with: {regenerate_command(target)}")
+        assert tomllib.loads(fresh) == tomllib.loads(path.read_text()), (
+            f"{path} is stale; regenerate it with: {regenerate_command(target, loop)}")
 
 
-def test_tables_cover_every_block_structure_and_ray_type_and_load_per_target():
-    cfg = kernel_cfg()
+@pytest.mark.parametrize("loop", LOOPS)
+def test_tables_cover_every_block_structure_and_ray_type_and_load_per_target(loop):
+    cfg = kernel_cfg(loop)
     for preset in PRESETS.values():
-        loaded = target_cfg(preset.target)
-        data = tomllib.loads(weight_table_path(preset.target).read_text())
+        loaded = target_cfg(preset.target, loop)
+        assert loaded.names == cfg.names and loaded.loop == loop
+        data = tomllib.loads(weight_table_path(preset.target, loop).read_text())
         assert list(data["weights"]) == list(STRUCTURES)
         for structure, per_rays in data["weights"].items():
             assert list(per_rays) == list(RAY_TYPES) and list(data["counts"][structure]) == list(RAY_TYPES)
@@ -202,11 +205,23 @@ def test_tables_cover_every_block_structure_and_ray_type_and_load_per_target():
     assert PRESETS["gcn-w9100"].target == "gfx701" and PRESETS["h100-sxm"].target == "sm_90"
 
 
-def test_the_traversal_loop_is_the_natural_loop_of_its_header():
-    cfg = kernel_cfg()
+def test_the_default_loop_keeps_its_table_names_and_command():
+    assert weight_table_path("gfx701") == WEIGHTS_DIR / "gfx701.toml"
+    assert regenerate_command("gfx701") == "voxtrace weights --target gfx701 -o traversal/kernels/weights/gfx701.toml"
+    assert regenerate_command("gfx701", "while-while") == (
+        "voxtrace weights --target gfx701 --loop while-while -o traversal/kernels/weights/gfx701.while-while.toml")
+    with pytest.raises(InputError, match="unknown loop variant 'whilst'; choose one of if-if, while-while"):
+        target_cfg("gfx701", "whilst")
+
+
+@pytest.mark.parametrize("variant", LOOPS)
+def test_the_traversal_loop_is_the_natural_loop_of_its_header(variant):
+    cfg = kernel_cfg(variant)
     loop = {cfg.names[b] for b in cfg.loop_blocks()}
     assert {"loop", "interior", "leaf", "voxel", "push", "pop", "next"} <= loop
-    assert not loop & {"entry", "sample", "root", "done", "hit", "miss", "store", "exit"}
+    assert not loop & {"entry", "fetch", "sample", "root", "done", "hit", "miss", "store", "exit"}
+    # while-while's descent is an inner loop of the traversal loop.
+    assert ({"up", "descend", "found"} <= loop) == ("descend" in cfg.names)
 
 
 @pytest.fixture(scope="module")

@@ -151,7 +151,7 @@ def compile_kernel(options, target, emit="asm"):
     str
         The compiler's output.
     """
-    return compile_source(kernel_source(options.structure), target, options.flags(), emit, what=options)
+    return compile_source(kernel_source(options.structure, options.loop), target, options.flags(), emit, what=options)
 
 
 def compile_source(source, target, flags=(), emit="asm", what="the source"):

@@ -141,7 +141,7 @@ def kernel_ptx(options, arch="sm_90", folder=None):
     str
     """
     folder = folder or os.environ.get(PTX_DIR)
-    key = hashlib.sha256("\0".join([kernel_source(options.structure), *options.flags(), arch]).encode())
+    key = hashlib.sha256("\0".join([kernel_source(options.structure, options.loop), *options.flags(), arch]).encode())
     path = Path(folder, f"{options.structure}-{key.hexdigest()[:20]}.ptx") if folder else None
     if path is not None and path.is_file():
         return path.read_text()

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .cfg import DEFAULT_LOOP
 from .devices import choose_device
 from .program import KernelOptions, build_program
 from .ray_types import samples_for
@@ -155,7 +156,8 @@ class Tracer:
                 times.append((event.profile.end - event.profile.start) * 1e-9)
         return times
 
-    def trace_rays(self, origins, directions, t_min=0.0, t_max=np.inf, stack_size=8, counters=False):
+    def trace_rays(self, origins, directions, t_min=0.0, t_max=np.inf, stack_size=8, counters=False,
+                   loop=DEFAULT_LOOP):
         """Trace given rays (grid units) with the structure's traversal.
 
         Parameters
@@ -164,6 +166,8 @@ class Tracer:
         t_min, t_max : float or (N,) array_like
         stack_size : int
         counters : bool
+        loop : str
+            Loop variant (:data:`traversal.cfg.LOOPS`).
 
         Returns
         -------
@@ -179,7 +183,7 @@ class Tracer:
         d = np.zeros((n, 4), dtype=np.float32)
         o[:, :3], d[:, :3] = origins, directions
         o[:, 3], d[:, 3] = t_min, t_max
-        kernel = self._kernel(KernelOptions(self.tree.structure, stack_size=stack_size, counters=counters),
+        kernel = self._kernel(KernelOptions(self.tree.structure, stack_size=stack_size, counters=counters, loop=loop),
                               "vx_trace_rays")
         d_o, d_d = self._upload(o), self._upload(d)
         v, d_v = self._buffer((n, 4), np.int32)
@@ -211,33 +215,36 @@ class Tracer:
 
         return probe_support(self.device, ballot_kernel, TILE * TILE)
 
-    def probe(self, view, rays, kind, spp=None, stack_size=8, seed=0):
+    def probe(self, view, rays, kind, spp=None, stack_size=8, seed=0, loop=DEFAULT_LOOP):
         """Run the measured pass built with the hardware active-mask probe ``kind``.
 
         Returns
         -------
         (B, STRIDE) uint32
-            Per block of ``kernels/cfg.toml``: warp executions with k active lanes.
+            Per block of the loop variant's graph (:func:`traversal.cfg.kernel_cfg`): warp executions with k
+            active lanes.
         """
         from .cfg import kernel_cfg
         from .probes import STRIDE
 
-        hist, d_hist = self._buffer((len(kernel_cfg().names), STRIDE), np.uint32)
+        hist, d_hist = self._buffer((len(kernel_cfg(loop).names), STRIDE), np.uint32)
         spp = samples_for(rays, spp)
-        frame = _Frame(self, view, KernelOptions(self.tree.structure, rays, stack_size, spp, probe=kind), seed)
+        frame = _Frame(self, view, KernelOptions(self.tree.structure, rays, stack_size, spp, probe=kind, loop=loop),
+                       seed)
         self._run(frame.kernel, frame.args + [d_hist], frame.n_items, 0)
         self._copy_back(hist, d_hist)
         self._finish()
         return hist
 
-    def traced_pass(self, view, rays, spp=None, stack_size=8, seed=0):
+    def traced_pass(self, view, rays, spp=None, stack_size=8, seed=0, loop=DEFAULT_LOOP):
         """The measured pass of ``rays`` built with ``VX_TRACE``, ready to run over work-item ranges.
 
         For secondary rays, pass 1 runs here, once, untraced.
         """
-        return TracedPass(self, view, rays, spp, stack_size, seed)
+        return TracedPass(self, view, rays, spp, stack_size, seed, loop)
 
-    def trace(self, view, rays, spp=None, stack_size=8, seed=0, repeats=1, counters=False, store_rays=False):
+    def trace(self, view, rays, spp=None, stack_size=8, seed=0, repeats=1, counters=False, store_rays=False,
+              loop=DEFAULT_LOOP):
         """Trace one ray type over the image.
 
         Parameters
@@ -253,13 +260,16 @@ class Tracer:
             Timed runs after the warm-up.
         counters, store_rays : bool
             Build with per-ray counters / ray stores (see :class:`TraceResult`).
+        loop : str
+            Loop variant of the measured pass (:data:`traversal.cfg.LOOPS`); pass 1 of secondary rays runs
+            the default one (every variant gives the same hits).
 
         Returns
         -------
         TraceResult
         """
         spp = samples_for(rays, spp)
-        options = KernelOptions(self.tree.structure, rays, stack_size, spp, counters, store_rays)
+        options = KernelOptions(self.tree.structure, rays, stack_size, spp, counters, store_rays, loop=loop)
         frame = _Frame(self, view, options, seed)
         slots = len(frame.t) if frame.t is not None else view.width * view.height
         extra, hosts = [], []
@@ -295,11 +305,11 @@ class TracedPass:
         Work-items of the frame (whole 8x8 tiles).
     """
 
-    def __init__(self, tracer, view, rays, spp, stack_size, seed):
+    def __init__(self, tracer, view, rays, spp, stack_size, seed, loop):
         self.tracer = tracer
         self._chunks_per_lane = 4.0
         spp = samples_for(rays, spp)
-        self.options = KernelOptions(tracer.tree.structure, rays, stack_size, spp, trace=True)
+        self.options = KernelOptions(tracer.tree.structure, rays, stack_size, spp, trace=True, loop=loop)
         self._frame = _Frame(tracer, view, self.options, seed)
         self.n_items = self._frame.n_items
         self._kernel, self._args = self._frame.kernel, self._frame.args

@@ -67,8 +67,10 @@ lacks (optimised away) count 0, and the table says so.
 
 Kernels
 -------
-Each ray type runs its own build (stack of 8 entries, the study's samples per
-pixel, :data:`traversal.ray_types.DEFAULT_SPP`), and the kernel measured for it
+A table is of one loop variant (:data:`traversal.cfg.LOOPS`): its graph's
+blocks, counted in its builds.  Each ray type runs its own build (stack of 8
+entries, the study's samples per pixel,
+:data:`traversal.ray_types.DEFAULT_SPP`), and the kernel measured for it
 (:data:`traversal.ray_types.KERNELS`): ``vx_primary`` for primary rays,
 ``vx_secondary`` built with the ray type's ``VX_RAYS`` for shadow, soft and
 AO rays.  So the table keeps one weight per (structure, ray type, block),
@@ -82,15 +84,18 @@ described above also moves instructions between ``entry``, ``sample`` and
 ``root``.
 """
 
+import os
 import re
 import subprocess
 from collections import Counter
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 from accel.builders.trees import STRUCTURES
 
 from . import compiled
-from .cfg import immediate_dominators, kernel_cfg, regenerate_command, reverse_post_order
+from .cfg import DEFAULT_LOOP, check_loop, immediate_dominators, kernel_cfg, loop_doc, regenerate_command, \
+    reverse_post_order
 from .program import KernelOptions
 from .ray_types import DEFAULT_SPP, KERNELS, RAY_TYPES
 
@@ -351,18 +356,21 @@ class WeightTables:
     ----------
     target : traversal.compiled.Target
     names : tuple of str
-        Block names (``kernels/cfg.toml``).
+        Block names (``kernels/cfg.toml``, the loop variant's).
     counts : dict of (str, str) to list of (dict, int)
         Per (structure, ray type): :func:`kernel_counts` of the kernel the
         ray type runs (:data:`traversal.ray_types.KERNELS`) in its build.
     clang : str
         The compiler's version line.
+    loop : str
+        The loop variant.
     """
 
     target: compiled.Target
     names: tuple
     counts: dict
     clang: str
+    loop: str = DEFAULT_LOOP
 
     def weights(self, structure, rays):
         """The weight of each block for a ray type: the counted quantity in the kernel it runs."""
@@ -374,14 +382,16 @@ class WeightTables:
         t = self.target
         q = WEIGHT[t.isa]
         what = "vector-ALU instructions" if q == "valu" else "PTX instructions"
-        lines = [
-            f"# Instruction weights of the traversal kernels for {t.name} ({t.doc}).",
+        lines = [f"# Instruction weights of the traversal kernels for {t.name} ({t.doc})."]
+        if self.loop != DEFAULT_LOOP:
+            lines.append(f"# Loop variant {self.loop}: {loop_doc(self.loop)}.")
+        lines += [
             "# Generated; do not edit. Regenerate with:",
-            f"#   {regenerate_command(t.name)}",
+            f"#   {regenerate_command(t.name, self.loop)}",
             f"# Compiler: {self.clang}; -O2 with libclc's {t.libclc} (traversal/compiled.py).",
             "# The kernel each ray type runs, and the options of its build:",
         ]
-        lines += [f"#   {r}: {KERNELS[r]} of " + " ".join(_options("bvh", r).flags())
+        lines += [f"#   {r}: {KERNELS[r]} of " + " ".join(_options("bvh", r, self.loop).flags())
                   .replace("VX_STRUCTURE_BVH", "VX_STRUCTURE_{BVH,KD,OCTREE}") for r in RAY_TYPES]
         lines += [
             f"# [weights.STRUCTURE.RAYS]: per block, the {q} count ({what}) in the kernel that ray type",
@@ -412,23 +422,24 @@ def _number(x):
     return str(int(x)) if x.is_integer() else f"{x:.2f}".rstrip("0")
 
 
-def _options(structure, rays):
+def _options(structure, rays, loop=DEFAULT_LOOP):
     """The build of a ray type's kernel that the weights are read from (the study's samples per pixel)."""
-    return KernelOptions(structure, rays=rays, spp=DEFAULT_SPP[rays], stack_size=STACK_SIZE, mark=True)
+    return KernelOptions(structure, rays=rays, spp=DEFAULT_SPP[rays], stack_size=STACK_SIZE, mark=True, loop=loop)
 
 
-def weight_tables(target):
-    """Compile the study's kernels for ``target`` and count them (:class:`WeightTables`).
+def weight_tables(target, loop=DEFAULT_LOOP):
+    """Compile the study's kernels of loop variant ``loop`` for ``target`` and count them (:class:`WeightTables`).
 
-    Raises :class:`~accel.util.errors.InputError` for an unknown target and
-    :class:`~traversal.compiled.CompilerMissing` without clang or libclc.
+    Raises :class:`~accel.util.errors.InputError` for an unknown target or
+    loop variant and :class:`~traversal.compiled.CompilerMissing` without
+    clang or libclc.
     """
     t = compiled.get_target(target)
-    names = kernel_cfg().names
-    counts = {}
-    for s in STRUCTURES:
-        for rays in RAY_TYPES:
-            asm = compiled.compile_kernel(_options(s, rays), t)
-            counts[(s, rays)] = kernel_counts(asm, t.isa, KERNELS[rays], len(names))
+    names = kernel_cfg(check_loop(loop)).names
+    builds = [(s, rays) for s in STRUCTURES for rays in RAY_TYPES]
+    # The compiles are clang processes: run them side by side.
+    with ThreadPoolExecutor(os.cpu_count() or 1) as pool:
+        asm = list(pool.map(lambda b: compiled.compile_kernel(_options(*b, loop), t), builds))
+    counts = {b: kernel_counts(a, t.isa, KERNELS[b[1]], len(names)) for b, a in zip(builds, asm)}
     version = subprocess.run([compiled.clang(), "--version"], capture_output=True, text=True).stdout
-    return WeightTables(t, names, counts, version.splitlines()[0].strip())
+    return WeightTables(t, names, counts, version.splitlines()[0].strip(), loop)

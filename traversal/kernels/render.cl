@@ -86,6 +86,37 @@ inline void vx_store_counters(__global int *c, size_t slot, const VxHit *h)
         VX_EVENT(VX_BLOCK_MISS); \
     VX_EVENT(VX_BLOCK_STORE)
 
+#ifdef VX_PERSISTENT
+/* Persistent threads with dynamic fetch (Aila & Laine 2009), over a
+ * work-group: its work-items put the items they would trace (a pixel in the
+ * image, for vx_secondary one with a primary hit, a given ray) in a queue in
+ * local memory; then every work-item, with an item of its own or not, takes
+ * ray k of the queue, item k % n and sample k / n of the n items (sample
+ * first: the first n rays are the static loop's first samples), until the
+ * queue is empty.  Which work-item traces a ray depends on timing; its
+ * result does not: each ray's outputs go to its pixel and sample.  The fetch
+ * event records k, so the simulator deals the rays to lanes in queue order
+ * as a SIMT machine would (simt/warps.py), whichever work-items traced them.
+ *
+ * queue[0] counts the items, queue[1] the rays taken; a kernel declares it
+ * with its items at kernel scope, where OpenCL C 1.2 puts __local
+ * variables. */
+inline void vx_queue_open(volatile __local uint *queue)
+{
+    if (get_local_id(0) == 0)
+        queue[0] = queue[1] = 0u;
+    barrier(CLK_LOCAL_MEM_FENCE);
+}
+
+/* The next ray of the queue: its number, n * VX_SPP or more when none is left. */
+inline uint vx_fetch(volatile __local uint *queue VX_TRACE_PARAM)
+{
+    uint k = atomic_inc(&queue[1]);
+    VX_INDEX_EVENT(VX_BLOCK_FETCH, k);
+    return k;
+}
+#endif
+
 /* One ray's outputs: voxel and w (the entered face, or the traced flag), distance, counters. */
 #define VX_STORE_RESULT(slot, h, w) \
     (out_voxel[slot] = (int4)((h).voxel, (w)), out_t[slot] = (h).t, VX_STORE_COUNTERS(slot, h))
@@ -127,8 +158,19 @@ __kernel void vx_primary(VX_SCENE_ARGS, __global int4 *out_voxel, __global float
     size_t gid = get_global_id(0);
     VX_TRACE_BEGIN(gid);
     VX_EVENT(VX_BLOCK_ENTRY);
+#ifdef VX_PERSISTENT
+    __local uint queue[2], items[VX_TILE_ITEMS];
+    vx_queue_open(queue);
+    int2 own = vx_pixel_of((uint)gid, width);
+    if (own.x < (int)width && own.y < (int)height)
+        items[atomic_inc(&queue[0])] = (uint)gid;
+    barrier(CLK_LOCAL_MEM_FENCE);
+    for (uint k, n = queue[0]; (k = vx_fetch(queue VX_TRACE_ARG)) < n;) {
+        int2 px = vx_pixel_of(items[k], width);
+#else
     int2 px = vx_pixel_of((uint)gid, width);
     if (px.x < (int)width && px.y < (int)height) {
+#endif
         size_t p = (size_t)px.y * width + (size_t)px.x;
         VX_EVENT(VX_BLOCK_SAMPLE);
         VxRay r = vx_ray(eye.xyz, vx_camera_dir(px, width, height, cam_u, cam_v, cam_w), 0.0f, INFINITY);
@@ -148,7 +190,17 @@ __kernel void vx_trace_rays(__global const uint *nodes, __global const ushort *l
     size_t i = get_global_id(0);
     VX_TRACE_BEGIN(i);
     VX_EVENT(VX_BLOCK_ENTRY);
+#ifdef VX_PERSISTENT
+    __local uint queue[2], items[VX_TILE_ITEMS];
+    vx_queue_open(queue);
+    if (i < n)
+        items[atomic_inc(&queue[0])] = (uint)i;
+    barrier(CLK_LOCAL_MEM_FENCE);
+    for (uint k, m = queue[0]; (k = vx_fetch(queue VX_TRACE_ARG)) < m;) {
+        size_t i = items[k];  /* the ray taken, in place of the work-item's own */
+#else
     if (i < n) {
+#endif
         float4 o = origin[i], d = direction[i];
         VX_EVENT(VX_BLOCK_SAMPLE);
         VxRay r = vx_ray(o.xyz, d.xyz, o.w, d.w);
@@ -176,6 +228,12 @@ __kernel void vx_secondary(VX_SCENE_ARGS, __global const int4 *prim_voxel, __glo
             out_t[p * VX_SPP + s] = INFINITY;
         }
     }
+#ifdef VX_PERSISTENT
+    /* The items: the pixel, and its rays' origin with the hit face. */
+    __local uint queue[2], items[VX_TILE_ITEMS];
+    __local float4 item_origin[VX_TILE_ITEMS];
+    vx_queue_open(queue);
+#endif
     if (prim.x >= 0) {
         float3 d0 = vx_camera_dir(px, width, height, cam_u, cam_v, cam_w);
         float3 hit = eye.xyz + prim_t[p] * d0;
@@ -183,7 +241,23 @@ __kernel void vx_secondary(VX_SCENE_ARGS, __global const int4 *prim_voxel, __glo
         float sign = (prim.w & 1) ? -1.0f : 1.0f;
         float3 normal = (float3)((float)(axis == 0), (float)(axis == 1), (float)(axis == 2));
         float3 origin = hit + sign * VX_OFFSET * normal;
+#ifdef VX_PERSISTENT
+        uint q = atomic_inc(&queue[0]);
+        items[q] = (uint)p;
+        item_origin[q] = (float4)(origin, as_float(prim.w));
+    }
+    barrier(CLK_LOCAL_MEM_FENCE);
+    for (uint k, n = queue[0]; (k = vx_fetch(queue VX_TRACE_ARG)) < n * VX_SPP;) {
+        /* Ray k: sample k / n of item k % n, in place of the work-item's own. */
+        size_t p = items[k % n];
+        int s = (int)(k / n);
+        float3 origin = item_origin[k % n].xyz;
+        int face = as_int(item_origin[k % n].w), axis = face >> 1;
+        float sign = (face & 1) ? -1.0f : 1.0f;
+        {
+#else
         for (int s = 0; s < VX_SPP; ++s) {
+#endif
             VX_EVENT(VX_BLOCK_SAMPLE);
 #if VX_RAYS == VX_RAYS_SHADOW
             VxRay r = vx_ray(origin, light.xyz - origin, 0.0f, 1.0f);

@@ -78,7 +78,9 @@ typedef struct {
  * size the counts ask for.  A memory event's index counts the buffer's own elements (a
  * node of the nodes buffer, a ushort word of the leaves buffer), never bytes:
  * index x element size would wrap past 4 GiB in 32 bits, so the host scales
- * it in 64 (simt/warps.py).
+ * it in 64 (simt/warps.py).  An index event (VX_INDEX_EVENT) reads no buffer
+ * and records a number of the block's in the index: the fetch block's queue
+ * position.
  *
  * VX_PROBE_NV / VX_PROBE_AMD / VX_PROBE_BALLOT: the lowest active lane of each
  * warp adds one to hist[block * VX_PROBE_STRIDE + active lanes], the active
@@ -159,16 +161,19 @@ inline void vx_event(VxTrace *t, uint block, uint buffer, uint index)
 #define VX_TRACE_ARG , trace
 #define VX_EVENT(block) vx_event(trace, (block), VX_NO_BUFFER, 0u)
 #define VX_MEMORY_EVENT(block, buffer, index) vx_event(trace, (block), (buffer), (uint)(index))
+#define VX_INDEX_EVENT(block, index) vx_event(trace, (block), VX_NO_BUFFER, (uint)(index))
 #elif defined(VX_MARK)
 #define VX_TRACE_PARAM
 #define VX_TRACE_ARG
 #define VX_EVENT(block) __asm__ __volatile__("; vx_block %0" ::"i"(block))
 #define VX_MEMORY_EVENT(block, buffer, index) VX_EVENT(block)
+#define VX_INDEX_EVENT(block, index) VX_EVENT(block)
 #else
 #define VX_TRACE_PARAM
 #define VX_TRACE_ARG
 #define VX_EVENT(block) ((void)0)
 #define VX_MEMORY_EVENT(block, buffer, index) ((void)0)
+#define VX_INDEX_EVENT(block, index) ((void)0)
 #endif
 
 inline VxRay vx_ray(float3 o, float3 d, float tmin, float tmax)

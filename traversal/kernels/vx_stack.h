@@ -37,10 +37,10 @@ inline void vx_push(VxStack *s, VxEntry v, VxHit *h VX_TRACE_PARAM)
     }
 }
 
-/* Pop into *v; the stack must not be empty. */
-inline void vx_pop(VxStack *s, VxEntry *v, VxHit *h VX_TRACE_PARAM)
+/* Pop into *v; the stack must not be empty.  The caller records the block
+ * (pop, or while-while's up): an event's block is a constant of its call site. */
+inline void vx_pop(VxStack *s, VxEntry *v, VxHit *h)
 {
-    VX_EVENT(VX_BLOCK_POP);
     s->top = (s->top + VX_STACK_SIZE - 1) % VX_STACK_SIZE;
     *v = s->e[s->top];
     s->count--;
@@ -71,7 +71,8 @@ inline int vx_latch(VxStack *s, VxEntry *cur, bool done, int steps, VxHit *h VX_
     if (!done)
         return VX_LATCH_GO;
     if (s->count > 0) {
-        vx_pop(s, cur, h VX_TRACE_ARG);
+        VX_EVENT(VX_BLOCK_POP);
+        vx_pop(s, cur, h);
         return VX_LATCH_GO;
     }
     VX_EVENT(VX_BLOCK_RESTART);

@@ -5,8 +5,19 @@
  * node), vx_root_entry() and vx_interior(): one interior-node step, which
  * either moves cur to a child (pushing what it leaves for later) and returns
  * false, or finishes the node, records the distance it finished at, and
- * returns true.  The loop has the shape of kernels/cfg.toml: loop, interior
- * | leaf, next, cont, join; every return leads to the caller's block done.
+ * returns true.  The loop has one of two shapes (kernels/cfg.toml):
+ *
+ * if-if (the default): one node per iteration, an interior step or a leaf:
+ * loop, interior | leaf, next, cont, join.
+ * while-while (VX_LOOP_WHILE, Aila & Laine 2009): each iteration descends
+ * through interior nodes in an inner loop (interior, up, descend) until the
+ * current node is a leaf or nothing is left (found), then tests that leaf:
+ * lanes that reach a leaf wait at found for the warp's other lanes, so the
+ * warp tests leaves together instead of splitting every iteration.  Both
+ * visit the same nodes in the same order, so hits, counters and stack
+ * behaviour are the same.
+ *
+ * Every return leads to the caller's block done.
  *
  * Front to back, stopping at the first hit; on a stack that ran empty after
  * drops it restarts at the root from the last finished distance (a node
@@ -26,6 +37,37 @@ inline VxHit vx_trace(__global const uint *nodes, __global const ushort *leaves,
         return best;
     for (int steps = 1;; ++steps) {
         VX_EVENT(VX_BLOCK_LOOP);
+#ifdef VX_LOOP_WHILE
+        /* An empty interval is only the root's after a restart beyond its
+         * exit: every pushed entry has a non-empty one, so the test is needed
+         * here only, not after a pop.  The descent's steps are not counted
+         * against VX_MAX_STEPS: it ends, as the tree is finite and each pop
+         * shrinks the stack. */
+        bool none = cur.t0 >= cur.t1;
+        while (!none && !(cur.ref & VX_LEAF_FLAG)) {
+            VX_COUNT(&best, interior, 1);
+            if (vx_interior(nodes, &cur, &stack, r, tlo, &last_exit, &best VX_TRACE_ARG)) {
+                /* A finished node: go on with the next one of the stack, or
+                 * leave the descent with nothing (the latch ends the
+                 * traversal or restarts it). */
+                if (stack.count > 0) {
+                    VX_EVENT(VX_BLOCK_UP);
+                    vx_pop(&stack, &cur, &best);
+                } else {
+                    none = true;
+                }
+            }
+            /* The inner loop's latch: the paths of a descent step join. */
+            VX_EVENT(VX_BLOCK_DESCEND);
+        }
+        VX_EVENT(VX_BLOCK_FOUND);
+        if (!none) {
+            vx_leaf_test(leaves, cur.ref, r, &best VX_TRACE_ARG);
+            last_exit = cur.t1;
+        }
+        /* Every node of the iteration is finished: no descent is left to the latch. */
+        int next = vx_latch(&stack, &cur, true, steps, &best VX_TRACE_ARG);
+#else
         bool done = true;
         if (cur.t0 >= cur.t1) {
             /* An empty interval: only the root after a restart beyond its exit. */
@@ -37,6 +79,7 @@ inline VxHit vx_trace(__global const uint *nodes, __global const ushort *leaves,
             done = vx_interior(nodes, &cur, &stack, r, tlo, &last_exit, &best VX_TRACE_ARG);
         }
         int next = vx_latch(&stack, &cur, done, steps, &best VX_TRACE_ARG);
+#endif
         /* Every path of the iteration, the two ways out included, meets here
          * before the loop exit test: the compiler makes this the loop's one
          * latch whatever the source says (the exits become a flag tested
