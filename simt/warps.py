@@ -70,8 +70,8 @@ def _bit_index(low):
 
 @nb.njit(cache=True, nogil=True)
 def _simulate(pool, start, lengths, chunk, n_lanes, width, ipdom, edges, exit_block, memory, mem_bytes, addr_base,
-              addr_unit, sector_bytes, warp0, set_warps, fetch, runs, lane_exit, group_lanes, queue_first, queue_slot,
-              queue_len):
+              addr_unit, sector_bytes, warp0, set_warps, fetch, runs, tail_slot, tail_len, group_lanes, queue_first,
+              queue_slot, queue_len):
     """Replay every warp of a batch (lane traces as :class:`traversal.traces.LaneTraces` holds them).
 
     Masks are words of 64 lanes and a step visits only its active lanes (by
@@ -83,8 +83,8 @@ def _simulate(pool, start, lengths, chunk, n_lanes, width, ipdom, edges, exit_bl
     its own trace, up to its first fetch; at every fetch it then takes the
     next ray of its work-group's queue (``queue_slot`` and ``queue_len`` of
     the group's entries from ``queue_first``: its events up to the next
-    fetch), or, the queue empty, its own trace's last event
-    (``lane_exit``).
+    fetch), or, the queue empty, its own trace's events after its last fetch
+    (``tail_slot``, ``tail_len``).
 
     Returns per step: warp, block, active lanes, mask words, sector range;
     the sectors; an error triple (lane, from, to) or (-1, ...).
@@ -221,10 +221,10 @@ def _simulate(pool, start, lengths, chunk, n_lanes, width, ipdom, edges, exit_bl
                             rest = queue_len[queue_next[q]]
                             queue_next[q] += 1
                         else:
-                            here = lane_exit[lane]
-                            rest = 1
+                            here = tail_slot[lane]
+                            rest = tail_len[lane]
                         slot[lane0 + j] = here
-                        t = np.int64(pool[here, 0] & 0xFF)
+                        t = np.int64(pool[here, 0] & 0xFF) if rest > 0 else exit_block
                     elif rest > 0:
                         here = next_slot(pool, here, chunk)
                         slot[lane0 + j] = here
@@ -335,16 +335,19 @@ def _by_warp(s_warp, s_block, s_active, s_mask, s_lines, lines, a, b):
 
 
 @nb.njit(cache=True)
-def _queues(pool, start, lengths, chunk, fetch, exit_id, group_lanes):
+def _queues(pool, start, lengths, chunk, fetch, sample, group_lanes):
     """The work-groups' queues of rays in a persistent-threads trace (see :func:`simulate_warps`).
+
+    A fetch took a ray where the next event is ``sample``.
 
     Returns
     -------
     runs : (L,) int64
         Events of each lane's own trace up to and including its first fetch
         (all of them where it has none).
-    lane_exit : (L,) int64
-        Slot of each lane's last event.
+    tail_slot, tail_len : (L,) int64
+        Each lane's events after its last fetch (the one that found its
+        queue empty): their first slot and number.
     queue_first : (G+1,) int64
         Where each work-group's rays start in ``queue_slot`` and ``queue_len``.
     queue_slot, queue_len : (R,) int64
@@ -358,10 +361,11 @@ def _queues(pool, start, lengths, chunk, fetch, exit_id, group_lanes):
     n = len(lengths)
     n_groups = (n + group_lanes - 1) // group_lanes
     runs = lengths.copy()
-    lane_exit = np.zeros(n, dtype=np.int64)
+    tail_slot = np.zeros(n, dtype=np.int64)
+    tail_len = np.zeros(n, dtype=np.int64)
     counts = np.zeros(n_groups + 1, dtype=np.int64)
     error = np.full(2, -1, dtype=np.int64)
-    # Pass 1: the rays of each group (fetches followed by a ray, not by the end).
+    # Pass 1: the rays of each group, and each lane's first and last fetch.
     for lane in range(n):
         here = start[lane]
         for e in range(lengths[lane]):
@@ -370,13 +374,18 @@ def _queues(pool, start, lengths, chunk, fetch, exit_id, group_lanes):
             if (pool[here, 0] & 0xFF) == fetch:
                 if runs[lane] == lengths[lane]:
                     runs[lane] = e + 1
-                if e + 1 < lengths[lane] and (pool[next_slot(pool, here, chunk), 0] & 0xFF) != exit_id:
-                    counts[lane // group_lanes + 1] += 1
-        lane_exit[lane] = here
+                if e + 1 < lengths[lane]:
+                    after = next_slot(pool, here, chunk)
+                    tail_slot[lane] = after
+                    tail_len[lane] = lengths[lane] - e - 1
+                    if (pool[after, 0] & 0xFF) == sample:
+                        counts[lane // group_lanes + 1] += 1
+                else:
+                    tail_len[lane] = 0
     queue_first = np.cumsum(counts)
     queue_slot = np.full(queue_first[-1], -1, dtype=np.int64)
     queue_len = np.zeros(queue_first[-1], dtype=np.int64)
-    # Pass 2: each ray at its queue position, as long as the next fetch (the one after it) is away.
+    # Pass 2: each ray at its queue position, its length once the next fetch is found.
     for lane in range(n):
         here = start[lane]
         at = -1
@@ -388,19 +397,19 @@ def _queues(pool, start, lengths, chunk, fetch, exit_id, group_lanes):
             if at >= 0:
                 queue_len[at] = e - queue_len[at]
                 at = -1
-            if e + 1 < lengths[lane] and (pool[next_slot(pool, here, chunk), 0] & 0xFF) != exit_id:
+            if e + 1 < lengths[lane] and (pool[next_slot(pool, here, chunk), 0] & 0xFF) == sample:
                 q = lane // group_lanes
                 k = np.int64(pool[here, 1])
                 if k >= queue_first[q + 1] - queue_first[q] or queue_slot[queue_first[q] + k] >= 0:
                     error[0], error[1] = lane, k
-                    return runs, lane_exit, queue_first, queue_slot, queue_len, error
+                    return runs, tail_slot, tail_len, queue_first, queue_slot, queue_len, error
                 at = queue_first[q] + k
                 queue_slot[at] = next_slot(pool, here, chunk)
                 queue_len[at] = e
         if at >= 0:
             # A ray whose trace ends without a fetch after it: it runs to the end of the trace.
             queue_len[at] = lengths[lane] - 1 - queue_len[at]
-    return runs, lane_exit, queue_first, queue_slot, queue_len, error
+    return runs, tail_slot, tail_len, queue_first, queue_slot, queue_len, error
 
 
 @nb.njit(cache=True)
@@ -527,7 +536,8 @@ def simulate_warps(traces, width, cfg, addr_base, addr_unit, block_bytes, sector
     position in the work-group's queue, and a ray's events run from the
     fetch that took it to the next fetch; the replay deals the rays again:
     a lane at a fetch step takes the queue's next ray, lanes of a step in
-    lane order, or ends if none is left.  The warps of a work-group share
+    lane order, or, if none is left, goes on with the events that followed
+    its own last fetch (to its end).  The warps of a work-group share
     its queue, so they are replayed together, taking turns one step each
     (equal issue rates: a model of the warp scheduler).
     """
@@ -555,15 +565,16 @@ def simulate_warps(traces, width, cfg, addr_base, addr_unit, block_bytes, sector
     def run(k):
         a, b = bounds[k] * width, min(bounds[k + 1] * width, len(lengths))
         if fetch >= 0:
-            *queues, error = _queues(pool, start[a:b], lengths[a:b], chunk, fetch, cfg.block("exit"), work_group)
+            *queues, error = _queues(pool, start[a:b], lengths[a:b], chunk, fetch, cfg.block("sample"), work_group)
             if error[0] >= 0:
                 return None, (a + error[0], error[1])
         else:
-            queues = (lengths[a:b], np.zeros(0, np.int64), np.zeros(1, np.int64), np.zeros(0, np.int64),
-                      np.zeros(0, np.int64))
-        runs, lane_exit, queue_first, queue_slot, queue_len = queues
+            none = np.zeros(0, np.int64)
+            queues = (lengths[a:b], none, none, np.zeros(1, np.int64), none, none)
+        runs, tail_slot, tail_len, queue_first, queue_slot, queue_len = queues
         return _simulate(pool, start[a:b], lengths[a:b], chunk, b - a, int(width), *args, int(warp0 + bounds[k]),
-                         set_warps, fetch, runs, lane_exit, work_group, queue_first, queue_slot, queue_len), None
+                         set_warps, fetch, runs, tail_slot, tail_len, work_group, queue_first, queue_slot,
+                         queue_len), None
 
     if n_chunks == 1:
         parts = [run(0)]

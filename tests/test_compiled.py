@@ -103,15 +103,20 @@ def test_the_sample_loop_is_compiled_as_a_loop():
 @pytest.mark.parametrize("loop", [lp for lp in LOOPS if "fetch" in kernel_cfg(lp).names])
 @pytest.mark.parametrize("rays, spp, kernel", [("ao", 4, "vx_secondary"), ("primary", 1, "vx_primary"),
                                                ("primary", 1, "vx_trace_rays")])
-def test_persistent_threads_fetch_after_every_ray_and_loop_over_the_traversal(loop, rays, spp, kernel):
+def test_persistent_threads_fetch_inside_one_loop_whose_lanes_meet_every_iteration(loop, rays, spp, kernel):
     cfg = kernel_cfg(loop)
     _, edges, ipdom = compiled("bvh", rays, spp, kernel, "gfx90a", loop)
     b = cfg.block
-    assert {(b("entry"), b("fetch")), (b("fetch"), b("sample")), (b("fetch"), b("exit")),
-            (b("store"), b("fetch"))} <= edges
-    assert not {(b("store"), b("sample")), (b("store"), b("exit")), (b("entry"), b("exit"))} & edges
-    # A lane whose queue ran empty waits at the work-item's end for the lanes still tracing.
-    assert ipdom[b("fetch")] == {b("exit")}
+    assert {(b("entry"), b("head")), (b("head"), b("fetch")), (b("fetch"), b("sample")), (b("root"), b("step")),
+            (b("step"), b("loop")), (b("next"), b("done")), (b("store"), b("join")), (b("join"), b("head"))} <= edges
+    # No sample loop, and no way out but the loop's latch.
+    assert not {(b("store"), b("sample")), (b("store"), b("exit")), (b("join"), b("loop"))} & edges
+    assert {a for a, t in edges if t == b("exit")} == {b("join")}
+    # Lanes that fetch meet the others before the traversal's iteration; all meet at join, also those whose
+    # ray ended; those whose queue is empty wait at the work-item's end.
+    assert ipdom[b("head")] == {b("step")} and ipdom[b("fetch")] == {b("step")}
+    assert ipdom[b("step")] == ipdom[b("next")] == ipdom[b("store")] == {b("join")}
+    assert ipdom[b("join")] == {b("exit")}
 
 
 @pytest.mark.parametrize("loop", [lp for lp in LOOPS if "descend" in kernel_cfg(lp).names])

@@ -14,6 +14,7 @@ from simt.datasets import VERSION
 from simt.run import LANE_COUNTS, buffer_units, simulate_frame
 from simt.warps import TraceError, WarpSteps, simulate_warps
 from traversal.traces import CHUNK, LaneTraces, chunks_needed
+from accel.util.errors import InputError
 from accel.builders.trees import build_tree
 from traversal.camera import make_view
 from traversal.cfg import kernel_cfg
@@ -129,6 +130,191 @@ def test_the_declared_loop_reconverges_every_iteration():
     assert CFG.names[ipdom[CFG.block("next")]] == "join"
     assert CFG.names[ipdom[CFG.block("join")]] == "done"
     assert CFG.names[ipdom[CFG.block("done")]] == "store"
+
+
+PCFG = kernel_cfg("persistent")
+
+
+def _to_block(cfg, target):
+    """Per block, the fewest transitions to block ``target`` (inf where it can not get there)."""
+    n = len(cfg.names)
+    dist = np.full(n, np.inf)
+    dist[cfg.block(target)] = 0
+    for _ in range(n):
+        for a in range(n):
+            for b in np.nonzero(cfg.edges[a, :n])[0]:
+                dist[a] = min(dist[a], dist[b] + 1)
+    return dist
+
+
+def persistent_traces(n_lanes, group, seed, owners, max_len=80):
+    """Persistent-thread lane traces as a device records them: (block, index) events per work-item.
+
+    Each work-group's rays are random paths of the graph from ``sample`` up
+    to the next ``fetch`` (over several iterations of the loop), taken in
+    queue order by the group's first work-item (``owners="first"``, as a CPU
+    runs a group) or by random ones; every work-item starts with ``entry``,
+    ``head`` and a fetch, and ends with a fetch past the queue, ``step``,
+    ``join`` and ``exit``.
+    """
+    rng = np.random.default_rng(seed)
+    b = PCFG.block
+    dist = _to_block(PCFG, "fetch")
+    succ = [[o for o in np.nonzero(PCFG.edges[x, :-1])[0] if o != b("exit")] for x in range(len(PCFG.names))]
+    lanes = [[(b("entry"), 0), (b("head"), 0)] for _ in range(n_lanes)]
+    for g0 in range(0, n_lanes, group):
+        members = list(range(g0, min(g0 + group, n_lanes)))
+        n_rays = int(rng.integers(0, 3 * len(members)))
+        for k in range(n_rays):
+            path = [b("sample")]
+            while True:
+                options = succ[path[-1]]
+                if len(path) > max_len:
+                    options = [o for o in options if dist[o] < dist[path[-1]]]
+                nxt = int(rng.choice(options))
+                if nxt == b("fetch"):
+                    break
+                path.append(nxt)
+            lane = members[0] if owners == "first" else int(rng.choice(members))
+            lanes[lane] += [(b("fetch"), k)] + [(e, 0) for e in path]
+        for lane in members:
+            lanes[lane] += [(b("fetch"), n_rays + int(rng.integers(0, group)))] + \
+                [(b(x), 0) for x in ("step", "join", "exit")]
+    cap = max(map(len, lanes))
+    ev = np.zeros((n_lanes, cap, 2), dtype=np.uint32)
+    for i, events in enumerate(lanes):
+        ev[i, :len(events)] = events
+    return LaneTraces.from_dense(ev, [len(e) for e in lanes]), lanes
+
+
+def reference_persistent_replay(lanes, width, group):
+    """The persistent replay of simt.warps written out with Python lists: rays dealt at fetch steps.
+
+    Each lane runs its own events up to its first fetch; at every fetch it takes the next ray of its
+    work-group's queue (the events after the fetch that took it on the device, up to the next fetch), lanes of
+    a step in lane order, or, the queue empty, its own events after its last fetch.  The warps of
+    max(width, group) lanes take turns one step each.
+    """
+    ipdom, exit_v, fetch = PCFG.ipdom(), PCFG.exit, PCFG.block("fetch")
+    queues, tails, todo = {}, {}, {}
+    for lane, events in enumerate(lanes):
+        fetches = [i for i, (e, _) in enumerate(events) if e == fetch]
+        todo[lane] = deque(e for e, _ in events[:fetches[0] + 1])
+        tails[lane] = [e for e, _ in events[fetches[-1] + 1:]]
+        for i, end in zip(fetches, fetches[1:]):
+            queues.setdefault(lane // group, {})[events[i][1]] = [e for e, _ in events[i + 1:end + 1]]
+    queues = {g: deque(q[k] for k in range(len(q))) for g, q in queues.items()}
+
+    def at(lane):
+        return todo[lane][0] if todo[lane] else exit_v
+
+    def advance(lane):
+        if todo[lane].popleft() == fetch and not todo[lane]:
+            q = queues.get(lane // group)
+            todo[lane].extend(q.popleft() if q else tails[lane])
+
+    steps = {}
+    set_lanes = max(width, group)
+    for first in range(0, len(lanes), set_lanes):
+        warps = [list(range(a, min(a + width, len(lanes)))) for a in range(first, min(first + set_lanes, len(lanes)),
+                                                                           width)]
+        stacks = [[[at(w[0]), exit_v, set(w)]] for w in warps]
+        g = 0
+        while any(stacks):
+            stack = stacks[g]
+            if not stack:
+                g = (g + 1) % len(warps)
+                continue
+            pc, rpc, mask = stack[-1]
+            if pc in (rpc, exit_v):
+                stack.pop()
+                continue
+            assert all(at(lane) == pc for lane in mask)
+            warp = warps[g][0] // width
+            steps.setdefault(warp, []).append((warp, pc, frozenset(j - warp * width for j in mask)))
+            for lane in sorted(mask):
+                advance(lane)
+            targets = {at(lane) for lane in mask}
+            g = (g + 1) % len(warps)
+            if len(targets) == 1:
+                stack[-1][0] = targets.pop()
+                continue
+            r = int(ipdom[pc])
+            if rpc == r:
+                stack.pop()
+            else:
+                stack[-1][0] = r
+            for t in sorted(targets - {r}, reverse=True):
+                stack.append([t, r, {lane for lane in mask if at(lane) == t}])
+    return [s for w in sorted(steps) for s in steps[w]]
+
+
+@pytest.mark.parametrize("owners", ["first", "random"])
+@pytest.mark.parametrize("width", [1, 2, 4, 8, 16, 24])
+def test_persistent_threads_deal_the_queue_like_a_plain_python_replay(width, owners):
+    traces, lanes = persistent_traces(44, 8, seed=width, owners=owners)
+    result = simulate_warps(traces, width, PCFG, [0, 0], [1, 1], np.zeros(len(PCFG.names), np.int64), 64,
+                            work_group=8)
+    assert as_steps(result, width) == reference_persistent_replay(lanes, width, 8)
+    # Every event is issued once, whoever traced it.
+    assert result.active.sum() == traces.lengths.sum()
+
+
+def test_a_lane_done_early_takes_the_next_ray_of_its_group():
+    # Two lanes, one group: lane 0's first ray is long, so lane 1 takes the second and the third ray while lane
+    # 0 still traverses; every iteration the two meet at join.
+    b = PCFG.block
+
+    def ray(iterations, hit):
+        events = ["sample", "root", "step"]
+        for _ in range(iterations - 1):
+            events += ["loop", "interior", "next", "cont", "join", "head", "step"]
+        events += ["loop", "leaf", "next", "done", "hit" if hit else "miss", "store", "join", "head"]
+        return events
+
+    lane0 = ["entry", "head"]
+    for k, events in enumerate([ray(6, True), ray(1, False), ray(2, False)]):
+        lane0 += ["fetch"] + events
+    lane0 += ["fetch", "step", "join", "exit"]
+    lanes = [[(b(e), 0) for e in lane0], [(b(e), 0) for e in ("entry", "head", "fetch", "step", "join", "exit")]]
+    fetches = [i for i, (e, _) in enumerate(lanes[0]) if e == b("fetch")]
+    for k, i in enumerate(fetches):
+        lanes[0][i] = (b("fetch"), k)
+    lanes[1][2] = (b("fetch"), 3)
+    ev = np.zeros((2, len(lanes[0]), 2), dtype=np.uint32)
+    for i, e in enumerate(lanes):
+        ev[i, :len(e)] = e
+    traces = LaneTraces.from_dense(ev, [len(e) for e in lanes])
+    result = simulate_warps(traces, 2, PCFG, [0, 0], [1, 1], np.zeros(len(PCFG.names), np.int64), 64, work_group=2)
+    steps = as_steps(result, 2)
+    # Both take a ray at once; lane 1 runs the short one (one iteration) and then the last (two) while lane 0
+    # traces its long one (six), and finds the queue empty before lane 0 does.
+    assert [lanes for _, block, lanes in steps if block == b("sample")] == [frozenset({0, 1}), frozenset({1})]
+    assert [lanes for _, block, lanes in steps if block == b("fetch")] == [frozenset({0, 1}), frozenset({1}),
+                                                                            frozenset({1}), frozenset({0})]
+    # Every iteration both lanes meet at join, until lane 1 leaves after its fourth; lane 0 runs its long ray's
+    # last two and the one of its empty fetch alone.
+    assert [lanes for _, block, lanes in steps if block == b("join")] == [frozenset({0, 1})] * 4 + [frozenset({0})] * 3
+    assert result.active.sum() == traces.lengths.sum()
+
+
+def test_a_queue_position_taken_twice_is_a_trace_error():
+    traces, lanes = persistent_traces(16, 8, seed=3, owners="first")
+    pool = traces.pool.copy()
+    fetch = PCFG.block("fetch")
+    at = [i for i in range(len(pool)) if pool[i, 0] == fetch]
+    pool[at[1], 1] = pool[at[0], 1]
+    with pytest.raises(TraceError, match="a fetch of queue position 0, taken twice or past"):
+        simulate_warps(LaneTraces(pool, traces.start, traces.lengths, traces.chunk), 4, PCFG, [0, 0], [1, 1],
+                       np.zeros(len(PCFG.names), np.int64), 64, work_group=8)
+
+
+@pytest.mark.parametrize("width", [3, 48, 96])
+def test_persistent_threads_need_widths_that_tile_the_work_group(width):
+    traces, _ = persistent_traces(16, 8, seed=1, owners="first")
+    with pytest.raises(InputError, match=f"SIMD width {width}: persistent threads share a work-group's queue "
+                                         "of 64 lanes"):
+        simulate_warps(traces, width, PCFG, [0, 0], [1, 1], np.zeros(len(PCFG.names), np.int64), 64)
 
 
 class PythonLRU:

@@ -133,20 +133,25 @@ class ControlFlowGraph:
         return "\n".join(lines) + "\n"
 
     def loop_blocks(self, header=LOOP_HEADER):
-        """Ids of the blocks of the natural loop headed by ``header``, sorted.
+        """Ids of the blocks of the traversal loop headed by ``header``, sorted.
 
-        The natural loop of a header is the header and every block it
-        dominates from which a path inside those blocks leads back to it: the
-        loop body, without what comes before or after the loop (the sample
-        loop around the traversal loop, which also returns to the header,
-        passes through blocks the header does not dominate).
+        They are the blocks on a path from ``header`` back to it that neither
+        ends a ray (``done``) nor starts one (``fetch``, ``sample``): the loop body,
+        without what comes before or after a ray's traversal.  Where the
+        traversal is a loop of its own this is its natural loop (the sample
+        loop around it, which also returns to the header, passes through
+        ``done`` and ``sample``); with persistent threads, where one loop
+        runs a lane's rays one after the other, it is that loop's
+        iterations that only traverse.
         """
         n = len(self.names)
         h = self.block(header)
         succ = [set(np.nonzero(self.edges[b, :n])[0]) for b in range(n)]
         pred = [set(np.nonzero(self.edges[:n, b])[0]) for b in range(n)]
-        dominated = set(range(n)) - _reach(succ, [self.block("entry")], {h})
-        return tuple(sorted(int(b) for b in _reach(pred, [h], set(range(n)) - dominated)))
+        avoid = {self.block(b) for b in ("done", "fetch", "sample") if b in self.names}
+        after = set().union(*(_reach(succ, [s], avoid) for s in succ[h]))
+        before = set().union(*(_reach(pred, [p], avoid) for p in pred[h]))
+        return tuple(sorted(int(b) for b in after & before | {h}))
 
     def weights_for(self, structure, rays):
         """The weights of the blocks a ray type runs through a structure.
@@ -380,15 +385,17 @@ def kernel_cfg(loop=DEFAULT_LOOP):
     """The :class:`ControlFlowGraph` of the kernels of loop variant ``loop``, without weights (see :func:`target_cfg`).
 
     Its blocks are those of ``cfg.toml`` that name no part or one of the
-    variant's, in the file's order; its edges those every variant has and
-    those of its parts.
+    variant's, in the file's order; its edges those every variant has, those
+    of its parts and those of the ``[[joint]]`` entries whose parts it has
+    all of.
     """
     parts = set(loop_parts(loop))
     blocks = [b for b in _DATA["blocks"] if "parts" not in b or parts & set(b["parts"])]
     names = tuple(b["name"] for b in blocks)
     n = len(names)
     edges = np.zeros((n + 1, n + 1), dtype=bool)
-    for a, b in _DATA["edges"] + [e for p in loop_parts(loop) for e in _DATA["parts"][p]["edges"]]:
+    joint = [e for j in _DATA.get("joint", []) if parts >= set(j["parts"]) for e in j["edges"]]
+    for a, b in _DATA["edges"] + [e for p in loop_parts(loop) for e in _DATA["parts"][p]["edges"]] + joint:
         edges[names.index(a), names.index(b)] = True
     edges[names.index("exit"), n] = True
     memory = np.array([BUFFERS.index(b["memory"]) if "memory" in b else -1 for b in blocks], dtype=np.int8)

@@ -5,7 +5,9 @@
  * VX_SPP rays per pixel of the type VX_RAYS (shadow: 1 ray to the point
  * light; soft: VX_SPP rays to random points of the area light; ao: VX_SPP
  * cosine-weighted rays of length ao_length about the face normal).  One
- * work-item is one pixel (see vx_pixel_of); the host concatenates this file
+ * work-item is one pixel (see vx_pixel_of), or, with persistent threads
+ * (VX_PERSISTENT), one of the work-group's lanes that take its pixels' rays
+ * as they come; the host concatenates this file
  * after the layout header, the block ids, vx_common.h, vx_leaf.h, the
  * structure's node step (bvh_, kd_ or octree_traverse.h) and vx_traverse.h,
  * resolving #include lines itself (traversal/program.py).
@@ -79,6 +81,8 @@ inline void vx_store_counters(__global int *c, size_t slot, const VxHit *h)
  * under its own block. */
 #define VX_TRACE_RAY(h, r) \
     VxHit h = vx_trace(nodes, leaves, root, root_lo.xyz, root_hi.xyz, &(r) VX_TRACE_ARG); \
+    VX_END_RAY(h)
+#define VX_END_RAY(h) \
     VX_EVENT(VX_BLOCK_DONE); \
     if ((h).voxel.x >= 0) \
         VX_EVENT(VX_BLOCK_HIT); \
@@ -87,16 +91,22 @@ inline void vx_store_counters(__global int *c, size_t slot, const VxHit *h)
     VX_EVENT(VX_BLOCK_STORE)
 
 #ifdef VX_PERSISTENT
-/* Persistent threads with dynamic fetch (Aila & Laine 2009), over a
+/* Persistent threads with dynamic ray fetch (Aila & Laine 2009), over a
  * work-group: its work-items put the items they would trace (a pixel in the
- * image, for vx_secondary one with a primary hit, a given ray) in a queue in
- * local memory; then every work-item, with an item of its own or not, takes
- * ray k of the queue, item k % n and sample k / n of the n items (sample
- * first: the first n rays are the static loop's first samples), until the
- * queue is empty.  Which work-item traces a ray depends on timing; its
- * result does not: each ray's outputs go to its pixel and sample.  The fetch
- * event records k, so the simulator deals the rays to lanes in queue order
- * as a SIMT machine would (simt/warps.py), whichever work-items traced them.
+ * image; for vx_secondary one with a primary hit; a given ray) in a queue in
+ * local memory, and then run one loop (VX_PERSISTENT_LOOP) in which, every
+ * iteration, a lane without a ray takes ray k of the queue (item k % n and
+ * sample k / n of the n items: samples first, so the first n rays are the
+ * static loop's first samples) and a lane with one runs an iteration of its
+ * traversal (vx_iteration); a ray that ends is stored in the same iteration.
+ * All lanes meet at the iteration's end (join), so a lane whose ray has
+ * ended takes the next one while the others go on, instead of waiting for
+ * the warp's slowest ray.  The lanes leave the loop when the queue is empty.
+ *
+ * Which work-item traces a ray depends on timing; its result does not: each
+ * ray's outputs go to its pixel and sample.  The fetch event records k, so
+ * the simulator deals the rays to lanes in queue order as a SIMT machine
+ * would (simt/warps.py), whichever work-items traced them.
  *
  * queue[0] counts the items, queue[1] the rays taken; a kernel declares it
  * with its items at kernel scope, where OpenCL C 1.2 puts __local
@@ -108,13 +118,64 @@ inline void vx_queue_open(volatile __local uint *queue)
     barrier(CLK_LOCAL_MEM_FENCE);
 }
 
-/* The next ray of the queue: its number, n * VX_SPP or more when none is left. */
+/* The next ray of the queue: its number, the queue's length or more when none is left. */
 inline uint vx_fetch(volatile __local uint *queue VX_TRACE_PARAM)
 {
     uint k = atomic_inc(&queue[1]);
     VX_INDEX_EVENT(VX_BLOCK_FETCH, k);
     return k;
 }
+
+/* The persistent loop over rays 0 .. total-1 of the queue.  MAKE_RAY(k) sets
+ * the ray r of queue position k and its output slot; STORE_RESULT() stores
+ * the ray's hit, best, at slot. */
+#define VX_PERSISTENT_LOOP(total, MAKE_RAY, STORE_RESULT) \
+    do { \
+        VxRay r; \
+        size_t slot = 0; \
+        VxHit best; \
+        VxStack stack; \
+        VxEntry cur; \
+        float tlo, last_exit; \
+        float2 t; \
+        int steps = 0; \
+        bool active = false, alive = true; \
+        while (alive) { \
+            VX_EVENT(VX_BLOCK_HEAD); \
+            bool ended = false; \
+            if (!active) { \
+                uint k = vx_fetch(queue VX_TRACE_ARG); \
+                if (k < (total)) { \
+                    VX_EVENT(VX_BLOCK_SAMPLE); \
+                    MAKE_RAY(k); \
+                    VX_STORE_RAY(slot, r); \
+                    active = vx_start(root, root_lo.xyz, root_hi.xyz, &r, &best, &stack, &tlo, &last_exit, &t, \
+                                      &cur VX_TRACE_ARG); \
+                    ended = !active; \
+                    steps = 0; \
+                } else { \
+                    alive = false; \
+                } \
+            } \
+            /* Lanes that fetched meet the others before the iteration. */ \
+            VX_EVENT(VX_BLOCK_STEP); \
+            if (active) { \
+                int next = vx_iteration(nodes, leaves, &r, &stack, &cur, tlo, &last_exit, &best, ++steps \
+                                        VX_TRACE_ARG); \
+                if (next == VX_LATCH_RESTART) { \
+                    tlo = last_exit; \
+                    cur = vx_root(root, root_lo.xyz, root_hi.xyz, &r, t, tlo); \
+                } \
+                ended = next == VX_LATCH_HIT || next == VX_LATCH_MISS; \
+                active = !ended; \
+            } \
+            if (ended) { \
+                VX_END_RAY(best); \
+                STORE_RESULT(); \
+            } \
+            VX_EVENT(VX_BLOCK_JOIN); \
+        } \
+    } while (0)
 #endif
 
 /* One ray's outputs: voxel and w (the entered face, or the traced flag), distance, counters. */
@@ -129,6 +190,11 @@ inline float3 vx_camera_dir(int2 px, uint width, uint height, float4 cam_u, floa
     float sx = 2.0f * ((float)px.x + 0.5f) / (float)width - 1.0f;
     float sy = 1.0f - 2.0f * ((float)px.y + 0.5f) / (float)height;
     return vx_normalize(cam_w.xyz + sx * cam_u.xyz + sy * cam_v.xyz);
+}
+
+inline VxRay vx_camera_ray(int2 px, uint width, uint height, float4 eye, float4 cam_u, float4 cam_v, float4 cam_w)
+{
+    return vx_ray(eye.xyz, vx_camera_dir(px, width, height, cam_u, cam_v, cam_w), 0.0f, INFINITY);
 }
 
 /* The face through which the ray entered the voxel it hit. */
@@ -152,32 +218,40 @@ inline int vx_entry_face(const VxRay *r, int3 voxel, float t)
     return 2 * axis + (vx_comp(r->d, axis) > 0.0f ? 1 : 0);
 }
 
+/* A primary ray's w output: its hit's entry face, -1 on a miss. */
+#define VX_FACE(r, h) ((h).voxel.x >= 0 ? vx_entry_face(&(r), (h).voxel, (h).t) : -1)
+
 __kernel void vx_primary(VX_SCENE_ARGS, __global int4 *out_voxel, __global float *out_t VX_RAY_ARGS VX_COUNTER_ARGS
                          VX_TRACE_ARGS)
 {
     size_t gid = get_global_id(0);
     VX_TRACE_BEGIN(gid);
     VX_EVENT(VX_BLOCK_ENTRY);
+    int2 px = vx_pixel_of((uint)gid, width);
 #ifdef VX_PERSISTENT
     __local uint queue[2], items[VX_TILE_ITEMS];
     vx_queue_open(queue);
-    int2 own = vx_pixel_of((uint)gid, width);
-    if (own.x < (int)width && own.y < (int)height)
+    if (px.x < (int)width && px.y < (int)height)
         items[atomic_inc(&queue[0])] = (uint)gid;
     barrier(CLK_LOCAL_MEM_FENCE);
-    for (uint k, n = queue[0]; (k = vx_fetch(queue VX_TRACE_ARG)) < n;) {
-        int2 px = vx_pixel_of(items[k], width);
+#define VX_MAKE(k) \
+    int2 q = vx_pixel_of(items[k], width); \
+    slot = (size_t)q.y * width + (size_t)q.x; \
+    r = vx_camera_ray(q, width, height, eye, cam_u, cam_v, cam_w)
+#define VX_STORE() VX_STORE_RESULT(slot, best, VX_FACE(r, best))
+    VX_PERSISTENT_LOOP(queue[0], VX_MAKE, VX_STORE);
+#undef VX_MAKE
+#undef VX_STORE
 #else
-    int2 px = vx_pixel_of((uint)gid, width);
     if (px.x < (int)width && px.y < (int)height) {
-#endif
         size_t p = (size_t)px.y * width + (size_t)px.x;
         VX_EVENT(VX_BLOCK_SAMPLE);
-        VxRay r = vx_ray(eye.xyz, vx_camera_dir(px, width, height, cam_u, cam_v, cam_w), 0.0f, INFINITY);
+        VxRay r = vx_camera_ray(px, width, height, eye, cam_u, cam_v, cam_w);
         VX_STORE_RAY(p, r);
         VX_TRACE_RAY(h, r);
-        VX_STORE_RESULT(p, h, h.voxel.x >= 0 ? vx_entry_face(&r, h.voxel, h.t) : -1);
+        VX_STORE_RESULT(p, h, VX_FACE(r, h));
     }
+#endif
     VX_EVENT(VX_BLOCK_EXIT);
     VX_TRACE_END(gid);
 }
@@ -196,22 +270,42 @@ __kernel void vx_trace_rays(__global const uint *nodes, __global const ushort *l
     if (i < n)
         items[atomic_inc(&queue[0])] = (uint)i;
     barrier(CLK_LOCAL_MEM_FENCE);
-    for (uint k, m = queue[0]; (k = vx_fetch(queue VX_TRACE_ARG)) < m;) {
-        size_t i = items[k];  /* the ray taken, in place of the work-item's own */
+#define VX_MAKE(k) \
+    slot = items[k]; \
+    r = vx_ray(origin[slot].xyz, direction[slot].xyz, origin[slot].w, direction[slot].w)
+#define VX_STORE() VX_STORE_RESULT(slot, best, 1)
+    VX_PERSISTENT_LOOP(queue[0], VX_MAKE, VX_STORE);
+#undef VX_MAKE
+#undef VX_STORE
 #else
     if (i < n) {
-#endif
         float4 o = origin[i], d = direction[i];
         VX_EVENT(VX_BLOCK_SAMPLE);
         VxRay r = vx_ray(o.xyz, d.xyz, o.w, d.w);
         VX_TRACE_RAY(h, r);
         VX_STORE_RESULT(i, h, 1);
     }
+#endif
     VX_EVENT(VX_BLOCK_EXIT);
     VX_TRACE_END(i);
 }
 
 #ifdef VX_RAYS
+/* Sample s of pixel p, a secondary ray from origin, off the hit face (axis, sign). */
+inline VxRay vx_secondary_ray(float3 origin, int axis, float sign, int s, size_t p, float4 light, float4 edge_u,
+                              float4 edge_v, float ao_length, uint seed)
+{
+#if VX_RAYS == VX_RAYS_SHADOW
+    return vx_ray(origin, light.xyz - origin, 0.0f, 1.0f);
+#elif VX_RAYS == VX_RAYS_SOFT
+    float u1 = vx_random(seed, 0u, (uint)s, (uint)p), u2 = vx_random(seed, 1u, (uint)s, (uint)p);
+    return vx_ray(origin, light.xyz + u1 * edge_u.xyz + u2 * edge_v.xyz - origin, 0.0f, 1.0f);
+#else
+    float u1 = vx_random(seed, 0u, (uint)s, (uint)p), u2 = vx_random(seed, 1u, (uint)s, (uint)p);
+    return vx_ray(origin, vx_cosine_hemisphere(u1, u2, axis, sign), 0.0f, ao_length);
+#endif
+}
+
 __kernel void vx_secondary(VX_SCENE_ARGS, __global const int4 *prim_voxel, __global const float *prim_t,
                            float4 light, float4 edge_u, float4 edge_v, float ao_length, uint seed,
                            __global int4 *out_voxel, __global float *out_t VX_RAY_ARGS VX_COUNTER_ARGS VX_TRACE_ARGS)
@@ -247,33 +341,28 @@ __kernel void vx_secondary(VX_SCENE_ARGS, __global const int4 *prim_voxel, __glo
         item_origin[q] = (float4)(origin, as_float(prim.w));
     }
     barrier(CLK_LOCAL_MEM_FENCE);
-    for (uint k, n = queue[0]; (k = vx_fetch(queue VX_TRACE_ARG)) < n * VX_SPP;) {
-        /* Ray k: sample k / n of item k % n, in place of the work-item's own. */
-        size_t p = items[k % n];
-        int s = (int)(k / n);
-        float3 origin = item_origin[k % n].xyz;
-        int face = as_int(item_origin[k % n].w), axis = face >> 1;
-        float sign = (face & 1) ? -1.0f : 1.0f;
-        {
+    uint n = queue[0];
+#define VX_MAKE(k) \
+    uint item = (k) % n; \
+    int face = as_int(item_origin[item].w), s = (int)((k) / n); \
+    slot = items[item] * VX_SPP + s; \
+    r = vx_secondary_ray(item_origin[item].xyz, face >> 1, (face & 1) ? -1.0f : 1.0f, s, items[item], light, \
+                         edge_u, edge_v, ao_length, seed)
+#define VX_STORE() VX_STORE_RESULT(slot, best, 1)
+    VX_PERSISTENT_LOOP(n * VX_SPP, VX_MAKE, VX_STORE);
+#undef VX_MAKE
+#undef VX_STORE
 #else
         for (int s = 0; s < VX_SPP; ++s) {
-#endif
             VX_EVENT(VX_BLOCK_SAMPLE);
-#if VX_RAYS == VX_RAYS_SHADOW
-            VxRay r = vx_ray(origin, light.xyz - origin, 0.0f, 1.0f);
-#elif VX_RAYS == VX_RAYS_SOFT
-            float u1 = vx_random(seed, 0u, (uint)s, (uint)p), u2 = vx_random(seed, 1u, (uint)s, (uint)p);
-            VxRay r = vx_ray(origin, light.xyz + u1 * edge_u.xyz + u2 * edge_v.xyz - origin, 0.0f, 1.0f);
-#else
-            float u1 = vx_random(seed, 0u, (uint)s, (uint)p), u2 = vx_random(seed, 1u, (uint)s, (uint)p);
-            VxRay r = vx_ray(origin, vx_cosine_hemisphere(u1, u2, axis, sign), 0.0f, ao_length);
-#endif
+            VxRay r = vx_secondary_ray(origin, axis, sign, s, p, light, edge_u, edge_v, ao_length, seed);
             size_t slot = p * VX_SPP + s;
             VX_STORE_RAY(slot, r);
             VX_TRACE_RAY(h, r);
             VX_STORE_RESULT(slot, h, 1);
         }
     }
+#endif
     VX_EVENT(VX_BLOCK_EXIT);
     VX_TRACE_END(gid);
 }
