@@ -185,14 +185,15 @@ def cmd_simulate(args):
 
     from experiments.scene_input import resolve_scene
     from simt.datasets import run_scratch
-    from simt.run import check_lane_events, simulate_frame
+    from simt.run import check_lane_events, check_loop_widths, simulate_frame
 
     from accel.util.atomic import folder_lock
 
     check_lane_events(args.lane_events)
     _check_spp(args)
-    check_output_dir(args.output)
     widths = sorted(set(args.simd or [64]))
+    check_loop_widths(args.loop, widths)
+    check_output_dir(args.output)
     src = resolve_scene(args.scene, args.res, args.scenes, args.seed, args.tree_scene)
     structure = _structure(args, src)
     image = _image(args)

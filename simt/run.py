@@ -17,7 +17,7 @@ import pyarrow as pa
 
 from accel.util.errors import InputError
 from traversal.camera import make_view
-from traversal.cfg import BUFFERS, DEFAULT_LOOP, check_loop, target_cfg
+from traversal.cfg import BUFFERS, DEFAULT_LOOP, check_loop, kernel_cfg, target_cfg
 from traversal.rays import pixel_of
 from traversal.tracer import TILE, Tracer
 from traversal.traces import CHUNK, LaneTraces
@@ -127,6 +127,15 @@ def check_lane_events(spec, n_items=None):
     return spec
 
 
+def check_loop_widths(loop, widths):
+    """Validate a loop variant and the SIMD widths to simulate it at (:class:`InputError` naming the bad one):
+    persistent threads need widths that divide the work-group or are multiples of it."""
+    if "fetch" in kernel_cfg(check_loop(loop)).names:
+        for w in widths:
+            check_persistent_width(check_width(w), TILE * TILE)
+    return loop
+
+
 def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, spp=None, stack_size=8, seed=0,
                    image=None, device=None, lane_events=None, batch_items=1 << 20, weights=None, progress=None,
                    tracer=None, step_datasets=False, loop=DEFAULT_LOOP):
@@ -204,12 +213,10 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     lane_events = check_lane_events(lane_events)
     widths = [check_width(w) for w in widths]
     p = get_preset(preset)
-    cfg = target_cfg(p.target, check_loop(loop))
+    check_loop_widths(loop, widths)
+    cfg = target_cfg(p.target, loop)
     if weights is not None:
         cfg = cfg.with_weights(weights)
-    if "fetch" in cfg.names:
-        for w in widths:
-            check_persistent_width(w, TILE * TILE)
     weight = cfg.weights_for(structure, rays)
     in_loop = np.zeros(len(cfg.names), dtype=bool)
     in_loop[list(cfg.loop_blocks())] = True

@@ -59,6 +59,30 @@ def test_render_writes_image_rays_and_timings(tmp_path, capsys):
     assert rays.column("sample").to_numpy().max() == 2
 
 
+def test_the_loop_variant_goes_from_the_command_line_to_the_kernels_and_the_graph(tmp_path, capsys):
+    import pyarrow.parquet as pq
+
+    from traversal.cfg import kernel_cfg
+
+    frame = ["builtin:room", "--res", "32", "--structure", "octree", "--rays", "soft", "--spp", "2", "--width",
+             "16", "--height", "8"]
+    renders = {}
+    for loop in ("if-if", "persistent-while-while"):
+        out = tmp_path / f"render-{loop}"
+        assert main(["render", *frame, "--repeats", "1", "--loop", loop, "-o", str(out)]) == 0
+        renders[loop] = json.loads((out / "render.json").read_text())
+        assert renders[loop]["loop"] == loop
+        sim = tmp_path / f"sim-{loop}"
+        assert main(["simulate", *frame, "--loop", loop, "--simd", "32", "--quiet", "-o", str(sim)]) == 0
+        assert f"loop: {loop}; weights: gfx701" in capsys.readouterr().out
+        assert pq.read_table(sim / "cfg").column("name").to_pylist() == list(kernel_cfg(loop).names)
+        assert pq.read_table(sim / "summary").column("loop").to_pylist() == [loop]
+    assert "-DVX_PERSISTENT" in renders["persistent-while-while"]["build_options"]
+    assert "-DVX_LOOP_WHILE" in renders["persistent-while-while"]["build_options"]
+    assert not any("LOOP" in o or "PERSISTENT" in o for o in renders["if-if"]["build_options"])
+    assert renders["if-if"]["rays_traced"] == renders["persistent-while-while"]["rays_traced"]
+
+
 def test_render_rejects_a_bad_device_without_output(tmp_path, capsys):
     out = tmp_path / "render"
     argv = ["render", "builtin:room", "--res", "32", "--structure", "bvh", "--rays", "primary",
@@ -74,6 +98,10 @@ def test_render_rejects_a_bad_device_without_output(tmp_path, capsys):
     ["render", "builtin:room", "--structure", "bvh", "--rays", "primary", "--seed", str(2**32)],
     ["simulate", "builtin:room", "--structure", "bvh", "--rays", "primary", "--simd", "2000"],
     ["simulate", "builtin:room", "--structure", "bvh", "--rays", "primary", "--preset", "nosuch"],
+    ["simulate", "builtin:room", "--structure", "bvh", "--rays", "primary", "--loop", "whilst"],
+    ["simulate", "builtin:room", "--res", "16", "--width", "8", "--height", "8", "--structure", "bvh", "--rays",
+     "primary", "--loop", "persistent", "--simd", "48", "--quiet"],
+    ["render", "builtin:room", "--structure", "bvh", "--rays", "primary", "--loop", "if"],
 ])
 def test_out_of_range_options_are_usage_errors(tmp_path, capsys, argv):
     assert main(argv + ["-o", str(tmp_path / "out")]) == 2

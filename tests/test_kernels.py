@@ -14,6 +14,7 @@ from accel.builders.trees import STRUCTURES, build_tree
 from accel.voxels.voxelize import VoxelGrid
 from experiments.scene_input import resolve_scene
 from traversal.camera import make_view
+from traversal.cfg import LOOPS
 from traversal.rays import camera_rays, pixel_of, secondary_rays
 from traversal.tracer import Tracer
 from traversal.validation import compare_hits
@@ -65,6 +66,31 @@ def test_every_ray_of_a_frame_agrees_with_the_dda(scene, tracers, structure, ray
     assert_agrees(scene.grid, origins, dirs, 0.0, tmax, voxel, t)
 
 
+@pytest.mark.parametrize("structure", STRUCTURES)
+@pytest.mark.parametrize("rays", ["primary", "shadow", "soft", "ao"])
+def test_every_loop_variant_gives_the_default_loops_hits_and_agrees_with_the_dda(scene, tracers, structure, rays):
+    view = make_view(scene.scene, scene.grid.grid_to_world, scene.grid.dims, 40, 24)
+    spp = SPP if rays in ("soft", "ao") else None
+    results = {loop: tracers[structure].trace(view, rays, spp=spp, repeats=0, seed=5, counters=True, loop=loop)
+               for loop in LOOPS}
+    base = results[LOOPS[0]]
+    if rays == "primary":
+        dirs = camera_rays(view)
+        origins, tmax = np.broadcast_to(view.eye, dirs.shape), np.inf
+    else:
+        origins, dirs, tmax = secondary_rays(view, rays, base.options.spp, base.primary_voxel, base.primary_t, seed=5)
+    for loop, result in results.items():
+        voxel, t = (result.primary_voxel, result.primary_t) if rays == "primary" else (result.voxel, result.t)
+        # The same hits, distances and traversal counts, ray for ray (and the same traced flags) ...
+        np.testing.assert_array_equal(voxel, base.primary_voxel if rays == "primary" else base.voxel, err_msg=loop)
+        np.testing.assert_array_equal(t, base.primary_t if rays == "primary" else base.t, err_msg=loop)
+        np.testing.assert_array_equal(result.counters, base.counters, err_msg=loop)
+        # ... which agree with the DDA.
+        traced = slice(None) if rays == "primary" else voxel[:, 3] == 1
+        tm = tmax if np.isscalar(tmax) else tmax[traced]
+        assert_agrees(scene.grid, origins[traced], dirs[traced], 0.0, tm, voxel[traced, :3], t[traced])
+
+
 def random_grid(seed, n=1500, dims=(32, 24, 28)):
     rng = np.random.default_rng(seed)
     flat = rng.choice(int(np.prod(dims)), size=n, replace=False)
@@ -103,6 +129,22 @@ def test_random_voxels_and_random_rays_agree_for_every_stack_size(structure):
         lattice_agreement = assert_agrees(grid, origins[lattice], dirs[lattice], 0.0, tmax[lattice],
                                           voxel[lattice], t[lattice], rare=False)
         assert lattice_agreement.sliver > 0
+
+
+@pytest.mark.parametrize("structure", STRUCTURES)
+def test_loop_variants_trace_given_rays_like_the_default_for_every_stack_size(structure):
+    # A one-entry stack restarts often: while-while's descent and persistent threads' loop go through restarts.
+    grid = random_grid(7, n=3000)
+    tracer = Tracer(build_tree(grid, structure))
+    origins, dirs = random_rays(7, grid.dims, n=3000)
+    tmax = np.where(np.arange(len(dirs)) % 3 == 0, np.float32(12.0), np.float32(np.inf))
+    for stack_size in (1, 8):
+        base = tracer.trace_rays(origins, dirs, 0.0, tmax, stack_size=stack_size, counters=True)
+        assert stack_size > 1 or base[2][:, 6].sum() > 0, "a one-entry stack should have to restart"
+        for loop in LOOPS[1:]:
+            got = tracer.trace_rays(origins, dirs, 0.0, tmax, stack_size=stack_size, counters=True, loop=loop)
+            for a, b in zip(got, base):
+                np.testing.assert_array_equal(a, b, err_msg=f"{loop}, stack of {stack_size}")
 
 
 def test_kd_empty_leaves_trace_like_the_dda_for_every_stack_size():

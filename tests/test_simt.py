@@ -17,7 +17,7 @@ from traversal.traces import CHUNK, LaneTraces, chunks_needed
 from accel.util.errors import InputError
 from accel.builders.trees import build_tree
 from traversal.camera import make_view
-from traversal.cfg import kernel_cfg
+from traversal.cfg import LOOPS, kernel_cfg
 from traversal.rays import pixel_of
 from traversal.tracer import COUNTER_NAMES, TILE, Tracer
 
@@ -678,6 +678,38 @@ def test_a_simulated_frame_writes_datasets_pandas_reads(room, tmp_path):
     meta = pq.read_schema(part).metadata
     assert json.loads(meta[b"voxtrace.format"]) == "warp_steps"
     assert json.loads(meta[b"voxtrace.format_version"]) == VERSION
+
+
+@pytest.mark.parametrize("loop", LOOPS)
+def test_every_loop_variant_simulates_a_frame_issuing_every_event_once(room, tmp_path, loop):
+    widths = [1, 16, 64, 128]
+    rows = simulate_frame(room, "bvh", "ao", widths, out=tmp_path, spp=3, image=(24, 16), batch_items=128,
+                          step_datasets=True, loop=loop)
+    cfg = kernel_cfg(loop)
+    assert columns(tmp_path / "cfg")["name"].tolist() == list(cfg.names)
+    steps = columns(tmp_path / "warp_steps")
+    for row in rows:
+        assert row["loop"] == loop and row["weights"] == "gfx701"
+        mine = steps["width"] == row["width"]
+        # Whichever lane the replay dealt an event to, it is issued once.
+        assert steps["active"][mine].sum() == row["events"] == sum(row["block_lanes"])
+        assert mine.sum() == row["steps"]
+    # Every ray (3 per pixel with a primary hit) started once, in every variant; with persistent threads each
+    # lane also fetched once more than it took rays, finding the queue empty.
+    view = make_view(room.scene, room.grid.grid_to_world, room.grid.dims, 24, 16)
+    primary = Tracer(build_tree(room.grid, "bvh")).trace(view, "primary", repeats=0).primary_voxel
+    n_rays = 3 * int((primary[:, 0] >= 0).sum())
+    for row in rows:
+        assert row["block_lanes"][cfg.block("sample")] == n_rays
+        if "fetch" in cfg.names:
+            assert row["block_lanes"][cfg.block("fetch")] == n_rays + row["lanes"]
+    assert rows[0]["efficiency"] == 1.0
+
+
+def test_persistent_threads_need_widths_that_tile_the_work_group_before_anything_is_traced(room, tmp_path):
+    with pytest.raises(InputError, match="SIMD width 48: persistent threads share a work-group's queue of 64"):
+        simulate_frame(room, "bvh", "ao", [32, 48], out=tmp_path, spp=2, image=(8, 8), loop="persistent")
+    assert not any(tmp_path.iterdir())
 
 
 def columns(path):
