@@ -85,7 +85,7 @@ def settings_key(study):
     """Digest of what a cell depends on: the study's settings and :func:`code_digest`."""
     keys = {"image": study.image, "samples": study.samples, "simd": study.simd, "presets": study.presets,
             "device": study.device, "stack": study.stack, "seed": study.seed, "repeats": study.repeats,
-            "step_datasets": study.step_datasets, "code": code_digest()}
+            "step_datasets": study.step_datasets, "loop": study.loop, "code": code_digest()}
     return hashlib.sha256(json.dumps(keys, sort_keys=True).encode()).hexdigest()[:16]
 
 

@@ -15,7 +15,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from accel.util.atomic import atomic_path
-from traversal.cfg import kernel_cfg
+from traversal.cfg import kernel_cfg, loop_doc
 from traversal.ray_types import DEFAULT_SPP
 
 from .cells import git_commit, read_cells, scene_name, settings_key, study_keys
@@ -103,7 +103,7 @@ def _model(study, cells):
     return ["## Model", "\n".join([
         "- Control flow and reconvergence points: `traversal/kernels/cfg.toml`, the graph of the kernels as clang "
         "compiles them (edges and immediate post-dominators checked against the -O2 LLVM IR of every structure "
-        "and pass by `tests/test_compiled.py`).",
+        f"and pass by `tests/test_compiled.py`); loop variant `{study.loop}`: {loop_doc(study.loop)}.",
         f"- Instruction weights: {_weight_tables(cells)}, counted per block in the kernels compiled for the "
         "preset's target, each ray type in the kernel it runs (`voxtrace weights`, `traversal/weights.py`).",
         f"- Warps and caches: preset `{p.name}`: {p.compute_units} compute units of up to {p.resident_warps} "
@@ -121,7 +121,7 @@ def _block_steps(study, cells):
     index = {(c["job"]["structure"], c["job"]["rays"]): c["summary"][0] for c in cells
              if c["job"]["resolution"] == res and c["scene_name"] == scene}
     cols = [(s, r) for s in study.structures for r in study.rays if (s, r) in index]
-    names = kernel_cfg().names
+    names = kernel_cfg(study.loop).names
     rows = [[name] + [f"{index[k]['block_steps'][b]:,}" for k in cols] for b, name in enumerate(names)]
     rows.append(["warps"] + [f"{-(-index[k]['lanes'] // study.hardware_width):,}" for k in cols])
     return [f"## Warp steps per block at W = {study.hardware_width}",

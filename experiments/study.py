@@ -7,7 +7,9 @@ Keys (all required but ``description``, ``device``, ``stack``, ``seed`` and
 height]), ``simd`` (widths), ``hardware_width`` (the width of the coherency
 table; one of ``simd``), ``presets`` (cache presets), ``device`` (OpenCL
 device name; default PoCL's CPU), ``stack``, ``seed``, ``repeats``, ``step_datasets`` (true: also write
-the per-step ``warp_steps`` dataset, which is as large as the simulation; default false).
+the per-step ``warp_steps`` dataset, which is as large as the simulation; default false), ``loop`` (the
+kernels' loop variant, :data:`traversal.cfg.LOOPS`; default if-if: one variant per study, so compare
+variants with a study per variant).
 """
 
 import tomllib
@@ -19,6 +21,8 @@ from accel.scenes.description import load_scene
 from accel.builders.trees import STRUCTURES
 from accel.voxels.voxelize import check_resolution
 from simt.presets import PRESETS
+from simt.run import check_loop_widths
+from traversal.cfg import DEFAULT_LOOP
 from traversal.ray_types import RAY_TYPES
 
 STUDIES_DIR = Path(__file__).parent / "studies"
@@ -44,6 +48,7 @@ class Study:
     seed: int
     repeats: int
     step_datasets: bool
+    loop: str
     source: str
     text: str
 
@@ -51,9 +56,10 @@ class Study:
 _FIELDS = {
     "name": str, "description": str, "scenes": list, "resolutions": list, "structures": list, "rays": list,
     "samples": int, "image": list, "simd": list, "hardware_width": int, "presets": list, "device": str,
-    "stack": int, "seed": int, "repeats": int, "step_datasets": bool,
+    "stack": int, "seed": int, "repeats": int, "step_datasets": bool, "loop": str,
 }
-_OPTIONAL = {"description": "", "device": "", "stack": 8, "seed": 0, "repeats": 3, "step_datasets": False}
+_OPTIONAL = {"description": "", "device": "", "stack": 8, "seed": 0, "repeats": 3, "step_datasets": False,
+             "loop": DEFAULT_LOOP}
 
 
 def _fail(path, field, message):
@@ -156,6 +162,10 @@ def load_study(spec, scenes=None):
         _fail(path, "image", f"expected [width, height], got {data['image']!r}")
     for key, low, high in (("samples", 1, 1024), ("stack", 1, 64), ("repeats", 1, 100), ("seed", 0, 2**32 - 1)):
         _ints(path, key, [data[key]], low, high)
+    try:
+        check_loop_widths(data["loop"], simd)
+    except InputError as err:
+        _fail(path, "loop", str(err))
     return Study(
         name=data["name"], description=data["description"], scenes=tuple(data["scenes"]),
         resolutions=tuple(sorted(data["resolutions"])), structures=_choices(path, "structures", data["structures"],
@@ -164,5 +174,5 @@ def load_study(spec, scenes=None):
         simd=tuple(sorted(set(simd))), hardware_width=data["hardware_width"],
         presets=_choices(path, "presets", data["presets"], tuple(PRESETS)), device=data["device"],
         stack=data["stack"], seed=data["seed"], repeats=data["repeats"], step_datasets=data["step_datasets"],
-        source=_source(spec, path), text=text,
+        loop=data["loop"], source=_source(spec, path), text=text,
     )

@@ -86,7 +86,8 @@ def run_job(job, study, out, cache, key):
     tracer = cache.tracer(job)
     view = make_view(src.scene, src.grid.grid_to_world, src.grid.dims, *study.image)
     spp = samples_for(job.rays, study.samples)
-    timed = tracer.trace(view, job.rays, spp=spp, stack_size=study.stack, seed=study.seed, repeats=study.repeats)
+    timed = tracer.trace(view, job.rays, spp=spp, stack_size=study.stack, seed=study.seed, repeats=study.repeats,
+                         loop=study.loop)
     if job.structure == study.structures[0]:
         save_image(timed, Path(out, "renders", f"{src.name}-{job.resolution}-{job.rays}.png"))
     # A folder of its own: jobs on other workers write theirs beside it at the same time.
@@ -98,7 +99,7 @@ def run_job(job, study, out, cache, key):
         label = f"{src.name} {job.resolution} {job.structure} {job.rays}"
         rows = simulate_frame(src, job.structure, job.rays, study.simd, preset=preset,
                               out=scratch if i == 0 else None, spp=spp, stack_size=study.stack, seed=study.seed,
-                              image=study.image, tracer=tracer, step_datasets=study.step_datasets,
+                              image=study.image, tracer=tracer, step_datasets=study.step_datasets, loop=study.loop,
                               progress=lambda done, total: cache.status(f"{label}: simulated {done / total:.0%}"))
         for row in rows:
             summaries.setdefault(row["width"], []).append(row)

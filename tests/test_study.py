@@ -9,6 +9,7 @@ from accel.util.errors import InputError
 from experiments.cli import main
 from experiments.study import STUDIES_DIR, load_study
 from experiments.cells import cell_path, study_jobs
+from traversal.cfg import kernel_cfg
 
 TINY = """
 name = "tiny"
@@ -47,6 +48,8 @@ def test_shipped_studies_are_valid():
     ('scenes = ["missing/scene.toml"]', "scenes:"),
     ('hardware_width = 32', "hardware_width: 32 is not one of simd"),
     ('resolutions = [0]', "resolutions:"),
+    ('loop = "whilst"', "loop: unknown loop variant 'whilst'"),
+    ('simd = [8, 48, 64]\nloop = "persistent"', "loop: SIMD width 48: persistent threads share"),
 ])
 def test_a_bad_study_is_rejected_before_anything_runs(tmp_path, change, message):
     key = change.split(" =")[0]
@@ -57,6 +60,19 @@ def test_a_bad_study_is_rejected_before_anything_runs(tmp_path, change, message)
     out = tmp_path / "out"
     assert main(["run", str(path), "-o", str(out), "--quiet"]) == 2
     assert not out.exists()
+
+
+def test_a_study_runs_its_loop_variant(tmp_path):
+    path = write(tmp_path, TINY.replace('rays = ["primary", "ao"]', 'rays = ["ao"]') + 'loop = "while-while"\n')
+    out = tmp_path / "out"
+    assert main(["run", str(path), "-o", str(out), "--quiet"]) == 0
+    study = load_study(str(path))
+    assert study.loop == "while-while"
+    for job in study_jobs(study):
+        cell = json.loads(cell_path(out, job, 64).read_text())
+        assert [row["loop"] for row in cell["summary"]] == ["while-while"]
+        assert len(cell["summary"][0]["block_steps"]) == len(kernel_cfg("while-while").names)
+    assert "loop variant `while-while`" in (out / "REPORT.md").read_text()
 
 
 def test_run_writes_the_report_and_resumes(tmp_path, capsys):
