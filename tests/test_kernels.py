@@ -218,13 +218,15 @@ def test_pixels_with_no_primary_hit_trace_no_secondary_rays(scene, tracers):
     assert np.all(result.voxel[missed, 3] == 0) and np.all(result.voxel[~missed, 3] == 1)
 
 
+@pytest.mark.parametrize("loop", [LOOPS[0], "persistent"])
 @pytest.mark.parametrize("rays", ["primary", "shadow", "soft", "ao"])
-def test_host_regenerates_the_kernels_rays_bit_for_bit(rays):
+def test_host_regenerates_the_kernels_rays_bit_for_bit(rays, loop):
+    # Persistent threads make each ray from their work-group's queue, not from their own pixel.
     src = resolve_scene("builtin:room", 64)
     tracer = Tracer(build_tree(src.grid, "octree"))
     view = make_view(src.scene, src.grid.grid_to_world, src.grid.dims, 40, 24)
     result = tracer.trace(view, rays, spp=SPP if rays in ("soft", "ao") else None, repeats=0, seed=11,
-                          store_rays=True)
+                          store_rays=True, loop=loop)
     if rays == "primary":
         dirs, tmax = camera_rays(view), np.inf
         origins = np.broadcast_to(view.eye, dirs.shape)

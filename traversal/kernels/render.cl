@@ -109,8 +109,9 @@ inline void vx_store_counters(__global int *c, size_t slot, const VxHit *h)
  * would (simt/warps.py), whichever work-items traced them.
  *
  * queue[0] counts the items, queue[1] the rays taken; a kernel declares it
- * with its items at kernel scope, where OpenCL C 1.2 puts __local
- * variables. */
+ * with its items (VX_TILE_ITEMS of them: one per work-item of the launch's
+ * work-groups, traversal/tracer.py) at kernel scope, where OpenCL C 1.2 puts
+ * __local variables. */
 inline void vx_queue_open(volatile __local uint *queue)
 {
     if (get_local_id(0) == 0)
@@ -127,8 +128,9 @@ inline uint vx_fetch(volatile __local uint *queue VX_TRACE_PARAM)
 }
 
 /* The persistent loop over rays 0 .. total-1 of the queue.  MAKE_RAY(k) sets
- * the ray r of queue position k and its output slot; STORE_RESULT() stores
- * the ray's hit, best, at slot. */
+ * the ray r of queue position k and its output slot (and stores the ray,
+ * where the kernel does); STORE_RESULT() stores the ray's hit, best, at
+ * slot. */
 #define VX_PERSISTENT_LOOP(total, MAKE_RAY, STORE_RESULT) \
     do { \
         VxRay r; \
@@ -148,7 +150,6 @@ inline uint vx_fetch(volatile __local uint *queue VX_TRACE_PARAM)
                 if (k < (total)) { \
                     VX_EVENT(VX_BLOCK_SAMPLE); \
                     MAKE_RAY(k); \
-                    VX_STORE_RAY(slot, r); \
                     active = vx_start(root, root_lo.xyz, root_hi.xyz, &r, &best, &stack, &tlo, &last_exit, &t, \
                                       &cur VX_TRACE_ARG); \
                     ended = !active; \
@@ -237,7 +238,8 @@ __kernel void vx_primary(VX_SCENE_ARGS, __global int4 *out_voxel, __global float
 #define VX_MAKE(k) \
     int2 q = vx_pixel_of(items[k], width); \
     slot = (size_t)q.y * width + (size_t)q.x; \
-    r = vx_camera_ray(q, width, height, eye, cam_u, cam_v, cam_w)
+    r = vx_camera_ray(q, width, height, eye, cam_u, cam_v, cam_w); \
+    VX_STORE_RAY(slot, r)
 #define VX_STORE() VX_STORE_RESULT(slot, best, VX_FACE(r, best))
     VX_PERSISTENT_LOOP(queue[0], VX_MAKE, VX_STORE);
 #undef VX_MAKE
@@ -339,7 +341,7 @@ __kernel void vx_secondary(VX_SCENE_ARGS, __global const int4 *prim_voxel, __glo
         uint q = atomic_inc(&queue[0]);
         items[q] = (uint)p;
         item_origin[q] = (float4)(origin, as_float(prim.w));
-    }
+    }  /* prim.x >= 0: the work-item's own pixel is queued, not traced by it */
     barrier(CLK_LOCAL_MEM_FENCE);
     uint n = queue[0];
 #define VX_MAKE(k) \
@@ -347,7 +349,8 @@ __kernel void vx_secondary(VX_SCENE_ARGS, __global const int4 *prim_voxel, __glo
     int face = as_int(item_origin[item].w), s = (int)((k) / n); \
     slot = items[item] * VX_SPP + s; \
     r = vx_secondary_ray(item_origin[item].xyz, face >> 1, (face & 1) ? -1.0f : 1.0f, s, items[item], light, \
-                         edge_u, edge_v, ao_length, seed)
+                         edge_u, edge_v, ao_length, seed); \
+    VX_STORE_RAY(slot, r)
 #define VX_STORE() VX_STORE_RESULT(slot, best, 1)
     VX_PERSISTENT_LOOP(n * VX_SPP, VX_MAKE, VX_STORE);
 #undef VX_MAKE
