@@ -3,9 +3,9 @@
 Each loop variant (:data:`LOOPS`, a compile-time option of the kernels) has
 its own graph, :func:`kernel_cfg` ``(loop)``: ``cfg.toml`` gives every block
 once, with the parts of the variants it belongs to, and every edge once,
-shared by all variants or by the variants made of one part; a variant's
-block ids number its own blocks in the file's order, so the default
-variant's ids do not depend on the others.
+shared by all variants, by the variants made of one part, or by those made
+of two (``[[joint]]``); a variant's block ids number its own blocks in the
+file's order, so the default variant's ids do not depend on the others.
 
 ``EXIT`` is a virtual block after the ``exit`` block (id ``len(blocks)``):
 a lane whose trace has ended is there.  Immediate post-dominators are
