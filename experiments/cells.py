@@ -1,7 +1,10 @@
 """A study's cells: jobs, where their files live, the key that says which code and settings made them.
 
-A *job* is one (scene, resolution, structure, ray type); it leaves one *cell*
-per SIMD width, ``cells/scene=S/resolution=N/structure=X/rays=R/width=W.json``.
+A *job* is one (scene, resolution, structure, ray type), and lane map where
+the study has a lane-map axis (``lane_maps`` other than the default alone);
+it leaves one *cell* per SIMD width,
+``cells/scene=S/resolution=N/structure=X/rays=R[/lane_map=L]/width=W.json``.
+A study of the default lane map alone keeps the paths without ``lane_map``.
 A cell is used again only if its settings key matches the study's, and the
 key covers the code as well as the study's settings, so that a resumed study
 never mixes cells made by different kernels, graphs, weights or builders.
@@ -12,94 +15,54 @@ other.
 
 import hashlib
 import json
-import subprocess
 from dataclasses import asdict, dataclass
-from functools import lru_cache
 from pathlib import Path
+
+from experiments.code_version import code_digest
+from simt.datasets import run_partition
+from traversal.lane_maps import DEFAULT_LANE_MAP
 
 CELL_VERSION = 2
 
-_ROOT = Path(__file__).resolve().parent.parent
-
-CODE_PACKAGES = ("accel", "traversal", "simt", "experiments/sweep.py", "experiments/scene_input.py",
-                 "experiments/study_files.py")
-"""Packages and files whose code decides a cell's numbers: builders and layouts, kernels, ``cfg.toml`` and the
-weight tables, the simulator and its presets, and how a study's jobs call them."""
-
-_CODE_SUFFIXES = {".py", ".h", ".cl", ".toml"}
-
-
 @dataclass(frozen=True)
 class Job:
+    """One frame of a study; ``lane_map`` None: the study has no lane-map axis (the default map, not in paths)."""
+
     scene: str
     resolution: int
     structure: str
     rays: str
+    lane_map: str = None
+
+    @property
+    def lanes(self):
+        """The name of the lane map the job runs with."""
+        return self.lane_map or DEFAULT_LANE_MAP
+
+
+def study_lane_maps(study):
+    """The ``lane_map`` values of the study's jobs: (None,) where it has the default map alone."""
+    return (None,) if tuple(study.lane_maps) == (DEFAULT_LANE_MAP,) else tuple(study.lane_maps)
+
+
+def cell_lane_map(cell):
+    """The lane map a cell was made with (cells of studies without the axis name none: the default)."""
+    return cell["job"].get("lane_map") or DEFAULT_LANE_MAP
 
 
 def study_jobs(study):
-    """All jobs, smallest resolution first (so a long study shows results early)."""
-    return [Job(s, r, x, k) for r in study.resolutions for s in study.scenes for x in study.structures
-            for k in study.rays]
-
-
-BUILDER_PACKAGES = ("accel/builders", "accel/voxels")
-"""Folders whose files decide the bytes of a voxel or tree file made from a mesh: the builder version of a
-study's cached files (:mod:`experiments.study_files`)."""
-
-
-def _source_digest(root, packages):
-    h = hashlib.sha256()
-    for package in packages:
-        top = Path(root, package)
-        for path in [top] if top.is_file() else sorted(top.rglob("*")):
-            if path.suffix in _CODE_SUFFIXES and "__pycache__" not in path.parts:
-                h.update(path.relative_to(root).as_posix().encode() + b"\0")
-                h.update(path.read_bytes() + b"\0")
-    return h.hexdigest()[:16]
-
-
-@lru_cache(maxsize=4)
-def code_digest(root=_ROOT):
-    """Digest of every source file of :data:`CODE_PACKAGES` under ``root``, by path and content.
-
-    Deliberately wide: any change to a kernel, the control-flow graph, a
-    weight table, a builder or the simulator makes the cells again, where a
-    hand-kept version number would be forgotten sooner or later.  The report
-    and the command line are left out: they do not change a cell's numbers.
-    """
-    return _source_digest(root, CODE_PACKAGES)
-
-
-@lru_cache(maxsize=4)
-def builder_version(root=_ROOT):
-    """Digest of the source files of :data:`BUILDER_PACKAGES` under ``root``, as :func:`code_digest` makes it.
-
-    Narrower than :func:`code_digest`: a change to a kernel or the simulator
-    makes the cells again but keeps the voxel and tree files.
-    """
-    return _source_digest(root, BUILDER_PACKAGES)
+    """All jobs, smallest resolution first (so a long study shows results early); a job's lane maps one
+    after the other (they share its tracer)."""
+    return [Job(s, r, x, k, m) for r in study.resolutions for s in study.scenes for x in study.structures
+            for k in study.rays for m in study_lane_maps(study)]
 
 
 def settings_key(study):
     """Digest of what a cell depends on: the study's settings and :func:`code_digest`."""
     keys = {"image": study.image, "samples": study.samples, "simd": study.simd, "presets": study.presets,
             "device": study.device, "stack": study.stack, "seed": study.seed, "repeats": study.repeats,
-            "step_datasets": study.step_datasets, "loop": study.loop, "code": code_digest()}
+            "step_datasets": study.step_datasets, "sample": study.sample, "loop": study.loop, "code": code_digest()}
     return hashlib.sha256(json.dumps(keys, sort_keys=True).encode()).hexdigest()[:16]
-
-
-def git_commit():
-    """The commit of the checkout the code runs from, with ``+dirty`` where the code packages differ from it;
-    None outside a git checkout."""
-    def git(*args):
-        return subprocess.run(["git", *args], capture_output=True, text=True, check=True, cwd=_ROOT).stdout.strip()
-
-    try:
-        commit = git("rev-parse", "HEAD")
-        return commit + "+dirty" if git("status", "--porcelain", "--", *CODE_PACKAGES) else commit
-    except (OSError, subprocess.CalledProcessError):
-        return None
 
 
 def scene_name(spec):
@@ -108,9 +71,9 @@ def scene_name(spec):
 
 
 def partition(job, src_name=None):
-    """The Hive partition folders of a job's datasets and cells."""
-    return (f"scene={src_name or scene_name(job.scene)}", f"resolution={job.resolution}",
-            f"structure={job.structure}", f"rays={job.rays}")
+    """The Hive partition folders of a job's datasets and cells (:func:`simt.datasets.run_partition`)."""
+    return run_partition(src_name or scene_name(job.scene), job.resolution, job.structure, job.rays,
+                         job.lane_map).parts
 
 
 def cell_path(out, job, width):

@@ -62,6 +62,16 @@ SIMD = _ranged(1, 1024, "SIMD width")
 PIXELS = _ranged(1, 16384, "image size")
 
 
+def _fraction(text):
+    """An argparse type: a fraction in (0, 1] (``--sample``)."""
+    from simt.sampling import check_sample
+
+    try:
+        return check_sample(float(text), name="")
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a fraction in (0, 1], got {text!r}") from None
+
+
 def _image(args):
     """The --width/--height pair for the frame commands; None keeps the scene camera's size."""
     if args.width is None and args.height is None:
@@ -122,7 +132,7 @@ def cmd_bench_trace(args):
     from experiments.bench_trace import run_trace_benchmark
 
     run_trace_benchmark(args.scene, args.res, args.width, args.height, args.spp, args.repeats, args.device,
-                        args.scenes)
+                        args.scenes, lane_map=args.lane_map)
 
 
 def cmd_bench_simulate(args):
@@ -146,6 +156,7 @@ def cmd_render(args):
     from experiments.scene_input import resolve_scene
     from traversal.camera import make_view
     from accel.util.atomic import atomic_dir
+    from traversal.lane_maps import DEFAULT_LANE_MAP
     from traversal.outputs import check_finite, save_image, save_json, save_rays
     from traversal.tracer import Tracer
 
@@ -157,7 +168,7 @@ def cmd_render(args):
     tracer = Tracer(tree, args.device)
     view = make_view(src.scene, src.grid_to_world, src.dims, args.width, args.height)
     result = tracer.trace(view, args.rays, spp=args.spp, stack_size=args.stack, seed=args.seed,
-                          repeats=args.repeats, loop=args.loop)
+                          repeats=args.repeats, loop=args.loop, lane_map=args.lane_map or DEFAULT_LANE_MAP)
     check_finite(result, src.scene.source)
     out = Path(args.output)
     seconds = result.median_seconds
@@ -165,7 +176,8 @@ def cmd_render(args):
         "scene": src.name, "source": src.scene.source, "resolution": src.resolution,
         "voxels": src.voxels, "structure": structure, "rays": args.rays,
         "width": view.width, "height": view.height, "spp": result.options.spp, "stack_size": args.stack,
-        "loop": args.loop, "seed": args.seed, "device": tracer.device_info.label, "compute_units": tracer.device_info.compute_units,
+        "loop": args.loop, "seed": args.seed, "lane_map": result.options.lane_map, "device": tracer.device_info.label,
+        "compute_units": tracer.device_info.compute_units,
         "build_options": result.options.defines(), "timed_pass": "primary" if args.rays == "primary" else "secondary",
         "rays_traced": result.n_rays, "seconds": result.seconds, "median_seconds": seconds,
         "rays_per_second": result.n_rays / seconds if seconds > 0 else None, "tree": tree.stats,
@@ -185,15 +197,24 @@ def cmd_simulate(args):
 
     from experiments.scene_input import resolve_scene
     from simt.datasets import run_scratch
-    from simt.run import check_lane_events, check_loop_widths, simulate_frame
+    from simt.presets import get_preset
+    from simt.run import check_lane_events, check_loop_widths, check_repack, simulate_frame
+    from simt.sampling import check_sample_widths, half_width
+    from traversal.lane_maps import get_lane_map
 
     from accel.util.atomic import folder_lock
 
     check_lane_events(args.lane_events)
     _check_spp(args)
-    widths = sorted(set(args.simd or [64]))
-    check_loop_widths(args.loop, widths)
+    if args.repack_policy and args.repack is None:
+        raise InputError("--repack-policy needs --repack P (warps per pool)")
+    check_repack(args.repack, args.repack_policy or "dwf", args.lane_events, args.steps, args.sample, args.loop)
     check_output_dir(args.output)
+    widths = sorted(set(args.simd or [64]))
+    group = get_lane_map(args.lane_map).group_items
+    check_loop_widths(args.loop, widths, group)
+    if args.sample < 1:
+        check_sample_widths(widths, get_preset(args.preset), group)
     src = resolve_scene(args.scene, args.res, args.scenes, args.seed, args.tree_scene)
     structure = _structure(args, src)
     image = _image(args)
@@ -204,19 +225,37 @@ def cmd_simulate(args):
         bar.update(done - bar.n)
 
     with folder_lock(args.output), run_scratch(args.output, src.name, src.resolution, structure,
-                                               args.rays) as scratch:
+                                               args.rays, args.lane_map) as scratch:
         rows = simulate_frame(src, structure, args.rays, widths, preset=args.preset, out=scratch,
                               spp=args.spp, stack_size=args.stack, seed=args.seed, image=image, device=args.device,
                               lane_events=args.lane_events, weights=args.weights, progress=progress,
-                              step_datasets=args.steps, loop=args.loop)
+                              step_datasets=args.steps, loop=args.loop, lane_map=args.lane_map, sample=args.sample,
+                              repack=args.repack, repack_policy=args.repack_policy or "dwf")
     bar.close()
-    print(f"loop: {args.loop}; weights: {rows[0]['weights']}")
-    print(f"{'width':>5s} {'efficiency':>10s} {'unweighted':>10s} {'loop':>7s} {'steps':>10s} {'L1 hit':>7s} "
-          f"{'L2 hit':>7s} {'lines/req':>9s} {'occupancy':>9s}")
-    for r in rows:
-        print(f"{r['width']:5d} {r['efficiency']:10.3f} {r['efficiency_unweighted']:10.3f} {r['efficiency_loop']:7.3f} "
-              f"{r['steps']:10d} {r['l1_hit_rate']:7.3f} {r['l2_hit_rate']:7.3f} {r['lines_per_request']:9.2f} "
-              f"{r['occupancy']:9.3f}")
+    print(f"loop: {args.loop}; lane map: {rows[0]['lane_map']}; weights: {rows[0]['weights']}")
+    sampled = rows[0]["windows_sampled"] < rows[0]["windows"]
+    if sampled:
+        print(f"sampled {rows[0]['windows_sampled']} of {rows[0]['windows']} dispatch windows "
+              f"({rows[0]['window_items']} work-items each); ± the 95 % interval")
+
+    def cell(r, key, digits):
+        if not sampled or key + "_ci" not in r:
+            return f"{r[key]:.{digits}f}" if digits is not None else f"{r[key]}"
+        return f"{r[key]:.{digits}f}±{half_width(r[key], r[key + '_ci']):.{digits}f}"
+
+    cols = [("efficiency", "efficiency", 3), ("unweighted", "efficiency_unweighted", 3), ("loop", "efficiency_loop", 3),
+            ("steps", "steps", None), ("L1 hit", "l1_hit_rate", 3), ("L2 hit", "l2_hit_rate", 3),
+            ("lines/req", "lines_per_request", 2), ("occupancy", "occupancy", 3)]
+    table = [[str(r["width"])] + [cell(r, key, digits) for _, key, digits in cols] for r in rows]
+    header = ["width"] + [name for name, _, _ in cols]
+    size = [max(len(v) for v in column) for column in zip(header, *table)]
+    for line in [header] + table:
+        print(" ".join(f"{v:>{n}s}" for v, n in zip(line, size)))
+    if args.repack is not None:
+        print(f"re-packing ({rows[0]['repack_policy']}, pools of {args.repack} warps; no cache model):")
+        print(f"{'width':>5s} {'regroups':>10s} {'lanes moved':>12s}")
+        for r in rows:
+            print(f"{r['width']:5d} {r['regroups']:10d} {r['lanes_moved']:12d}")
     print(f"-> {display(args.output)}")
 
 
@@ -233,10 +272,25 @@ def cmd_run(args):
         from experiments.estimate import format_plan, plan
 
         # Reads the cells only: no lock, no manifest, no folder made.
-        print(format_plan(study, display(out), plan(study, out, args.scenes)))
+        planned = plan(study, out, args.scenes)
+        calibration = None
+        if args.calibrate and any(p.seconds is None for p in planned):
+            from experiments.estimate import calibrate
+
+            calibration = calibrate(study, args.scenes)
+        print(format_plan(study, display(out), planned, calibration))
         return
+    if args.calibrate:
+        raise InputError("--calibrate goes with --dry-run")
     check_output_dir(out)
     run_study(study, out, scenes=args.scenes, quiet=args.quiet, cluster=cluster)
+
+
+def cmd_beyond(args):
+    from experiments.beyond import run_beyond
+
+    check_output_dir(args.output)
+    run_beyond(args.output, scenes=args.scenes, sections=args.section, scene_names=args.scene, quiet=args.quiet)
 
 
 def cmd_validate(args):
@@ -256,7 +310,8 @@ def cmd_validate(args):
     report = run_validate(src, structures, args.rays or ["primary", "ao"],
                           args.output, device=args.device, spp=args.spp, stack_size=args.stack, seed=args.seed,
                           image=image, simd=args.simd, preset=args.preset, profile=args.profile,
-                          profile_format=args.profile_format, repeats=args.repeats, backend=args.backend)
+                          profile_format=args.profile_format, repeats=args.repeats, backend=args.backend,
+                          lane_map=args.lane_map)
     print(f"device {report['device']}, W = {report['width']}, preset {report['preset']}")
     print(f"probe: {report['probe'] or 'not available'} ({report['probe_note']})")
     for run in report["runs"]:
@@ -314,8 +369,16 @@ LOOP_HELP = ("kernel loop variant: the traversal loop (if-if, while-while), with
 SCENES_HELP = "folder holding scene meshes (default: $VOXTRACE_SCENES, then ../shared/scenes)"
 
 
+def _lane_map_option(p):
+    from traversal.lane_maps import DEFAULT_LANE_MAP, LANE_MAPS
+
+    p.add_argument("--lane-map", choices=list(LANE_MAPS),
+                   help=f"which pixel each work-item traces, so which pixels share a warp (default "
+                        f"{DEFAULT_LANE_MAP}: 8x8 Morton tiles; traversal/lane_maps.py)")
+
+
 def _frame_options(p):
-    """The options of the commands that trace a frame: scene, image, kernel build and device."""
+    """The options of the commands that trace a frame: scene, image, kernel build, lane map and device."""
     from traversal.devices import DEVICE_ENV
 
     p.add_argument("--res", type=RES, help="voxelisation resolution (default: the scene's first)")
@@ -324,6 +387,7 @@ def _frame_options(p):
     p.add_argument("--spp", type=SPP, help="rays per pixel of soft shadows and AO, 1..1024 (default 36)")
     p.add_argument("--stack", type=STACK, default=8, help="short-stack entries, 1..64 (default 8)")
     p.add_argument("--seed", type=SEED, default=0, help="seed of random rays and built-in scenes")
+    _lane_map_option(p)
     p.add_argument("--device", help=f"OpenCL device name (default: ${DEVICE_ENV}, then PoCL's CPU)")
     p.add_argument("--scenes", help=SCENES_HELP)
     p.add_argument("--scene", dest="tree_scene", metavar="SCENE",
@@ -334,6 +398,7 @@ def _frame_options(p):
 def _parser():
     from accel.builders.trees import STRUCTURES
     from simt.presets import PRESETS
+    from simt.repack import MAX_POOL, POLICIES
     from traversal.cfg import DEFAULT_LOOP, LOOPS
     from traversal.compiled import TARGETS
     from traversal.ray_types import RAY_TYPES
@@ -362,13 +427,14 @@ def _parser():
 
     bench = sub.add_parser("bench", help="benchmarks that print ratios against floors measured in the same run")
     bsub = bench.add_subparsers(dest="bench", required=True, metavar="BENCH")
-    bb = bsub.add_parser("build", help="voxeliser and builders against np.sort and trimesh")
-    bb.add_argument("--scene", default="builtin:courtyard")
-    bb.add_argument("--res", type=int, default=2048, help="resolution of the builder benchmark")
+    bb = bsub.add_parser("build", help="voxeliser and builders against np.sort and trimesh; peak memory per stage")
+    bb.add_argument("--scene", default="builtin:courtyard", help="scene or mesh file (default builtin:courtyard)")
+    bb.add_argument("--res", "--resolution", dest="res", type=RES, default=2048,
+                    help="resolution of the voxeliser and builder measurements (default 2048)")
     bb.add_argument("--min-voxels", type=int, default=5_000_000, help="refuse smaller benchmark scenes")
     bb.add_argument("--peer-res", type=int, default=256,
-                    help="resolution of the trimesh comparison (trimesh's voxeliser needs minutes and "
-                         "tens of GB beyond 512)")
+                    help="resolution of the trimesh comparison, 0 for none (trimesh's voxeliser needs minutes "
+                         "and tens of GB beyond 512)")
     bb.add_argument("--repeat", type=REPEATS, default=3, help="runs per measurement (the median is kept)")
     bb.add_argument("--scenes", help=scenes_help)
     bb.set_defaults(func=cmd_bench)
@@ -380,6 +446,7 @@ def _parser():
     bt.add_argument("--spp", type=int, default=8, help="rays per pixel of soft shadows and AO")
     bt.add_argument("--repeats", type=REPEATS, default=3)
     bt.add_argument("--device", help="OpenCL device name")
+    _lane_map_option(bt)
     bt.add_argument("--scenes", help=scenes_help)
     bt.set_defaults(func=cmd_bench_trace)
     bs = bsub.add_parser("simulate", help="traced-and-simulated time against the plain kernel; AO-frame memory")
@@ -413,10 +480,21 @@ def _parser():
     m.add_argument("--simd", type=SIMD, action="append", help="SIMD width, 1..1024 (repeat for several; default 64)")
     m.add_argument("--preset", default="gcn-w9100", choices=list(PRESETS), help="cache preset")
     m.add_argument("--steps", action="store_true", help="also write warp_steps, a row per warp step (large)")
-    m.add_argument("--lane-events", help="also write lane_events and cache_trace: all, 8x8 tile numbers (0,5,9), or a rate (0.1)")
+    m.add_argument("--lane-events", help="also write lane_events and cache_trace: all, work-group numbers (0,5,9; "
+                                         "8x8 tiles by default), or a rate (0.1)")
+    m.add_argument("--sample", type=_fraction, default=1.0, metavar="F",
+                   help="trace and simulate a seeded random fraction F in (0, 1] of the frame's dispatch windows and "
+                        "give every ratio a 95 %% interval (default 1: the whole frame; simt/sampling.py)")
     m.add_argument("--weights", help="TOML with [weights.STRUCTURE] (every ray type) or [weights.STRUCTURE.RAYS] "
                                      "tables overriding the block weights (default: the table of the preset's "
                                      "target, traversal/kernels/weights/)")
+    m.add_argument("--repack", type=_ranged(1, MAX_POOL, "re-packing pool"), metavar="P",
+                   help="re-pack rays at the traversal-loop head in pools of P warps (P = 1: no re-packing); "
+                        "runs no cache model")
+    m.add_argument("--repack-policy", choices=list(POLICIES),
+                   help="dwf: dynamic warp formation, partial warps regroup, lanes keep their SIMD slot (default); "
+                        "compact: the same, lanes take any slot; "
+                        "wavefront: every iteration, lanes compacted into any slot")
     _frame_options(m)
     m.add_argument("--quiet", action="store_true", help="no progress bar")
     m.add_argument("-o", "--output", required=True, help="output folder of the datasets")
@@ -429,11 +507,23 @@ def _parser():
     run.add_argument("--quiet", action="store_true", help="no progress bars or summary line")
     run.add_argument("--dry-run", action="store_true",
                      help="list the jobs still to run with their time estimated from the jobs done; write nothing")
+    run.add_argument("--calibrate", action="store_true",
+                     help="with --dry-run and no job done: time the jobs on the first scene at the smallest "
+                          "resolution and a 16th of the image, and estimate from that")
     run.add_argument("--cluster", metavar="local[:N]|tcp://HOST:PORT",
                      help="run the jobs as Dask tasks: on N worker processes of this machine (local: one per core) "
                           "or on the workers of a running dask scheduler (default: one after another in this "
                           "process)")
     run.set_defaults(func=cmd_run)
+
+    by = sub.add_parser("beyond", help="warp shapes, loop variants and re-packing across SIMD widths: "
+                                       "cells and a report (experiments/beyond.py)")
+    by.add_argument("-o", "--output", default="reports/beyond", help="output folder (default: reports/beyond)")
+    by.add_argument("--scenes", help=scenes_help)
+    by.add_argument("--section", action="append", help="only this section (repeat for several)")
+    by.add_argument("--scene", action="append", help="only this scene, by name (repeat for several)")
+    by.add_argument("--quiet", action="store_true", help="no progress lines")
+    by.set_defaults(func=cmd_beyond)
 
     va = sub.add_parser("validate", help="measured counters (probes, profiler files) beside the simulator")
     va.add_argument("scene", metavar="SCENE", help=SCENE_HELP)

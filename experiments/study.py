@@ -1,15 +1,19 @@
 """Study descriptions (TOML in ``experiments/studies/``), checked whole before anything runs.
 
-Keys (all required but ``description``, ``device``, ``stack``, ``seed`` and
-``repeats``): ``name``, ``scenes`` (scene specs, see
+Keys (all required but ``description``, ``device``, ``stack``, ``seed``,
+``repeats``, ``step_datasets``, ``lane_maps`` and ``sample``): ``name``, ``scenes`` (scene specs, see
 :func:`accel.scenes.description.load_scene`), ``resolutions``, ``structures``, ``rays``,
 ``samples`` (rays per pixel of soft shadows and AO), ``image`` ([width,
 height]), ``simd`` (widths), ``hardware_width`` (the width of the coherency
 table; one of ``simd``), ``presets`` (cache presets), ``device`` (OpenCL
 device name; default PoCL's CPU), ``stack``, ``seed``, ``repeats``, ``step_datasets`` (true: also write
-the per-step ``warp_steps`` dataset, which is as large as the simulation; default false), ``loop`` (the
-kernels' loop variant, :data:`traversal.cfg.LOOPS`; default if-if: one variant per study, so compare
-variants with a study per variant).
+the per-step ``warp_steps`` dataset, which is as large as the simulation; default false), ``lane_maps``
+(which pixels share a warp, :mod:`traversal.lane_maps`: an axis of the study, every job run with each;
+default ``["morton8"]``, the first the one of the tables that do not compare lane maps), ``sample``
+(the fraction in (0, 1] of each frame's dispatch windows that is traced and simulated,
+:mod:`simt.sampling`; default 1, the whole frame), and ``loop`` (the kernels' loop variant,
+:data:`traversal.cfg.LOOPS`; default if-if: one variant per study, so compare variants with a study per
+variant).
 """
 
 import tomllib
@@ -22,7 +26,9 @@ from accel.builders.trees import STRUCTURES
 from accel.voxels.voxelize import check_resolution
 from simt.presets import PRESETS
 from simt.run import check_loop_widths
+from simt.sampling import check_sample, check_sample_widths
 from traversal.cfg import DEFAULT_LOOP
+from traversal.lane_maps import DEFAULT_LANE_MAP, LANE_MAPS
 from traversal.ray_types import RAY_TYPES
 
 STUDIES_DIR = Path(__file__).parent / "studies"
@@ -48,18 +54,21 @@ class Study:
     seed: int
     repeats: int
     step_datasets: bool
+    sample: float
     loop: str
     source: str
     text: str
+    lane_maps: tuple = (DEFAULT_LANE_MAP,)
 
 
 _FIELDS = {
     "name": str, "description": str, "scenes": list, "resolutions": list, "structures": list, "rays": list,
     "samples": int, "image": list, "simd": list, "hardware_width": int, "presets": list, "device": str,
-    "stack": int, "seed": int, "repeats": int, "step_datasets": bool, "loop": str,
+    "stack": int, "seed": int, "repeats": int, "step_datasets": bool, "lane_maps": list, "sample": (int, float),
+    "loop": str,
 }
 _OPTIONAL = {"description": "", "device": "", "stack": 8, "seed": 0, "repeats": 3, "step_datasets": False,
-             "loop": DEFAULT_LOOP}
+             "lane_maps": [DEFAULT_LANE_MAP], "sample": 1.0, "loop": DEFAULT_LOOP}
 
 
 def _fail(path, field, message):
@@ -133,7 +142,8 @@ def load_study(spec, scenes=None):
                 continue
             _fail(path, key, "missing")
         if not isinstance(data[key], kind) or (kind is not bool and isinstance(data[key], bool)):
-            _fail(path, key, f"expected {kind.__name__}, got {type(data[key]).__name__} {data[key]!r}")
+            expected = kind.__name__ if isinstance(kind, type) else "a number"
+            _fail(path, key, f"expected {expected}, got {type(data[key]).__name__} {data[key]!r}")
     names = {}
     for spec_ in data["scenes"]:
         if not isinstance(spec_, str):
@@ -162,17 +172,34 @@ def load_study(spec, scenes=None):
         _fail(path, "image", f"expected [width, height], got {data['image']!r}")
     for key, low, high in (("samples", 1, 1024), ("stack", 1, 64), ("repeats", 1, 100), ("seed", 0, 2**32 - 1)):
         _ints(path, key, [data[key]], low, high)
+    lane_maps = _choices(path, "lane_maps", data["lane_maps"], tuple(LANE_MAPS))
+    if len(set(lane_maps)) != len(lane_maps):
+        _fail(path, "lane_maps", f"{list(lane_maps)} names a lane map twice")
     try:
-        check_loop_widths(data["loop"], simd)
+        check_sample(data["sample"], name="")
     except InputError as err:
-        _fail(path, "loop", str(err))
+        _fail(path, "sample", str(err))
+    presets = _choices(path, "presets", data["presets"], tuple(PRESETS))
+    if data["sample"] < 1:
+        for preset in presets:
+            for name in lane_maps:
+                try:
+                    check_sample_widths(simd, PRESETS[preset], LANE_MAPS[name].group_items)
+                except InputError as err:
+                    _fail(path, "simd", str(err))
+    for name in lane_maps:
+        try:
+            check_loop_widths(data["loop"], simd, LANE_MAPS[name].group_items)
+        except InputError as err:
+            _fail(path, "loop", str(err))
     return Study(
         name=data["name"], description=data["description"], scenes=tuple(data["scenes"]),
         resolutions=tuple(sorted(data["resolutions"])), structures=_choices(path, "structures", data["structures"],
                                                                              STRUCTURES),
         rays=_choices(path, "rays", data["rays"], RAY_TYPES), samples=data["samples"], image=image,
         simd=tuple(sorted(set(simd))), hardware_width=data["hardware_width"],
-        presets=_choices(path, "presets", data["presets"], tuple(PRESETS)), device=data["device"],
-        stack=data["stack"], seed=data["seed"], repeats=data["repeats"], step_datasets=data["step_datasets"],
-        loop=data["loop"], source=_source(spec, path), text=text,
+        presets=presets, device=data["device"], stack=data["stack"], seed=data["seed"], repeats=data["repeats"],
+        step_datasets=data["step_datasets"], sample=float(data["sample"]), loop=data["loop"],
+        source=_source(spec, path), text=text,
+        lane_maps=lane_maps,
     )

@@ -37,7 +37,8 @@ from pathlib import Path
 from tqdm import tqdm
 
 from accel.util.atomic import atomic_path, folder_lock, replace_partitions
-from experiments.cells import (CELL_VERSION, cell_path, code_digest, git_commit, job_done, partition,
+from experiments.code_version import code_digest, git_commit
+from experiments.cells import (CELL_VERSION, cell_path, job_done, partition,
                                scene_name, study_jobs, study_keys)
 from experiments.cluster import check_workers, close_cluster, open_cluster, parse_cluster
 from experiments.estimate import job_costs
@@ -87,8 +88,9 @@ def run_job(job, study, out, cache, key):
     view = make_view(src.scene, src.grid.grid_to_world, src.grid.dims, *study.image)
     spp = samples_for(job.rays, study.samples)
     timed = tracer.trace(view, job.rays, spp=spp, stack_size=study.stack, seed=study.seed, repeats=study.repeats,
-                         loop=study.loop)
-    if job.structure == study.structures[0]:
+                         loop=study.loop, lane_map=job.lanes)
+    # Renders do not depend on the lane map: one per (scene, resolution, rays).
+    if job.structure == study.structures[0] and job.lanes == study.lane_maps[0]:
         save_image(timed, Path(out, "renders", f"{src.name}-{job.resolution}-{job.rays}.png"))
     # A folder of its own: jobs on other workers write theirs beside it at the same time.
     Path(out, SCRATCH).mkdir(parents=True, exist_ok=True)
@@ -96,10 +98,11 @@ def run_job(job, study, out, cache, key):
                                     dir=Path(out, SCRATCH)))
     summaries = {}
     for i, preset in enumerate(study.presets):
-        label = f"{src.name} {job.resolution} {job.structure} {job.rays}"
+        label = " ".join(str(v) for v in (src.name, job.resolution, job.structure, job.rays, job.lane_map) if v)
         rows = simulate_frame(src, job.structure, job.rays, study.simd, preset=preset,
                               out=scratch if i == 0 else None, spp=spp, stack_size=study.stack, seed=study.seed,
                               image=study.image, tracer=tracer, step_datasets=study.step_datasets, loop=study.loop,
+                              lane_map=job.lane_map, sample=study.sample,
                               progress=lambda done, total: cache.status(f"{label}: simulated {done / total:.0%}"))
         for row in rows:
             summaries.setdefault(row["width"], []).append(row)

@@ -30,6 +30,7 @@ import numpy as np
 
 from accel.util.arrays import grow
 from accel.util.errors import InputError
+from traversal.lane_maps import get_lane_map
 from traversal.traces import next_slot
 
 
@@ -485,7 +486,7 @@ class WarpSteps:
                    np.concatenate(line_start), np.concatenate([p.lines for p in parts]))
 
 
-def simulate_warps(traces, width, cfg, addr_base, addr_unit, block_bytes, sector_bytes, warp0=0, work_group=64):
+def simulate_warps(traces, width, cfg, addr_base, addr_unit, block_bytes, sector_bytes, warp0=0, work_group=None):
     """Replay the warps of ``width`` lanes over a batch of lane traces.
 
     Parameters
@@ -510,9 +511,10 @@ def simulate_warps(traces, width, cfg, addr_base, addr_unit, block_bytes, sector
         (their line size where lines have no sectors).
     warp0 : int
         Global index of the batch's first warp.
-    work_group : int
-        Work-items of a work-group (the launch's local size): the scope of
-        a persistent-threads queue.
+    work_group : int, optional
+        Work-items of a work-group (the launch's local size,
+        :attr:`traversal.lane_maps.LaneMap.group_items`; default the default
+        lane map's): the scope of a persistent-threads queue.
 
     Returns
     -------
@@ -549,6 +551,7 @@ def simulate_warps(traces, width, cfg, addr_base, addr_unit, block_bytes, sector
     lengths = np.asarray(traces.lengths, dtype=np.int64)
     n_warps = -(-len(lengths) // width)
     fetch = cfg.block("fetch") if "fetch" in cfg.names else -1
+    work_group = get_lane_map().group_items if work_group is None else int(work_group)
     set_warps = 1
     if fetch >= 0:
         check_persistent_width(width, work_group)

@@ -387,6 +387,23 @@ OPTIONS = {
     "simd-2000": (["simulate", *SCENE_ARGS, "--simd", "2000"], "2000"),
     "preset-bad": (["simulate", *SCENE_ARGS, "--preset", "vax"], "--preset"),
     "lane-events-bad": (["simulate", *SCENE_ARGS, "--lane-events", "sometimes"], "--lane-events"),
+    "lane-map-bad": (["simulate", *SCENE_ARGS, "--lane-map", "hilbert"], "--lane-map"),
+    "lane-map-bad-render": (["render", *SCENE_ARGS, "--lane-map", "zigzag"], "--lane-map"),
+    "repack-0": (["simulate", *SCENE_ARGS, "--repack", "0"], "re-packing pool 0"),
+    "repack-2000": (["simulate", *SCENE_ARGS, "--repack", "2000"], "2000"),
+    "repack-policy-bad": (["simulate", *SCENE_ARGS, "--repack", "2", "--repack-policy", "swap"], "--repack-policy"),
+    "repack-policy-alone": (["simulate", *SCENE_ARGS, "--repack-policy", "dwf"], "--repack-policy needs --repack"),
+    "repack-with-steps": (["simulate", *SCENE_ARGS, "--repack", "2", "--steps"], "--steps"),
+    "repack-with-lane-events": (["simulate", *SCENE_ARGS, "--repack", "2", "--lane-events", "all"], "--lane-events"),
+    "repack-with-sample": (["simulate", *SCENE_ARGS, "--repack", "2", "--sample", "0.5"], "--sample can not go"),
+    "repack-with-persistent": (["simulate", *SCENE_ARGS, "--repack", "2", "--loop", "persistent"],
+                               "--loop persistent deals rays from work-group queues"),
+    "repack-with-persistent-while-while": (["simulate", *SCENE_ARGS, "--repack", "2", "--loop",
+                                            "persistent-while-while"], "--loop persistent-while-while"),
+    "persistent-width-of-wg16": (["simulate", *SCENE_ARGS, "--loop", "persistent", "--lane-map", "wg16", "--simd",
+                                  "48"], "SIMD width 48: persistent threads share a work-group's queue of 256"),
+    "persistent-width-sampled": (["simulate", *SCENE_ARGS, "--loop", "persistent", "--sample", "0.5", "--simd",
+                                  "96"], "SIMD width 96: persistent threads"),
     "res-with-voxel-file": (None, "--res"),
 }
 
@@ -596,7 +613,8 @@ def test_sigterm_from_outside_ends_run_like_sigint(tmp_path):
     import time
 
     deadline = time.time() + 120
-    while time.time() < deadline and not list(out.rglob("cells/**/*.json")):
+    # Only cells/ is walked: the run removes its .scratch folder while a walk of out/ could be inside it.
+    while time.time() < deadline and not ((out / "cells").is_dir() and list((out / "cells").rglob("*.json"))):
         time.sleep(0.2)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=120)

@@ -8,7 +8,7 @@ import pytest
 from accel.util.errors import InputError
 from experiments.cli import main
 from experiments.study import STUDIES_DIR, load_study
-from experiments.cells import cell_path, study_jobs
+from experiments.cells import Job, cell_path, study_jobs
 from traversal.cfg import kernel_cfg
 
 TINY = """
@@ -50,10 +50,17 @@ def test_shipped_studies_are_valid():
     ('resolutions = [0]', "resolutions:"),
     ('loop = "whilst"', "loop: unknown loop variant 'whilst'"),
     ('simd = [8, 48, 64]\nloop = "persistent"', "loop: SIMD width 48: persistent threads share"),
+    ('lane_maps = ["morton8", "hilbert"]', "lane_maps: unknown 'hilbert'; choose from morton8, rows8, wg16, scanline"),
+    ('lane_maps = ["wg16", "wg16"]', "lane_maps: .* names a lane map twice"),
+    ('lane_maps = []', "lane_maps: expected a non-empty list"),
+    ('sample = 0', "sample: 0: expected a fraction of the frame's dispatch windows in \\(0, 1\\]"),
+    ('sample = 1.5', "sample: 1.5: expected a fraction"),
+    ('sample = "all"', "sample: expected a number, got str 'all'"),
+    ('sample = 0.5\nsimd = [8, 48, 64]', "simd: SIMD width 48 does not divide the 112640 work-items"),
 ])
 def test_a_bad_study_is_rejected_before_anything_runs(tmp_path, change, message):
-    key = change.split(" =")[0]
-    lines = [line for line in TINY.strip().splitlines() if not line.startswith(key + " ")]
+    keys = [line.split(" =")[0] for line in change.splitlines()]
+    lines = [line for line in TINY.strip().splitlines() if line.split(" =")[0] not in keys]
     path = write(tmp_path, "\n".join(lines + [change]))
     with pytest.raises(InputError, match=message):
         load_study(str(path))
@@ -68,6 +75,10 @@ def test_a_study_runs_its_loop_variant(tmp_path):
     assert main(["run", str(path), "-o", str(out), "--quiet"]) == 0
     study = load_study(str(path))
     assert study.loop == "while-while"
+    # Cells of another variant are other cells: the loop is in their key.
+    from experiments.cells import settings_key
+    plain = load_study(str(write(tmp_path, TINY.replace('rays = ["primary", "ao"]', 'rays = ["ao"]'), "plain.toml")))
+    assert plain.loop == "if-if" and settings_key(plain) != settings_key(study)
     for job in study_jobs(study):
         cell = json.loads(cell_path(out, job, 64).read_text())
         assert [row["loop"] for row in cell["summary"]] == ["while-while"]
@@ -107,12 +118,57 @@ def test_run_writes_the_report_and_resumes(tmp_path, capsys):
             assert all(p.stat().st_mtime_ns == mtimes[p] for p in paths)
     assert run_study(study, out, quiet=True) == (0, len(cells))
 
+    # Cells of a study without a lane-map axis keep the paths and job of before lane maps, and such cells
+    # (no lane_map in their job) make the same report.
+    report = (out / "REPORT.md").read_text()
+    job = Job("builtin:blob", 32, "bvh", "primary")
+    assert job in cells
+    assert cell_path(out, job, 64) == out / "cells/scene=blob/resolution=32/structure=bvh/rays=primary/width=64.json"
+    for paths in cells.values():
+        for p in paths:
+            cell = json.loads(p.read_text())
+            assert cell["job"].pop("lane_map") is None
+            p.write_text(json.dumps(cell))
+    from experiments.report import write_report
+
+    write_report(study, out)
+    assert (out / "REPORT.md").read_text() == report
+    assert "lane map" not in report.split("## Model")[0] and not (out / "lane_maps.png").exists()
+
+
+def test_a_study_of_lane_maps_reports_efficiency_by_lane_map_and_width(tmp_path):
+    from experiments.sweep import run_study
+
+    text = (TINY.replace('structures = ["bvh", "octree"]', 'structures = ["kd"]').replace("image = [32, 16]", "image = [64, 16]")
+            + 'lane_maps = ["rows8", "scanline"]\n')
+    study = load_study(str(write(tmp_path, text)))
+    jobs = study_jobs(study)
+    assert [j.lane_map for j in jobs] == ["rows8", "scanline"] * 2
+    out = tmp_path / "out"
+    assert run_study(study, out, quiet=True) == (4, 0)
+    for job in jobs:
+        assert cell_path(out, job, 8).parent.name == f"lane_map={job.lane_map}"
+        lanes = out / "data" / "lanes" / "scene=blob" / "resolution=32" / "structure=kd" / f"rays={job.rays}"
+        assert (lanes / f"lane_map={job.lane_map}").is_dir()
+    report = (out / "REPORT.md").read_text()
+    section = report.split("## Efficiency by lane map and SIMD width")[1].split("##")[0]
+    rows = [line.split("|")[1:-1] for line in section.splitlines() if line.startswith("| kd")]
+    assert [(r[1].strip(), r[2].strip()) for r in rows] == [(k, m) for k in ("primary", "ao")
+                                                            for m in ("rows8", "scanline")]
+    # At W = 8 both maps make warps of the same 8x1 runs of a row (64 pixels wide: no work-item outside the
+    # image), in another order: the same warps, the same efficiency.
+    assert all(rows[i][3] == rows[i + 1][3] for i in (0, 2))
+    assert (out / "lane_maps.png").stat().st_size > 0
+    assert "4 of 4 cells done" in report and "tables without a lane-map column are of `rows8`" in report
+    # The heatmaps and the other tables are of the first lane map.
+    assert "lane map `rows8`" in report.split("## Model")[1].split("##")[0]
+
 
 def test_the_cells_key_follows_the_code(tmp_path):
     # A copy of the code packages: changing a kernel, the graph or a builder changes the digest; a README does not.
     import shutil
 
-    from experiments.cells import CODE_PACKAGES, _ROOT, code_digest
+    from experiments.code_version import CODE_PACKAGES, _ROOT, code_digest
 
     for package in CODE_PACKAGES:
         if (_ROOT / package).is_file():
@@ -223,6 +279,35 @@ def test_dry_run_lists_the_jobs_to_run_and_writes_nothing(tmp_path, capsys):
     assert {p: (p.stat().st_mtime_ns, p.stat().st_size) for p in out.rglob("*")} == snapshot
 
 
+def test_a_calibrated_dry_run_estimates_every_job_from_a_shrunk_frame_and_writes_nothing(tmp_path, capsys,
+                                                                                       monkeypatch):
+    import simt.run
+
+    path = write(tmp_path, TINY)
+    out = tmp_path / "out"
+    frames = []
+    original = simt.run.simulate_frame
+
+    def recorded(*args, **kwargs):
+        frames.append(kwargs["image"])
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(simt.run, "simulate_frame", recorded)
+    assert main(["run", str(path), "-o", str(out), "--dry-run", "--calibrate"]) == 0
+    text = capsys.readouterr().out
+    study = load_study(str(path))
+    lines = text.strip().splitlines()
+    assert "4 of 4 jobs to run" in lines[0] and "no estimate" not in text
+    assert all(re.search(r"\d+ s$", line) for line in lines[1:5]), text
+    assert "from a calibration on blob at 32" in lines[5]
+    # One shrunk frame per job and preset: a quarter of each side, 8 pixels at least.
+    shrunk = (max(8, study.image[0] // 4), max(8, study.image[1] // 4))
+    assert frames == [shrunk] * len(study_jobs(study)) * len(study.presets)
+    assert not out.exists()
+    assert main(["run", str(path), "-o", str(out), "--calibrate"]) == 2
+    assert "--calibrate goes with --dry-run" in capsys.readouterr().err
+
+
 def test_cells_of_a_changed_scene_are_made_again(tmp_path):
     # The same file name with other geometry: its cells must not count as done.
     import trimesh
@@ -251,3 +336,27 @@ def test_the_report_shows_only_the_studys_cells(tmp_path):
     report = (out / "REPORT.md").read_text()
     assert f"{len(study_jobs(fewer))} of {len(study_jobs(fewer))} cells done" in report
     assert "octree" not in report.split("## Tree statistics")[1].split("##")[0]
+
+
+def test_a_sampled_study_prints_intervals_and_keys_its_cells_by_the_fraction(tmp_path):
+    from experiments.cells import settings_key
+    from experiments.sweep import run_study
+    from simt.sampling import half_width
+
+    # 1024 x 704 is seven gcn-w9100 dispatch windows: five of them sampled at one half.
+    text = TINY.replace('structures = ["bvh", "octree"]', 'structures = ["bvh"]').replace(
+        'rays = ["primary", "ao"]', 'rays = ["primary"]').replace("image = [32, 16]", "image = [1024, 704]").replace(
+        "simd = [8, 64]", "simd = [64]")
+    study = load_study(str(write(tmp_path, text + "sample = 0.5\n")))
+    assert study.sample == 0.5 and settings_key(study) != settings_key(load_study(str(write(tmp_path, text))))
+    out = tmp_path / "out"
+    run_study(study, out, quiet=True)
+    (job,) = study_jobs(study)
+    row = json.loads(cell_path(out, job, 64).read_text())["summary"][0]
+    assert (row["sample"], row["windows_sampled"], row["windows"]) == (0.5, 5, 7)
+    lo, hi = row["efficiency_ci"]
+    assert lo < row["efficiency"] < hi
+    report = (out / "REPORT.md").read_text()
+    assert f"{row['efficiency']:.3f} ± {half_width(row['efficiency'], row['efficiency_ci']):.3f} / " in report
+    assert f"{row['l1_hit_rate']:.2f} ± {half_width(row['l1_hit_rate'], row['l1_hit_rate_ci']):.2f} / " in report
+    assert "5 of 7 windows" in report

@@ -12,20 +12,13 @@ import numpy as np
 
 from .cfg import DEFAULT_LOOP
 from .devices import choose_device
+from .lane_maps import DEFAULT_LANE_MAP, get_lane_map
 from .program import KernelOptions, build_program
 from .ray_types import samples_for
 from .traces import CHUNK, LaneTraces, chunks_needed
 
-TILE = 8
-"""Pixel tile of a work-group (``VX_TILE`` in ``vx_common.h``)."""
-
 COUNTER_NAMES = ("interior", "leaves", "voxels", "pushes", "pops", "drops", "restarts")
 """Per-ray counters, in the order the kernels store them."""
-
-
-def work_items(width, height):
-    """Global work size: one 8x8 tile of work-items per work-group, tiles covering the image."""
-    return -(-width // TILE) * -(-height // TILE) * TILE * TILE
 
 
 @dataclass
@@ -147,10 +140,11 @@ class Tracer:
     def _finish(self):
         self.queue.finish()
 
-    def _run(self, kernel, args, n, repeats):
+    def _run(self, kernel, args, n, repeats, group):
+        """Launch ``n`` work-items in work-groups of ``group``, ``repeats`` timed runs after a warm-up."""
         times = []
         for i in range(repeats + 1):
-            event = kernel(self.queue, (n,), (TILE * TILE,), *args)
+            event = kernel(self.queue, (n,), (group,), *args)
             event.wait()
             if i:
                 times.append((event.profile.end - event.profile.start) * 1e-9)
@@ -193,8 +187,9 @@ class Tracer:
         if counters:
             cnt, d_cnt = self._buffer((n, 7), np.int32)
             args.append(d_cnt)
-        group = TILE * TILE
-        self._run(kernel, args, -(-max(n, 1) // group) * group, 0)
+        # Given rays have no pixels: any work-group size does; the default map's.
+        group = get_lane_map().group_items
+        self._run(kernel, args, -(-max(n, 1) // group) * group, 0, group)
         self._copy_back(v, d_v)
         self._copy_back(t, d_t)
         if counters:
@@ -202,20 +197,21 @@ class Tracer:
         self._finish()
         return v[:, :3], t, cnt
 
-    def probe_support(self):
+    def probe_support(self, lane_map=DEFAULT_LANE_MAP):
         """Which active-mask probe this tracer's device has (:func:`traversal.probes.probe_support`).
 
         For a ``cl_khr_subgroup_ballot`` device the width is the sub-group
-        size of the ballot build of ``vx_primary`` at 64 work-items a group.
+        size of the ballot build of ``vx_primary`` at the work-group size of
+        ``lane_map``.
         """
         from .probes import probe_support
 
         def ballot_kernel():
-            return self._kernel(KernelOptions(self.tree.structure, probe="ballot"), "vx_primary")
+            return self._kernel(KernelOptions(self.tree.structure, probe="ballot", lane_map=lane_map), "vx_primary")
 
-        return probe_support(self.device, ballot_kernel, TILE * TILE)
+        return probe_support(self.device, ballot_kernel, get_lane_map(lane_map).group_items)
 
-    def probe(self, view, rays, kind, spp=None, stack_size=8, seed=0, loop=DEFAULT_LOOP):
+    def probe(self, view, rays, kind, spp=None, stack_size=8, seed=0, loop=DEFAULT_LOOP, lane_map=DEFAULT_LANE_MAP):
         """Run the measured pass built with the hardware active-mask probe ``kind``.
 
         Returns
@@ -229,22 +225,22 @@ class Tracer:
 
         hist, d_hist = self._buffer((len(kernel_cfg(loop).names), STRIDE), np.uint32)
         spp = samples_for(rays, spp)
-        frame = _Frame(self, view, KernelOptions(self.tree.structure, rays, stack_size, spp, probe=kind, loop=loop),
-                       seed)
-        self._run(frame.kernel, frame.args + [d_hist], frame.n_items, 0)
+        frame = _Frame(self, view, KernelOptions(self.tree.structure, rays, stack_size, spp, probe=kind, loop=loop,
+                                                 lane_map=lane_map), seed)
+        frame.run(frame.args + [d_hist], 0)
         self._copy_back(hist, d_hist)
         self._finish()
         return hist
 
-    def traced_pass(self, view, rays, spp=None, stack_size=8, seed=0, loop=DEFAULT_LOOP):
+    def traced_pass(self, view, rays, spp=None, stack_size=8, seed=0, loop=DEFAULT_LOOP, lane_map=DEFAULT_LANE_MAP):
         """The measured pass of ``rays`` built with ``VX_TRACE``, ready to run over work-item ranges.
 
         For secondary rays, pass 1 runs here, once, untraced.
         """
-        return TracedPass(self, view, rays, spp, stack_size, seed, loop)
+        return TracedPass(self, view, rays, spp, stack_size, seed, loop, lane_map)
 
     def trace(self, view, rays, spp=None, stack_size=8, seed=0, repeats=1, counters=False, store_rays=False,
-              loop=DEFAULT_LOOP):
+              loop=DEFAULT_LOOP, lane_map=DEFAULT_LANE_MAP):
         """Trace one ray type over the image.
 
         Parameters
@@ -263,13 +259,17 @@ class Tracer:
         loop : str
             Loop variant of the measured pass (:data:`traversal.cfg.LOOPS`); pass 1 of secondary rays runs
             the default one (every variant gives the same hits).
+        lane_map : str
+            Which pixel each work-item traces (:data:`traversal.lane_maps.LANE_MAPS`);
+            the outputs, indexed by pixel, do not depend on it.
 
         Returns
         -------
         TraceResult
         """
         spp = samples_for(rays, spp)
-        options = KernelOptions(self.tree.structure, rays, stack_size, spp, counters, store_rays, loop=loop)
+        options = KernelOptions(self.tree.structure, rays, stack_size, spp, counters, store_rays, loop=loop,
+                                lane_map=lane_map)
         frame = _Frame(self, view, options, seed)
         slots = len(frame.t) if frame.t is not None else view.width * view.height
         extra, hosts = [], []
@@ -283,7 +283,7 @@ class Tracer:
             extra.append(d_cnt)
             hosts.append((cnt, d_cnt))
         result = TraceResult(rays, options, view.width, view.height, frame.pv, frame.pt)
-        result.seconds = self._run(frame.kernel, frame.args + extra, frame.n_items, repeats)
+        result.seconds = frame.run(frame.args + extra, repeats)
         frame.fetch()
         result.voxel, result.t = frame.v, frame.t
         for host, buf in hosts:
@@ -302,14 +302,17 @@ class TracedPass:
     Attributes
     ----------
     n_items : int
-        Work-items of the frame (whole 8x8 tiles).
+        Work-items of the frame (whole work-groups of its lane map).
+    lane_map : traversal.lane_maps.LaneMap
     """
 
-    def __init__(self, tracer, view, rays, spp, stack_size, seed, loop):
+    def __init__(self, tracer, view, rays, spp, stack_size, seed, loop, lane_map):
         self.tracer = tracer
         self._chunks_per_lane = 4.0
         spp = samples_for(rays, spp)
-        self.options = KernelOptions(tracer.tree.structure, rays, stack_size, spp, trace=True, loop=loop)
+        self.options = KernelOptions(tracer.tree.structure, rays, stack_size, spp, trace=True, loop=loop,
+                                     lane_map=lane_map)
+        self.lane_map = self.options.lanes
         self._frame = _Frame(tracer, view, self.options, seed)
         self.n_items = self._frame.n_items
         self._kernel, self._args = self._frame.kernel, self._frame.args
@@ -319,45 +322,56 @@ class TracedPass:
         self._frame.fetch()
         return self._frame.v, self._frame.t
 
-    def run(self, first, count, pool_chunks=None):
-        """Trace work-items ``first .. first+count`` (multiples of 64).
+    def run(self, first, count, pool_chunks=None, max_chunks=None):
+        """Trace work-items ``first .. first+count`` (multiples of the lane map's work-group size), or fewer.
 
         The pool has ``pool_chunks`` chunks (default: as many as the chunks
         per lane of the batches so far ask for); a batch that runs out of
         chunks is never truncated silently: it is traced again with a pool of
-        the size its counts ask for.
+        the size its counts ask for, or, where that would pass
+        ``max_chunks``, only its first work-groups whose traces fit (one
+        work-group at least), so that memory stays bounded whatever the
+        traces' lengths.
 
         Returns
         -------
         traversal.traces.LaneTraces
-            The batch's events, read where the kernel wrote them (mapped, not
-            copied, on a device sharing the host's memory); the pool is reused
-            by the next call: copy what must outlive it.
+            The events of the work-items traced (``len`` of it: ``count`` or
+            fewer), read where the kernel wrote them (mapped, not copied, on a
+            device sharing the host's memory); the pool is reused by the next
+            call: copy what must outlive it.
         """
         import pyopencl as cl
 
         t = self.tracer
-        group = TILE * TILE
+        group = self.lane_map.group_items
         if first % group or count % group:
-            raise ValueError("batches must cover whole work-groups of 64 work-items")
+            raise ValueError(f"batches must cover whole work-groups of {group} work-items")
         pool = t._trace_pool
         pool.unmap()
         want = pool_chunks or count + int(count * self._chunks_per_lane * 1.25) + group
-        want = max(want, count)
+        want = max(want, count) if max_chunks is None else max(min(want, max_chunks), count)
         while True:
             pool.reserve(want)
             lengths, d_len = t._buffer(count, np.uint32)
             handed, d_handed = t._buffer(1, np.uint32)
             cl.enqueue_copy(t.queue, d_handed, np.array([count], dtype=np.uint32))
-            args = self._args + [pool.buffer, d_handed, np.uint32(pool.chunks), d_len, np.uint32(first)]
+            # The kernel may use ``want`` chunks of the buffer (it may hold more, from an earlier batch).
+            args = self._args + [pool.buffer, d_handed, np.uint32(want), d_len, np.uint32(first)]
             self._kernel(t.queue, (count,), (group,), *args, global_offset=(first,)).wait()
             cl.enqueue_copy(t.queue, lengths, d_len)
             cl.enqueue_copy(t.queue, handed, d_handed)
             t.queue.finish()
             lengths = lengths.astype(np.int64)
             need = chunks_needed(lengths)
-            if int(handed[0]) <= pool.chunks:
+            if int(handed[0]) <= want:
                 break
+            if max_chunks is not None and need > max_chunks:
+                # The work-groups whose chunks fit, counted as the kernel hands them out (one per lane first).
+                per_group = (np.maximum(-(-lengths // (CHUNK - 1)), 1)).reshape(-1, group).sum(axis=1)
+                fit = int(np.searchsorted(np.cumsum(per_group), max_chunks, side="right"))
+                count = max(1, fit) * group
+                need = chunks_needed(lengths[:count])
             want = need
         self._chunks_per_lane = max(need / count - 1.0, 0.0)
         return LaneTraces(pool.map(need), np.arange(count, dtype=np.int64) * CHUNK, lengths, CHUNK)
@@ -410,7 +424,8 @@ class _Frame:
     def __init__(self, tracer, view, options, seed):
         w, h = view.width, view.height
         self.tracer = tracer
-        self.n_items = work_items(w, h)
+        self.group = options.lanes.group_items
+        self.n_items = options.lanes.work_items(w, h)
         cam = [np.uint32(w), np.uint32(h), _float4(view.eye), _float4(view.cam_u), _float4(view.cam_v),
                _float4(view.cam_w)]
         self.pv, self._d_pv = tracer._buffer((w * h, 4), np.int32)
@@ -421,8 +436,9 @@ class _Frame:
             self.kernel, self.args = tracer._kernel(options, "vx_primary"), primary
             return
         # Pass 1 without the options of the measured pass: they belong to pass 2.
-        plain = KernelOptions(options.structure, options.rays, options.stack_size, options.spp)
-        tracer._run(tracer._kernel(plain, "vx_primary"), primary, self.n_items, 0)
+        plain = KernelOptions(options.structure, options.rays, options.stack_size, options.spp,
+                              lane_map=options.lane_map)
+        tracer._run(tracer._kernel(plain, "vx_primary"), primary, self.n_items, 0, self.group)
         slots = w * h * options.spp
         self.v, self._d_v = tracer._buffer((slots, 4), np.int32)
         self.t, self._d_t = tracer._buffer(slots, np.float32)
@@ -430,6 +446,10 @@ class _Frame:
         self.kernel = tracer._kernel(options, "vx_secondary")
         self.args = primary + [_float4(light), _float4(view.area_u), _float4(view.area_v), np.float32(view.ao_length),
                                np.uint32(seed), self._d_v, self._d_t]
+
+    def run(self, args, repeats):
+        """Launch the measured pass over the whole frame with ``args``; its timed runs' seconds."""
+        return self.tracer._run(self.kernel, args, self.n_items, repeats, self.group)
 
     def fetch(self):
         """Copy the frame's outputs to the host arrays."""

@@ -15,7 +15,7 @@ from accel.util.atomic import atomic_path, display
 from accel.util.errors import InputError
 
 
-def write_table(table, path, fmt, version, meta):
+def write_table(table, path, fmt, version, meta, **options):
     """Write ``table`` atomically with voxtrace metadata.
 
     Parameters
@@ -28,12 +28,14 @@ def write_table(table, path, fmt, version, meta):
         Value of ``voxtrace.format_version``.
     meta : dict of str to JSON-serialisable
         Stored under ``voxtrace.<key>``.
+    **options
+        Passed to :func:`pyarrow.parquet.write_table` (row groups, dictionaries).
     """
     kv = {"voxtrace.format": fmt, "voxtrace.format_version": version}
     kv.update({f"voxtrace.{k}": v for k, v in meta.items()})
     table = table.replace_schema_metadata({k: json.dumps(v) for k, v in kv.items()})
     with atomic_path(path) as tmp:
-        pq.write_table(table, tmp, compression="zstd")
+        pq.write_table(table, tmp, compression="zstd", **options)
 
 
 def peek_format(path):
@@ -71,9 +73,12 @@ def read_table(path, fmt, version, columns=None):
         # A Python file object: pyarrow can not open names that are not UTF-8.
         with open(path, "rb") as f:
             table = pq.read_table(f, columns=columns)
+        # A damaged file can hold names and strings that are not UTF-8, which pyarrow decodes only when asked.
+        table.column_names
+        table.validate(full=True)
     except FileNotFoundError:
         raise InputError(f"{shown}: no such file") from None
-    except (pa.ArrowException, OSError) as err:
+    except (pa.ArrowException, OSError, UnicodeDecodeError) as err:
         reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise InputError(f"{shown}: not a readable Parquet file ({reason})") from None
     raw = table.schema.metadata or {}

@@ -109,8 +109,8 @@ inline void vx_store_counters(__global int *c, size_t slot, const VxHit *h)
  * would (simt/warps.py), whichever work-items traced them.
  *
  * queue[0] counts the items, queue[1] the rays taken; a kernel declares it
- * with its items (VX_TILE_ITEMS of them: one per work-item of the launch's
- * work-groups, traversal/tracer.py) at kernel scope, where OpenCL C 1.2 puts
+ * with its items (VX_GROUP_ITEMS of them: one per work-item of the lane
+ * map's work-group, the launch's local size, traversal/lane_maps.py) at kernel scope, where OpenCL C 1.2 puts
  * __local variables. */
 inline void vx_queue_open(volatile __local uint *queue)
 {
@@ -230,7 +230,7 @@ __kernel void vx_primary(VX_SCENE_ARGS, __global int4 *out_voxel, __global float
     VX_EVENT(VX_BLOCK_ENTRY);
     int2 px = vx_pixel_of((uint)gid, width);
 #ifdef VX_PERSISTENT
-    __local uint queue[2], items[VX_TILE_ITEMS];
+    __local uint queue[2], items[VX_GROUP_ITEMS];
     vx_queue_open(queue);
     if (px.x < (int)width && px.y < (int)height)
         items[atomic_inc(&queue[0])] = (uint)gid;
@@ -267,7 +267,7 @@ __kernel void vx_trace_rays(__global const uint *nodes, __global const ushort *l
     VX_TRACE_BEGIN(i);
     VX_EVENT(VX_BLOCK_ENTRY);
 #ifdef VX_PERSISTENT
-    __local uint queue[2], items[VX_TILE_ITEMS];
+    __local uint queue[2], items[VX_GROUP_ITEMS];
     vx_queue_open(queue);
     if (i < n)
         items[atomic_inc(&queue[0])] = (uint)i;
@@ -326,8 +326,8 @@ __kernel void vx_secondary(VX_SCENE_ARGS, __global const int4 *prim_voxel, __glo
     }
 #ifdef VX_PERSISTENT
     /* The items: the pixel, and its rays' origin with the hit face. */
-    __local uint queue[2], items[VX_TILE_ITEMS];
-    __local float4 item_origin[VX_TILE_ITEMS];
+    __local uint queue[2], items[VX_GROUP_ITEMS];
+    __local float4 item_origin[VX_GROUP_ITEMS];
     vx_queue_open(queue);
 #endif
     if (prim.x >= 0) {

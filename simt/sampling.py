@@ -1,0 +1,319 @@
+"""Sampled simulation: a seeded random subset of a frame's dispatch windows, and 95 % intervals for its ratios.
+
+Windows
+    A *dispatch window* is a run of consecutive work-groups that fills the
+    GPU once: the preset's compute units times the work-groups one unit holds
+    at the preset's own SIMD width (``resident_warps * width / group_items``),
+    :func:`window_items` work-items in all (112,640 for ``gcn-w9100``,
+    270,336 for ``h100-sxm``); the frame's last window may be shorter.  The
+    window is a unit of the frame, not of a width: one traced run feeds every
+    width, so at a narrower width a window holds more warps than fit at once
+    and at a wider one fewer.  A sampled width must divide the window
+    (:func:`check_sample_widths`), so that every warp lies in one window.
+Choice
+    ``n = ceil(F * N)`` of the frame's ``N`` windows (at least
+    :data:`MIN_WINDOWS`, at most ``N``), drawn without replacement by a
+    generator seeded with the run's seed (:func:`choose_windows`).  Only the
+    chosen windows and their warm-up windows are traced
+    (:func:`window_ranges`), at most ``2n``, so the cost of tracing falls
+    with ``F`` as well as that of simulating; for secondary rays the
+    untraced first pass (the primary hits the secondary rays start from)
+    still covers the whole frame.  With ``n = N`` the run is the unsampled
+    one, number for number.
+Cache model state
+    The traced windows go one after another, in frame order, through one
+    cache model, and each sampled window is preceded by its predecessor in
+    the frame, simulated as a *warm-up* window whose warps are not counted
+    (nor written to any dataset): a sampled window starts with the caches
+    and the resident warps the frame's own predecessor leaves, and its last
+    warps share the units with the next traced window's first, as in the
+    whole frame.  The alternatives are worse.  A window fills the GPU
+    exactly once, so on its own (cold caches, flushed at its end) it would
+    spend its whole life draining: occupancy falling from full to nothing,
+    fewer co-resident warps sharing each L1, every line a compulsory miss.
+    Kept warm but without warm-up, a window starts with the lines of
+    another part of the image.  On the built-in room at 64 (KD tree,
+    primary rays, W = 64, 150 windows of a 2-unit preset with a 1 KiB L1
+    and an 8 KiB L2, 30 draws of 15 windows) the frame's L1 and L2 hit
+    rates of 0.751 and 0.938 came out 0.836 and 0.719 cold, 0.767 and 0.889
+    warm, 0.758 and 0.925 with the warm-up.  What is left, lines an L2
+    keeps from further back than one window, is the smaller the more
+    traffic a window makes against the L2's size: with ``gcn-w9100`` (the
+    room at 128, 2560 x 1440, W = 64, 33 windows, six draws of five) the
+    frame's 0.950 and 0.984 came out 0.944-0.962 (mean 0.951) and
+    0.967-0.989 (mean 0.984), inside the sampling error.  This bias is not in the intervals (they are sampling error only), and
+    the intervals of the cache ratios treat windows as independent though
+    their caches are not; efficiencies do not depend on the cache model at
+    all.
+Estimator
+    Every ratio metric (:data:`RATIOS`) of the frame is ``R = Y / X``, sums
+    over windows.  It is estimated by the ratio of the sampled windows' sums,
+    ``r = sum(y) / sum(x)``, whose standard error is the linearised one of
+    simple random sampling without replacement, ``se^2 = (1 - n/N) s_d^2 /
+    (n xbar^2)`` with ``d_i = y_i - r x_i``, ``s_d^2 = sum(d^2) / (n - 1)``
+    and ``xbar`` the mean of the sampled ``x`` (Cochran, *Sampling
+    Techniques*, 3rd ed., section 6.4).  The 95 % interval is the
+    bootstrap-t one over windows: ``[r - q(0.975) se, r - q(0.025) se]``,
+    ``q`` the quantiles of ``(r* - r) / se*`` over :data:`RESAMPLES`
+    resamples of the sampled windows with replacement, drawn with the run's
+    seed (Efron & Tibshirani, *An Introduction to the Bootstrap*, section
+    12.5).  Windows' ratios are skewed (a few costly windows where the
+    efficiency drops), and the symmetric ``r +- t(0.975, n-1) se`` covered
+    the frame's efficiency in 85-90 % of the draws of 5-15 windows where
+    the bootstrap-t covered 89-93 % (the KD tree's primary rays, the
+    hardest case of ``tests/test_sampling.py``), at the price of wider
+    intervals (median width 1.4 times the symmetric one's of 5 windows, 1.2
+    times of 15, and a long tail of very wide ones from few windows).  Over
+    the three structures, primary and AO rays and W = 8, 32, 64 of that
+    room (1000 draws each), the bootstrap-t covered it in 89-96 % of draws
+    of 8 windows, 91-97 % of 15 and 93-96 % of 30.  The interval is not
+    clipped to the metric's range; the finite-population correction makes
+    it of zero width when every window is simulated.
+"""
+
+import math
+
+import numpy as np
+
+from accel.util.errors import InputError
+
+LEVEL = 0.95
+"""Confidence level of the intervals."""
+
+RESAMPLES = 1999
+"""Bootstrap resamples of an interval."""
+
+MIN_WINDOWS = 5
+"""Fewest windows a sampled run draws: with fewer, resamples are too few and too alike to bound a ratio
+(of two windows, a zero-width interval wherever one of them has none of a ratio's denominator)."""
+
+RATIOS = {
+    "efficiency": ("weighted_active", "weighted_issued"),
+    "efficiency_unweighted": ("active", "lane_slots"),
+    "efficiency_loop": ("loop_active", "loop_issued"),
+    "lines_per_request": ("lines", "requests"),
+    "l1_hit_rate": ("l1_hits", "lines"),
+    "l2_hit_rate": ("l2_hits", "l1_misses"),
+}
+"""The summary's ratio metrics (:func:`simt.run.simulate_frame`): numerator and denominator, counts of
+:class:`WindowCounts`."""
+
+COUNTS = ("weighted_active", "weighted_issued", "active", "lane_slots", "loop_active", "loop_issued", "requests",
+          "lines", "l1_hits", "l1_misses", "l2_hits")
+"""What :class:`WindowCounts` sums per window (see :meth:`WindowCounts.count`)."""
+
+_WEIGHTED = {"weighted_active", "weighted_issued", "loop_active", "loop_issued"}
+"""The counts of :data:`COUNTS` that are sums of weights (the others are integers)."""
+
+_SALT = 0x5A4D_504C
+"""Mixed into the seed so that the windows drawn do not follow the kernel's random numbers."""
+
+
+def window_items(preset, group_items):
+    """Work-items of one dispatch window of ``preset``: its compute units times the work-groups a unit holds.
+
+    Parameters
+    ----------
+    preset : simt.presets.GpuPreset
+    group_items : int
+        Work-items per work-group (:attr:`traversal.lane_maps.LaneMap.group_items`).
+    """
+    groups_per_unit = max(1, preset.resident_warps * preset.width // group_items)
+    return preset.compute_units * groups_per_unit * group_items
+
+
+def check_sample(value, name="--sample"):
+    """``value`` as a float if it is a fraction in (0, 1]; else :class:`InputError` naming it (as ``name``)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 < value <= 1.0:
+        named = f"{name} {value!r}" if name else repr(value)
+        raise InputError(f"{named}: expected a fraction of the frame's dispatch windows in (0, 1]")
+    return float(value)
+
+
+def check_sample_widths(widths, preset, group_items):
+    """Refuse a width that does not divide the dispatch window (its warps would straddle two windows)."""
+    items = window_items(preset, group_items)
+    for w in widths:
+        if items % w:
+            raise InputError(f"SIMD width {w} does not divide the {items} work-items of a {preset.name} "
+                             f"dispatch window, as the widths of a sampled run must (powers of two up to "
+                             f"{items & -items} do)")
+
+
+def n_windows(n_items, items):
+    """Windows of a frame of ``n_items`` work-items, ``items`` each (the last one may be shorter)."""
+    return -(-n_items // items)
+
+
+def choose_windows(total, fraction, seed):
+    """The windows a run samples: ``ceil(fraction * total)`` of ``0 .. total-1`` (:data:`MIN_WINDOWS` at least),
+    ascending.
+
+    Returns
+    -------
+    (n,) int64
+        Window indices; all of them where ``n`` reaches ``total``.
+    """
+    n = min(total, max(MIN_WINDOWS, math.ceil(fraction * total)))
+    if n == total:
+        return np.arange(total, dtype=np.int64)
+    rng = np.random.default_rng([int(seed), _SALT])
+    return np.sort(rng.choice(total, size=n, replace=False)).astype(np.int64)
+
+
+def window_ranges(windows, items, n_items):
+    """What a run traces: the work-item ranges of ``windows`` (ascending) and of their warm-up windows.
+
+    Returns
+    -------
+    list of (int, int, bool)
+        ``(first, end, counted)`` in frame order; ``counted`` is False for
+        a warm-up window (the one before a sampled window, where that one is
+        not sampled itself).  Adjacent windows of one kind form one range.
+    """
+    chosen = set(int(k) for k in windows)
+    warm = {k - 1 for k in chosen if k > 0} - chosen
+    ranges = []
+    for k in sorted(chosen | warm):
+        first, end, counted = k * items, min((k + 1) * items, n_items), k in chosen
+        if ranges and ranges[-1][1] == first and ranges[-1][2] == counted:
+            ranges[-1] = (ranges[-1][0], end, counted)
+        else:
+            ranges.append((first, end, counted))
+    return ranges
+
+
+def _standard_errors(estimate, y, x):
+    """Linearised standard errors of ratio estimates, without the finite-population correction.
+
+    ``estimate`` (...), ``y`` and ``x`` (..., n): one estimate per row of windows.
+    """
+    n = y.shape[-1]
+    d = y - estimate[..., None] * x
+    return np.sqrt((d * d).sum(axis=-1) / ((n - 1) * n)) / x.mean(axis=-1)
+
+
+def ratio_interval(estimate, y, x, total, seed, level=LEVEL):
+    """The interval of a ratio estimate from the sampled windows' numerators and denominators.
+
+    Parameters
+    ----------
+    estimate : float
+        ``sum(y) / sum(x)`` (passed in so that it is exactly the figure the
+        interval is reported beside).
+    y, x : (n,) array_like of float
+        Numerator and denominator of each sampled window.
+    total : int
+        Windows of the frame, ``N >= n``.
+    seed : int
+        Seed of the bootstrap resamples (the run's).
+
+    Returns
+    -------
+    [float, float]
+        Lower and upper bound; ``[estimate, estimate]`` where ``n == N`` or
+        every sampled window has the same ratio; nan bounds where the
+        estimate is nan or fewer than two sampled windows have any of the
+        denominator (one window's ratio says nothing of the others').
+    """
+    y, x = np.asarray(y, dtype=np.float64), np.asarray(x, dtype=np.float64)
+    n = len(y)
+    if n == total or not math.isfinite(estimate):
+        return [estimate, estimate]
+    if np.count_nonzero(x) < 2:
+        return [math.nan, math.nan]
+    se = math.sqrt(1.0 - n / total) * float(_standard_errors(np.float64(estimate), y, x))
+    if se == 0:
+        return [estimate, estimate]
+    pick = np.random.default_rng([int(seed), _SALT, 1]).integers(0, n, (RESAMPLES, n))
+    yb, xb = y[pick], x[pick]
+    # A resample of windows without any of the denominator has no ratio, one of a window over and over no
+    # spread: neither says anything of the ratio's.
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rb = yb.sum(axis=1) / xb.sum(axis=1)
+        tb = (rb - estimate) / _standard_errors(rb, yb, xb)
+    q_lo, q_hi = np.quantile(tb[np.isfinite(tb)], [0.5 - level / 2, 0.5 + level / 2])
+    return [estimate - float(q_hi) * se, estimate - float(q_lo) * se]
+
+
+def half_width(value, interval):
+    """The larger distance from ``value`` to either bound of its ``interval``: what a report prints after "±"."""
+    return max(interval[1] - value, value - interval[0])
+
+
+class WindowCounts:
+    """Per sampled window, the sums behind the summary's ratios at one width.
+
+    The same sums as the totals :func:`simt.run.simulate_frame` keeps
+    (``efficiency`` is ``weighted_active / weighted_issued`` of each), split
+    by the window of each step's warp.
+
+    Parameters
+    ----------
+    windows : (n,) int64
+        The sampled windows, ascending.
+    items : int
+        Work-items per window (:func:`window_items`).
+    width : int
+    weight : (B,) float64
+        Weight of each block.
+    in_loop : (B,) bool
+        Blocks of the traversal loop.
+
+    Attributes
+    ----------
+    sums : dict of str to (n,) float64
+        By :data:`COUNTS`: ``weighted_active`` (weight x active lanes),
+        ``weighted_issued`` (weight x W), ``active``, ``lane_slots`` (W per
+        step), ``loop_active``, ``loop_issued`` (the same over loop blocks),
+        ``requests`` (memory steps), ``lines`` (sectors), ``l1_hits``,
+        ``l1_misses``, ``l2_hits``.
+    """
+
+    def __init__(self, windows, items, width, weight, in_loop):
+        self.windows, self.items, self.width = np.asarray(windows, np.int64), int(items), int(width)
+        self.weight, self.in_loop = weight, in_loop
+        self.sums = {k: np.zeros(len(self.windows)) for k in COUNTS}
+
+    def count(self, done):
+        """Count the finished warps of one :meth:`simt.cache.CacheModel.replay` call; return those of sampled windows.
+
+        Parameters
+        ----------
+        done : simt.cache.Replayed
+
+        Returns
+        -------
+        simt.cache.Replayed
+            ``done`` without the warps of warm-up windows.
+        """
+        window = done.steps.warp * self.width // self.items
+        slot = np.minimum(np.searchsorted(self.windows, window), len(self.windows) - 1)
+        keep = self.windows[slot] == window
+        if not keep.all():
+            done, slot = done.take(keep), slot[keep]
+        steps = done.steps
+        if len(steps) == 0:
+            return done
+        w = self.weight[steps.block]
+        w_loop = np.where(self.in_loop[steps.block], w, 0.0)
+        active = steps.active.astype(np.float64)
+        n_lines = np.diff(steps.line_start)
+        parts = {"weighted_active": w * active, "weighted_issued": w * self.width, "active": active,
+                 "lane_slots": np.full(len(steps), float(self.width)), "loop_active": w_loop * active,
+                 "loop_issued": w_loop * self.width, "requests": n_lines > 0, "lines": n_lines,
+                 "l1_hits": done.step_l1, "l1_misses": n_lines - done.step_l1, "l2_hits": done.step_l2}
+        n = len(self.windows)
+        for k, v in parts.items():
+            self.sums[k] += np.bincount(slot, weights=v, minlength=n)
+        return done
+
+    def columns(self):
+        """The ``windows`` dataset's columns (:mod:`simt.datasets`): ``window``, ``first_lane`` and :data:`COUNTS`."""
+        return {"window": self.windows, "first_lane": self.windows * self.items,
+                **{k: v if k in _WEIGHTED else v.astype(np.int64) for k, v in self.sums.items()}}
+
+    def intervals(self, row, total, seed):
+        """``{metric}_ci`` of every :data:`RATIOS` metric of a summary ``row`` over a frame of ``total`` windows."""
+        return {f"{m}_ci": ratio_interval(row[m], self.sums[y], self.sums[x], total, seed)
+                for m, (y, x) in RATIOS.items()}
