@@ -65,11 +65,18 @@ def _repacking():
     return [{}] + [{"repack": REPACK_POOL, "repack_policy": p} for p in POLICIES]
 
 
-SECTIONS = {"lane_maps": _lane_maps, "repacking": _repacking}
+def _loops():
+    from traversal.cfg import LOOPS
+
+    return [{"loop": name} for name in LOOPS]
+
+
+SECTIONS = {"lane_maps": _lane_maps, "loops": _loops, "repacking": _repacking}
 """Section name: a function giving its variants, each the keyword arguments of
 :func:`simt.run.simulate_frame` that make it."""
 
-TITLES = {"lane_maps": "Warp shapes (lane maps)", "repacking": f"Ray re-packing (pools of {REPACK_POOL} warps)"}
+TITLES = {"lane_maps": "Warp shapes (lane maps)", "loops": "Traversal-loop variants (Aila & Laine 2009)",
+          "repacking": f"Ray re-packing (pools of {REPACK_POOL} warps)"}
 
 
 def _label(variant):

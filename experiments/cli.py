@@ -168,7 +168,7 @@ def cmd_render(args):
     tracer = Tracer(tree, args.device)
     view = make_view(src.scene, src.grid_to_world, src.dims, args.width, args.height)
     result = tracer.trace(view, args.rays, spp=args.spp, stack_size=args.stack, seed=args.seed,
-                          repeats=args.repeats, lane_map=args.lane_map or DEFAULT_LANE_MAP)
+                          repeats=args.repeats, loop=args.loop, lane_map=args.lane_map or DEFAULT_LANE_MAP)
     check_finite(result, src.scene.source)
     out = Path(args.output)
     seconds = result.median_seconds
@@ -176,7 +176,7 @@ def cmd_render(args):
         "scene": src.name, "source": src.scene.source, "resolution": src.resolution,
         "voxels": src.voxels, "structure": structure, "rays": args.rays,
         "width": view.width, "height": view.height, "spp": result.options.spp, "stack_size": args.stack,
-        "seed": args.seed, "lane_map": result.options.lane_map, "device": tracer.device_info.label,
+        "loop": args.loop, "seed": args.seed, "lane_map": result.options.lane_map, "device": tracer.device_info.label,
         "compute_units": tracer.device_info.compute_units,
         "build_options": result.options.defines(), "timed_pass": "primary" if args.rays == "primary" else "secondary",
         "rays_traced": result.n_rays, "seconds": result.seconds, "median_seconds": seconds,
@@ -198,7 +198,7 @@ def cmd_simulate(args):
     from experiments.scene_input import resolve_scene
     from simt.datasets import run_scratch
     from simt.presets import get_preset
-    from simt.run import check_lane_events, check_repack, simulate_frame
+    from simt.run import check_lane_events, check_loop_widths, check_repack, simulate_frame
     from simt.sampling import check_sample_widths, half_width
     from traversal.lane_maps import get_lane_map
 
@@ -208,11 +208,13 @@ def cmd_simulate(args):
     _check_spp(args)
     if args.repack_policy and args.repack is None:
         raise InputError("--repack-policy needs --repack P (warps per pool)")
-    check_repack(args.repack, args.repack_policy or "dwf", args.lane_events, args.steps, args.sample)
+    check_repack(args.repack, args.repack_policy or "dwf", args.lane_events, args.steps, args.sample, args.loop)
     check_output_dir(args.output)
     widths = sorted(set(args.simd or [64]))
+    group = get_lane_map(args.lane_map).group_items
+    check_loop_widths(args.loop, widths, group)
     if args.sample < 1:
-        check_sample_widths(widths, get_preset(args.preset), get_lane_map(args.lane_map).group_items)
+        check_sample_widths(widths, get_preset(args.preset), group)
     src = resolve_scene(args.scene, args.res, args.scenes, args.seed, args.tree_scene)
     structure = _structure(args, src)
     image = _image(args)
@@ -227,10 +229,10 @@ def cmd_simulate(args):
         rows = simulate_frame(src, structure, args.rays, widths, preset=args.preset, out=scratch,
                               spp=args.spp, stack_size=args.stack, seed=args.seed, image=image, device=args.device,
                               lane_events=args.lane_events, weights=args.weights, progress=progress,
-                              step_datasets=args.steps, lane_map=args.lane_map, sample=args.sample,
+                              step_datasets=args.steps, loop=args.loop, lane_map=args.lane_map, sample=args.sample,
                               repack=args.repack, repack_policy=args.repack_policy or "dwf")
     bar.close()
-    print(f"lane map: {rows[0]['lane_map']}; weights: {rows[0]['weights']}")
+    print(f"loop: {args.loop}; lane map: {rows[0]['lane_map']}; weights: {rows[0]['weights']}")
     sampled = rows[0]["windows_sampled"] < rows[0]["windows"]
     if sampled:
         print(f"sampled {rows[0]['windows_sampled']} of {rows[0]['windows']} dispatch windows "
@@ -326,7 +328,7 @@ def cmd_weights(args):
     from traversal.weights import weight_tables
 
     try:
-        text = weight_tables(args.target).to_toml()
+        text = weight_tables(args.target, args.loop).to_toml()
     except CompilerMissing as err:
         raise InputError(str(err)) from None
     if args.output is None:
@@ -334,7 +336,7 @@ def cmd_weights(args):
         return
     with atomic_path(Path(args.output)) as tmp:
         tmp.write_text(text)
-    print(f"{args.target} -> {args.output}")
+    print(f"{args.target} {args.loop} -> {args.output}")
 
 
 def cmd_devices(args):
@@ -362,6 +364,8 @@ def cmd_scenes(args):
 
 
 SCENE_HELP = "builtin:NAME, shipped scene, .toml, mesh file, voxel .parquet or tree .parquet ('voxtrace build')"
+LOOP_HELP = ("kernel loop variant: the traversal loop (if-if, while-while), with persistent threads fetching "
+             "the work-group's rays or not (default if-if)")
 SCENES_HELP = "folder holding scene meshes (default: $VOXTRACE_SCENES, then ../shared/scenes)"
 
 
@@ -395,6 +399,7 @@ def _parser():
     from accel.builders.trees import STRUCTURES
     from simt.presets import PRESETS
     from simt.repack import MAX_POOL, POLICIES
+    from traversal.cfg import DEFAULT_LOOP, LOOPS
     from traversal.compiled import TARGETS
     from traversal.ray_types import RAY_TYPES
 
@@ -460,6 +465,7 @@ def _parser():
     r.add_argument("scene", metavar="SCENE", help=SCENE_HELP)
     r.add_argument("--structure", choices=STRUCTURES, help="required unless SCENE is a tree file (its structure)")
     r.add_argument("--rays", required=True, choices=RAY_TYPES)
+    r.add_argument("--loop", choices=LOOPS, default=DEFAULT_LOOP, help=LOOP_HELP)
     _frame_options(r)
     r.add_argument("--repeats", type=REPEATS, default=3, help="timed runs after a warm-up; the median is reported")
     r.add_argument("-o", "--output", required=True, help="output folder")
@@ -469,6 +475,8 @@ def _parser():
     m.add_argument("scene", metavar="SCENE", help=SCENE_HELP)
     m.add_argument("--structure", choices=STRUCTURES, help="required unless SCENE is a tree file (its structure)")
     m.add_argument("--rays", required=True, choices=RAY_TYPES)
+    m.add_argument("--loop", choices=LOOPS, default=DEFAULT_LOOP,
+                   help=LOOP_HELP + "; persistent threads take widths that divide 64 or are multiples of it")
     m.add_argument("--simd", type=SIMD, action="append", help="SIMD width, 1..1024 (repeat for several; default 64)")
     m.add_argument("--preset", default="gcn-w9100", choices=list(PRESETS), help="cache preset")
     m.add_argument("--steps", action="store_true", help="also write warp_steps, a row per warp step (large)")
@@ -537,6 +545,7 @@ def _parser():
     wt = sub.add_parser("weights", help="count the compiled kernels' instructions per block: a weight table (TOML)")
     wt.add_argument("--target", required=True,
                     help=f"clang GPU target: {', '.join(TARGETS)} (needs clang-19 and libclc-19)")
+    wt.add_argument("--loop", choices=LOOPS, default=DEFAULT_LOOP, help=f"loop variant (default {DEFAULT_LOOP})")
     wt.add_argument("-o", "--output", help="output TOML (default: standard output)")
     wt.set_defaults(func=cmd_weights)
 

@@ -160,10 +160,11 @@ def calibrate(study, scenes=None):
         for rays in study.rays:
             spp = samples_for(rays, study.samples)
             t = time.perf_counter()
-            tracer.trace(view, rays, spp=spp, stack_size=study.stack, seed=study.seed, repeats=study.repeats)
+            tracer.trace(view, rays, spp=spp, stack_size=study.stack, seed=study.seed, repeats=study.repeats,
+                         loop=study.loop)
             for preset in study.presets:
                 simulate_frame(src, structure, rays, study.simd, preset=preset, spp=spp, stack_size=study.stack,
-                               seed=study.seed, image=image, tracer=tracer)
+                               seed=study.seed, image=image, tracer=tracer, loop=study.loop)
             jobs.append((Job(scene, res, structure, rays), (time.perf_counter() - t) * scale))
     return Calibration(jobs, scene_name(scene), res, len(src.grid), build, scale)
 

@@ -9,9 +9,11 @@ table; one of ``simd``), ``presets`` (cache presets), ``device`` (OpenCL
 device name; default PoCL's CPU), ``stack``, ``seed``, ``repeats``, ``step_datasets`` (true: also write
 the per-step ``warp_steps`` dataset, which is as large as the simulation; default false), ``lane_maps``
 (which pixels share a warp, :mod:`traversal.lane_maps`: an axis of the study, every job run with each;
-default ``["morton8"]``, the first the one of the tables that do not compare lane maps), and ``sample``
+default ``["morton8"]``, the first the one of the tables that do not compare lane maps), ``sample``
 (the fraction in (0, 1] of each frame's dispatch windows that is traced and simulated,
-:mod:`simt.sampling`; default 1, the whole frame).
+:mod:`simt.sampling`; default 1, the whole frame), and ``loop`` (the kernels' loop variant,
+:data:`traversal.cfg.LOOPS`; default if-if: one variant per study, so compare variants with a study per
+variant).
 """
 
 import tomllib
@@ -23,7 +25,9 @@ from accel.scenes.description import load_scene
 from accel.builders.trees import STRUCTURES
 from accel.voxels.voxelize import check_resolution
 from simt.presets import PRESETS
+from simt.run import check_loop_widths
 from simt.sampling import check_sample, check_sample_widths
+from traversal.cfg import DEFAULT_LOOP
 from traversal.lane_maps import DEFAULT_LANE_MAP, LANE_MAPS
 from traversal.ray_types import RAY_TYPES
 
@@ -51,6 +55,7 @@ class Study:
     repeats: int
     step_datasets: bool
     sample: float
+    loop: str
     source: str
     text: str
     lane_maps: tuple = (DEFAULT_LANE_MAP,)
@@ -60,9 +65,10 @@ _FIELDS = {
     "name": str, "description": str, "scenes": list, "resolutions": list, "structures": list, "rays": list,
     "samples": int, "image": list, "simd": list, "hardware_width": int, "presets": list, "device": str,
     "stack": int, "seed": int, "repeats": int, "step_datasets": bool, "lane_maps": list, "sample": (int, float),
+    "loop": str,
 }
 _OPTIONAL = {"description": "", "device": "", "stack": 8, "seed": 0, "repeats": 3, "step_datasets": False,
-             "lane_maps": [DEFAULT_LANE_MAP], "sample": 1.0}
+             "lane_maps": [DEFAULT_LANE_MAP], "sample": 1.0, "loop": DEFAULT_LOOP}
 
 
 def _fail(path, field, message):
@@ -181,6 +187,11 @@ def load_study(spec, scenes=None):
                     check_sample_widths(simd, PRESETS[preset], LANE_MAPS[name].group_items)
                 except InputError as err:
                     _fail(path, "simd", str(err))
+    for name in lane_maps:
+        try:
+            check_loop_widths(data["loop"], simd, LANE_MAPS[name].group_items)
+        except InputError as err:
+            _fail(path, "loop", str(err))
     return Study(
         name=data["name"], description=data["description"], scenes=tuple(data["scenes"]),
         resolutions=tuple(sorted(data["resolutions"])), structures=_choices(path, "structures", data["structures"],
@@ -188,6 +199,7 @@ def load_study(spec, scenes=None):
         rays=_choices(path, "rays", data["rays"], RAY_TYPES), samples=data["samples"], image=image,
         simd=tuple(sorted(set(simd))), hardware_width=data["hardware_width"],
         presets=presets, device=data["device"], stack=data["stack"], seed=data["seed"], repeats=data["repeats"],
-        step_datasets=data["step_datasets"], sample=float(data["sample"]), source=_source(spec, path), text=text,
+        step_datasets=data["step_datasets"], sample=float(data["sample"]), loop=data["loop"],
+        source=_source(spec, path), text=text,
         lane_maps=lane_maps,
     )

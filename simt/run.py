@@ -17,7 +17,7 @@ import pyarrow as pa
 
 from accel.util.errors import InputError
 from traversal.camera import make_view
-from traversal.cfg import BUFFERS, target_cfg
+from traversal.cfg import BUFFERS, DEFAULT_LOOP, check_loop, kernel_cfg, target_cfg
 from traversal.lane_maps import get_lane_map
 from traversal.tracer import Tracer
 from traversal.traces import CHUNK, LaneTraces
@@ -28,7 +28,7 @@ from .presets import get_preset
 from .repack import check_pool, simulate_repacked
 from .sampling import (RATIOS, WindowCounts, check_sample, check_sample_widths, choose_windows, n_windows,
                        window_items, window_ranges)
-from .warps import WarpSteps, check_width, simulate_warps
+from .warps import WarpSteps, check_persistent_width, check_width, simulate_warps
 
 LANE_COUNTS = {"samples": "sample", "interior": "interior", "leaves": "leaf", "voxels": "voxel", "pushes": "push",
                "pops": "pop", "drops": "drop", "restarts": "restart", "hits": "hit"}
@@ -145,6 +145,21 @@ def check_lane_events(spec, n_items=None, group_items=None):
     return spec
 
 
+def persistent(loop):
+    """Whether loop variant ``loop`` (validated) runs persistent threads: its graph has a ``fetch`` block."""
+    return "fetch" in kernel_cfg(check_loop(loop)).names
+
+
+def check_loop_widths(loop, widths, group_items):
+    """Validate a loop variant and the SIMD widths to simulate it at (:class:`InputError` naming the bad one):
+    persistent threads need widths that divide the work-group (``group_items`` work-items) or are multiples
+    of it."""
+    if persistent(loop):
+        for w in widths:
+            check_persistent_width(check_width(w), group_items)
+    return loop
+
+
 def _write_lanes(writer, traces, count_cols, first, count, view, lane_events, addr_unit, lanes_map, group, n_blocks):
     """The ``lanes`` rows of a traced batch, and its ``lane_events`` rows of the lanes ``lane_events`` selects."""
     counts = traces.block_counts(n_blocks)
@@ -169,17 +184,23 @@ def _write_lanes(writer, traces, count_cols, first, count, view, lane_events, ad
             "offset": np.where(buf >= 0, index * addr_unit[np.maximum(buf, 0)], 0)}))
 
 
-def check_repack(repack, policy="dwf", lane_events=None, step_datasets=False, sample=1.0):
+def check_repack(repack, policy="dwf", lane_events=None, step_datasets=False, sample=1.0, loop=DEFAULT_LOOP):
     """Validate the re-packing options of :func:`simulate_frame`: (pool warps, policy), or None without ``repack``.
 
     Raises :class:`InputError` for a bad pool or policy, or with
     ``lane_events``, ``step_datasets`` or a ``sample`` below 1: re-packing
     runs no cache model, its warps mix lanes, and they are numbered as they
-    form, not by the dispatch window their lanes came from.
+    form, not by the dispatch window their lanes came from.  Also with a
+    persistent-threads ``loop``: its rays are dealt to lanes by the replay's
+    work-group queues (:func:`simt.warps.simulate_warps`), which re-packing
+    does not model.
     """
     if repack is None:
         return None
     repack = check_pool(repack, policy)
+    if persistent(loop):
+        raise InputError(f"--repack re-packs static warps; --loop {loop} deals rays from work-group queues: "
+                         "use --loop if-if or while-while with it")
     clash = [name for name, on in (("--lane-events", lane_events is not None), ("--steps", step_datasets),
                                    ("--sample", sample < 1)) if on]
     if clash:
@@ -189,7 +210,8 @@ def check_repack(repack, policy="dwf", lane_events=None, step_datasets=False, sa
 
 def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, spp=None, stack_size=8, seed=0,
                    image=None, device=None, lane_events=None, batch_items=1 << 20, weights=None, progress=None,
-                   tracer=None, step_datasets=False, lane_map=None, sample=1.0, repack=None, repack_policy="dwf"):
+                   tracer=None, step_datasets=False, loop=DEFAULT_LOOP, lane_map=None, sample=1.0, repack=None,
+                   repack_policy="dwf"):
     """Trace one frame and simulate it at every SIMD width.
 
     Parameters
@@ -227,6 +249,14 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
         Also write ``warp_steps``, a row per warp step (as large as the
         simulation: gigabytes for a many-sample frame); ``lane_events`` and
         ``cache_trace`` are written for the lanes ``lane_events`` names.
+    loop : str
+        The kernels' loop variant (:data:`traversal.cfg.LOOPS`); its graph and
+        weight table weigh the frame.  With persistent threads the rays are
+        dealt to lanes by the replay (:func:`simt.warps.simulate_warps`), so
+        the widths must divide the work-group or be multiples of it; the
+        ``lanes`` and ``lane_events`` datasets then hold each work-item's
+        events as the tracing device ran them (on a CPU the first work-item
+        of a group traces all of its rays), not as the replay dealt them.
     lane_map : str, optional
         Which pixel each work-item traces, hence which pixels share a warp
         (:data:`traversal.lane_maps.LANE_MAPS`; its work-groups are the cache
@@ -275,7 +305,7 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
         :attr:`simt.cache.CacheModel.occupancy`); ``block_steps`` (warp steps
         issued per block of the graph) and ``block_lanes`` (active lanes over
         them); ``block_efficiency`` (per
-        block of the graph, unweighted, nan where never issued); wall-clock ``seconds`` in
+        block of the graph, unweighted, nan where never issued); ``loop``; wall-clock ``seconds`` in
         all, of which ``trace_seconds`` tracing and ``simulate_seconds``
         simulating (every width); and the device.  Every ratio ``M`` of
         :data:`simt.sampling.RATIOS` (the three efficiencies,
@@ -293,12 +323,15 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     lane_events = check_lane_events(lane_events)
     lanes_map = get_lane_map(lane_map)
     group = lanes_map.group_items
-    repack = check_repack(repack, repack_policy, lane_events, step_datasets, sample)
+    repack = check_repack(repack, repack_policy, lane_events, step_datasets, sample, loop)
     widths = [check_width(w) for w in widths]
     p = get_preset(preset)
+    check_loop_widths(loop, widths, group)
     if sample < 1:
         check_sample_widths(widths, p, group)
-    cfg = target_cfg(p.target) if weights is None else target_cfg(p.target).with_weights(weights)
+    cfg = target_cfg(p.target, loop)
+    if weights is not None:
+        cfg = cfg.with_weights(weights)
     weight = cfg.weights_for(structure, rays)
     in_loop = np.zeros(len(cfg.names), dtype=bool)
     in_loop[list(cfg.loop_blocks())] = True
@@ -307,7 +340,8 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     tree = tracer.tree
     w_px, h_px = image or (None, None)
     view = make_view(src.scene, src.grid_to_world, src.dims, w_px, h_px)
-    traced = tracer.traced_pass(view, rays, spp=spp, stack_size=stack_size, seed=seed, lane_map=lanes_map.name)
+    traced = tracer.traced_pass(view, rays, spp=spp, stack_size=stack_size, seed=seed, loop=loop,
+                                lane_map=lanes_map.name)
     n_items = traced.n_items
     check_lane_events(lane_events, n_items, group)
     items = window_items(p, group)
@@ -367,7 +401,7 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     for st in states:
         rows.append({
             "scene": src.name, "resolution": src.resolution, "structure": structure, "rays": rays,
-            "width": st.width, "preset": p.name, "spp": traced.options.spp, "stack_size": stack_size,
+            "width": st.width, "preset": p.name, "spp": traced.options.spp, "stack_size": stack_size, "loop": loop,
             "lane_map": lanes_map.name,
             "lanes": n_lanes, "frame_lanes": n_items, "events": total_events, "steps": st.steps,
             "weights": cfg.weight_sources[(structure, rays)],
@@ -449,7 +483,8 @@ def _advance(st, traces, first, cfg, weight, in_loop, addr_base, addr_unit, bloc
             _account(st, Replayed.fresh(steps), cfg, weight, in_loop, writer, lane_events, n_items, step_datasets)
             continue
         steps = simulate_warps(seg.lanes(0, whole), st.width, cfg, addr_base, addr_unit, block_bytes,
-                               preset.l1.sector_bytes, warp0=lane0 // st.width) if whole else WarpSteps.empty(st.width)
+                               preset.l1.sector_bytes, warp0=lane0 // st.width,
+                               work_group=st.cache.group_items) if whole else WarpSteps.empty(st.width)
         _account(st, st.cache.replay(steps, last), cfg, weight, in_loop, writer, lane_events, n_items,
                  step_datasets)
 

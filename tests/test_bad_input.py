@@ -396,6 +396,14 @@ OPTIONS = {
     "repack-with-steps": (["simulate", *SCENE_ARGS, "--repack", "2", "--steps"], "--steps"),
     "repack-with-lane-events": (["simulate", *SCENE_ARGS, "--repack", "2", "--lane-events", "all"], "--lane-events"),
     "repack-with-sample": (["simulate", *SCENE_ARGS, "--repack", "2", "--sample", "0.5"], "--sample can not go"),
+    "repack-with-persistent": (["simulate", *SCENE_ARGS, "--repack", "2", "--loop", "persistent"],
+                               "--loop persistent deals rays from work-group queues"),
+    "repack-with-persistent-while-while": (["simulate", *SCENE_ARGS, "--repack", "2", "--loop",
+                                            "persistent-while-while"], "--loop persistent-while-while"),
+    "persistent-width-of-wg16": (["simulate", *SCENE_ARGS, "--loop", "persistent", "--lane-map", "wg16", "--simd",
+                                  "48"], "SIMD width 48: persistent threads share a work-group's queue of 256"),
+    "persistent-width-sampled": (["simulate", *SCENE_ARGS, "--loop", "persistent", "--sample", "0.5", "--simd",
+                                  "96"], "SIMD width 96: persistent threads"),
     "res-with-voxel-file": (None, "--res"),
 }
 

@@ -62,3 +62,19 @@ def test_the_re_packing_section_compares_every_policy_with_none_on_the_same_even
             assert c["rows"][-1]["regroups"] > 0 and c["variant"]["repack"] == 8
     text = (tmp_path / "REPORT.md").read_text()
     assert "## Ray re-packing (pools of 8 warps)" in text and "near full utilisation" in text
+
+
+def test_the_loop_section_simulates_every_variant_over_the_same_work_items(tmp_path):
+    from traversal.cfg import LOOPS
+
+    assert run_beyond(tmp_path, sections=["loops"], quiet=True, scene_list=TINY, structures=("bvh",),
+                      rays_list=("ao",)) == (len(LOOPS), 0)
+    cells = {c["variant"]["loop"]: c for c in (json.loads(p.read_text())
+                                               for p in (tmp_path / "cells" / "loops").glob("*.json"))}
+    assert set(cells) == set(LOOPS)
+    for loop, c in cells.items():
+        assert [r["width"] for r in c["rows"]] == list(WIDTHS)
+        assert [r["lanes"] for r in c["rows"]] == [r["lanes"] for r in cells["if-if"]["rows"]]
+        assert all(0 < r["efficiency"] <= 1 for r in c["rows"])
+    text = (tmp_path / "REPORT.md").read_text()
+    assert "## Traversal-loop variants" in text and text.count("| blob | bvh | ao |") == len(LOOPS)

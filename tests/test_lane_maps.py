@@ -9,6 +9,7 @@ from accel.util.errors import InputError
 from experiments.scene_input import resolve_scene
 from simt.run import simulate_frame
 from traversal.camera import make_view
+from traversal.cfg import kernel_cfg
 from traversal.lane_maps import DEFAULT_LANE_MAP, LANE_MAPS, get_lane_map, opencl_header
 from traversal.program import KernelOptions
 from traversal.tracer import Tracer
@@ -168,3 +169,31 @@ def test_a_simulated_warp_is_the_maps_shape_scanline_one_row(room, octree, tmp_p
     # --lane-events names work-groups of the map: group 1 is work-items group..2*group.
     events = pq.read_table(tmp_path / "lane_events").column("lane").to_numpy()
     assert set(np.unique(events // m.group_items)) == {1}
+
+
+@pytest.mark.parametrize("loop", ["persistent", "persistent-while-while"])
+def test_persistent_threads_queue_a_work_group_of_every_lane_map(room, octree, tmp_path, loop):
+    """The local queue holds a work-group of the map (256 items for wg16), and the replay deals by it."""
+    view = make_view(room.scene, room.grid.grid_to_world, room.grid.dims, 40, 24)
+    want = octree.trace(view, "ao", spp=2, repeats=0, seed=5, counters=True)
+    n_rays = 2 * int((want.primary_voxel[:, 0] >= 0).sum())
+    for name in MAPS:
+        got = octree.trace(view, "ao", spp=2, repeats=0, seed=5, counters=True, loop=loop, lane_map=name)
+        np.testing.assert_array_equal(got.voxel, want.voxel, err_msg=name)
+        np.testing.assert_array_equal(got.t.view(np.uint32), want.t.view(np.uint32), err_msg=name)
+        np.testing.assert_array_equal(got.counters, want.counters, err_msg=name)
+        group = get_lane_map(name).group_items
+        widths = sorted({8, 64, group, 2 * group})
+        rows = simulate_frame(room, "octree", "ao", widths, spp=2, image=(40, 24), tracer=octree, seed=5,
+                              loop=loop, lane_map=name, batch_items=2 * group)
+        cfg = kernel_cfg(loop)
+        for row in rows:
+            # Every ray started once; every lane fetched once more than the rays it was dealt.
+            assert row["block_lanes"][cfg.block("sample")] == n_rays, (name, row["width"])
+            assert row["block_lanes"][cfg.block("fetch")] == n_rays + row["lanes"], (name, row["width"])
+            assert sum(row["block_lanes"]) == row["events"]
+        bad = next(w for w in (48, 96, 192) if group % w and w % group)
+        with pytest.raises(InputError, match=f"SIMD width {bad}: persistent threads share a work-group's queue "
+                                             f"of {group} lanes"):
+            simulate_frame(room, "octree", "ao", [bad], spp=2, image=(40, 24), tracer=octree, loop=loop,
+                           lane_map=name)

@@ -203,6 +203,19 @@ def test_re_packing_raises_the_efficiency_of_an_ao_frame():
     np.testing.assert_equal({k: one[k] for k in same}, {k: plain[k] for k in same})
 
 
+def test_re_packing_a_while_while_frame_in_pools_of_one_is_its_replay():
+    room = resolve_scene("builtin:room", 32)
+    kw = dict(spp=2, image=(16, 16), batch_items=256, loop="while-while")
+    plain = simulate_frame(room, "octree", "ao", [32], **kw)[0]
+    one = simulate_frame(room, "octree", "ao", [32], repack=1, **kw)[0]
+    cache = {"l1_hit_rate", "l2_hit_rate", "l2_bytes", "dram_bytes", "resident_warps_mean", "occupancy"}
+    same = [k for k in plain if k.removesuffix("_ci") not in cache and "seconds" not in k]
+    np.testing.assert_equal({k: one[k] for k in same}, {k: plain[k] for k in same})
+    four = simulate_frame(room, "octree", "ao", [32], repack=4, **kw)[0]
+    assert four["events"] == plain["events"] and four["block_lanes"] == plain["block_lanes"]
+    assert four["steps"] < plain["steps"] and four["regroups"] > 0
+
+
 def test_simulate_repack_on_the_command_line(tmp_path, capsys):
     out = tmp_path / "sim"
     assert main(["simulate", "builtin:room", "--res", "32", "--structure", "bvh", "--rays", "primary",

@@ -195,6 +195,33 @@ def test_a_sampled_run_equals_the_frame_restricted_to_its_windows(room, tmp_path
     np.testing.assert_array_equal(np.sort(lanes), window_lanes)
 
 
+
+@pytest.mark.parametrize("lane_map", ["morton8", "wg16"])
+def test_a_sampled_persistent_frame_counts_the_steps_of_its_windows_in_the_full_frame(room, tmp_path, lane_map):
+    """Persistent threads deal rays within a work-group, so a window's warps replay alike sampled or not."""
+    structure, rays, spp, image, widths, seed, loop = "bvh", "ao", 2, (64, 48), [16, 64, 128], 3, "persistent"
+    tracer = Tracer(build_tree(room.grid, structure))
+    kw = dict(preset=TINY, spp=spp, image=image, tracer=tracer, seed=seed, loop=loop, lane_map=lane_map,
+              batch_items=512)
+    full = simulate_frame(room, structure, rays, widths, out=tmp_path, step_datasets=True, **kw)
+    sampled = simulate_frame(room, structure, rays, widths, sample=0.5, **kw)
+    steps = pq.read_table(tmp_path / "warp_steps", columns=["width", "warp", "block", "active"])
+    steps = {k: steps.column(k).to_numpy() for k in ("width", "warp", "block", "active")}
+    n_blocks = len(full[0]["block_steps"])
+    fetch, sample = (target_cfg(TINY.target, loop).block(b) for b in ("fetch", "sample"))
+    for row, whole in zip(sampled, full):
+        w = row["width"]
+        items = row["window_items"]
+        assert row["windows_sampled"] < row["windows"] == whole["windows"]
+        mine = (steps["width"] == w) & np.isin(steps["warp"] * w // items, row["sampled_windows"])
+        assert row["block_steps"] == np.bincount(steps["block"][mine], minlength=n_blocks).tolist()
+        assert row["block_lanes"] == np.bincount(steps["block"][mine], weights=steps["active"][mine],
+                                                 minlength=n_blocks).tolist()
+        # Within the windows: every lane fetched once more than the rays it was dealt.
+        assert row["block_lanes"][sample] > 0
+        assert row["block_lanes"][fetch] == row["block_lanes"][sample] + row["lanes"]
+
+
 COVERAGE_SEEDS = 200
 
 
