@@ -245,6 +245,21 @@ def _findings(section, cells):
     text = [f"Averaged over scenes, structures and ray types, {best64} gives the highest efficiency at W = 64 "
             f"({means[best64][64]:.3f}) and {worst64} the lowest ({means[worst64][64]:.3f}); at W = 4 they give "
             f"{means[best64][4]:.3f} and {means[worst64][4]:.3f}."]
+    structures = sorted({c["structure"] for c in cells}, key=STRUCTURES.index)
+    if section == "loops":
+        per = []
+        for x in structures:
+            m = {v: np.mean([_efficiency(c, 64) for c in cs if c["structure"] == x]) for v, cs in by_variant.items()
+                 if any(c["structure"] == x for c in cs)}
+            per.append(f"{x}: " + ", ".join(f"{v} {e:.3f}" for v, e in m.items()))
+        text.append("By structure, at W = 64 (means over scenes and ray types): " + "; ".join(per) + ".")
+    counts = {}
+    for c in cells:
+        counts.setdefault((c["scene"], c["structure"], c["rays"]), set()).add(_label(c["variant"]))
+    every = set().union(*counts.values())
+    missing = [f"{' '.join(k)} ({', '.join(sorted(every - v))})" for k, v in sorted(counts.items()) if every - v]
+    if missing:
+        text.append("Cells not made (the means leave them out): " + "; ".join(missing) + ".")
     if section == "repacking" and "none" in by_variant:
         best4 = max(means, key=lambda v: means[v][4])
         lowest = min(_efficiency(c, 4) for c in by_variant[best4])
