@@ -1,13 +1,17 @@
 """A study's cells: jobs, where their files live, the key that says which code and settings made them.
 
-A *job* is one (scene, resolution, structure, ray type), and lane map where
-the study has a lane-map axis (``lane_maps`` other than the default alone);
-it leaves one *cell* per SIMD width,
-``cells/scene=S/resolution=N/structure=X/rays=R[/lane_map=L]/width=W.json``.
-A study of the default lane map alone keeps the paths without ``lane_map``.
+A *job* is one (scene, resolution, structure, ray type), lane map where
+the study has a lane-map axis (``lane_maps`` other than the default alone)
+and loop variant where it has a loop axis (``loops`` other than the default
+alone); it leaves one *cell* per SIMD width,
+``cells/scene=S/resolution=N/structure=X/rays=R[/lane_map=L][/loop=V]/width=W.json``,
+and its datasets go under the same partition.  A study of the default lane
+map, or the default loop, alone keeps the paths without that component.
 A cell is used again only if its settings key matches the study's, and the
 key covers the code as well as the study's settings, so that a resumed study
 never mixes cells made by different kernels, graphs, weights or builders.
+The lane map and the loop variant are not in the key: a cell's own are in
+its path.
 The sweep (:mod:`experiments.sweep`) writes cells and the report
 (:mod:`experiments.report`) reads them; both import this module, not each
 other.
@@ -20,24 +24,32 @@ from pathlib import Path
 
 from experiments.code_version import code_digest
 from simt.datasets import run_partition
+from traversal.cfg import DEFAULT_LOOP
 from traversal.lane_maps import DEFAULT_LANE_MAP
 
 CELL_VERSION = 2
 
 @dataclass(frozen=True)
 class Job:
-    """One frame of a study; ``lane_map`` None: the study has no lane-map axis (the default map, not in paths)."""
+    """One frame of a study; ``lane_map`` (``loop``) None: the study has no lane-map (loop) axis, the default
+    map (loop variant) runs and paths do not name it."""
 
     scene: str
     resolution: int
     structure: str
     rays: str
     lane_map: str = None
+    loop: str = None
 
     @property
     def lanes(self):
         """The name of the lane map the job runs with."""
         return self.lane_map or DEFAULT_LANE_MAP
+
+    @property
+    def variant(self):
+        """The name of the loop variant (:data:`traversal.cfg.LOOPS`) the job runs with."""
+        return self.loop or DEFAULT_LOOP
 
 
 def study_lane_maps(study):
@@ -50,18 +62,31 @@ def cell_lane_map(cell):
     return cell["job"].get("lane_map") or DEFAULT_LANE_MAP
 
 
+def study_loops(study):
+    """The ``loop`` values of the study's jobs: (None,) where it has the default loop variant alone."""
+    return (None,) if tuple(study.loops) == (DEFAULT_LOOP,) else tuple(study.loops)
+
+
+def cell_loop(cell):
+    """The loop variant a cell was made with (cells of studies without the axis name none: the default)."""
+    return cell["job"].get("loop") or DEFAULT_LOOP
+
+
 def study_jobs(study):
-    """All jobs, smallest resolution first (so a long study shows results early); a job's lane maps one
-    after the other (they share its tracer)."""
-    return [Job(s, r, x, k, m) for r in study.resolutions for s in study.scenes for x in study.structures
-            for k in study.rays for m in study_lane_maps(study)]
+    """All jobs, smallest resolution first (so a long study shows results early); a job's lane maps and loop
+    variants one after the other (they share its tracer)."""
+    return [Job(s, r, x, k, m, v) for r in study.resolutions for s in study.scenes for x in study.structures
+            for k in study.rays for m in study_lane_maps(study) for v in study_loops(study)]
 
 
 def settings_key(study):
-    """Digest of what a cell depends on: the study's settings and :func:`code_digest`."""
+    """Digest of what a cell depends on: the study's settings and :func:`code_digest`.
+
+    Not the lane maps and loop variants: a cell's own are in its path (:func:`partition`).
+    """
     keys = {"image": study.image, "samples": study.samples, "simd": study.simd, "presets": study.presets,
             "device": study.device, "stack": study.stack, "seed": study.seed, "repeats": study.repeats,
-            "step_datasets": study.step_datasets, "sample": study.sample, "loop": study.loop, "code": code_digest()}
+            "step_datasets": study.step_datasets, "sample": study.sample, "code": code_digest()}
     return hashlib.sha256(json.dumps(keys, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -71,9 +96,11 @@ def scene_name(spec):
 
 
 def partition(job, src_name=None):
-    """The Hive partition folders of a job's datasets and cells (:func:`simt.datasets.run_partition`)."""
-    return run_partition(src_name or scene_name(job.scene), job.resolution, job.structure, job.rays,
-                         job.lane_map).parts
+    """The Hive partition folders of a job's datasets and cells: :func:`simt.datasets.run_partition`'s, then
+    ``loop=V`` where the job names its loop variant."""
+    parts = run_partition(src_name or scene_name(job.scene), job.resolution, job.structure, job.rays,
+                          job.lane_map).parts
+    return parts + ((f"loop={job.loop}",) if job.loop is not None else ())
 
 
 def cell_path(out, job, width):

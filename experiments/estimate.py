@@ -3,8 +3,8 @@
 A done job's cost is what its cells recorded: the plain kernel's timed runs
 (``timing.seconds``) plus the traced and simulated frame of every preset
 (``seconds`` of each summary row).  A job still to run is estimated from
-the done jobs most like it, in this order: same structure and ray type,
-same structure, any; their cost per sample (pixels x samples per pixel) is
+the done jobs most like it, in this order: same structure, ray type and
+loop variant, same structure and ray type, same structure, any; their cost per sample (pixels x samples per pixel) is
 averaged, scaled by the job's samples and by ``log2`` of the resolution
 over theirs, since a ray visits about one more tree level per doubling of
 the resolution.  That is a rough model: the cost of a frame also follows
@@ -13,7 +13,7 @@ how much of it the scene covers.  Voxelising and building are not counted
 
 With no job done, ``--calibrate`` measures instead (:func:`calibrate`): the
 study's first scene at its smallest resolution is voxelised and each
-structure built, and every (structure, ray type) job is timed as the study
+structure built, and every (structure, ray type, loop variant) job is timed as the study
 would run it on the image shrunk 4x along each side (8 pixels at least),
 then scaled to the whole image.  It also times voxelising and building, and scales them to the other
 resolutions by the voxel count, 4x per doubling for a surface.
@@ -23,7 +23,8 @@ import math
 import time
 from dataclasses import dataclass
 
-from experiments.cells import Job, cell_path, job_done, read_cell, read_cells, scene_name, study_jobs, study_keys
+from experiments.cells import (Job, cell_path, job_done, read_cell, read_cells, scene_name, study_jobs, study_keys,
+                               study_loops)
 from traversal.ray_types import samples_for
 
 
@@ -47,7 +48,8 @@ def _cost(cell):
 
 def estimate(study, job, done):
     """Estimated seconds of ``job`` from ``done``, a list of (job, seconds); None if ``done`` is empty."""
-    for alike in (lambda j: (j.structure, j.rays) == (job.structure, job.rays),
+    for alike in (lambda j: (j.structure, j.rays, j.variant) == (job.structure, job.rays, job.variant),
+                  lambda j: (j.structure, j.rays) == (job.structure, job.rays),
                   lambda j: j.structure == job.structure, lambda j: True):
         rates = [seconds / (_samples(study, j.rays) * _depth(j.resolution)) for j, seconds in done if alike(j)]
         if rates:
@@ -110,7 +112,7 @@ class Calibration:
     Attributes
     ----------
     jobs : list of (Job, float)
-        Each (structure, ray type) job of the first scene at the smallest
+        Each (structure, ray type, loop variant) job of the first scene at the smallest
         resolution, with its seconds scaled to the study's whole image.
     scene : str
     resolution : int
@@ -159,13 +161,14 @@ def calibrate(study, scenes=None):
         view = make_view(src.scene, src.grid_to_world, src.dims, *image)
         for rays in study.rays:
             spp = samples_for(rays, study.samples)
-            t = time.perf_counter()
-            tracer.trace(view, rays, spp=spp, stack_size=study.stack, seed=study.seed, repeats=study.repeats,
-                         loop=study.loop)
-            for preset in study.presets:
-                simulate_frame(src, structure, rays, study.simd, preset=preset, spp=spp, stack_size=study.stack,
-                               seed=study.seed, image=image, tracer=tracer, loop=study.loop)
-            jobs.append((Job(scene, res, structure, rays), (time.perf_counter() - t) * scale))
+            for job in (Job(scene, res, structure, rays, loop=v) for v in study_loops(study)):
+                t = time.perf_counter()
+                tracer.trace(view, rays, spp=spp, stack_size=study.stack, seed=study.seed, repeats=study.repeats,
+                             loop=job.variant)
+                for preset in study.presets:
+                    simulate_frame(src, structure, rays, study.simd, preset=preset, spp=spp, stack_size=study.stack,
+                                   seed=study.seed, image=image, tracer=tracer, loop=job.variant)
+                jobs.append((job, (time.perf_counter() - t) * scale))
     return Calibration(jobs, scene_name(scene), res, len(src.grid), build, scale)
 
 
@@ -183,8 +186,8 @@ def format_plan(study, out, planned, calibration=None):
     for p in planned:
         j = p.job
         when = "no estimate yet" if p.seconds is None else _duration(p.seconds)
-        lane = f" {j.lane_map}" if j.lane_map else ""
-        lines.append(f"  {scene_name(j.scene)} {j.resolution} {j.structure} {j.rays}{lane}  "
+        axes = "".join(f" {v}" for v in (j.lane_map, j.loop) if v)
+        lines.append(f"  {scene_name(j.scene)} {j.resolution} {j.structure} {j.rays}{axes}  "
                      f"W = {', '.join(map(str, p.widths))}  {when}")
     if not planned:
         lines.append("nothing to run: every cell is done")

@@ -18,12 +18,11 @@ from accel.util.atomic import atomic_path
 from traversal.cfg import kernel_cfg, loop_doc
 from traversal.ray_types import DEFAULT_SPP
 
-from simt.datasets import run_partition
 from traversal.lane_maps import get_lane_map
 
 from .code_version import git_commit
-from .cells import (cell_lane_map, read_cells, scene_name, settings_key, study_jobs, study_keys,
-                    study_lane_maps)
+from .cells import (Job, cell_lane_map, cell_loop, partition, read_cells, scene_name, settings_key, study_jobs,
+                    study_keys, study_lane_maps, study_loops)
 
 LIBRARIES = ("numpy", "numba", "pyopencl", "pyarrow", "trimesh", "scikit-image", "matplotlib", "distributed",
              "voxtrace")
@@ -143,18 +142,20 @@ def _last_scene(study, cells):
 
 
 def _model(study, cells):
-    """Where each fact of the simulator's model came from, and the code that made the cells."""
+    """Where each fact of the simulator's model came from, and the code that made the cells (of the study's first
+    lane map and loop variant)."""
     from simt.presets import get_preset
 
     p = get_preset(study.presets[0])
     lanes = get_lane_map(study.lane_maps[0])
+    loop = study.loops[0]
     sectors = (f"{p.l1.sector_bytes} B sectors of {p.l1.line_bytes} B lines" if p.l1.sector_bytes != p.l1.line_bytes
                else f"{p.l1.line_bytes} B lines")
     codes = sorted({(c.get("code") or {}).get("commit") or "unknown" for c in cells})
     return ["## Model", "\n".join([
         "- Control flow and reconvergence points: `traversal/kernels/cfg.toml`, the graph of the kernels as clang "
         "compiles them (edges and immediate post-dominators checked against the -O2 LLVM IR of every structure "
-        f"and pass by `tests/test_compiled.py`); loop variant `{study.loop}`: {loop_doc(study.loop)}.",
+        f"and pass by `tests/test_compiled.py`); loop variant `{loop}`: {loop_doc(loop)}.",
         f"- Instruction weights: {_weight_tables(cells)}, counted per block in the kernels compiled for the "
         "preset's target, each ray type in the kernel it runs (`voxtrace weights`, `traversal/weights.py`).",
         f"- Warps and caches: preset `{p.name}`: {p.compute_units} compute units of up to {p.resident_warps} "
@@ -174,7 +175,7 @@ def _block_steps(study, cells):
     index = {(c["job"]["structure"], c["job"]["rays"]): c["summary"][0] for c in cells
              if c["job"]["resolution"] == res and c["scene_name"] == scene}
     cols = [(s, r) for s in study.structures for r in study.rays if (s, r) in index]
-    names = kernel_cfg(study.loop).names
+    names = kernel_cfg(study.loops[0]).names
     rows = [[name] + [f"{index[k]['block_steps'][b]:,}" for k in cols] for b, name in enumerate(names)]
     rows.append(["warps"] + [f"{-(-index[k]['lanes'] // study.hardware_width):,}" for k in cols])
     return [f"## Warp steps per block at W = {study.hardware_width}",
@@ -244,7 +245,7 @@ def _heatmaps(study, out, cells, path):
     fig, axes = plt.subplots(2, len(chosen), figsize=(3.6 * len(chosen), 4.6), squeeze=False)
     for k, (structure, c) in enumerate(chosen.items()):
         part = Path(out, "data")
-        keys = run_partition(scene, res, structure, study.rays[0], study_lane_maps(study)[0]).parts
+        keys = partition(Job(**c["job"]), scene)
         lanes = pq.read_table(part.joinpath("lanes", *keys), columns=["lane", "x", "y", "interior", "leaves"])
         warps = pq.read_table(part.joinpath("warps", *keys, f"width={w_hw}"),
                               columns=["warp", "steps", "active_histogram"])
@@ -309,8 +310,9 @@ def _mean_value(cells, structure, rays, width, key="efficiency"):
     return float(np.mean(v)) if v else None
 
 
-def _figure_lane_maps(study, cells, path):
-    """Efficiency against width per lane map: a panel per structure and ray type."""
+def _figure_axis(study, cells, path, names, of):
+    """Efficiency against width per value of an axis of the study (``names``; ``of(cell)`` is a cell's): a panel
+    per structure and ray type, each point the mean over scenes and resolutions."""
     plt = _pyplot()
 
     rows, cols = len(study.structures), len(study.rays)
@@ -318,8 +320,8 @@ def _figure_lane_maps(study, cells, path):
     for i, structure in enumerate(study.structures):
         for j, rays in enumerate(study.rays):
             ax = axes[i][j]
-            for name in study.lane_maps:
-                mine = [c for c in cells if cell_lane_map(c) == name]
+            for name in names:
+                mine = [c for c in cells if of(c) == name]
                 pts = [(w, _mean_value(mine, structure, rays, w)) for w in study.simd]
                 pts = [(1, 1.0)] + [(w, e) for w, e in pts if e is not None]
                 if len(pts) > 1:
@@ -340,7 +342,10 @@ def _figure_lane_maps(study, cells, path):
 
 
 def _lane_map_section(study, cells, out):
-    """Efficiency by lane map and width, with its figure; nothing for a study of one lane map."""
+    """Efficiency by lane map and width, with its figure; nothing for a study of one lane map.
+
+    ``cells``: of every lane map, of one loop variant.
+    """
     if len(study.lane_maps) < 2:
         return []
     hw = study.hardware_width
@@ -355,7 +360,7 @@ def _lane_map_section(study, cells, out):
                 if any(v is not None for v in vals):
                     rows.append([s, r, m.name] + [f"{v:.3f}" if v is not None else "–" for v in vals]
                                 + [f"{l1:.2f}" if l1 is not None else "–"])
-    _figure_lane_maps(study, cells, out / "lane_maps.png")
+    _figure_axis(study, cells, out / "lane_maps.png", study.lane_maps, cell_lane_map)
     described = "; ".join(f"`{m.name}`: {m.doc}" for m in maps)
     return ["## Efficiency by lane map and SIMD width",
             "Which pixels share a warp (`traversal/lane_maps.py`): " + described + ". The rays and hits are the "
@@ -367,14 +372,52 @@ def _lane_map_section(study, cells, out):
             "![efficiency against SIMD width per lane map](lane_maps.png)"]
 
 
+def _loop_section(study, cells, out):
+    """Efficiency by loop variant and width, per cell, with its figure; nothing for a study of one loop variant.
+
+    ``cells``: of every loop variant, of one lane map.
+    """
+    if len(study.loops) < 2:
+        return []
+    hw = study.hardware_width
+    index = {(c["scene_name"], c["job"]["resolution"], c["job"]["structure"], c["job"]["rays"], cell_loop(c),
+              c["width"]): c["summary"][0] for c in cells}
+    rows = []
+    for scene in dict.fromkeys(c["scene_name"] for c in cells):
+        for res in study.resolutions:
+            for s in study.structures:
+                for r in study.rays:
+                    for loop in study.loops:
+                        got = [index.get((scene, res, s, r, loop, w)) for w in study.simd]
+                        if any(g is not None for g in got):
+                            at_hw = index.get((scene, res, s, r, loop, hw))
+                            rows.append([scene, res, s, r, loop]
+                                        + [_figure(g, "efficiency", 3) if g is not None else "–" for g in got]
+                                        + [_figure(at_hw, "l1_hit_rate", 2) if at_hw is not None else "–"])
+    _figure_axis(study, cells, out / "loops.png", study.loops, cell_loop)
+    described = " ".join(f"`{v}`: {loop_doc(v)}." for v in study.loops)
+    return ["## Traversal-loop variants",
+            "How a work-item gets its rays and how its traversal loop is shaped (Aila & Laine 2009; the graphs in "
+            "`traversal/kernels/cfg.toml`). " + described + " Every variant traces the same rays and finds the "
+            "same hits; only the blocks issued and where the lanes of a warp wait change. ISA-weighted "
+            "efficiency, each variant weighed by the table of its own compiled kernels "
+            f"(`traversal/kernels/weights/TARGET.LOOP.toml`); L1 hit rate at W = {hw}; lane map "
+            f"`{study.lane_maps[0]}`. The figure: the mean over scenes and resolutions.",
+            _table(["scene", "res", "structure", "rays", "loop"] + [f"W={w}" for w in study.simd] + [f"L1 W={hw}"],
+                   rows),
+            "![efficiency against SIMD width per loop variant](loops.png)"]
+
+
 def write_report(study, out, keys=None):
     """Write ``REPORT.md`` and its figures from what the run has produced so far.
 
-    The tables that do not compare lane maps are of the study's first lane map.
+    The tables that do not compare lane maps (loop variants) are of the study's first lane map (loop variant).
     """
     out = Path(out)
     every = read_cells(study, out, study_keys(study) if keys is None else keys)
-    cells = [c for c in every if cell_lane_map(c) == study.lane_maps[0]]
+    first_map = [c for c in every if cell_lane_map(c) == study.lane_maps[0]]
+    first_loop = [c for c in every if cell_loop(c) == study.loops[0]]
+    cells = [c for c in first_map if cell_loop(c) == study.loops[0]]
     hw = study.hardware_width
     at_hw = [c for c in cells if c["width"] == hw]
     manifest = json.loads(Path(out, "manifest.json").read_text())
@@ -382,6 +425,8 @@ def write_report(study, out, keys=None):
     done = len({tuple(c["job"].values()) for c in every if c["width"] == hw})
     lanes = "" if len(study.lane_maps) < 2 else (
         f" Lane maps {', '.join(study.lane_maps)}; tables without a lane-map column are of `{study.lane_maps[0]}`.")
+    lanes += "" if len(study.loops) < 2 else (
+        f" Loop variants {', '.join(study.loops)}; tables without a loop column are of `{study.loops[0]}`.")
     preset = study.presets[0]
     paper = DEFAULT_SPP["ao"]
     fewer = "" if study.samples == paper else f" (the reference study: {paper})"
@@ -442,7 +487,8 @@ def write_report(study, out, keys=None):
                 vals.append(f"{mean:.3f}" if half is None else f"{mean:.3f} ± {half:.3f}")
             rows.append([s, r] + vals)
     parts.append(_table(header, rows))
-    parts += _lane_map_section(study, every, out)
+    parts += _lane_map_section(study, first_loop, out)
+    parts += _loop_section(study, first_map, out)
     shown = _heatmaps(study, out, cells, out / "heatmaps.png")
     if shown:
         parts.append("## Per-pixel heatmaps")
@@ -454,7 +500,8 @@ def write_report(study, out, keys=None):
         parts.append("![renders](renders.png)")
     parts.append("## Data")
     steps = "`warp_steps`, " if study.step_datasets else ""
-    axis = ", lane map" if study_lane_maps(study) != (None,) else ""
+    axis = (", lane map" if study_lane_maps(study) != (None,) else "") + (
+        ", loop variant" if study_loops(study) != (None,) else "")
     parts.append(f"`data/` holds the simulator's datasets ({steps}`warps`, `lanes`, `blocks`, `summary`, "
                  "`cfg`; schemas in `simt/datasets.py`), `cells/` one JSON per (scene, resolution, structure, "
                  f"rays{axis}, width), `cache/` the voxel and tree files a re-run loads instead of making them again.")

@@ -1,7 +1,7 @@
 """Study descriptions (TOML in ``experiments/studies/``), checked whole before anything runs.
 
 Keys (all required but ``description``, ``device``, ``stack``, ``seed``,
-``repeats``, ``step_datasets``, ``lane_maps`` and ``sample``): ``name``, ``scenes`` (scene specs, see
+``repeats``, ``step_datasets``, ``lane_maps``, ``sample`` and ``loops``): ``name``, ``scenes`` (scene specs, see
 :func:`accel.scenes.description.load_scene`), ``resolutions``, ``structures``, ``rays``,
 ``samples`` (rays per pixel of soft shadows and AO), ``image`` ([width,
 height]), ``simd`` (widths), ``hardware_width`` (the width of the coherency
@@ -11,11 +11,13 @@ the per-step ``warp_steps`` dataset, which is as large as the simulation; defaul
 (which pixels share a warp, :mod:`traversal.lane_maps`: an axis of the study, every job run with each;
 default ``["morton8"]``, the first the one of the tables that do not compare lane maps), ``sample``
 (the fraction in (0, 1] of each frame's dispatch windows that is traced and simulated,
-:mod:`simt.sampling`; default 1, the whole frame), and ``loop`` (the kernels' loop variant,
-:data:`traversal.cfg.LOOPS`; default if-if: one variant per study, so compare variants with a study per
-variant).
+:mod:`simt.sampling`; default 1, the whole frame), and ``loops`` (the kernels' loop variants,
+:data:`traversal.cfg.LOOPS`: an axis like ``lane_maps``, every job run with each; default ``["if-if"]``,
+the first the one of the tables that do not compare loops).  The single ``loop`` key of earlier studies
+is refused with a line saying to write ``loops`` instead.
 """
 
+import json
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,7 +29,7 @@ from accel.voxels.voxelize import check_resolution
 from simt.presets import PRESETS
 from simt.run import check_loop_widths
 from simt.sampling import check_sample, check_sample_widths
-from traversal.cfg import DEFAULT_LOOP
+from traversal.cfg import DEFAULT_LOOP, LOOPS
 from traversal.lane_maps import DEFAULT_LANE_MAP, LANE_MAPS
 from traversal.ray_types import RAY_TYPES
 
@@ -55,20 +57,20 @@ class Study:
     repeats: int
     step_datasets: bool
     sample: float
-    loop: str
     source: str
     text: str
     lane_maps: tuple = (DEFAULT_LANE_MAP,)
+    loops: tuple = (DEFAULT_LOOP,)
 
 
 _FIELDS = {
     "name": str, "description": str, "scenes": list, "resolutions": list, "structures": list, "rays": list,
     "samples": int, "image": list, "simd": list, "hardware_width": int, "presets": list, "device": str,
     "stack": int, "seed": int, "repeats": int, "step_datasets": bool, "lane_maps": list, "sample": (int, float),
-    "loop": str,
+    "loops": list,
 }
 _OPTIONAL = {"description": "", "device": "", "stack": 8, "seed": 0, "repeats": 3, "step_datasets": False,
-             "lane_maps": [DEFAULT_LANE_MAP], "sample": 1.0, "loop": DEFAULT_LOOP}
+             "lane_maps": [DEFAULT_LANE_MAP], "sample": 1.0, "loops": [DEFAULT_LOOP]}
 
 
 def _fail(path, field, message):
@@ -132,6 +134,10 @@ def load_study(spec, scenes=None):
         raise InputError(f"{path}: can not be read as a study file ({err})") from None
     except tomllib.TOMLDecodeError as err:
         raise InputError(f"{path}: not valid TOML ({err})") from None
+    if "loop" in data:
+        # The key of studies from before the loop axis: one variant per study.
+        old = data["loop"] if isinstance(data["loop"], list) else [data["loop"]]
+        _fail(path, "loop", f"a study's loop variants are a list now: write loops = {json.dumps(old)} instead")
     unknown = sorted(set(data) - set(_FIELDS))
     if unknown:
         _fail(path, unknown[0], f"unknown key; valid keys are {', '.join(_FIELDS)}")
@@ -175,6 +181,9 @@ def load_study(spec, scenes=None):
     lane_maps = _choices(path, "lane_maps", data["lane_maps"], tuple(LANE_MAPS))
     if len(set(lane_maps)) != len(lane_maps):
         _fail(path, "lane_maps", f"{list(lane_maps)} names a lane map twice")
+    loops = _choices(path, "loops", data["loops"], LOOPS)
+    if len(set(loops)) != len(loops):
+        _fail(path, "loops", f"{list(loops)} names a loop variant twice; name each of {', '.join(LOOPS)} once at most")
     try:
         check_sample(data["sample"], name="")
     except InputError as err:
@@ -187,11 +196,12 @@ def load_study(spec, scenes=None):
                     check_sample_widths(simd, PRESETS[preset], LANE_MAPS[name].group_items)
                 except InputError as err:
                     _fail(path, "simd", str(err))
-    for name in lane_maps:
-        try:
-            check_loop_widths(data["loop"], simd, LANE_MAPS[name].group_items)
-        except InputError as err:
-            _fail(path, "loop", str(err))
+    for loop in loops:
+        for name in lane_maps:
+            try:
+                check_loop_widths(loop, simd, LANE_MAPS[name].group_items)
+            except InputError as err:
+                _fail(path, "loops", f"{loop}: {err}")
     return Study(
         name=data["name"], description=data["description"], scenes=tuple(data["scenes"]),
         resolutions=tuple(sorted(data["resolutions"])), structures=_choices(path, "structures", data["structures"],
@@ -199,7 +209,6 @@ def load_study(spec, scenes=None):
         rays=_choices(path, "rays", data["rays"], RAY_TYPES), samples=data["samples"], image=image,
         simd=tuple(sorted(set(simd))), hardware_width=data["hardware_width"],
         presets=presets, device=data["device"], stack=data["stack"], seed=data["seed"], repeats=data["repeats"],
-        step_datasets=data["step_datasets"], sample=float(data["sample"]), loop=data["loop"],
-        source=_source(spec, path), text=text,
-        lane_maps=lane_maps,
+        step_datasets=data["step_datasets"], sample=float(data["sample"]),
+        source=_source(spec, path), text=text, lane_maps=lane_maps, loops=loops,
     )
