@@ -140,6 +140,15 @@ def test_a_scheduler_that_does_not_answer_or_has_no_workers_is_one_line(tmp_path
     assert not out.exists()
 
 
+def test_every_job_of_a_study_with_lane_maps_and_loop_variants_is_a_task_of_its_own(tmp_path):
+    import experiments.sweep as sweep
+
+    # Tasks of one key are one task to the scheduler: a job whose key another has would never run.
+    study = load_study(str(write(tmp_path, TINY + 'lane_maps = ["rows8", "wg16"]\nloops = ["if-if", "while-while"]\n')))
+    jobs = study_jobs(study)
+    assert len(jobs) == 2 * 2 * 2 * 2 and len({sweep._label(j) for j in jobs}) == len(jobs)
+
+
 def test_the_progress_weighs_jobs_by_their_samples_before_any_is_done(tmp_path):
     from experiments.cells import Job, study_keys
     from experiments.estimate import job_costs

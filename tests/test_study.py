@@ -2,6 +2,7 @@
 
 import json
 import re
+from pathlib import Path
 
 import pytest
 
@@ -48,8 +49,14 @@ def test_shipped_studies_are_valid():
     ('scenes = ["missing/scene.toml"]', "scenes:"),
     ('hardware_width = 32', "hardware_width: 32 is not one of simd"),
     ('resolutions = [0]', "resolutions:"),
-    ('loop = "whilst"', "loop: unknown loop variant 'whilst'"),
-    ('simd = [8, 48, 64]\nloop = "persistent"', "loop: SIMD width 48: persistent threads share"),
+    ('loops = ["if-if", "whilst"]', "loops: unknown 'whilst'; choose from if-if, while-while, persistent, "
+                                    "persistent-while-while"),
+    ('loops = ["while-while", "while-while"]', "loops: .* names a loop variant twice; name each of if-if, "
+                                               "while-while, persistent, persistent-while-while once"),
+    ('loops = []', "loops: expected a non-empty list"),
+    # The key of studies from before the loop axis: one line saying what to write instead.
+    ('loop = "while-while"', 'loop: .* write loops = \\["while-while"\\] instead$'),
+    ('simd = [8, 48, 64]\nloops = ["if-if", "persistent"]', "loops: persistent: SIMD width 48: persistent threads share"),
     ('lane_maps = ["morton8", "hilbert"]', "lane_maps: unknown 'hilbert'; choose from morton8, rows8, wg16, scanline"),
     ('lane_maps = ["wg16", "wg16"]', "lane_maps: .* names a lane map twice"),
     ('lane_maps = []', "lane_maps: expected a non-empty list"),
@@ -69,21 +76,73 @@ def test_a_bad_study_is_rejected_before_anything_runs(tmp_path, change, message)
     assert not out.exists()
 
 
-def test_a_study_runs_its_loop_variant(tmp_path):
-    path = write(tmp_path, TINY.replace('rays = ["primary", "ao"]', 'rays = ["ao"]') + 'loop = "while-while"\n')
+def test_a_study_of_loop_variants_agrees_ray_for_ray_and_reports_efficiency_by_loop(tmp_path):
+    import numpy as np
+    import pyarrow.parquet as pq
+
+    from accel.builders.trees import build_tree
+    from experiments.scene_input import resolve_scene
+    from experiments.sweep import run_study
+    from simt.run import simulate_frame
+    from traversal.camera import make_view
+    from traversal.tracer import Tracer
+
+    loops = ["if-if", "while-while"]
+    text = (TINY.replace('structures = ["bvh", "octree"]', 'structures = ["octree"]')
+            + 'loops = ["if-if", "while-while"]\n')
+    study = load_study(str(write(tmp_path, text)))
+    jobs = study_jobs(study)
+    assert [(j.rays, j.loop) for j in jobs] == [(r, v) for r in ("primary", "ao") for v in loops]
     out = tmp_path / "out"
-    assert main(["run", str(path), "-o", str(out), "--quiet"]) == 0
-    study = load_study(str(path))
-    assert study.loop == "while-while"
-    # Cells of another variant are other cells: the loop is in their key.
-    from experiments.cells import settings_key
-    plain = load_study(str(write(tmp_path, TINY.replace('rays = ["primary", "ao"]', 'rays = ["ao"]'), "plain.toml")))
-    assert plain.loop == "if-if" and settings_key(plain) != settings_key(study)
-    for job in study_jobs(study):
-        cell = json.loads(cell_path(out, job, 64).read_text())
-        assert [row["loop"] for row in cell["summary"]] == ["while-while"]
-        assert len(cell["summary"][0]["block_steps"]) == len(kernel_cfg("while-while").names)
-    assert "loop variant `while-while`" in (out / "REPORT.md").read_text()
+    assert run_study(study, out, quiet=True) == (4, 0)
+
+    src = resolve_scene("builtin:blob", 32)
+    tracer = Tracer(build_tree(src.grid, "octree"))
+    view = make_view(src.scene, src.grid.grid_to_world, src.grid.dims, *study.image)
+    report = (out / "REPORT.md").read_text()
+    section = report.split("## Traversal-loop variants")[1].split("\n## ")[0]
+    table = {tuple(c.strip() for c in line.split("|")[3:6]): [c.strip() for c in line.split("|")[6:-2]]
+             for line in section.splitlines() if line.startswith("| blob | 32 |")}
+    part = Path("scene=blob", "resolution=32", "structure=octree")
+    for rays in ("primary", "ao"):
+        spp = 2 if rays == "ao" else None
+        # The variants trace the same rays and find the same hits, ray for ray.
+        want = tracer.trace(view, rays, spp=spp, seed=study.seed, repeats=0, loop="if-if")
+        got = tracer.trace(view, rays, spp=spp, seed=study.seed, repeats=0, loop="while-while")
+        np.testing.assert_array_equal(got.primary_voxel, want.primary_voxel)
+        if rays != "primary":
+            np.testing.assert_array_equal(got.voxel, want.voxel)
+            np.testing.assert_array_equal(got.t.view(np.uint32), want.t.view(np.uint32))
+        per_pixel = {}
+        for loop in loops:
+            job = Job("builtin:blob", 32, "octree", rays, None, loop)
+            # Each variant's cells and datasets in a partition of its own.
+            assert cell_path(out, job, 8).parent == out / "cells" / part / f"rays={rays}" / f"loop={loop}"
+            lanes = pq.read_table(out / "data" / "lanes" / part / f"rays={rays}" / f"loop={loop}",
+                                  columns=["x", "y", "samples", "hits"])
+            x, y, samples, hits = (lanes.column(k).to_numpy() for k in ("x", "y", "samples", "hits"))
+            order = np.lexsort((x, y))
+            order = order[x[order] >= 0]
+            assert len(order) == 32 * 16
+            per_pixel[loop] = np.stack([x, y, samples, hits])[:, order]
+            # Each cell's efficiency is what the simulator gives for that variant, asked directly.
+            direct = simulate_frame(src, "octree", rays, study.simd, spp=2 if rays == "ao" else None, seed=study.seed,
+                                    image=study.image, tracer=tracer, loop=loop)
+            for row in direct:
+                cell = json.loads(cell_path(out, job, row["width"]).read_text())
+                assert cell["summary"][0]["efficiency"] == row["efficiency"]
+                assert len(cell["summary"][0]["block_steps"]) == len(kernel_cfg(loop).names)
+            assert table[("octree", rays, loop)] == [f"{row['efficiency']:.3f}" for row in direct]
+        np.testing.assert_array_equal(per_pixel["while-while"], per_pixel["if-if"])
+    # The loop lives in the path of every dataset, so the datasets read whole as Hive partitions.
+    summary = pq.read_table(out / "data" / "summary", columns=["loop", "width"])
+    assert sorted(set(summary.column("loop").to_pylist())) == loops
+    assert (out / "loops.png").stat().st_size > 0
+    assert "![efficiency against SIMD width per loop variant](loops.png)" in section
+    assert "`while-while`: each work-item traces its own rays with the while-while traversal loop." in section
+    # The other tables are of the first variant.
+    assert "tables without a loop column are of `if-if`" in report
+    assert "loop variant `if-if`" in report.split("## Model")[1].split("##")[0]
 
 
 def test_run_writes_the_report_and_resumes(tmp_path, capsys):
@@ -127,13 +186,14 @@ def test_run_writes_the_report_and_resumes(tmp_path, capsys):
     for paths in cells.values():
         for p in paths:
             cell = json.loads(p.read_text())
-            assert cell["job"].pop("lane_map") is None
+            assert cell["job"].pop("lane_map") is None and cell["job"].pop("loop") is None
             p.write_text(json.dumps(cell))
     from experiments.report import write_report
 
     write_report(study, out)
     assert (out / "REPORT.md").read_text() == report
     assert "lane map" not in report.split("## Model")[0] and not (out / "lane_maps.png").exists()
+    assert "Traversal-loop variants" not in report and not (out / "loops.png").exists()
 
 
 def test_a_study_of_lane_maps_reports_efficiency_by_lane_map_and_width(tmp_path):
