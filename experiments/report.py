@@ -400,8 +400,8 @@ def _loop_section(study, cells, out):
             "How a work-item gets its rays and how its traversal loop is shaped (Aila & Laine 2009; the graphs in "
             "`traversal/kernels/cfg.toml`). " + described + " Every variant traces the same rays and finds the "
             "same hits; only the blocks issued and where the lanes of a warp wait change. ISA-weighted "
-            "efficiency, each variant weighed by the table of its own compiled kernels "
-            f"(`traversal/kernels/weights/TARGET.LOOP.toml`); L1 hit rate at W = {hw}; lane map "
+            "efficiency, each variant weighed by the table of its own compiled kernels (`traversal/kernels/weights/"
+            f"TARGET.LOOP.toml`, `TARGET.toml` for the default); L1 hit rate at W = {hw}; lane map "
             f"`{study.lane_maps[0]}`. The figure: the mean over scenes and resolutions.",
             _table(["scene", "res", "structure", "rays", "loop"] + [f"W={w}" for w in study.simd] + [f"L1 W={hw}"],
                    rows),

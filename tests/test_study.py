@@ -56,7 +56,8 @@ def test_shipped_studies_are_valid():
     ('loops = []', "loops: expected a non-empty list"),
     # The key of studies from before the loop axis: one line saying what to write instead.
     ('loop = "while-while"', 'loop: .* write loops = \\["while-while"\\] instead$'),
-    ('simd = [8, 48, 64]\nloops = ["if-if", "persistent"]', "loops: persistent: SIMD width 48: persistent threads share"),
+    ('simd = [8, 48, 64]\nloops = ["if-if", "persistent"]',
+     "loops: persistent: SIMD width 48: persistent threads share"),
     ('lane_maps = ["morton8", "hilbert"]', "lane_maps: unknown 'hilbert'; choose from morton8, rows8, wg16, scanline"),
     ('lane_maps = ["wg16", "wg16"]', "lane_maps: .* names a lane map twice"),
     ('lane_maps = []', "lane_maps: expected a non-empty list"),
