@@ -96,11 +96,9 @@ def scene_name(spec):
 
 
 def partition(job, src_name=None):
-    """The Hive partition folders of a job's datasets and cells: :func:`simt.datasets.run_partition`'s, then
-    ``loop=V`` where the job names its loop variant."""
-    parts = run_partition(src_name or scene_name(job.scene), job.resolution, job.structure, job.rays,
-                          job.lane_map).parts
-    return parts + ((f"loop={job.loop}",) if job.loop is not None else ())
+    """The Hive partition folders of a job's datasets and cells (:func:`simt.datasets.run_partition`)."""
+    return run_partition(src_name or scene_name(job.scene), job.resolution, job.structure, job.rays,
+                         job.lane_map, job.loop).parts
 
 
 def cell_path(out, job, width):

@@ -199,6 +199,7 @@ def cmd_simulate(args):
     from simt.datasets import run_scratch
     from simt.presets import get_preset
     from simt.run import check_lane_events, check_loop_widths, check_repack, simulate_frame
+    from traversal.cfg import DEFAULT_LOOP
     from simt.sampling import check_sample_widths, half_width
     from traversal.lane_maps import get_lane_map
 
@@ -208,11 +209,12 @@ def cmd_simulate(args):
     _check_spp(args)
     if args.repack_policy and args.repack is None:
         raise InputError("--repack-policy needs --repack P (warps per pool)")
-    check_repack(args.repack, args.repack_policy or "dwf", args.lane_events, args.steps, args.sample, args.loop)
+    loop = args.loop or DEFAULT_LOOP
+    check_repack(args.repack, args.repack_policy or "dwf", args.lane_events, args.steps, args.sample, loop)
     check_output_dir(args.output)
     widths = sorted(set(args.simd or [64]))
     group = get_lane_map(args.lane_map).group_items
-    check_loop_widths(args.loop, widths, group)
+    check_loop_widths(loop, widths, group)
     if args.sample < 1:
         check_sample_widths(widths, get_preset(args.preset), group)
     src = resolve_scene(args.scene, args.res, args.scenes, args.seed, args.tree_scene)
@@ -225,14 +227,14 @@ def cmd_simulate(args):
         bar.update(done - bar.n)
 
     with folder_lock(args.output), run_scratch(args.output, src.name, src.resolution, structure,
-                                               args.rays, args.lane_map) as scratch:
+                                               args.rays, args.lane_map, args.loop) as scratch:
         rows = simulate_frame(src, structure, args.rays, widths, preset=args.preset, out=scratch,
                               spp=args.spp, stack_size=args.stack, seed=args.seed, image=image, device=args.device,
                               lane_events=args.lane_events, weights=args.weights, progress=progress,
                               step_datasets=args.steps, loop=args.loop, lane_map=args.lane_map, sample=args.sample,
                               repack=args.repack, repack_policy=args.repack_policy or "dwf")
     bar.close()
-    print(f"loop: {args.loop}; lane map: {rows[0]['lane_map']}; weights: {rows[0]['weights']}")
+    print(f"loop: {loop}; lane map: {rows[0]['lane_map']}; weights: {rows[0]['weights']}")
     sampled = rows[0]["windows_sampled"] < rows[0]["windows"]
     if sampled:
         print(f"sampled {rows[0]['windows_sampled']} of {rows[0]['windows']} dispatch windows "
@@ -475,8 +477,9 @@ def _parser():
     m.add_argument("scene", metavar="SCENE", help=SCENE_HELP)
     m.add_argument("--structure", choices=STRUCTURES, help="required unless SCENE is a tree file (its structure)")
     m.add_argument("--rays", required=True, choices=RAY_TYPES)
-    m.add_argument("--loop", choices=LOOPS, default=DEFAULT_LOOP,
-                   help=LOOP_HELP + "; persistent threads take widths that divide 64 or are multiples of it")
+    m.add_argument("--loop", choices=LOOPS,
+                   help=LOOP_HELP + "; persistent threads take widths that divide 64 or are multiples of it; "
+                   "when given, the datasets are partitioned by it (loop=NAME)")
     m.add_argument("--simd", type=SIMD, action="append", help="SIMD width, 1..1024 (repeat for several; default 64)")
     m.add_argument("--preset", default="gcn-w9100", choices=list(PRESETS), help="cache preset")
     m.add_argument("--steps", action="store_true", help="also write warp_steps, a row per warp step (large)")

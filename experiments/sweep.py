@@ -34,7 +34,6 @@ import time
 import uuid
 from pathlib import Path
 
-import pyarrow.parquet as pq
 from tqdm import tqdm
 
 from accel.util.atomic import atomic_path, folder_lock, replace_partitions
@@ -102,13 +101,11 @@ def run_job(job, study, out, cache, key):
         label = _label(job)
         rows = simulate_frame(src, job.structure, job.rays, study.simd, preset=preset,
                               out=scratch if i == 0 else None, spp=spp, stack_size=study.stack, seed=study.seed,
-                              image=study.image, tracer=tracer, step_datasets=study.step_datasets, loop=job.variant,
+                              image=study.image, tracer=tracer, step_datasets=study.step_datasets, loop=job.loop,
                               lane_map=job.lane_map, sample=study.sample,
                               progress=lambda done, total: cache.status(f"{label}: simulated {done / total:.0%}"))
         for row in rows:
             summaries.setdefault(row["width"], []).append(row)
-    if job.loop is not None:
-        _file_under_loop(scratch, job, src.name)
     Path(out, "data").mkdir(parents=True, exist_ok=True)
     replace_partitions(scratch, Path(out, "data"), Path(*partition(job, src.name)))
     shutil.rmtree(scratch, ignore_errors=True)
@@ -120,32 +117,6 @@ def run_job(job, study, out, cache, key):
                 "scene_name": src.name, "width": width, "summary": rows, "timing": timing, "tree": tracer.tree.stats}
         with atomic_path(cell_path(out, job, width)) as tmp:
             tmp.write_text(json.dumps(cell, indent=1))
-
-
-def _file_under_loop(scratch, job, src_name):
-    """Move the datasets :func:`simt.run.simulate_frame` wrote to ``scratch`` down into the job's ``loop=V``
-    partition (:func:`experiments.cells.partition`), the last of its folders.
-
-    The simulator partitions by lane map but not by loop variant, so its
-    ``summary`` rows hold the variant in a ``loop`` column: that column goes,
-    since the path holds it, as the simulator drops the columns of its own
-    partition keys (a Hive reader refuses a column named like a partition).
-    """
-    *run, loop = partition(job, src_name)
-    for dataset in Path(scratch).iterdir():
-        folder = dataset.joinpath(*run)
-        if not folder.is_dir():
-            continue
-        aside = dataset / ".loop"
-        os.replace(folder, aside)
-        folder.mkdir()
-        os.replace(aside, folder / loop)
-        for part in sorted((folder / loop).rglob("*.parquet")):
-            if "loop" in pq.read_schema(part).names:
-                compression = pq.read_metadata(part).row_group(0).column(0).compression.lower()
-                table = pq.read_table(part).drop_columns(["loop"])
-                with atomic_path(part) as tmp:
-                    pq.write_table(table, tmp, compression=compression)
 
 
 @contextlib.contextmanager

@@ -1,10 +1,12 @@
 """The simulator's Parquet datasets, Hive-partitioned
-``NAME/scene=S/resolution=N/structure=X/rays=R[/lane_map=L][/width=W]/part-K.parquet``.
+``NAME/scene=S/resolution=N/structure=X/rays=R[/lane_map=L][/loop=V][/width=W]/part-K.parquet``.
 
 ``lane_map=L`` is there where the run named its lane map
 (:mod:`traversal.lane_maps`; a study with a lane-map axis, ``simulate
---lane-map``): runs of the default map that named none keep the shorter path,
-so one output folder should hold runs of one kind.
+--lane-map``), ``loop=V`` where it named its loop variant
+(:data:`traversal.cfg.LOOPS`; a study with a loop axis, ``simulate
+--loop``): runs of the default that named none keep the shorter path, so
+one output folder should hold runs of one kind.
 
 Every file carries ``voxtrace.format`` (the dataset name) and
 ``voxtrace.format_version`` (:data:`VERSION`) in its schema metadata and is
@@ -62,7 +64,7 @@ still in progress.
     :func:`simt.run.simulate_frame`.
 
 Columns named like a partition key (``scene``, ``resolution``,
-``structure``, ``rays``, ``lane_map`` where it is one, ``width``) live in the
+``structure``, ``rays``, ``lane_map`` and ``loop`` where they are ones, ``width``) live in the
 path only.
 """
 
@@ -84,15 +86,16 @@ GiB) and no ``lane_events.index``; from version 2 kernels record element
 indices that the host scales to bytes in 64 bits."""
 
 
-def run_partition(scene, resolution, structure, rays, lane_map=None):
-    """The partition path of one run, relative to a dataset's folder; ``lane_map=NAME`` last where the run
-    names its lane map."""
+def run_partition(scene, resolution, structure, rays, lane_map=None, loop=None):
+    """The partition path of one run, relative to a dataset's folder; ``lane_map=NAME`` and ``loop=NAME``
+    last where the run names its lane map and its loop variant."""
     keys = [f"scene={scene}", f"resolution={int(resolution)}", f"structure={structure}", f"rays={rays}"]
-    return Path(*keys, *([f"lane_map={lane_map}"] if lane_map is not None else []))
+    named = [f"{key}={value}" for key, value in (("lane_map", lane_map), ("loop", loop)) if value is not None]
+    return Path(*keys, *named)
 
 
 @contextlib.contextmanager
-def run_scratch(root, scene, resolution, structure, rays, lane_map=None):
+def run_scratch(root, scene, resolution, structure, rays, lane_map=None, loop=None):
     """A scratch folder for one run's datasets; on success they replace the run's partitions under ``root``.
 
     The run's old partitions of every dataset (other widths, a ``lane_events``
@@ -107,19 +110,20 @@ def run_scratch(root, scene, resolution, structure, rays, lane_map=None):
     try:
         with shown_as(scratch, root):
             yield scratch
-        replace_partitions(scratch, root, run_partition(scene, resolution, structure, rays, lane_map))
+        replace_partitions(scratch, root, run_partition(scene, resolution, structure, rays, lane_map, loop))
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
 
 
 class DatasetWriter:
-    """Appends part files to the datasets of one (scene, resolution, structure, rays[, lane map]) run."""
+    """Appends part files to the datasets of one (scene, resolution, structure, rays[, lane map][, loop]) run."""
 
-    def __init__(self, root, scene, resolution, structure, rays, lane_map=None):
+    def __init__(self, root, scene, resolution, structure, rays, lane_map=None, loop=None):
         self.root = Path(root)
         self.keys = {"scene": scene, "resolution": int(resolution), "structure": structure, "rays": rays}
-        if lane_map is not None:
-            self.keys["lane_map"] = lane_map
+        for key, value in (("lane_map", lane_map), ("loop", loop)):
+            if value is not None:
+                self.keys[key] = value
         self._parts = {}
 
     def path(self, name, width=None):

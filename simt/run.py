@@ -210,7 +210,7 @@ def check_repack(repack, policy="dwf", lane_events=None, step_datasets=False, sa
 
 def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, spp=None, stack_size=8, seed=0,
                    image=None, device=None, lane_events=None, batch_items=1 << 20, weights=None, progress=None,
-                   tracer=None, step_datasets=False, loop=DEFAULT_LOOP, lane_map=None, sample=1.0, repack=None,
+                   tracer=None, step_datasets=False, loop=None, lane_map=None, sample=1.0, repack=None,
                    repack_policy="dwf"):
     """Trace one frame and simulate it at every SIMD width.
 
@@ -249,11 +249,13 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
         Also write ``warp_steps``, a row per warp step (as large as the
         simulation: gigabytes for a many-sample frame); ``lane_events`` and
         ``cache_trace`` are written for the lanes ``lane_events`` names.
-    loop : str
+    loop : str, optional
         The kernels' loop variant (:data:`traversal.cfg.LOOPS`); its graph and
-        weight table weigh the frame.  With persistent threads the rays are
-        dealt to lanes by the replay (:func:`simt.warps.simulate_warps`), so
-        the widths must divide the work-group or be multiples of it; the
+        weight table weigh the frame.  Default if-if; when named, the datasets
+        are partitioned by it too (``loop=NAME`` below ``lane_map=``).  With
+        persistent threads the rays are dealt to lanes by the replay
+        (:func:`simt.warps.simulate_warps`), so the widths must divide the
+        work-group or be multiples of it; the
         ``lanes`` and ``lane_events`` datasets then hold each work-item's
         events as the tracing device ran them (on a CPU the first work-item
         of a group traces all of its rays), not as the replay dealt them.
@@ -323,13 +325,14 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     lane_events = check_lane_events(lane_events)
     lanes_map = get_lane_map(lane_map)
     group = lanes_map.group_items
-    repack = check_repack(repack, repack_policy, lane_events, step_datasets, sample, loop)
+    variant = check_loop(loop or DEFAULT_LOOP)
+    repack = check_repack(repack, repack_policy, lane_events, step_datasets, sample, variant)
     widths = [check_width(w) for w in widths]
     p = get_preset(preset)
-    check_loop_widths(loop, widths, group)
+    check_loop_widths(variant, widths, group)
     if sample < 1:
         check_sample_widths(widths, p, group)
-    cfg = target_cfg(p.target, loop)
+    cfg = target_cfg(p.target, variant)
     if weights is not None:
         cfg = cfg.with_weights(weights)
     weight = cfg.weights_for(structure, rays)
@@ -340,7 +343,7 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     tree = tracer.tree
     w_px, h_px = image or (None, None)
     view = make_view(src.scene, src.grid_to_world, src.dims, w_px, h_px)
-    traced = tracer.traced_pass(view, rays, spp=spp, stack_size=stack_size, seed=seed, loop=loop,
+    traced = tracer.traced_pass(view, rays, spp=spp, stack_size=stack_size, seed=seed, loop=variant,
                                 lane_map=lanes_map.name)
     n_items = traced.n_items
     check_lane_events(lane_events, n_items, group)
@@ -353,7 +356,7 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     n_traced = sum(end - first for first, end, _ in ranges)
     addr_base, addr_unit, block_bytes = memory_layout(tree, cfg)
     n_blocks = len(cfg.names)
-    writer = DatasetWriter(out, src.name, src.resolution, structure, rays, lane_map) if out is not None else None
+    writer = DatasetWriter(out, src.name, src.resolution, structure, rays, lane_map, loop) if out is not None else None
     states = [_WidthState(w, CacheModel(p, w, group), block_steps=np.zeros(n_blocks, np.int64),
                           block_active=np.zeros(n_blocks, np.int64),
                           windows=WindowCounts(chosen, items, w, weight, in_loop) if sampled else None,
@@ -401,7 +404,7 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     for st in states:
         rows.append({
             "scene": src.name, "resolution": src.resolution, "structure": structure, "rays": rays,
-            "width": st.width, "preset": p.name, "spp": traced.options.spp, "stack_size": stack_size, "loop": loop,
+            "width": st.width, "preset": p.name, "spp": traced.options.spp, "stack_size": stack_size, "loop": variant,
             "lane_map": lanes_map.name,
             "lanes": n_lanes, "frame_lanes": n_items, "events": total_events, "steps": st.steps,
             "weights": cfg.weight_sources[(structure, rays)],

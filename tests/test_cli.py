@@ -68,6 +68,8 @@ def test_render_writes_image_rays_and_timings(tmp_path, capsys):
 
 
 def test_simulate_with_a_lane_map_partitions_its_datasets_by_it(tmp_path, capsys):
+    import pyarrow.parquet as pq
+
     out = tmp_path / "sim"
     base = ["simulate", "builtin:blob", "--res", "16", "--width", "40", "--height", "8", "--structure", "bvh",
             "--rays", "primary", "--simd", "64", "--quiet", "-o", str(out)]
@@ -79,6 +81,12 @@ def test_simulate_with_a_lane_map_partitions_its_datasets_by_it(tmp_path, capsys
     assert main(base) == 0
     assert "lane map: morton8" in capsys.readouterr().out
     assert any(lanes.parent.glob("*.parquet")) and not lanes.exists()
+    # A named loop variant, even the default one, is the next partition; the summary reads whole.
+    named = tmp_path / "sim-loop"
+    assert main(base[:-1] + [str(named), "--lane-map", "scanline", "--loop", "if-if"]) == 0
+    assert any(named.joinpath(*lanes.relative_to(out).parts, "loop=if-if").glob("*.parquet"))
+    summary = pq.read_table(named / "summary").to_pylist()
+    assert [(r["lane_map"], r["loop"], r["width"]) for r in summary] == [("scanline", "if-if", 64)]
 
 
 def test_the_loop_variant_goes_from_the_command_line_to_the_kernels_and_the_graph(tmp_path, capsys):
