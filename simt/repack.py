@@ -80,10 +80,12 @@ lanes read coalesced as in :mod:`simt.warps`, so efficiency and lines per
 request compare with the replay's; re-packed warps mix rays of several
 static warps, which is where their extra memory traffic shows.
 
-The step loop repeats that of :func:`simt.warps._simulate` through shared
-helpers; the replay keeps its own inlined copy because those helpers made it
-1.3-2x slower (measured with numba 0.68), and ``P = 1`` here is tested equal to
-it, step for step.
+A warp's set-up, first stack entry and growth are those of
+:mod:`simt.warps`; the issue of one step (:func:`_issue`, :func:`_coalesce`,
+:func:`_branch`) repeats the replay's inlined loop, because the replay calling
+one such helper (with its hash set of sectors and its queues) ran 1.2-1.7x
+slower (numba 0.68, one thread, on captured frames), and ``P = 1`` here is
+tested equal to it, step for step.
 """
 
 from concurrent.futures import ThreadPoolExecutor
@@ -96,7 +98,8 @@ from accel.util.arrays import grow
 from accel.util.errors import InputError
 from traversal.traces import next_slot
 
-from .warps import TraceError, WarpSteps, _bit_index, check_width
+from .warps import (TraceError, WarpSteps, _bit_index, _deeper, _more_steps, _open_stack, _sector_list,
+                    _sort_descending, _step_buffers, _targets, check_width)
 
 POLICIES = {"dwf": (False, True), "compact": (False, False), "wavefront": (True, False)}
 """Re-packing policies (see the module's docstring): (park at every loop head, lanes keep their home slot)."""
@@ -117,13 +120,12 @@ def check_pool(pool_warps, policy="dwf"):
 
 
 @nb.njit(cache=True, inline="always")
-def _issue(pool, chunk, lengths, lane_of, state0, pos, slot, words, pc, edges, exit_block, mem, span, base, unit,
+def _issue(pool, chunk, lane_of, state0, left, slot, words, pc, edges, exit_block, mem, span, base, unit,
            sector_shift, tmp, tmask, taken, is_taken, error):
     """Run block ``pc`` for the slots set in ``words``, as :func:`simt.warps._simulate` does.
 
-    Slot ``j`` holds lane ``lane_of[j]`` (an index of ``lengths``) whose
-    trace position and pool slot are ``pos[lane - state0]`` and
-    ``slot[lane - state0]``.  Appends the sectors read to ``tmp``; sets the
+    Slot ``j`` holds lane ``lane_of[j]`` whose events left and next pool
+    slot are ``left[lane - state0]`` and ``slot[lane - state0]``.  Appends the sectors read to ``tmp``; sets the
     lanes going to target ``t`` in ``tmask[t]`` and lists the targets in
     ``taken`` (marked in ``is_taken``).
 
@@ -152,9 +154,8 @@ def _issue(pool, chunk, lengths, lane_of, state0, pos, slot, words, pc, edges, e
                     if n_tmp == 0 or tmp[n_tmp - 1] != sector:
                         tmp[n_tmp] = sector
                         n_tmp += 1
-            p = pos[i] + 1
-            pos[i] = p
-            if p < lengths[lane]:
+            left[i] -= 1
+            if left[i] > 0:
                 here = next_slot(pool, here, chunk)
                 slot[i] = here
                 t = np.int64(pool[here, 0] & 0xFF)
@@ -207,13 +208,7 @@ def _branch(spc, srpc, smask, depth, pc, ipdom, taken, n_taken, tmask, is_taken)
         depth -= 1
     else:
         spc[top] = r
-    for q in range(1, n_taken):
-        v = taken[q]
-        i = q - 1
-        while i >= 0 and taken[i] < v:
-            taken[i + 1] = taken[i]
-            i -= 1
-        taken[i + 1] = v
+    _sort_descending(taken, n_taken)
     for q in range(n_taken):
         t = taken[q]
         if t != r:
@@ -251,16 +246,25 @@ def _more_contexts(c_lane, c_spc, c_srpc, c_smask, c_depth, c_id, c_state, c_fre
 
 
 @nb.njit(cache=True)
-def _deeper(c_spc, c_srpc, c_smask, need):
-    """The stacks of every warp with room for ``need`` entries (at least twice as deep)."""
-    d = max(need, 2 * c_spc.shape[1])
-    spc = np.empty((c_spc.shape[0], d), dtype=c_spc.dtype)
-    srpc = np.empty((c_spc.shape[0], d), dtype=c_srpc.dtype)
-    smask = np.zeros((c_spc.shape[0], d, c_smask.shape[2]), dtype=c_smask.dtype)
-    spc[:, :c_spc.shape[1]] = c_spc
-    srpc[:, :c_spc.shape[1]] = c_srpc
-    smask[:, :c_spc.shape[1]] = c_smask
-    return spc, srpc, smask
+def _new_warp(state, c_lane, c_spc, c_srpc, c_smask, c_depth, c_id, c_state, c_fresh, order, n_order, stats):
+    """A free warp (grown room if none is) made ``state``, not fresh, with the next id (``stats[0]``) and a stack of
+    one entry (to set), listed last in ``order[:n_order]``.
+
+    Returns the warp and the warp arrays.
+    """
+    c = 0
+    while c < c_state.shape[0] and c_state[c] != _FREE:
+        c += 1
+    if c == c_state.shape[0]:
+        c_lane, c_spc, c_srpc, c_smask, c_depth, c_id, c_state, c_fresh, order = _more_contexts(
+            c_lane, c_spc, c_srpc, c_smask, c_depth, c_id, c_state, c_fresh, order)
+    c_state[c] = state
+    c_fresh[c] = False
+    c_id[c] = stats[0]
+    stats[0] += 1
+    order[n_order] = c
+    c_depth[c] = 1
+    return c, c_lane, c_spc, c_srpc, c_smask, c_depth, c_id, c_state, c_fresh, order
 
 
 @nb.njit(cache=True)
@@ -399,18 +403,10 @@ def _regroup(first, n_here, width, home, loop_block, exit_block, c_lane, c_spc, 
             t_i = 0 if home else t_first
             while True:
                 if t_i == n_used:
-                    c = 0
-                    while c < c_state.shape[0] and c_state[c] != _FREE:
-                        c += 1
-                    if c == c_state.shape[0]:
-                        c_lane, c_spc, c_srpc, c_smask, c_depth, c_id, c_state, c_fresh, order = _more_contexts(
-                            c_lane, c_spc, c_srpc, c_smask, c_depth, c_id, c_state, c_fresh, order)
-                    c_state[c] = _PARKED
-                    c_id[c] = stats[0]
-                    stats[0] += 1
-                    order[n_order] = c
+                    c, c_lane, c_spc, c_srpc, c_smask, c_depth, c_id, c_state, c_fresh, order = _new_warp(
+                        _PARKED, c_lane, c_spc, c_srpc, c_smask, c_depth, c_id, c_state, c_fresh, order, n_order,
+                        stats)
                     n_order += 1
-                    c_depth[c] = 1
                     c_spc[c, 0] = p
                     c_srpc[c, 0] = exit_block
                     c_smask[c, 0] = 0
@@ -449,29 +445,15 @@ def _repack(pool, start, lengths, chunk, n_lanes, width, pool_warps, loop_block,
     """
     n_words = (width + 63) // 64
     per_pool = width * pool_warps
-    n_targets = exit_block + 1
-    cap = 1024
-    s_warp = np.empty(cap, dtype=np.int64)
-    s_block = np.empty(cap, dtype=np.int16)
-    s_active = np.empty(cap, dtype=np.int32)
-    s_mask = np.empty((cap, n_words), dtype=np.uint64)
-    s_lines = np.empty(cap + 1, dtype=np.int64)
-    lines = np.empty(4096, dtype=np.int64)
+    s_warp, s_block, s_active, s_mask, s_lines, lines = _step_buffers(n_words)
     n_steps = 0
     n_lines = 0
-    s_lines[0] = 0
     error = np.full(3, -1, dtype=np.int64)
     stats = np.zeros(3, dtype=np.int64)
-    tmask = np.zeros((n_targets, n_words), dtype=np.uint64)
-    taken = np.empty(n_targets, dtype=np.int64)
-    is_taken = np.zeros(n_targets, dtype=np.bool_)
-    tmp = np.empty(width * (max(mem_bytes.max(), 1) // sector_bytes + 2), dtype=np.int64)
-    one = np.uint64(1)
-    sector_shift = 0
-    while (1 << sector_shift) < sector_bytes:
-        sector_shift += 1
-    # Per lane of the pool: trace position and pool slot.
-    pos = np.zeros(per_pool, dtype=np.int64)
+    tmask, taken, is_taken = _targets(exit_block, n_words)
+    tmp, sector_shift = _sector_list(width, mem_bytes, sector_bytes)
+    # Per lane of the pool: events left and next pool slot.
+    left = np.zeros(per_pool, dtype=np.int64)
     slot = np.zeros(per_pool, dtype=np.int64)
     # The warps: slot -> lane (an index of lengths), stacks, id, state; `order` lists the live ones by id.
     n_ctx = 2 * pool_warps + 2
@@ -490,34 +472,15 @@ def _repack(pool, start, lengths, chunk, n_lanes, width, pool_warps, loop_block,
     for first in range(0, n_lanes, per_pool):
         n_here = min(per_pool, n_lanes - first)
         n_order = 0
-        for i in range(n_here):
-            pos[i] = 0
-            slot[i] = start[first + i]
         for w in range((n_here + width - 1) // width):
-            c = 0
-            while c < c_state.shape[0] and c_state[c] != _FREE:
-                c += 1
-            if c == c_state.shape[0]:
-                c_lane, c_spc, c_srpc, c_smask, c_depth, c_id, c_state, c_fresh, order = _more_contexts(
-                    c_lane, c_spc, c_srpc, c_smask, c_depth, c_id, c_state, c_fresh, order)
-            c_state[c] = _RUNNING
-            c_fresh[c] = False
-            c_id[c] = stats[0]
-            stats[0] += 1
-            order[n_order] = c
+            c, c_lane, c_spc, c_srpc, c_smask, c_depth, c_id, c_state, c_fresh, order = _new_warp(
+                _RUNNING, c_lane, c_spc, c_srpc, c_smask, c_depth, c_id, c_state, c_fresh, order, n_order, stats)
             n_order += 1
-            c_depth[c] = 1
-            c_srpc[c, 0] = exit_block
-            c_spc[c, 0] = exit_block
-            for k in range(n_words):
-                c_smask[c, 0, k] = 0
             for j in range(width):
                 lane = first + w * width + j
                 c_lane[c, j] = lane if lane < first + n_here else -1
-                if lane < first + n_here and lengths[lane] > 0:
-                    c_smask[c, 0, j // 64] |= one << np.uint64(j % 64)
-                    if c_spc[c, 0] == exit_block:
-                        c_spc[c, 0] = pool[slot[lane - first], 0] & 0xFF
+            _open_stack(pool, start, lengths, lengths, first + w * width, first + n_here, width, first, left, slot,
+                        c_spc, c_srpc, c_smask, c, exit_block)
         while n_order > 0:
             c = -1
             for i in range(n_order):
@@ -536,16 +499,13 @@ def _repack(pool, start, lengths, chunk, n_lanes, width, pool_warps, loop_block,
                         break
                     c_fresh[c] = False
                     if n_steps + 1 >= s_warp.shape[0]:
-                        s_warp = grow(s_warp, n_steps + 2)
-                        s_block = grow(s_block, n_steps + 2)
-                        s_active = grow(s_active, n_steps + 2)
-                        s_mask = grow(s_mask, n_steps + 2)
-                        s_lines = grow(s_lines, s_warp.shape[0] + 1)
+                        s_warp, s_block, s_active, s_mask, s_lines = _more_steps(s_warp, s_block, s_active, s_mask,
+                                                                                 s_lines, n_steps + 2)
                     mem = memory[pc]
                     for k in range(n_words):
                         s_mask[n_steps, k] = c_smask[c, top, k]
                     active, n_tmp, n_taken = _issue(
-                        pool, chunk, lengths, c_lane[c], first, pos, slot, c_smask[c, top], pc, edges, exit_block,
+                        pool, chunk, c_lane[c], first, left, slot, c_smask[c, top], pc, edges, exit_block,
                         mem, mem_bytes[pc] - 1 + sector_bytes, addr_base[max(mem, 0)], addr_unit[max(mem, 0)],
                         sector_shift, tmp, tmask, taken, is_taken, error)
                     if active < 0:

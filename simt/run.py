@@ -27,7 +27,7 @@ from .datasets import DatasetWriter, mask_columns
 from .presets import get_preset
 from .repack import check_pool, simulate_repacked
 from .sampling import (RATIOS, WindowCounts, check_sample, check_sample_widths, choose_windows, n_windows,
-                       window_items, window_ranges)
+                       step_counts, window_items, window_ranges)
 from .warps import WarpSteps, check_persistent_width, check_width, simulate_warps
 
 LANE_COUNTS = {"samples": "sample", "interior": "interior", "leaves": "leaf", "voxels": "voxel", "pushes": "push",
@@ -497,23 +497,23 @@ def _account(st, done, cfg, weight, in_loop, writer, lane_events, n_items, step_
     steps, step_l1, step_l2 = done.steps, done.step_l1, done.step_l2
     if len(steps) == 0:
         return
-    w = weight[steps.block]
+    total = {k: v.sum() * f for k, (v, f) in step_counts(done, st.width, weight, in_loop).items()}
     st.steps += len(steps)
-    st.active += int(steps.active.sum())
-    st.weighted_active += float((w * steps.active).sum())
-    st.weighted_issued += float(w.sum() * st.width)
-    w_loop = np.where(in_loop[steps.block], w, 0.0)
-    st.loop_active += float((w_loop * steps.active).sum())
-    st.loop_issued += float(w_loop.sum() * st.width)
-    n_lines = np.diff(steps.line_start)
-    st.requests += int(np.count_nonzero(n_lines))
-    st.lines += int(n_lines.sum())
-    st.l1_hits += int(step_l1.sum())
-    st.l2_hits += int(step_l2.sum())
+    st.active += int(total["active"])
+    st.weighted_active += float(total["weighted_active"])
+    st.weighted_issued += float(total["weighted_issued"])
+    st.loop_active += float(total["loop_active"])
+    st.loop_issued += float(total["loop_issued"])
+    st.requests += int(total["requests"])
+    st.lines += int(total["lines"])
+    st.l1_hits += int(total["l1_hits"])
+    st.l2_hits += int(total["l2_hits"])
     st.block_steps += np.bincount(steps.block, minlength=len(st.block_steps))
     st.block_active += np.bincount(steps.block, weights=steps.active, minlength=len(st.block_active)).astype(np.int64)
     if writer is None:
         return
+    w = weight[steps.block]
+    n_lines = np.diff(steps.line_start)
     warp_first = np.r_[0, np.nonzero(np.diff(steps.warp))[0] + 1]
     step_in_warp = np.arange(len(steps)) - np.repeat(warp_first, np.diff(np.r_[warp_first, len(steps)]))
     if step_datasets:

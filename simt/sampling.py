@@ -241,12 +241,44 @@ def half_width(value, interval):
     return max(interval[1] - value, value - interval[0])
 
 
+def step_counts(done, width, weight, in_loop):
+    """Per step, the numbers behind each of :data:`COUNTS`: the one source of the frame's totals
+    (:func:`simt.run.simulate_frame`) and of each window's (:class:`WindowCounts`).
+
+    Parameters
+    ----------
+    done : simt.cache.Replayed
+        Steps with their L1 and L2 hits.
+    width : int
+    weight : (B,) float64
+        Weight of each block.
+    in_loop : (B,) bool
+        Blocks of the traversal loop.
+
+    Returns
+    -------
+    dict of str to ((S,) array, int)
+        By :data:`COUNTS`: ``(v, f)``, the count over some steps being ``f``
+        times the sum of their ``v`` (``f`` is ``width`` for the counts of
+        lane slots, which are summed as weights and then scaled, 1 otherwise).
+    """
+    steps = done.steps
+    w = weight[steps.block]
+    w_loop = np.where(in_loop[steps.block], w, 0.0)
+    active = steps.active.astype(np.float64)
+    n_lines = np.diff(steps.line_start)
+    return {"weighted_active": (w * active, 1), "weighted_issued": (w, width), "active": (active, 1),
+            "lane_slots": (np.ones(len(steps)), width), "loop_active": (w_loop * active, 1),
+            "loop_issued": (w_loop, width), "requests": (n_lines > 0, 1), "lines": (n_lines, 1),
+            "l1_hits": (done.step_l1, 1), "l1_misses": (n_lines - done.step_l1, 1), "l2_hits": (done.step_l2, 1)}
+
+
 class WindowCounts:
     """Per sampled window, the sums behind the summary's ratios at one width.
 
     The same sums as the totals :func:`simt.run.simulate_frame` keeps
-    (``efficiency`` is ``weighted_active / weighted_issued`` of each), split
-    by the window of each step's warp.
+    (``efficiency`` is ``weighted_active / weighted_issued`` of each; both
+    from :func:`step_counts`), split by the window of each step's warp.
 
     Parameters
     ----------
@@ -292,20 +324,11 @@ class WindowCounts:
         keep = self.windows[slot] == window
         if not keep.all():
             done, slot = done.take(keep), slot[keep]
-        steps = done.steps
-        if len(steps) == 0:
+        if len(done.steps) == 0:
             return done
-        w = self.weight[steps.block]
-        w_loop = np.where(self.in_loop[steps.block], w, 0.0)
-        active = steps.active.astype(np.float64)
-        n_lines = np.diff(steps.line_start)
-        parts = {"weighted_active": w * active, "weighted_issued": w * self.width, "active": active,
-                 "lane_slots": np.full(len(steps), float(self.width)), "loop_active": w_loop * active,
-                 "loop_issued": w_loop * self.width, "requests": n_lines > 0, "lines": n_lines,
-                 "l1_hits": done.step_l1, "l1_misses": n_lines - done.step_l1, "l2_hits": done.step_l2}
         n = len(self.windows)
-        for k, v in parts.items():
-            self.sums[k] += np.bincount(slot, weights=v, minlength=n)
+        for k, (v, f) in step_counts(done, self.width, self.weight, self.in_loop).items():
+            self.sums[k] += np.bincount(slot, weights=v, minlength=n) * f
         return done
 
     def columns(self):

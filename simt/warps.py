@@ -69,6 +69,77 @@ def _bit_index(low):
     return _DE_BRUIJN_BIT[(low * _DE_BRUIJN) >> np.uint64(58)]
 
 
+@nb.njit(cache=True)
+def _step_buffers(n_words):
+    """Empty per-step outputs (warp, block, active, mask words, sector range) and sectors, with room to grow."""
+    cap = 1024
+    s_lines = np.empty(cap + 1, dtype=np.int64)
+    s_lines[0] = 0
+    return np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int16), np.empty(cap, dtype=np.int32), \
+        np.empty((cap, n_words), dtype=np.uint64), s_lines, np.empty(4096, dtype=np.int64)
+
+
+@nb.njit(cache=True)
+def _more_steps(s_warp, s_block, s_active, s_mask, s_lines, n):
+    """The per-step outputs with room for at least ``n`` steps."""
+    s_warp = grow(s_warp, n)
+    return s_warp, grow(s_block, n), grow(s_active, n), grow(s_mask, n), grow(s_lines, s_warp.shape[0] + 1)
+
+
+@nb.njit(cache=True)
+def _targets(exit_block, n_words):
+    """A step's targets: the lanes going to each block (mask words), the blocks taken, and which are."""
+    return np.zeros((exit_block + 1, n_words), dtype=np.uint64), np.empty(exit_block + 1, dtype=np.int64), \
+        np.zeros(exit_block + 1, dtype=np.bool_)
+
+
+@nb.njit(cache=True)
+def _sector_list(width, mem_bytes, sector_bytes):
+    """Room for the sectors one step of ``width`` lanes can read (``mem_bytes`` per block), and
+    ``log2(sector_bytes)``: sector sizes are powers of two, so a lane's sector is a shift, not a division."""
+    sector_shift = 0
+    while (1 << sector_shift) < sector_bytes:
+        sector_shift += 1
+    return np.empty(width * (max(mem_bytes.max(), 1) // sector_bytes + 2), dtype=np.int64), sector_shift
+
+
+@nb.njit(cache=True, inline="always")
+def _sort_descending(a, n):
+    """Sort ``a[:n]`` in place, descending (insertion: a step has few targets)."""
+    for q in range(1, n):
+        v = a[q]
+        i = q - 1
+        while i >= 0 and a[i] < v:
+            a[i + 1] = a[i]
+            i -= 1
+        a[i + 1] = v
+
+
+@nb.njit(cache=True, inline="always")
+def _open_stack(pool, start, lengths, runs, lanes, n_lanes, width, state0, left, slot, spc, srpc, smask, g,
+                exit_block):
+    """Stack ``g``'s one entry for the warp of lanes ``lanes .. lanes+width-1`` (those below ``n_lanes``), in
+    slot order: the lanes with events, at the first one's block, reconverging at the virtual exit.
+
+    Sets each lane's events left (``runs[lane]``) and next pool slot (``start[lane]``) at ``lane - state0``.
+    """
+    one = np.uint64(1)
+    srpc[g, 0] = exit_block
+    spc[g, 0] = exit_block
+    for k in range(smask.shape[2]):
+        smask[g, 0, k] = 0
+    for j in range(width):
+        lane = lanes + j
+        i = lane - state0
+        left[i] = 0
+        if lane < n_lanes and lengths[lane] > 0:
+            left[i] = runs[lane]
+            smask[g, 0, j // 64] |= one << np.uint64(j % 64)
+            slot[i] = start[lane]
+            if spc[g, 0] == exit_block:
+                spc[g, 0] = pool[slot[i], 0] & 0xFF
+
+
 @nb.njit(cache=True, nogil=True)
 def _simulate(pool, start, lengths, chunk, n_lanes, width, ipdom, edges, exit_block, memory, mem_bytes, addr_base,
               addr_unit, sector_bytes, warp0, set_warps, fetch, runs, tail_slot, tail_len, group_lanes, queue_first,
@@ -92,17 +163,9 @@ def _simulate(pool, start, lengths, chunk, n_lanes, width, ipdom, edges, exit_bl
     """
     n_words = (width + 63) // 64
     n_warps = (n_lanes + width - 1) // width
-    n_targets = exit_block + 1
-    cap = 1024
-    s_warp = np.empty(cap, dtype=np.int64)
-    s_block = np.empty(cap, dtype=np.int16)
-    s_active = np.empty(cap, dtype=np.int32)
-    s_mask = np.empty((cap, n_words), dtype=np.uint64)
-    s_lines = np.empty(cap + 1, dtype=np.int64)
-    lines = np.empty(4096, dtype=np.int64)
+    s_warp, s_block, s_active, s_mask, s_lines, lines = _step_buffers(n_words)
     n_steps = 0
     n_lines = 0
-    s_lines[0] = 0
     error = np.full(3, -1, dtype=np.int64)
     # Each warp of a set has its own reconvergence stack.
     depth_cap = 64
@@ -110,16 +173,13 @@ def _simulate(pool, start, lengths, chunk, n_lanes, width, ipdom, edges, exit_bl
     spc = np.empty((set_warps, depth_cap), dtype=np.int64)
     srpc = np.empty((set_warps, depth_cap), dtype=np.int64)
     smask = np.zeros((set_warps, depth_cap, n_words), dtype=np.uint64)
-    # The lanes going to each target block from this step, and the targets taken.
-    tmask = np.zeros((n_targets, n_words), dtype=np.uint64)
-    taken = np.empty(n_targets, dtype=np.int64)
-    is_taken = np.zeros(n_targets, dtype=np.bool_)
+    tmask, taken, is_taken = _targets(exit_block, n_words)
     # Per lane of the set: events left of the run it is on, and the slot of its next one.
     left = np.zeros(set_warps * width, dtype=np.int64)
     slot = np.zeros(set_warps * width, dtype=np.int64)
     n_groups = len(queue_first) - 1
     queue_next = queue_first[:-1].copy()
-    tmp = np.empty(width * (max(mem_bytes.max(), 1) // sector_bytes + 2), dtype=np.int64)
+    tmp, sector_shift = _sector_list(width, mem_bytes, sector_bytes)
     # Open addressing at most half full: a power of two of at least twice the sectors a step can read.
     hash_bits = 1
     while (1 << hash_bits) < 2 * tmp.shape[0]:
@@ -129,10 +189,6 @@ def _simulate(pool, start, lengths, chunk, n_lanes, width, ipdom, edges, exit_bl
     seen = np.empty(1 << hash_bits, dtype=np.int64)
     seen_step = np.full(1 << hash_bits, -1, dtype=np.int64)
     one = np.uint64(1)
-    # Sector sizes are powers of two: shifts, not divisions, per lane.
-    sector_shift = 0
-    while (1 << sector_shift) < sector_bytes:
-        sector_shift += 1
     for w0 in range(0, n_warps, set_warps):
         set_begin = n_steps
         live = 0
@@ -140,22 +196,10 @@ def _simulate(pool, start, lengths, chunk, n_lanes, width, ipdom, edges, exit_bl
             depth[g] = 0
             if w0 + g >= n_warps:
                 continue
-            first = (w0 + g) * width
+            _open_stack(pool, start, lengths, runs, (w0 + g) * width, n_lanes, width, w0 * width, left, slot, spc,
+                        srpc, smask, g, exit_block)
             depth[g] = 1
             live += 1
-            srpc[g, 0] = exit_block
-            spc[g, 0] = exit_block
-            for k in range(n_words):
-                smask[g, 0, k] = 0
-            for j in range(width):
-                lane = first + j
-                left[g * width + j] = 0
-                if lane < n_lanes and lengths[lane] > 0:
-                    left[g * width + j] = runs[lane]
-                    smask[g, 0, j // 64] |= one << np.uint64(j % 64)
-                    slot[g * width + j] = start[lane]
-                    if spc[g, 0] == exit_block:
-                        spc[g, 0] = pool[slot[g * width + j], 0] & 0xFF
         g = 0
         while live > 0:
             if depth[g] == 0:
@@ -171,11 +215,8 @@ def _simulate(pool, start, lengths, chunk, n_lanes, width, ipdom, edges, exit_bl
                     live -= 1
                 continue
             if n_steps + 1 >= s_warp.shape[0]:
-                s_warp = grow(s_warp, n_steps + 2)
-                s_block = grow(s_block, n_steps + 2)
-                s_active = grow(s_active, n_steps + 2)
-                s_mask = grow(s_mask, n_steps + 2)
-                s_lines = grow(s_lines, s_warp.shape[0] + 1)
+                s_warp, s_block, s_active, s_mask, s_lines = _more_steps(s_warp, s_block, s_active, s_mask, s_lines,
+                                                                         n_steps + 2)
             active = 0
             n_tmp = 0
             n_taken = 0
@@ -270,20 +311,12 @@ def _simulate(pool, start, lengths, chunk, n_lanes, width, ipdom, edges, exit_bl
             else:
                 spc[g, top] = r
             # Targets are pushed in descending block id (the lowest runs first).
-            for q in range(1, n_taken):
-                v = taken[q]
-                i = q - 1
-                while i >= 0 and taken[i] < v:
-                    taken[i + 1] = taken[i]
-                    i -= 1
-                taken[i + 1] = v
+            _sort_descending(taken, n_taken)
             for q in range(n_taken):
                 t = taken[q]
                 if t != r:
                     if depth[g] == spc.shape[1]:
-                        spc = _grow_columns(spc, depth[g] + 1)
-                        srpc = _grow_columns(srpc, depth[g] + 1)
-                        smask = _grow_columns(smask, depth[g] + 1)
+                        spc, srpc, smask = _deeper(spc, srpc, smask, depth[g] + 1)
                     spc[g, depth[g]] = t
                     srpc[g, depth[g]] = r
                     for k in range(n_words):
@@ -301,14 +334,17 @@ def _simulate(pool, start, lengths, chunk, n_lanes, width, ipdom, edges, exit_bl
 
 
 @nb.njit(cache=True)
-def _grow_columns(a, n):
-    """``a`` with room for at least ``n`` entries along axis 1 (doubling), the entries kept."""
-    if a.shape[1] >= n:
-        return a
-    shape = (a.shape[0], max(n, 2 * a.shape[1])) + a.shape[2:]
-    out = np.zeros(shape, dtype=a.dtype)
-    out[:, :a.shape[1]] = a
-    return out
+def _deeper(c_spc, c_srpc, c_smask, need):
+    """Reconvergence stacks (pc, reconvergence pc, mask words of each entry) with room for ``need`` entries (at
+    least twice as deep), the entries kept."""
+    d = max(need, 2 * c_spc.shape[1])
+    spc = np.empty((c_spc.shape[0], d), dtype=c_spc.dtype)
+    srpc = np.empty((c_spc.shape[0], d), dtype=c_srpc.dtype)
+    smask = np.zeros((c_spc.shape[0], d, c_smask.shape[2]), dtype=c_smask.dtype)
+    spc[:, :c_spc.shape[1]] = c_spc
+    srpc[:, :c_spc.shape[1]] = c_srpc
+    smask[:, :c_spc.shape[1]] = c_smask
+    return spc, srpc, smask
 
 
 @nb.njit(cache=True)

@@ -11,6 +11,7 @@ from experiments.scene_input import resolve_scene
 from simt.repack import POLICIES, simulate_repacked
 from simt.run import simulate_frame
 from simt.warps import TraceError, simulate_warps
+from stack_rules import diverge
 from test_simt import CFG, NO_MEMORY, as_steps, as_traces, random_walks
 
 BYTES = np.array([36 if n == "interior" else CFG.memory_bytes.get(n, 0) for n in CFG.names])
@@ -71,17 +72,7 @@ def reference_repack(blocks, lengths, width, pool_warps, policy):
                         assert at(slots[j]) == pc
                         ran[slots[j]].append(pc)
                         pos[slots[j]] += 1
-                    targets = {at(slots[j]) for j in mask}
-                    if len(targets) == 1:
-                        stack[-1][0] = targets.pop()
-                        continue
-                    r = int(ipdom[pc])
-                    if rpc == r:
-                        stack.pop()
-                    else:
-                        stack[-1][0] = r
-                    for t in sorted(targets - {r}, reverse=True):
-                        stack.append([t, r, {j for j in mask if at(slots[j]) == t}])
+                    diverge(stack, pc, mask, lambda j: at(slots[j]), ipdom)
                 if not stack:
                     warps.remove(w)
                 continue

@@ -21,6 +21,8 @@ from traversal.cfg import LOOPS, kernel_cfg
 from traversal.lane_maps import get_lane_map
 from traversal.tracer import COUNTER_NAMES, Tracer
 
+from stack_rules import diverge
+
 CFG = kernel_cfg()
 NO_MEMORY = np.zeros(len(CFG.names), dtype=np.int64)
 GROUP = get_lane_map().group_items
@@ -77,17 +79,7 @@ def reference_replay(blocks, lengths, width):
             steps.append((first // width, pc, frozenset(j - first for j in mask)))
             for lane in mask:
                 pos[lane] += 1
-            targets = {at(lane) for lane in mask}
-            if len(targets) == 1:
-                stack[-1][0] = targets.pop()
-                continue
-            r = int(ipdom[pc])
-            if rpc == r:
-                stack.pop()
-            else:
-                stack[-1][0] = r
-            for t in sorted(targets - {r}, reverse=True):
-                stack.append([t, r, {lane for lane in mask if at(lane) == t}])
+            diverge(stack, pc, mask, at, ipdom)
     return steps
 
 
@@ -235,18 +227,8 @@ def reference_persistent_replay(lanes, width, group):
             steps.setdefault(warp, []).append((warp, pc, frozenset(j - warp * width for j in mask)))
             for lane in sorted(mask):
                 advance(lane)
-            targets = {at(lane) for lane in mask}
+            diverge(stack, pc, mask, at, ipdom)
             g = (g + 1) % len(warps)
-            if len(targets) == 1:
-                stack[-1][0] = targets.pop()
-                continue
-            r = int(ipdom[pc])
-            if rpc == r:
-                stack.pop()
-            else:
-                stack[-1][0] = r
-            for t in sorted(targets - {r}, reverse=True):
-                stack.append([t, r, {lane for lane in mask if at(lane) == t}])
     return [s for w in sorted(steps) for s in steps[w]]
 
 
