@@ -223,7 +223,8 @@ def _figure_efficiency(study, cells, path):
         ax.set_ylim(0, 1.05)
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("SIMD efficiency")
-    axes[0][-1].legend()
+    if axes[0][-1].get_legend_handles_labels()[0]:
+        axes[0][-1].legend()
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110)
