@@ -288,7 +288,8 @@ def write_report(out, scene_list=SCENES):
              "Made by `voxtrace beyond -o reports/beyond --scenes ../shared/scenes`; its cells were made at commit "
              f"{', '.join(f'`{c}`' for c in commits)} and this report at `{(git_commit() or 'unknown')[:12]}`. "
              f"Every cell is one frame simulated at W = {', '.join(map(str, WIDTHS))} with the `gcn-w9100` preset's "
-             "caches and gfx701 weights (the default lane map's and loop's for every variant).",
+             "caches and gfx701 weights: each loop variant's own table (`traversal/kernels/weights/gfx701*.toml`), "
+             "the default lane map's for every lane map (for gfx701 only the entry block differs between maps).",
              "Scenes: " + "; ".join(f"{s.name} at {s.resolution}, {s.image[0]} x {s.image[1]}, {s.spp} samples "
                                     f"of soft and AO rays" + (f", sampled {s.sample:g}" if s.sample < 1 else "")
                                     for s in scene_list if s.name in {c["scene"] for c in cells}) + "."]
