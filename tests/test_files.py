@@ -77,6 +77,22 @@ def test_tree_file_round_trip(grid, structure, chunk, tmp_path, monkeypatch):
     assert (tmp_path / "again.parquet").read_bytes() == (tmp_path / "t.parquet").read_bytes()
 
 
+def test_a_tree_file_of_another_writer_loads_the_same(grid, tmp_path, monkeypatch):
+    """Rows in any order, several to a row group, dictionary-encoded data: the reader goes by the chunk
+    numbers, reads a group once for all its chunks, and does not rely on voxtrace's own row groups."""
+    import pyarrow.parquet as pq
+
+    monkeypatch.setattr(trees_file, "_CHUNK", 1000)
+    tree = build_tree(grid, "bvh")
+    save_tree(tree, tmp_path / "t.parquet")
+    table = pq.read_table(tmp_path / "t.parquet")
+    order = np.random.default_rng(0).permutation(table.num_rows)
+    pq.write_table(table.take(order), tmp_path / "other.parquet", row_group_size=3, use_dictionary=True)
+    back = load_tree(tmp_path / "other.parquet")
+    assert back.nodes.tobytes() == tree.nodes.tobytes()
+    assert back.leaves.tobytes() == tree.leaves.tobytes()
+
+
 def test_wrong_files_are_named_in_the_error(grid, tmp_path):
     with pytest.raises(InputError, match="no such file"):
         load_voxels(tmp_path / "missing.parquet")

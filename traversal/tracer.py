@@ -91,8 +91,11 @@ class Tracer:
         self._kernels = {}
         self._trace_pool = _TracePool(self)
         self._open(device)
-        # A tree whose root is a leaf has no interior nodes; device buffers can not be empty.
-        nodes = np.frombuffer(tree.nodes.tobytes() or b"\0\0\0\0", dtype=np.uint32)
+        # The node bytes as they are (a view: no copy of a tree of gigabytes); a tree whose root is a leaf has
+        # no interior nodes, and device buffers can not be empty.
+        nodes = np.ascontiguousarray(tree.nodes).view(np.uint8).reshape(-1)
+        if nodes.size == 0:
+            nodes = np.zeros(4, np.uint8)
         self._nodes = self._upload(nodes)
         self._leaves = self._upload(np.ascontiguousarray(tree.leaves, dtype=np.uint16))
         cell = tree.root_cell.astype(np.float64)
@@ -125,11 +128,17 @@ class Tracer:
         return host, cl.Buffer(self.context, cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR, hostbuf=host)
 
     def _upload(self, host):
-        """A read-only device copy of the host array ``host``."""
+        """A read-only device buffer of the host array ``host``, which must outlive it.
+
+        A CPU device reads ``host`` where it is (``USE_HOST_PTR``): a copy would
+        double the memory a large tree takes, 2.3 GB for the BVH of the
+        Conference room at 8192.  Other devices get a copy in their own memory.
+        """
         import pyopencl as cl
 
         mf = cl.mem_flags
-        return cl.Buffer(self.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=host)
+        where = mf.USE_HOST_PTR if self.device.type & cl.device_type.CPU else mf.COPY_HOST_PTR
+        return cl.Buffer(self.context, mf.READ_ONLY | where, hostbuf=host)
 
     def _copy_back(self, host, buf):
         """Queue a copy of device buffer ``buf`` into ``host``; done by :meth:`_finish`."""

@@ -5,6 +5,7 @@ Every voxtrace Parquet file carries ``voxtrace.format`` (what it holds) and
 values are JSON text so any Parquet reader can decode them.
 """
 
+import contextlib
 import json
 from pathlib import Path
 
@@ -66,22 +67,90 @@ def read_table(path, fmt, version, columns=None):
         If the file is missing, not Parquet, or not a ``fmt`` file of
         ``version``.
     """
-    shown = display(path)
-    if Path(path).is_dir():
-        raise InputError(f"{shown}: is a folder, not a {fmt} file")
-    try:
+    shown = _shown(path, fmt)
+    with _readable(shown):
         # A Python file object: pyarrow can not open names that are not UTF-8.
         with open(path, "rb") as f:
             table = pq.read_table(f, columns=columns)
-        # A damaged file can hold names and strings that are not UTF-8, which pyarrow decodes only when asked.
-        table.column_names
-        table.validate(full=True)
+        _validate(table)
+    return table, _voxtrace_meta(shown, table.schema.metadata, fmt, version)
+
+
+class RowGroups:
+    """A voxtrace Parquet file read one row group at a time (a context manager), for a reader that copies
+    each group into arrays of its own and so holds one group beside them, not the whole table.
+
+    Attributes
+    ----------
+    meta : dict
+        As :func:`read_table`'s.
+    schema : pyarrow.Schema
+    num_row_groups : int
+    """
+
+    def __init__(self, path, fmt, version):
+        self.shown = _shown(path, fmt)
+        with _readable(self.shown):
+            self._file = open(path, "rb")
+            try:
+                self._parquet = pq.ParquetFile(self._file)
+                self.schema = self._parquet.schema_arrow
+                self.schema.names
+            except BaseException:
+                self._file.close()
+                raise
+        self.meta = _voxtrace_meta(self.shown, self.schema.metadata, fmt, version)
+        self.num_row_groups = self._parquet.metadata.num_row_groups
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self._file.close()
+
+    def uncompressed_bytes(self, group, column):
+        """Bytes of column ``column`` (by name) of row group ``group`` once decoded, as the file's footer says:
+        an upper bound of its values' bytes (Parquet stores each binary value with its length)."""
+        meta = self._parquet.metadata.row_group(group)
+        index = self.schema.get_field_index(column)
+        return meta.column(index).total_uncompressed_size
+
+    def read(self, group, columns=None):
+        """Row group ``group`` as a table (of ``columns``, default all), checked whole."""
+        with _readable(self.shown):
+            table = self._parquet.read_row_group(group, columns=columns)
+            _validate(table)
+        return table
+
+
+def _shown(path, fmt):
+    shown = display(path)
+    if Path(path).is_dir():
+        raise InputError(f"{shown}: is a folder, not a {fmt} file")
+    return shown
+
+
+@contextlib.contextmanager
+def _readable(shown):
+    """Turn pyarrow's and the file system's errors into one :class:`InputError` line naming the file."""
+    try:
+        yield
     except FileNotFoundError:
         raise InputError(f"{shown}: no such file") from None
     except (pa.ArrowException, OSError, UnicodeDecodeError) as err:
         reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise InputError(f"{shown}: not a readable Parquet file ({reason})") from None
-    raw = table.schema.metadata or {}
+
+
+def _validate(table):
+    # A damaged file can hold names and strings that are not UTF-8, which pyarrow decodes only when asked.
+    table.column_names
+    table.validate(full=True)
+
+
+def _voxtrace_meta(shown, raw, fmt, version):
+    """The ``voxtrace.*`` keys of schema metadata ``raw``, checked to name ``fmt`` at ``version``."""
+    raw = raw or {}
     meta = {}
     for k, v in raw.items():
         key = k.decode("utf-8", "replace")
@@ -99,4 +168,4 @@ def read_table(path, fmt, version, columns=None):
             f"{shown}: {fmt} format version {meta.get('format_version')!r}; "
             f"this voxtrace reads version {version}"
         )
-    return table, meta
+    return meta

@@ -16,7 +16,7 @@ from accel.files import checks
 from accel.util.atomic import display
 from accel.util.errors import InputError
 from accel.builders.layouts import LAYOUTS
-from accel.files.parquet import read_table, write_table
+from accel.files.parquet import RowGroups, write_table
 from accel.builders.trees import Tree, check_structure
 
 FORMAT = "tree"
@@ -59,8 +59,40 @@ def save_tree(tree, path):
                 write_statistics=["buffer", "chunk"])
 
 
+def _no_nulls(shown, table, columns):
+    for name in columns:
+        if table.column(name).null_count:
+            raise InputError(f"{shown}: column {name!r} holds nulls")
+
+
+def _read_buffer(groups, chunks):
+    """The bytes of one buffer: its ``chunks`` ((chunk, row group, row) in chunk order) one after the other.
+
+    The array is sized by the footer's decoded sizes of the groups, an upper
+    bound; a group holding several chunks is read once for all of them.
+    """
+    bound = sum(groups.uncompressed_bytes(g, "data") for g in sorted({g for _, g, _ in chunks}))
+    out = np.empty(bound, dtype=np.uint8)
+    at, held, table = 0, None, None
+    for _, g, r in chunks:
+        if g != held:
+            table = groups.read(g, ["data"])
+            _no_nulls(groups.shown, table, ("data",))
+            held = g
+        piece = np.frombuffer(table.column("data")[r].as_buffer(), dtype=np.uint8)
+        if at + piece.size > out.size:
+            raise InputError(f"{groups.shown}: chunk data larger than the file's footer says; a damaged file")
+        out[at:at + piece.size] = piece
+        at += piece.size
+    return out[:at]
+
+
 def load_tree(path):
     """Read a tree file written by :func:`save_tree`.
+
+    The file is read one row group (one chunk, as :func:`save_tree` writes
+    them) at a time into the tree's own buffers, sized by the footer, so
+    loading holds about one chunk beside the tree.
 
     Raises
     ------
@@ -68,51 +100,44 @@ def load_tree(path):
         If the file is not a version-1 tree file or its node layout differs
         from this voxtrace's.
     """
-    table, meta = read_table(path, FORMAT, VERSION)
-    shown = display(path)
-    structure = checks.require(path, meta, "structure")
-    try:
-        structure = check_structure(structure)
-    except InputError as err:
-        raise InputError(f"{shown}: metadata voxtrace.structure: {err}") from None
-    layout = LAYOUTS[structure]
-    if meta.get("node_layout") != {"name": layout.name, "size": layout.size}:
-        raise InputError(f"{shown}: node layout {meta.get('node_layout')} differs from this voxtrace's "
-                         f"{layout.name} ({layout.size} bytes); rebuild the tree")
-    expected = {"buffer": pa.string(), "chunk": pa.int32(), "data": pa.large_binary()}
-    for name, kind in expected.items():
-        if name not in table.column_names or table.schema.field(name).type != kind:
-            raise InputError(f"{shown}: column {name!r} must exist and be {kind}")
-        if table.column(name).null_count:
-            raise InputError(f"{shown}: column {name!r} holds nulls")
-    dims = checks.int_vector(path, meta, "dims", 1, checks.MAX_DIM)
-    root_cell = checks.int_vector(path, meta, "root_cell", 0, checks.MAX_DIM, n=6)
-    grid_to_world = checks.transform(path, meta)
-    stats = checks.require(path, meta, "stats")
-    if not isinstance(stats, dict):
-        raise InputError(f"{shown}: metadata voxtrace.stats must be a JSON object")
-    names = table.column("buffer").to_pylist()
-    chunks = table.column("chunk").to_pylist()
-    if set(names) - {"interior", "leaves"}:
-        raise InputError(f"{shown}: column 'buffer' holds {sorted(set(names) - {'interior', 'leaves'})}; "
-                         "expected only 'interior' and 'leaves'")
-    for name in ("interior", "leaves"):
-        mine = sorted(c for n, c in zip(names, chunks) if n == name)
-        if mine != list(range(len(mine))) or not mine:
-            raise InputError(f"{shown}: buffer {name!r} has chunks {mine[:8]}; expected 0, 1, ...")
-    rows = sorted(zip(names, chunks, range(table.num_rows)))
-    data = table.column("data")
-    # Each buffer is copied once, chunk by chunk, from the table's memory into its own array.
-    buffers = {}
-    for name in ("interior", "leaves"):
-        pieces = [data[i].as_buffer() for n, _, i in rows if n == name]
-        out = np.empty(sum(p.size for p in pieces), dtype=np.uint8)
-        at = 0
-        for piece in pieces:
-            out[at:at + piece.size] = np.frombuffer(piece, dtype=np.uint8)
-            at += piece.size
-        buffers[name] = out
-    del table, data
+    with RowGroups(path, FORMAT, VERSION) as groups:
+        meta, shown = groups.meta, groups.shown
+        structure = checks.require(path, meta, "structure")
+        try:
+            structure = check_structure(structure)
+        except InputError as err:
+            raise InputError(f"{shown}: metadata voxtrace.structure: {err}") from None
+        layout = LAYOUTS[structure]
+        if meta.get("node_layout") != {"name": layout.name, "size": layout.size}:
+            raise InputError(f"{shown}: node layout {meta.get('node_layout')} differs from this voxtrace's "
+                             f"{layout.name} ({layout.size} bytes); rebuild the tree")
+        expected = {"buffer": pa.string(), "chunk": pa.int32(), "data": pa.large_binary()}
+        for name, kind in expected.items():
+            if name not in groups.schema.names or groups.schema.field(name).type != kind:
+                raise InputError(f"{shown}: column {name!r} must exist and be {kind}")
+        dims = checks.int_vector(path, meta, "dims", 1, checks.MAX_DIM)
+        root_cell = checks.int_vector(path, meta, "root_cell", 0, checks.MAX_DIM, n=6)
+        grid_to_world = checks.transform(path, meta)
+        stats = checks.require(path, meta, "stats")
+        if not isinstance(stats, dict):
+            raise InputError(f"{shown}: metadata voxtrace.stats must be a JSON object")
+        rows = []  # (buffer, chunk, row group, row within it)
+        for g in range(groups.num_row_groups):
+            index = groups.read(g, ["buffer", "chunk"])
+            _no_nulls(shown, index, ("buffer", "chunk"))
+            rows += [(n, c, g, r) for r, (n, c) in enumerate(zip(index.column("buffer").to_pylist(),
+                                                                    index.column("chunk").to_pylist()))]
+        unknown = {n for n, *_ in rows} - {"interior", "leaves"}
+        if unknown:
+            raise InputError(f"{shown}: column 'buffer' holds {sorted(unknown)}; expected only 'interior' and "
+                             "'leaves'")
+        buffers = {}
+        for name in ("interior", "leaves"):
+            mine = sorted((c, g, r) for n, c, g, r in rows if n == name)
+            if [c for c, _, _ in mine] != list(range(len(mine))) or not mine:
+                raise InputError(f"{shown}: buffer {name!r} has chunks {[c for c, _, _ in mine][:8]}; "
+                                 "expected 0, 1, ...")
+            buffers[name] = _read_buffer(groups, mine)
     if buffers["interior"].size % layout.dtype.itemsize or buffers["leaves"].size % 2:
         raise InputError(f"{shown}: buffer sizes {buffers['interior'].size} and {buffers['leaves'].size} bytes "
                          f"are not whole {layout.name} nodes ({layout.dtype.itemsize} bytes) and uint16 leaves")
