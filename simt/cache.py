@@ -22,7 +22,12 @@ Carry-over
     complete, then pauses; unfinished warps keep their remaining steps for the
     next call, and units their resident warps, so the order and the hits do
     not depend on how the frame was cut into batches.  Memory stays bounded by
-    the resident warps plus a batch.
+    the resident warps plus a batch.  Unless asked for per-step results
+    (``per_step``), the model returns hits per finished warp and holds of an
+    unfinished warp only its hits so far and the sectors of the steps it has
+    not issued yet (an issued step's hits are final): about 8 bytes per such
+    step and per sector, where the per-step results hold the whole warp, its
+    masks and each step's issue order, unit and hits, until it finishes.
 Sectors
     Requests are in sectors (:attr:`simt.presets.CacheLevel.sector_bytes`);
     caches are tagged by line, with a valid bit per sector.  A sector of a
@@ -122,13 +127,15 @@ def _dispatch(warp_ids, width, group_items, final, slot_warp, slot_pos, n_res, w
 
 @nb.njit(cache=True)
 def _run(warp_ids, warp_start, line_start, lines, width, group_items, final, slot_warp, slot_pos, turn, wait_next,
-         wait_end, state, l1_tags, l1_stamps, l1_valid, l2_tags, l2_stamps, l2_valid, sectors_per_line, rank,
-         step_cu, step_l1, step_l2, line_l1, line_l2):
+         wait_end, state, l1_tags, l1_stamps, l1_valid, l2_tags, l2_stamps, l2_valid, sectors_per_line, warp_l1,
+         warp_l2, warp_done, per_step, rank, step_cu, step_l1, step_l2, line_l1, line_l2):
     """Dispatch and issue until the warps run out or the dispatcher pauses (see the module's docstring).
 
     Warp and step indices are local to this call's warps (``warp_ids``
     ascending, steps contiguous per warp).  Every argument after ``final``
-    is updated in place.
+    is updated in place: the per-warp hits and finish flags always, the
+    per-step and per-sector results (``rank`` ... ``line_l2``, sized by the
+    steps and sectors) only with ``per_step`` (without it they may be empty).
     """
     n_cu, resident = slot_warp.shape
     n_res = np.zeros(n_cu, dtype=np.int64)
@@ -151,21 +158,28 @@ def _run(warp_ids, warp_start, line_start, lines, width, group_items, final, slo
             r = (r + 1) % resident
         turn[c] = (r + 1) % resident
         s = slot_pos[c, r]
-        rank[s] = state[_ISSUED]
-        step_cu[s] = c
+        w = slot_warp[c, r]
+        if per_step:
+            rank[s] = state[_ISSUED]
+            step_cu[s] = c
         state[_ISSUED] += 1
         state[_RESIDENT_SUM] += n_res[c]
         for q in range(line_start[s], line_start[s + 1]):
             state[_CLOCK] += 1
             if lru_access(l1_tags[c], l1_stamps[c], l1_valid[c], lines[q], sectors_per_line, l1_sets,
                           state[_CLOCK]):
-                line_l1[q] = True
-                step_l1[s] += 1
+                warp_l1[w] += 1
+                if per_step:
+                    line_l1[q] = True
+                    step_l1[s] += 1
             elif lru_access(l2_tags, l2_stamps, l2_valid, lines[q], sectors_per_line, l2_sets, state[_CLOCK]):
-                line_l2[q] = True
-                step_l2[s] += 1
+                warp_l2[w] += 1
+                if per_step:
+                    line_l2[q] = True
+                    step_l2[s] += 1
         slot_pos[c, r] = s + 1
-        if s + 1 == warp_start[slot_warp[c, r] + 1]:
+        if s + 1 == warp_start[w + 1]:
+            warp_done[w] = True
             if wait_next[c] < wait_end[c]:
                 slot_warp[c, r] = wait_next[c]
                 slot_pos[c, r] = warp_start[wait_next[c]]
@@ -177,6 +191,55 @@ def _run(warp_ids, warp_start, line_start, lines, width, group_items, final, slo
                              warp_start, state):
                 return
             total = n_res.sum()
+
+
+@nb.njit(cache=True)
+def _keep_steps(line_start, lines, start, end):
+    """The steps ``start[k] .. end[k] - 1`` of each warp ``k`` kept, one warp after another.
+
+    Returns
+    -------
+    warp_start : (K+1,) int64
+    line_start : (S+1,) int64
+    lines : (M,) int64
+        Their steps' sectors.
+    """
+    n = start.shape[0]
+    warp_start = np.empty(n + 1, dtype=np.int64)
+    warp_start[0] = 0
+    m = 0
+    for k in range(n):
+        warp_start[k + 1] = warp_start[k] + end[k] - start[k]
+        m += line_start[end[k]] - line_start[start[k]]
+    kept_start = np.empty(warp_start[n] + 1, dtype=np.int64)
+    kept = np.empty(m, dtype=np.int64)
+    kept_start[0] = 0
+    t = q = 0
+    for k in range(n):
+        for s in range(start[k], end[k]):
+            for p in range(line_start[s], line_start[s + 1]):
+                kept[q] = lines[p]
+                q += 1
+            t += 1
+            kept_start[t] = q
+    return warp_start, kept_start, kept
+
+
+@dataclass
+class WarpHits:
+    """The sectors of each finished warp that hit in the caches (what the lean :class:`CacheModel` returns).
+
+    Attributes
+    ----------
+    warp : (K,) int64
+        Global ids of the warps, ascending.
+    l1, l2 : (K,) int64
+        Sectors of each warp's steps that hit in L1, and that missed L1 but hit L2.
+    """
+
+    warp: np.ndarray
+    l1: np.ndarray
+    l2: np.ndarray
 
 
 @dataclass
@@ -226,6 +289,60 @@ class Replayed:
                    *(np.concatenate([getattr(p, k) for p in parts])
                      for k in ("rank", "cu", "step_l1", "step_l2", "line_l1", "line_l2")))
 
+    def warp_hits(self):
+        """The hits summed per warp: a :class:`WarpHits`."""
+        warp = self.steps.warp
+        if len(warp) == 0:
+            return WarpHits(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64))
+        first = np.flatnonzero(np.r_[True, warp[1:] != warp[:-1]])
+        return WarpHits(warp[first], *(np.add.reduceat(v.astype(np.int64), first)
+                                       for v in (self.step_l1, self.step_l2)))
+
+
+@dataclass
+class _Held:
+    """What a :class:`CacheModel` holds of its unfinished warps between calls.
+
+    Attributes
+    ----------
+    warp : (P,) int64
+        Their global ids, ascending.
+    warp_start : (P+1,) int64
+        Each one's range of held steps.
+    l1, l2 : (P,) int64
+        Hits of their steps issued so far.
+    line_start : (S+1,) int64
+    lines : (M,) int64
+        The held steps' sectors: without per-step results, only the steps not
+        issued yet (an issued step's hits are in ``l1``, ``l2``).
+    steps : Replayed or None
+        With per-step results, the held steps whole, issued ones among them
+        (their sectors are ``line_start``, ``lines``).
+    """
+
+    warp: np.ndarray
+    warp_start: np.ndarray
+    l1: np.ndarray
+    l2: np.ndarray
+    line_start: np.ndarray
+    lines: np.ndarray
+    steps: Replayed = None
+
+    @classmethod
+    def empty(cls, width, per_step):
+        none = np.zeros(0, np.int64)
+        steps = Replayed.fresh(WarpSteps.empty(width)) if per_step else None
+        return cls(none, np.zeros(1, np.int64), none, none, np.zeros(1, np.int64), none, steps)
+
+    @property
+    def nbytes(self):
+        arrays = [self.warp, self.warp_start, self.l1, self.l2, self.line_start, self.lines]
+        if self.steps is not None:
+            s = self.steps
+            arrays += [s.steps.warp, s.steps.block, s.steps.active, s.steps.mask, s.rank, s.cu, s.step_l1, s.step_l2,
+                       s.line_l1, s.line_l2]
+        return sum(a.nbytes for a in arrays)
+
 
 class CacheModel:
     """Dispatch, issue and the caches of a :class:`~simt.presets.GpuPreset` at one SIMD width, over a frame.
@@ -238,6 +355,12 @@ class CacheModel:
     group_items : int
         Work-items per work-group: the lane map's
         (:attr:`traversal.lane_maps.LaneMap.group_items`).
+    per_step : bool
+        Return each step's issue order, unit and hits (a :class:`Replayed`),
+        holding every step of an unfinished warp until it finishes; without
+        it, return the hits per warp (a :class:`WarpHits`) and hold only the
+        sectors of the steps not issued yet: a few bytes per step of the
+        resident warps' rest, not the whole of their steps.
 
     Attributes
     ----------
@@ -246,15 +369,18 @@ class CacheModel:
     resident_sum : int
         Sum, over the issued steps, of the resident warps of the issuing unit
         (the issuing warp included).
+    held_bytes : int
+        Bytes of the unfinished warps' steps held between calls.
     """
 
-    def __init__(self, preset, width, group_items):
+    def __init__(self, preset, width, group_items, per_step=True):
         self.preset, self.width, self.group_items = preset, int(width), int(group_items)
+        self.per_step = bool(per_step)
         l1, l2, n_cu, r = preset.l1, preset.l2, preset.compute_units, preset.resident_warps
         # Tags (-1: empty), last-use stamps and valid-sector masks of each cache.
         self.l1 = [np.full((n_cu, l1.sets, l1.ways), v, dtype=np.int64) for v in (-1, -1, 0)]
         self.l2 = [np.full((l2.sets, l2.ways), v, dtype=np.int64) for v in (-1, -1, 0)]
-        # Between calls slots hold global warp ids and the offset of the next step within the warp.
+        # Between calls slots hold global warp ids and the offset of the next step among the warp's held ones.
         self.slot_warp = np.full((n_cu, r), -1, dtype=np.int64)
         self.slot_pos = np.zeros((n_cu, r), dtype=np.int64)
         self.turn = np.zeros(n_cu, dtype=np.int64)
@@ -262,7 +388,7 @@ class CacheModel:
         self.wait_end = np.zeros(n_cu, dtype=np.int64)
         # _NEXT holds the global id of the first warp not dispatched.
         self.state = np.zeros(6, dtype=np.int64)
-        self.pending = Replayed.fresh(WarpSteps.empty(self.width))
+        self.held = _Held.empty(self.width, self.per_step)
         # Warps must come in order across calls; the last one handed in so far.
         self.last_warp = -1
 
@@ -273,6 +399,10 @@ class CacheModel:
     @property
     def resident_sum(self):
         return int(self.state[_RESIDENT_SUM])
+
+    @property
+    def held_bytes(self):
+        return self.held.nbytes
 
     @property
     def resident_warps_mean(self):
@@ -302,19 +432,32 @@ class CacheModel:
 
         Returns
         -------
-        Replayed
-            The warps that finished in this call (of this batch or earlier ones).
+        Replayed or WarpHits
+            The warps that finished in this call (of this batch or earlier
+            ones): their steps with per-step results, or (without
+            ``per_step``) their hits.
         """
-        new = Replayed.fresh(steps)
         if len(steps) and steps.warp[0] <= self.last_warp:
             raise ValueError(f"warp {steps.warp[0]} comes after warp {self.last_warp}")
         if len(steps):
             self.last_warp = int(steps.warp[-1])
-        work = Replayed.concatenate([self.pending, new]) if len(self.pending.steps) else new
-        ws = work.steps
-        first = np.r_[0, np.flatnonzero(np.diff(ws.warp)) + 1] if len(ws) else np.zeros(0, np.int64)
-        warp_ids = ws.warp[first]
-        warp_start = np.append(first, len(ws)).astype(np.int64)
+        h = self.held
+        n_held = len(h.line_start) - 1
+        first = np.flatnonzero(np.r_[True, steps.warp[1:] != steps.warp[:-1]]) if len(steps) else \
+            np.zeros(0, np.int64)
+        warp_ids = np.concatenate([h.warp, steps.warp[first]])
+        warp_start = np.concatenate([h.warp_start[:-1], first + n_held, [n_held + len(steps)]]).astype(np.int64)
+        warp_l1, warp_l2 = (np.concatenate([a, np.zeros(len(first), np.int64)]) for a in (h.l1, h.l2))
+        warp_done = np.zeros(len(warp_ids), np.bool_)
+        if self.per_step:
+            work = Replayed.concatenate([h.steps, Replayed.fresh(steps)]) if n_held else Replayed.fresh(steps)
+            line_start, lines = work.steps.line_start, work.steps.lines
+            per_step = (work.rank, work.cu, work.step_l1, work.step_l2, work.line_l1, work.line_l2)
+        else:
+            line_start = np.concatenate([h.line_start[:-1], steps.line_start + len(h.lines)])
+            lines = np.concatenate([h.lines, steps.lines])
+            per_step = (np.zeros(0, np.int64), np.zeros(0, np.int32), np.zeros(0, np.int32), np.zeros(0, np.int32),
+                        np.zeros(0, np.bool_), np.zeros(0, np.bool_))
         # Global ids to this call's indices and back (every id held is among warp_ids).
         held = self.slot_warp >= 0
         slot_warp = np.where(held, np.searchsorted(warp_ids, self.slot_warp), -1)
@@ -324,17 +467,29 @@ class CacheModel:
         state = self.state.copy()
         state[_NEXT] = np.searchsorted(warp_ids, state[_NEXT])
         p = self.preset
-        _run(warp_ids, warp_start, ws.line_start, ws.lines, self.width, self.group_items, final, slot_warp,
+        _run(warp_ids, warp_start, line_start, lines, self.width, self.group_items, final, slot_warp,
              slot_pos, self.turn, wait_next, wait_end, state, *self.l1, *self.l2, p.l1.sectors_per_line,
-             work.rank, work.cu, work.step_l1, work.step_l2, work.line_l1, work.line_l2)
+             warp_l1, warp_l2, warp_done, self.per_step, *per_step)
         ids = np.append(warp_ids, warp_ids[-1] + 1 if len(warp_ids) else self.state[_NEXT])
         held = slot_warp >= 0
+        # Where each warp's held steps begin from now on: without per-step results its issued steps go.
+        keep_from = warp_start[:-1].copy()
+        if not self.per_step:
+            keep_from[slot_warp[held]] = slot_pos[held]
         self.slot_warp = np.where(held, ids[np.maximum(slot_warp, 0)], -1)
-        self.slot_pos = np.where(held, slot_pos - warp_start[np.maximum(slot_warp, 0)], 0)
+        self.slot_pos = np.where(held, slot_pos - keep_from[np.maximum(slot_warp, 0)], 0)
         self.wait_next, self.wait_end = ids[wait_next], ids[wait_end]
         state[_NEXT] = ids[state[_NEXT]]
         self.state = state
-        # A warp has finished when its last step is issued.
-        done = np.repeat(work.rank[warp_start[1:] - 1] >= 0, np.diff(warp_start))
-        self.pending = work.take(~done)
-        return work.take(done)
+        left = ~warp_done
+        if self.per_step:
+            done = np.repeat(warp_done, np.diff(warp_start))
+            rest = work.take(~done)
+            kept_start = np.r_[0, np.cumsum(np.diff(warp_start)[left])].astype(np.int64)
+            self.held = _Held(warp_ids[left], kept_start, warp_l1[left], warp_l2[left], rest.steps.line_start,
+                              rest.steps.lines, rest)
+            return work.take(done)
+        kept_start, kept_line_start, kept_lines = _keep_steps(line_start, lines, keep_from[left],
+                                                              warp_start[1:][left])
+        self.held = _Held(warp_ids[left], kept_start, warp_l1[left], warp_l2[left], kept_line_start, kept_lines)
+        return WarpHits(warp_ids[warp_done], warp_l1[warp_done], warp_l2[warp_done])

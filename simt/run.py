@@ -6,7 +6,12 @@ sampled dispatch windows: :mod:`simt.sampling`); a batch's complete warps
 are simulated at once and the lanes of an incomplete last warp wait for the
 next batch; the cache model keeps its unfinished warps for the next batch too
 (see :mod:`simt.cache`), so memory stays bounded by the batch and the
-resident warps, whatever the widths.
+resident warps, whatever the widths.  What does not depend on the caches
+(steps, lanes, weights, sectors, the ``warps`` dataset) is counted as the
+warps are replayed; the cache model returns only hits per warp, and holds
+only the sectors of the steps its resident warps have still to issue, unless
+a per-step dataset (``step_datasets``, ``lane_events``) needs each step's
+results.
 """
 
 import time
@@ -22,7 +27,7 @@ from traversal.lane_maps import get_lane_map
 from traversal.tracer import Tracer
 from traversal.traces import CHUNK, LaneTraces
 
-from .cache import CacheModel, Replayed
+from .cache import CacheModel
 from .datasets import DatasetWriter, mask_columns
 from .presets import get_preset
 from .repack import check_pool, simulate_repacked
@@ -249,6 +254,9 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
         Also write ``warp_steps``, a row per warp step (as large as the
         simulation: gigabytes for a many-sample frame); ``lane_events`` and
         ``cache_trace`` are written for the lanes ``lane_events`` names.
+        Either makes the cache models keep every step of their unfinished
+        warps, with its results, until the warp finishes: several times the
+        memory of a run without them (a window's resident warps, whole).
     loop : str, optional
         The kernels' loop variant (:data:`traversal.cfg.LOOPS`); its graph and
         weight table weigh the frame.  Default if-if; when named, the datasets
@@ -357,7 +365,9 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     addr_base, addr_unit, block_bytes = memory_layout(tree, cfg)
     n_blocks = len(cfg.names)
     writer = DatasetWriter(out, src.name, src.resolution, structure, rays, lane_map, loop) if out is not None else None
-    states = [_WidthState(w, CacheModel(p, w, group), block_steps=np.zeros(n_blocks, np.int64),
+    # Per-step results only where a dataset needs them: without, the cache models hold a few bytes per step.
+    per_step = writer is not None and (step_datasets or lane_events is not None)
+    states = [_WidthState(w, CacheModel(p, w, group, per_step), block_steps=np.zeros(n_blocks, np.int64),
                           block_active=np.zeros(n_blocks, np.int64),
                           windows=WindowCounts(chosen, items, w, weight, in_loop) if sampled else None,
                           repack=repack)
@@ -457,7 +467,8 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
 
 def _advance(st, traces, first, cfg, weight, in_loop, addr_base, addr_unit, block_bytes, preset, writer,
              lane_events, n_items, step_datasets, final):
-    """Simulate the complete warps now available at this width; account for the warps the cache model finished.
+    """Simulate the complete warps now available at this width: count their steps at once, and the hits of the
+    warps the cache model finished.
 
     The lanes of a warp (a re-packing pool) cut by the batch's end wait in ``st.pending`` (a copy: the pool is
     reused) and are replayed with the head of the next batch.
@@ -483,24 +494,23 @@ def _advance(st, traces, first, cfg, weight, in_loop, addr_base, addr_unit, bloc
             st.next_warp += stats.warps
             st.regroups += stats.regroups
             st.lanes_moved += stats.lanes_moved
-            _account(st, Replayed.fresh(steps), cfg, weight, in_loop, writer, lane_events, n_items, step_datasets)
+            _count_steps(st, steps, cfg, weight, in_loop, writer)
             continue
         steps = simulate_warps(seg.lanes(0, whole), st.width, cfg, addr_base, addr_unit, block_bytes,
                                preset.l1.sector_bytes, warp0=lane0 // st.width,
                                work_group=st.cache.group_items) if whole else WarpSteps.empty(st.width)
-        _account(st, st.cache.replay(steps, last), cfg, weight, in_loop, writer, lane_events, n_items,
-                 step_datasets)
+        _count_steps(st, steps, cfg, weight, in_loop, writer)
+        _count_hits(st, st.cache.replay(steps, last), writer, lane_events, n_items, step_datasets)
 
 
-def _account(st, done, cfg, weight, in_loop, writer, lane_events, n_items, step_datasets):
-    """Add the warps the cache model finished to the width's totals (and datasets); a sampled run's warm-up
-    windows count for nothing."""
+def _count_steps(st, steps, cfg, weight, in_loop, writer):
+    """Add replayed warps' steps to the width's totals and write their ``warps`` rows: all that does not depend
+    on the caches, so that the cache model need not keep it.  A sampled run's warm-up windows count for nothing."""
     if st.windows is not None:
-        done = st.windows.count(done)
-    steps, step_l1, step_l2 = done.steps, done.step_l1, done.step_l2
+        steps = st.windows.count_steps(steps)
     if len(steps) == 0:
         return
-    total = {k: v.sum() * f for k, (v, f) in step_counts(done, st.width, weight, in_loop).items()}
+    total = {k: v.sum() * f for k, (v, f) in step_counts(steps, st.width, weight, in_loop).items()}
     st.steps += len(steps)
     st.active += int(total["active"])
     st.weighted_active += float(total["weighted_active"])
@@ -509,23 +519,11 @@ def _account(st, done, cfg, weight, in_loop, writer, lane_events, n_items, step_
     st.loop_issued += float(total["loop_issued"])
     st.requests += int(total["requests"])
     st.lines += int(total["lines"])
-    st.l1_hits += int(total["l1_hits"])
-    st.l2_hits += int(total["l2_hits"])
     st.block_steps += np.bincount(steps.block, minlength=len(st.block_steps))
     st.block_active += np.bincount(steps.block, weights=steps.active, minlength=len(st.block_active)).astype(np.int64)
     if writer is None:
         return
     w = weight[steps.block]
-    n_lines = np.diff(steps.line_start)
-    warp_first = np.r_[0, np.nonzero(np.diff(steps.warp))[0] + 1]
-    step_in_warp = np.arange(len(steps)) - np.repeat(warp_first, np.diff(np.r_[warp_first, len(steps)]))
-    if step_datasets:
-        mask, mask_wide = mask_columns(steps.mask, st.width)
-        writer.write("warp_steps", pa.table({
-            "warp": steps.warp, "step": step_in_warp.astype(np.int32), "block": steps.block,
-            "active": steps.active.astype(np.int16), "mask": mask, "mask_wide": mask_wide,
-            "lines": n_lines.astype(np.int16), "l1_hits": step_l1.astype(np.int16),
-            "l2_hits": step_l2.astype(np.int16)}), width=st.width)
     warp_ids, warp_index = np.unique(steps.warp, return_inverse=True)
     hist = np.zeros((len(warp_ids), st.width + 1), dtype=np.int32)
     np.add.at(hist, (warp_index, steps.active), 1)
@@ -537,8 +535,39 @@ def _account(st, done, cfg, weight, in_loop, writer, lane_events, n_items, step_
         "restarts": np.bincount(warp_index, weights=steps.block == restart_block).astype(np.int32),
         "active_histogram": pa.array(list(hist), pa.list_(pa.int32())),
     }), width=st.width)
+
+
+def _count_hits(st, done, writer, lane_events, n_items, step_datasets):
+    """Add the hits of the warps the cache model finished to the width's totals; with per-step results (a
+    :class:`~simt.cache.Replayed`), also write their ``warp_steps`` and ``cache_trace`` rows.  A sampled run's
+    warm-up windows count for nothing."""
+    hits = done.warp_hits() if st.cache.per_step else done
+    if st.windows is not None:
+        hits = st.windows.count_hits(hits)
+    st.l1_hits += int(hits.l1.sum())
+    st.l2_hits += int(hits.l2.sum())
+    if not st.cache.per_step:
+        return
+    if st.windows is not None:
+        keep = st.windows.sampled(done.steps.warp)[0]
+        if not keep.all():
+            done = done.take(keep)
+    steps = done.steps
+    if len(steps) == 0:
+        return
+    n_lines = np.diff(steps.line_start)
+    warp_first = np.r_[0, np.nonzero(np.diff(steps.warp))[0] + 1]
+    step_in_warp = np.arange(len(steps)) - np.repeat(warp_first, np.diff(np.r_[warp_first, len(steps)]))
+    if step_datasets:
+        mask, mask_wide = mask_columns(steps.mask, st.width)
+        writer.write("warp_steps", pa.table({
+            "warp": steps.warp, "step": step_in_warp.astype(np.int32), "block": steps.block,
+            "active": steps.active.astype(np.int16), "mask": mask, "mask_wide": mask_wide,
+            "lines": n_lines.astype(np.int16), "l1_hits": done.step_l1.astype(np.int16),
+            "l2_hits": done.step_l2.astype(np.int16)}), width=st.width)
     if lane_events is None:
         return
+    warp_ids = np.unique(steps.warp)
     lanes = warp_ids[:, None] * st.width + np.arange(st.width)
     warps_sel = warp_ids[(_lane_selection(lane_events, lanes, st.cache.group_items) & (lanes < n_items)).any(axis=1)]
     if len(warps_sel):

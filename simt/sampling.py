@@ -77,6 +77,8 @@ import numpy as np
 
 from accel.util.errors import InputError
 
+from .cache import WarpHits
+
 LEVEL = 0.95
 """Confidence level of the intervals."""
 
@@ -98,9 +100,13 @@ RATIOS = {
 """The summary's ratio metrics (:func:`simt.run.simulate_frame`): numerator and denominator, counts of
 :class:`WindowCounts`."""
 
-COUNTS = ("weighted_active", "weighted_issued", "active", "lane_slots", "loop_active", "loop_issued", "requests",
-          "lines", "l1_hits", "l1_misses", "l2_hits")
-"""What :class:`WindowCounts` sums per window (see :meth:`WindowCounts.count`)."""
+STEP_COUNTS = ("weighted_active", "weighted_issued", "active", "lane_slots", "loop_active", "loop_issued", "requests",
+               "lines")
+"""The counts of :data:`COUNTS` that do not depend on the caches: sums over the steps (:func:`step_counts`)."""
+
+COUNTS = STEP_COUNTS + ("l1_hits", "l1_misses", "l2_hits")
+"""What :class:`WindowCounts` sums per window: :data:`STEP_COUNTS` and the sectors that hit in L1, missed L1
+(``lines - l1_hits``) and hit L2."""
 
 _WEIGHTED = {"weighted_active", "weighted_issued", "loop_active", "loop_issued"}
 """The counts of :data:`COUNTS` that are sums of weights (the others are integers)."""
@@ -241,14 +247,13 @@ def half_width(value, interval):
     return max(interval[1] - value, value - interval[0])
 
 
-def step_counts(done, width, weight, in_loop):
-    """Per step, the numbers behind each of :data:`COUNTS`: the one source of the frame's totals
+def step_counts(steps, width, weight, in_loop):
+    """Per step, the numbers behind each of :data:`STEP_COUNTS`: the one source of the frame's totals
     (:func:`simt.run.simulate_frame`) and of each window's (:class:`WindowCounts`).
 
     Parameters
     ----------
-    done : simt.cache.Replayed
-        Steps with their L1 and L2 hits.
+    steps : simt.warps.WarpSteps
     width : int
     weight : (B,) float64
         Weight of each block.
@@ -258,19 +263,18 @@ def step_counts(done, width, weight, in_loop):
     Returns
     -------
     dict of str to ((S,) array, int)
-        By :data:`COUNTS`: ``(v, f)``, the count over some steps being ``f``
-        times the sum of their ``v`` (``f`` is ``width`` for the counts of
-        lane slots, which are summed as weights and then scaled, 1 otherwise).
+        By :data:`STEP_COUNTS`: ``(v, f)``, the count over some steps being
+        ``f`` times the sum of their ``v`` (``f`` is ``width`` for the counts
+        of lane slots, which are summed as weights and then scaled, 1
+        otherwise).
     """
-    steps = done.steps
     w = weight[steps.block]
     w_loop = np.where(in_loop[steps.block], w, 0.0)
     active = steps.active.astype(np.float64)
     n_lines = np.diff(steps.line_start)
     return {"weighted_active": (w * active, 1), "weighted_issued": (w, width), "active": (active, 1),
             "lane_slots": (np.ones(len(steps)), width), "loop_active": (w_loop * active, 1),
-            "loop_issued": (w_loop, width), "requests": (n_lines > 0, 1), "lines": (n_lines, 1),
-            "l1_hits": (done.step_l1, 1), "l1_misses": (n_lines - done.step_l1, 1), "l2_hits": (done.step_l2, 1)}
+            "loop_issued": (w_loop, width), "requests": (n_lines > 0, 1), "lines": (n_lines, 1)}
 
 
 class WindowCounts:
@@ -278,7 +282,10 @@ class WindowCounts:
 
     The same sums as the totals :func:`simt.run.simulate_frame` keeps
     (``efficiency`` is ``weighted_active / weighted_issued`` of each; both
-    from :func:`step_counts`), split by the window of each step's warp.
+    from :func:`step_counts` and the cache model's hits per warp), split by
+    the window of each warp.  Steps are counted as the warps are replayed
+    (:meth:`count_steps`), hits as the cache model finishes them
+    (:meth:`count_hits`).
 
     Parameters
     ----------
@@ -305,38 +312,62 @@ class WindowCounts:
     def __init__(self, windows, items, width, weight, in_loop):
         self.windows, self.items, self.width = np.asarray(windows, np.int64), int(items), int(width)
         self.weight, self.in_loop = weight, in_loop
-        self.sums = {k: np.zeros(len(self.windows)) for k in COUNTS}
+        self._sums = {k: np.zeros(len(self.windows)) for k in STEP_COUNTS + ("l1_hits", "l2_hits")}
 
-    def count(self, done):
-        """Count the finished warps of one :meth:`simt.cache.CacheModel.replay` call; return those of sampled windows.
+    @property
+    def sums(self):
+        return {**self._sums, "l1_misses": self._sums["lines"] - self._sums["l1_hits"]}
 
-        Parameters
-        ----------
-        done : simt.cache.Replayed
+    def sampled(self, warp):
+        """Which of the warps ``warp`` (int array) lie in sampled windows, and each one's index among them.
 
         Returns
         -------
-        simt.cache.Replayed
-            ``done`` without the warps of warm-up windows.
+        keep : bool array, the shape of ``warp``
+        slot : int64 array, the shape of ``warp``
+            Index in :attr:`windows` (meaningless where not ``keep``).
         """
-        window = done.steps.warp * self.width // self.items
+        window = warp * self.width // self.items
         slot = np.minimum(np.searchsorted(self.windows, window), len(self.windows) - 1)
-        keep = self.windows[slot] == window
+        return self.windows[slot] == window, slot
+
+    def count_steps(self, steps):
+        """Count the steps of replayed warps; return those of sampled windows.
+
+        Parameters
+        ----------
+        steps : simt.warps.WarpSteps
+
+        Returns
+        -------
+        simt.warps.WarpSteps
+            ``steps`` without the warps of warm-up windows.
+        """
+        keep, slot = self.sampled(steps.warp)
         if not keep.all():
-            done, slot = done.take(keep), slot[keep]
-        if len(done.steps) == 0:
-            return done
+            steps, slot = steps.take(keep), slot[keep]
+        if len(steps):
+            n = len(self.windows)
+            for k, (v, f) in step_counts(steps, self.width, self.weight, self.in_loop).items():
+                self._sums[k] += np.bincount(slot, weights=v, minlength=n) * f
+        return steps
+
+    def count_hits(self, hits):
+        """Count the hits of the warps the cache model finished (a :class:`simt.cache.WarpHits`); return
+        those of sampled windows."""
+        keep, slot = self.sampled(hits.warp)
         n = len(self.windows)
-        for k, (v, f) in step_counts(done, self.width, self.weight, self.in_loop).items():
-            self.sums[k] += np.bincount(slot, weights=v, minlength=n) * f
-        return done
+        for k, v in (("l1_hits", hits.l1), ("l2_hits", hits.l2)):
+            self._sums[k] += np.bincount(slot[keep], weights=v[keep], minlength=n)
+        return WarpHits(hits.warp[keep], hits.l1[keep], hits.l2[keep])
 
     def columns(self):
         """The ``windows`` dataset's columns (:mod:`simt.datasets`): ``window``, ``first_lane`` and :data:`COUNTS`."""
+        sums = self.sums
         return {"window": self.windows, "first_lane": self.windows * self.items,
-                **{k: v if k in _WEIGHTED else v.astype(np.int64) for k, v in self.sums.items()}}
+                **{k: sums[k] if k in _WEIGHTED else sums[k].astype(np.int64) for k in COUNTS}}
 
     def intervals(self, row, total, seed):
         """``{metric}_ci`` of every :data:`RATIOS` metric of a summary ``row`` over a frame of ``total`` windows."""
-        return {f"{m}_ci": ratio_interval(row[m], self.sums[y], self.sums[x], total, seed)
-                for m, (y, x) in RATIOS.items()}
+        sums = self.sums
+        return {f"{m}_ci": ratio_interval(row[m], sums[y], sums[x], total, seed) for m, (y, x) in RATIOS.items()}

@@ -222,6 +222,29 @@ def test_a_sampled_persistent_frame_counts_the_steps_of_its_windows_in_the_full_
         assert row["block_lanes"][fetch] == row["block_lanes"][sample] + row["lanes"]
 
 
+@pytest.mark.parametrize("sample, preset", [(1.0, TINY), (0.5, TINY), (1.0, PRESETS["gcn-w9100"])])
+def test_a_frame_without_per_step_datasets_gives_the_figures_and_warps_of_one_with_them(room, tmp_path, sample,
+                                                                                       preset):
+    # Without per-step datasets the cache models keep only hits per warp and the steps not issued yet, and
+    # the rest is counted as warps are replayed: every figure must come out as with each step's results.
+    structure, rays, spp, image, widths = "kd", "soft", 2, (96, 64), [8, 32, 64]
+    tracer = Tracer(build_tree(room.grid, structure))
+    kw = dict(preset=preset, spp=spp, image=image, tracer=tracer, seed=2, sample=sample, batch_items=320)
+    full = simulate_frame(room, structure, rays, widths, out=tmp_path / "full", step_datasets=True, **kw)
+    lean = simulate_frame(room, structure, rays, widths, out=tmp_path / "lean", **kw)
+    assert 0 < full[0]["l1_hit_rate"] < 1 and (sample == 1 or full[0]["windows_sampled"] < full[0]["windows"])
+    timing = {"seconds", "trace_seconds", "simulate_seconds"}
+    for a, b in zip(full, lean):
+        # (nan equal to nan: the efficiency of a block never issued)
+        np.testing.assert_equal({k: v for k, v in b.items() if k not in timing},
+                                {k: v for k, v in a.items() if k not in timing})
+    assert not (tmp_path / "lean" / "warp_steps").exists()
+    for name in ("warps", "blocks") + (("windows",) if sample < 1 else ()):
+        for w in widths:
+            got, want = (pq.read_table(next((tmp_path / run / name).glob(f"**/width={w}"))) for run in ("lean", "full"))
+            np.testing.assert_equal(got.to_pydict(), want.to_pydict(), err_msg=f"{name} at {w}")
+
+
 COVERAGE_SEEDS = 200
 
 

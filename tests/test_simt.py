@@ -442,6 +442,37 @@ def test_dispatch_issue_and_caches_agree_with_a_brute_force_model(width, n_cu, r
         assert (got.step_l1[s], got.step_l2[s]) == (got.line_l1[a:b].sum(), got.line_l2[a:b].sum())
 
 
+@pytest.mark.parametrize("width, n_cu, resident, sector_bytes, group",
+                         [(8, 3, 10, None, GROUP), (24, 2, 5, 32, GROUP), (64, 5, 3, 32, GROUP),
+                          (16, 2, 2, None, 256), (128, 3, 4, None, GROUP)])
+def test_the_lean_cache_model_returns_the_full_ones_hits_per_warp_holding_only_steps_not_issued(
+        width, n_cu, resident, sector_bytes, group):
+    steps = synthetic_steps(400, width, seed=width + 7 * n_cu, max_steps=30)
+    preset = tiny_preset(n_cu, resident, width, sector_bytes)
+    full, lean = CacheModel(preset, width, group), CacheModel(preset, width, group, per_step=False)
+    cuts = list(range(0, 400, 23)) + [400]
+    slots, group_warps = n_cu * resident, -(-group // width)
+    for k, (a, b) in enumerate(zip(cuts, cuts[1:])):
+        part = steps.take((steps.warp >= a) & (steps.warp < b))
+        last = b == 400
+        want, got = full.replay(part, final=last).warp_hits(), lean.replay(part, final=last)
+        # The same warps finish in the same call, with the hits of their steps.
+        for name in ("warp", "l1", "l2"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(want, name))
+        assert (lean.issued, lean.resident_sum) == (full.issued, full.resident_sum)
+        # Every step handed in is either issued or held, once; and what is held is the resident warps' and
+        # the work-groups' still waiting, not the batches'.
+        held = lean.held
+        handed = int(np.count_nonzero(steps.warp < b))
+        assert lean.issued + len(held.line_start) - 1 == handed
+        rest = full.held.steps
+        np.testing.assert_array_equal(held.lines, rest.steps.take(rest.rank < 0).lines)
+        np.testing.assert_array_equal(held.warp, np.unique(rest.steps.warp))
+        assert len(held.warp) <= slots + n_cu * max(0, group_warps - resident) + (0 if last else group_warps)
+        assert lean.held_bytes <= 8 * (len(held.lines) + 2 * len(held.line_start) + 4 * len(held.warp))
+    assert lean.held_bytes < 100 and len(lean.held.warp) == 0
+
+
 @pytest.mark.parametrize("lane_map", ["morton8", "wg16"])
 @pytest.mark.parametrize("width", [8, 16, 32, 64])
 def test_a_work_group_runs_on_one_compute_unit(width, lane_map):
