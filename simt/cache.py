@@ -25,9 +25,10 @@ Carry-over
     the resident warps plus a batch.  Unless asked for per-step results
     (``per_step``), the model returns hits per finished warp and holds of an
     unfinished warp only its hits so far and the sectors of the steps it has
-    not issued yet (an issued step's hits are final): about 8 bytes per such
-    step and per sector, where the per-step results hold the whole warp, its
-    masks and each step's issue order, unit and hits, until it finishes.
+    not issued yet (an issued step's hits are final): 8 bytes per such step
+    and 4 per sector (8 once a sector index passes 32 bits), where the
+    per-step results hold the whole warp, its masks and each step's issue
+    order, unit and hits, until it finishes.
 Sectors
     Requests are in sectors (:attr:`simt.presets.CacheLevel.sector_bytes`);
     caches are tagged by line, with a valid bit per sector.  A sector of a
@@ -194,25 +195,21 @@ def _run(warp_ids, warp_start, line_start, lines, width, group_items, final, slo
 
 
 @nb.njit(cache=True)
-def _keep_steps(line_start, lines, start, end):
-    """The steps ``start[k] .. end[k] - 1`` of each warp ``k`` kept, one warp after another.
+def _keep_steps(line_start, lines, start, end, kept):
+    """The steps ``start[k] .. end[k] - 1`` of each warp ``k`` kept, one warp after another; their sectors
+    into ``kept`` (sized for them: any integer type that holds them).
 
     Returns
     -------
     warp_start : (K+1,) int64
     line_start : (S+1,) int64
-    lines : (M,) int64
-        Their steps' sectors.
     """
     n = start.shape[0]
     warp_start = np.empty(n + 1, dtype=np.int64)
     warp_start[0] = 0
-    m = 0
     for k in range(n):
         warp_start[k + 1] = warp_start[k] + end[k] - start[k]
-        m += line_start[end[k]] - line_start[start[k]]
     kept_start = np.empty(warp_start[n] + 1, dtype=np.int64)
-    kept = np.empty(m, dtype=np.int64)
     kept_start[0] = 0
     t = q = 0
     for k in range(n):
@@ -222,7 +219,7 @@ def _keep_steps(line_start, lines, start, end):
                 q += 1
             t += 1
             kept_start[t] = q
-    return warp_start, kept_start, kept
+    return warp_start, kept_start
 
 
 @dataclass
@@ -312,9 +309,10 @@ class _Held:
     l1, l2 : (P,) int64
         Hits of their steps issued so far.
     line_start : (S+1,) int64
-    lines : (M,) int64
+    lines : (M,) int64 or uint32
         The held steps' sectors: without per-step results, only the steps not
-        issued yet (an issued step's hits are in ``l1``, ``l2``).
+        issued yet (an issued step's hits are in ``l1``, ``l2``), in 32 bits
+        while every sector so far fits.
     steps : Replayed or None
         With per-step results, the held steps whole, issued ones among them
         (their sectors are ``line_start``, ``lines``).
@@ -391,6 +389,8 @@ class CacheModel:
         self.held = _Held.empty(self.width, self.per_step)
         # Warps must come in order across calls; the last one handed in so far.
         self.last_warp = -1
+        # The largest sector handed in so far: whether held sectors fit in 32 bits.
+        self.sector_max = -1
 
     @property
     def issued(self):
@@ -441,6 +441,8 @@ class CacheModel:
             raise ValueError(f"warp {steps.warp[0]} comes after warp {self.last_warp}")
         if len(steps):
             self.last_warp = int(steps.warp[-1])
+        if len(steps.lines):
+            self.sector_max = max(self.sector_max, int(steps.lines.max()))
         h = self.held
         n_held = len(h.line_start) - 1
         first = np.flatnonzero(np.r_[True, steps.warp[1:] != steps.warp[:-1]]) if len(steps) else \
@@ -455,7 +457,7 @@ class CacheModel:
             per_step = (work.rank, work.cu, work.step_l1, work.step_l2, work.line_l1, work.line_l2)
         else:
             line_start = np.concatenate([h.line_start[:-1], steps.line_start + len(h.lines)])
-            lines = np.concatenate([h.lines, steps.lines])
+            lines = np.concatenate([h.lines, steps.lines], dtype=np.int64)
             per_step = (np.zeros(0, np.int64), np.zeros(0, np.int32), np.zeros(0, np.int32), np.zeros(0, np.int32),
                         np.zeros(0, np.bool_), np.zeros(0, np.bool_))
         # Global ids to this call's indices and back (every id held is among warp_ids).
@@ -489,7 +491,9 @@ class CacheModel:
             self.held = _Held(warp_ids[left], kept_start, warp_l1[left], warp_l2[left], rest.steps.line_start,
                               rest.steps.lines, rest)
             return work.take(done)
-        kept_start, kept_line_start, kept_lines = _keep_steps(line_start, lines, keep_from[left],
-                                                              warp_start[1:][left])
+        start, end = keep_from[left], warp_start[1:][left]
+        kept_lines = np.empty(int((line_start[end] - line_start[start]).sum()),
+                              np.uint32 if self.sector_max < 1 << 32 else np.int64)
+        kept_start, kept_line_start = _keep_steps(line_start, lines, start, end, kept_lines)
         self.held = _Held(warp_ids[left], kept_start, warp_l1[left], warp_l2[left], kept_line_start, kept_lines)
         return WarpHits(warp_ids[warp_done], warp_l1[warp_done], warp_l2[warp_done])

@@ -442,12 +442,14 @@ def test_dispatch_issue_and_caches_agree_with_a_brute_force_model(width, n_cu, r
         assert (got.step_l1[s], got.step_l2[s]) == (got.line_l1[a:b].sum(), got.line_l2[a:b].sum())
 
 
-@pytest.mark.parametrize("width, n_cu, resident, sector_bytes, group",
-                         [(8, 3, 10, None, GROUP), (24, 2, 5, 32, GROUP), (64, 5, 3, 32, GROUP),
-                          (16, 2, 2, None, 256), (128, 3, 4, None, GROUP)])
+@pytest.mark.parametrize("width, n_cu, resident, sector_bytes, group, base",
+                         [(8, 3, 10, None, GROUP, 0), (24, 2, 5, 32, GROUP, 0), (64, 5, 3, 32, GROUP, 1 << 33),
+                          (16, 2, 2, None, 256, 0), (128, 3, 4, None, GROUP, (1 << 32) - 300)])
 def test_the_lean_cache_model_returns_the_full_ones_hits_per_warp_holding_only_steps_not_issued(
-        width, n_cu, resident, sector_bytes, group):
+        width, n_cu, resident, sector_bytes, group, base):
     steps = synthetic_steps(400, width, seed=width + 7 * n_cu, max_steps=30)
+    # Sectors of the later warps past 32 bits: the lean model holds sectors in 32 bits only while they fit.
+    steps.lines[steps.line_start[np.searchsorted(steps.warp, 200)]:] += base
     preset = tiny_preset(n_cu, resident, width, sector_bytes)
     full, lean = CacheModel(preset, width, group), CacheModel(preset, width, group, per_step=False)
     cuts = list(range(0, 400, 23)) + [400]
@@ -471,6 +473,7 @@ def test_the_lean_cache_model_returns_the_full_ones_hits_per_warp_holding_only_s
         assert len(held.warp) <= slots + n_cu * max(0, group_warps - resident) + (0 if last else group_warps)
         assert lean.held_bytes <= 8 * (len(held.lines) + 2 * len(held.line_start) + 4 * len(held.warp))
     assert lean.held_bytes < 100 and len(lean.held.warp) == 0
+    assert lean.held.lines.dtype == (np.int64 if steps.lines.max() >= 1 << 32 else np.uint32)
 
 
 @pytest.mark.parametrize("lane_map", ["morton8", "wg16"])
