@@ -482,7 +482,8 @@ def _parser():
                    "when given, the datasets are partitioned by it (loop=NAME)")
     m.add_argument("--simd", type=SIMD, action="append", help="SIMD width, 1..1024 (repeat for several; default 64)")
     m.add_argument("--preset", default="gcn-w9100", choices=list(PRESETS), help="cache preset")
-    m.add_argument("--steps", action="store_true", help="also write warp_steps, a row per warp step (large)")
+    m.add_argument("--steps", action="store_true", help="also write warp_steps, a row per warp step (large; the "
+                   "cache model then holds its resident warps' steps whole, several times the memory)")
     m.add_argument("--lane-events", help="also write lane_events and cache_trace: all, work-group numbers (0,5,9; "
                                          "8x8 tiles by default), or a rate (0.1)")
     m.add_argument("--sample", type=_fraction, default=1.0, metavar="F",

@@ -328,12 +328,14 @@ class _Held:
 
     @classmethod
     def empty(cls, width, per_step):
+        """No warps held, at SIMD width ``width``; with the per-step results' arrays where ``per_step``."""
         none = np.zeros(0, np.int64)
         steps = Replayed.fresh(WarpSteps.empty(width)) if per_step else None
         return cls(none, np.zeros(1, np.int64), none, none, np.zeros(1, np.int64), none, steps)
 
     @property
     def nbytes(self):
+        """Bytes of the arrays held."""
         arrays = [self.warp, self.warp_start, self.l1, self.l2, self.line_start, self.lines]
         if self.steps is not None:
             s = self.steps
