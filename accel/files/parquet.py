@@ -92,14 +92,15 @@ class RowGroups:
         self.shown = _shown(path, fmt)
         with _readable(self.shown):
             self._file = open(path, "rb")
-            try:
+        try:
+            with _readable(self.shown):
                 self._parquet = pq.ParquetFile(self._file)
                 self.schema = self._parquet.schema_arrow
                 self.schema.names
-            except BaseException:
-                self._file.close()
-                raise
-        self.meta = _voxtrace_meta(self.shown, self.schema.metadata, fmt, version)
+            self.meta = _voxtrace_meta(self.shown, self.schema.metadata, fmt, version)
+        except BaseException:
+            self._file.close()
+            raise
         self.num_row_groups = self._parquet.metadata.num_row_groups
 
     def __enter__(self):
