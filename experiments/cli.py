@@ -199,8 +199,8 @@ def cmd_simulate(args):
     from simt.datasets import run_scratch
     from simt.presets import get_preset
     from simt.run import check_lane_events, check_loop_widths, check_repack, simulate_frame
-    from traversal.cfg import DEFAULT_LOOP
     from simt.sampling import check_sample_widths, half_width
+    from traversal.cfg import DEFAULT_LOOP
     from traversal.lane_maps import get_lane_map
 
     from accel.util.atomic import folder_lock
