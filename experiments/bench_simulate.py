@@ -15,19 +15,24 @@ import psutil
 
 from accel.builders.trees import build_tree
 from experiments.scene_input import resolve_scene
+from simt.options import SimulationOptions
 from simt.run import simulate_frame
 from traversal.camera import make_view
+from traversal.frame import FrameOptions
 from traversal.tracer import Tracer
 
 TARGET = 4.0
 """Traced-and-simulated time / plain kernel time, primary rays at W = 64 (issue 4)."""
 
+W64 = SimulationOptions((64,))
+"""One width, the default preset, the cache model on."""
+
 
 def _ao_peak(scene, res, image, spp, structure, queue):
     src = resolve_scene(scene, res)
-    simulate_frame(src, structure, "ao", [64], spp=4, image=(64, 64))
+    simulate_frame(src, structure, FrameOptions("ao", 4, image=(64, 64)), W64)
     before = psutil.Process().memory_info().rss
-    rows = simulate_frame(src, structure, "ao", [64], spp=spp, image=image)
+    rows = simulate_frame(src, structure, FrameOptions("ao", spp, image=image), W64)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     queue.put((peak - before, peak, rows[0]))
 
@@ -38,9 +43,9 @@ def run_simulate_benchmark(scene="builtin:courtyard", res=512, width=1280, heigh
     src = resolve_scene(scene, res)
     tracer = Tracer(build_tree(src.grid, structure))
     view = make_view(src.scene, src.grid.grid_to_world, src.grid.dims, width, height)
-    plain = tracer.trace(view, "primary", repeats=repeats).median_seconds
-    simulate_frame(src, structure, "primary", [64], image=(64, 64))
-    row = simulate_frame(src, structure, "primary", [64], image=(width, height))[0]
+    plain = tracer.trace(view, FrameOptions("primary"), repeats=repeats).median_seconds
+    simulate_frame(src, structure, FrameOptions("primary", image=(64, 64)), W64)
+    row = simulate_frame(src, structure, FrameOptions("primary", image=(width, height)), W64)[0]
     print(f"scene {scene} at {res}, {structure}, {width} x {height} primary rays, W = 64, preset {row['preset']}, "
           f"on {row['device']}")
     print(f"plain kernel (device time, median of {repeats}): {plain:.3f} s")

@@ -22,6 +22,7 @@ from traversal.camera import make_view
 from traversal.lane_maps import get_lane_map
 from traversal.ray_types import RAY_TYPES, samples_for
 from traversal.rays import camera_rays, secondary_rays
+from traversal.frame import FrameOptions
 from traversal.tracer import Tracer
 
 TARGET = 1.0
@@ -80,8 +81,8 @@ def run_trace_benchmark(scene, res=512, width=640, height=360, spp=8, repeats=3,
         per = {}
         result = None
         for s, tracer in tracers.items():
-            result = tracer.trace(view, ray_type, spp=samples_for(ray_type, spp), repeats=repeats,
-                                  lane_map=lanes.name)
+            result = tracer.trace(view, FrameOptions(ray_type, samples_for(ray_type, spp), lane_map=lanes.name),
+                                  repeats=repeats)
             per[s] = result.n_rays / result.median_seconds
         o, d, tmax = _rays_of(result, view)
         line = f"{ray_type:8s} {len(o):9d} " + " ".join(f"{per[s] / 1e6:12.2f}" for s in STRUCTURES)

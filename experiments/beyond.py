@@ -100,7 +100,9 @@ def _cell_path(out, section, scene, structure, rays, variant):
 
 def _run_cell(scene, structure, rays, variant, scenes, cache):
     from experiments.scene_input import resolve_scene
+    from simt.options import Repacking, SimulationOptions
     from simt.run import simulate_frame
+    from traversal.frame import FrameOptions
     from traversal.tracer import Tracer
 
     key = (scene.spec, scene.resolution)
@@ -112,10 +114,12 @@ def _run_cell(scene, structure, rays, variant, scenes, cache):
     if structure not in tracers:
         tracers.clear()
         tracers[structure] = Tracer(src.tree_for(structure))
-    spp = scene.spp if rays in ("soft", "ao") else None
+    frame = FrameOptions(rays, scene.spp if rays in ("soft", "ao") else None, loop=variant.get("loop"),
+                         lane_map=variant.get("lane_map"), image=scene.image)
+    repack = Repacking(variant["repack"], variant["repack_policy"]) if "repack" in variant else None
     t0 = time.perf_counter()
-    rows = simulate_frame(src, structure, rays, WIDTHS, spp=spp, image=scene.image, tracer=tracers[structure],
-                          sample=scene.sample, **variant)
+    rows = simulate_frame(src, structure, frame, SimulationOptions(WIDTHS, sample=scene.sample, repack=repack),
+                          tracer=tracers[structure])
     keep = ("width", "efficiency", "efficiency_unweighted", "efficiency_loop", "l1_hit_rate", "lines_per_request",
             "steps", "events", "lanes", "efficiency_ci", "regroups", "lanes_moved")
     return {"rows": [{k: r[k] for k in keep if k in r} for r in rows], "seconds": time.perf_counter() - t0}

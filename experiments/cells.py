@@ -31,8 +31,19 @@ CELL_VERSION = 2
 
 @dataclass(frozen=True)
 class Job:
-    """One frame of a study; ``lane_map`` (``loop``) None: the study has no lane-map (loop) axis, the default
-    map (loop variant) runs and paths do not name it."""
+    """One frame of a study.
+
+    Attributes
+    ----------
+    scene : str
+        The scene spec, as the study names it.
+    resolution : int
+    structure, rays : str
+    lane_map, loop : str or None
+        The job's value on the study's lane-map (loop-variant) axis; None
+        where the study has no such axis: the default runs and paths do not
+        name it.
+    """
 
     scene: str
     resolution: int
@@ -42,14 +53,10 @@ class Job:
     loop: str = None
 
     @property
-    def lanes(self):
-        """The name of the lane map the job runs with."""
-        return self.lane_map or DEFAULT_LANE_MAP
-
-    @property
-    def variant(self):
-        """The name of the loop variant (:data:`traversal.cfg.LOOPS`) the job runs with."""
-        return self.loop or DEFAULT_LOOP
+    def axes(self):
+        """The study axes the job has a value on, of :data:`simt.options.PARTITION_KEYS`: they partition its
+        datasets and cells."""
+        return tuple(k for k in ("lane_map", "loop") if getattr(self, k) is not None)
 
 
 def study_lane_maps(study):

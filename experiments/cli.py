@@ -21,10 +21,6 @@ EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
 EXIT_TERMINATED = 143
 
-RENDER_FILES = ("image.png", "rays.parquet", "render.json")
-"""What ``render`` writes into its output folder (an existing folder holding anything else is refused)."""
-
-
 class Terminated(KeyboardInterrupt):
     """SIGTERM, raised like SIGINT's KeyboardInterrupt so that finally-blocks (a study's report) run."""
 
@@ -74,9 +70,14 @@ def _fraction(text):
 
 def _image(args):
     """The --width/--height pair for the frame commands; None keeps the scene camera's size."""
-    if args.width is None and args.height is None:
-        return None
-    return args.width, args.height
+    return None if args.width is None and args.height is None else (args.width, args.height)
+
+
+def _frame(args):
+    """The :class:`traversal.frame.FrameOptions` of a frame command's options."""
+    from traversal.frame import FrameOptions
+
+    return FrameOptions(args.rays, args.spp, args.stack, args.loop, args.lane_map, args.seed, _image(args))
 
 
 def _structure(args, src):
@@ -86,14 +87,6 @@ def _structure(args, src):
     if args.structure is None:
         raise InputError("--structure is required unless SCENE is a tree file")
     return args.structure
-
-
-def _check_spp(args):
-    """--spp is for the ray types with several samples a pixel; refuse it elsewhere rather than ignore it."""
-    from traversal.ray_types import DEFAULT_SPP
-
-    if args.spp is not None and DEFAULT_SPP[args.rays] == 1:
-        raise InputError(f"--spp {args.spp}: {args.rays} rays trace one ray per pixel; --spp applies to soft and ao")
 
 
 def cmd_voxelize(args):
@@ -154,72 +147,42 @@ def cmd_bench(args):
 
 def cmd_render(args):
     from experiments.scene_input import resolve_scene
-    from traversal.camera import make_view
-    from accel.util.atomic import atomic_dir
-    from traversal.lane_maps import DEFAULT_LANE_MAP
-    from traversal.outputs import check_finite, save_image, save_json, save_rays
-    from traversal.tracer import Tracer
+    from experiments.single_frame import RENDER_FILES, render_frame
 
-    _check_spp(args)
+    frame = _frame(args)
     check_output_dir(args.output, owned=RENDER_FILES)
     src = resolve_scene(args.scene, args.res, args.scenes, args.seed, args.tree_scene)
     structure = _structure(args, src)
-    tree = src.tree_for(structure)
-    tracer = Tracer(tree, args.device)
-    view = make_view(src.scene, src.grid_to_world, src.dims, args.width, args.height)
-    result = tracer.trace(view, args.rays, spp=args.spp, stack_size=args.stack, seed=args.seed,
-                          repeats=args.repeats, loop=args.loop, lane_map=args.lane_map or DEFAULT_LANE_MAP)
-    check_finite(result, src.scene.source)
     out = Path(args.output)
-    seconds = result.median_seconds
-    report = {
-        "scene": src.name, "source": src.scene.source, "resolution": src.resolution,
-        "voxels": src.voxels, "structure": structure, "rays": args.rays,
-        "width": view.width, "height": view.height, "spp": result.options.spp, "stack_size": args.stack,
-        "loop": args.loop, "seed": args.seed, "lane_map": result.options.lane_map, "device": tracer.device_info.label,
-        "compute_units": tracer.device_info.compute_units,
-        "build_options": result.options.defines(), "timed_pass": "primary" if args.rays == "primary" else "secondary",
-        "rays_traced": result.n_rays, "seconds": result.seconds, "median_seconds": seconds,
-        "rays_per_second": result.n_rays / seconds if seconds > 0 else None, "tree": tree.stats,
-    }
-    # The folder is complete or absent: written under a temporary name, renamed when done.
-    with atomic_dir(out) as tmp:
-        save_image(result, tmp / "image.png")
-        save_rays(result, view, tmp / "rays.parquet", seed=args.seed)
-        save_json(report, tmp / "render.json")
+    report = render_frame(src, structure, frame, out, args.repeats, args.device)
+    seconds = report["median_seconds"]
     rate = f"{report['rays_per_second'] / 1e6:.2f} Mrays/s" if report["rays_per_second"] else "rate n/a"
-    print(f"{src.name} {structure} {args.rays}: {result.n_rays} rays in {seconds * 1e3:.1f} ms "
-          f"({rate}) on {tracer.device_info.label} -> {display(out)}")
+    print(f"{src.name} {structure} {args.rays}: {report['rays_traced']} rays in {seconds * 1e3:.1f} ms "
+          f"({rate}) on {report['device']} -> {display(out)}")
 
 
 def cmd_simulate(args):
     from tqdm import tqdm
 
-    from experiments.scene_input import resolve_scene
-    from simt.datasets import run_scratch
-    from simt.presets import get_preset
-    from simt.run import check_lane_events, check_loop_widths, check_repack, simulate_frame
-    from simt.sampling import check_sample_widths, half_width
-    from traversal.cfg import DEFAULT_LOOP
-    from traversal.lane_maps import get_lane_map
-
     from accel.util.atomic import folder_lock
+    from experiments.scene_input import resolve_scene
+    from experiments.single_frame import summary_table
+    from simt.datasets import run_scratch
+    from simt.options import Repacking, SimulationOptions
+    from simt.run import simulate_frame
 
-    check_lane_events(args.lane_events)
-    _check_spp(args)
+    frame = _frame(args)
     if args.repack_policy and args.repack is None:
         raise InputError("--repack-policy needs --repack P (warps per pool)")
-    loop = args.loop or DEFAULT_LOOP
-    check_repack(args.repack, args.repack_policy or "dwf", args.lane_events, args.steps, args.sample, loop)
+    repack = None if args.repack is None else Repacking(args.repack, args.repack_policy or "dwf")
+    # A lane map or loop variant the user names partitions the datasets.
+    named = tuple(k for k in ("lane_map", "loop") if getattr(args, k) is not None)
+    options = SimulationOptions(sorted(set(args.simd or [64])), args.preset, args.sample, repack, args.weights,
+                                args.steps, args.lane_events, named)
+    options.check_frame(frame)
     check_output_dir(args.output)
-    widths = sorted(set(args.simd or [64]))
-    group = get_lane_map(args.lane_map).group_items
-    check_loop_widths(loop, widths, group)
-    if args.sample < 1:
-        check_sample_widths(widths, get_preset(args.preset), group)
     src = resolve_scene(args.scene, args.res, args.scenes, args.seed, args.tree_scene)
     structure = _structure(args, src)
-    image = _image(args)
     bar = tqdm(total=None, unit="work-items", disable=args.quiet, desc=f"simulate {structure} {args.rays}")
 
     def progress(done, total):
@@ -228,36 +191,9 @@ def cmd_simulate(args):
 
     with folder_lock(args.output), run_scratch(args.output, src.name, src.resolution, structure,
                                                args.rays, args.lane_map, args.loop) as scratch:
-        rows = simulate_frame(src, structure, args.rays, widths, preset=args.preset, out=scratch,
-                              spp=args.spp, stack_size=args.stack, seed=args.seed, image=image, device=args.device,
-                              lane_events=args.lane_events, weights=args.weights, progress=progress,
-                              step_datasets=args.steps, loop=args.loop, lane_map=args.lane_map, sample=args.sample,
-                              repack=args.repack, repack_policy=args.repack_policy or "dwf")
+        rows = simulate_frame(src, structure, frame, options, out=scratch, device=args.device, progress=progress)
     bar.close()
-    print(f"loop: {loop}; lane map: {rows[0]['lane_map']}; weights: {rows[0]['weights']}")
-    sampled = rows[0]["windows_sampled"] < rows[0]["windows"]
-    if sampled:
-        print(f"sampled {rows[0]['windows_sampled']} of {rows[0]['windows']} dispatch windows "
-              f"({rows[0]['window_items']} work-items each); ± the 95 % interval")
-
-    def cell(r, key, digits):
-        if not sampled or key + "_ci" not in r:
-            return f"{r[key]:.{digits}f}" if digits is not None else f"{r[key]}"
-        return f"{r[key]:.{digits}f}±{half_width(r[key], r[key + '_ci']):.{digits}f}"
-
-    cols = [("efficiency", "efficiency", 3), ("unweighted", "efficiency_unweighted", 3), ("loop", "efficiency_loop", 3),
-            ("steps", "steps", None), ("L1 hit", "l1_hit_rate", 3), ("L2 hit", "l2_hit_rate", 3),
-            ("lines/req", "lines_per_request", 2), ("occupancy", "occupancy", 3)]
-    table = [[str(r["width"])] + [cell(r, key, digits) for _, key, digits in cols] for r in rows]
-    header = ["width"] + [name for name, _, _ in cols]
-    size = [max(len(v) for v in column) for column in zip(header, *table)]
-    for line in [header] + table:
-        print(" ".join(f"{v:>{n}s}" for v, n in zip(line, size)))
-    if args.repack is not None:
-        print(f"re-packing ({rows[0]['repack_policy']}, pools of {args.repack} warps; no cache model):")
-        print(f"{'width':>5s} {'regroups':>10s} {'lanes moved':>12s}")
-        for r in rows:
-            print(f"{r['width']:5d} {r['regroups']:10d} {r['lanes_moved']:12d}")
+    print("\n".join(summary_table(rows)))
     print(f"-> {display(args.output)}")
 
 
@@ -297,23 +233,18 @@ def cmd_beyond(args):
 
 def cmd_validate(args):
     from experiments.scene_input import resolve_scene
-    from experiments.validate import run_validate
-    from simt.importers import FORMATS
+    from experiments.validate import ValidationOptions, run_validate
 
-    if args.profile and not args.profile_format:
-        raise InputError(f"--profile needs --profile-format ({', '.join(FORMATS)})")
     src = resolve_scene(args.scene, args.res, args.scenes, args.seed, args.tree_scene)
-    image = _image(args)
     structures = args.structure or ([src.tree.structure] if src.tree is not None else ["bvh", "kd", "octree"])
+    options = ValidationOptions(tuple(structures), tuple(args.rays or ("primary", "ao")), args.spp, args.stack,
+                                args.seed, args.lane_map, _image(args), args.simd, args.preset, args.profile,
+                                args.profile_format, args.repeats, args.backend, args.device)
     if src.tree is not None:
         # A structure the tree file is not is refused before anything is traced or written.
         for structure in structures:
             src.tree_for(structure)
-    report = run_validate(src, structures, args.rays or ["primary", "ao"],
-                          args.output, device=args.device, spp=args.spp, stack_size=args.stack, seed=args.seed,
-                          image=image, simd=args.simd, preset=args.preset, profile=args.profile,
-                          profile_format=args.profile_format, repeats=args.repeats, backend=args.backend,
-                          lane_map=args.lane_map)
+    report = run_validate(src, options, args.output)
     print(f"device {report['device']}, W = {report['width']}, preset {report['preset']}")
     print(f"probe: {report['probe'] or 'not available'} ({report['probe_note']})")
     for run in report["runs"]:

@@ -21,7 +21,7 @@ resolutions by the voxel count, 4x per doubling for a surface.
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from experiments.cells import (Job, cell_path, job_done, read_cell, read_cells, scene_name, study_jobs, study_keys,
                                study_loops)
@@ -48,7 +48,7 @@ def _cost(cell):
 
 def estimate(study, job, done):
     """Estimated seconds of ``job`` from ``done``, a list of (job, seconds); None if ``done`` is empty."""
-    for alike in (lambda j: (j.structure, j.rays, j.variant) == (job.structure, job.rays, job.variant),
+    for alike in (lambda j: (j.structure, j.rays, j.loop) == (job.structure, job.rays, job.loop),
                   lambda j: (j.structure, j.rays) == (job.structure, job.rays),
                   lambda j: j.structure == job.structure, lambda j: True):
         rates = [seconds / (_samples(study, j.rays) * _depth(j.resolution)) for j, seconds in done if alike(j)]
@@ -160,14 +160,12 @@ def calibrate(study, scenes=None):
         tracer = Tracer(trees[structure], study.device or None)
         view = make_view(src.scene, src.grid_to_world, src.dims, *image)
         for rays in study.rays:
-            spp = samples_for(rays, study.samples)
             for job in (Job(scene, res, structure, rays, loop=v) for v in study_loops(study)):
+                frame = replace(study.frame(job), image=image)
                 t = time.perf_counter()
-                tracer.trace(view, rays, spp=spp, stack_size=study.stack, seed=study.seed, repeats=study.repeats,
-                             loop=job.variant)
+                tracer.trace(view, frame, repeats=study.repeats)
                 for preset in study.presets:
-                    simulate_frame(src, structure, rays, study.simd, preset=preset, spp=spp, stack_size=study.stack,
-                                   seed=study.seed, image=image, tracer=tracer, loop=job.variant)
+                    simulate_frame(src, structure, frame, study.simulation(job, preset), tracer=tracer)
                 jobs.append((job, (time.perf_counter() - t) * scale))
     return Calibration(jobs, scene_name(scene), res, len(src.grid), build, scale)
 

@@ -22,18 +22,24 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from accel.util.errors import InputError
+from accel.util.errors import InputError, OptionError
 from accel.scenes.description import load_scene
 from accel.builders.trees import STRUCTURES
 from accel.voxels.voxelize import check_resolution
 from simt.presets import PRESETS
-from simt.run import check_loop_widths
-from simt.sampling import check_sample, check_sample_widths
+from simt.options import SimulationOptions
 from traversal.cfg import DEFAULT_LOOP, LOOPS
+from traversal.frame import FrameOptions
 from traversal.lane_maps import DEFAULT_LANE_MAP, LANE_MAPS
-from traversal.ray_types import RAY_TYPES
+from traversal.ray_types import RAY_TYPES, samples_for
 
 STUDIES_DIR = Path(__file__).parent / "studies"
+
+STUDY_KEYS = {"widths": "simd", "stack_size": "stack", "spp": "samples", "lane_map": "lane_maps", "loop": "loops",
+              "sample": "sample", "seed": "seed", "image": "image", "preset": "presets",
+              "step_datasets": "step_datasets"}
+"""The study file's key of each field of the option objects (:class:`traversal.frame.FrameOptions`,
+:class:`simt.options.SimulationOptions`) a study makes."""
 
 
 @dataclass(frozen=True)
@@ -61,6 +67,17 @@ class Study:
     text: str
     lane_maps: tuple = (DEFAULT_LANE_MAP,)
     loops: tuple = (DEFAULT_LOOP,)
+
+    def frame(self, job):
+        """The :class:`traversal.frame.FrameOptions` of a job (:class:`experiments.cells.Job`)."""
+        return FrameOptions(job.rays, samples_for(job.rays, self.samples), self.stack, job.loop, job.lane_map,
+                            self.seed, self.image)
+
+    def simulation(self, job, preset):
+        """The :class:`simt.options.SimulationOptions` of a job with one of the study's presets; the datasets are
+        partitioned by the study's axes (:attr:`experiments.cells.Job.axes`)."""
+        return SimulationOptions(self.simd, preset, self.sample, step_datasets=self.step_datasets,
+                                 partition_by=job.axes)
 
 
 _FIELDS = {
@@ -184,24 +201,19 @@ def load_study(spec, scenes=None):
     loops = _choices(path, "loops", data["loops"], LOOPS)
     if len(set(loops)) != len(loops):
         _fail(path, "loops", f"{list(loops)} names a loop variant twice; name each of {', '.join(LOOPS)} once at most")
-    try:
-        check_sample(data["sample"], name="")
-    except InputError as err:
-        _fail(path, "sample", str(err))
     presets = _choices(path, "presets", data["presets"], tuple(PRESETS))
-    if data["sample"] < 1:
-        for preset in presets:
+    # What the frames and their simulations check, as the runner will make them.
+    for preset in presets:
+        for loop in loops:
             for name in lane_maps:
                 try:
-                    check_sample_widths(simd, PRESETS[preset], LANE_MAPS[name].group_items)
-                except InputError as err:
-                    _fail(path, "simd", str(err))
-    for loop in loops:
-        for name in lane_maps:
-            try:
-                check_loop_widths(loop, simd, LANE_MAPS[name].group_items)
-            except InputError as err:
-                _fail(path, "loops", f"{loop}: {err}")
+                    options = SimulationOptions(simd, preset, data["sample"], step_datasets=data["step_datasets"])
+                    options.check_frame(FrameOptions("primary", stack_size=data["stack"], loop=loop, lane_map=name,
+                                                     seed=data["seed"], image=image))
+                except OptionError as err:
+                    field = err.fields[0] if err.fields else None
+                    _fail(path, STUDY_KEYS.get(field, field),
+                          err.render({**STUDY_KEYS, field: ""}).lstrip(": "))
     return Study(
         name=data["name"], description=data["description"], scenes=tuple(data["scenes"]),
         resolutions=tuple(sorted(data["resolutions"])), structures=_choices(path, "structures", data["structures"],

@@ -46,7 +46,6 @@ from experiments.study_files import StudyFiles
 from simt.run import simulate_frame
 from traversal.camera import make_view
 from traversal.outputs import save_image
-from traversal.ray_types import samples_for
 from traversal.tracer import Tracer
 
 SCRATCH = ".scratch"
@@ -85,24 +84,21 @@ def run_job(job, study, out, cache, key):
     """
     src = cache.grid(job.scene, job.resolution)
     tracer = cache.tracer(job)
-    view = make_view(src.scene, src.grid.grid_to_world, src.grid.dims, *study.image)
-    spp = samples_for(job.rays, study.samples)
-    timed = tracer.trace(view, job.rays, spp=spp, stack_size=study.stack, seed=study.seed, repeats=study.repeats,
-                         loop=job.variant, lane_map=job.lanes)
+    frame = study.frame(job)
+    view = make_view(src.scene, src.grid.grid_to_world, src.grid.dims, *frame.image)
+    timed = tracer.trace(view, frame, repeats=study.repeats)
     # Renders do not depend on the lane map or the loop variant: one per (scene, resolution, rays).
-    if job.structure == study.structures[0] and job.lanes == study.lane_maps[0] and job.variant == study.loops[0]:
+    if (job.structure, frame.lane_map, frame.loop) == (study.structures[0], study.lane_maps[0], study.loops[0]):
         save_image(timed, Path(out, "renders", f"{src.name}-{job.resolution}-{job.rays}.png"))
     # A folder of its own: jobs on other workers write theirs beside it at the same time.
     Path(out, SCRATCH).mkdir(parents=True, exist_ok=True)
     scratch = Path(tempfile.mkdtemp(prefix=f"{src.name}-{job.resolution}-{job.structure}-{job.rays}.",
                                     dir=Path(out, SCRATCH)))
     summaries = {}
+    label = _label(job)
     for i, preset in enumerate(study.presets):
-        label = _label(job)
-        rows = simulate_frame(src, job.structure, job.rays, study.simd, preset=preset,
-                              out=scratch if i == 0 else None, spp=spp, stack_size=study.stack, seed=study.seed,
-                              image=study.image, tracer=tracer, step_datasets=study.step_datasets, loop=job.loop,
-                              lane_map=job.lane_map, sample=study.sample,
+        rows = simulate_frame(src, job.structure, frame, study.simulation(job, preset),
+                              out=scratch if i == 0 else None, tracer=tracer,
                               progress=lambda done, total: cache.status(f"{label}: simulated {done / total:.0%}"))
         for row in rows:
             summaries.setdefault(row["width"], []).append(row)

@@ -11,15 +11,19 @@ and ``validate.json``; every measured column that is not available says why.
 
 import json
 import math
-
-import numpy as np
+from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from accel.util.atomic import atomic_path
-from simt.importers import ANY_KERNEL, import_profile
+from accel.util.errors import OptionError
+from simt.importers import ANY_KERNEL, FORMATS, import_profile
+from simt.options import SimulationOptions
 from simt.presets import get_preset
 from simt.run import simulate_frame
 from traversal.camera import make_view
+from traversal.frame import FrameOptions
 from traversal.cfg import kernel_cfg, target_cfg
 from traversal.lane_maps import get_lane_map
 from traversal.probes import histogram_width, measured_efficiency
@@ -37,18 +41,71 @@ def _diff(a, b):
     return a - b
 
 
-def run_validate(src, structures, rays_list, out, device=None, spp=None, stack_size=8, seed=0, image=None,
-                 simd=None, preset=None, profile=None, profile_format=None, repeats=3, backend="opencl",
-                 lane_map=None):
-    """Run the three kernels per (structure, rays) and write the comparison (see the module docstring).
+@dataclass(frozen=True)
+class ValidationOptions:
+    """What ``voxtrace validate`` runs, checked when made.
 
-    All three launch with ``lane_map`` (:mod:`traversal.lane_maps`; default the default map).
+    Attributes
+    ----------
+    structures, rays : tuple of str
+        Every structure is run with every ray type.
+    spp : int or None
+        Rays per pixel of soft shadows and AO (None: the default).
+    stack_size, seed, lane_map, image
+        As :class:`traversal.frame.FrameOptions`; all three kernels launch with the lane map.
+    simd : int or None
+        The simulated width (None: the device's native width, else 64).
+    preset : str or None
+        The cache preset (None: by the probe's vendor).
+    profile : path-like or None
+        A profiler CSV to import, in ``profile_format`` (:data:`simt.importers.FORMATS`).
+    repeats : int
+        Timed runs of the plain kernel after a warm-up.
+    backend : {"opencl", "cuda"}
+        ``"cuda"`` runs the plain and probed kernels through the CUDA driver
+        (:class:`traversal.cuda.CudaTracer`, ``device`` a CUDA ordinal); the
+        traced kernel for the simulator then runs on OpenCL's default device
+        (PoCL's CPU where PoCL is installed, else the first device: on the GPU
+        machine, NVIDIA's OpenCL), which records the same events.
+    device : str or None
+    """
 
-    ``backend="cuda"`` runs the plain and probed kernels through the CUDA driver
-    (:class:`traversal.cuda.CudaTracer`, ``device`` a CUDA ordinal); the traced
-    kernel for the simulator then runs on OpenCL's default device (PoCL's CPU
-    where PoCL is installed, else the first device: on the GPU machine, NVIDIA's
-    OpenCL), which records the same events.
+    structures: tuple
+    rays: tuple = ("primary", "ao")
+    spp: int = None
+    stack_size: int = 8
+    seed: int = 0
+    lane_map: str = None
+    image: tuple = None
+    simd: int = None
+    preset: str = None
+    profile: Path = None
+    profile_format: str = None
+    repeats: int = 3
+    backend: str = "opencl"
+    device: str = None
+
+    def __post_init__(self):
+        for rays in self.rays:
+            self.frame(rays)
+        if self.simd is not None:
+            SimulationOptions((self.simd,))
+        if self.preset is not None:
+            get_preset(self.preset)
+        if self.profile is not None and self.profile_format not in FORMATS:
+            raise OptionError("{profile} needs {profile_format} ({valid})", valid=", ".join(FORMATS))
+        if self.backend not in ("opencl", "cuda"):
+            raise OptionError("{backend} {value!r}: use opencl or cuda", value=self.backend)
+
+    def frame(self, rays):
+        """The :class:`traversal.frame.FrameOptions` of the runs of ``rays``."""
+        return FrameOptions(rays, samples_for(rays, self.spp), self.stack_size, lane_map=self.lane_map,
+                            seed=self.seed, image=self.image)
+
+
+def run_validate(src, options, out):
+    """Run the three kernels per (structure, rays) of ``options`` (a :class:`ValidationOptions`) and write the
+    comparison (see the module docstring) into folder ``out``.
 
     Returns
     -------
@@ -58,39 +115,39 @@ def run_validate(src, structures, rays_list, out, device=None, spp=None, stack_s
     cfg = kernel_cfg()
     out = Path(out)
     counters = None
-    lanes = get_lane_map(lane_map).name
+    lanes = get_lane_map(options.lane_map).name
     report = {"scene": src.name, "resolution": src.resolution, "lane_map": lanes, "runs": []}
-    for structure in structures:
+    for structure in options.structures:
         tree = src.tree_for(structure)
-        if backend == "cuda":
+        if options.backend == "cuda":
             from traversal.cuda import CudaTracer
 
-            tracer, traces = CudaTracer(tree, int(device or 0)), Tracer(tree)
+            tracer, traces = CudaTracer(tree, int(options.device or 0)), Tracer(tree)
         else:
-            tracer = traces = Tracer(tree, device)
+            tracer = traces = Tracer(tree, options.device)
         support = tracer.probe_support(lanes)
-        width = simd or support.width or 64
-        chosen = preset or ("h100-sxm" if support.kind == "nv" else "gcn-w9100")
+        width = options.simd or support.width or 64
+        chosen = options.preset or ("h100-sxm" if support.kind == "nv" else "gcn-w9100")
         report.update(device=tracer.device_info.label, probe=support.kind, probe_note=support.reason,
                       width=width, preset=chosen)
         if counters is None:
             # AMD counter files without a wave size are read at the device's width.
-            counters = import_profile(profile, profile_format, wave_size=width) if profile else []
-        view = make_view(src.scene, src.grid_to_world, src.dims, *(image or (None, None)))
-        for rays in rays_list:
-            n_spp = samples_for(rays, spp)
-            timed = tracer.trace(view, rays, spp=n_spp, stack_size=stack_size, seed=seed, repeats=repeats,
-                                 lane_map=lanes)
-            sim = simulate_frame(src, structure, rays, [width], preset=chosen, out=out / "data", spp=n_spp,
-                                 stack_size=stack_size, seed=seed, image=image, tracer=traces, lane_map=lane_map)[0]
+            counters = import_profile(options.profile, options.profile_format, wave_size=width) \
+                if options.profile else []
+        view = make_view(src.scene, src.grid_to_world, src.dims, *(options.image or (None, None)))
+        for rays in options.rays:
+            frame = options.frame(rays)
+            timed = tracer.trace(view, frame, repeats=options.repeats)
+            named = ("lane_map",) if options.lane_map is not None else ()
+            sim = simulate_frame(src, structure, frame, SimulationOptions((width,), chosen, partition_by=named),
+                                 out=out / "data", tracer=traces)[0]
             run = {"structure": structure, "rays": rays, "milliseconds": timed.median_seconds * 1e3,
                    "simulated": {"weights": sim["weights"], "efficiency": sim["efficiency"],
                                  "unweighted": sim["efficiency_unweighted"],
                                  "blocks": dict(zip(cfg.names, sim["block_efficiency"])),
                                  "l1_hit_rate": sim["l1_hit_rate"], "l2_hit_rate": sim["l2_hit_rate"]}}
             if support.kind:
-                hist = tracer.probe(view, rays, support.kind, spp=n_spp, stack_size=stack_size, seed=seed,
-                                    lane_map=lanes)
+                hist = tracer.probe(view, frame, support.kind)
                 # The simulator's weights, so that the weighted figures compare like with like.
                 weights = target_cfg(get_preset(chosen).target).weights_for(structure, rays)
                 per_block, overall = measured_efficiency(hist, width, weights)
@@ -107,7 +164,7 @@ def run_validate(src, structures, rays_list, out, device=None, spp=None, stack_s
                 run["profiler"] = {"tool": c.tool, "kernel": c.kernel, "efficiency": c.efficiency,
                                    "quantity": c.quantity, "l1_hit_rate": c.l1_hit_rate, "l2_hit_rate": c.l2_hit_rate}
             else:
-                run["profiler"] = {"unavailable": f"no {kernel} launch in --profile" if profile else
+                run["profiler"] = {"unavailable": f"no {kernel} launch in the profile" if options.profile else
                                    "no --profile file given (Nsight Compute, rocprof or GPUPerfAPI CSV)"}
             report["runs"].append(run)
     _write(report, out, cfg)

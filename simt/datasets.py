@@ -60,8 +60,9 @@ still in progress.
     int64): the numerators and denominators the summary's intervals come
     from.
 ``summary``
-    one row per (scene, resolution, structure, rays, width, preset): see
-    :func:`simt.run.simulate_frame`.
+    one row per (scene, resolution, structure, rays, width, preset): the
+    columns of :data:`SUMMARY_COLUMNS`, and with re-packing those of
+    :data:`REPACK_COLUMNS`.
 
 Columns named like a partition key (``scene``, ``resolution``,
 ``structure``, ``rays``, ``lane_map`` and ``loop`` where they are ones, ``width``) live in the
@@ -79,11 +80,55 @@ import pyarrow.parquet as pq
 
 from accel.util.atomic import atomic_path, replace_partitions, shown_as, user_path
 
+from .sampling import RATIOS
+
 VERSION = 2
 """Format version of every dataset.  Version 1 had kernels record 32-bit byte
 offsets (``lane_events.offset`` and hence ``cache_trace.line`` wrapped past 4
 GiB) and no ``lane_events.index``; from version 2 kernels record element
 indices that the host scales to bytes in 64 bits."""
+
+
+SUMMARY_COLUMNS = {
+    "scene": "scene name", "resolution": "voxels along the longest axis", "structure": "bvh, kd or octree",
+    "rays": "ray type", "width": "SIMD width W", "preset": "cache preset (simt.presets)",
+    "spp": "rays per pixel of the secondary pass", "stack_size": "short-stack entries", "loop": "loop variant",
+    "lane_map": "work-item to pixel map",
+    "lanes": "work-items simulated (a sampled run's: its sampled windows')", "frame_lanes": "work-items of the frame",
+    "events": "trace events of the work-items simulated", "steps": "warp steps issued",
+    "weights": "the weight table: the preset's target, or the weights file's name",
+    "efficiency": "sum of weight x active lanes over sum of weight x W, over the issued steps",
+    "efficiency_unweighted": "the same with every weight 1",
+    "efficiency_loop": "weighted, over the steps of the traversal loop's blocks (ControlFlowGraph.loop_blocks)",
+    "memory_requests": "memory steps",
+    "lines": "sectors requested (lines where the preset's caches have no sectors)",
+    "lines_per_request": "lines / memory_requests", "l1_hit_rate": "of the sectors",
+    "l2_hit_rate": "of the sectors that missed L1",
+    "l1_bytes": "sectors reaching L1 x sector bytes", "l2_bytes": "sectors reaching L2 x sector bytes",
+    "dram_bytes": "sectors reaching DRAM x sector bytes",
+    "resident_warps_mean": "a unit's resident warps, averaged over the steps it issued",
+    "occupancy": "resident_warps_mean over the preset's resident warps (simt.cache.CacheModel.occupancy)",
+    "block_efficiency": "per block of the graph: active lanes / (steps x W), nan where never issued",
+    "block_steps": "warp steps issued per block of the graph", "block_lanes": "active lanes over them",
+    "seconds": "wall-clock seconds in all", "trace_seconds": "of them, tracing",
+    "simulate_seconds": "of them, simulating (every width)", "device": "the tracing device",
+    "sample": "the fraction of dispatch windows asked for (simt.sampling)",
+    "window_items": "work-items per dispatch window (simt.sampling.window_items)",
+    "windows": "dispatch windows of the frame", "windows_sampled": "windows simulated",
+    "sampled_windows": "their indices", "traced_lanes": "work-items traced: with the warm-up windows'",
+    **{f"{m}_ci": f"95 % interval [low, high] of {m} over the sampled windows (zero width for a whole frame)"
+       for m in RATIOS},
+}
+"""The ``summary`` row of one width (:func:`simt.run.simulate_frame`), column by column.  A sampled run's
+counts (``steps``, ``lines``, the bytes, ``block_steps`` ...) are those of its sampled windows, and
+``occupancy`` that of the stream of traced windows, with no interval."""
+
+REPACK_COLUMNS = {
+    "repack_policy": "re-packing policy (simt.repack.POLICIES)", "repack_pool": "warps per pool",
+    "regroups": "pool re-packings (simt.repack.RepackStats)", "lanes_moved": "lanes that changed warp",
+}
+"""The ``summary`` columns a re-packed run adds; its cache columns (hit rates, L2 and DRAM bytes,
+``resident_warps_mean``, ``occupancy``) are nan: re-packing runs no cache model."""
 
 
 def run_partition(scene, resolution, structure, rays, lane_map=None, loop=None):

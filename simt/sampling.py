@@ -75,7 +75,7 @@ import math
 
 import numpy as np
 
-from accel.util.errors import InputError
+from accel.util.errors import OptionError
 
 from .cache import WarpHits
 
@@ -128,11 +128,11 @@ def window_items(preset, group_items):
     return preset.compute_units * groups_per_unit * group_items
 
 
-def check_sample(value, name="--sample"):
-    """``value`` as a float if it is a fraction in (0, 1]; else :class:`InputError` naming it (as ``name``)."""
+def check_sample(value):
+    """``value`` as a float if it is a fraction in (0, 1]; else an :class:`OptionError` naming ``sample``."""
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 < value <= 1.0:
-        named = f"{name} {value!r}" if name else repr(value)
-        raise InputError(f"{named}: expected a fraction of the frame's dispatch windows in (0, 1]")
+        raise OptionError("{sample} {value!r}: expected a fraction of the frame's dispatch windows in (0, 1]",
+                          value=value)
     return float(value)
 
 
@@ -141,9 +141,9 @@ def check_sample_widths(widths, preset, group_items):
     items = window_items(preset, group_items)
     for w in widths:
         if items % w:
-            raise InputError(f"SIMD width {w} does not divide the {items} work-items of a {preset.name} "
-                             f"dispatch window, as the widths of a sampled run must (powers of two up to "
-                             f"{items & -items} do)")
+            raise OptionError("{widths}: SIMD width {w} does not divide the {items} work-items of a {name} "
+                              "dispatch window, as the widths of a sampled run must (powers of two up to {top} do)",
+                              w=w, items=items, name=preset.name, top=items & -items)
 
 
 def n_windows(n_items, items):

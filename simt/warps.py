@@ -29,7 +29,7 @@ import numba as nb
 import numpy as np
 
 from accel.util.arrays import grow
-from accel.util.errors import InputError
+from accel.util.errors import InputError, OptionError
 from traversal.lane_maps import get_lane_map
 from traversal.traces import next_slot
 
@@ -48,12 +48,13 @@ def check_width(width):
     return int(width)
 
 
-def check_persistent_width(width, work_group):
-    """Validate a SIMD width for persistent threads, whose queue is a work-group's (``work_group`` lanes):
-    :class:`InputError` unless the width divides the work-group or is a multiple of it."""
+def check_persistent_width(width, work_group, loop="persistent"):
+    """Validate a SIMD width for persistent threads (loop variant ``loop``), whose queue is a work-group's
+    (``work_group`` lanes): :class:`OptionError` unless the width divides the work-group or is a multiple of it."""
     if work_group % width and width % work_group:
-        raise InputError(f"SIMD width {width}: persistent threads share a work-group's queue of {work_group} "
-                         f"lanes, so the width must divide {work_group} or be a multiple of it")
+        raise OptionError("{loop} {variant}: SIMD width {width}: persistent threads share a work-group's queue of "
+                          "{lanes} lanes, so the width must divide {lanes} or be a multiple of it",
+                          variant=loop, width=width, lanes=work_group)
     return width
 
 

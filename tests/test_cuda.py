@@ -25,6 +25,7 @@ from traversal.compiled import compile_kernel
 from traversal.cuda import CudaTracer, DeviceBuffer, entry_params, pack_args
 from traversal.program import KernelOptions
 from traversal.tracer import Tracer
+from traversal.frame import FrameOptions
 
 pytest.importorskip("pyopencl")
 
@@ -214,8 +215,8 @@ def test_pack_args_checks_each_argument_against_the_ptx():
 def test_the_cuda_tracer_gives_the_opencl_tracers_outputs(scene, tracers, rays, spp):
     pocl, gpu, driver = tracers
     view = make_view(scene.scene, scene.grid.grid_to_world, scene.grid.dims, 24, 16)
-    want = pocl.trace(view, rays, spp=spp, repeats=0, counters=True)
-    got = gpu.trace(view, rays, spp=spp, repeats=2, counters=True)
+    want = pocl.trace(view, FrameOptions(rays, spp=spp), repeats=0, counters=True)
+    got = gpu.trace(view, FrameOptions(rays, spp=spp), repeats=2, counters=True)
     np.testing.assert_array_equal(got.primary_voxel, want.primary_voxel)
     np.testing.assert_array_equal(got.primary_t, want.primary_t)
     if rays != "primary":
@@ -237,7 +238,7 @@ def test_the_cuda_tracer_traces_given_rays_and_refuses_traced_passes(scene, trac
     np.testing.assert_array_equal(got[0], want[0])
     np.testing.assert_array_equal(got[1], want[1])
     with pytest.raises(NotImplementedError, match="global offset"):
-        gpu.traced_pass(None, "primary")
+        gpu.traced_pass(None, FrameOptions("primary"))
     assert gpu.probe_support().kind == "nv"
 
 

@@ -18,6 +18,7 @@ from traversal.cfg import LOOPS
 from traversal.rays import camera_rays, secondary_rays
 from traversal.tracer import Tracer
 from traversal.validation import compare_hits
+from traversal.frame import FrameOptions
 
 pytest.importorskip("pyopencl")
 
@@ -50,7 +51,7 @@ def tracers(scene):
 @pytest.mark.parametrize("rays", ["primary", "shadow", "soft", "ao"])
 def test_every_ray_of_a_frame_agrees_with_the_dda(scene, tracers, structure, rays):
     view = make_view(scene.scene, scene.grid.grid_to_world, scene.grid.dims, 64, 40)
-    result = tracers[structure].trace(view, rays, spp=SPP if rays in ("soft", "ao") else None, repeats=0, seed=3)
+    result = tracers[structure].trace(view, FrameOptions(rays, spp=SPP if rays in ("soft", "ao") else None, seed=3), repeats=0)
     if rays == "primary":
         dirs = camera_rays(view)
         origins = np.broadcast_to(view.eye, dirs.shape)
@@ -71,7 +72,7 @@ def test_every_ray_of_a_frame_agrees_with_the_dda(scene, tracers, structure, ray
 def test_every_loop_variant_gives_the_default_loops_hits_and_agrees_with_the_dda(scene, tracers, structure, rays):
     view = make_view(scene.scene, scene.grid.grid_to_world, scene.grid.dims, 40, 24)
     spp = SPP if rays in ("soft", "ao") else None
-    results = {loop: tracers[structure].trace(view, rays, spp=spp, repeats=0, seed=5, counters=True, loop=loop)
+    results = {loop: tracers[structure].trace(view, FrameOptions(rays, spp=spp, seed=5, loop=loop), repeats=0, counters=True)
                for loop in LOOPS}
     base = results[LOOPS[0]]
     if rays == "primary":
@@ -213,7 +214,7 @@ def test_edge_cases_of_a_one_voxel_scene(structure):
 
 def test_pixels_with_no_primary_hit_trace_no_secondary_rays(scene, tracers):
     view = make_view(scene.scene, scene.grid.grid_to_world, scene.grid.dims, 24, 16)
-    result = tracers["bvh"].trace(view, "ao", spp=2, repeats=0)
+    result = tracers["bvh"].trace(view, FrameOptions("ao", spp=2), repeats=0)
     missed = np.repeat(result.primary_voxel[:, 0] < 0, 2)
     assert np.all(result.voxel[missed, 3] == 0) and np.all(result.voxel[~missed, 3] == 1)
 
@@ -225,8 +226,7 @@ def test_host_regenerates_the_kernels_rays_bit_for_bit(rays, loop):
     src = resolve_scene("builtin:room", 64)
     tracer = Tracer(build_tree(src.grid, "octree"))
     view = make_view(src.scene, src.grid.grid_to_world, src.grid.dims, 40, 24)
-    result = tracer.trace(view, rays, spp=SPP if rays in ("soft", "ao") else None, repeats=0, seed=11,
-                          store_rays=True, loop=loop)
+    result = tracer.trace(view, FrameOptions(rays, spp=SPP if rays in ("soft", "ao") else None, seed=11, loop=loop), repeats=0, store_rays=True)
     if rays == "primary":
         dirs, tmax = camera_rays(view), np.inf
         origins = np.broadcast_to(view.eye, dirs.shape)
@@ -246,8 +246,8 @@ def test_host_regenerates_the_kernels_rays_bit_for_bit(rays, loop):
 def test_counters_do_not_change_the_hits(scene, tracers):
     view = make_view(scene.scene, scene.grid.grid_to_world, scene.grid.dims, 32, 20)
     for structure, tracer in tracers.items():
-        plain = tracer.trace(view, "soft", spp=2, repeats=0)
-        counted = tracer.trace(view, "soft", spp=2, repeats=0, counters=True)
+        plain = tracer.trace(view, FrameOptions("soft", spp=2), repeats=0)
+        counted = tracer.trace(view, FrameOptions("soft", spp=2), repeats=0, counters=True)
         np.testing.assert_array_equal(plain.voxel, counted.voxel)
         np.testing.assert_array_equal(plain.t, counted.t)
         assert counted.counters[counted.voxel[:, 3] == 1, 0].mean() > 0

@@ -7,12 +7,14 @@ import pytest
 from accel.builders.trees import build_tree
 from accel.util.errors import InputError
 from experiments.scene_input import resolve_scene
-from simt.run import simulate_frame
+
 from traversal.camera import make_view
 from traversal.cfg import kernel_cfg
 from traversal.lane_maps import DEFAULT_LANE_MAP, LANE_MAPS, get_lane_map, opencl_header
 from traversal.program import KernelOptions
 from traversal.tracer import Tracer
+from frames import simulate
+from traversal.frame import FrameOptions
 
 pytest.importorskip("pyopencl")
 
@@ -109,7 +111,7 @@ def octree(room):
 def per_pixel_traces(tracer, view, rays, lane_map):
     """{pixel: events} of the traced pass under ``lane_map``, the pixel from the host's map; and the number of
     work-items past the image."""
-    traced = tracer.traced_pass(view, rays, spp=2 if rays == "ao" else None, lane_map=lane_map)
+    traced = tracer.traced_pass(view, FrameOptions(rays, spp=2 if rays == "ao" else None, lane_map=lane_map))
     assert traced.n_items == get_lane_map(lane_map).work_items(view.width, view.height)
     traces = traced.run(0, traced.n_items)
     xy = get_lane_map(lane_map).pixels(0, traced.n_items, view.width, view.height)
@@ -127,11 +129,11 @@ def per_pixel_traces(tracer, view, rays, lane_map):
 def test_every_lane_map_traces_the_same_rays(room, octree, rays):
     view = make_view(room.scene, room.grid.grid_to_world, room.grid.dims, 40, 24)
     spp = 2 if rays == "ao" else None
-    want = octree.trace(view, rays, spp=spp, repeats=0, seed=5, counters=True)
+    want = octree.trace(view, FrameOptions(rays, spp=spp, seed=5), repeats=0, counters=True)
     want_traces, _ = per_pixel_traces(octree, view, rays, DEFAULT_LANE_MAP)
     assert len(want_traces) == view.width * view.height
     for name in MAPS[1:]:
-        got = octree.trace(view, rays, spp=spp, repeats=0, seed=5, counters=True, lane_map=name)
+        got = octree.trace(view, FrameOptions(rays, spp=spp, seed=5, lane_map=name), repeats=0, counters=True)
         # Outputs are stored by pixel (and sample): the same hits and distances, wherever a pixel's work-item was.
         np.testing.assert_array_equal(got.primary_voxel, want.primary_voxel)
         np.testing.assert_array_equal(got.primary_t.view(np.uint32), want.primary_t.view(np.uint32))
@@ -148,7 +150,7 @@ def test_every_lane_map_traces_the_same_rays(room, octree, rays):
 @pytest.mark.parametrize("name", MAPS)
 def test_a_simulated_warp_is_the_maps_shape_scanline_one_row(room, octree, tmp_path, name):
     width, height = 100, 20
-    rows = simulate_frame(room, "octree", "primary", [64], out=tmp_path, image=(width, height), tracer=octree,
+    rows = simulate(room, "octree", "primary", [64], out=tmp_path, image=(width, height), tracer=octree,
                           lane_map=name, lane_events="1")
     m = get_lane_map(name)
     assert rows[0]["lane_map"] == name and rows[0]["lanes"] == m.work_items(width, height)
@@ -175,16 +177,16 @@ def test_a_simulated_warp_is_the_maps_shape_scanline_one_row(room, octree, tmp_p
 def test_persistent_threads_queue_a_work_group_of_every_lane_map(room, octree, tmp_path, loop):
     """The local queue holds a work-group of the map (256 items for wg16), and the replay deals by it."""
     view = make_view(room.scene, room.grid.grid_to_world, room.grid.dims, 40, 24)
-    want = octree.trace(view, "ao", spp=2, repeats=0, seed=5, counters=True)
+    want = octree.trace(view, FrameOptions("ao", spp=2, seed=5), repeats=0, counters=True)
     n_rays = 2 * int((want.primary_voxel[:, 0] >= 0).sum())
     for name in MAPS:
-        got = octree.trace(view, "ao", spp=2, repeats=0, seed=5, counters=True, loop=loop, lane_map=name)
+        got = octree.trace(view, FrameOptions("ao", spp=2, seed=5, loop=loop, lane_map=name), repeats=0, counters=True)
         np.testing.assert_array_equal(got.voxel, want.voxel, err_msg=name)
         np.testing.assert_array_equal(got.t.view(np.uint32), want.t.view(np.uint32), err_msg=name)
         np.testing.assert_array_equal(got.counters, want.counters, err_msg=name)
         group = get_lane_map(name).group_items
         widths = sorted({8, 64, group, 2 * group})
-        rows = simulate_frame(room, "octree", "ao", widths, spp=2, image=(40, 24), tracer=octree, seed=5,
+        rows = simulate(room, "octree", "ao", widths, spp=2, image=(40, 24), tracer=octree, seed=5,
                               loop=loop, lane_map=name, batch_items=2 * group)
         cfg = kernel_cfg(loop)
         for row in rows:
@@ -195,5 +197,5 @@ def test_persistent_threads_queue_a_work_group_of_every_lane_map(room, octree, t
         bad = next(w for w in (48, 96, 192) if group % w and w % group)
         with pytest.raises(InputError, match=f"SIMD width {bad}: persistent threads share a work-group's queue "
                                              f"of {group} lanes"):
-            simulate_frame(room, "octree", "ao", [bad], spp=2, image=(40, 24), tracer=octree, loop=loop,
+            simulate(room, "octree", "ao", [bad], spp=2, image=(40, 24), tracer=octree, loop=loop,
                            lane_map=name)

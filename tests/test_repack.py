@@ -9,10 +9,11 @@ import pytest
 from experiments.cli import main
 from experiments.scene_input import resolve_scene
 from simt.repack import POLICIES, simulate_repacked
-from simt.run import simulate_frame
+
 from simt.warps import TraceError, simulate_warps
 from stack_rules import diverge
 from test_simt import CFG, NO_MEMORY, as_steps, as_traces, random_walks
+from frames import simulate
 
 BYTES = np.array([36 if n == "interior" else CFG.memory_bytes.get(n, 0) for n in CFG.names])
 
@@ -177,16 +178,16 @@ def test_re_packing_finds_a_transition_outside_the_graph():
 def test_re_packing_raises_the_efficiency_of_an_ao_frame():
     room = resolve_scene("builtin:room", 64)
     kw = dict(spp=4, image=(32, 32), batch_items=256)
-    plain = simulate_frame(room, "octree", "ao", [32], **kw)[0]
+    plain = simulate(room, "octree", "ao", [32], **kw)[0]
     for policy in POLICIES:
-        row = simulate_frame(room, "octree", "ao", [32], repack=4, repack_policy=policy, **kw)[0]
+        row = simulate(room, "octree", "ao", [32], repack=4, repack_policy=policy, **kw)[0]
         assert row["steps"] < plain["steps"] and row["efficiency"] > plain["efficiency"], policy
         assert row["efficiency_loop"] > plain["efficiency_loop"] + 0.03, policy
         assert row["events"] == plain["events"] and row["regroups"] > 0 and row["lanes_moved"] > 0
         assert row["repack_pool"] == 4 and row["repack_policy"] == policy
         assert np.isnan(row["l1_hit_rate"]) and row["lines"] > 0
     # A pool of one warp: the plain frame, but for what the cache model gives.
-    one = simulate_frame(room, "octree", "ao", [32], repack=1, **kw)[0]
+    one = simulate(room, "octree", "ao", [32], repack=1, **kw)[0]
     cache = {"l1_hit_rate", "l2_hit_rate", "l2_bytes", "dram_bytes", "resident_warps_mean", "occupancy"}
     assert all(np.isnan(one[k]) for k in cache)
     assert all(np.isnan(one[k + "_ci"]).all() for k in ("l1_hit_rate", "l2_hit_rate"))
@@ -197,12 +198,12 @@ def test_re_packing_raises_the_efficiency_of_an_ao_frame():
 def test_re_packing_a_while_while_frame_in_pools_of_one_is_its_replay():
     room = resolve_scene("builtin:room", 32)
     kw = dict(spp=2, image=(16, 16), batch_items=256, loop="while-while")
-    plain = simulate_frame(room, "octree", "ao", [32], **kw)[0]
-    one = simulate_frame(room, "octree", "ao", [32], repack=1, **kw)[0]
+    plain = simulate(room, "octree", "ao", [32], **kw)[0]
+    one = simulate(room, "octree", "ao", [32], repack=1, **kw)[0]
     cache = {"l1_hit_rate", "l2_hit_rate", "l2_bytes", "dram_bytes", "resident_warps_mean", "occupancy"}
     same = [k for k in plain if k.removesuffix("_ci") not in cache and "seconds" not in k]
     np.testing.assert_equal({k: one[k] for k in same}, {k: plain[k] for k in same})
-    four = simulate_frame(room, "octree", "ao", [32], repack=4, **kw)[0]
+    four = simulate(room, "octree", "ao", [32], repack=4, **kw)[0]
     assert four["events"] == plain["events"] and four["block_lanes"] == plain["block_lanes"]
     assert four["steps"] < plain["steps"] and four["regroups"] > 0
 

@@ -9,7 +9,7 @@ from accel.util.errors import InputError
 from experiments.scene_input import resolve_scene
 from simt.cache import CacheModel, Replayed
 from simt.presets import PRESETS, CacheLevel, GpuPreset
-from simt.run import memory_layout, simulate_frame
+from simt.run import memory_layout
 from simt.sampling import (check_sample, check_sample_widths, choose_windows, n_windows, ratio_interval,
                            window_items)
 from simt.warps import WarpSteps, simulate_warps
@@ -17,6 +17,8 @@ from traversal.camera import make_view
 from traversal.cfg import target_cfg
 from traversal.lane_maps import get_lane_map
 from traversal.tracer import TracedPass, Tracer
+from frames import simulate
+from traversal.frame import FrameOptions
 
 GROUP = get_lane_map().group_items
 
@@ -56,7 +58,7 @@ def test_windows_are_drawn_by_the_seed_without_replacement():
 
 @pytest.mark.parametrize("value", [0, 0.0, -0.1, 1.5, float("nan"), True, "0.1"])
 def test_a_fraction_outside_zero_to_one_is_refused_naming_it(value):
-    with pytest.raises(InputError, match="--sample"):
+    with pytest.raises(InputError, match="^sample "):
         check_sample(value)
 
 
@@ -113,7 +115,7 @@ def test_the_cache_model_replays_warps_with_gaps_like_the_same_warps_without():
 def _frame(room, structure, rays, image, spp=None, seed=0):
     tracer = Tracer(build_tree(room.grid, structure))
     view = make_view(room.scene, room.grid.grid_to_world, room.grid.dims, *image)
-    return tracer, tracer.traced_pass(view, rays, spp=spp, seed=seed)
+    return tracer, tracer.traced_pass(view, FrameOptions(rays, spp=spp, seed=seed))
 
 
 def _steps(tracer, traces, width, first):
@@ -135,7 +137,7 @@ def test_a_sampled_run_equals_the_frame_restricted_to_its_windows(room, tmp_path
 
     monkeypatch.setattr(TracedPass, "run", recording)
     tracer, traced = _frame(room, structure, rays, image, spp, seed)
-    rows = simulate_frame(room, structure, rays, widths, preset=TINY, out=tmp_path, spp=spp, image=image,
+    rows = simulate(room, structure, rays, widths, preset=TINY, out=tmp_path, spp=spp, image=image,
                           tracer=tracer, seed=seed, sample=0.2, batch_items=192, step_datasets=True)
     items = window_items(TINY, GROUP)
     total = n_windows(traced.n_items, items)
@@ -203,8 +205,8 @@ def test_a_sampled_persistent_frame_counts_the_steps_of_its_windows_in_the_full_
     tracer = Tracer(build_tree(room.grid, structure))
     kw = dict(preset=TINY, spp=spp, image=image, tracer=tracer, seed=seed, loop=loop, lane_map=lane_map,
               batch_items=512)
-    full = simulate_frame(room, structure, rays, widths, out=tmp_path, step_datasets=True, **kw)
-    sampled = simulate_frame(room, structure, rays, widths, sample=0.5, **kw)
+    full = simulate(room, structure, rays, widths, out=tmp_path, step_datasets=True, **kw)
+    sampled = simulate(room, structure, rays, widths, sample=0.5, **kw)
     steps = pq.read_table(tmp_path / "warp_steps", columns=["width", "warp", "block", "active"])
     steps = {k: steps.column(k).to_numpy() for k in ("width", "warp", "block", "active")}
     n_blocks = len(full[0]["block_steps"])
@@ -230,8 +232,8 @@ def test_a_frame_without_per_step_datasets_gives_the_figures_and_warps_of_one_wi
     structure, rays, spp, image, widths = "kd", "soft", 2, (96, 64), [8, 32, 64]
     tracer = Tracer(build_tree(room.grid, structure))
     kw = dict(preset=preset, spp=spp, image=image, tracer=tracer, seed=2, sample=sample, batch_items=320)
-    full = simulate_frame(room, structure, rays, widths, out=tmp_path / "full", step_datasets=True, **kw)
-    lean = simulate_frame(room, structure, rays, widths, out=tmp_path / "lean", **kw)
+    full = simulate(room, structure, rays, widths, out=tmp_path / "full", step_datasets=True, **kw)
+    lean = simulate(room, structure, rays, widths, out=tmp_path / "lean", **kw)
     assert 0 < full[0]["l1_hit_rate"] < 1 and (sample == 1 or full[0]["windows_sampled"] < full[0]["windows"])
     timing = {"seconds", "trace_seconds", "simulate_seconds"}
     for a, b in zip(full, lean):
@@ -258,10 +260,10 @@ def test_the_frame_efficiency_lies_in_95_percent_of_the_intervals_at_one_tenth(r
     items = window_items(TINY, GROUP)
     total = n_windows(traced.n_items, items)
     assert total == 150
-    full = {r["width"]: r for r in simulate_frame(room, structure, rays, widths, preset=TINY, image=image,
+    full = {r["width"]: r for r in simulate(room, structure, rays, widths, preset=TINY, image=image,
                                                    tracer=tracer)}
     weight = target_cfg(TINY.target).weights_for(structure, rays)
-    sampled = {s: {r["width"]: r for r in simulate_frame(room, structure, rays, widths, preset=TINY, image=image,
+    sampled = {s: {r["width"]: r for r in simulate(room, structure, rays, widths, preset=TINY, image=image,
                                                          tracer=tracer, seed=s, sample=fraction)}
                for s in (1, 2)}
     for w in widths:

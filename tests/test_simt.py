@@ -11,7 +11,7 @@ from experiments.scene_input import resolve_scene
 from simt.cache import CacheModel, Replayed, lru_access
 from simt.presets import CacheLevel, GpuPreset, get_preset
 from simt.datasets import VERSION
-from simt.run import LANE_COUNTS, buffer_units, simulate_frame
+from simt.run import LANE_COUNTS, buffer_units
 from simt.warps import TraceError, WarpSteps, simulate_warps
 from traversal.traces import CHUNK, LaneTraces, chunks_needed
 from accel.util.errors import InputError
@@ -22,6 +22,8 @@ from traversal.lane_maps import get_lane_map
 from traversal.tracer import COUNTER_NAMES, Tracer
 
 from stack_rules import diverge
+from frames import simulate
+from traversal.frame import FrameOptions
 
 CFG = kernel_cfg()
 NO_MEMORY = np.zeros(len(CFG.names), dtype=np.int64)
@@ -574,8 +576,8 @@ def room():
 def test_trace_counts_equal_the_kernels_own_counters_and_hits_do_not_change(room, structure):
     tracer = Tracer(build_tree(room.grid, structure))
     view = make_view(room.scene, room.grid.grid_to_world, room.grid.dims, 24, 16)
-    counted = tracer.trace(view, "soft", spp=3, repeats=0, counters=True, stack_size=2)
-    traced = tracer.traced_pass(view, "soft", spp=3, stack_size=2)
+    counted = tracer.trace(view, FrameOptions("soft", spp=3, stack_size=2), repeats=0, counters=True)
+    traced = tracer.traced_pass(view, FrameOptions("soft", spp=3, stack_size=2))
     traces = traced.run(0, traced.n_items)
     voxel, t = traced.results()
     np.testing.assert_array_equal(voxel, counted.voxel)
@@ -599,7 +601,7 @@ def test_trace_counts_equal_the_kernels_own_counters_and_hits_do_not_change(room
 def test_memory_events_carry_node_and_word_indices(room, structure):
     tree = build_tree(room.grid, structure)
     view = make_view(room.scene, room.grid.grid_to_world, room.grid.dims, 16, 16)
-    traced = Tracer(tree).traced_pass(view, "primary")
+    traced = Tracer(tree).traced_pass(view, FrameOptions("primary"))
     traces = traced.run(0, traced.n_items)
     interior, leaf, voxel = CFG.block("interior"), CFG.block("leaf"), CFG.block("voxel")
     seen = set()
@@ -620,7 +622,7 @@ def test_memory_events_carry_node_and_word_indices(room, structure):
 def test_a_pool_that_runs_out_is_traced_again_not_truncated(room):
     tracer = Tracer(build_tree(room.grid, "bvh"))
     view = make_view(room.scene, room.grid.grid_to_world, room.grid.dims, 16, 16)
-    traced = tracer.traced_pass(view, "primary")
+    traced = tracer.traced_pass(view, FrameOptions("primary"))
     ample = traced.run(0, traced.n_items, pool_chunks=chunks_needed([4096] * traced.n_items)).compact()[0]
     # Only each lane's first chunk: every lane longer than one chunk runs out.
     short = traced.run(0, traced.n_items, pool_chunks=traced.n_items)
@@ -671,7 +673,7 @@ def test_chunked_traces_read_as_their_contiguous_copy():
 
 def test_a_simulated_frame_writes_datasets_pandas_reads(room, tmp_path):
     widths = [1, 16, 64, 96]
-    rows = simulate_frame(room, "octree", "ao", widths, out=tmp_path, spp=2, image=(24, 16), lane_events="0,1",
+    rows = simulate(room, "octree", "ao", widths, out=tmp_path, spp=2, image=(24, 16), lane_events="0,1",
                           batch_items=128, step_datasets=True)
     by_width = {r["width"]: r for r in rows}
     assert by_width[1]["efficiency"] == 1.0
@@ -710,7 +712,7 @@ def test_a_simulated_frame_writes_datasets_pandas_reads(room, tmp_path):
 @pytest.mark.parametrize("loop", LOOPS)
 def test_every_loop_variant_simulates_a_frame_issuing_every_event_once(room, tmp_path, loop):
     widths = [1, 16, 64, 128]
-    rows = simulate_frame(room, "bvh", "ao", widths, out=tmp_path, spp=3, image=(24, 16), batch_items=128,
+    rows = simulate(room, "bvh", "ao", widths, out=tmp_path, spp=3, image=(24, 16), batch_items=128,
                           step_datasets=True, loop=loop)
     cfg = kernel_cfg(loop)
     assert columns(tmp_path / "cfg")["name"].tolist() == list(cfg.names)
@@ -724,7 +726,7 @@ def test_every_loop_variant_simulates_a_frame_issuing_every_event_once(room, tmp
     # Every ray (3 per pixel with a primary hit) started once, in every variant; with persistent threads each
     # lane also fetched once more than it took rays, finding the queue empty.
     view = make_view(room.scene, room.grid.grid_to_world, room.grid.dims, 24, 16)
-    primary = Tracer(build_tree(room.grid, "bvh")).trace(view, "primary", repeats=0).primary_voxel
+    primary = Tracer(build_tree(room.grid, "bvh")).trace(view, FrameOptions("primary"), repeats=0).primary_voxel
     n_rays = 3 * int((primary[:, 0] >= 0).sum())
     for row in rows:
         assert row["block_lanes"][cfg.block("sample")] == n_rays
@@ -735,7 +737,7 @@ def test_every_loop_variant_simulates_a_frame_issuing_every_event_once(room, tmp
 
 def test_persistent_threads_need_widths_that_tile_the_work_group_before_anything_is_traced(room, tmp_path):
     with pytest.raises(InputError, match="SIMD width 48: persistent threads share a work-group's queue of 64"):
-        simulate_frame(room, "bvh", "ao", [32, 48], out=tmp_path, spp=2, image=(8, 8), loop="persistent")
+        simulate(room, "bvh", "ao", [32, 48], out=tmp_path, spp=2, image=(8, 8), loop="persistent")
     assert not any(tmp_path.iterdir())
 
 

@@ -11,6 +11,8 @@ from experiments.cli import main
 from experiments.study import STUDIES_DIR, load_study
 from experiments.cells import Job, cell_path, study_jobs
 from traversal.cfg import kernel_cfg
+from frames import simulate
+from traversal.frame import FrameOptions
 
 TINY = """
 name = "tiny"
@@ -84,7 +86,7 @@ def test_a_study_of_loop_variants_agrees_ray_for_ray_and_reports_efficiency_by_l
     from accel.builders.trees import build_tree
     from experiments.scene_input import resolve_scene
     from experiments.sweep import run_study
-    from simt.run import simulate_frame
+    
     from traversal.camera import make_view
     from traversal.tracer import Tracer
 
@@ -108,8 +110,8 @@ def test_a_study_of_loop_variants_agrees_ray_for_ray_and_reports_efficiency_by_l
     for rays in ("primary", "ao"):
         spp = 2 if rays == "ao" else None
         # The variants trace the same rays and find the same hits, ray for ray.
-        want = tracer.trace(view, rays, spp=spp, seed=study.seed, repeats=0, loop="if-if")
-        got = tracer.trace(view, rays, spp=spp, seed=study.seed, repeats=0, loop="while-while")
+        want = tracer.trace(view, FrameOptions(rays, spp=spp, seed=study.seed, loop="if-if"), repeats=0)
+        got = tracer.trace(view, FrameOptions(rays, spp=spp, seed=study.seed, loop="while-while"), repeats=0)
         np.testing.assert_array_equal(got.primary_voxel, want.primary_voxel)
         if rays != "primary":
             np.testing.assert_array_equal(got.voxel, want.voxel)
@@ -127,7 +129,7 @@ def test_a_study_of_loop_variants_agrees_ray_for_ray_and_reports_efficiency_by_l
             assert len(order) == 32 * 16
             per_pixel[loop] = np.stack([x, y, samples, hits])[:, order]
             # Each cell's efficiency is what the simulator gives for that variant, asked directly.
-            direct = simulate_frame(src, "octree", rays, study.simd, spp=2 if rays == "ao" else None, seed=study.seed,
+            direct = simulate(src, "octree", rays, study.simd, spp=2 if rays == "ao" else None, seed=study.seed,
                                     image=study.image, tracer=tracer, loop=loop)
             for row in direct:
                 cell = json.loads(cell_path(out, job, row["width"]).read_text())
@@ -349,8 +351,9 @@ def test_a_calibrated_dry_run_estimates_every_job_from_a_shrunk_frame_and_writes
     frames = []
     original = simt.run.simulate_frame
 
-    def recorded(*args, **kwargs):
-        frames.append(kwargs["image"])
+    def recorded(src, structure, frame, options, **kwargs):
+        frames.append(frame.image)
+        args = (src, structure, frame, options)
         return original(*args, **kwargs)
 
     monkeypatch.setattr(simt.run, "simulate_frame", recorded)

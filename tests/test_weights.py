@@ -11,12 +11,13 @@ from accel.builders.trees import STRUCTURES
 from accel.util.errors import InputError
 from experiments.scene_input import resolve_scene
 from simt.presets import PRESETS
-from simt.run import simulate_frame
+
 from traversal import compiled
 from traversal.cfg import LOOPS, WEIGHTS_DIR, kernel_cfg, regenerate_command, target_cfg, weight_table_path
 from traversal.program import KernelOptions
 from traversal.ray_types import DEFAULT_SPP, KERNELS, RAY_TYPES
 from traversal.weights import STACK_SIZE, attribute, kernel_counts, split_functions, weight_tables
+from frames import simulate
 
 # Hand-written GCN: a prologue, an if without an else, a join, a loop whose header
 # has code before its marker, and block 3 twice (on the loop's two ways out).
@@ -230,7 +231,7 @@ def room():
 
 
 def test_simulate_uses_the_presets_table_and_the_loop_efficiency_is_the_loop_steps(room, tmp_path):
-    row = simulate_frame(room, "kd", "primary", [32], preset="h100-sxm", out=tmp_path, image=(16, 8),
+    row = simulate(room, "kd", "primary", [32], preset="h100-sxm", out=tmp_path, image=(16, 8),
                          step_datasets=True)[0]
     assert row["weights"] == "sm_90"
     steps = pq.read_table(tmp_path / "warp_steps", columns=["block", "active"])
@@ -256,7 +257,7 @@ def test_each_ray_type_is_weighed_by_the_kernel_it_runs(room, tmp_path):
     assert (primary[per_ray] != ao[per_ray]).all()  # else the check below could not tell the kernels apart
     for rays, counts in (("primary", primary), ("ao", ao)):
         out = tmp_path / rays
-        row = simulate_frame(room, "bvh", rays, [32], preset="gcn-w9100", out=out, spp=4, image=(16, 8),
+        row = simulate(room, "bvh", rays, [32], preset="gcn-w9100", out=out, spp=4, image=(16, 8),
                              step_datasets=True)[0]
         assert row["weights"] == "gfx701"
         for dataset in ("cfg", "blocks"):
@@ -281,7 +282,7 @@ def _blocks(value=1):
 def test_an_override_file_names_itself_for_the_structures_it_has(room, tmp_path):
     ones = tmp_path / "ones.toml"
     ones.write_text("[weights.kd]\n" + _blocks())
-    row = simulate_frame(room, "kd", "primary", [32], weights=ones, image=(16, 8))[0]
+    row = simulate(room, "kd", "primary", [32], weights=ones, image=(16, 8))[0]
     assert row["weights"] == "ones.toml"
     assert row["efficiency"] == pytest.approx(row["efficiency_unweighted"])
     cfg = target_cfg("gfx701").with_weights(ones)
@@ -292,7 +293,7 @@ def test_an_override_file_names_itself_for_the_structures_it_has(room, tmp_path)
 def test_an_override_file_may_weigh_one_ray_type(room, tmp_path):
     ones = tmp_path / "ones.toml"
     ones.write_text("[weights.kd.ao]\n" + _blocks())
-    row = simulate_frame(room, "kd", "ao", [32], weights=ones, spp=4, image=(16, 8))[0]
+    row = simulate(room, "kd", "ao", [32], weights=ones, spp=4, image=(16, 8))[0]
     assert row["weights"] == "ones.toml"
     assert row["efficiency"] == pytest.approx(row["efficiency_unweighted"])
     cfg = target_cfg("gfx701").with_weights(ones)

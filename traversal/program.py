@@ -19,20 +19,45 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from accel.util.errors import InputError
+from accel.util.errors import OptionError
 from accel.builders.layouts import opencl_header
 from accel.builders.trees import check_structure
 
 from .cfg import DEFAULT_LOOP, check_loop, kernel_cfg, loop_defines
 from . import lane_maps, traces
-from .ray_types import RAY_TYPES, SECONDARY_CODES
+from .ray_types import DEFAULT_SPP, RAY_TYPES, SECONDARY_CODES
 
 KERNEL_DIR = Path(__file__).parent / "kernels"
 
 BUILD_FLAGS = ("-cl-std=CL1.2", "-cl-fp32-correctly-rounded-divide-sqrt")
 """Correctly rounded division and square root: the host regenerates rays bit for bit."""
 
+MAX_STACK = 64
+MAX_SPP = 1024
+
 _INCLUDE = re.compile(r'^\s*#\s*include\s+"([^"]+)"\s*$', re.M)
+
+
+def check_kernel_settings(rays, stack_size, spp, loop, lane_map):
+    """Check the settings a kernel build shares with a frame (:class:`traversal.frame.FrameOptions`).
+
+    Raises
+    ------
+    accel.util.errors.OptionError
+        Naming the field at fault: ``rays``, ``stack_size`` (1..64), ``spp``
+        (1..1024, and 1 for primary and shadow rays), ``loop`` or ``lane_map``.
+    """
+    if rays not in RAY_TYPES:
+        raise OptionError("{rays} {value!r}: unknown ray type; choose one of {valid}", value=rays,
+                          valid=", ".join(RAY_TYPES))
+    if not 1 <= stack_size <= MAX_STACK:
+        raise OptionError("{stack_size} {value} is outside 1..{top}", value=stack_size, top=MAX_STACK)
+    if not 1 <= spp <= MAX_SPP:
+        raise OptionError("{spp} {value} is outside 1..{top}", value=spp, top=MAX_SPP)
+    if DEFAULT_SPP[rays] == 1 and spp != 1:
+        raise OptionError("{spp} {value}: {kind} rays take one sample per pixel", value=spp, kind=rays)
+    check_loop(loop)
+    lane_maps.get_lane_map(lane_map)
 
 
 @dataclass(frozen=True)
@@ -82,20 +107,11 @@ class KernelOptions:
 
     def __post_init__(self):
         check_structure(self.structure)
-        check_loop(self.loop)
-        lane_maps.get_lane_map(self.lane_map)
-        if self.rays not in RAY_TYPES:
-            raise InputError(f"unknown ray type {self.rays!r}; choose one of {', '.join(RAY_TYPES)}")
-        if not 1 <= self.stack_size <= 64:
-            raise InputError(f"stack size {self.stack_size} is outside 1..64")
-        if not 1 <= self.spp <= 1024:
-            raise InputError(f"samples per pixel {self.spp} is outside 1..1024")
+        check_kernel_settings(self.rays, self.stack_size, self.spp, self.loop, self.lane_map)
         if self.probe not in (None, "nv", "amd", "ballot"):
             raise ValueError(f"unknown probe {self.probe!r}")
         if sum(map(bool, (self.probe, self.trace, self.mark))) > 1:
             raise ValueError("a kernel is built with at most one of a trace, a probe and markers")
-        if self.rays in ("primary", "shadow") and self.spp != 1:
-            raise InputError(f"{self.rays} rays take one sample per pixel, not {self.spp}")
 
     def defines(self):
         """The ``-D`` build options."""

@@ -6,7 +6,7 @@ run.  For secondary rays only pass 2 is timed, as in the reference study.
 """
 
 import statistics
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -14,7 +14,6 @@ from .cfg import DEFAULT_LOOP
 from .devices import choose_device
 from .lane_maps import DEFAULT_LANE_MAP, get_lane_map
 from .program import KernelOptions, build_program
-from .ray_types import samples_for
 from .traces import CHUNK, LaneTraces, chunks_needed
 
 COUNTER_NAMES = ("interior", "leaves", "voxels", "pushes", "pops", "drops", "restarts")
@@ -220,8 +219,9 @@ class Tracer:
 
         return probe_support(self.device, ballot_kernel, get_lane_map(lane_map).group_items)
 
-    def probe(self, view, rays, kind, spp=None, stack_size=8, seed=0, loop=DEFAULT_LOOP, lane_map=DEFAULT_LANE_MAP):
-        """Run the measured pass built with the hardware active-mask probe ``kind``.
+    def probe(self, view, frame, kind):
+        """Run the measured pass of ``frame`` (:class:`traversal.frame.FrameOptions`) built with the hardware
+        active-mask probe ``kind``.
 
         Returns
         -------
@@ -232,55 +232,43 @@ class Tracer:
         from .cfg import kernel_cfg
         from .probes import STRIDE
 
-        hist, d_hist = self._buffer((len(kernel_cfg(loop).names), STRIDE), np.uint32)
-        spp = samples_for(rays, spp)
-        frame = _Frame(self, view, KernelOptions(self.tree.structure, rays, stack_size, spp, probe=kind, loop=loop,
-                                                 lane_map=lane_map), seed)
-        frame.run(frame.args + [d_hist], 0)
+        hist, d_hist = self._buffer((len(kernel_cfg(frame.loop).names), STRIDE), np.uint32)
+        run = _Frame(self, view, frame, probe=kind)
+        run.run(run.args + [d_hist], 0)
         self._copy_back(hist, d_hist)
         self._finish()
         return hist
 
-    def traced_pass(self, view, rays, spp=None, stack_size=8, seed=0, loop=DEFAULT_LOOP, lane_map=DEFAULT_LANE_MAP):
-        """The measured pass of ``rays`` built with ``VX_TRACE``, ready to run over work-item ranges.
+    def traced_pass(self, view, frame):
+        """The measured pass of ``frame`` (:class:`traversal.frame.FrameOptions`) built with ``VX_TRACE``, ready
+        to run over work-item ranges.
 
         For secondary rays, pass 1 runs here, once, untraced.
         """
-        return TracedPass(self, view, rays, spp, stack_size, seed, loop, lane_map)
+        return TracedPass(self, view, frame)
 
-    def trace(self, view, rays, spp=None, stack_size=8, seed=0, repeats=1, counters=False, store_rays=False,
-              loop=DEFAULT_LOOP, lane_map=DEFAULT_LANE_MAP):
-        """Trace one ray type over the image.
+    def trace(self, view, frame, repeats=1, counters=False, store_rays=False):
+        """Trace one frame over the image.
 
         Parameters
         ----------
         view : traversal.camera.View
-        rays : {"primary", "shadow", "soft", "ao"}
-        spp : int, optional
-            Rays per pixel of the secondary pass (default: 36 for soft and ao, else 1).
-        stack_size : int
-        seed : int
-            Seed of the random numbers of soft shadows and ambient occlusion.
+        frame : traversal.frame.FrameOptions
+            The ray type and kernel settings.  Pass 1 of secondary rays runs the
+            default loop variant (every variant gives the same hits); the
+            outputs, indexed by pixel, do not depend on the lane map.
         repeats : int
             Timed runs after the warm-up.
         counters, store_rays : bool
             Build with per-ray counters / ray stores (see :class:`TraceResult`).
-        loop : str
-            Loop variant of the measured pass (:data:`traversal.cfg.LOOPS`); pass 1 of secondary rays runs
-            the default one (every variant gives the same hits).
-        lane_map : str
-            Which pixel each work-item traces (:data:`traversal.lane_maps.LANE_MAPS`);
-            the outputs, indexed by pixel, do not depend on it.
 
         Returns
         -------
         TraceResult
         """
-        spp = samples_for(rays, spp)
-        options = KernelOptions(self.tree.structure, rays, stack_size, spp, counters, store_rays, loop=loop,
-                                lane_map=lane_map)
-        frame = _Frame(self, view, options, seed)
-        slots = len(frame.t) if frame.t is not None else view.width * view.height
+        run = _Frame(self, view, frame, counters=counters, store_rays=store_rays)
+        options = run.options
+        slots = len(run.t) if run.t is not None else view.width * view.height
         extra, hosts = [], []
         if store_rays:
             ro, d_ro = self._buffer((slots, 4), np.float32)
@@ -291,10 +279,10 @@ class Tracer:
             cnt, d_cnt = self._buffer((slots, 7), np.int32)
             extra.append(d_cnt)
             hosts.append((cnt, d_cnt))
-        result = TraceResult(rays, options, view.width, view.height, frame.pv, frame.pt)
-        result.seconds = frame.run(frame.args + extra, repeats)
-        frame.fetch()
-        result.voxel, result.t = frame.v, frame.t
+        result = TraceResult(frame.rays, options, view.width, view.height, run.pv, run.pt)
+        result.seconds = run.run(run.args + extra, repeats)
+        run.fetch()
+        result.voxel, result.t = run.v, run.t
         for host, buf in hosts:
             self._copy_back(host, buf)
         self._finish()
@@ -315,14 +303,12 @@ class TracedPass:
     lane_map : traversal.lane_maps.LaneMap
     """
 
-    def __init__(self, tracer, view, rays, spp, stack_size, seed, loop, lane_map):
+    def __init__(self, tracer, view, frame):
         self.tracer = tracer
         self._chunks_per_lane = 4.0
-        spp = samples_for(rays, spp)
-        self.options = KernelOptions(tracer.tree.structure, rays, stack_size, spp, trace=True, loop=loop,
-                                     lane_map=lane_map)
+        self._frame = _Frame(tracer, view, frame, trace=True)
+        self.options = self._frame.options
         self.lane_map = self.options.lanes
-        self._frame = _Frame(tracer, view, self.options, seed)
         self.n_items = self._frame.n_items
         self._kernel, self._args = self._frame.kernel, self._frame.args
 
@@ -424,15 +410,18 @@ class _TracePool:
 class _Frame:
     """One frame's kernel arguments: pass 1 run for secondary rays, the measured pass ready to launch.
 
+    ``options`` is the measured pass's build: ``frame``'s with the switches ``build``.
+
     ``kernel`` and ``args`` are the measured pass (``vx_primary`` for primary
     rays, else ``vx_secondary``) before any optional outputs; ``pv``/``pt``
     and, for secondary rays, ``v``/``t`` are the host arrays :meth:`fetch`
     fills.
     """
 
-    def __init__(self, tracer, view, options, seed):
+    def __init__(self, tracer, view, frame, **build):
         w, h = view.width, view.height
         self.tracer = tracer
+        self.options = options = frame.kernel(tracer.tree.structure, **build)
         self.group = options.lanes.group_items
         self.n_items = options.lanes.work_items(w, h)
         cam = [np.uint32(w), np.uint32(h), _float4(view.eye), _float4(view.cam_u), _float4(view.cam_v),
@@ -444,9 +433,8 @@ class _Frame:
         if options.rays == "primary":
             self.kernel, self.args = tracer._kernel(options, "vx_primary"), primary
             return
-        # Pass 1 without the options of the measured pass: they belong to pass 2.
-        plain = KernelOptions(options.structure, options.rays, options.stack_size, options.spp,
-                              lane_map=options.lane_map)
+        # Pass 1 without the build switches or the loop variant of the measured pass: they belong to pass 2.
+        plain = replace(frame, loop=None).kernel(options.structure)
         tracer._run(tracer._kernel(plain, "vx_primary"), primary, self.n_items, 0, self.group)
         slots = w * h * options.spp
         self.v, self._d_v = tracer._buffer((slots, 4), np.int32)
@@ -454,7 +442,7 @@ class _Frame:
         light = view.area_corner if options.rays == "soft" else view.light
         self.kernel = tracer._kernel(options, "vx_secondary")
         self.args = primary + [_float4(light), _float4(view.area_u), _float4(view.area_v), np.float32(view.ao_length),
-                               np.uint32(seed), self._d_v, self._d_t]
+                               np.uint32(frame.seed), self._d_v, self._d_t]
 
     def run(self, args, repeats):
         """Launch the measured pass over the whole frame with ``args``; its timed runs' seconds."""

@@ -1,0 +1,83 @@
+"""What one traced frame is: its ray type and the kernel's settings, checked once when made.
+
+A :class:`FrameOptions` crosses from every front end (the command line, a
+study, ``validate``, ``beyond``) into :class:`traversal.tracer.Tracer` and
+:func:`simt.run.simulate_frame`.  Its errors are
+:class:`accel.util.errors.OptionError` naming its fields; the front end says
+them in its own words.
+"""
+
+from dataclasses import dataclass
+
+from accel.util.errors import OptionError
+
+from .cfg import DEFAULT_LOOP
+from .lane_maps import DEFAULT_LANE_MAP, get_lane_map
+from .program import KernelOptions, check_kernel_settings
+from .ray_types import DEFAULT_SPP, samples_for
+
+MAX_SEED = 2**32 - 1
+MAX_PIXELS = 16384
+
+
+@dataclass(frozen=True)
+class FrameOptions:
+    """One frame's settings.
+
+    Attributes
+    ----------
+    rays : {"primary", "shadow", "soft", "ao"}
+    spp : int
+        Rays per pixel of the secondary pass, 1..1024: 1 for primary and
+        shadow rays (the only value they take); given None, the ray type's
+        default (:data:`traversal.ray_types.DEFAULT_SPP`).
+    stack_size : int
+        Short-stack entries, 1..64.
+    loop : str
+        Loop variant (:data:`traversal.cfg.LOOPS`); given None, the default.
+    lane_map : str
+        Which pixel each work-item traces (:data:`traversal.lane_maps.LANE_MAPS`);
+        given None, the default.
+    seed : int
+        Seed of the random rays of soft shadows and AO, 0..2**32-1.
+    image : (int or None, int or None) or None
+        Width and height in pixels, 1..16384 each; None (either or both): the
+        scene camera's.
+    """
+
+    rays: str
+    spp: int = None
+    stack_size: int = 8
+    loop: str = DEFAULT_LOOP
+    lane_map: str = DEFAULT_LANE_MAP
+    seed: int = 0
+    image: tuple = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "loop", self.loop or DEFAULT_LOOP)
+        object.__setattr__(self, "lane_map", self.lane_map or DEFAULT_LANE_MAP)
+        check_kernel_settings(self.rays, self.stack_size, samples_for(self.rays, self.spp), self.loop, self.lane_map)
+        if self.spp is not None and DEFAULT_SPP[self.rays] == 1 and self.spp != 1:
+            raise OptionError("{spp} {value}: {kind} rays trace one ray per pixel; {spp} applies to soft and ao",
+                              value=self.spp, kind=self.rays)
+        object.__setattr__(self, "spp", samples_for(self.rays, self.spp))
+        if not 0 <= self.seed <= MAX_SEED:
+            raise OptionError("{seed} {value} is outside 0..{top}", value=self.seed, top=MAX_SEED)
+        if self.image is not None:
+            image = tuple(None if v is None else int(v) for v in self.image)
+            if len(image) != 2 or not all(v is None or 1 <= v <= MAX_PIXELS for v in image):
+                raise OptionError("{image} {value}: expected a width and a height, each in 1..{top}",
+                                  value=list(self.image), top=MAX_PIXELS)
+            object.__setattr__(self, "image", image)
+
+    @property
+    def lanes(self):
+        """The :class:`traversal.lane_maps.LaneMap` of the frame."""
+        return get_lane_map(self.lane_map)
+
+    def kernel(self, structure, **build):
+        """The :class:`traversal.program.KernelOptions` of this frame's measured pass over ``structure``;
+        ``build`` adds the build-only switches (``trace``, ``counters``, ``store_rays``, ``probe``)."""
+        return KernelOptions(structure, self.rays, self.stack_size, self.spp, loop=self.loop,
+                             lane_map=self.lane_map, **build)
+
