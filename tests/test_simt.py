@@ -746,3 +746,12 @@ def columns(path):
     table = pq.read_table(path)
     return {name: np.asarray(table.column(name).to_pylist()) for name in table.column_names
             if name not in ("mask", "mask_wide", "successors")}
+
+
+def test_a_summary_row_has_exactly_the_columns_simt_datasets_describes(room):
+    from simt.datasets import REPACK_COLUMNS, SUMMARY_COLUMNS
+
+    plain = simulate(room, "bvh", "primary", [32], image=(16, 8))[0]
+    assert list(plain) == list(SUMMARY_COLUMNS)
+    repacked = simulate(room, "bvh", "primary", [32], image=(16, 8), repack=2)[0]
+    assert set(repacked) == set(SUMMARY_COLUMNS) | set(REPACK_COLUMNS)

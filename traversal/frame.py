@@ -56,11 +56,13 @@ class FrameOptions:
     def __post_init__(self):
         object.__setattr__(self, "loop", self.loop or DEFAULT_LOOP)
         object.__setattr__(self, "lane_map", self.lane_map or DEFAULT_LANE_MAP)
-        check_kernel_settings(self.rays, self.stack_size, samples_for(self.rays, self.spp), self.loop, self.lane_map)
+        # An unknown ray type has no default samples: the check names it.
+        spp = samples_for(self.rays, self.spp) if self.rays in DEFAULT_SPP else 1
+        check_kernel_settings(self.rays, self.stack_size, spp, self.loop, self.lane_map)
         if self.spp is not None and DEFAULT_SPP[self.rays] == 1 and self.spp != 1:
             raise OptionError("{spp} {value}: {kind} rays trace one ray per pixel; {spp} applies to soft and ao",
                               value=self.spp, kind=self.rays)
-        object.__setattr__(self, "spp", samples_for(self.rays, self.spp))
+        object.__setattr__(self, "spp", spp)
         if not 0 <= self.seed <= MAX_SEED:
             raise OptionError("{seed} {value} is outside 0..{top}", value=self.seed, top=MAX_SEED)
         if self.image is not None:
