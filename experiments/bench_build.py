@@ -99,7 +99,7 @@ def _measure(fn, repeat):
 
 
 def _stage_voxelise(scene, scenes, res, repeat, path):
-    from accel.files.voxels import save_voxels
+    from accel.files.voxel_files import save_voxels
     from accel.scenes.description import load_scene
     from accel.voxels.voxelize import voxelize
 
@@ -123,7 +123,7 @@ def _shuffled_sort_seconds(positions, repeat):
 
 
 def _stage_floor(path, repeat):
-    from accel.files.voxels import load_voxels
+    from accel.files.voxel_files import load_voxels
     from accel.voxels.morton import morton_encode
 
     positions = load_voxels(path).positions
@@ -136,8 +136,8 @@ def _stage_floor(path, repeat):
 
 def _stage_build(path, structure, repeat, tree_path):
     from accel.builders.trees import build_tree
-    from accel.files.trees import save_tree
-    from accel.files.voxels import load_voxels
+    from accel.files.tree_files import save_tree
+    from accel.files.voxel_files import load_voxels
     from accel.voxels.voxelize import VoxelGrid
 
     grid = load_voxels(path)

@@ -98,7 +98,7 @@ def _check_spp(args):
 
 def cmd_voxelize(args):
     from accel.scenes.description import load_scene
-    from accel.files.voxels import save_voxels
+    from accel.files.voxel_files import save_voxels
     from accel.voxels.voxelize import voxelize
 
     check_output_file(args.output)
@@ -113,10 +113,10 @@ def cmd_voxelize(args):
 
 
 def cmd_build(args):
-    from accel.files.trees import save_tree
+    from accel.files.tree_files import save_tree
     from accel.builders.statistics import format_statistics
     from accel.builders.trees import build_tree
-    from accel.files.voxels import load_voxels
+    from accel.files.voxel_files import load_voxels
 
     check_output_file(args.output)
     tree = build_tree(load_voxels(args.voxels), args.structure)
@@ -264,7 +264,7 @@ def cmd_simulate(args):
 def cmd_run(args):
     from experiments.cluster import parse_cluster
     from experiments.study import load_study
-    from experiments.sweep import run_study
+    from experiments.study_runner import run_study
 
     # Checked also with --dry-run, which does not use it: a mistyped value is told before a long run is planned.
     cluster = parse_cluster(args.cluster) if args.cluster is not None else None
@@ -297,7 +297,7 @@ def cmd_beyond(args):
 
 def cmd_validate(args):
     from experiments.scene_input import resolve_scene
-    from experiments.validate import run_validate
+    from experiments.measured_vs_simulated import run_validate
     from simt.importers import FORMATS
 
     if args.profile and not args.profile_format:

@@ -5,7 +5,7 @@ this machine, one per core (``local:N``: N of them), each running one job at
 a time; ``tcp://HOST:PORT`` joins a running ``dask scheduler`` whose ``dask
 worker`` processes may be on other machines.  Processes, not threads: numba's
 and PoCL's code holds the GIL poorly, and PoCL's state is per process.  The
-sweep (:mod:`experiments.sweep`) hands the jobs out; this module opens the
+study runner (:mod:`experiments.study_runner`) hands the jobs out; this module opens the
 cluster, splits the cores and checks the workers.
 
 The cores are split so that the workers do not oversubscribe a machine: a

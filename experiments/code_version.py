@@ -12,7 +12,7 @@ from pathlib import Path
 
 _ROOT = Path(__file__).resolve().parent.parent
 
-CODE_PACKAGES = ("accel", "traversal", "simt", "experiments/sweep.py", "experiments/scene_input.py",
+CODE_PACKAGES = ("accel", "traversal", "simt", "experiments/study_runner.py", "experiments/scene_input.py",
                  "experiments/study_files.py")
 """Packages and files whose code decides a cell's numbers: builders and layouts, kernels, ``cfg.toml`` and the
 weight tables, the simulator and its presets, and how a study's jobs call them."""

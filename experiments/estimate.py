@@ -73,7 +73,7 @@ def plan(study, out, scenes=None):
     """The jobs of ``study`` still to run in ``out``, each with an estimate (see the module docstring).
 
     Reads ``out`` only; a missing folder has no job done.  ``scenes`` is the folder of scene meshes, as for
-    :func:`experiments.sweep.run_study`.
+    :func:`experiments.study_runner.run_study`.
     """
     keys = study_keys(study, scenes)
     todo = [j for j in study_jobs(study) if not job_done(out, j, study, keys)]

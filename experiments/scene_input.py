@@ -18,11 +18,11 @@ import numpy as np
 
 from accel.builders.trees import Tree, build_tree
 from accel.files.parquet import peek_format
-from accel.files.trees import FORMAT as TREE_FORMAT, load_tree
+from accel.files.tree_files import FORMAT as TREE_FORMAT, load_tree
 from accel.util.errors import InputError
 from accel.scenes.base import Scene, default_camera, default_lights
 from accel.scenes.description import load_scene
-from accel.files.voxels import load_voxels
+from accel.files.voxel_files import load_voxels
 from accel.voxels.voxelize import fit_grid, voxelize
 
 

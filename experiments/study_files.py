@@ -24,8 +24,8 @@ import re
 from pathlib import Path
 
 from accel.builders.trees import build_tree
-from accel.files.trees import load_tree, save_tree
-from accel.files.voxels import load_voxels, save_voxels
+from accel.files.tree_files import load_tree, save_tree
+from accel.files.voxel_files import load_voxels, save_voxels
 from accel.scenes.description import load_scene
 from accel.util.errors import InputError
 from accel.voxels.voxelize import voxelize

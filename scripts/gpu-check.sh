@@ -147,7 +147,7 @@ PY
     done
     if [[ -f $out/validate.json ]]; then
         step summary 20 bash -c '"$1" -c "import json, sys
-from experiments.validate import summary_table
+from experiments.measured_vs_simulated import summary_table
 sys.stdout.write(summary_table(json.load(open(sys.argv[1]))))" "$2" > "$3" && cat "$3"' \
             _ "$python" "$out/validate.json" "$out/summary.md"
     else

@@ -21,8 +21,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from accel.files.trees import load_tree, save_tree
-from accel.files.voxels import load_voxels, save_voxels
+from accel.files.tree_files import load_tree, save_tree
+from accel.files.voxel_files import load_voxels, save_voxels
 from accel.util.errors import InputError
 from experiments.cli import main
 
@@ -564,11 +564,11 @@ def test_signal_during_simulate_leaves_no_partition(sig, status, voxel_file, tmp
 
 @pytest.mark.parametrize("sig, status", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_signal_during_run_writes_the_report_of_finished_cells(sig, status, tmp_path, capsys, monkeypatch):
-    import experiments.sweep as sweep
+    import experiments.study_runner as study_runner
 
     study = tmp_path / "study.toml"
     study.write_text(STUDY.replace('["primary"]', '["primary", "shadow"]'))
-    kill_self_on(monkeypatch, sweep, "run_job", sig, after=1)
+    kill_self_on(monkeypatch, study_runner, "run_job", sig, after=1)
     out = tmp_path / "out"
     cli(["run", study, "--quiet", "-o", out], capsys, status=status)
     report = (out / "REPORT.md").read_text()

@@ -7,8 +7,8 @@ import pyarrow.parquet as pq
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from accel.files.trees import load_tree, save_tree
-from accel.files.voxels import load_voxels, save_voxels
+from accel.files.tree_files import load_tree, save_tree
+from accel.files.voxel_files import load_voxels, save_voxels
 from accel.util.errors import InputError
 
 # Derandomised: the same examples on every run, so CI is as reproducible as the rest of the suite.

@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from accel.files.trees import load_tree
-from accel.files.voxels import load_voxels
+from accel.files.tree_files import load_tree
+from accel.files.voxel_files import load_voxels
 from experiments.cli import main
 
 
@@ -145,7 +145,7 @@ def test_out_of_range_options_are_usage_errors(tmp_path, capsys, argv):
 
 
 def test_bad_inputs_of_the_frame_commands_are_one_line_errors(tmp_path, capsys):
-    from accel.files.voxels import save_voxels
+    from accel.files.voxel_files import save_voxels
     from accel.voxels.voxelize import VoxelGrid
 
     empty = tmp_path / "empty.parquet"

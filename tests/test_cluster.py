@@ -44,19 +44,19 @@ def _outputs(out):
 
 
 def test_a_local_cluster_gives_the_cells_and_datasets_of_a_serial_run(tmp_path, monkeypatch):
-    import experiments.sweep as sweep
+    import experiments.study_runner as study_runner
 
     study = load_study(str(write(tmp_path, TINY)))
     serial, spread = tmp_path / "serial", tmp_path / "spread"
     jobs = len(study_jobs(study))
-    assert sweep.run_study(study, serial, quiet=True) == (jobs, 0)
+    assert study_runner.run_study(study, serial, quiet=True) == (jobs, 0)
 
     def refuse(*args):
         raise AssertionError("a job ran in the client process")
 
     # Workers are processes of their own (spawned), so this reaches the client only.
-    monkeypatch.setattr(sweep, "run_job", refuse)
-    assert sweep.run_study(study, spread, quiet=True, cluster="local:2") == (jobs, 0)
+    monkeypatch.setattr(study_runner, "run_job", refuse)
+    assert study_runner.run_study(study, spread, quiet=True, cluster="local:2") == (jobs, 0)
     expected = _outputs(serial)
     assert sum(k.startswith("cells/") for k in expected) == jobs * len(study.simd)
     assert {k.split("/")[1] for k in expected if k.startswith("data/")} >= {"summary", "warps", "lanes", "blocks"}
@@ -66,7 +66,7 @@ def test_a_local_cluster_gives_the_cells_and_datasets_of_a_serial_run(tmp_path, 
 
     # A resumed cluster run makes only the missing job again, and the same.
     cell_path(spread, study_jobs(study)[-1], study.simd[0]).unlink()
-    assert sweep.run_study(study, spread, quiet=True, cluster="local:2") == (1, jobs - 1)
+    assert study_runner.run_study(study, spread, quiet=True, cluster="local:2") == (1, jobs - 1)
     assert _outputs(spread) == expected
 
 
@@ -141,12 +141,12 @@ def test_a_scheduler_that_does_not_answer_or_has_no_workers_is_one_line(tmp_path
 
 
 def test_every_job_of_a_study_with_lane_maps_and_loop_variants_is_a_task_of_its_own(tmp_path):
-    import experiments.sweep as sweep
+    import experiments.study_runner as study_runner
 
     # Tasks of one key are one task to the scheduler: a job whose key another has would never run.
     study = load_study(str(write(tmp_path, TINY + 'lane_maps = ["rows8", "wg16"]\nloops = ["if-if", "while-while"]\n')))
     jobs = study_jobs(study)
-    assert len(jobs) == 2 * 2 * 2 * 2 and len({sweep._label(j) for j in jobs}) == len(jobs)
+    assert len(jobs) == 2 * 2 * 2 * 2 and len({study_runner._label(j) for j in jobs}) == len(jobs)
 
 
 def test_the_progress_weighs_jobs_by_their_samples_before_any_is_done(tmp_path):

@@ -8,10 +8,10 @@ import pyarrow.parquet as pq
 import pytest
 
 from accel.util.errors import InputError
-from accel.files import trees as trees_file
-from accel.files.trees import load_tree, save_tree
+from accel.files import tree_files
+from accel.files.tree_files import load_tree, save_tree
 from accel.builders.trees import STRUCTURES, build_tree
-from accel.files.voxels import load_voxels, save_voxels
+from accel.files.voxel_files import load_voxels, save_voxels
 from accel.voxels.voxelize import VoxelGrid
 
 
@@ -62,7 +62,7 @@ def test_failed_write_leaves_nothing_behind(grid, tmp_path, monkeypatch):
 def test_tree_file_round_trip(grid, structure, chunk, tmp_path, monkeypatch):
     if chunk:
         # Chunks of 1000 bytes (of 64 MiB in a file): buffers of several row groups, split inside nodes.
-        monkeypatch.setattr(trees_file, "_CHUNK", chunk)
+        monkeypatch.setattr(tree_files, "_CHUNK", chunk)
     tree = build_tree(grid, structure)
     assert not chunk or tree.nodes.nbytes > 2 * chunk and tree.leaves.nbytes > 2 * chunk
     save_tree(tree, tmp_path / "t.parquet")
@@ -82,7 +82,7 @@ def test_a_tree_file_of_another_writer_loads_the_same(grid, tmp_path, monkeypatc
     numbers, reads a group once for all its chunks, and does not rely on voxtrace's own row groups."""
     import pyarrow.parquet as pq
 
-    monkeypatch.setattr(trees_file, "_CHUNK", 1000)
+    monkeypatch.setattr(tree_files, "_CHUNK", 1000)
     tree = build_tree(grid, "bvh")
     save_tree(tree, tmp_path / "t.parquet")
     table = pq.read_table(tmp_path / "t.parquet")

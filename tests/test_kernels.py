@@ -1,7 +1,7 @@
 """The OpenCL traversal kernels on PoCL: every ray against the DDA oracle, stack sizes, edge cases.
 
 Disagreements with the float64 oracle are classified by
-:func:`traversal.validation.compare_hits`; a test fails on any ``mismatch``
+:func:`traversal.dda_agreement.compare_hits`; a test fails on any ``mismatch``
 and when ties and slivers (the documented float32 limits) exceed 1 in 1000.
 """
 
@@ -17,7 +17,7 @@ from traversal.camera import make_view
 from traversal.cfg import LOOPS
 from traversal.rays import camera_rays, secondary_rays
 from traversal.tracer import Tracer
-from traversal.validation import compare_hits
+from traversal.dda_agreement import compare_hits
 
 pytest.importorskip("pyopencl")
 

@@ -83,7 +83,7 @@ def test_a_study_of_loop_variants_agrees_ray_for_ray_and_reports_efficiency_by_l
 
     from accel.builders.trees import build_tree
     from experiments.scene_input import resolve_scene
-    from experiments.sweep import run_study
+    from experiments.study_runner import run_study
     from simt.run import simulate_frame
     from traversal.camera import make_view
     from traversal.tracer import Tracer
@@ -169,7 +169,7 @@ def test_run_writes_the_report_and_resumes(tmp_path, capsys):
     victim = next(iter(cells))
     mtimes = {p: p.stat().st_mtime_ns for paths in cells.values() for p in paths}
     cells[victim][0].unlink()
-    from experiments.sweep import run_study
+    from experiments.study_runner import run_study
 
     ran, skipped = run_study(study, out, quiet=True)
     assert (ran, skipped) == (1, len(cells) - 1)
@@ -198,7 +198,7 @@ def test_run_writes_the_report_and_resumes(tmp_path, capsys):
 
 
 def test_a_study_of_lane_maps_reports_efficiency_by_lane_map_and_width(tmp_path):
-    from experiments.sweep import run_study
+    from experiments.study_runner import run_study
 
     text = (TINY.replace('structures = ["bvh", "octree"]', 'structures = ["kd"]').replace("image = [32, 16]", "image = [64, 16]")
             + 'lane_maps = ["rows8", "scanline"]\n')
@@ -242,7 +242,7 @@ def test_the_cells_key_follows_the_code(tmp_path):
     (tmp_path / "notes.md").write_text("not code")
     assert code_digest.__wrapped__(tmp_path) == base
     for changed in ("traversal/kernels/cfg.toml", "traversal/kernels/vx_leaf.h", "accel/builders/layouts.py",
-                    "experiments/sweep.py"):
+                    "experiments/study_runner.py"):
         path = tmp_path / changed
         original = path.read_bytes()
         path.write_bytes(original + b"\n")
@@ -254,7 +254,7 @@ def test_the_cells_key_follows_the_code(tmp_path):
 def test_a_second_run_loads_the_cached_voxels_and_trees(tmp_path, monkeypatch):
     import experiments.study_files as study_files
     from experiments.cells import read_cell, study_keys
-    from experiments.sweep import run_study
+    from experiments.study_runner import run_study
 
     study = load_study(str(write(tmp_path, TINY)))
     out = tmp_path / "out"
@@ -373,7 +373,7 @@ def test_cells_of_a_changed_scene_are_made_again(tmp_path):
     # The same file name with other geometry: its cells must not count as done.
     import trimesh
 
-    from experiments.sweep import run_study
+    from experiments.study_runner import run_study
 
     mesh = tmp_path / "thing.obj"
     trimesh.creation.icosphere(subdivisions=2).export(mesh)
@@ -388,7 +388,7 @@ def test_cells_of_a_changed_scene_are_made_again(tmp_path):
 
 
 def test_the_report_shows_only_the_studys_cells(tmp_path):
-    from experiments.sweep import run_study
+    from experiments.study_runner import run_study
 
     out = tmp_path / "out"
     run_study(load_study(str(write(tmp_path, TINY))), out, quiet=True)
@@ -401,7 +401,7 @@ def test_the_report_shows_only_the_studys_cells(tmp_path):
 
 def test_a_sampled_study_prints_intervals_and_keys_its_cells_by_the_fraction(tmp_path):
     from experiments.cells import settings_key
-    from experiments.sweep import run_study
+    from experiments.study_runner import run_study
     from simt.sampling import half_width
 
     # 1024 x 704 is seven gcn-w9100 dispatch windows: five of them sampled at one half.

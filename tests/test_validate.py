@@ -192,7 +192,7 @@ def test_every_profiler_figure_says_what_it_measures():
 
 
 def test_probe_checks_width_and_block_executions_against_the_simulation(tmp_path):
-    from experiments.validate import _checks, _write
+    from experiments.measured_vs_simulated import _checks, _write
     from traversal.cfg import kernel_cfg
 
     cfg = kernel_cfg()
@@ -230,7 +230,7 @@ def test_probe_checks_width_and_block_executions_against_the_simulation(tmp_path
 
 
 def test_the_summary_table_has_measured_against_simulated_per_block():
-    from experiments.validate import summary_table
+    from experiments.measured_vs_simulated import summary_table
 
     report = {"device": "d", "width": 32, "preset": "h100-sxm", "probe": "nv", "runs": [
         {"structure": "kd", "rays": "ao",
