@@ -44,7 +44,7 @@ import psutil
 
 from accel.util.errors import InputError
 
-TARGETS = {"octree": 2.0, "bvh": 4.0, "kd": 10.0}
+BUILDER_TARGETS = {"octree": 2.0, "bvh": 4.0, "kd": 10.0}
 """Builder time / sort time targets of issue 2."""
 
 VOXELISER_TARGET = 0.1
@@ -260,9 +260,9 @@ def run_build_benchmark(scene, res, scenes=None, repeat=3, min_voxels=5_000_000,
             os.remove(tree_path)
             times, peak, before = out["build"]
             ratio = times[1] / out["sort"]
-            verdict = "ok" if ratio <= TARGETS[structure] else "MISSED"
+            verdict = "ok" if ratio <= BUILDER_TARGETS[structure] else "MISSED"
             print(_row(f"{structure} build", times, peak, before, n,
-                       f"{out['sort']:6.3f} {ratio:5.2f} <= {TARGETS[structure]:<4}") + f"  {verdict}")
+                       f"{out['sort']:6.3f} {ratio:5.2f} <= {BUILDER_TARGETS[structure]:<4}") + f"  {verdict}")
             print(_row(f"{structure} write", *out["write"], n))
     print("CPU s: the stage process's CPU time (the voxeliser's over its threads); peak: the stage's peak "
           "resident set;\n+: its growth over what the process held before the stage (its inputs)"

@@ -30,7 +30,7 @@ RAYS = ("primary", "shadow", "soft", "ao")
 
 
 @dataclass(frozen=True)
-class Scene:
+class BeyondScene:
     """A scene of the report: its spec, resolution, image, samples of soft and AO rays, and sampled fraction."""
 
     spec: str
@@ -44,8 +44,8 @@ class Scene:
         return self.spec.split(":", 1)[1] if self.spec.startswith("builtin:") else Path(self.spec).stem
 
 
-SCENES = (Scene("builtin:courtyard", 256, (320, 180), 4), Scene("builtin:room", 128, (320, 180), 4),
-          Scene("conference", 1024, (320, 180), 4))
+SCENES = (BeyondScene("builtin:courtyard", 256, (320, 180), 4), BeyondScene("builtin:room", 128, (320, 180), 4),
+          BeyondScene("conference", 1024, (320, 180), 4))
 """The built-in scenes, and the reference study's Conference room at 1024 (a sixteenth of its pixels, 4 samples)."""
 
 
@@ -134,7 +134,7 @@ def run_beyond(out, scenes=None, sections=None, scene_names=None, quiet=False, s
     sections, scene_names : sequence of str, optional
         Only these sections / scenes (by name); default all.
     scene_list, structures, rays_list : sequence
-        The scenes (:class:`Scene`), structures and ray types of the cells.
+        The scenes (:class:`BeyondScene`), structures and ray types of the cells.
 
     Returns
     -------
@@ -166,7 +166,7 @@ def run_beyond(out, scenes=None, sections=None, scene_names=None, quiet=False, s
                             with atomic_path(path) as tmp:
                                 tmp.write_text(json.dumps(cell, indent=1))
                             ran += 1
-        write_report(out, scene_list)
+        write_beyond_report(out, scene_list)
     if not quiet:
         print(f"{ran} cells run, {skipped} already done -> {display(out / 'REPORT.md')}")
     return ran, skipped
@@ -278,7 +278,7 @@ def _findings(section, cells):
     return " ".join(text)
 
 
-def write_report(out, scene_list=SCENES):
+def write_beyond_report(out, scene_list=SCENES):
     """``REPORT.md`` and its figures from the cells in ``out`` (made over the scenes of ``scene_list``)."""
     out = Path(out)
     cells = _cells(out)

@@ -82,7 +82,7 @@ def study_jobs(study):
 def settings_key(study):
     """Digest of what a cell depends on: the study's settings and :func:`code_digest`.
 
-    Not the lane maps and loop variants: a cell's own are in its path (:func:`partition`).
+    Not the lane maps and loop variants: a cell's own are in its path (:func:`job_partition`).
     """
     keys = {"image": study.image, "samples": study.samples, "simd": study.simd, "presets": study.presets,
             "device": study.device, "stack": study.stack, "seed": study.seed, "repeats": study.repeats,
@@ -95,14 +95,14 @@ def scene_name(spec):
     return spec.split(":", 1)[1] if spec.startswith("builtin:") else Path(spec).stem
 
 
-def partition(job, src_name=None):
+def job_partition(job, src_name=None):
     """The Hive partition folders of a job's datasets and cells (:func:`simt.datasets.run_partition`)."""
     return run_partition(src_name or scene_name(job.scene), job.resolution, job.structure, job.rays,
                          job.lane_map, job.loop).parts
 
 
 def cell_path(out, job, width):
-    return Path(out, "cells", *partition(job), f"width={width}.json")
+    return Path(out, "cells", *job_partition(job), f"width={width}.json")
 
 
 def read_cell(path, key):

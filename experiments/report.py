@@ -21,7 +21,7 @@ from traversal.ray_types import DEFAULT_SPP
 from traversal.lane_maps import get_lane_map
 
 from .code_version import git_commit
-from .cells import (Job, cell_lane_map, cell_loop, partition, read_cells, scene_name, settings_key, study_jobs,
+from .cells import (Job, cell_lane_map, cell_loop, job_partition, read_cells, scene_name, settings_key, study_jobs,
                     study_keys, study_lane_maps, study_loops)
 
 LIBRARIES = ("numpy", "numba", "pyopencl", "pyarrow", "trimesh", "scikit-image", "matplotlib", "distributed",
@@ -246,7 +246,7 @@ def _heatmaps(study, out, cells, path):
     fig, axes = plt.subplots(2, len(chosen), figsize=(3.6 * len(chosen), 4.6), squeeze=False)
     for k, (structure, c) in enumerate(chosen.items()):
         part = Path(out, "data")
-        keys = partition(Job(**c["job"]), scene)
+        keys = job_partition(Job(**c["job"]), scene)
         lanes = pq.read_table(part.joinpath("lanes", *keys), columns=["lane", "x", "y", "interior", "leaves"])
         warps = pq.read_table(part.joinpath("warps", *keys, f"width={w_hw}"),
                               columns=["warp", "steps", "active_histogram"])
@@ -409,7 +409,7 @@ def _loop_section(study, cells, out):
             "![efficiency against SIMD width per loop variant](loops.png)"]
 
 
-def write_report(study, out, keys=None):
+def write_study_report(study, out, keys=None):
     """Write ``REPORT.md`` and its figures from what the run has produced so far.
 
     The tables that do not compare lane maps (loop variants) are of the study's first lane map (loop variant).

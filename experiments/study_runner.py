@@ -38,7 +38,7 @@ from tqdm import tqdm
 
 from accel.util.atomic import atomic_path, folder_lock, replace_partitions
 from experiments.code_version import code_digest, git_commit
-from experiments.cells import (CELL_VERSION, cell_path, job_done, partition,
+from experiments.cells import (CELL_VERSION, cell_path, job_done, job_partition,
                                scene_name, study_jobs, study_keys)
 from experiments.cluster import check_workers, close_cluster, open_cluster, parse_cluster
 from experiments.estimate import job_costs
@@ -107,7 +107,7 @@ def run_job(job, study, out, cache, key):
         for row in rows:
             summaries.setdefault(row["width"], []).append(row)
     Path(out, "data").mkdir(parents=True, exist_ok=True)
-    replace_partitions(scratch, Path(out, "data"), Path(*partition(job, src.name)))
+    replace_partitions(scratch, Path(out, "data"), Path(*job_partition(job, src.name)))
     shutil.rmtree(scratch, ignore_errors=True)
     timing = {"seconds": timed.seconds, "median_seconds": timed.median_seconds, "rays": timed.n_rays,
               "device": tracer.device_info.label}
@@ -161,7 +161,7 @@ def run_study(study, out, scenes=None, quiet=False, cluster=None):
     (int, int)
         Jobs run now, jobs skipped as already done.
     """
-    from experiments.report import write_manifest, write_report
+    from experiments.report import write_manifest, write_study_report
 
     out = Path(out)
     if isinstance(cluster, str):
@@ -170,10 +170,10 @@ def run_study(study, out, scenes=None, quiet=False, cluster=None):
     with open_cluster(cluster) if cluster is not None else contextlib.nullcontext() as client:
         # Two runs on one folder would overwrite each other's cells and report: one at a time.
         with folder_lock(out, "study output folder"):
-            return _run_study(study, out, scenes, quiet, cluster, client, write_manifest, write_report)
+            return _run_study(study, out, scenes, quiet, cluster, client, write_manifest, write_study_report)
 
 
-def _run_study(study, out, scenes, quiet, cluster, client, write_manifest, write_report):
+def _run_study(study, out, scenes, quiet, cluster, client, write_manifest, write_study_report):
     keys = study_keys(study, scenes)
     jobs = study_jobs(study)
     todo = [j for j in jobs if not job_done(out, j, study, keys)]
@@ -206,7 +206,7 @@ def _run_study(study, out, scenes, quiet, cluster, client, write_manifest, write
                 # Local workers stop before the report, so that no cell lands after it.
                 close_cluster(client)
             shutil.rmtree(out / SCRATCH, ignore_errors=True)
-            write_report(study, out, keys)
+            write_study_report(study, out, keys)
     if not quiet:
         print(f"{len(todo)} cells run in {time.perf_counter() - t0:.0f} s {where}, {len(jobs) - len(todo)} already "
               f"done -> {out / 'REPORT.md'}")

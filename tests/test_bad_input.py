@@ -585,7 +585,7 @@ def test_a_signal_while_the_report_is_written_lets_it_finish(sig, status, tmp_pa
 
     import experiments.report as report
 
-    original = report.write_report
+    original = report.write_study_report
 
     def signalled(*args, **kwargs):
         sender = threading.Thread(target=os.kill, args=(os.getpid(), sig))
@@ -593,7 +593,7 @@ def test_a_signal_while_the_report_is_written_lets_it_finish(sig, status, tmp_pa
         sender.join()
         return original(*args, **kwargs)
 
-    monkeypatch.setattr(report, "write_report", signalled)
+    monkeypatch.setattr(report, "write_study_report", signalled)
     study = tmp_path / "study.toml"
     study.write_text(STUDY)
     out = tmp_path / "out"

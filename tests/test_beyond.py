@@ -4,9 +4,9 @@ import json
 
 import pytest
 
-from experiments.beyond import WIDTHS, Scene, run_beyond
+from experiments.beyond import WIDTHS, BeyondScene, run_beyond
 
-TINY = (Scene("builtin:blob", 32, (32, 16), 2),)
+TINY = (BeyondScene("builtin:blob", 32, (32, 16), 2),)
 
 
 @pytest.fixture(scope="module")

@@ -315,7 +315,7 @@ def test_a_build_that_grows_its_arrays_gives_the_same_tree(grid, structure):
 
 def test_a_plane_at_the_voxels_bounds_moves_them_as_the_partition_does():
     from accel.builders.binary import _TIGHT, _cut_empty_side
-    from accel.builders.common import bounds_of, partition
+    from accel.builders.common import bounds_of, partition_voxels
 
     rng = np.random.default_rng(8)
     for _ in range(50):
@@ -324,7 +324,7 @@ def test_a_plane_at_the_voxels_bounds_moves_them_as_the_partition_does():
         for plane in (tight[axis], tight[3 + axis] + 1):
             a, b = P.copy(), P.copy()
             want, got = np.zeros((2, 16), np.int64), np.zeros((2, 16), np.int64)
-            m = partition(a, 0, len(P), axis, plane, want, 1, 0, _TIGHT)
+            m = partition_voxels(a, 0, len(P), axis, plane, want, 1, 0, _TIGHT)
             assert _cut_empty_side(b, 0, len(P), plane == tight[axis], tight, got, 1, 0) == m
             np.testing.assert_array_equal(a, b)
             np.testing.assert_array_equal(want, got)

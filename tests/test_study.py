@@ -189,9 +189,9 @@ def test_run_writes_the_report_and_resumes(tmp_path, capsys):
             cell = json.loads(p.read_text())
             assert cell["job"].pop("lane_map") is None and cell["job"].pop("loop") is None
             p.write_text(json.dumps(cell))
-    from experiments.report import write_report
+    from experiments.report import write_study_report
 
-    write_report(study, out)
+    write_study_report(study, out)
     assert (out / "REPORT.md").read_text() == report
     assert "lane map" not in report.split("## Model")[0] and not (out / "lane_maps.png").exists()
     assert "Traversal-loop variants" not in report and not (out / "loops.png").exists()

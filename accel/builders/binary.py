@@ -4,7 +4,7 @@ Both structures split a node's voxels in two by an axis-aligned plane and
 differ only in how they choose it (:mod:`accel.builders.split_rules`), so one numba
 loop builds both.  The rule is picked once per node by an integer code; the
 per-voxel work (binning, partitioning) runs in the rules and in
-:func:`~accel.builders.common.partition`.
+:func:`~accel.builders.common.partition_voxels`.
 
 The loop is iterative (an explicit stack, so no recursion limit), permutes a
 private copy of the positions in place, and lays nodes out depth first with
@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from accel.builders.common import NodeRecords, bounds_of, box_area, partition
+from accel.builders.common import NodeRecords, bounds_of, box_area, partition_voxels
 from accel.builders.layouts import LEAF_FLAG, MAX_LEAF_VOXELS
 from accel.builders.split_rules import MIDDLE, middle_split, sah_split
 from accel.util.arrays import grown
@@ -45,7 +45,7 @@ _S, _E, _SLOT, _DEPTH, _TIGHT, _CELL, _WIDTH = 0, 1, 2, 3, 4, 10, 16
 
 @nb.njit(cache=True)
 def _cut_empty_side(P, s, e, all_above, tight, st, lo_row, hi_row):
-    """:func:`~accel.builders.common.partition` by a plane at the voxels' bounds, without looking at them.
+    """:func:`~accel.builders.common.partition_voxels` by a plane at the voxels' bounds, without looking at them.
 
     A plane at ``tight[axis]`` puts every voxel above it, a plane at
     ``tight[3 + axis] + 1`` every voxel below; the partition would leave the
@@ -131,7 +131,7 @@ def _build_from(P, rule, state, st, child, box, split, axis, in_depth, in_area, 
             if rule != MIDDLE and (plane == tight[a] or plane == tight[3 + a] + 1):
                 m = _cut_empty_side(P, s, e, plane == tight[a], tight, st, top + 1, top)
             else:
-                m = partition(P, s, e, a, plane, st, top + 1, top, _TIGHT)
+                m = partition_voxels(P, s, e, a, plane, st, top + 1, top, _TIGHT)
             axis[node] = a
             split[node] = plane
             if rule == MIDDLE:

@@ -13,7 +13,7 @@ import numpy as np
 
 
 @nb.njit(cache=True)
-def partition(positions, s, e, axis, split, bounds, lo_row, hi_row, col):
+def partition_voxels(positions, s, e, axis, split, bounds, lo_row, hi_row, col):
     """Move voxels with ``positions[:, axis] < split`` to the front of ``s:e``.
 
     Writes the inclusive bounds (lo x, y, z, hi x, y, z) of the two sides
