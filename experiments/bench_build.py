@@ -44,7 +44,7 @@ import psutil
 
 from accel.util.errors import InputError
 
-TARGETS = {"octree": 2.0, "bvh": 4.0, "kd": 10.0}
+BUILDER_TARGETS = {"octree": 2.0, "bvh": 4.0, "kd": 10.0}
 """Builder time / sort time targets of issue 2."""
 
 VOXELISER_TARGET = 0.1
@@ -99,7 +99,7 @@ def _measure(fn, repeat):
 
 
 def _stage_voxelise(scene, scenes, res, repeat, path):
-    from accel.files.voxels import save_voxels
+    from accel.files.voxel_files import save_voxels
     from accel.scenes.description import load_scene
     from accel.voxels.voxelize import voxelize
 
@@ -123,7 +123,7 @@ def _shuffled_sort_seconds(positions, repeat):
 
 
 def _stage_floor(path, repeat):
-    from accel.files.voxels import load_voxels
+    from accel.files.voxel_files import load_voxels
     from accel.voxels.morton import morton_encode
 
     positions = load_voxels(path).positions
@@ -136,8 +136,8 @@ def _stage_floor(path, repeat):
 
 def _stage_build(path, structure, repeat, tree_path):
     from accel.builders.trees import build_tree
-    from accel.files.trees import save_tree
-    from accel.files.voxels import load_voxels
+    from accel.files.tree_files import save_tree
+    from accel.files.voxel_files import load_voxels
     from accel.voxels.voxelize import VoxelGrid
 
     grid = load_voxels(path)
@@ -260,9 +260,9 @@ def run_build_benchmark(scene, res, scenes=None, repeat=3, min_voxels=5_000_000,
             os.remove(tree_path)
             times, peak, before = out["build"]
             ratio = times[1] / out["sort"]
-            verdict = "ok" if ratio <= TARGETS[structure] else "MISSED"
+            verdict = "ok" if ratio <= BUILDER_TARGETS[structure] else "MISSED"
             print(_row(f"{structure} build", times, peak, before, n,
-                       f"{out['sort']:6.3f} {ratio:5.2f} <= {TARGETS[structure]:<4}") + f"  {verdict}")
+                       f"{out['sort']:6.3f} {ratio:5.2f} <= {BUILDER_TARGETS[structure]:<4}") + f"  {verdict}")
             print(_row(f"{structure} write", *out["write"], n))
     print("CPU s: the stage process's CPU time (the voxeliser's over its threads); peak: the stage's peak "
           "resident set;\n+: its growth over what the process held before the stage (its inputs)"

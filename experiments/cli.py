@@ -91,7 +91,7 @@ def _structure(args, src):
 
 def cmd_voxelize(args):
     from accel.scenes.description import load_scene
-    from accel.files.voxels import save_voxels
+    from accel.files.voxel_files import save_voxels
     from accel.voxels.voxelize import voxelize
 
     check_output_file(args.output)
@@ -106,10 +106,10 @@ def cmd_voxelize(args):
 
 
 def cmd_build(args):
-    from accel.files.trees import save_tree
+    from accel.files.tree_files import save_tree
     from accel.builders.statistics import format_statistics
     from accel.builders.trees import build_tree
-    from accel.files.voxels import load_voxels
+    from accel.files.voxel_files import load_voxels
 
     check_output_file(args.output)
     tree = build_tree(load_voxels(args.voxels), args.structure)
@@ -200,7 +200,7 @@ def cmd_simulate(args):
 def cmd_run(args):
     from experiments.cluster import parse_cluster
     from experiments.study import load_study
-    from experiments.sweep import run_study
+    from experiments.study_runner import run_study
 
     # Checked also with --dry-run, which does not use it: a mistyped value is told before a long run is planned.
     cluster = parse_cluster(args.cluster) if args.cluster is not None else None
@@ -233,7 +233,7 @@ def cmd_beyond(args):
 
 def cmd_validate(args):
     from experiments.scene_input import resolve_scene
-    from experiments.validate import ValidationOptions, run_validate
+    from experiments.measured_vs_simulated import ValidationOptions, run_validate
 
     src = resolve_scene(args.scene, args.res, args.scenes, args.seed, args.tree_scene)
     structures = args.structure or ([src.tree.structure] if src.tree is not None else ["bvh", "kd", "octree"])
