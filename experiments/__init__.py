@@ -1,1 +1,1 @@
-"""The ``voxtrace`` command line, study descriptions, sweeps and reports."""
+"""The ``voxtrace`` command line, study descriptions, the study runner and reports."""

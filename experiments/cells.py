@@ -12,7 +12,7 @@ key covers the code as well as the study's settings, so that a resumed study
 never mixes cells made by different kernels, graphs, weights or builders.
 The lane map and the loop variant are not in the key: a cell's own are in
 its path.
-The sweep (:mod:`experiments.study_runner`) writes cells and the report
+The study runner (:mod:`experiments.study_runner`) writes cells and the report
 (:mod:`experiments.report`) reads them; both import this module, not each
 other.
 """
