@@ -42,7 +42,7 @@ import numba
 import numpy as np
 import psutil
 
-from accel.util.errors import InputError
+from accel.util.errors import InputError, OptionError
 
 TARGETS = {"octree": 2.0, "bvh": 4.0, "kd": 10.0}
 """Builder time / sort time targets of issue 2."""
@@ -186,8 +186,9 @@ def in_fresh_process(stage, fn, *args):
                 proc.join()
                 cause = (f"killed by signal {-proc.exitcode}" if proc.exitcode < 0
                          else f"exit status {proc.exitcode}")
-                hint = ": out of memory? try a lower --res" if proc.exitcode == -9 else ""
-                raise InputError(f"bench build: the {stage} stage's process died ({cause}){hint}") from None
+                hint = ": out of memory? try a lower {resolution}" if proc.exitcode == -9 else ""
+                raise OptionError("bench build: the {stage} stage's process died ({cause})" + hint,
+                                  stage=stage, cause=cause) from None
     proc.join()
     if status == "input":
         raise InputError(value)
@@ -225,9 +226,9 @@ def run_build_benchmark(scene, res, scenes=None, repeat=3, min_voxels=5_000_000,
     from accel.voxels.voxelize import check_resolution
 
     if repeat < 1:
-        raise InputError(f"--repeat must be at least 1, got {repeat}")
+        raise OptionError("{repeat} must be at least 1, got {value}", value=repeat)
     if peer_res < 0:
-        raise InputError(f"--peer-res must be 0 (no trimesh comparison) or a resolution, got {peer_res}")
+        raise OptionError("{peer_res} must be 0 (no trimesh comparison) or a resolution, got {value}", value=peer_res)
     check_resolution(res)
     mesh = load_scene(scene, scene_dir=scenes).mesh()  # a bad scene fails here, before any process starts
     resets = _reset_peak()
@@ -236,8 +237,8 @@ def run_build_benchmark(scene, res, scenes=None, repeat=3, min_voxels=5_000_000,
         vox = in_fresh_process("voxelise", _stage_voxelise, scene, scenes, res, repeat, vox_path)
         n = vox["voxels"]
         if n < min_voxels:
-            raise InputError(f"{scene} at resolution {res} gives {n} voxels, fewer than --min-voxels "
-                             f"{min_voxels}; raise --res")
+            raise OptionError("{spec} at resolution {res} gives {n} voxels, fewer than {min_voxels} {least}; "
+                              "raise {resolution}", spec=scene, res=res, n=n, least=min_voxels)
         print(f"scene {scene}: {vox['triangles']} triangles, resolution {res}, {n} voxels, "
               f"grid {' x '.join(str(d) for d in vox['dims'])}")
         print(f"threads: voxeliser {numba.get_num_threads()} (numba), builders 1, np.sort 1; "

@@ -15,11 +15,22 @@ import warnings
 from pathlib import Path
 
 from accel.util.atomic import check_output_dir, check_output_file, display
-from accel.util.errors import InputError
+from accel.util.errors import InputError, OptionError
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
 EXIT_TERMINATED = 143
+
+FLAGS = {
+    "cluster": "--cluster", "scenes": "--scenes", "scene": "--scene", "resolution": "--res",
+    "profile_format": "--profile-format", "repeat": "--repeat", "peer_res": "--peer-res",
+    "min_voxels": "--min-voxels", "spp": "--spp", "stack_size": "--stack", "seed": "--seed",
+    "lane_map": "--lane-map", "loop": "--loop", "widths": "--simd", "preset": "--preset", "sample": "--sample",
+    "repack": "--repack", "repack_policy": "--repack-policy", "lane_events": "--lane-events",
+    "step_datasets": "--steps", "weights": "--weights", "image": "--width/--height", "structure": "--structure",
+    "rays": "--rays", "device": "--device",
+}
+"""The flag of each option field that the library's :class:`~accel.util.errors.OptionError` names."""
 
 RENDER_FILES = ("image.png", "rays.parquet", "render.json")
 """What ``render`` writes into its output folder (an existing folder holding anything else is refused)."""
@@ -583,7 +594,8 @@ def main(argv=None):
             warnings.simplefilter("ignore", RuntimeWarning)
             args.func(args)
     except InputError as err:
-        print(f"voxtrace: error: {err}", file=sys.stderr)
+        text = err.render(FLAGS) if isinstance(err, OptionError) else err
+        print(f"voxtrace: error: {text}", file=sys.stderr)
         return EXIT_USAGE
     except OSError as err:
         # A path the user gave that can not be read or written (a folder, no permission, a full disk).

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from accel.util.atomic import display
-from accel.util.errors import InputError
+from accel.util.errors import OptionError
 
 THREAD_VARIABLES = ("POCL_CPU_MAX_CU_COUNT", "POCL_MAX_PTHREAD_COUNT", "NUMBA_NUM_THREADS")
 """What sets a worker's threads: PoCL's ``cpu`` device (4.x and later), its ``pthread`` device (3.x), numba."""
@@ -92,11 +92,11 @@ def parse_cluster(text):
     if text.startswith("local:"):
         n = text.split(":", 1)[1]
         if not n.isdecimal() or not 1 <= int(n) <= cores:
-            raise InputError(f"--cluster {text}: {valid}")
+            raise OptionError("{cluster} {text}: {valid}", text=text, valid=valid)
         return ClusterSpec(workers=int(n))
     match = _ADDRESS.fullmatch(text)
     if match is None or not 1 <= int(match[1]) <= 65535:
-        raise InputError(f"--cluster {text}: {valid}")
+        raise OptionError("{cluster} {text}: {valid}", text=text, valid=valid)
     return ClusterSpec(address=text)
 
 
@@ -127,13 +127,14 @@ def open_cluster(spec):
             try:
                 client = stack.enter_context(Client(spec.address, timeout=CONNECT_TIMEOUT))
             except (OSError, TimeoutError) as err:
-                raise InputError(f"--cluster {spec}: no dask scheduler answers there within {CONNECT_TIMEOUT} s "
-                                 f"({_first_line(err)}); start one with 'dask scheduler'") from None
+                raise OptionError("{cluster} {spec}: no dask scheduler answers there within {timeout} s "
+                                  "({reason}); start one with 'dask scheduler'",
+                                  spec=spec, timeout=CONNECT_TIMEOUT, reason=_first_line(err)) from None
             try:
                 client.wait_for_workers(1, timeout=CONNECT_TIMEOUT)
             except TimeoutError:
-                raise InputError(f"--cluster {spec}: the scheduler has no workers; start them with "
-                                 f"'dask worker {spec} --nthreads 1'") from None
+                raise OptionError("{cluster} {spec}: the scheduler has no workers; start them with "
+                                  "'dask worker {spec} --nthreads 1'", spec=spec) from None
         yield client
 
 
@@ -185,19 +186,21 @@ def check_workers(client, spec, out):
     try:
         facts = client.run(_worker_facts, str(probe.resolve()))
     except Exception as err:  # noqa: BLE001 - whatever a worker fails with, it can not run the study's jobs
-        raise InputError(f"--cluster {spec}: a worker can not run voxtrace's code ({type(err).__name__}: "
-                         f"{_first_line(err)}); install the same voxtrace on every worker") from None
+        raise OptionError("{cluster} {spec}: a worker can not run voxtrace's code ({kind}: {reason}); "
+                          "install the same voxtrace on every worker",
+                          spec=spec, kind=type(err).__name__, reason=_first_line(err)) from None
     finally:
         probe.unlink()
     mine = code_digest()
     for worker, fact in sorted(facts.items()):
         if fact["digest"] != mine:
-            raise InputError(f"--cluster {spec}: worker {worker} runs other voxtrace code (digest {fact['digest']}, "
-                             f"this client {mine}); install the same version on every worker")
+            raise OptionError("{cluster} {spec}: worker {worker} runs other voxtrace code (digest {digest}, "
+                              "this client {mine}); install the same version on every worker",
+                              spec=spec, worker=worker, digest=fact["digest"], mine=mine)
         if fact["probe"] != token:
-            raise InputError(f"--cluster {spec}: worker {worker} does not see the output folder "
-                             f"{display(Path(out).resolve())}; put it on a file system that every worker mounts "
-                             "at the same path")
+            raise OptionError("{cluster} {spec}: worker {worker} does not see the output folder {out}; "
+                              "put it on a file system that every worker mounts at the same path",
+                              spec=spec, worker=worker, out=display(Path(out).resolve()))
     if spec.address is not None:
         hosts = {}
         for worker, fact in facts.items():

@@ -19,7 +19,7 @@ import numpy as np
 from accel.builders.trees import Tree, build_tree
 from accel.files.parquet import peek_format
 from accel.files.trees import FORMAT as TREE_FORMAT, load_tree
-from accel.util.errors import InputError
+from accel.util.errors import InputError, OptionError
 from accel.scenes.base import Scene, default_camera, default_lights
 from accel.scenes.description import load_scene
 from accel.files.voxels import load_voxels
@@ -102,9 +102,10 @@ def resolve_scene(spec, res=None, scenes=None, seed=0, scene=None):
     is_file = str(spec).endswith(".parquet")
     is_tree = is_file and peek_format(spec) == TREE_FORMAT
     if scene is not None and not is_tree:
-        raise InputError(f"--scene {scene}: only a tree file takes a scene for its camera; {spec} is not one")
+        raise OptionError("{scene} {name}: only a tree file takes a scene for its camera; {spec} is not one",
+                          name=scene, spec=spec)
     if is_file and res is not None:
-        raise InputError(f"{spec} is already voxelised: --res does not apply")
+        raise OptionError("{spec} is already voxelised: {resolution} does not apply", spec=spec)
     if is_tree:
         return _tree_input(spec, scene, scenes, seed)
     if is_file:
@@ -139,6 +140,7 @@ def _tree_input(spec, scene, scenes, seed):
     points = loaded.mesh().triangles.reshape(-1, 3)
     fit = fit_grid(points.min(axis=0), points.max(axis=0), resolution)
     if not (np.array_equal(fit.dims, tree.dims) and np.allclose(fit.grid_to_world, tree.grid_to_world)):
-        raise InputError(f"{spec}: its grid ({' x '.join(map(str, tree.dims))}) is not {loaded.name}'s at "
-                         f"resolution {resolution}: --scene must name the scene the tree was built from")
+        raise OptionError("{spec}: its grid ({dims}) is not {name}'s at resolution {res}: "
+                          "{scene} must name the scene the tree was built from",
+                          spec=spec, dims=" x ".join(map(str, tree.dims)), name=loaded.name, res=resolution)
     return SceneInput(loaded.name, loaded, None, tree)

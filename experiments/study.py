@@ -22,7 +22,7 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from accel.util.errors import InputError
+from accel.util.errors import InputError, with_context
 from accel.scenes.description import load_scene
 from accel.builders.trees import STRUCTURES
 from accel.voxels.voxelize import check_resolution
@@ -162,7 +162,8 @@ def load_study(spec, scenes=None):
         try:
             load_scene(spec_, scene_dir=scenes)
         except InputError as err:
-            _fail(path, "scenes", str(err))
+            # The scene folder is the caller's option: its error keeps its fields, for the front end to name.
+            raise with_context(err, f"{path}: scenes: ") from None
     for r in data["resolutions"]:
         if not isinstance(r, int) or isinstance(r, bool):
             _fail(path, "resolutions", f"expected integers, got {r!r}")

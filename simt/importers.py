@@ -35,7 +35,7 @@ import csv
 from dataclasses import dataclass
 from pathlib import Path
 
-from accel.util.errors import InputError
+from accel.util.errors import InputError, OptionError
 
 FORMATS = ("ncu", "rocprof", "gpa")
 
@@ -81,7 +81,8 @@ def _header(path, rows, needed):
     for i, row in enumerate(rows):
         if needed in row:
             return i, row
-    raise InputError(f"{path}: no header row with a {needed!r} column; is this the right --profile-format?")
+    raise OptionError("{path}: no header row with a {needed!r} column; is this the right {profile_format}?",
+                      path=path, needed=needed)
 
 
 def _pct(value):

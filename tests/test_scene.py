@@ -211,11 +211,11 @@ def test_not_found_lists_the_folders_tried_and_how_to_fix_it(tmp_path, monkeypat
     assert message.startswith(f"{described / 'scene.toml'}: mesh: 'meshes/m.obj' not found")
     for folder in (scene_dir, env_dir, shared, described):
         assert str(folder) in message
-    assert "--scenes DIR" in message and SCENES_ENV in message
+    assert "Pass scenes DIR" in message and SCENES_ENV in message
 
 
 def test_a_scene_dir_or_env_folder_that_does_not_exist_is_an_error(tmp_path, monkeypatch):
-    with pytest.raises(InputError, match="--scenes .*absent: not a folder"):
+    with pytest.raises(InputError, match="^scenes .*absent: not a folder"):
         resolve_mesh_path("m.obj", tmp_path / "absent", None)
     monkeypatch.setenv(SCENES_ENV, str(tmp_path / "gone"))
     with pytest.raises(InputError, match=f"{SCENES_ENV}=.*gone: not a folder"):

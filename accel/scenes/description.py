@@ -63,7 +63,7 @@ from typing import Any, NoReturn
 
 import numpy as np
 
-from accel.util.errors import InputError
+from accel.util.errors import InputError, OptionError, with_context
 from accel.scenes.base import (DEFAULT_RESOLUTIONS, MAX_RESOLUTION, AreaLight, Camera, PointLight, Scene,
                                Vec3, as_vec3, default_camera, default_lights)
 from accel.scenes.mesh import MESH_SUFFIXES, load_mesh
@@ -179,8 +179,8 @@ def resolve_mesh_path(
     if scene_dir is not None:
         folder = Path(scene_dir).expanduser()
         if not folder.is_dir():
-            raise InputError(f"--scenes {scene_dir}: not a folder")
-        tried.append((folder, "--scenes"))
+            raise OptionError("{scenes} {folder}: not a folder", folder=scene_dir)
+        tried.append((folder, "{scenes}"))
     env = os.environ.get(SCENES_ENV)
     if env:
         folder = Path(env).expanduser()
@@ -196,10 +196,12 @@ def resolve_mesh_path(
         candidate = folder / relpath
         if candidate.is_file():
             return candidate
-    listed = "; ".join(f"{folder} ({label})" for folder, label in tried) or "none"
-    raise InputError(
-        f"{where}: {str(relpath)!r} not found in any of the folders tried: {listed}. "
-        f"Pass --scenes DIR or set {SCENES_ENV}=DIR to the folder that holds it"
+    # Each folder is a value of the template (a path may hold braces); a label may be the field scenes.
+    listed = "; ".join(f"{{folder{i}}} ({label})" for i, (_, label) in enumerate(tried)) or "none"
+    raise OptionError(
+        "{where}: {relpath!r} not found in any of the folders tried: " + listed + ". "
+        "Pass {scenes} DIR or set " + SCENES_ENV + "=DIR to the folder that holds it",
+        where=where, relpath=str(relpath), **{f"folder{i}": folder for i, (folder, _) in enumerate(tried)},
     )
 
 
@@ -223,7 +225,7 @@ def _scene_from_mesh_file(path: Path, scene_dir: str | Path | None) -> Scene:
         try:
             path = resolve_mesh_path(path, scene_dir, None)
         except InputError as exc:
-            raise InputError(f"{path}: mesh file not in the current folder; {exc}") from exc
+            raise with_context(exc, f"{path}: mesh file not in the current folder; ") from exc
     mesh = load_mesh(path)
     point, area = default_lights(mesh.bounds)
     return Scene(

@@ -54,3 +54,14 @@ class OptionError(InputError):
         mapped = _Names(names or {})
         mapped.update(self.values)
         return self.template.format_map(mapped)
+
+
+def with_context(err, context):
+    """``err`` with the plain text ``context`` before its message; an :class:`OptionError` keeps its fields.
+
+    For a caller that says where an error arose (a file, a fallback it tried)
+    and re-raises: a front end can still name the fields its own way.
+    """
+    if isinstance(err, OptionError):
+        return OptionError(context.replace("{", "{{").replace("}", "}}") + err.template, **err.values)
+    return InputError(context + str(err))
