@@ -408,28 +408,18 @@ def _frame_options(p):
                         "(default: the default camera of the tree's grid box)")
 
 
-def _parser():
-    from accel.builders.trees import STRUCTURES
-    from simt.presets import PRESETS
-    from simt.repack import MAX_POOL, POLICIES
-    from traversal.cfg import DEFAULT_LOOP, LOOPS
-    from traversal.compiled import TARGETS
-    from traversal.ray_types import RAY_TYPES
-
-    p = _Parser(
-        prog="voxtrace",
-        description="Acceleration structures for voxel ray tracing: voxelise, build, trace on OpenCL, "
-                    "simulate SIMT warps, run studies.")
-    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    scenes_help = SCENES_HELP
-
+def _add_voxelize(sub):
     v = sub.add_parser("voxelize", help="six-separating voxelisation of a mesh or scene to Parquet")
     v.add_argument("scene", metavar="MESH|SCENE", help="mesh file, scene description, shipped scene or builtin:NAME")
     v.add_argument("--res", type=RES, required=True, help="voxels along the longest axis, 1..65535")
     v.add_argument("-o", "--output", required=True, help="output voxel file (.parquet)")
-    v.add_argument("--scenes", help=scenes_help)
+    v.add_argument("--scenes", help=SCENES_HELP)
     v.add_argument("--seed", type=SEED, default=0, help="seed of a built-in scene (default 0)")
     v.set_defaults(func=cmd_voxelize)
+
+
+def _add_build(sub):
+    from accel.builders.trees import STRUCTURES
 
     b = sub.add_parser("build", help="build a BVH, KD tree or octree from a voxel file")
     b.add_argument("voxels", help="voxel file written by 'voxtrace voxelize'")
@@ -438,8 +428,16 @@ def _parser():
     b.add_argument("--json", action="store_true", help="print the statistics as JSON")
     b.set_defaults(func=cmd_build)
 
+
+def _add_bench(sub):
     bench = sub.add_parser("bench", help="benchmarks that print ratios against floors measured in the same run")
     bsub = bench.add_subparsers(dest="bench", required=True, metavar="BENCH")
+    _add_bench_build(bsub)
+    _add_bench_trace(bsub)
+    _add_bench_simulate(bsub)
+
+
+def _add_bench_build(bsub):
     bb = bsub.add_parser("build", help="voxeliser and builders against np.sort and trimesh; peak memory per stage")
     bb.add_argument("--scene", default="builtin:courtyard", help="scene or mesh file (default builtin:courtyard)")
     bb.add_argument("--res", "--resolution", dest="res", type=RES, default=2048,
@@ -449,8 +447,11 @@ def _parser():
                     help="resolution of the trimesh comparison, 0 for none (trimesh's voxeliser needs minutes "
                          "and tens of GB beyond 512)")
     bb.add_argument("--repeat", type=REPEATS, default=3, help="runs per measurement (the median is kept)")
-    bb.add_argument("--scenes", help=scenes_help)
+    bb.add_argument("--scenes", help=SCENES_HELP)
     bb.set_defaults(func=cmd_bench)
+
+
+def _add_bench_trace(bsub):
     bt = bsub.add_parser("trace", help="kernels' rays/s per structure and ray type against Embree and the DDA")
     bt.add_argument("--scene", default="builtin:courtyard")
     bt.add_argument("--res", type=int, default=512)
@@ -460,8 +461,13 @@ def _parser():
     bt.add_argument("--repeats", type=REPEATS, default=3)
     bt.add_argument("--device", help="OpenCL device name")
     _lane_map_option(bt)
-    bt.add_argument("--scenes", help=scenes_help)
+    bt.add_argument("--scenes", help=SCENES_HELP)
     bt.set_defaults(func=cmd_bench_trace)
+
+
+def _add_bench_simulate(bsub):
+    from accel.builders.trees import STRUCTURES
+
     bs = bsub.add_parser("simulate", help="traced-and-simulated time against the plain kernel; AO-frame memory")
     bs.add_argument("--scene", default="builtin:courtyard")
     bs.add_argument("--res", type=int, default=512)
@@ -474,6 +480,12 @@ def _parser():
     bs.add_argument("--ao-height", type=PIXELS, help="AO frame height (default: --height)")
     bs.set_defaults(func=cmd_bench_simulate)
 
+
+def _add_render(sub):
+    from accel.builders.trees import STRUCTURES
+    from traversal.cfg import DEFAULT_LOOP, LOOPS
+    from traversal.ray_types import RAY_TYPES
+
     r = sub.add_parser("render", help="trace one ray type with one structure; write image, rays and timings")
     r.add_argument("scene", metavar="SCENE", help=SCENE_HELP)
     r.add_argument("--structure", choices=STRUCTURES, help="required unless SCENE is a tree file (its structure)")
@@ -483,6 +495,14 @@ def _parser():
     r.add_argument("--repeats", type=REPEATS, default=3, help="timed runs after a warm-up; the median is reported")
     r.add_argument("-o", "--output", required=True, help="output folder")
     r.set_defaults(func=cmd_render)
+
+
+def _add_simulate(sub):
+    from accel.builders.trees import STRUCTURES
+    from simt.presets import PRESETS
+    from simt.repack import MAX_POOL, POLICIES
+    from traversal.cfg import LOOPS
+    from traversal.ray_types import RAY_TYPES
 
     m = sub.add_parser("simulate", help="trace a frame and replay its warps at SIMD widths; write Parquet datasets")
     m.add_argument("scene", metavar="SCENE", help=SCENE_HELP)
@@ -515,10 +535,12 @@ def _parser():
     m.add_argument("-o", "--output", required=True, help="output folder of the datasets")
     m.set_defaults(func=cmd_simulate)
 
+
+def _add_run(sub):
     run = sub.add_parser("run", help="run a study (default: quick) cell by cell, resumably, and write its report")
     run.add_argument("study", nargs="?", default="quick", help="shipped study (quick, paper) or a study .toml")
     run.add_argument("-o", "--output", help="output folder (default: reports/NAME)")
-    run.add_argument("--scenes", help=scenes_help)
+    run.add_argument("--scenes", help=SCENES_HELP)
     run.add_argument("--quiet", action="store_true", help="no progress bars or summary line")
     run.add_argument("--dry-run", action="store_true",
                      help="list the jobs still to run with their time estimated from the jobs done; write nothing")
@@ -531,14 +553,22 @@ def _parser():
                           "process)")
     run.set_defaults(func=cmd_run)
 
+
+def _add_beyond(sub):
     by = sub.add_parser("beyond", help="warp shapes, loop variants and re-packing across SIMD widths: "
                                        "cells and a report (experiments/beyond.py)")
     by.add_argument("-o", "--output", default="reports/beyond", help="output folder (default: reports/beyond)")
-    by.add_argument("--scenes", help=scenes_help)
+    by.add_argument("--scenes", help=SCENES_HELP)
     by.add_argument("--section", action="append", help="only this section (repeat for several)")
     by.add_argument("--scene", action="append", help="only this scene, by name (repeat for several)")
     by.add_argument("--quiet", action="store_true", help="no progress lines")
     by.set_defaults(func=cmd_beyond)
+
+
+def _add_validate(sub):
+    from accel.builders.trees import STRUCTURES
+    from simt.presets import PRESETS
+    from traversal.ray_types import RAY_TYPES
 
     va = sub.add_parser("validate", help="measured counters (probes, profiler files) beside the simulator")
     va.add_argument("scene", metavar="SCENE", help=SCENE_HELP)
@@ -557,6 +587,11 @@ def _parser():
     va.add_argument("-o", "--output", required=True)
     va.set_defaults(func=cmd_validate)
 
+
+def _add_weights(sub):
+    from traversal.cfg import DEFAULT_LOOP, LOOPS
+    from traversal.compiled import TARGETS
+
     wt = sub.add_parser("weights", help="count the compiled kernels' instructions per block: a weight table (TOML)")
     wt.add_argument("--target", required=True,
                     help=f"clang GPU target: {', '.join(TARGETS)} (needs clang-19 and libclc-19)")
@@ -564,11 +599,24 @@ def _parser():
     wt.add_argument("-o", "--output", help="output TOML (default: standard output)")
     wt.set_defaults(func=cmd_weights)
 
+
+def _add_listings(sub):
     d = sub.add_parser("devices", help="list OpenCL devices (* marks the default)")
     d.set_defaults(func=cmd_devices)
-
     s = sub.add_parser("scenes", help="list built-in and shipped scenes")
     s.set_defaults(func=cmd_scenes)
+
+
+def _parser():
+    p = _Parser(
+        prog="voxtrace",
+        description="Acceleration structures for voxel ray tracing: voxelise, build, trace on OpenCL, "
+                    "simulate SIMT warps, run studies.")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    # In this order in --help.
+    for add in (_add_voxelize, _add_build, _add_bench, _add_render, _add_simulate, _add_run, _add_beyond,
+                _add_validate, _add_weights, _add_listings):
+        add(sub)
     return p
 
 
