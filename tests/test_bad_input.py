@@ -405,6 +405,11 @@ OPTIONS = {
     "persistent-width-sampled": (["simulate", *SCENE_ARGS, "--loop", "persistent", "--sample", "0.5", "--simd",
                                   "96"], "SIMD width 96: persistent threads"),
     "res-with-voxel-file": (None, "--res"),
+    # The library names the field (scenes, scene); the command line its flag.
+    "scenes-not-a-folder": (["voxelize", "absent.obj", "--res", "8", "--scenes", "/absent-scenes"],
+                            "--scenes /absent-scenes: not a folder"),
+    "scene-without-tree-file": (["render", *SCENE_ARGS, "--scene", "builtin:room"],
+                                "--scene builtin:room: only a tree file takes a scene"),
 }
 
 

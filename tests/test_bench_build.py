@@ -7,6 +7,7 @@ import pytest
 
 from accel.util.errors import InputError
 from experiments.bench_build import _measure, in_fresh_process
+from experiments.cli import main
 
 MIB = 1 << 20
 
@@ -41,3 +42,9 @@ def test_a_stage_that_fails_is_named():
         in_fresh_process("test", refuse)
     with pytest.raises(InputError, match=r"the voxelise stage's process died \(exit status 3\)$"):
         in_fresh_process("voxelise", die)
+
+
+def test_a_bad_setting_is_named_by_its_flag(capsys):
+    assert main(["bench", "build", "--peer-res", "-1"]) == 2
+    assert capsys.readouterr().err == ("voxtrace: error: --peer-res must be 0 (no trimesh comparison) or a "
+                                       "resolution, got -1\n")
