@@ -118,7 +118,7 @@ def _run_cell(scene, structure, rays, variant, scenes, cache):
                          lane_map=variant.get("lane_map"), image=scene.image)
     repack = Repacking(variant["repack"], variant["repack_policy"]) if "repack" in variant else None
     t0 = time.perf_counter()
-    rows = simulate_frame(src, structure, frame, SimulationOptions(WIDTHS, sample=scene.sample, repack=repack),
+    rows = simulate_frame(src, structure, frame, SimulationOptions(WIDTHS, sampling=scene.sample, repack=repack),
                           tracer=tracers[structure])
     keep = ("width", "efficiency", "efficiency_unweighted", "efficiency_loop", "l1_hit_rate", "lines_per_request",
             "steps", "events", "lanes", "efficiency_ci", "regroups", "lanes_moved")

@@ -93,7 +93,8 @@ def settings_key(study):
     """
     keys = {"image": study.image, "samples": study.samples, "simd": study.simd, "presets": study.presets,
             "device": study.device, "stack": study.stack, "seed": study.seed, "repeats": study.repeats,
-            "step_datasets": study.step_datasets, "sample": study.sample, "code": code_digest()}
+            "step_datasets": study.step_datasets, "sample": study.sample,
+            "sample_design": study.sample_design, "samples_per_pixel": study.samples_per_pixel, "code": code_digest()}
     return hashlib.sha256(json.dumps(keys, sort_keys=True).encode()).hexdigest()[:16]
 
 

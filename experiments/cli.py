@@ -28,7 +28,8 @@ FLAGS = {
     "lane_map": "--lane-map", "loop": "--loop", "widths": "--simd", "preset": "--preset", "sample": "--sample",
     "repack": "--repack", "repack_policy": "--repack-policy", "lane_events": "--lane-events",
     "step_datasets": "--steps", "weights": "--weights", "image": "--width/--height", "structure": "--structure",
-    "rays": "--rays", "device": "--device", "profile": "--profile", "backend": "--backend",
+    "rays": "--rays", "device": "--device", "sample_design": "--sample-design",
+    "samples_per_pixel": "--samples-per-pixel", "sample_seed": "--sample-seed", "profile": "--profile", "backend": "--backend",
 }
 """The flag of each option field that the library's :class:`~accel.util.errors.OptionError` names."""
 
@@ -75,7 +76,7 @@ def _fraction(text):
     from simt.sampling import check_sample
 
     try:
-        return check_sample(float(text), name="")
+        return check_sample(float(text))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a fraction in (0, 1], got {text!r}") from None
 
@@ -182,6 +183,7 @@ def cmd_simulate(args):
     from simt.datasets import run_scratch
     from simt.options import Repacking, SimulationOptions
     from simt.run import simulate_frame
+    from simt.sampling import Sampling
 
     frame = _frame(args)
     if args.repack_policy and args.repack is None:
@@ -189,7 +191,8 @@ def cmd_simulate(args):
     repack = None if args.repack is None else Repacking(args.repack, args.repack_policy or "dwf")
     # A lane map or loop variant the user names partitions the datasets.
     named = tuple(k for k in ("lane_map", "loop") if getattr(args, k) is not None)
-    options = SimulationOptions(sorted(set(args.simd or [64])), args.preset, args.sample, repack, args.weights,
+    sampling = Sampling(args.sample, args.sample_design, args.samples_per_pixel, args.sample_seed)
+    options = SimulationOptions(sorted(set(args.simd or [64])), args.preset, sampling, repack, args.weights,
                                 args.steps, args.lane_events, named)
     options.check_frame(frame)
     check_output_dir(args.output)
@@ -433,6 +436,7 @@ def _add_simulate(sub):
     from accel.builders.trees import STRUCTURES
     from simt.presets import PRESETS
     from simt.repack import MAX_POOL, POLICIES
+    from simt.sampling import DESIGNS
     from traversal.cfg import LOOPS
     from traversal.ray_types import RAY_TYPES
 
@@ -450,8 +454,16 @@ def _add_simulate(sub):
     m.add_argument("--lane-events", help="also write lane_events and cache_trace: all, work-group numbers (0,5,9; "
                                          "8x8 tiles by default), or a rate (0.1)")
     m.add_argument("--sample", type=_fraction, default=1.0, metavar="F",
-                   help="trace and simulate a seeded random fraction F in (0, 1] of the frame's dispatch windows and "
-                        "give every ratio a 95 %% interval (default 1: the whole frame; simt/sampling.py)")
+                   help="trace and simulate a seeded fraction F in (0, 1] of the frame's rays and give every ratio a "
+                        "95 %% interval (default 1: the whole frame; simt/sampling.py)")
+    m.add_argument("--sample-design", choices=list(DESIGNS), default=DESIGNS[0],
+                   help="work-groups: runs of work-groups spread over the image and, for soft shadows and AO, every "
+                        "m-th sample of each pixel (default); windows: dispatch windows, each after a warm-up window")
+    m.add_argument("--samples-per-pixel", type=SPP, metavar="K",
+                   help="with --sample-design work-groups: the samples each drawn pixel of soft shadows and AO "
+                        "traces, a divisor of --spp (default: chosen with F)")
+    m.add_argument("--sample-seed", type=SEED, metavar="S",
+                   help="seed of the sample's draws: another sample of the same frame (default: --seed)")
     m.add_argument("--weights", help="TOML with [weights.STRUCTURE] (every ray type) or [weights.STRUCTURE.RAYS] "
                                      "tables overriding the block weights (default: the table of the preset's "
                                      "target, traversal/kernels/weights/)")

@@ -79,7 +79,7 @@ def _grid_table(study, cells, value, fmt):
 
 def _sampled(row):
     """Whether a summary row comes from a sampled frame (its ratios then have intervals)."""
-    return row.get("windows_sampled", 1) < row.get("windows", 1)
+    return row.get("units_sampled", 1) < row.get("units", 1) or row.get("samples_traced", 1) < row.get("spp", 1)
 
 
 def _figure(row, key, digits):
@@ -119,13 +119,20 @@ def _sampling(study, cells):
     rows = [c["summary"][0] for c in cells]
     if not any(_sampled(r) for r in rows):
         return []
-    n = sorted({(r["windows_sampled"], r["windows"]) for r in rows})
-    counts = ", ".join(f"{a} of {b}" for a, b in n)
-    return [f"Sampled: each frame's warps were simulated in a fraction {study.sample:g} of its dispatch windows "
-            f"({rows[0]['window_items']:,} work-items, one fill of the preset's GPU; {counts} windows), each after "
-            "a warm-up window, and every ratio is given as the estimate ± the half-width of its 95 % interval "
-            "over windows (bootstrap-t; sampling error only, see `simt/sampling.py`). Step and request counts "
-            "are those of the sampled windows; `data/windows` holds each sampled window's counts."]
+    n = sorted({(r["units_sampled"], r["units"], r["samples_traced"], r["spp"]) for r in rows})
+    counts = "; ".join(f"{a} of {b} units, {k} of {spp} samples per pixel" for a, b, k, spp in n)
+    rays = sum(r["traced_rays"] for r in rows) / max(1, sum(r["frame_rays"] for r in rows))
+    if rows[0]["sample_design"] == "windows":
+        design = (f"dispatch windows ({rows[0]['unit_items']:,} work-items, one fill of the preset's GPU), each "
+                  "after a warm-up window")
+    else:
+        design = (f"runs of work-groups ({rows[0]['unit_items']:,} work-items, drawn systematically with a random "
+                  "start) and, in frames of several samples per pixel, every m-th sample from a random start per "
+                  "run (a two-stage design)")
+    return [f"Sampled: each frame asked for a fraction {study.sample:g} of its rays, drawn as {design}: {counts}; "
+            f"{rays:.1%} of the rays traced in all. Every ratio is given as the estimate ± the half-width of its "
+            "95 % interval over units (bootstrap-t; sampling error only, see `simt/sampling.py`). Step and request "
+            "counts are those of the traced rays; `data/units` holds each sampled unit's counts."]
 
 
 def _weight_tables(cells):

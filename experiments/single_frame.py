@@ -71,10 +71,12 @@ def summary_table(rows):
     intervals."""
     first = rows[0]
     lines = [f"loop: {first['loop']}; lane map: {first['lane_map']}; weights: {first['weights']}"]
-    sampled = first["windows_sampled"] < first["windows"]
+    sampled = first["traced_rays"] < first["frame_rays"] or first["units_sampled"] < first["units"]
     if sampled:
-        lines.append(f"sampled {first['windows_sampled']} of {first['windows']} dispatch windows "
-                     f"({first['window_items']} work-items each); ± the 95 % interval")
+        unit = "dispatch windows" if first["sample_design"] == "windows" else "runs of work-groups"
+        lines.append(f"sampled {first['units_sampled']} of {first['units']} {unit} ({first['unit_items']} "
+                     f"work-items each), {first['samples_traced']} of {first['spp']} samples per pixel: "
+                     f"{first['traced_rays']:,} of {first['frame_rays']:,} rays; ± the 95 % interval")
 
     def cell(r, key, digits):
         if not sampled or key + "_ci" not in r:

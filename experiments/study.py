@@ -1,7 +1,8 @@
 """Study descriptions (TOML in ``experiments/studies/``), checked whole before anything runs.
 
 Keys (all required but ``description``, ``device``, ``stack``, ``seed``,
-``repeats``, ``step_datasets``, ``lane_maps``, ``sample`` and ``loops``): ``name``, ``scenes`` (scene specs, see
+``repeats``, ``step_datasets``, ``lane_maps``, ``sample``, ``sample_design``, ``samples_per_pixel`` and
+``loops``): ``name``, ``scenes`` (scene specs, see
 :func:`accel.scenes.description.load_scene`), ``resolutions``, ``structures``, ``rays``,
 ``samples`` (rays per pixel of soft shadows and AO), ``image`` ([width,
 height]), ``simd`` (widths), ``hardware_width`` (the width of the coherency
@@ -10,8 +11,10 @@ device name; default PoCL's CPU), ``stack``, ``seed``, ``repeats``, ``step_datas
 the per-step ``warp_steps`` dataset, which is as large as the simulation; default false), ``lane_maps``
 (which pixels share a warp, :mod:`traversal.lane_maps`: an axis of the study, every job run with each;
 default ``["morton8"]``, the first the one of the tables that do not compare lane maps), ``sample``
-(the fraction in (0, 1] of each frame's dispatch windows that is traced and simulated,
-:mod:`simt.sampling`; default 1, the whole frame), and ``loops`` (the kernels' loop variants,
+(the fraction in (0, 1] of each frame's rays that is traced and simulated, :mod:`simt.sampling`;
+default 1, the whole frame), ``sample_design`` (``work-groups``, the default, or ``windows``),
+``samples_per_pixel`` (with ``work-groups``, the samples each drawn pixel of soft shadows and AO traces;
+default: chosen with ``sample``), and ``loops``  (the kernels' loop variants,
 :data:`traversal.cfg.LOOPS`: an axis like ``lane_maps``, every job run with each; default ``["if-if"]``,
 the first the one of the tables that do not compare loops).  The single ``loop`` key of earlier studies
 is refused with a line saying to write ``loops`` instead.
@@ -28,6 +31,7 @@ from accel.builders.trees import STRUCTURES
 from accel.voxels.voxelize import check_resolution
 from simt.presets import PRESETS
 from simt.options import SimulationOptions
+from simt.sampling import Sampling
 from traversal.cfg import DEFAULT_LOOP, LOOPS
 from traversal.frame import FrameOptions
 from traversal.lane_maps import DEFAULT_LANE_MAP, LANE_MAPS
@@ -37,7 +41,8 @@ STUDIES_DIR = Path(__file__).parent / "studies"
 
 STUDY_KEYS = {"widths": "simd", "stack_size": "stack", "spp": "samples", "lane_map": "lane_maps", "loop": "loops",
               "sample": "sample", "seed": "seed", "image": "image", "preset": "presets",
-              "step_datasets": "step_datasets"}
+              "step_datasets": "step_datasets", "sample_design": "sample_design",
+              "samples_per_pixel": "samples_per_pixel"}
 """The study file's key of each field of the option objects (:class:`traversal.frame.FrameOptions`,
 :class:`simt.options.SimulationOptions`) a study makes."""
 
@@ -67,6 +72,13 @@ class Study:
     text: str
     lane_maps: tuple = (DEFAULT_LANE_MAP,)
     loops: tuple = (DEFAULT_LOOP,)
+    sample_design: str = "work-groups"
+    samples_per_pixel: int = None
+
+    @property
+    def sampling(self):
+        """The :class:`simt.sampling.Sampling` of every frame of the study."""
+        return Sampling(self.sample, self.sample_design, self.samples_per_pixel)
 
     def frame(self, job):
         """The :class:`traversal.frame.FrameOptions` of a job (:class:`experiments.cells.Job`)."""
@@ -76,7 +88,7 @@ class Study:
     def simulation(self, job, preset):
         """The :class:`simt.options.SimulationOptions` of a job with one of the study's presets; the datasets are
         partitioned by the study's axes (:attr:`experiments.cells.Job.axes`)."""
-        return SimulationOptions(self.simd, preset, self.sample, step_datasets=self.step_datasets,
+        return SimulationOptions(self.simd, preset, self.sampling, step_datasets=self.step_datasets,
                                  partition_by=job.axes)
 
 
@@ -84,10 +96,11 @@ _FIELDS = {
     "name": str, "description": str, "scenes": list, "resolutions": list, "structures": list, "rays": list,
     "samples": int, "image": list, "simd": list, "hardware_width": int, "presets": list, "device": str,
     "stack": int, "seed": int, "repeats": int, "step_datasets": bool, "lane_maps": list, "sample": (int, float),
-    "loops": list,
+    "loops": list, "sample_design": str, "samples_per_pixel": int,
 }
 _OPTIONAL = {"description": "", "device": "", "stack": 8, "seed": 0, "repeats": 3, "step_datasets": False,
-             "lane_maps": [DEFAULT_LANE_MAP], "sample": 1.0, "loops": [DEFAULT_LOOP]}
+             "lane_maps": [DEFAULT_LANE_MAP], "sample": 1.0, "loops": [DEFAULT_LOOP], "sample_design": "work-groups",
+             "samples_per_pixel": None}
 
 
 def _fail(path, field, message):
@@ -204,13 +217,15 @@ def load_study(spec, scenes=None):
         _fail(path, "loops", f"{list(loops)} names a loop variant twice; name each of {', '.join(LOOPS)} once at most")
     presets = _choices(path, "presets", data["presets"], tuple(PRESETS))
     # What the frames and their simulations check, as the runner will make them.
+    rays = _choices(path, "rays", data["rays"], RAY_TYPES)
     for preset in presets:
         for loop in loops:
-            for name in lane_maps:
+            for name, ray_type in ((m, r) for m in lane_maps for r in rays):
                 try:
-                    options = SimulationOptions(simd, preset, data["sample"], step_datasets=data["step_datasets"])
-                    options.check_frame(FrameOptions("primary", stack_size=data["stack"], loop=loop, lane_map=name,
-                                                     seed=data["seed"], image=image))
+                    sampling = Sampling(data["sample"], data["sample_design"], data["samples_per_pixel"])
+                    options = SimulationOptions(simd, preset, sampling, step_datasets=data["step_datasets"])
+                    options.check_frame(FrameOptions(ray_type, samples_for(ray_type, data["samples"]),
+                                                     data["stack"], loop, name, data["seed"], image))
                 except OptionError as err:
                     field = err.fields[0] if err.fields else None
                     _fail(path, STUDY_KEYS.get(field, field),
@@ -219,9 +234,10 @@ def load_study(spec, scenes=None):
         name=data["name"], description=data["description"], scenes=tuple(data["scenes"]),
         resolutions=tuple(sorted(data["resolutions"])), structures=_choices(path, "structures", data["structures"],
                                                                              STRUCTURES),
-        rays=_choices(path, "rays", data["rays"], RAY_TYPES), samples=data["samples"], image=image,
+        rays=rays, samples=data["samples"], image=image,
         simd=tuple(sorted(set(simd))), hardware_width=data["hardware_width"],
         presets=presets, device=data["device"], stack=data["stack"], seed=data["seed"], repeats=data["repeats"],
         step_datasets=data["step_datasets"], sample=float(data["sample"]),
         source=_source(spec, path), text=text, lane_maps=lane_maps, loops=loops,
+        sample_design=data["sample_design"], samples_per_pixel=data["samples_per_pixel"],
     )

@@ -51,10 +51,10 @@ still in progress.
     ``block`` int16, ``name``, ``doc``, ``weight`` float64 (the weights of
     the run's structure and ray type), ``ipdom`` int16, ``ipdom_name``, ``buffer`` (or null),
     ``successors`` (list of block names).
-``windows`` (per width, sampled runs only)
-    one row per sampled dispatch window (:mod:`simt.sampling`): ``window``
-    int64, ``first_lane`` int64, and the sums of :data:`simt.sampling.COUNTS`
-    over its warps' steps (``weighted_active``, ``weighted_issued``,
+``units`` (per width, sampled runs only)
+    one row per sampled unit, a run of work-groups or a dispatch window
+    (:mod:`simt.sampling`): ``unit`` int64, ``first_lane`` int64, and the
+    sums of :data:`simt.sampling.COUNTS` over its warps' steps (``weighted_active``, ``weighted_issued``,
     ``loop_active``, ``loop_issued`` float64; ``active``, ``lane_slots``,
     ``requests``, ``lines``, ``l1_hits``, ``l1_misses``, ``l2_hits``
     int64): the numerators and denominators the summary's intervals come
@@ -112,16 +112,19 @@ SUMMARY_COLUMNS = {
     "block_steps": "warp steps issued per block of the graph", "block_lanes": "active lanes over them",
     "seconds": "wall-clock seconds in all", "trace_seconds": "of them, tracing",
     "simulate_seconds": "of them, simulating (every width)", "device": "the tracing device",
-    "sample": "the fraction of dispatch windows asked for (simt.sampling)",
-    "window_items": "work-items per dispatch window (simt.sampling.window_items)",
-    "windows": "dispatch windows of the frame", "windows_sampled": "windows simulated",
-    "sampled_windows": "their indices", "traced_lanes": "work-items traced: with the warm-up windows'",
-    **{f"{m}_ci": f"95 % interval [low, high] of {m} over the sampled windows (zero width for a whole frame)"
+    "sample": "the fraction of the frame's rays asked for (simt.sampling)",
+    "sample_design": "work-groups or windows (simt.sampling.DESIGNS)",
+    "unit_items": "work-items per sampling unit: a run of work-groups, or a dispatch window",
+    "units": "units of the frame", "units_sampled": "units drawn", "sampled_units": "their indices",
+    "samples_traced": "samples each drawn pixel traced, of spp", "traced_lanes": "work-items traced: with warm-up windows'",
+    "traced_rays": "pixels of the counted units x samples_traced (a pixel without a primary hit traces none)",
+    "frame_rays": "the frame's pixels x spp",
+    **{f"{m}_ci": f"95 % interval [low, high] of {m} over the sampled units (zero width for a whole frame)"
        for m in RATIOS},
 }
 """The ``summary`` row of one width (:func:`simt.run.simulate_frame`), column by column.  A sampled run's
-counts (``steps``, ``lines``, the bytes, ``block_steps`` ...) are those of its sampled windows, and
-``occupancy`` that of the stream of traced windows, with no interval."""
+counts (``steps``, ``lines``, the bytes, ``block_steps`` ...) are those of what it traced and counted, and
+``occupancy`` that of the stream of traced units, with no interval."""
 
 REPACK_COLUMNS = {
     "repack_policy": "re-packing policy (simt.repack.POLICIES)", "repack_pool": "warps per pool",

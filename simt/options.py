@@ -19,7 +19,7 @@ from traversal.cfg import kernel_cfg, target_cfg
 
 from .presets import GpuPreset, get_preset
 from .repack import check_pool
-from .sampling import check_sample, check_sample_widths
+from .sampling import Sampling
 from .warps import check_persistent_width, check_width
 
 PARTITION_KEYS = ("lane_map", "loop")
@@ -119,13 +119,13 @@ class SimulationOptions:
     preset : simt.presets.GpuPreset
         Caches, compute units and resident warps (given by name, or as a
         preset), used at every width.
-    sample : float
-        Fraction in (0, 1] of the frame's dispatch windows traced and
-        simulated (:mod:`simt.sampling`); below 1 every width must divide the
-        window.
+    sampling : simt.sampling.Sampling
+        What of the frame is traced and simulated (given as a fraction, or as
+        a :class:`~simt.sampling.Sampling`; 1: the whole frame).
     repack : Repacking or None
         Re-pack rays (:mod:`simt.repack`); then no cache model runs, and
-        ``sample``, ``step_datasets`` and ``lane_events`` are refused.
+        ``sampling``, ``step_datasets`` and ``lane_events`` are refused
+        (re-packing moves lanes across the work-groups a sample draws).
     weights : path-like or None
         TOML overriding the block weights
         (:meth:`traversal.cfg.ControlFlowGraph.with_weights`); None: the
@@ -147,7 +147,7 @@ class SimulationOptions:
 
     widths: tuple = (64,)
     preset: GpuPreset = "gcn-w9100"
-    sample: float = 1.0
+    sampling: Sampling = 1.0
     repack: Repacking = None
     weights: Path = None
     step_datasets: bool = False
@@ -161,7 +161,8 @@ class SimulationOptions:
         if not self.widths:
             raise OptionError("{widths}: no SIMD width given")
         put(self, "preset", get_preset(self.preset))
-        put(self, "sample", check_sample(self.sample))
+        if not isinstance(self.sampling, Sampling):
+            put(self, "sampling", Sampling(self.sampling))
         if isinstance(self.lane_events, str):
             put(self, "lane_events", LaneEventSelection(self.lane_events))
         unknown = [k for k in self.partition_by if k not in PARTITION_KEYS]
@@ -171,7 +172,8 @@ class SimulationOptions:
             raise ValueError(f"batch_items {self.batch_items} is not positive")
         if self.repack is not None:
             clash = [name for name, on in (("lane_events", self.lane_events is not None),
-                                           ("step_datasets", self.step_datasets), ("sample", self.sample < 1)) if on]
+                                           ("step_datasets", self.step_datasets),
+                                           ("sample", not self.sampling.whole)) if on]
             if clash:
                 raise OptionError("{repack} runs no cache model and mixes lanes across warps: {%s} can not go "
                                   "with it" % clash[0])
@@ -189,7 +191,8 @@ class SimulationOptions:
 
     def check_frame(self, frame):
         """Refuse what does not fit ``frame``: widths that persistent threads or sampled windows can not take,
-        re-packing of persistent threads, a weights file that does not fit the loop variant's graph."""
+        re-packing of persistent threads, a sampling that does not fit the frame's samples, a weights file that
+        does not fit the loop variant's graph."""
         group = frame.lanes.group_items
         if persistent(frame.loop):
             if self.repack is not None:
@@ -197,7 +200,6 @@ class SimulationOptions:
                                   "queues: use {loop} if-if or while-while with it", value=frame.loop)
             for w in self.widths:
                 check_persistent_width(w, group, frame.loop)
-        if self.sample < 1:
-            check_sample_widths(self.widths, self.preset, group)
+        self.sampling.check_frame(frame.spp, self.widths, self.preset, group)
         self.graph(frame)
 

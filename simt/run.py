@@ -2,13 +2,14 @@
 
 One traced run feeds every requested SIMD width.  :func:`simulate_frame`
 runs in four stages: the set-up (:class:`_FrameRun`: the graph and its
-weights, the traced pass, the windows to simulate, one :class:`_WidthState`
-per width), the batch loop (:func:`_run_batches`), a summary row per width
+weights, what of the frame to trace (:class:`simt.sampling.SamplePlan`), the
+traced pass, one :class:`_WidthState` per width), the batch loop (:func:`_run_batches`), a summary row per width
 (:func:`_summary_row`; its columns: :data:`simt.datasets.SUMMARY_COLUMNS`)
 and the datasets (:func:`_write_datasets`).
 
-Work-items are traced in batches (with a sample below 1, only those of the
-sampled dispatch windows: :mod:`simt.sampling`); a batch's complete warps
+Work-items are traced in batches (in a sampled run, only those of the units
+drawn, and of their pixels only the samples drawn: :mod:`simt.sampling`);
+a batch's complete warps
 are simulated at once and the lanes of an incomplete last warp wait for the
 next batch; the cache model keeps its unfinished warps for the next batch too
 (see :mod:`simt.cache`), so memory stays bounded by the batch and the
@@ -34,7 +35,7 @@ from traversal.traces import CHUNK, LaneTraces
 from .cache import CacheModel
 from .datasets import DatasetWriter, mask_columns
 from .repack import simulate_repacked
-from .sampling import RATIOS, WindowCounts, choose_windows, n_windows, step_counts, window_items, window_ranges
+from .sampling import RATIOS, UnitCounts, step_counts
 from .warps import WarpSteps, simulate_warps
 
 LANE_COUNTS = {"samples": "sample", "interior": "interior", "leaves": "leaf", "voxels": "voxel", "pushes": "push",
@@ -83,7 +84,7 @@ class _WidthState:
     cache: CacheModel
     block_steps: np.ndarray
     block_active: np.ndarray
-    windows: WindowCounts = None
+    units: UnitCounts = None
     pending: tuple = None
     pending_first: int = 0
     steps: int = 0
@@ -92,6 +93,7 @@ class _WidthState:
     loop_active: float = 0.0
     loop_issued: float = 0.0
     active: int = 0
+    lane_slots: int = 0
     requests: int = 0
     lines: int = 0
     l1_hits: int = 0
@@ -111,8 +113,8 @@ class _FrameRun:
         the frame's structure and ray type, ``in_loop`` its traversal-loop
         blocks.
     traced : traversal.tracer.TracedPass
-    ranges : list of (first, end, counted)
-        The work-item ranges to trace (:func:`simt.sampling.window_ranges`).
+    plan : simt.sampling.SamplePlan
+        What of the frame is traced, and what counts.
     states : list of _WidthState
     writer : simt.datasets.DatasetWriter or None
     """
@@ -126,17 +128,20 @@ class _FrameRun:
         self.in_loop[list(cfg.loop_blocks())] = True
         self.tracer = tracer or Tracer(src.tree_for(structure), device)
         self.view = make_view(src.scene, src.grid_to_world, src.dims, *(frame.image or (None, None)))
-        self.traced = self.tracer.traced_pass(self.view, frame)
+        n_items = frame.lanes.work_items(self.view.width, self.view.height)
+        self.sample_seed = frame.seed if options.sampling.seed is None else options.sampling.seed
+        self.plan = plan = options.sampling.plan(n_items, frame.spp, options.widths, preset, group, self.sample_seed)
+        self.traced = self.tracer.traced_pass(self.view, frame, sample_subset=plan.stride > 1)
         self.n_items = self.traced.n_items
         if options.lane_events is not None:
             options.lane_events.check_frame(self.n_items, group)
-        self.window_items = items = window_items(preset, group)
-        self.total_windows = n_windows(self.n_items, items)
-        self.chosen = choose_windows(self.total_windows, options.sample, frame.seed)
-        self.ranges = window_ranges(self.chosen, items, self.n_items)
-        self.sampled = len(self.chosen) < self.total_windows
-        self.n_lanes = sum(end - first for first, end, counted in self.ranges if counted)
-        self.n_traced = sum(end - first for first, end, _ in self.ranges)
+        self.n_lanes = sum(end - first for first, end, counted, _ in plan.ranges if counted)
+        self.n_traced = sum(end - first for first, end, _, _ in plan.ranges)
+        self.expand = plan.expansion(cfg)
+        w, h = self.view.width, self.view.height
+        pixels = sum(int((frame.lanes.pixels(first, end - first, w, h)[:, 0] >= 0).sum())
+                     for first, end, counted, _ in plan.ranges if counted)
+        self.traced_rays, self.frame_rays = pixels * (frame.spp // plan.stride), w * h * frame.spp
         self.addr_base, self.addr_unit, self.block_bytes = memory_layout(self.tracer.tree, cfg)
         named = {"lane_map": frame.lane_map, "loop": frame.loop}
         self.writer = None if out is None else DatasetWriter(
@@ -147,8 +152,8 @@ class _FrameRun:
         per_step = self.writer is not None and options.per_step
         self.states = [_WidthState(w, CacheModel(preset, w, group, per_step), np.zeros(n_blocks, np.int64),
                                    np.zeros(n_blocks, np.int64),
-                                   WindowCounts(self.chosen, items, w, self.weight, self.in_loop)
-                                   if self.sampled else None)
+                                   UnitCounts(plan.chosen, plan.unit_items, w, self.weight, self.in_loop,
+                                              self.expand) if plan.sampled else None)
                        for w in options.widths]
         self.events = 0
         self.seconds = self.trace_seconds = self.simulate_seconds = 0.0
@@ -211,13 +216,14 @@ def _run_batches(run, progress):
     # sized by the mean length so far.
     first_batch = min(options.batch_items, EVENT_BUDGET // (4096 * run.frame.spp))
     batch, lanes_done, traced_events = max(group, first_batch // group * group), 0, 0
-    for r, (first, end, counted) in enumerate(run.ranges):
-        last_range = r == len(run.ranges) - 1
+    ranges = run.plan.ranges
+    for r, (first, end, counted, samples) in enumerate(ranges):
+        last_range = r == len(ranges) - 1
         while first < end:
             count = min(batch, end - first)
             tb = time.perf_counter()
             # At most the budget's events in the pool: a batch whose traces are longer comes back shorter.
-            traces = run.traced.run(first, count, max_chunks=EVENT_BUDGET // (CHUNK - 1) + count)
+            traces = run.traced.run(first, count, max_chunks=EVENT_BUDGET // (CHUNK - 1) + count, samples=samples)
             count = len(traces)
             run.trace_seconds += time.perf_counter() - tb
             events = int(traces.lengths.sum())
@@ -247,7 +253,7 @@ def _ratio(num, den):
 
 def _summary_row(run, st):
     """The ``summary`` row of one width (:data:`simt.datasets.SUMMARY_COLUMNS`)."""
-    frame, options, p = run.frame, run.options, run.options.preset
+    frame, options, p, plan = run.frame, run.options, run.options.preset, run.plan
     sector = p.l1.sector_bytes
     misses = st.lines - st.l1_hits
     row = {
@@ -257,7 +263,7 @@ def _summary_row(run, st):
         "lanes": run.n_lanes, "frame_lanes": run.n_items, "events": run.events, "steps": st.steps,
         "weights": run.cfg.weight_sources[(run.structure, frame.rays)],
         "efficiency": _ratio(st.weighted_active, st.weighted_issued),
-        "efficiency_unweighted": _ratio(st.active, st.steps * st.width),
+        "efficiency_unweighted": _ratio(st.active, st.lane_slots),
         "efficiency_loop": _ratio(st.loop_active, st.loop_issued),
         "memory_requests": st.requests, "lines": st.lines, "lines_per_request": _ratio(st.lines, st.requests),
         "l1_hit_rate": _ratio(st.l1_hits, st.lines),
@@ -269,9 +275,10 @@ def _summary_row(run, st):
         "block_steps": [int(n) for n in st.block_steps], "block_lanes": [int(a) for a in st.block_active],
         "seconds": run.seconds, "trace_seconds": run.trace_seconds, "simulate_seconds": run.simulate_seconds,
         "device": run.tracer.device_info.label,
-        "sample": options.sample, "window_items": run.window_items, "windows": run.total_windows,
-        "windows_sampled": len(run.chosen), "sampled_windows": [int(k) for k in run.chosen],
-        "traced_lanes": run.n_traced,
+        "sample": options.sampling.fraction, "sample_design": plan.design, "unit_items": plan.unit_items,
+        "units": plan.total_units, "units_sampled": len(plan.chosen), "sampled_units": [int(k) for k in plan.chosen],
+        "samples_traced": frame.spp // plan.stride, "traced_lanes": run.n_traced,
+        "traced_rays": run.traced_rays, "frame_rays": run.frame_rays,
     }
     if options.repack is not None:
         nan = float("nan")
@@ -279,21 +286,21 @@ def _summary_row(run, st):
                     "resident_warps_mean": nan, "occupancy": nan, "repack_policy": options.repack.policy,
                     "repack_pool": options.repack.pool_warps, "regroups": st.regroups,
                     "lanes_moved": st.lanes_moved})
-    row.update(st.windows.intervals(row, run.total_windows, frame.seed) if run.sampled else
+    row.update(st.units.intervals(row, plan.interval_units, run.sample_seed) if plan.sampled else
                {f"{m}_ci": [row[m], row[m]] for m in RATIOS})
     return row
 
 
 def _write_datasets(run, rows):
-    """The per-width ``blocks`` (and a sampled run's ``windows``), the ``cfg`` and the ``summary`` rows."""
+    """The per-width ``blocks`` (and a sampled run's ``units``), the ``cfg`` and the ``summary`` rows."""
     cfg, writer, n_blocks = run.cfg, run.writer, len(run.cfg.names)
     for st in run.states:
         eff = np.where(st.block_steps > 0, st.block_active / np.maximum(st.block_steps * st.width, 1), np.nan)
         writer.write("blocks", pa.table({
             "block": np.arange(n_blocks, dtype=np.int16), "name": list(cfg.names), "steps": st.block_steps,
             "active_lanes": st.block_active, "weight": run.weight, "efficiency": eff}), width=st.width)
-        if run.sampled:
-            writer.write("windows", pa.table(st.windows.columns()), width=st.width)
+        if run.plan.sampled:
+            writer.write("units", pa.table(st.units.columns()), width=st.width)
     ipdom = cfg.ipdom()
     names = cfg.names + ("(exit)",)
     writer.write("cfg", pa.table({
@@ -375,13 +382,15 @@ def _advance(run, st, traces, first, final):
 def _count_steps(run, st, steps):
     """Add replayed warps' steps to the width's totals and write their ``warps`` rows: all that does not depend
     on the caches, so that the cache model need not keep it.  A sampled run's warm-up windows count for nothing."""
-    if st.windows is not None:
-        steps = st.windows.count_steps(steps)
+    if st.units is not None:
+        steps = st.units.count_steps(steps)
     if len(steps) == 0:
         return
-    total = {k: v.sum() * f for k, (v, f) in step_counts(steps, st.width, run.weight, run.in_loop).items()}
+    total = {k: v.sum() * f for k, (v, f) in step_counts(steps, st.width, run.weight, run.in_loop,
+                                                         run.expand).items()}
     st.steps += len(steps)
     st.active += int(total["active"])
+    st.lane_slots += int(total["lane_slots"])
     st.weighted_active += float(total["weighted_active"])
     st.weighted_issued += float(total["weighted_issued"])
     st.loop_active += float(total["loop_active"])
@@ -411,14 +420,14 @@ def _count_hits(run, st, done):
     :class:`~simt.cache.Replayed`), also write their ``warp_steps`` and ``cache_trace`` rows.  A sampled run's
     warm-up windows count for nothing."""
     hits = done.warp_hits() if st.cache.per_step else done
-    if st.windows is not None:
-        hits = st.windows.count_hits(hits)
+    if st.units is not None:
+        hits = st.units.count_hits(hits)
     st.l1_hits += int(hits.l1.sum())
     st.l2_hits += int(hits.l2.sum())
     if not st.cache.per_step:
         return
-    if st.windows is not None:
-        keep = st.windows.sampled(done.steps.warp)[0]
+    if st.units is not None:
+        keep = st.units.sampled(done.steps.warp)[0]
         if not keep.all():
             done = done.take(keep)
     steps = done.steps

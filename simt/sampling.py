@@ -72,6 +72,7 @@ Estimator
 """
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -98,14 +99,14 @@ RATIOS = {
     "l2_hit_rate": ("l2_hits", "l1_misses"),
 }
 """The summary's ratio metrics (:func:`simt.run.simulate_frame`): numerator and denominator, counts of
-:class:`WindowCounts`."""
+:class:`UnitCounts`."""
 
 STEP_COUNTS = ("weighted_active", "weighted_issued", "active", "lane_slots", "loop_active", "loop_issued", "requests",
                "lines")
 """The counts of :data:`COUNTS` that do not depend on the caches: sums over the steps (:func:`step_counts`)."""
 
 COUNTS = STEP_COUNTS + ("l1_hits", "l1_misses", "l2_hits")
-"""What :class:`WindowCounts` sums per window: :data:`STEP_COUNTS` and the sectors that hit in L1, missed L1
+"""What :class:`UnitCounts` sums per window: :data:`STEP_COUNTS` and the sectors that hit in L1, missed L1
 (``lines - l1_hits``) and hit L2."""
 
 _WEIGHTED = {"weighted_active", "weighted_issued", "loop_active", "loop_issued"}
@@ -131,7 +132,7 @@ def window_items(preset, group_items):
 def check_sample(value):
     """``value`` as a float if it is a fraction in (0, 1]; else an :class:`OptionError` naming ``sample``."""
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 < value <= 1.0:
-        raise OptionError("{sample} {value!r}: expected a fraction of the frame's dispatch windows in (0, 1]",
+        raise OptionError("{sample} {value!r}: expected a fraction of the frame's rays in (0, 1]",
                           value=value)
     return float(value)
 
@@ -189,6 +190,153 @@ def window_ranges(windows, items, n_items):
     return ranges
 
 
+DESIGNS = ("work-groups", "windows")
+"""Sampling designs (the module docstring): runs of work-groups and per-pixel samples, or dispatch windows."""
+
+
+@dataclass(frozen=True)
+class Sampling:
+    """What a sampled run traces of a frame.
+
+    Attributes
+    ----------
+    fraction : float
+        Of the frame's rays, in (0, 1]; 1 (with ``samples_per_pixel`` None):
+        the whole frame.
+    design : {"work-groups", "windows"}
+        :data:`DESIGNS`.
+    samples_per_pixel : int or None
+        With ``work-groups``, the samples each pixel of a frame of several
+        traces (a divisor of the frame's samples per pixel); None: chosen with
+        the fraction (:func:`sample_stride`).
+    seed : int or None
+        Seed of the draws and of the intervals' resamples; None: the frame's
+        seed (so that one seed fixes a run).  Another seed draws another sample
+        of the same frame.
+    """
+
+    fraction: float = 1.0
+    design: str = "work-groups"
+    samples_per_pixel: int = None
+    seed: int = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "fraction", check_sample(self.fraction))
+        if self.design not in DESIGNS:
+            raise OptionError("{sample_design} {value!r}: use {valid}", value=self.design, valid=", ".join(DESIGNS))
+        k = self.samples_per_pixel
+        if k is not None and (isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1):
+            raise OptionError("{samples_per_pixel} {value!r}: expected a positive whole number", value=k)
+        if self.seed is not None and not 0 <= self.seed < 2**32:
+            raise OptionError("{sample_seed} {value} is outside 0..{top}", value=self.seed, top=2**32 - 1)
+        if k is not None and self.design != "work-groups":
+            raise OptionError("{samples_per_pixel} goes with {sample_design} work-groups, not {value}",
+                              value=self.design)
+
+    @property
+    def whole(self):
+        """Whether the run traces the whole frame."""
+        return self.fraction == 1.0 and self.samples_per_pixel is None
+
+    def check_frame(self, spp, widths, preset, group_items):
+        """Refuse a sampling that does not fit a frame of ``spp`` samples per pixel at ``widths``."""
+        if self.design == "windows" and not self.whole:
+            check_sample_widths(widths, preset, group_items)
+        k = self.samples_per_pixel
+        if k is not None and spp > 1 and spp % k:
+            raise OptionError("{samples_per_pixel} {value}: does not divide the frame's {spp_value} samples per "
+                              "pixel", value=k, spp_value=spp)
+
+    def plan(self, n_items, spp, widths, preset, group_items, seed):
+        """The :class:`SamplePlan` of a frame of ``n_items`` work-items and ``spp`` samples per pixel."""
+        if self.design == "windows":
+            items = window_items(preset, group_items)
+            total = n_windows(n_items, items)
+            chosen = choose_windows(total, self.fraction, seed) if not self.whole else np.arange(total)
+            ranges = [(a, b, counted, (0, 1)) for a, b, counted in window_ranges(chosen, items, n_items)]
+            return SamplePlan(self.design, items, total, chosen, ranges, 1, spp)
+        items = math.lcm(group_items, *widths)
+        total = -(-n_items // items)
+        stride = sample_stride(spp, self.fraction, self.samples_per_pixel)
+        n = min(total, max(MIN_WINDOWS, math.ceil(min(1.0, self.fraction * stride) * total)))
+        rng = np.random.default_rng([int(seed), _SALT, 2])
+        # Systematic with a random start: the drawn runs of work-groups spread evenly over the image.
+        chosen = np.floor((rng.random() + np.arange(n)) * total / n).astype(np.int64) if n < total \
+            else np.arange(total, dtype=np.int64)
+        starts = rng.integers(0, stride, n) if stride > 1 else np.zeros(n, np.int64)
+        ranges = []
+        for unit, start in zip(chosen.tolist(), starts.tolist()):
+            first, end = unit * items, min((unit + 1) * items, n_items)
+            if ranges and ranges[-1][1] == first and ranges[-1][3][0] == start:
+                ranges[-1] = (ranges[-1][0], end, True, (start, stride))
+            else:
+                ranges.append((first, end, True, (start, stride)))
+        return SamplePlan(self.design, items, total, chosen, ranges, stride, spp)
+
+
+def sample_stride(spp, fraction, samples_per_pixel=None):
+    """Every how many of a pixel's ``spp`` samples a work-groups run traces: ``spp / samples_per_pixel``, or
+    the divisor ``m`` of ``spp`` whose ``1 / m`` is nearest ``sqrt(fraction)`` (the rest of the fraction taken
+    in work-groups), no larger than ``1 / fraction``."""
+    if spp == 1:
+        return 1
+    if samples_per_pixel is not None:
+        return spp // samples_per_pixel
+    divisors = [m for m in range(1, spp + 1) if spp % m == 0 and m * fraction <= 1.0]
+    return min(divisors, key=lambda m: (abs(1.0 / m - math.sqrt(fraction)), m))
+
+
+@dataclass(frozen=True)
+class SamplePlan:
+    """What one frame's sampled run traces and counts (:meth:`Sampling.plan`).
+
+    Attributes
+    ----------
+    design : str
+    unit_items : int
+        Work-items per unit: a dispatch window, or the shortest run of whole
+        work-groups that every width divides.
+    total_units : int
+        Units of the frame.
+    chosen : (n,) int64
+        The units drawn, ascending.
+    ranges : list of (first, end, counted, (sample_first, sample_stride))
+        The work-items to trace in frame order, whether they count (not
+        where a warm-up window), and the samples their pixels trace.
+    stride : int
+        A pixel traces every ``stride``-th of its samples.
+    spp : int
+    """
+
+    design: str
+    unit_items: int
+    total_units: int
+    chosen: np.ndarray
+    ranges: list
+    stride: int
+    spp: int
+
+    @property
+    def sampled(self):
+        """Whether the plan leaves anything of the frame out."""
+        return len(self.chosen) < self.total_units or self.stride > 1
+
+    def expansion(self, cfg):
+        """Per block of ``cfg``, how many of the frame's steps a traced one stands for: the stride for the
+        blocks a lane runs per ray (:meth:`traversal.cfg.ControlFlowGraph.per_ray_blocks`), 1 for the rest; None
+        where every sample is traced."""
+        if self.stride == 1:
+            return None
+        expand = np.ones(len(cfg.names))
+        expand[list(cfg.per_ray_blocks())] = self.stride
+        return expand
+
+    @property
+    def interval_units(self):
+        """The ``total`` of :func:`ratio_interval`: the frame's units, None where the samples are drawn too."""
+        return None if self.stride > 1 else self.total_units
+
+
 def _standard_errors(estimate, y, x):
     """Linearised standard errors of ratio estimates, without the finite-population correction.
 
@@ -209,8 +357,10 @@ def ratio_interval(estimate, y, x, total, seed, level=LEVEL):
         interval is reported beside).
     y, x : (n,) array_like of float
         Numerator and denominator of each sampled window.
-    total : int
-        Windows of the frame, ``N >= n``.
+    total : int or None
+        Units of the frame, ``N >= n``; None where each unit's figures are
+        themselves sampled (a second stage), so that no finite-population
+        correction applies.
     seed : int
         Seed of the bootstrap resamples (the run's).
 
@@ -228,7 +378,8 @@ def ratio_interval(estimate, y, x, total, seed, level=LEVEL):
         return [estimate, estimate]
     if np.count_nonzero(x) < 2:
         return [math.nan, math.nan]
-    se = math.sqrt(1.0 - n / total) * float(_standard_errors(np.float64(estimate), y, x))
+    fpc = 1.0 if total is None else 1.0 - n / total
+    se = math.sqrt(fpc) * float(_standard_errors(np.float64(estimate), y, x))
     if se == 0:
         return [estimate, estimate]
     pick = np.random.default_rng([int(seed), _SALT, 1]).integers(0, n, (RESAMPLES, n))
@@ -247,9 +398,9 @@ def half_width(value, interval):
     return max(interval[1] - value, value - interval[0])
 
 
-def step_counts(steps, width, weight, in_loop):
+def step_counts(steps, width, weight, in_loop, expand=None):
     """Per step, the numbers behind each of :data:`STEP_COUNTS`: the one source of the frame's totals
-    (:func:`simt.run.simulate_frame`) and of each window's (:class:`WindowCounts`).
+    (:func:`simt.run.simulate_frame`) and of each window's (:class:`UnitCounts`).
 
     Parameters
     ----------
@@ -259,6 +410,10 @@ def step_counts(steps, width, weight, in_loop):
         Weight of each block.
     in_loop : (B,) bool
         Blocks of the traversal loop.
+    expand : (B,) float64, optional
+        Per block, how many of the frame's steps a traced one stands for
+        (:meth:`SamplePlan.expansion`): the lane counts behind the
+        efficiencies are weighed by it, the memory counts are not.
 
     Returns
     -------
@@ -268,36 +423,40 @@ def step_counts(steps, width, weight, in_loop):
         of lane slots, which are summed as weights and then scaled, 1
         otherwise).
     """
+    e = 1.0 if expand is None else expand[steps.block]
     w = weight[steps.block]
     w_loop = np.where(in_loop[steps.block], w, 0.0)
     active = steps.active.astype(np.float64)
     n_lines = np.diff(steps.line_start)
-    return {"weighted_active": (w * active, 1), "weighted_issued": (w, width), "active": (active, 1),
-            "lane_slots": (np.ones(len(steps)), width), "loop_active": (w_loop * active, 1),
-            "loop_issued": (w_loop, width), "requests": (n_lines > 0, 1), "lines": (n_lines, 1)}
+    return {"weighted_active": (w * active * e, 1), "weighted_issued": (w * e, width), "active": (active * e, 1),
+            "lane_slots": (np.ones(len(steps)) * e, width), "loop_active": (w_loop * active * e, 1),
+            "loop_issued": (w_loop * e, width), "requests": (n_lines > 0, 1), "lines": (n_lines, 1)}
 
 
-class WindowCounts:
-    """Per sampled window, the sums behind the summary's ratios at one width.
+class UnitCounts:
+    """Per sampled unit (a dispatch window, or a run of work-groups), the sums behind the summary's ratios at
+    one width.
 
     The same sums as the totals :func:`simt.run.simulate_frame` keeps
     (``efficiency`` is ``weighted_active / weighted_issued`` of each; both
     from :func:`step_counts` and the cache model's hits per warp), split by
-    the window of each warp.  Steps are counted as the warps are replayed
+    the unit of each warp.  Steps are counted as the warps are replayed
     (:meth:`count_steps`), hits as the cache model finishes them
     (:meth:`count_hits`).
 
     Parameters
     ----------
-    windows : (n,) int64
-        The sampled windows, ascending.
+    units : (n,) int64
+        The sampled units, ascending.
     items : int
-        Work-items per window (:func:`window_items`).
+        Work-items per unit (:attr:`SamplePlan.unit_items`).
     width : int
     weight : (B,) float64
         Weight of each block.
     in_loop : (B,) bool
         Blocks of the traversal loop.
+    expand : (B,) float64, optional
+        :meth:`SamplePlan.expansion`.
 
     Attributes
     ----------
@@ -309,30 +468,30 @@ class WindowCounts:
         ``l1_misses``, ``l2_hits``.
     """
 
-    def __init__(self, windows, items, width, weight, in_loop):
-        self.windows, self.items, self.width = np.asarray(windows, np.int64), int(items), int(width)
-        self.weight, self.in_loop = weight, in_loop
-        self._sums = {k: np.zeros(len(self.windows)) for k in STEP_COUNTS + ("l1_hits", "l2_hits")}
+    def __init__(self, units, items, width, weight, in_loop, expand=None):
+        self.units, self.items, self.width = np.asarray(units, np.int64), int(items), int(width)
+        self.weight, self.in_loop, self.expand = weight, in_loop, expand
+        self._sums = {k: np.zeros(len(self.units)) for k in STEP_COUNTS + ("l1_hits", "l2_hits")}
 
     @property
     def sums(self):
         return {**self._sums, "l1_misses": self._sums["lines"] - self._sums["l1_hits"]}
 
     def sampled(self, warp):
-        """Which of the warps ``warp`` (int array) lie in sampled windows, and each one's index among them.
+        """Which of the warps ``warp`` (int array) lie in sampled units, and each one's index among them.
 
         Returns
         -------
         keep : bool array, the shape of ``warp``
         slot : int64 array, the shape of ``warp``
-            Index in :attr:`windows` (meaningless where not ``keep``).
+            Index in :attr:`units` (meaningless where not ``keep``).
         """
-        window = warp * self.width // self.items
-        slot = np.minimum(np.searchsorted(self.windows, window), len(self.windows) - 1)
-        return self.windows[slot] == window, slot
+        unit = warp * self.width // self.items
+        slot = np.minimum(np.searchsorted(self.units, unit), len(self.units) - 1)
+        return self.units[slot] == unit, slot
 
     def count_steps(self, steps):
-        """Count the steps of replayed warps; return those of sampled windows.
+        """Count the steps of replayed warps; return those of sampled units.
 
         Parameters
         ----------
@@ -347,27 +506,28 @@ class WindowCounts:
         if not keep.all():
             steps, slot = steps.take(keep), slot[keep]
         if len(steps):
-            n = len(self.windows)
-            for k, (v, f) in step_counts(steps, self.width, self.weight, self.in_loop).items():
+            n = len(self.units)
+            for k, (v, f) in step_counts(steps, self.width, self.weight, self.in_loop, self.expand).items():
                 self._sums[k] += np.bincount(slot, weights=v, minlength=n) * f
         return steps
 
     def count_hits(self, hits):
         """Count the hits of the warps the cache model finished (a :class:`simt.cache.WarpHits`); return
-        those of sampled windows."""
+        those of sampled units."""
         keep, slot = self.sampled(hits.warp)
-        n = len(self.windows)
+        n = len(self.units)
         for k, v in (("l1_hits", hits.l1), ("l2_hits", hits.l2)):
             self._sums[k] += np.bincount(slot[keep], weights=v[keep], minlength=n)
         return WarpHits(hits.warp[keep], hits.l1[keep], hits.l2[keep])
 
     def columns(self):
-        """The ``windows`` dataset's columns (:mod:`simt.datasets`): ``window``, ``first_lane`` and :data:`COUNTS`."""
+        """The ``units`` dataset's columns (:mod:`simt.datasets`): ``unit``, ``first_lane`` and :data:`COUNTS`."""
         sums = self.sums
-        return {"window": self.windows, "first_lane": self.windows * self.items,
+        return {"unit": self.units, "first_lane": self.units * self.items,
                 **{k: sums[k] if k in _WEIGHTED else sums[k].astype(np.int64) for k in COUNTS}}
 
     def intervals(self, row, total, seed):
-        """``{metric}_ci`` of every :data:`RATIOS` metric of a summary ``row`` over a frame of ``total`` windows."""
+        """``{metric}_ci`` of every :data:`RATIOS` metric of a summary ``row`` over a frame of ``total`` units
+        (None: a sample whose second stage is drawn too, so no finite-population correction)."""
         sums = self.sums
         return {f"{m}_ci": ratio_interval(row[m], sums[y], sums[x], total, seed) for m, (y, x) in RATIOS.items()}

@@ -1,4 +1,5 @@
-"""Sampled simulation (simt.sampling): the windows it traces, its counts, and the coverage of its intervals."""
+"""Sampled simulation by dispatch windows (simt.sampling): the windows it traces, its counts, and the coverage of
+its intervals (tests/test_work_group_sampling.py: the work-groups design)."""
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -130,15 +131,16 @@ def test_a_sampled_run_equals_the_frame_restricted_to_its_windows(room, tmp_path
     launched = []
     run = TracedPass.run
 
-    def recording(self, first, count, pool_chunks=None, max_chunks=None):
-        traces = run(self, first, count, pool_chunks, max_chunks)
+    def recording(self, first, count, pool_chunks=None, max_chunks=None, samples=(0, 1)):
+        traces = run(self, first, count, pool_chunks, max_chunks, samples)
         launched.append((first, len(traces)))
         return traces
 
     monkeypatch.setattr(TracedPass, "run", recording)
     tracer, traced = _frame(room, structure, rays, image, spp, seed)
     rows = simulate(room, structure, rays, widths, preset=TINY, out=tmp_path, spp=spp, image=image,
-                          tracer=tracer, seed=seed, sample=0.2, batch_items=192, step_datasets=True)
+                          tracer=tracer, seed=seed, sample=0.2, sample_design="windows", batch_items=192,
+                          step_datasets=True)
     items = window_items(TINY, GROUP)
     total = n_windows(traced.n_items, items)
     chosen = choose_windows(total, 0.2, seed)
@@ -159,8 +161,8 @@ def test_a_sampled_run_equals_the_frame_restricted_to_its_windows(room, tmp_path
     weight = cfg.weights_for(structure, rays)
     for row in rows:
         w = row["width"]
-        assert row["sampled_windows"] == chosen.tolist()
-        assert (row["windows"], row["windows_sampled"], row["lanes"]) == (total, 6, len(window_lanes))
+        assert row["sampled_units"] == chosen.tolist()
+        assert (row["units"], row["units_sampled"], row["lanes"]) == (total, 6, len(window_lanes))
         assert row["traced_lanes"] == len(lanes_of(run_windows)) and row["events"] == lengths[window_lanes].sum()
         # The reference: the chosen windows and their warm-up windows, each in one piece, one after another
         # through one cache model; the warm-up windows' steps left out.
@@ -183,8 +185,8 @@ def test_a_sampled_run_equals_the_frame_restricted_to_its_windows(room, tmp_path
         assert row["efficiency"] == pytest.approx((wt * s.active).sum() / (wt.sum() * w), rel=1e-12)
         assert row["l1_hit_rate"] == l1 / n_lines.sum()
         # The windows dataset splits the same counts by window.
-        table = pq.read_table(next(tmp_path.glob(f"windows/**/width={w}")))
-        assert table.column("window").to_pylist() == chosen.tolist()
+        table = pq.read_table(next(tmp_path.glob(f"units/**/width={w}")))
+        assert table.column("unit").to_pylist() == chosen.tolist()
         for name, total_ in [("lines", n_lines.sum()), ("l1_hits", l1), ("l2_hits", l2), ("active", s.active.sum())]:
             assert table.column(name).to_numpy().sum() == total_
         assert table.column("weighted_active").to_numpy().sum() == pytest.approx((wt * s.active).sum(), rel=1e-12)
@@ -206,16 +208,16 @@ def test_a_sampled_persistent_frame_counts_the_steps_of_its_windows_in_the_full_
     kw = dict(preset=TINY, spp=spp, image=image, tracer=tracer, seed=seed, loop=loop, lane_map=lane_map,
               batch_items=512)
     full = simulate(room, structure, rays, widths, out=tmp_path, step_datasets=True, **kw)
-    sampled = simulate(room, structure, rays, widths, sample=0.5, **kw)
+    sampled = simulate(room, structure, rays, widths, sample=0.5, sample_design="windows", **kw)
     steps = pq.read_table(tmp_path / "warp_steps", columns=["width", "warp", "block", "active"])
     steps = {k: steps.column(k).to_numpy() for k in ("width", "warp", "block", "active")}
     n_blocks = len(full[0]["block_steps"])
     fetch, sample = (target_cfg(TINY.target, loop).block(b) for b in ("fetch", "sample"))
     for row, whole in zip(sampled, full):
         w = row["width"]
-        items = row["window_items"]
-        assert row["windows_sampled"] < row["windows"] == whole["windows"]
-        mine = (steps["width"] == w) & np.isin(steps["warp"] * w // items, row["sampled_windows"])
+        items = row["unit_items"]
+        assert row["units_sampled"] < row["units"] == whole["units"]
+        mine = (steps["width"] == w) & np.isin(steps["warp"] * w // items, row["sampled_units"])
         assert row["block_steps"] == np.bincount(steps["block"][mine], minlength=n_blocks).tolist()
         assert row["block_lanes"] == np.bincount(steps["block"][mine], weights=steps["active"][mine],
                                                  minlength=n_blocks).tolist()
@@ -231,17 +233,18 @@ def test_a_frame_without_per_step_datasets_gives_the_figures_and_warps_of_one_wi
     # the rest is counted as warps are replayed: every figure must come out as with each step's results.
     structure, rays, spp, image, widths = "kd", "soft", 2, (96, 64), [8, 32, 64]
     tracer = Tracer(build_tree(room.grid, structure))
-    kw = dict(preset=preset, spp=spp, image=image, tracer=tracer, seed=2, sample=sample, batch_items=320)
+    kw = dict(preset=preset, spp=spp, image=image, tracer=tracer, seed=2, sample=sample, sample_design="windows",
+              batch_items=320)
     full = simulate(room, structure, rays, widths, out=tmp_path / "full", step_datasets=True, **kw)
     lean = simulate(room, structure, rays, widths, out=tmp_path / "lean", **kw)
-    assert 0 < full[0]["l1_hit_rate"] < 1 and (sample == 1 or full[0]["windows_sampled"] < full[0]["windows"])
+    assert 0 < full[0]["l1_hit_rate"] < 1 and (sample == 1 or full[0]["units_sampled"] < full[0]["units"])
     timing = {"seconds", "trace_seconds", "simulate_seconds"}
     for a, b in zip(full, lean):
         # (nan equal to nan: the efficiency of a block never issued)
         np.testing.assert_equal({k: v for k, v in b.items() if k not in timing},
                                 {k: v for k, v in a.items() if k not in timing})
     assert not (tmp_path / "lean" / "warp_steps").exists()
-    for name in ("warps", "blocks") + (("windows",) if sample < 1 else ()):
+    for name in ("warps", "blocks") + (("units",) if sample < 1 else ()):
         for w in widths:
             got, want = (pq.read_table(next((tmp_path / run / name).glob(f"**/width={w}"))) for run in ("lean", "full"))
             np.testing.assert_equal(got.to_pydict(), want.to_pydict(), err_msg=f"{name} at {w}")
@@ -264,7 +267,8 @@ def test_the_frame_efficiency_lies_in_95_percent_of_the_intervals_at_one_tenth(r
                                                    tracer=tracer)}
     weight = target_cfg(TINY.target).weights_for(structure, rays)
     sampled = {s: {r["width"]: r for r in simulate(room, structure, rays, widths, preset=TINY, image=image,
-                                                         tracer=tracer, seed=s, sample=fraction)}
+                                                         tracer=tracer, seed=s, sample=fraction,
+                                                         sample_design="windows")}
                for s in (1, 2)}
     for w in widths:
         s = _steps(tracer, traces, w, 0)
@@ -279,7 +283,7 @@ def test_the_frame_efficiency_lies_in_95_percent_of_the_intervals_at_one_tenth(r
             # Real sampled runs agree with the estimator applied to their windows.
             for seed, rows in sampled.items():
                 j = choose_windows(total, fraction, seed)
-                assert rows[w]["sampled_windows"] == j.tolist()
+                assert rows[w]["sampled_units"] == j.tolist()
                 r = y[j].sum() / x[j].sum()
                 assert rows[w][metric] == pytest.approx(r, rel=1e-12)
                 assert rows[w][f"{metric}_ci"] == pytest.approx(ratio_interval(r, y[j], x[j], total, seed),
@@ -301,11 +305,12 @@ def test_simulate_prints_the_intervals_of_a_sampled_frame(tmp_path, capsys, monk
     monkeypatch.setitem(PRESETS, "tiny", TINY)
     out = tmp_path / "sim"
     assert main(["simulate", "builtin:room", "--res", "32", "--structure", "bvh", "--rays", "primary", "--width",
-                 "160", "--height", "96", "--simd", "32", "--preset", "tiny", "--sample", "0.2", "--quiet",
+                 "160", "--height", "96", "--simd", "32", "--preset", "tiny", "--sample", "0.2",
+                 "--sample-design", "windows", "--quiet",
                  "-o", str(out)]) == 0
     printed = capsys.readouterr().out
     row = pq.read_table(out / "summary").to_pylist()[0]
-    assert (row["windows_sampled"], row["windows"], row["sample"]) == (6, 30, 0.2)
+    assert (row["units_sampled"], row["units"], row["sample"]) == (6, 30, 0.2)
     assert "sampled 6 of 30 dispatch windows" in printed
     lo, hi = row["efficiency_ci"]
     assert f"{row['efficiency']:.3f}±{max(hi - row['efficiency'], row['efficiency'] - lo):.3f}" in printed

@@ -63,10 +63,15 @@ def test_shipped_studies_are_valid():
     ('lane_maps = ["morton8", "hilbert"]', "lane_maps: unknown 'hilbert'; choose from morton8, rows8, wg16, scanline"),
     ('lane_maps = ["wg16", "wg16"]', "lane_maps: .* names a lane map twice"),
     ('lane_maps = []', "lane_maps: expected a non-empty list"),
-    ('sample = 0', "sample: 0: expected a fraction of the frame's dispatch windows in \\(0, 1\\]"),
+    ('sample = 0', "sample: 0: expected a fraction of the frame's rays in \\(0, 1\\]"),
     ('sample = 1.5', "sample: 1.5: expected a fraction"),
     ('sample = "all"', "sample: expected a number, got str 'all'"),
-    ('sample = 0.5\nsimd = [8, 48, 64]', "simd: SIMD width 48 does not divide the 112640 work-items"),
+    ('sample = 0.5\nsample_design = "windows"\nsimd = [8, 48, 64]',
+     "simd: SIMD width 48 does not divide the 112640 work-items"),
+    ('sample_design = "pixels"', "sample_design: 'pixels': use work-groups, windows"),
+    ('sample = 0.5\nsamples_per_pixel = 3', "samples_per_pixel: 3: does not divide the frame's 2 samples per pixel"),
+    ('sample_design = "windows"\nsamples_per_pixel = 1',
+     "samples_per_pixel: goes with sample_design work-groups, not windows"),
 ])
 def test_a_bad_study_is_rejected_before_anything_runs(tmp_path, change, message):
     keys = [line.split(" =")[0] for line in change.splitlines()]
@@ -410,16 +415,16 @@ def test_a_sampled_study_prints_intervals_and_keys_its_cells_by_the_fraction(tmp
     text = TINY.replace('structures = ["bvh", "octree"]', 'structures = ["bvh"]').replace(
         'rays = ["primary", "ao"]', 'rays = ["primary"]').replace("image = [32, 16]", "image = [1024, 704]").replace(
         "simd = [8, 64]", "simd = [64]")
-    study = load_study(str(write(tmp_path, text + "sample = 0.5\n")))
+    study = load_study(str(write(tmp_path, text + 'sample = 0.5\nsample_design = "windows"\n')))
     assert study.sample == 0.5 and settings_key(study) != settings_key(load_study(str(write(tmp_path, text))))
     out = tmp_path / "out"
     run_study(study, out, quiet=True)
     (job,) = study_jobs(study)
     row = json.loads(cell_path(out, job, 64).read_text())["summary"][0]
-    assert (row["sample"], row["windows_sampled"], row["windows"]) == (0.5, 5, 7)
+    assert (row["sample"], row["units_sampled"], row["units"]) == (0.5, 5, 7)
     lo, hi = row["efficiency_ci"]
     assert lo < row["efficiency"] < hi
     report = (out / "REPORT.md").read_text()
     assert f"{row['efficiency']:.3f} ± {half_width(row['efficiency'], row['efficiency_ci']):.3f} / " in report
     assert f"{row['l1_hit_rate']:.2f} ± {half_width(row['l1_hit_rate'], row['l1_hit_rate_ci']):.2f} / " in report
-    assert "5 of 7 windows" in report
+    assert "5 of 7 units" in report and "dispatch windows" in report

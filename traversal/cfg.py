@@ -153,6 +153,21 @@ class ControlFlowGraph:
         before = set().union(*(_reach(pred, [p], avoid) for p in pred[h]))
         return tuple(sorted(int(b) for b in after & before | {h}))
 
+    def per_ray_blocks(self):
+        """Ids of the blocks a lane runs for each ray it traces, sorted: those on a cycle through ``sample``.
+
+        The rest (the entry and the exit) a lane runs once, whatever its rays:
+        a run that traces every m-th sample of each pixel
+        (:mod:`simt.sampling`) weighs these blocks' steps m times.
+        """
+        n = len(self.names)
+        h = self.block("sample")
+        succ = [set(np.nonzero(self.edges[b, :n])[0]) for b in range(n)]
+        pred = [set(np.nonzero(self.edges[:n, b])[0]) for b in range(n)]
+        after = set().union(*(_reach(succ, [s], set()) for s in succ[h]))
+        before = set().union(*(_reach(pred, [p], set()) for p in pred[h]))
+        return tuple(sorted(int(b) for b in after & before | {h}))
+
     def weights_for(self, structure, rays):
         """The weights of the blocks a ray type runs through a structure.
 

@@ -304,7 +304,9 @@ class CudaTracer(Tracer):
     def _finish(self):
         self._call("cuCtxSynchronize")
 
-    def _run(self, kernel, args, n, repeats, group):
+    def _run(self, kernel, args, n, repeats, group, first=0):
+        if first:
+            raise NotImplementedError("CUDA launches start at work-item 0: run partial frames on OpenCL (PoCL)")
         if n % group:
             raise ValueError(f"{n} work-items is not a whole number of work-groups of {group}")
         values, pointers = pack_args(kernel.params, args)

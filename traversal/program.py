@@ -81,6 +81,11 @@ class KernelOptions:
     probe : {None, "nv", "amd", "ballot"}
         Count hardware active lanes per block (``VX_PROBE_NV``, ``VX_PROBE_AMD``,
         ``VX_PROBE_BALLOT``; see :mod:`traversal.probes`).
+    sample_subset : bool
+        Trace a subset of each pixel's samples (``VX_SAMPLE_SUBSET``): the
+        secondary kernel takes the first and stride of the samples it traces
+        (a sampled run's build, :mod:`simt.sampling`); without it, all of
+        them, in code that does not change.
     mark : bool
         Put an assembly marker naming its block at every instrumentation
         point (``VX_MARK``), for reading the compiled code per block; never run.
@@ -101,6 +106,7 @@ class KernelOptions:
     store_rays: bool = False
     trace: bool = False
     probe: str = None
+    sample_subset: bool = False
     mark: bool = False
     loop: str = DEFAULT_LOOP
     lane_map: str = lane_maps.DEFAULT_LANE_MAP
@@ -110,6 +116,8 @@ class KernelOptions:
         check_kernel_settings(self.rays, self.stack_size, self.spp, self.loop, self.lane_map)
         if self.probe not in (None, "nv", "amd", "ballot"):
             raise ValueError(f"unknown probe {self.probe!r}")
+        if self.sample_subset and self.rays == "primary":
+            raise ValueError("primary rays have no samples to take a subset of")
         if sum(map(bool, (self.probe, self.trace, self.mark))) > 1:
             raise ValueError("a kernel is built with at most one of a trace, a probe and markers")
 
@@ -126,6 +134,8 @@ class KernelOptions:
             out.append("-DVX_STORE_RAYS")
         if self.trace:
             out.append("-DVX_TRACE")
+        if self.sample_subset:
+            out.append("-DVX_SAMPLE_SUBSET")
         if self.probe:
             out.append(f"-DVX_PROBE_{self.probe.upper()}")
         if self.mark:

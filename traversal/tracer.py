@@ -148,11 +148,12 @@ class Tracer:
     def _finish(self):
         self.queue.finish()
 
-    def _run(self, kernel, args, n, repeats, group):
-        """Launch ``n`` work-items in work-groups of ``group``, ``repeats`` timed runs after a warm-up."""
+    def _run(self, kernel, args, n, repeats, group, first=0):
+        """Launch ``n`` work-items from ``first`` on in work-groups of ``group``, ``repeats`` timed runs after a
+        warm-up."""
         times = []
         for i in range(repeats + 1):
-            event = kernel(self.queue, (n,), (group,), *args)
+            event = kernel(self.queue, (n,), (group,), *args, global_offset=(first,))
             event.wait()
             if i:
                 times.append((event.profile.end - event.profile.start) * 1e-9)
@@ -239,13 +240,12 @@ class Tracer:
         self._finish()
         return hist
 
-    def traced_pass(self, view, frame):
+    def traced_pass(self, view, frame, sample_subset=False):
         """The measured pass of ``frame`` (:class:`traversal.frame.FrameOptions`) built with ``VX_TRACE``, ready
-        to run over work-item ranges.
-
-        For secondary rays, pass 1 runs here, once, untraced.
+        to run over work-item ranges (:meth:`TracedPass.run`); with ``sample_subset``, built to trace a subset of
+        each pixel's samples.
         """
-        return TracedPass(self, view, frame)
+        return TracedPass(self, view, frame, sample_subset)
 
     def trace(self, view, frame, repeats=1, counters=False, store_rays=False):
         """Trace one frame over the image.
@@ -303,10 +303,10 @@ class TracedPass:
     lane_map : traversal.lane_maps.LaneMap
     """
 
-    def __init__(self, tracer, view, frame):
+    def __init__(self, tracer, view, frame, sample_subset=False):
         self.tracer = tracer
         self._chunks_per_lane = 4.0
-        self._frame = _Frame(tracer, view, frame, trace=True)
+        self._frame = _Frame(tracer, view, frame, whole_first_pass=False, trace=True, sample_subset=sample_subset)
         self.options = self._frame.options
         self.lane_map = self.options.lanes
         self.n_items = self._frame.n_items
@@ -317,8 +317,13 @@ class TracedPass:
         self._frame.fetch()
         return self._frame.v, self._frame.t
 
-    def run(self, first, count, pool_chunks=None, max_chunks=None):
+    def run(self, first, count, pool_chunks=None, max_chunks=None, samples=(0, 1)):
         """Trace work-items ``first .. first+count`` (multiples of the lane map's work-group size), or fewer.
+
+        For secondary rays pass 1 runs first over the same work-items, and
+        ``samples = (first, stride)`` picks the samples each pixel traces:
+        ``first, first + stride, ...`` below the frame's samples per pixel,
+        each with the direction it has in the whole frame ((0, 1): all).
 
         The pool has ``pool_chunks`` chunks (default: as many as the chunks
         per lane of the batches so far ask for); a batch that runs out of
@@ -344,6 +349,13 @@ class TracedPass:
             raise ValueError(f"batches must cover whole work-groups of {group} work-items")
         pool = t._trace_pool
         pool.unmap()
+        if self._frame.v is not None:
+            self._frame.first_pass(first, count)
+        k = self._frame.samples_arg
+        if k is not None:
+            self._args[k:k + 2] = np.uint32(samples[0]), np.uint32(samples[1])
+        elif tuple(samples) != (0, 1):
+            raise ValueError("a subset of the samples needs a sample_subset build (TracedPass of such a frame)")
         want = pool_chunks or count + int(count * self._chunks_per_lane * 1.25) + group
         want = max(want, count) if max_chunks is None else max(min(want, max_chunks), count)
         while True:
@@ -418,7 +430,7 @@ class _Frame:
     fills.
     """
 
-    def __init__(self, tracer, view, frame, **build):
+    def __init__(self, tracer, view, frame, whole_first_pass=True, **build):
         w, h = view.width, view.height
         self.tracer = tracer
         self.options = options = frame.kernel(tracer.tree.structure, **build)
@@ -429,20 +441,32 @@ class _Frame:
         self.pv, self._d_pv = tracer._buffer((w * h, 4), np.int32)
         self.pt, self._d_pt = tracer._buffer(w * h, np.float32)
         primary = tracer._scene + cam + [self._d_pv, self._d_pt]
-        self.v = self.t = None
+        self.v = self.t = self.samples_arg = None
         if options.rays == "primary":
             self.kernel, self.args = tracer._kernel(options, "vx_primary"), primary
             return
         # Pass 1 without the build switches or the loop variant of the measured pass: they belong to pass 2.
         plain = replace(frame, loop=None).kernel(options.structure)
-        tracer._run(tracer._kernel(plain, "vx_primary"), primary, self.n_items, 0, self.group)
+        self._first_pass = tracer._kernel(plain, "vx_primary"), primary
+        if whole_first_pass:
+            self.first_pass(0, self.n_items)
         slots = w * h * options.spp
         self.v, self._d_v = tracer._buffer((slots, 4), np.int32)
         self.t, self._d_t = tracer._buffer(slots, np.float32)
         light = view.area_corner if options.rays == "soft" else view.light
         self.kernel = tracer._kernel(options, "vx_secondary")
         self.args = primary + [_float4(light), _float4(view.area_u), _float4(view.area_v), np.float32(view.ao_length),
-                               np.uint32(frame.seed), self._d_v, self._d_t]
+                               np.uint32(frame.seed)]
+        # The samples a subset build traces (all: from 0 in steps of 1), set per batch by TracedPass.run.
+        self.samples_arg = len(self.args) if options.sample_subset else None
+        self.args += [np.uint32(0), np.uint32(1)] if options.sample_subset else []
+        self.args += [self._d_v, self._d_t]
+
+    def first_pass(self, first, count):
+        """Run pass 1 (untraced) over work-items ``first .. first+count``: the primary hits the secondary rays
+        of those work-items' pixels start from."""
+        kernel, args = self._first_pass
+        self.tracer._run(kernel, args, count, 0, self.group, first)
 
     def run(self, args, repeats):
         """Launch the measured pass over the whole frame with ``args``; its timed runs' seconds."""

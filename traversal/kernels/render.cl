@@ -15,7 +15,9 @@
  * Outputs, per pixel p = y * width + x, and sample s:
  *   primary:   voxel[p] = (x, y, z, face) or (-1, 0, 0, -1); t[p]
  *   secondary: voxel[p * VX_SPP + s] = (x, y, z, traced) with x = -1 on a
- *              miss; traced = 0 where the pixel had no primary hit; t[...]
+ *              miss; traced = 0 where the pixel had no primary hit, or
+ *              where a sampled run's build (VX_SAMPLE_SUBSET) does not
+ *              trace sample s; t[...]
  * face = 2 * axis + 1 if the entered face looks towards -axis, 2 * axis if
  * towards +axis. */
 
@@ -293,6 +295,21 @@ __kernel void vx_trace_rays(__global const uint *nodes, __global const ushort *l
 }
 
 #ifdef VX_RAYS
+/* With VX_SAMPLE_SUBSET (a sampled run's build), a pixel traces its samples sample_first, sample_first +
+ * sample_stride, ... below VX_SPP, each with the direction it has in the whole frame; without, all of them,
+ * compiled as they always were. */
+#ifdef VX_SAMPLE_SUBSET
+#define VX_SUBSET_ARGS , uint sample_first, uint sample_stride
+#define VX_SUBSET_FIRST ((int)sample_first)
+#define VX_SUBSET_STRIDE ((int)sample_stride)
+#define VX_SUBSET_COUNT (((uint)VX_SPP - sample_first + sample_stride - 1u) / sample_stride)
+#else
+#define VX_SUBSET_ARGS
+#define VX_SUBSET_FIRST 0
+#define VX_SUBSET_STRIDE 1
+#define VX_SUBSET_COUNT ((uint)VX_SPP)
+#endif
+
 /* Sample s of pixel p, a secondary ray from origin, off the hit face (axis, sign). */
 inline VxRay vx_secondary_ray(float3 origin, int axis, float sign, int s, size_t p, float4 light, float4 edge_u,
                               float4 edge_v, float ao_length, uint seed)
@@ -309,7 +326,7 @@ inline VxRay vx_secondary_ray(float3 origin, int axis, float sign, int s, size_t
 }
 
 __kernel void vx_secondary(VX_SCENE_ARGS, __global const int4 *prim_voxel, __global const float *prim_t,
-                           float4 light, float4 edge_u, float4 edge_v, float ao_length, uint seed,
+                           float4 light, float4 edge_u, float4 edge_v, float ao_length, uint seed VX_SUBSET_ARGS,
                            __global int4 *out_voxel, __global float *out_t VX_RAY_ARGS VX_COUNTER_ARGS VX_TRACE_ARGS)
 {
     size_t gid = get_global_id(0);
@@ -346,17 +363,17 @@ __kernel void vx_secondary(VX_SCENE_ARGS, __global const int4 *prim_voxel, __glo
     uint n = queue[0];
 #define VX_MAKE(k) \
     uint item = (k) % n; \
-    int face = as_int(item_origin[item].w), s = (int)((k) / n); \
+    int face = as_int(item_origin[item].w), s = VX_SUBSET_FIRST + (int)((k) / n) * VX_SUBSET_STRIDE; \
     slot = items[item] * VX_SPP + s; \
     r = vx_secondary_ray(item_origin[item].xyz, face >> 1, (face & 1) ? -1.0f : 1.0f, s, items[item], light, \
                          edge_u, edge_v, ao_length, seed); \
     VX_STORE_RAY(slot, r)
 #define VX_STORE() VX_STORE_RESULT(slot, best, 1)
-    VX_PERSISTENT_LOOP(n * VX_SPP, VX_MAKE, VX_STORE);
+    VX_PERSISTENT_LOOP(n * VX_SUBSET_COUNT, VX_MAKE, VX_STORE);
 #undef VX_MAKE
 #undef VX_STORE
 #else
-        for (int s = 0; s < VX_SPP; ++s) {
+        for (int s = VX_SUBSET_FIRST; s < VX_SPP; s += VX_SUBSET_STRIDE) {
             VX_EVENT(VX_BLOCK_SAMPLE);
             VxRay r = vx_secondary_ray(origin, axis, sign, s, p, light, edge_u, edge_v, ao_length, seed);
             size_t slot = p * VX_SPP + s;

@@ -1,0 +1,186 @@
+"""Sampling by work-groups and sample indices (simt.sampling, the "work-groups" design): what it launches, that
+each sample it traces is the full frame's, that taking every sample is the full frame, and the coverage of its
+two-stage intervals, counted over seeds."""
+
+import numpy as np
+import pytest
+
+from accel.builders.trees import build_tree
+from accel.util.errors import OptionError
+from experiments.scene_input import resolve_scene
+from simt.options import SimulationOptions
+from simt.presets import get_preset
+from simt.run import memory_layout
+from simt.sampling import Sampling, UnitCounts, ratio_interval, sample_stride
+from simt.warps import simulate_warps
+from traversal.camera import make_view
+from traversal.cfg import target_cfg
+from traversal.frame import FrameOptions
+from traversal.tracer import TracedPass, Tracer
+from frames import simulate
+
+PRESET = get_preset("gcn-w9100")
+
+
+@pytest.fixture(scope="module")
+def room():
+    return resolve_scene("builtin:room", 64)
+
+
+def _view(room, image):
+    return make_view(room.scene, room.grid.grid_to_world, room.grid.dims, *image)
+
+
+def _whole(traced, samples=(0, 1)):
+    traces = traced.run(0, traced.n_items, samples=samples).compact()[0]
+    return traces, traced.results()
+
+
+@pytest.mark.parametrize("loop", ["if-if", "persistent"])
+def test_a_subset_build_taking_every_sample_traces_the_full_frame_event_for_event(room, loop):
+    tracer = Tracer(build_tree(room.grid, "kd"))
+    view, frame = _view(room, (40, 24)), FrameOptions("ao", 4, loop=loop, seed=3)
+    (plain, (v, t)), (subset, (sv, st)) = (_whole(tracer.traced_pass(view, frame, sample_subset=k)) for k in (0, 1))
+    np.testing.assert_array_equal(subset.pool, plain.pool)
+    np.testing.assert_array_equal(subset.lengths, plain.lengths)
+    np.testing.assert_array_equal(sv, v)
+    np.testing.assert_array_equal(st, t)
+
+
+def test_each_drawn_sample_is_traced_as_in_the_full_frame_and_the_others_not_at_all(room):
+    tracer = Tracer(build_tree(room.grid, "bvh"))
+    view, frame = _view(room, (40, 24)), FrameOptions("soft", 6, seed=8)
+    _, (v, t) = _whole(tracer.traced_pass(view, frame))
+    subset, (sv, st) = _whole(tracer.traced_pass(view, frame, sample_subset=True), samples=(1, 3))
+    drawn = np.zeros(6, bool)
+    drawn[[1, 4]] = True
+    drawn = np.tile(drawn, len(v) // 6)
+    np.testing.assert_array_equal(sv[drawn], v[drawn])
+    np.testing.assert_array_equal(st[drawn], t[drawn])
+    assert v[drawn, 3].any() and not sv[~drawn, 3].any()
+    full, _ = _whole(tracer.traced_pass(view, frame))
+    assert subset.lengths.sum() < full.lengths.sum()
+
+
+def test_a_sampled_run_launches_both_passes_only_over_the_units_it_draws(room, monkeypatch):
+    launched, first_passes = [], []
+    run, first_pass = TracedPass.run, None
+
+    def recording(self, first, count, pool_chunks=None, max_chunks=None, samples=(0, 1)):
+        traces = run(self, first, count, pool_chunks, max_chunks, samples)
+        launched.append((first, len(traces), tuple(samples)))
+        return traces
+
+    monkeypatch.setattr(TracedPass, "run", recording)
+    from traversal import tracer as tracer_module
+
+    first_pass = tracer_module._Frame.first_pass
+
+    def recording_first(self, first, count):
+        first_passes.append((first, count))
+        return first_pass(self, first, count)
+
+    monkeypatch.setattr(tracer_module._Frame, "first_pass", recording_first)
+    image, widths = (96, 64), (16, 32, 64)
+    (row, *_) = simulate(room, "octree", "ao", widths, spp=4, image=image, seed=7, sample=0.1)
+    plan = Sampling(0.1).plan(row["frame_lanes"], 4, widths, PRESET, 64, 7)
+    assert row["sampled_units"] == plan.chosen.tolist() and row["units_sampled"] < row["units"]
+    want = [(first, end - first, samples) for first, end, _, samples in plan.ranges]
+    assert launched == want
+    assert first_passes == [(first, count) for first, count, _ in want]
+    assert row["samples_traced"] == 4 // plan.stride and row["traced_lanes"] == sum(c for _, c, _ in want)
+    assert row["traced_rays"] / row["frame_rays"] == pytest.approx(len(plan.chosen) / row["units"] / plan.stride,
+                                                                   rel=0.05)
+
+
+def test_the_split_of_a_fraction_takes_divisors_of_the_samples():
+    assert [sample_stride(36, f) for f in (1.0, 0.5, 0.05, 0.02)] == [1, 2, 4, 6]
+    assert sample_stride(1, 0.05) == 1 and sample_stride(36, 0.05, samples_per_pixel=12) == 3
+    # Never more samples dropped than the fraction asks: with F = 0.3 a stride of 4 would trace a quarter.
+    assert sample_stride(8, 0.3) == 2
+
+
+@pytest.mark.parametrize("bad, field", [(dict(design="pixels"), "sample_design"),
+                                        (dict(samples_per_pixel=0), "samples_per_pixel"),
+                                        (dict(design="windows", samples_per_pixel=2), "samples_per_pixel")])
+def test_a_bad_sampling_is_refused_naming_its_field(bad, field):
+    with pytest.raises(OptionError) as caught:
+        Sampling(0.5, **bad)
+    assert caught.value.fields[0] == field
+
+
+def test_samples_per_pixel_must_divide_the_frames_and_re_packing_refuses_a_sample():
+    with pytest.raises(OptionError, match="samples_per_pixel 3: does not divide the frame's 4 samples per pixel"):
+        SimulationOptions((32,), sampling=Sampling(0.5, samples_per_pixel=3)).check_frame(FrameOptions("ao", 4))
+    SimulationOptions((32,), sampling=Sampling(0.5, samples_per_pixel=3)).check_frame(FrameOptions("primary"))
+    from simt.options import Repacking
+
+    with pytest.raises(OptionError, match="^repack runs no cache model .*: sample can not go with it"):
+        SimulationOptions((32,), sampling=0.5, repack=Repacking(4))
+
+
+def test_units_are_whole_work_groups_that_every_width_divides(room):
+    plan = Sampling(0.5).plan(64 * 100, 4, (16, 48), PRESET, 64, 0)
+    assert plan.unit_items == 192
+    # Persistent threads deal a work-group's rays to its own lanes: a unit of whole work-groups keeps them.
+    (row,) = simulate(room, "bvh", "ao", [128], spp=4, image=(64, 48), sample=0.25, loop="persistent-while-while",
+                      seed=1)
+    assert row["unit_items"] == 128 and row["units_sampled"] < row["units"]
+
+
+COVERAGE_SEEDS = 200
+
+
+def test_the_frames_efficiency_lies_in_at_least_90_percent_of_the_two_stage_intervals(room):
+    # Per unit and per first sample, the counts of the whole frame's units traced from that sample in steps of
+    # the stride: then any draw of the design (units, and a first sample for each) is a choice among them, and
+    # the estimator is applied to the draws of many seeds.  Real sampled runs agree with it for two seeds.
+    structure, rays, spp, image, widths, fraction = "kd", "ao", 4, (160, 96), (32, 64), 0.1
+    tracer = Tracer(build_tree(room.grid, structure))
+    view, frame = _view(room, image), FrameOptions(rays, spp)
+    cfg = target_cfg(PRESET.target)
+    weight = cfg.weights_for(structure, rays)
+    in_loop = np.zeros(len(cfg.names), bool)
+    in_loop[list(cfg.loop_blocks())] = True
+    full = {r["width"]: r for r in simulate(room, structure, rays, widths, spp=spp, image=image, tracer=tracer)}
+    design = Sampling(fraction)
+    n_items = frame.lanes.work_items(*image)
+    plan0 = design.plan(n_items, spp, widths, PRESET, 64, 0)
+    stride, items = plan0.stride, plan0.unit_items
+    assert stride == 4 and plan0.total_units == 240 and len(plan0.chosen) == 96
+    expand = plan0.expansion(cfg)
+    traced = tracer.traced_pass(view, frame, sample_subset=True)
+    by_start = [traced.run(0, n_items, samples=(s, stride)).compact()[0] for s in range(stride)]
+    sampled = {s: {r["width"]: r for r in simulate(room, structure, rays, widths, spp=spp, image=image,
+                                                   tracer=tracer, sample_seed=s, sample=fraction)} for s in (1, 2)}
+    for w in widths:
+        sums = []
+        for traces in by_start:
+            steps = simulate_warps(traces, w, cfg, *memory_layout(tracer.tree, cfg), PRESET.l1.sector_bytes)
+            counts = UnitCounts(np.arange(plan0.total_units), items, w, weight, in_loop, expand)
+            counts.count_steps(steps)
+            sums.append(counts.sums)
+        for metric, (ky, kx) in (("efficiency", ("weighted_active", "weighted_issued")),
+                                 ("efficiency_unweighted", ("active", "lane_slots"))):
+            y, x = (np.stack([s[k] for s in sums], axis=1) for k in (ky, kx))
+            truth = full[w][metric]
+
+            def estimate(seed):
+                plan = design.plan(n_items, spp, widths, PRESET, 64, seed)
+                start = np.concatenate([[s] * ((end - first) // items) for first, end, _, (s, _) in plan.ranges])
+                yj, xj = y[plan.chosen, start], x[plan.chosen, start]
+                r = yj.sum() / xj.sum()
+                return r, ratio_interval(r, yj, xj, None, seed)
+
+            for seed, rows in sampled.items():
+                r, ci = estimate(seed)
+                assert rows[w][metric] == pytest.approx(r, rel=1e-12)
+                assert rows[w][f"{metric}_ci"] == pytest.approx(ci, rel=1e-12)
+            covered, widths_ = 0, []
+            for seed in range(COVERAGE_SEEDS):
+                r, (lo, hi) = estimate(seed)
+                covered += lo <= truth <= hi
+                widths_.append(hi - lo)
+            assert covered >= 0.90 * COVERAGE_SEEDS, (w, metric, covered)
+            # Not so wide as to say nothing: the median half-width is under two points.
+            assert np.median(widths_) / 2 < 0.02, (w, metric, np.median(widths_))
