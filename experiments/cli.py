@@ -149,6 +149,16 @@ def cmd_bench_simulate(args):
                            args.ao_spp, ao_image)
 
 
+def cmd_bench_sampling(args):
+    from accel.builders.trees import STRUCTURES
+    from experiments.bench_sampling import run_sampling_benchmark
+    from traversal.ray_types import RAY_TYPES
+
+    run_sampling_benchmark(args.scene, args.res, args.width, args.height, args.spp, args.sample, args.seeds,
+                           tuple(sorted(set(args.simd or (16, 32, 64)))), tuple(args.structure or STRUCTURES),
+                           tuple(args.rays or RAY_TYPES), args.scenes)
+
+
 def cmd_bench(args):
     from experiments.bench_build import run_build_benchmark
 
@@ -370,6 +380,7 @@ def _add_bench(sub):
     _add_bench_build(bsub)
     _add_bench_trace(bsub)
     _add_bench_simulate(bsub)
+    _add_bench_sampling(bsub)
 
 
 def _add_bench_build(bsub):
@@ -414,6 +425,25 @@ def _add_bench_simulate(bsub):
     bs.add_argument("--ao-width", type=PIXELS, help="AO frame width (default: --width)")
     bs.add_argument("--ao-height", type=PIXELS, help="AO frame height (default: --height)")
     bs.set_defaults(func=cmd_bench_simulate)
+
+
+def _add_bench_sampling(bsub):
+    from accel.builders.trees import STRUCTURES
+    from traversal.ray_types import RAY_TYPES
+
+    bp = bsub.add_parser("sampling", help="sampled frames against the whole frame: errors, coverage, cost per design")
+    bp.add_argument("--scene", default="builtin:room")
+    bp.add_argument("--res", type=RES, default=128)
+    bp.add_argument("--width", type=PIXELS, default=320)
+    bp.add_argument("--height", type=PIXELS, default=180)
+    bp.add_argument("--spp", type=SPP, default=16, help="rays per pixel of soft shadows and AO")
+    bp.add_argument("--sample", type=_fraction, default=0.05, metavar="F", help="fraction of the rays (default 0.05)")
+    bp.add_argument("--seeds", type=REPEATS, default=5, help="sample seeds of the one frame (default 5)")
+    bp.add_argument("--simd", type=SIMD, action="append", help="SIMD width (repeat; default 16, 32, 64)")
+    bp.add_argument("--structure", action="append", choices=STRUCTURES, help="repeat for several (default all)")
+    bp.add_argument("--rays", action="append", choices=RAY_TYPES, help="repeat for several (default all)")
+    bp.add_argument("--scenes", help=SCENES_HELP)
+    bp.set_defaults(func=cmd_bench_sampling)
 
 
 def _add_render(sub):

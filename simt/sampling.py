@@ -1,5 +1,29 @@
-"""Sampled simulation: a seeded random subset of a frame's dispatch windows, and 95 % intervals for its ratios.
+"""Sampled simulation: a seeded part of a frame's rays, and 95 % intervals for its ratios.
 
+Two designs (:data:`DESIGNS`, :class:`Sampling`); each gives a :class:`SamplePlan`: the units of the
+frame it draws, the work-item ranges to trace, and the samples their pixels trace.
+
+Work-groups (the default)
+    A *unit* is the shortest run of whole work-groups that every simulated
+    width divides (``lcm`` of the work-group and the widths: one 64-item
+    work-group for W <= 64), so that no warp straddles two units.  Of the
+    frame's ``N`` units, ``n = ceil(F_g N)`` (at least :data:`MIN_WINDOWS`)
+    are drawn systematically with a random start (``floor((u + j) N / n)``),
+    which spreads them evenly over the image: a stratified sample.  In a frame
+    of several samples per pixel, each drawn unit's pixels trace every
+    ``m``-th sample from a start drawn for the unit (:func:`sample_stride`:
+    ``m`` divides the samples per pixel and ``1/m`` is nearest ``sqrt(F)``,
+    unless ``samples_per_pixel`` sets it; ``F_g = F m``), each with the
+    direction it has in the whole frame (the kernels' random numbers hash
+    the seed, the sample and the pixel).  Only the units drawn are launched,
+    in both passes.  Under the static loops a warp's steps depend only on
+    its own lanes, and each sample is an iteration of the sample loop that
+    its lanes run together, so a warp's figures over the samples drawn are a
+    sample of its figures over all of them: the lane counts of the blocks a
+    lane runs per ray are weighed ``m`` times
+    (:meth:`SamplePlan.expansion`), those of the entry and the exit once.
+    Persistent threads deal a work-group's rays to its own lanes, so whole
+    work-groups are valid units for them too.
 Windows
     A *dispatch window* is a run of consecutive work-groups that fills the
     GPU once: the preset's compute units times the work-groups one unit holds
@@ -10,18 +34,24 @@ Windows
     width, so at a narrower width a window holds more warps than fit at once
     and at a wider one fewer.  A sampled width must divide the window
     (:func:`check_sample_widths`), so that every warp lies in one window.
-Choice
+    Every sample of every pixel of a window is traced.  A 1280 x 720 frame is
+    only 8.2 windows of ``gcn-w9100``, so this design cannot shorten it.
+Choice of windows
     ``n = ceil(F * N)`` of the frame's ``N`` windows (at least
     :data:`MIN_WINDOWS`, at most ``N``), drawn without replacement by a
     generator seeded with the run's seed (:func:`choose_windows`).  Only the
     chosen windows and their warm-up windows are traced
     (:func:`window_ranges`), at most ``2n``, so the cost of tracing falls
-    with ``F`` as well as that of simulating; for secondary rays the
-    untraced first pass (the primary hits the secondary rays start from)
-    still covers the whole frame.  With ``n = N`` the run is the unsampled
-    one, number for number.
+    with ``F`` as well as that of simulating, in both passes.  With ``n = N``
+    the run is the unsampled one, number for number.
 Cache model state
-    The traced windows go one after another, in frame order, through one
+    Under ``work-groups`` the drawn units go one after another through one
+    cache model: a unit's warps share the compute units and the caches with
+    those of the units drawn before and after it, not with their neighbours
+    in the frame, so the hit rates are those of the sample's own stream, not
+    estimates of the frame's (``voxtrace bench sampling`` measures the
+    difference); the efficiencies do not depend on the cache model.  Under
+    ``windows`` the traced windows go one after another, in frame order, through one
     cache model, and each sampled window is preceded by its predecessor in
     the frame, simulated as a *warm-up* window whose warps are not counted
     (nor written to any dataset): a sampled window starts with the caches
@@ -47,7 +77,7 @@ Cache model state
     all.
 Estimator
     Every ratio metric (:data:`RATIOS`) of the frame is ``R = Y / X``, sums
-    over windows.  It is estimated by the ratio of the sampled windows' sums,
+    over units.  It is estimated by the ratio of the sampled units' sums,
     ``r = sum(y) / sum(x)``, whose standard error is the linearised one of
     simple random sampling without replacement, ``se^2 = (1 - n/N) s_d^2 /
     (n xbar^2)`` with ``d_i = y_i - r x_i``, ``s_d^2 = sum(d^2) / (n - 1)``
@@ -68,7 +98,15 @@ Estimator
     room (1000 draws each), the bootstrap-t covered it in 89-96 % of draws
     of 8 windows, 91-97 % of 15 and 93-96 % of 30.  The interval is not
     clipped to the metric's range; the finite-population correction makes
-    it of zero width when every window is simulated.
+    it of zero width when every window is simulated.  Under ``work-groups``
+    the same estimator runs over units; where the samples are drawn too (a
+    second stage), each unit's sums are themselves estimates and the
+    correction is left out (the ultimate-cluster variance: conservative,
+    since it counts the between-unit spread that a sample of every unit does
+    not have).  On the built-in room (KD tree, AO, 4 samples per pixel,
+    W = 32 and 64, 40 % of the units and one sample in four) the frame's
+    efficiencies lay in at least 90 % of the intervals over 200 draws
+    (``tests/test_work_group_sampling.py``).
 """
 
 import math

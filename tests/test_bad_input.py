@@ -548,9 +548,9 @@ def kill_self_on(monkeypatch, module, name, sig, after=0):
 
 @pytest.mark.parametrize("sig, status", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_signal_during_render_leaves_no_output(sig, status, voxel_file, tmp_path, capsys, monkeypatch):
-    import traversal.outputs as outputs
+    import experiments.single_frame as single_frame
 
-    kill_self_on(monkeypatch, outputs, "save_json", sig)
+    kill_self_on(monkeypatch, single_frame, "save_json", sig)
     monkeypatch.setattr("experiments.cli.signal.signal", signal.signal)
     cli(["render", voxel_file, "--structure", "bvh", "--rays", "primary", *FRAME, "-o", tmp_path / "r"], capsys,
         status=status)

@@ -135,7 +135,8 @@ def test_render_rejects_a_bad_device_without_output(tmp_path, capsys):
     ["simulate", "builtin:room", "--structure", "bvh", "--rays", "primary", "--sample", "0"],
     ["simulate", "builtin:room", "--structure", "bvh", "--rays", "primary", "--sample", "1.5"],
     ["simulate", "builtin:room", "--structure", "bvh", "--rays", "primary", "--sample", "nan"],
-    ["simulate", "builtin:room", "--structure", "bvh", "--rays", "primary", "--sample", "0.5", "--simd", "96"],
+    ["simulate", "builtin:room", "--structure", "bvh", "--rays", "primary", "--sample", "0.5", "--sample-design",
+     "windows", "--simd", "96"],
 ])
 def test_out_of_range_options_are_usage_errors(tmp_path, capsys, argv):
     assert main(argv + ["-o", str(tmp_path / "out")]) == 2

@@ -6,6 +6,7 @@ import pytest
 
 from accel.util.errors import OptionError
 from simt.options import LaneEventSelection, Repacking, SimulationOptions
+from simt.sampling import Sampling
 from traversal.frame import FrameOptions
 
 FLAGS = {"spp": "--spp", "repack": "--repack", "lane_events": "--lane-events", "loop": "--loop",
@@ -41,7 +42,7 @@ def test_a_frames_kernel_build_carries_its_settings():
 
 def test_re_packing_refuses_what_needs_the_cache_model_naming_both_fields():
     for clash, field in ((dict(lane_events="all"), "lane_events"), (dict(step_datasets=True), "step_datasets"),
-                         (dict(sample=0.5), "sample")):
+                         (dict(sampling=0.5), "sample")):
         with pytest.raises(OptionError) as caught:
             SimulationOptions((32,), repack=Repacking(4), **clash)
         assert caught.value.fields == ("repack", field)
@@ -56,7 +57,7 @@ def test_widths_are_checked_against_the_frame_they_simulate():
         SimulationOptions((48,)).check_frame(FrameOptions("ao", loop="persistent-while-while"))
     assert caught.value.render(FLAGS).startswith("--loop persistent-while-while: SIMD width 48: persistent threads")
     with pytest.raises(OptionError) as caught:
-        SimulationOptions((48,), sample=0.5).check_frame(FrameOptions("ao"))
+        SimulationOptions((48,), sampling=Sampling(0.5, "windows")).check_frame(FrameOptions("ao"))
     assert caught.value.fields[0] == "widths"
 
 

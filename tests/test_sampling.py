@@ -206,9 +206,9 @@ def test_a_sampled_persistent_frame_counts_the_steps_of_its_windows_in_the_full_
     structure, rays, spp, image, widths, seed, loop = "bvh", "ao", 2, (64, 48), [16, 64, 128], 3, "persistent"
     tracer = Tracer(build_tree(room.grid, structure))
     kw = dict(preset=TINY, spp=spp, image=image, tracer=tracer, seed=seed, loop=loop, lane_map=lane_map,
-              batch_items=512)
+              batch_items=512, sample_design="windows")
     full = simulate(room, structure, rays, widths, out=tmp_path, step_datasets=True, **kw)
-    sampled = simulate(room, structure, rays, widths, sample=0.5, sample_design="windows", **kw)
+    sampled = simulate(room, structure, rays, widths, sample=0.5, **kw)
     steps = pq.read_table(tmp_path / "warp_steps", columns=["width", "warp", "block", "active"])
     steps = {k: steps.column(k).to_numpy() for k in ("width", "warp", "block", "active")}
     n_blocks = len(full[0]["block_steps"])

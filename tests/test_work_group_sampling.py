@@ -184,3 +184,15 @@ def test_the_frames_efficiency_lies_in_at_least_90_percent_of_the_two_stage_inte
             assert covered >= 0.90 * COVERAGE_SEEDS, (w, metric, covered)
             # Not so wide as to say nothing: the median half-width is under two points.
             assert np.median(widths_) / 2 < 0.02, (w, metric, np.median(widths_))
+
+
+def test_bench_sampling_prints_each_design_against_the_whole_frame(capsys):
+    from experiments.cli import main
+
+    assert main(["bench", "sampling", "--res", "32", "--width", "64", "--height", "32", "--spp", "4", "--sample",
+                 "0.25", "--seeds", "2", "--structure", "bvh", "--rays", "ao", "--simd", "32"]) == 0
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("bvh ao")]
+    assert [line.split()[2] for line in lines] == ["work-groups", "samples", "windows"]
+    assert all(line.endswith((" ok", " MISSED")) for line in lines)
+    # The windows of gcn-w9100 are larger than this frame: its one window is the whole frame, without error.
+    assert lines[2].split()[3:8] == ["100.0%", "0.00", "0.00", "0.00", "0.00"]
