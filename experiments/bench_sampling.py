@@ -57,9 +57,12 @@ def compare(src, structure, frame, widths, fraction, seeds, tracer=None):
         The whole frame's wall time.
     """
     tracer = tracer or Tracer(src.tree_for(structure))
-    t0 = time.perf_counter()
-    whole = {r["width"]: r for r in simulate_frame(src, structure, frame, SimulationOptions(widths), tracer=tracer)}
-    seconds = time.perf_counter() - t0
+    # Timed after a first run that builds the kernels: the sampled runs find them built.
+    for _ in range(2):
+        t0 = time.perf_counter()
+        whole = {r["width"]: r for r in simulate_frame(src, structure, frame, SimulationOptions(widths),
+                                                       tracer=tracer)}
+        seconds = time.perf_counter() - t0
     sampled = {}
     for name, kw in _designs(fraction, frame.spp):
         for seed in seeds:
@@ -93,6 +96,8 @@ def run_sampling_benchmark(scene="builtin:room", res=128, width=320, height=180,
           f"{', '.join(map(str, widths))}, F = {fraction:g}, {seeds} sample seeds of one frame")
     print(f"targets: at most {RAY_TARGET:.0%} of the rays, |error| of the efficiencies <= {ERROR_TARGET} points, "
           f"coverage >= {COVERAGE_TARGET:.0%}")
+    print("rays: traced of the frame's; |d ...|: largest error over the seeds and widths, in points; covered: "
+          "intervals holding the whole frame's efficiency; cost: wall time over the whole frame's (both warm)")
     print(f"{'cell':20s} {'design':12s} {'rays':>6s} {'|d eff|':>7s} {'|d unw|':>7s} {'|d L1|':>7s} {'|d L2|':>7s} "
           f"{'covered':>9s} {'cost':>6s}")
     for structure in structures:

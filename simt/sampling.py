@@ -8,8 +8,12 @@ Work-groups (the default)
     width divides (``lcm`` of the work-group and the widths: one 64-item
     work-group for W <= 64), so that no warp straddles two units.  Of the
     frame's ``N`` units, ``n = ceil(F_g N)`` (at least :data:`MIN_WINDOWS`)
-    are drawn systematically with a random start (``floor((u + j) N / n)``),
-    which spreads them evenly over the image: a stratified sample.  In a frame
+    are drawn one in each of ``n`` strata of consecutive units (from
+    ``floor(j N / n)`` to ``floor((j + 1) N / n)``, each drawn on its own),
+    which spreads them over the image.  A systematic sample (one ``u`` for all) spreads them as
+    evenly but aliases with the image: on the built-in room at 320 x 180,
+    every 20th of its 40 tiles a row drew two columns of the image, 5 points
+    off the primary rays' efficiency.  In a frame
     of several samples per pixel, each drawn unit's pixels trace every
     ``m``-th sample from a start drawn for the unit (:func:`sample_stride`:
     ``m`` divides the samples per pixel and ``1/m`` is nearest ``sqrt(F)``,
@@ -298,9 +302,10 @@ class Sampling:
         stride = sample_stride(spp, self.fraction, self.samples_per_pixel)
         n = min(total, max(MIN_WINDOWS, math.ceil(min(1.0, self.fraction * stride) * total)))
         rng = np.random.default_rng([int(seed), _SALT, 2])
-        # Systematic with a random start: the drawn runs of work-groups spread evenly over the image.
-        chosen = np.floor((rng.random() + np.arange(n)) * total / n).astype(np.int64) if n < total \
-            else np.arange(total, dtype=np.int64)
+        # One unit drawn in each of n strata of consecutive units, independently: spread over the image like a
+        # systematic sample, without the systematic sample's alias of a stride that divides the image's rows.
+        bounds = np.arange(n + 1, dtype=np.int64) * total // n
+        chosen = bounds[:-1] + rng.integers(0, np.diff(bounds)) if n < total else np.arange(total, dtype=np.int64)
         starts = rng.integers(0, stride, n) if stride > 1 else np.zeros(n, np.int64)
         ranges = []
         for unit, start in zip(chosen.tolist(), starts.tolist()):
