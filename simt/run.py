@@ -217,6 +217,8 @@ def _run_batches(run, progress):
     first_batch = min(options.batch_items, EVENT_BUDGET // (4096 * run.frame.spp))
     batch, lanes_done, traced_events = max(group, first_batch // group * group), 0, 0
     ranges = run.plan.ranges
+    # Units drawn apart are gathered into batches: one replay per batch, not one per unit.
+    gather, gathered = run.plan.sampled and run.plan.design == "work-groups", []
     for r, (first, end, counted, samples) in enumerate(ranges):
         last_range = r == len(ranges) - 1
         while first < end:
@@ -232,9 +234,19 @@ def _run_batches(run, progress):
                 run.events += events
                 if run.writer is not None:
                     _write_lanes(run, traces, count_cols, first)
+            final = last_range and first + count >= end
             tb = time.perf_counter()
-            for st in run.states:
-                _advance(run, st, traces, first, final=last_range and first + count >= end)
+            if not gather:
+                for st in run.states:
+                    _advance(run, st, traces, first, final)
+            else:
+                gathered.append((first, traces.compact()[0]))
+                if final or sum(len(t) for _, t in gathered) >= batch:
+                    pieces = LaneTraces.concatenate([t for _, t in gathered])
+                    lanes = np.concatenate([np.arange(f, f + len(t)) for f, t in gathered])
+                    for st in run.states:
+                        _advance_units(run, st, pieces, lanes, final)
+                    gathered = []
             run.simulate_seconds += time.perf_counter() - tb
             lanes_done += count
             if progress is not None:
@@ -377,6 +389,16 @@ def _advance(run, st, traces, first, final):
                                work_group=st.cache.group_items) if whole else WarpSteps.empty(st.width)
         _count_steps(run, st, steps)
         _count_hits(run, st, st.cache.replay(steps, last))
+
+
+def _advance_units(run, st, traces, lanes, final):
+    """Simulate whole units of work-items drawn apart, gathered one after the other in ``traces``: the lanes
+    ``lanes`` of the frame.  Every width divides a unit, so each warp is one of the frame's, and is numbered so."""
+    steps = simulate_warps(traces, st.width, run.cfg, run.addr_base, run.addr_unit, run.block_bytes,
+                           run.options.preset.l1.sector_bytes, work_group=st.cache.group_items)
+    steps.warp = lanes[::st.width][steps.warp] // st.width
+    _count_steps(run, st, steps)
+    _count_hits(run, st, st.cache.replay(steps, final))
 
 
 def _count_steps(run, st, steps):
