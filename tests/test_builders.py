@@ -330,6 +330,42 @@ def test_a_plane_at_the_voxels_bounds_moves_them_as_the_partition_does():
             np.testing.assert_array_equal(want, got)
 
 
+def single_pass_partition(positions, s, e, axis, split):
+    """The partition's order by its definition, one voxel at a time; (split index, bounds below, bounds above)."""
+    P = [list(map(int, v)) for v in positions]
+    i, j = s, e
+    while i < j:
+        if P[i][axis] < split:
+            i += 1
+        else:
+            j -= 1
+            P[i], P[j] = P[j], P[i]
+    sides = []
+    for side in (P[s:i], P[i:e]):
+        lo = [min(v[k] for v in side) if side else 65535 for k in range(3)]
+        sides.append(lo + [max(v[k] for v in side) if side else 0 for k in range(3)])
+    return np.array(P, dtype=np.uint16), i, sides
+
+
+def test_the_partition_leaves_the_voxels_in_the_order_of_the_single_pass():
+    from accel.builders.common import partition
+
+    rng = np.random.default_rng(11)
+    for trial in range(400):
+        n = int(rng.integers(0, 300 if trial % 8 == 0 else 30))
+        P = rng.integers(0, int(rng.integers(1, 20)), (n + 4, 3)).astype(np.uint16)
+        s = int(rng.integers(0, 3))
+        e = s + n
+        axis, split = int(rng.integers(0, 3)), int(rng.integers(0, 22))
+        want, m_want, sides = single_pass_partition(P, s, e, axis, split)
+        bounds = np.zeros((2, 8), np.int64)
+        m = partition(P, s, e, axis, split, bounds, 1, 0, 2)
+        assert m == m_want
+        np.testing.assert_array_equal(P, want)
+        np.testing.assert_array_equal(bounds[1, 2:], sides[0])
+        np.testing.assert_array_equal(bounds[0, 2:], sides[1])
+
+
 def test_octree_accepts_voxels_in_any_order():
     grid = GRIDS["random"]()
     shuffled = grid_of(np.random.default_rng(0).permutation(grid.positions), grid.dims)

@@ -17,59 +17,94 @@ def partition(positions, s, e, axis, split, bounds, lo_row, hi_row, col):
     """Move voxels with ``positions[:, axis] < split`` to the front of ``s:e``.
 
     Writes the inclusive bounds (lo x, y, z, hi x, y, z) of the two sides
-    to ``bounds[lo_row, col:col + 6]`` and ``bounds[hi_row, col:col + 6]`` in
-    the same pass; a side without voxels gets lo 65535 and hi 0.  Returns the index of the
+    to ``bounds[lo_row, col:col + 6]`` and ``bounds[hi_row, col:col + 6]``; a
+    side without voxels gets lo 65535 and hi 0.  Returns the index of the
     first voxel of the upper side.
 
     The order the voxels are left in is part of the trees' bytes (it is the
-    order of the voxels in the leaves): a voxel of the upper side at the
-    front is swapped with the last unexamined voxel, which is examined next.
+    order of the voxels in the leaves): that of a single pass in which a
+    voxel of the upper side at the front is swapped with the last unexamined
+    voxel, which is examined next (see :func:`_split_in_place`).
     """
-    l0 = l1 = l2 = h0 = h1 = h2 = np.uint16(65535)
-    u0 = u1 = u2 = g0 = g1 = g2 = np.uint16(0)
-    # Unsigned indices spare numba's negative-index wrap-around in the loop; j is exclusive.
-    i = np.uint64(s)
-    j = np.uint64(e)
+    flat = positions.reshape(-1)
+    m = _split_in_place(flat, s, e, axis, split)
+    _bounds_into(flat, s, m, bounds, lo_row, col)
+    _bounds_into(flat, m, e, bounds, hi_row, col)
+    return m
+
+
+@nb.njit(cache=True)
+def _split_in_place(flat, s, e, axis, split):
+    """Reorder voxels ``s:e`` of ``flat`` (x, y, z of one voxel after another) as :func:`partition` does; the split index.
+
+    Read as a whole, the single pass moves voxels thus.  Let ``p_1 < p_2 < ...``
+    be the upper voxels it examines from the front (those in front of the
+    split index ``m``, and the one at ``m`` if it is upper) and ``q_1 > q_2 > ...``
+    the lower voxels behind ``m``.  ``q_k`` lands at ``p_k``, ``p_k`` at
+    ``q_{k-1} - 1`` (``q_0 = e``), and every upper voxel behind ``m`` one slot
+    below where it was.  So this loop scans for the pairs with one compare per
+    voxel, stores ``p_{k+1}`` at ``q_k`` and shifts the upper side down by one
+    at the end, where the single pass moved every upper voxel on its own: a
+    pass of few moves and predictable branches in long runs.
+    """
+    # Unsigned indices spare numba's negative-index wrap-around in the loops; j is exclusive.
+    one, two, three = np.uint64(1), np.uint64(2), np.uint64(3)
+    end = np.uint64(e)
+    i, j = np.uint64(s), end
     a = np.uint64(axis)
-    x0, x1, x2 = np.uint64(0), np.uint64(1), np.uint64(2)
     plane = np.uint16(split)
-    while i < j:
-        x = positions[i, x0]
-        y = positions[i, x1]
-        z = positions[i, x2]
-        if positions[i, a] < plane:
-            l0, l1, l2 = min(l0, x), min(l1, y), min(l2, z)
-            u0, u1, u2 = max(u0, x), max(u1, y), max(u2, z)
-            i += x1
+    # Where the next p goes before the shift; at ``end`` it is held in x, y, z until the shift frees e - 1.
+    slot = end
+    x = y = z = np.uint16(0)
+    while True:
+        while i < j and flat[three * i + a] < plane:
+            i += one
+        if i >= j:
+            break
+        p = three * i
+        if slot == end:
+            x, y, z = flat[p], flat[p + one], flat[p + two]
         else:
-            j -= x1
-            positions[i, x0] = positions[j, x0]
-            positions[i, x1] = positions[j, x1]
-            positions[i, x2] = positions[j, x2]
-            positions[j, x0] = x
-            positions[j, x1] = y
-            positions[j, x2] = z
-            h0, h1, h2 = min(h0, x), min(h1, y), min(h2, z)
-            g0, g1, g2 = max(g0, x), max(g1, y), max(g2, z)
-    bounds[lo_row, col], bounds[lo_row, col + 1], bounds[lo_row, col + 2] = l0, l1, l2
-    bounds[lo_row, col + 3], bounds[lo_row, col + 4], bounds[lo_row, col + 5] = u0, u1, u2
-    bounds[hi_row, col], bounds[hi_row, col + 1], bounds[hi_row, col + 2] = h0, h1, h2
-    bounds[hi_row, col + 3], bounds[hi_row, col + 4], bounds[hi_row, col + 5] = g0, g1, g2
+            q = three * slot
+            flat[q], flat[q + one], flat[q + two] = flat[p], flat[p + one], flat[p + two]
+        j -= one
+        while j > i and flat[three * j + a] >= plane:
+            j -= one
+        if j <= i:
+            break
+        q = three * j
+        flat[p], flat[p + one], flat[p + two] = flat[q], flat[q + one], flat[q + two]
+        slot = j
+        i += one
+    if i < end:
+        for k in range(three * i, three * (end - one)):
+            flat[k] = flat[k + three]
+        q = three * (end - one)
+        flat[q], flat[q + one], flat[q + two] = x, y, z
     return np.int64(i)
+
+
+@nb.njit(cache=True)
+def _bounds_into(flat, s, e, out, row, col):
+    """Inclusive bounds of voxels ``s:e`` of the flat positions to ``out[row, col:col + 6]``; lo 65535, hi 0 if none."""
+    l0 = l1 = l2 = np.uint16(65535)
+    u0 = u1 = u2 = np.uint16(0)
+    # Unsigned indices let LLVM vectorise the loop.
+    one, two, three = np.uint64(1), np.uint64(2), np.uint64(3)
+    for i in range(np.uint64(s), np.uint64(e)):
+        x, y, z = flat[three * i], flat[three * i + one], flat[three * i + two]
+        l0, l1, l2 = min(l0, x), min(l1, y), min(l2, z)
+        u0, u1, u2 = max(u0, x), max(u1, y), max(u2, z)
+    out[row, col], out[row, col + 1], out[row, col + 2] = l0, l1, l2
+    out[row, col + 3], out[row, col + 4], out[row, col + 5] = u0, u1, u2
 
 
 @nb.njit(cache=True)
 def bounds_of(positions):
     """Inclusive voxel bounds (lo x, y, z, hi x, y, z) of all positions, (6,) int64."""
-    b = np.empty(6, dtype=np.int64)
-    l0 = l1 = l2 = np.uint16(65535)
-    u0 = u1 = u2 = np.uint16(0)
-    for i in range(positions.shape[0]):
-        x, y, z = positions[i, 0], positions[i, 1], positions[i, 2]
-        l0, l1, l2 = min(l0, x), min(l1, y), min(l2, z)
-        u0, u1, u2 = max(u0, x), max(u1, y), max(u2, z)
-    b[0], b[1], b[2], b[3], b[4], b[5] = l0, l1, l2, u0, u1, u2
-    return b
+    b = np.empty((1, 6), dtype=np.int64)
+    _bounds_into(positions.reshape(-1), 0, positions.shape[0], b, 0, 0)
+    return b[0]
 
 
 @nb.njit(cache=True)
