@@ -304,8 +304,7 @@ def test_a_build_that_grows_its_arrays_gives_the_same_tree(grid, structure):
     else:
         rule = MIDDLE if structure == "bvh" else SAH
         a, b = (build_binary(grid.positions, np.r_[0, 0, 0, dims], rule, capacity=c) for c in (None, 1))
-        nodes_a, nodes_b = (np.concatenate([x.child.view(np.uint8).ravel(), x.box.view(np.uint8).ravel(),
-                                            x.split.view(np.uint8), x.axis]) for x in (a, b))
+        nodes_a, nodes_b = a.nodes, b.nodes
         leaves_a, root_a, rec_a, leaves_b, root_b, rec_b = a.words, a.root, a.records, b.words, b.root, b.records
     assert nodes_a.tobytes() == nodes_b.tobytes() and leaves_a.tobytes() == leaves_b.tobytes()
     assert root_a == root_b

@@ -34,7 +34,7 @@ import numba as nb
 import numpy as np
 
 from accel.builders.common import NodeRecords, bounds_of, box_area, partition
-from accel.builders.layouts import LEAF_FLAG, MAX_LEAF_VOXELS
+from accel.builders.layouts import BVH_NODE, KD_NODE, LEAF_FLAG, MAX_LEAF_VOXELS
 from accel.builders.split_rules import MIDDLE, middle_split, sah_split
 from accel.util.arrays import grown
 
@@ -75,18 +75,22 @@ _TOP, _NODES, _LEAVES, _WPOS, _ROOT, _EMPTY = range(6)
 
 
 @nb.njit(cache=True)
-def _build_from(P, rule, state, st, child, box, split, axis, in_depth, in_area, words, lf_depth, lf_count,
-                lf_area, counts):
+def _build_from(P, rule, state, st, n8, n16, n32, at, in_depth, in_area, words, lf_depth, lf_count, lf_area,
+                counts):
     """Go on with the build from ``state`` until the stack is empty (True) or an array may be full (False).
 
+    ``n8``, ``n16`` and ``n32`` are the nodes' bytes as rows of uint8, uint16
+    and uint32, ``at`` the fields' offsets in them (see :func:`_node_views`).
     Kept apart from the growing of the arrays (:func:`_build`): numba
     compiles a loop that may replace an array it writes into far slower.
     """
     top, n_nodes, n_leaves = state[_TOP], state[_NODES], state[_LEAVES]
     wpos, root, empty_ref = state[_WPOS], state[_ROOT], state[_EMPTY]
+    at_child, at_box, at_split, at_axis = at[_CHILD], at[_BOX], at[_SPLIT], at[_AXIS]
+    flat = P.reshape(-1)
     tight = np.empty(6, dtype=np.int64)
     cell = np.empty(6, dtype=np.int64)
-    while top > 0 and top < st.shape[0] and n_nodes < child.shape[0] and n_leaves < lf_depth.shape[0]:
+    while top > 0 and top < st.shape[0] and n_nodes < n32.shape[0] and n_leaves < lf_depth.shape[0]:
         top -= 1
         s, e = st[top, _S], st[top, _E]
         slot, depth = st[top, _SLOT], st[top, _DEPTH]
@@ -113,11 +117,10 @@ def _build_from(P, rule, state, st, child, box, split, axis, in_depth, in_area, 
                     empty_ref = ref
                 words[wpos] = e - s
                 w = wpos + 1
-                for i in range(s, e):
-                    words[w] = P[i, 0]
-                    words[w + 1] = P[i, 1]
-                    words[w + 2] = P[i, 2]
-                    w += 3
+                # The leaf's voxels lie one after another in the flat positions, as in the leaf.
+                for k in range(np.uint64(3 * s), np.uint64(3 * e)):
+                    words[w] = flat[k]
+                    w += 1
                 wpos = w
         else:
             node = n_nodes
@@ -132,12 +135,13 @@ def _build_from(P, rule, state, st, child, box, split, axis, in_depth, in_area, 
                 m = _cut_empty_side(P, s, e, plane == tight[a], tight, st, top + 1, top)
             else:
                 m = partition(P, s, e, a, plane, st, top + 1, top, _TIGHT)
-            axis[node] = a
-            split[node] = plane
+            n8[node, at_axis] = a
             if rule == MIDDLE:
                 for k in range(6):
-                    box[node, k] = st[top + 1, _TIGHT + k]
-                    box[node, 6 + k] = st[top, _TIGHT + k]
+                    n16[node, at_box + k] = st[top + 1, _TIGHT + k]
+                    n16[node, at_box + 6 + k] = st[top, _TIGHT + k]
+            else:
+                n16[node, at_split] = plane
             in_depth[node] = depth
             in_area[node] = area
             for side in range(2):
@@ -153,10 +157,42 @@ def _build_from(P, rule, state, st, child, box, split, axis, in_depth, in_area, 
         if slot < 0:
             root = ref
         else:
-            child[slot // 2, slot % 2] = ref
+            n32[slot // 2, at_child + slot % 2] = ref
     state[_TOP], state[_NODES], state[_LEAVES] = top, n_nodes, n_leaves
     state[_WPOS], state[_ROOT], state[_EMPTY] = wpos, root, empty_ref
     return top == 0
+
+
+# Entries of a node layout's field offsets (see _node_views).
+_CHILD, _BOX, _SPLIT, _AXIS = range(4)
+
+
+def _node_views(nodes):
+    """The nodes' bytes as (I, size) uint8, (I, size / 2) uint16 and (I, size / 4) uint32 rows.
+
+    Sizes are multiples of 4 (:class:`~accel.builders.layouts.NodeLayout`), so
+    each field is whole scalars of its own kind in one of them.
+    """
+    raw = nodes.view(np.uint8).reshape(nodes.shape[0], nodes.dtype.itemsize)
+    return raw, raw.view(np.uint16), raw.view(np.uint32)
+
+
+def _field_offsets(layout):
+    """The offsets of a layout's fields in units of their own scalars (0 where it has no such field)."""
+    fields = layout.dtype.fields
+    at = np.zeros(4, dtype=np.int64)
+    for entry, name in ((_CHILD, "child"), (_BOX, "box"), (_SPLIT, "split"), (_AXIS, "axis")):
+        if name in fields:
+            dtype, offset = fields[name][:2]
+            at[entry] = offset // dtype.base.itemsize
+    return at
+
+
+def _grown_nodes(nodes, rows):
+    """A copy of ``nodes`` with ``rows`` rows, the first of them ``nodes``', the padding zero."""
+    out = np.zeros(rows, dtype=nodes.dtype)
+    out[:nodes.shape[0]] = nodes
+    return out
 
 
 def _build(P, root_cell, rule, cap):
@@ -167,11 +203,11 @@ def _build(P, root_cell, rule, cap):
     n = P.shape[0]
     # Leaves hold at most MAX_LEAF_VOXELS voxels and one count-0 leaf serves all empty ones, so
     # the leaf buffer holds at most four words per voxel and one: made that large, it is only
-    # resident where written.
-    child = np.empty((cap, 2), dtype=np.uint32)
-    box = np.empty((cap if rule == MIDDLE else 0, 12), dtype=np.uint16)
-    split = np.empty(cap, dtype=np.uint16)
-    axis = np.empty(cap, dtype=np.uint8)
+    # resident where written.  The nodes are written in their layout's bytes, zeroed so that the
+    # padding is.
+    layout = BVH_NODE if rule == MIDDLE else KD_NODE
+    at = _field_offsets(layout)
+    nodes = np.zeros(cap, dtype=layout.dtype)
     in_depth = np.empty(cap, dtype=np.int32)
     in_area = np.empty(cap, dtype=np.float64)
     words = np.empty(4 * n + 1, dtype=np.uint16)
@@ -187,39 +223,35 @@ def _build(P, root_cell, rule, cap):
     state = np.zeros(6, dtype=np.int64)
     state[_TOP] = 1
     state[_EMPTY] = -1
-    while not _build_from(P, rule, state, st, child, box, split, axis, in_depth, in_area, words, lf_depth,
+    while not _build_from(P, rule, state, st, *_node_views(nodes), at, in_depth, in_area, words, lf_depth,
                           lf_count, lf_area, counts):
         if state[_TOP] >= st.shape[0]:
             st = grown(st, 2 * st.shape[0])
-        if state[_NODES] >= child.shape[0]:
-            rows = 2 * child.shape[0]
-            child, split, axis = grown(child, rows), grown(split, rows), grown(axis, rows)
-            box = grown(box, rows) if rule == MIDDLE else box
+        if state[_NODES] >= nodes.shape[0]:
+            rows = 2 * nodes.shape[0]
+            nodes = _grown_nodes(nodes, rows)
             in_depth, in_area = grown(in_depth, rows), grown(in_area, rows)
         if state[_LEAVES] >= lf_depth.shape[0]:
             rows = 2 * lf_depth.shape[0]
             lf_depth, lf_count, lf_area = grown(lf_depth, rows), grown(lf_count, rows), grown(lf_area, rows)
     n_nodes, n_leaves, wpos = state[_NODES], state[_LEAVES], state[_WPOS]
-    return (child[:n_nodes], box[:n_nodes], split[:n_nodes], axis[:n_nodes], in_depth[:n_nodes],
-            in_area[:n_nodes], words[:wpos], int(state[_ROOT]), lf_depth[:n_leaves], lf_count[:n_leaves],
-            lf_area[:n_leaves], root_tight)
+    return (nodes[:n_nodes], in_depth[:n_nodes], in_area[:n_nodes], words[:wpos], int(state[_ROOT]),
+            lf_depth[:n_leaves], lf_count[:n_leaves], lf_area[:n_leaves], root_tight)
 
 
 @dataclass(frozen=True)
 class BinaryBuild:
     """The arrays of a finished binary build (see :func:`build_binary`).
 
-    ``child`` (I, 2) uint32, ``box`` (I, 12) uint16 (both children's
-    inclusive bounds; (0, 12) for SAH, whose nodes store none), ``split``
-    (I,) uint16, ``axis`` (I,) uint8, the leaf buffer ``words``, the
-    ``root`` reference, the node ``records`` and ``tight``, the voxels'
-    inclusive bounds (6,) int64 (lo x, y, z, hi x, y, z).
+    ``nodes`` (I,) of :data:`~accel.builders.layouts.BVH_NODE` dtype for
+    MIDDLE (both children's inclusive bounds, the axis) and of
+    :data:`~accel.builders.layouts.KD_NODE` dtype for SAH (the split plane,
+    the axis), the leaf buffer ``words``, the ``root`` reference, the node
+    ``records`` and ``tight``, the voxels' inclusive bounds (6,) int64 (lo x,
+    y, z, hi x, y, z).
     """
 
-    child: np.ndarray
-    box: np.ndarray
-    split: np.ndarray
-    axis: np.ndarray
+    nodes: np.ndarray
     words: np.ndarray
     root: int
     records: NodeRecords
@@ -251,7 +283,7 @@ def build_binary(positions, root_cell, rule, capacity=None):
     P = np.array(positions, dtype=np.uint16, order="C")
     cell = np.asarray(root_cell, dtype=np.int64)
     cap = P.shape[0] // 4 + 1 if capacity is None else max(int(capacity), 1)
-    child, box, split, axis, idep, iarea, words, root, ldep, lcnt, larea, tight = _build(P, cell, rule, cap)
+    nodes, idep, iarea, words, root, ldep, lcnt, larea, tight = _build(P, cell, rule, cap)
     root_area = box_area(*tight[:3], *(tight[3:] + 1)) if rule == MIDDLE else box_area(*cell)
     records = NodeRecords(idep, iarea, ldep, lcnt, larea, root_area)
-    return BinaryBuild(child, box, split, axis, words, int(root), records, tight)
+    return BinaryBuild(nodes, words, int(root), records, tight)

@@ -10,7 +10,6 @@ balanced split as fast to trace as SAH for voxels.
 import numpy as np
 
 from accel.builders.binary import build_binary
-from accel.builders.layouts import BVH_NODE
 from accel.builders.split_rules import MIDDLE
 
 
@@ -38,4 +37,4 @@ def build_bvh(positions, dims):
     """
     b = build_binary(positions, np.r_[0, 0, 0, dims], MIDDLE)
     root_cell = np.r_[b.tight[:3], b.tight[3:] + 1].astype(np.int64)
-    return BVH_NODE.pack(child=b.child, box=b.box, axis=b.axis), b.words, b.root, b.records, root_cell
+    return b.nodes, b.words, b.root, b.records, root_cell

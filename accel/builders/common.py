@@ -27,15 +27,16 @@ def partition(positions, s, e, axis, split, bounds, lo_row, hi_row, col):
     voxel, which is examined next (see :func:`_split_in_place`).
     """
     flat = positions.reshape(-1)
-    m = _split_in_place(flat, s, e, axis, split)
+    m = _split_in_place(flat, s, e, axis, split, bounds, hi_row, col)
     _bounds_into(flat, s, m, bounds, lo_row, col)
-    _bounds_into(flat, m, e, bounds, hi_row, col)
     return m
 
 
 @nb.njit(cache=True)
-def _split_in_place(flat, s, e, axis, split):
+def _split_in_place(flat, s, e, axis, split, bounds, hi_row, col):
     """Reorder voxels ``s:e`` of ``flat`` (x, y, z of one voxel after another) as :func:`partition` does; the split index.
+
+    Writes the bounds of the upper side as :func:`partition` does.
 
     Read as a whole, the single pass moves voxels thus.  Let ``p_1 < p_2 < ...``
     be the upper voxels it examines from the front (those in front of the
@@ -45,7 +46,8 @@ def _split_in_place(flat, s, e, axis, split):
     below where it was.  So this loop scans for the pairs with one compare per
     voxel, stores ``p_{k+1}`` at ``q_k`` and shifts the upper side down by one
     at the end, where the single pass moved every upper voxel on its own: a
-    pass of few moves and predictable branches in long runs.
+    pass of few moves and predictable branches in long runs.  The shift bounds
+    the upper side on its way.
     """
     # Unsigned indices spare numba's negative-index wrap-around in the loops; j is exclusive.
     one, two, three = np.uint64(1), np.uint64(2), np.uint64(3)
@@ -76,11 +78,20 @@ def _split_in_place(flat, s, e, axis, split):
         flat[p], flat[p + one], flat[p + two] = flat[q], flat[q + one], flat[q + two]
         slot = j
         i += one
-    if i < end:
-        for k in range(three * i, three * (end - one)):
-            flat[k] = flat[k + three]
-        q = three * (end - one)
-        flat[q], flat[q + one], flat[q + two] = x, y, z
+    if i == end:
+        _bounds_into(flat, i, i, bounds, hi_row, col)
+        return np.int64(i)
+    l0, l1, l2, u0, u1, u2 = x, y, z, x, y, z
+    for k in range(i, end - one):
+        q = three * k
+        v0, v1, v2 = flat[q + three], flat[q + three + one], flat[q + three + two]
+        flat[q], flat[q + one], flat[q + two] = v0, v1, v2
+        l0, l1, l2 = min(l0, v0), min(l1, v1), min(l2, v2)
+        u0, u1, u2 = max(u0, v0), max(u1, v1), max(u2, v2)
+    q = three * (end - one)
+    flat[q], flat[q + one], flat[q + two] = x, y, z
+    bounds[hi_row, col], bounds[hi_row, col + 1], bounds[hi_row, col + 2] = l0, l1, l2
+    bounds[hi_row, col + 3], bounds[hi_row, col + 4], bounds[hi_row, col + 5] = u0, u1, u2
     return np.int64(i)
 
 

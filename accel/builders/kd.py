@@ -20,7 +20,6 @@ ones included) with this one.
 import numpy as np
 
 from accel.builders.binary import build_binary
-from accel.builders.layouts import KD_NODE
 from accel.builders.split_rules import SAH
 
 
@@ -47,4 +46,4 @@ def build_kd(positions, dims):
     """
     root_cell = np.r_[0, 0, 0, dims].astype(np.int64)
     b = build_binary(positions, root_cell, SAH)
-    return KD_NODE.pack(child=b.child, split=b.split, axis=b.axis), b.words, b.root, b.records, root_cell
+    return b.nodes, b.words, b.root, b.records, root_cell
