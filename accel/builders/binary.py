@@ -73,6 +73,9 @@ def _cut_empty_side(P, s, e, all_above, tight, st, lo_row, hi_row):
 # Entries of the build's state (see _build_from).
 _TOP, _NODES, _LEAVES, _WPOS, _ROOT, _EMPTY = range(6)
 
+# Position words of the largest leaf.
+_LEAF_WORDS = 3 * MAX_LEAF_VOXELS
+
 
 @nb.njit(cache=True)
 def _build_from(P, rule, state, st, n8, n16, n32, at, in_depth, in_area, words, lf_depth, lf_count, lf_area,
@@ -96,7 +99,9 @@ def _build_from(P, rule, state, st, n8, n16, n32, at, in_depth, in_area, words, 
         slot, depth = st[top, _SLOT], st[top, _DEPTH]
         for k in range(6):
             tight[k] = st[top, _TIGHT + k]
-            cell[k] = st[top, _CELL + k]
+        if rule != MIDDLE:
+            for k in range(6):
+                cell[k] = st[top, _CELL + k]
         # The bounds of an empty side are not a box (lo 65535, hi 0); its record says 0.
         if rule == MIDDLE:
             area = box_area(tight[0], tight[1], tight[2], tight[3] + 1, tight[4] + 1, tight[5] + 1)
@@ -116,12 +121,18 @@ def _build_from(P, rule, state, st, n8, n16, n32, at, in_depth, in_area, words, 
                 if e == s:
                     empty_ref = ref
                 words[wpos] = e - s
-                w = wpos + 1
-                # The leaf's voxels lie one after another in the flat positions, as in the leaf.
-                for k in range(np.uint64(3 * s), np.uint64(3 * e)):
-                    words[w] = flat[k]
-                    w += 1
-                wpos = w
+                # The leaf's voxels lie one after another in the flat positions, as in the leaf.  Copying
+                # as many as the largest leaf holds spares the loop a trip count that changes from leaf to
+                # leaf; the words past this leaf are written again by the next one, or lie past the last
+                # leaf, outside the buffer the build returns.
+                w, v = np.uint64(wpos + 1), np.uint64(3 * s)
+                if 3 * s + _LEAF_WORDS <= flat.shape[0] and wpos + 1 + _LEAF_WORDS <= words.shape[0]:
+                    for k in range(np.uint64(_LEAF_WORDS)):
+                        words[w + k] = flat[v + k]
+                else:
+                    for k in range(np.uint64(3 * (e - s))):
+                        words[w + k] = flat[v + k]
+                wpos += 1 + 3 * (e - s)
         else:
             node = n_nodes
             n_nodes += 1
@@ -150,14 +161,15 @@ def _build_from(P, rule, state, st, n8, n16, n32, at, in_depth, in_area, words, 
                 st[row, _E] = m if side == 0 else e
                 st[row, _SLOT] = 2 * node + side
                 st[row, _DEPTH] = depth + 1
-                for k in range(6):
-                    st[row, _CELL + k] = cell[k]
-                st[row, _CELL + a + 3 * (1 - side)] = plane
+                if rule != MIDDLE:
+                    for k in range(6):
+                        st[row, _CELL + k] = cell[k]
+                    st[row, _CELL + a + 3 * (1 - side)] = plane
             top += 2
         if slot < 0:
             root = ref
         else:
-            n32[slot // 2, at_child + slot % 2] = ref
+            n32[slot >> 1, at_child + (slot & 1)] = ref
     state[_TOP], state[_NODES], state[_LEAVES] = top, n_nodes, n_leaves
     state[_WPOS], state[_ROOT], state[_EMPTY] = wpos, root, empty_ref
     return top == 0
