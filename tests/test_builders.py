@@ -323,7 +323,7 @@ def test_a_plane_at_the_voxels_bounds_moves_them_as_the_partition_does():
         for plane in (tight[axis], tight[3 + axis] + 1):
             a, b = P.copy(), P.copy()
             want, got = np.zeros((2, 16), np.int64), np.zeros((2, 16), np.int64)
-            m = partition(a, 0, len(P), axis, plane, want, 1, 0, _TIGHT)
+            m = partition(a.reshape(-1), 0, len(P), axis, plane, want, 1, 0, _TIGHT)
             assert _cut_empty_side(b, 0, len(P), plane == tight[axis], tight, got, 1, 0) == m
             np.testing.assert_array_equal(a, b)
             np.testing.assert_array_equal(want, got)
@@ -358,7 +358,7 @@ def test_the_partition_leaves_the_voxels_in_the_order_of_the_single_pass():
         axis, split = int(rng.integers(0, 3)), int(rng.integers(0, 22))
         want, m_want, sides = single_pass_partition(P, s, e, axis, split)
         bounds = np.zeros((2, 8), np.int64)
-        m = partition(P, s, e, axis, split, bounds, 1, 0, 2)
+        m = partition(P.reshape(-1), s, e, axis, split, bounds, 1, 0, 2)
         assert m == m_want
         np.testing.assert_array_equal(P, want)
         np.testing.assert_array_equal(bounds[1, 2:], sides[0])

@@ -145,7 +145,7 @@ def _build_from(P, rule, state, st, n8, n16, n32, at, in_depth, in_area, words, 
             if rule != MIDDLE and (plane == tight[a] or plane == tight[3 + a] + 1):
                 m = _cut_empty_side(P, s, e, plane == tight[a], tight, st, top + 1, top)
             else:
-                m = partition(P, s, e, a, plane, st, top + 1, top, _TIGHT)
+                m = partition(flat, s, e, a, plane, st, top + 1, top, _TIGHT)
             n8[node, at_axis] = a
             if rule == MIDDLE:
                 for k in range(6):

@@ -13,20 +13,21 @@ import numpy as np
 
 
 @nb.njit(cache=True)
-def partition(positions, s, e, axis, split, bounds, lo_row, hi_row, col):
-    """Move voxels with ``positions[:, axis] < split`` to the front of ``s:e``.
+def partition(flat, s, e, axis, split, bounds, lo_row, hi_row, col):
+    """Move voxels with a coordinate ``< split`` on ``axis`` to the front of ``s:e``.
 
-    Writes the inclusive bounds (lo x, y, z, hi x, y, z) of the two sides
-    to ``bounds[lo_row, col:col + 6]`` and ``bounds[hi_row, col:col + 6]``; a
-    side without voxels gets lo 65535 and hi 0.  Returns the index of the
-    first voxel of the upper side.
+    ``flat`` is the positions flattened, x, y, z of one voxel after another
+    (the caller makes the view once: making it in each call costs about as
+    much as partitioning a small node).  Writes the inclusive bounds (lo x,
+    y, z, hi x, y, z) of the two sides to ``bounds[lo_row, col:col + 6]``
+    and ``bounds[hi_row, col:col + 6]``; a side without voxels gets lo 65535
+    and hi 0.  Returns the index of the first voxel of the upper side.
 
     The order the voxels are left in is part of the trees' bytes (it is the
     order of the voxels in the leaves): that of a single pass in which a
     voxel of the upper side at the front is swapped with the last unexamined
     voxel, which is examined next (see :func:`_split_in_place`).
     """
-    flat = positions.reshape(-1)
     m = _split_in_place(flat, s, e, axis, split, bounds, hi_row, col)
     _bounds_into(flat, s, m, bounds, lo_row, col)
     return m

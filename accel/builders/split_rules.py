@@ -43,6 +43,13 @@ one multiply and one shift per axis instead of a division.
 
 
 @nb.njit(cache=True)
+def _bin_multiplier(cell, k):
+    """``min(32, extent) * ceil(2**37 / extent)`` for axis ``k`` of ``cell``: bin = (c - lo) * this >> 37."""
+    ext = cell[3 + k] - cell[k]
+    return np.uint64(min(N_BINS, ext) * (((np.int64(1) << _BIN_SHIFT) + ext - 1) // ext))
+
+
+@nb.njit(cache=True)
 def sah_split(P, s, e, tight, cell, counts):
     """(axis, plane) of the lowest-cost binned-SAH split of voxels ``s:e`` in ``cell``.
 
@@ -59,17 +66,16 @@ def sah_split(P, s, e, tight, cell, counts):
     A cell holding more than one voxel is longer than 1 on some axis, so there
     is always a candidate.  ``counts`` is (3, 32) int64 scratch.
     """
-    one = np.int64(1) << _BIN_SHIFT
-    mult = np.empty(3, dtype=np.uint64)
-    for k in range(3):
-        ext = cell[3 + k] - cell[k]
-        mult[k] = min(N_BINS, ext) * ((one + ext - 1) // ext)
+    # Scalars and loops, not arrays and slices: an array made or a view taken per node costs
+    # about as much as binning a small node.
+    m0, m1, m2 = _bin_multiplier(cell, 0), _bin_multiplier(cell, 1), _bin_multiplier(cell, 2)
     # Unsigned indices spare numba's negative-index wrap-around in the loop.
     c0, c1, c2 = np.uint64(cell[0]), np.uint64(cell[1]), np.uint64(cell[2])
-    m0, m1, m2 = mult[0], mult[1], mult[2]
     x0, x1, x2 = np.uint64(0), np.uint64(1), np.uint64(2)
     shift = np.uint64(_BIN_SHIFT)
-    counts[:, :] = 0
+    for k in range(3):
+        for j in range(N_BINS):
+            counts[k, j] = 0
     for i in range(np.uint64(s), np.uint64(e)):
         counts[x0, ((np.uint64(P[i, x0]) - c0) * m0) >> shift] += 1
         counts[x1, ((np.uint64(P[i, x1]) - c1) * m1) >> shift] += 1
