@@ -35,7 +35,7 @@ def partition(flat, s, e, axis, split, bounds, lo_row, hi_row, col):
 
 @nb.njit(cache=True)
 def _split_in_place(flat, s, e, axis, split, bounds, hi_row, col):
-    """Reorder voxels ``s:e`` of ``flat`` (x, y, z of one voxel after another) as :func:`partition` does; the split index.
+    """Reorder voxels ``s:e`` of the flat positions as :func:`partition` does; the split index.
 
     Writes the bounds of the upper side as :func:`partition` does.
 
