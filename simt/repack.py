@@ -10,7 +10,7 @@ other; ``P = 1`` is the replay of :mod:`simt.warps`, step for step.
 
 Warps
     A warp (a *context*) has ``W`` slots and its own reconvergence stack,
-    run by exactly the rules of :mod:`simt.warps`; a slot holds a lane (with
+    run by the rules of :mod:`simt.warps` (:mod:`simt.reconvergence`); a slot holds a lane (with
     its own trace position) or nothing.  The pool starts with the static
     warps: warp ``w`` holds lanes ``wW + j`` in slot ``j``.  Warps get ids in
     the order they are made (the static warps first), and those ids are the
@@ -80,26 +80,27 @@ lanes read coalesced as in :mod:`simt.warps`, so efficiency and lines per
 request compare with the replay's; re-packed warps mix rays of several
 static warps, which is where their extra memory traffic shows.
 
-A warp's set-up, first stack entry and growth are those of
-:mod:`simt.warps`; the issue of one step (:func:`_issue`, :func:`_coalesce`,
-:func:`_branch`) repeats the replay's inlined loop, because the replay calling
-one such helper (with its hash set of sectors and its queues) ran 1.2-1.7x
-slower (numba 0.68, one thread, on captured frames), and ``P = 1`` here is
-tested equal to it, step for step.
+A warp's stack, the issue of a step and its record are the primitives of
+:mod:`simt.reconvergence`, which :mod:`simt.warps` runs too; only the lane
+loop of a step (:func:`_issue`) is this module's own, as its slots map to
+lanes through the warp's slot table.  ``P = 1`` is tested equal to
+:mod:`simt.warps`, step for step.
 """
 
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numba as nb
 import numpy as np
 
 from accel.util.arrays import grow
 from accel.util.errors import InputError
-from traversal.traces import next_slot
 
-from .warps import (TraceError, WarpSteps, _bit_index, _deeper, _more_steps, _open_stack, _sector_list,
-                    _sort_descending, _step_buffers, _targets, check_width)
+from .reconvergence import (GraphArrays, LanePositions, Stacks, TraceArrays, add_sectors, advance, append_step,
+                            bit_index, block_reads, branch, new_stacks, off_graph, open_stack, step_buffers,
+                            step_scratch, take_target, trimmed)
+from .warps import TraceError, WarpSteps, check_width
 
 POLICIES = {"dwf": (False, True), "compact": (False, False), "wavefront": (True, False)}
 """Re-packing policies (see the module's docstring): (park at every loop head, lanes keep their home slot)."""
@@ -119,107 +120,102 @@ def check_pool(pool_warps, policy="dwf"):
     return int(pool_warps), policy
 
 
+class Policy(NamedTuple):
+    """Where and when warps park, and where moved lanes go (see the module's docstring).
+
+    Attributes
+    ----------
+    loop_block : int
+        The traversal loop's head, where warps park.
+    always : bool
+        Park at every loop head (else only with fewer than ``W`` active lanes).
+    home : bool
+        Lanes keep their home slot (else take any free slot).
+    """
+
+    loop_block: int
+    always: bool
+    home: bool
+
+
+class Contexts(NamedTuple):
+    """The warps of a pool (contexts), warp ``c`` at ``[c]``; free ones are reused for the warps made later.
+
+    Attributes
+    ----------
+    lane : (n, W) int64
+        The lane in each slot (an index of the batch's lanes), or -1.
+    stacks : simt.reconvergence.Stacks
+        Their reconvergence stacks.
+    id : (n,) int64
+        Each warp's id (the ``warp`` of its steps).
+    state : (n,) int8
+        Free, running or parked.
+    fresh : (n,) bool
+        Has issued no step since the last barrier (so it does not park).
+    order : (n,) int64
+        The live warps by id, in ``order[:n_order]``.
+    """
+
+    lane: np.ndarray
+    stacks: Stacks
+    id: np.ndarray
+    state: np.ndarray
+    fresh: np.ndarray
+    order: np.ndarray
+
+
+class Resumes(NamedTuple):
+    """Where each lane of a pool resumes at a barrier, lane ``first + i`` at ``[i]``.
+
+    Attributes
+    ----------
+    block : (n,) int64
+        The block of the topmost entry of its warp's stack that holds it (-1: in no warp).
+    warp : (n,) int64
+        Its warp (context).
+    slot : (n,) int64
+        Its slot there.
+    """
+
+    block: np.ndarray
+    warp: np.ndarray
+    slot: np.ndarray
+
+
 @nb.njit(cache=True, inline="always")
-def _issue(pool, chunk, lane_of, state0, left, slot, words, pc, edges, exit_block, mem, span, base, unit,
-           sector_shift, tmp, tmask, taken, is_taken, error):
-    """Run block ``pc`` for the slots set in ``words``, as :func:`simt.warps._simulate` does.
+def _issue(traces, graph, memory, lane_of, positions, words, pc, scratch, stamp):
+    """Run block ``pc`` for the slots set in ``words``, slot ``j`` holding lane ``lane_of[j]`` (of
+    ``positions``), by the rules of :func:`simt.warps._issue`; its sectors go to the hash set under ``stamp``.
 
-    Slot ``j`` holds lane ``lane_of[j]`` whose events left and next pool
-    slot are ``left[lane - state0]`` and ``slot[lane - state0]``.  Appends the sectors read to ``tmp``; sets the
-    lanes going to target ``t`` in ``tmask[t]`` and lists the targets in
-    ``taken`` (marked in ``is_taken``).
-
-    Returns (active lanes, sectors in ``tmp``, targets taken); active is -1
-    after an error, with ``error`` set to (lane, from, to).
+    Returns (active lanes, sectors in ``scratch.sectors``, targets in
+    ``scratch.taken``); active is -1 after an error, with ``scratch.error``
+    set.
     """
     one = np.uint64(1)
+    pool = traces.pool
+    mem, base, unit, span = block_reads(graph, memory, pc)
     active = 0
-    n_tmp = 0
+    n_sectors = 0
     n_taken = 0
     for k in range(words.shape[0]):
         m = words[k]
         while m:
             low = m & (~m + one)
             m ^= low
-            lane = lane_of[k * 64 + _bit_index(low)]
-            i = lane - state0
-            here = slot[i]
+            lane = lane_of[k * 64 + bit_index(low)]
+            i = lane - positions.first
+            here = positions.slot[i]
             if (pool[here, 0] & 0xFF) != pc:
-                error[0], error[1], error[2] = lane, pc, pool[here, 0] & 0xFF
-                return -1, n_tmp, n_taken
+                return off_graph(scratch, lane, pc, pool[here, 0] & 0xFF), n_sectors, n_taken
             active += 1
             if mem >= 0:
-                a = base + np.int64(pool[here, 1]) * unit
-                for sector in range(a >> sector_shift, (a + span) >> sector_shift):
-                    if n_tmp == 0 or tmp[n_tmp - 1] != sector:
-                        tmp[n_tmp] = sector
-                        n_tmp += 1
-            left[i] -= 1
-            if left[i] > 0:
-                here = next_slot(pool, here, chunk)
-                slot[i] = here
-                t = np.int64(pool[here, 0] & 0xFF)
-            else:
-                t = exit_block
-            if not edges[pc, t]:
-                error[0], error[1], error[2] = lane, pc, t
-                return -1, n_tmp, n_taken
-            if not is_taken[t]:
-                is_taken[t] = True
-                taken[n_taken] = t
-                n_taken += 1
-            tmask[t, k] |= low
-    return active, n_tmp, n_taken
-
-
-@nb.njit(cache=True, inline="always")
-def _coalesce(tmp, n_tmp, lines, n_lines):
-    """Append the distinct sectors of ``tmp[:n_tmp]``, ascending, to ``lines``; returns (lines, their count)."""
-    if n_tmp > 0:
-        srt = tmp[:n_tmp]
-        srt.sort()
-        lines = grow(lines, n_lines + n_tmp)
-        lines[n_lines] = srt[0]
-        n_lines += 1
-        for q in range(1, n_tmp):
-            if srt[q] != srt[q - 1]:
-                lines[n_lines] = srt[q]
-                n_lines += 1
-    return lines, n_lines
-
-
-@nb.njit(cache=True, inline="always")
-def _branch(spc, srpc, smask, depth, pc, ipdom, taken, n_taken, tmask, is_taken):
-    """A stack after its top entry ran ``pc`` and its lanes went to ``taken[:n_taken]`` (rules of :mod:`simt.warps`).
-
-    The stack must have room for ``n_taken`` more entries.  Clears ``tmask``
-    and ``is_taken`` of the targets; returns the new depth.
-    """
-    top = depth - 1
-    for q in range(n_taken):
-        is_taken[taken[q]] = False
-    if n_taken == 1:
-        spc[top] = taken[0]
-        for k in range(tmask.shape[1]):
-            tmask[taken[0], k] = 0
-        return depth
-    r = ipdom[pc]
-    if srpc[top] == r:
-        depth -= 1
-    else:
-        spc[top] = r
-    _sort_descending(taken, n_taken)
-    for q in range(n_taken):
-        t = taken[q]
-        if t != r:
-            spc[depth] = t
-            srpc[depth] = r
-            for k in range(tmask.shape[1]):
-                smask[depth, k] = tmask[t, k]
-            depth += 1
-        for k in range(tmask.shape[1]):
-            tmask[t, k] = 0
-    return depth
+                n_sectors = add_sectors(scratch, base + np.int64(pool[here, 1]) * unit, span, n_sectors, stamp)
+            t = advance(traces, positions, i, graph.exit_block)
+            if not graph.edges[pc, t]:
+                return off_graph(scratch, lane, pc, t), n_sectors, n_taken
+            n_taken = take_target(scratch, t, k, low, n_taken)
+    return active, n_sectors, n_taken
 
 
 @nb.njit(cache=True)
@@ -234,311 +230,365 @@ def _popcount(words):
 
 
 @nb.njit(cache=True)
-def _more_contexts(c_lane, c_spc, c_srpc, c_smask, c_depth, c_id, c_state, c_fresh, order):
-    """Twice the room for warps: the arrays grown, new warps free."""
-    n = c_state.shape[0]
-    c_lane, c_spc, c_srpc, c_smask = grow(c_lane, 2 * n), grow(c_spc, 2 * n), grow(c_srpc, 2 * n), grow(c_smask, 2 * n)
-    c_depth, c_id, c_state, c_fresh, order = grow(c_depth, 2 * n), grow(c_id, 2 * n), grow(c_state, 2 * n), \
-        grow(c_fresh, 2 * n), grow(order, 2 * n)
-    c_state[n:] = _FREE
-    c_lane[n:] = -1
-    return c_lane, c_spc, c_srpc, c_smask, c_depth, c_id, c_state, c_fresh, order
+def _new_contexts(n, width, n_words):
+    """Room for ``n`` warps of ``width`` slots, all free, their stacks ``n_words`` words wide."""
+    return Contexts(np.full((n, width), -1, dtype=np.int64), new_stacks(n, 8, n_words), np.zeros(n, dtype=np.int64),
+                    np.zeros(n, dtype=np.int8), np.zeros(n, dtype=np.bool_), np.empty(n, dtype=np.int64))
 
 
 @nb.njit(cache=True)
-def _new_warp(state, c_lane, c_spc, c_srpc, c_smask, c_depth, c_id, c_state, c_fresh, order, n_order, stats):
-    """A free warp (grown room if none is) made ``state``, not fresh, with the next id (``stats[0]``) and a stack of
-    one entry (to set), listed last in ``order[:n_order]``.
+def _more_contexts(ctx):
+    """Twice the room for warps: the arrays grown, new warps free."""
+    n = ctx.state.shape[0]
+    st = ctx.stacks
+    ctx = Contexts(grow(ctx.lane, 2 * n), Stacks(grow(st.pc, 2 * n), grow(st.reconverge, 2 * n), grow(st.mask, 2 * n),
+                                                 grow(st.depth, 2 * n)),
+                   grow(ctx.id, 2 * n), grow(ctx.state, 2 * n), grow(ctx.fresh, 2 * n), grow(ctx.order, 2 * n))
+    ctx.state[n:] = _FREE
+    ctx.lane[n:] = -1
+    return ctx
 
-    Returns the warp and the warp arrays.
+
+@nb.njit(cache=True)
+def _new_warp(state, ctx, n_order, stats):
+    """A free warp (grown room if none is) made ``state``, not fresh, with the next id (``stats[0]``) and a stack of
+    one entry (to set), listed last in ``ctx.order[:n_order]``.
+
+    Returns the warp and the contexts.
     """
     c = 0
-    while c < c_state.shape[0] and c_state[c] != _FREE:
+    while c < ctx.state.shape[0] and ctx.state[c] != _FREE:
         c += 1
-    if c == c_state.shape[0]:
-        c_lane, c_spc, c_srpc, c_smask, c_depth, c_id, c_state, c_fresh, order = _more_contexts(
-            c_lane, c_spc, c_srpc, c_smask, c_depth, c_id, c_state, c_fresh, order)
-    c_state[c] = state
-    c_fresh[c] = False
-    c_id[c] = stats[0]
+    if c == ctx.state.shape[0]:
+        ctx = _more_contexts(ctx)
+    ctx.state[c] = state
+    ctx.fresh[c] = False
+    ctx.id[c] = stats[0]
     stats[0] += 1
-    order[n_order] = c
-    c_depth[c] = 1
-    return c, c_lane, c_spc, c_srpc, c_smask, c_depth, c_id, c_state, c_fresh, order
+    ctx.order[n_order] = c
+    ctx.stacks.depth[c] = 1
+    return c, ctx
 
 
 @nb.njit(cache=True)
-def _drop_lanes(spc, srpc, smask, depth, words):
-    """Take the slots set in ``words`` out of every entry of a stack, delete the entries left empty; the new depth.
+def _unlist(order, n_order, i):
+    """Take ``order[i]`` out of ``order[:n_order]`` (the rest keep their order); the live warps left."""
+    for i2 in range(i, n_order - 1):
+        order[i2] = order[i2 + 1]
+    return n_order - 1
+
+
+@nb.njit(cache=True)
+def _drop_lanes(stacks, c, words):
+    """Take the slots set in ``words`` out of every entry of stack ``c``, delete the entries left empty.
 
     An empty entry's children are empty too, so what stays above it only
     reconverges below it: deleting it keeps the stack's meaning.
     """
     out = 0
-    for d in range(depth):
+    for d in range(stacks.depth[c]):
         empty = True
         for k in range(words.shape[0]):
-            smask[d, k] &= ~words[k]
-            if smask[d, k]:
+            stacks.mask[c, d, k] &= ~words[k]
+            if stacks.mask[c, d, k]:
                 empty = False
         if not empty:
-            spc[out] = spc[d]
-            srpc[out] = srpc[d]
+            stacks.pc[c, out] = stacks.pc[c, d]
+            stacks.reconverge[c, out] = stacks.reconverge[c, d]
             for k in range(words.shape[0]):
-                smask[out, k] = smask[d, k]
+                stacks.mask[c, out, k] = stacks.mask[c, d, k]
             out += 1
-    return out
+    stacks.depth[c] = out
 
 
 @nb.njit(cache=True)
-def _regroup(first, n_here, width, home, loop_block, exit_block, c_lane, c_spc, c_srpc, c_smask, c_depth, c_id,
-             c_state, c_fresh, order, n_order, targets, stats):
-    """A barrier of the pool whose lanes start at ``first`` (see the module's docstring); every live warp is parked.
+def _fewest(per_slot, n, home):
+    """The fewest warps that hold ``n`` lanes, ``per_slot[j]`` of home slot ``j``."""
+    return per_slot.max() if home else (n + per_slot.shape[0] - 1) // per_slot.shape[0]
 
-    Returns the warp arrays (grown if new warps needed room) and the number
-    of live warps; ``stats`` counts warps made, regroups and lanes moved.
+
+@nb.njit(cache=True)
+def _resume_points(first, n_here, ctx, n_order, exit_block, home):
+    """Where the ``n_here`` lanes of the pool from lane ``first`` resume (every live warp parked).
+
+    Returns their :class:`Resumes`, the lanes each warp holds, whether a
+    lane resumes at each block, and the fewest warps that hold the loop
+    lanes (those of the top entries).
     """
-    n_words = (width + 63) // 64
+    width = ctx.lane.shape[1]
+    n_words = ctx.stacks.mask.shape[2]
     one = np.uint64(1)
-    # Where each lane of the pool resumes (-1: in no warp), its warp and slot.
     where = np.full(n_here, -1, dtype=np.int64)
     owner = np.empty(n_here, dtype=np.int64)
     slot_of = np.empty(n_here, dtype=np.int64)
-    remaining = np.zeros(c_state.shape[0], dtype=np.int64)
+    remaining = np.zeros(ctx.state.shape[0], dtype=np.int64)
     present = np.zeros(exit_block + 1, dtype=np.bool_)
     seen = np.zeros(n_words, dtype=np.uint64)
     per_slot = np.zeros(width, dtype=np.int64)
     n_loop = 0
     for i in range(n_order):
-        c = order[i]
+        c = ctx.order[i]
         seen[:] = 0
-        for d in range(c_depth[c] - 1, -1, -1):
+        top = ctx.stacks.depth[c] - 1
+        for d in range(top, -1, -1):
             for k in range(n_words):
-                m = c_smask[c, d, k] & ~seen[k]
+                m = ctx.stacks.mask[c, d, k] & ~seen[k]
                 seen[k] |= m
                 while m:
                     low = m & (~m + one)
                     m ^= low
-                    j = k * 64 + _bit_index(low)
-                    lane = c_lane[c, j] - first
-                    where[lane], owner[lane], slot_of[lane] = c_spc[c, d], c, j
+                    j = k * 64 + bit_index(low)
+                    lane = ctx.lane[c, j] - first
+                    where[lane], owner[lane], slot_of[lane] = ctx.stacks.pc[c, d], c, j
                     remaining[c] += 1
-                    present[c_spc[c, d]] = True
-                    if d == c_depth[c] - 1:
+                    present[ctx.stacks.pc[c, d]] = True
+                    if d == top:
                         n_loop += 1
                         per_slot[lane % width] += 1
-    need = per_slot.max() if home else (n_loop + width - 1) // width
+    return Resumes(where, owner, slot_of), remaining, present, _fewest(per_slot, n_loop, home)
+
+
+@nb.njit(cache=True)
+def _count_at(resumes, p, home, at_p, per_slot):
+    """Count the lanes resuming at block ``p`` of each warp into ``at_p`` (and of each home slot into
+    ``per_slot``); the fewest warps that hold them."""
+    at_p[:] = 0
+    per_slot[:] = 0
+    n_p = 0
+    for lane in range(resumes.block.shape[0]):
+        if resumes.block[lane] == p:
+            at_p[resumes.warp[lane]] += 1
+            per_slot[lane % per_slot.shape[0]] += 1
+            n_p += 1
+    return _fewest(per_slot, n_p, home)
+
+
+@nb.njit(cache=True)
+def _receivers(order, n_order, at_p, remaining, need, targets):
+    """Into ``targets``, the ``need`` at most of the live warps all of whose ``remaining`` lanes resume at a block
+    (``at_p`` of them), the most first, ties to the lower id (``order`` is by id); returns how many."""
+    n_recv = 0
+    for i in range(n_order):
+        c = order[i]
+        if at_p[c] == 0 or at_p[c] != remaining[c]:
+            continue
+        q = n_recv
+        while q > 0 and at_p[targets[q - 1]] < at_p[c]:
+            q -= 1
+        if q == need:
+            continue
+        n_recv = min(n_recv + 1, need)
+        for q2 in range(n_recv - 1, q, -1):
+            targets[q2] = targets[q2 - 1]
+        targets[q] = c
+    return n_recv
+
+
+@nb.njit(cache=True)
+def _give_up(ctx, n_order, resumes, p, at_p, remaining, receivers):
+    """Every live warp with lanes resuming at block ``p`` but not among ``receivers`` takes them out of its stack
+    (see :func:`_drop_lanes`); one left empty is freed.  Returns the live warps left."""
+    words = np.zeros(ctx.stacks.mask.shape[2], dtype=np.uint64)
+    one = np.uint64(1)
+    i = 0
+    while i < n_order:
+        c = ctx.order[i]
+        keep = at_p[c] == 0
+        for q in range(receivers.shape[0]):
+            keep |= receivers[q] == c
+        if keep:
+            i += 1
+            continue
+        words[:] = 0
+        for lane in range(resumes.block.shape[0]):
+            if resumes.block[lane] == p and resumes.warp[lane] == c:
+                words[resumes.slot[lane] // 64] |= one << np.uint64(resumes.slot[lane] % 64)
+        _drop_lanes(ctx.stacks, c, words)
+        remaining[c] -= at_p[c]
+        if ctx.stacks.depth[c] == 0:
+            ctx.state[c] = _FREE
+            n_order = _unlist(ctx.order, n_order, i)
+        else:
+            i += 1
+    return n_order
+
+
+@nb.njit(cache=True)
+def _free_slot(stacks, c, width, j, home, words):
+    """A free slot of warp ``c`` (of ``width`` slots) for a lane of home slot ``j``: ``j`` itself (``home``), else
+    the lowest free one; -1 if there is none.  ``words`` is room for a mask."""
+    one = np.uint64(1)
+    words[:] = 0
+    for d in range(stacks.depth[c]):
+        for k in range(words.shape[0]):
+            words[k] |= stacks.mask[c, d, k]
+    if not home:
+        j = 0
+        while j < width and words[j // 64] >> np.uint64(j % 64) & one:
+            j += 1
+    if j < width and not words[j // 64] >> np.uint64(j % 64) & one:
+        return j
+    return -1
+
+
+@nb.njit(cache=True)
+def _move_lanes(first, home, exit_block, ctx, n_order, resumes, p, targets, n_recv, stats):
+    """The lanes resuming at block ``p`` outside the receivers ``targets[:n_recv]``, in lane order, into the
+    receivers in rank order, then into new warps (parked, one entry: ``p``, reconverging at the virtual exit),
+    each into a free slot (:func:`_free_slot`); each joins every entry of its new warp's stack.
+
+    Returns the contexts (grown if new warps needed room) and the live warps.
+    """
+    width = ctx.lane.shape[1]
+    words = np.zeros(ctx.stacks.mask.shape[2], dtype=np.uint64)
+    one = np.uint64(1)
+    n_used = n_recv
+    t_first = 0
+    for lane in range(resumes.block.shape[0]):
+        if resumes.block[lane] != p:
+            continue
+        moved = True
+        for q in range(n_recv):
+            moved &= resumes.warp[lane] != targets[q]
+        if not moved:
+            continue
+        stats[2] += 1
+        t_i = 0 if home else t_first
+        while True:
+            if t_i == n_used:
+                c, ctx = _new_warp(_PARKED, ctx, n_order, stats)
+                n_order += 1
+                ctx.stacks.pc[c, 0] = p
+                ctx.stacks.reconverge[c, 0] = exit_block
+                ctx.stacks.mask[c, 0] = 0
+                targets[t_i] = c
+                n_used += 1
+            c = targets[t_i]
+            j = _free_slot(ctx.stacks, c, width, lane % width, home, words)
+            if j >= 0:
+                break
+            t_i += 1
+        t_first = t_i
+        ctx.lane[c, j] = first + lane
+        for d in range(ctx.stacks.depth[c]):
+            ctx.stacks.mask[c, d, j // 64] |= one << np.uint64(j % 64)
+    return ctx, n_order
+
+
+@nb.njit(cache=True)
+def _regroup(first, n_here, policy, exit_block, ctx, n_order, targets, stats):
+    """A barrier of the pool of the ``n_here`` lanes from ``first`` (see the module's docstring); every live warp
+    is parked.  ``targets`` is room for a block's receivers and new warps.
+
+    Returns the contexts (grown if new warps needed room) and the number of
+    live warps; ``stats`` counts warps made, regroups and lanes moved.
+    """
+    resumes, remaining, present, need = _resume_points(first, n_here, ctx, n_order, exit_block, policy.home)
     if need >= n_order:
-        return c_lane, c_spc, c_srpc, c_smask, c_depth, c_id, c_state, c_fresh, order, n_order
+        return ctx, n_order
     stats[1] += 1
-    words = np.zeros(n_words, dtype=np.uint64)
-    at_p = np.zeros(c_state.shape[0], dtype=np.int64)
+    at_p = np.zeros(ctx.state.shape[0], dtype=np.int64)
+    per_slot = np.zeros(ctx.lane.shape[1], dtype=np.int64)
     # The loop lanes first, then the lanes waiting at each block, by block id; finished lanes stay put.
     for g in range(exit_block + 1):
-        p = loop_block if g == 0 else g - 1 if g - 1 < loop_block else g
+        p = policy.loop_block if g == 0 else g - 1 if g - 1 < policy.loop_block else g
         if p == exit_block or not present[p]:
             continue
-        if at_p.shape[0] < c_state.shape[0]:
-            at_p = np.zeros(c_state.shape[0], dtype=np.int64)
-            remaining = grow(remaining, c_state.shape[0])
-        at_p[:] = 0
-        per_slot[:] = 0
-        n_p = 0
-        for lane in range(n_here):
-            if where[lane] == p:
-                at_p[owner[lane]] += 1
-                per_slot[lane % width] += 1
-                n_p += 1
-        need = per_slot.max() if home else (n_p + width - 1) // width
-        # Receivers: warps whose lanes all resume at p, the most first, ties to the lower id (`order` is by id).
-        n_recv = 0
-        for i in range(n_order):
-            c = order[i]
-            if at_p[c] == 0 or at_p[c] != remaining[c]:
-                continue
-            q = n_recv
-            while q > 0 and at_p[targets[q - 1]] < at_p[c]:
-                q -= 1
-            if q == need:
-                continue
-            n_recv = min(n_recv + 1, need)
-            for q2 in range(n_recv - 1, q, -1):
-                targets[q2] = targets[q2 - 1]
-            targets[q] = c
-        # The other warps give up their lanes at p.
-        i = 0
-        while i < n_order:
-            c = order[i]
-            keep = at_p[c] == 0
-            for q in range(n_recv):
-                keep |= targets[q] == c
-            if keep:
-                i += 1
-                continue
-            words[:] = 0
-            for lane in range(n_here):
-                if where[lane] == p and owner[lane] == c:
-                    words[slot_of[lane] // 64] |= one << np.uint64(slot_of[lane] % 64)
-            c_depth[c] = _drop_lanes(c_spc[c], c_srpc[c], c_smask[c], c_depth[c], words)
-            remaining[c] -= at_p[c]
-            if c_depth[c] == 0:
-                c_state[c] = _FREE
-                for i2 in range(i, n_order - 1):
-                    order[i2] = order[i2 + 1]
-                n_order -= 1
-            else:
-                i += 1
-        # Their lanes, in lane order, into the receivers in rank order, then into new warps.
-        n_used = n_recv
-        t_first = 0
-        for lane in range(n_here):
-            if where[lane] != p:
-                continue
-            moved = True
-            for q in range(n_recv):
-                moved &= owner[lane] != targets[q]
-            if not moved:
-                continue
-            stats[2] += 1
-            t_i = 0 if home else t_first
-            while True:
-                if t_i == n_used:
-                    c, c_lane, c_spc, c_srpc, c_smask, c_depth, c_id, c_state, c_fresh, order = _new_warp(
-                        _PARKED, c_lane, c_spc, c_srpc, c_smask, c_depth, c_id, c_state, c_fresh, order, n_order,
-                        stats)
-                    n_order += 1
-                    c_spc[c, 0] = p
-                    c_srpc[c, 0] = exit_block
-                    c_smask[c, 0] = 0
-                    targets[t_i] = c
-                    n_used += 1
-                c = targets[t_i]
-                words[:] = 0
-                for d in range(c_depth[c]):
-                    for k in range(n_words):
-                        words[k] |= c_smask[c, d, k]
-                j = lane % width if home else 0
-                if not home:
-                    while j < width and words[j // 64] >> np.uint64(j % 64) & one:
-                        j += 1
-                if j < width and not words[j // 64] >> np.uint64(j % 64) & one:
-                    break
-                t_i += 1
-            t_first = t_i
-            c_lane[c, j] = first + lane
-            for d in range(c_depth[c]):
-                c_smask[c, d, j // 64] |= one << np.uint64(j % 64)
-    return c_lane, c_spc, c_srpc, c_smask, c_depth, c_id, c_state, c_fresh, order, n_order
+        if at_p.shape[0] < ctx.state.shape[0]:
+            at_p = np.zeros(ctx.state.shape[0], dtype=np.int64)
+            remaining = grow(remaining, ctx.state.shape[0])
+        need = _count_at(resumes, p, policy.home, at_p, per_slot)
+        n_recv = _receivers(ctx.order, n_order, at_p, remaining, need, targets)
+        n_order = _give_up(ctx, n_order, resumes, p, at_p, remaining, targets[:n_recv])
+        ctx, n_order = _move_lanes(first, policy.home, exit_block, ctx, n_order, resumes, p, targets, n_recv, stats)
+    return ctx, n_order
+
+
+@nb.njit(cache=True)
+def _run_warp(traces, graph, memory, policy, ctx, c, positions, scratch, steps, n_steps):
+    """Issue warp ``c``'s steps (after ``n_steps`` steps) until it parks at the loop head or its stack empties.
+
+    Returns the contexts (their stacks deeper if they needed room), the
+    steps, their number, and False after an error (``scratch.error`` set).
+    """
+    stacks = ctx.stacks
+    width = ctx.lane.shape[1]
+    while stacks.depth[c] > 0:
+        top = stacks.depth[c] - 1
+        pc = stacks.pc[c, top]
+        if pc == stacks.reconverge[c, top] or pc == graph.exit_block:
+            stacks.depth[c] = top
+            continue
+        words = stacks.mask[c, top]
+        if pc == policy.loop_block and not ctx.fresh[c] and (policy.always or _popcount(words) < width):
+            ctx.state[c] = _PARKED
+            break
+        ctx.fresh[c] = False
+        active, n_sectors, n_taken = _issue(traces, graph, memory, ctx.lane[c], positions, words, pc, scratch,
+                                            n_steps)
+        if active < 0:
+            return ctx, steps, n_steps, False
+        steps = append_step(steps, n_steps, ctx.id[c], pc, words, active, scratch.sectors, n_sectors)
+        n_steps += 1
+        stacks = branch(stacks, c, pc, graph.ipdom, scratch, n_taken)
+    return Contexts(ctx.lane, stacks, ctx.id, ctx.state, ctx.fresh, ctx.order), steps, n_steps, True
 
 
 @nb.njit(cache=True, nogil=True)
-def _repack(pool, start, lengths, chunk, n_lanes, width, pool_warps, loop_block, always, home, ipdom, edges,
-            exit_block, memory, mem_bytes, addr_base, addr_unit, sector_bytes):
-    """Replay every pool of a batch under the policy of the module's docstring.
+def _repack(traces, width, pool_warps, policy, graph, memory):
+    """Replay every pool of a batch (``traces``: :class:`~simt.reconvergence.TraceArrays`) under ``policy``.
 
-    ``always``: park at every loop head (else only with fewer than ``width``
-    active lanes); ``home``: lanes keep their home slot (else any slot).
-
-    Returns per step: warp (ids from 0 in this batch), block, active lanes,
-    mask words, sector range; the sectors; an error triple (lane, from, to)
-    or (-1, ...); and (warps made, regroups, lanes moved).
+    Returns the steps (:func:`simt.reconvergence.trimmed`; warp ids from 0
+    in this batch); an error triple (lane, from, to) or (-1, ...); and
+    (warps made, regroups, lanes moved).
     """
+    n_lanes = traces.lengths.shape[0]
     n_words = (width + 63) // 64
     per_pool = width * pool_warps
-    s_warp, s_block, s_active, s_mask, s_lines, lines = _step_buffers(n_words)
+    steps = step_buffers(n_words)
     n_steps = 0
-    n_lines = 0
-    error = np.full(3, -1, dtype=np.int64)
     stats = np.zeros(3, dtype=np.int64)
-    tmask, taken, is_taken = _targets(exit_block, n_words)
-    tmp, sector_shift = _sector_list(width, mem_bytes, sector_bytes)
+    scratch = step_scratch(width, graph.exit_block, memory)
     # Per lane of the pool: events left and next pool slot.
     left = np.zeros(per_pool, dtype=np.int64)
     slot = np.zeros(per_pool, dtype=np.int64)
-    # The warps: slot -> lane (an index of lengths), stacks, id, state; `order` lists the live ones by id.
-    n_ctx = 2 * pool_warps + 2
-    c_lane = np.full((n_ctx, width), -1, dtype=np.int64)
-    c_spc = np.empty((n_ctx, 8), dtype=np.int64)
-    c_srpc = np.empty((n_ctx, 8), dtype=np.int64)
-    c_smask = np.zeros((n_ctx, 8, n_words), dtype=np.uint64)
-    c_depth = np.zeros(n_ctx, dtype=np.int64)
-    c_id = np.zeros(n_ctx, dtype=np.int64)
-    c_state = np.zeros(n_ctx, dtype=np.int8)
-    c_fresh = np.zeros(n_ctx, dtype=np.bool_)
-    order = np.empty(n_ctx, dtype=np.int64)
+    ctx = _new_contexts(2 * pool_warps + 2, width, n_words)
     # The receivers and new warps of one group of a barrier: at most pool_warps (a pool has pool_warps lanes of
     # each home slot).
     targets = np.empty(pool_warps, dtype=np.int64)
     for first in range(0, n_lanes, per_pool):
         n_here = min(per_pool, n_lanes - first)
+        positions = LanePositions(left, slot, first)
         n_order = 0
         for w in range((n_here + width - 1) // width):
-            c, c_lane, c_spc, c_srpc, c_smask, c_depth, c_id, c_state, c_fresh, order = _new_warp(
-                _RUNNING, c_lane, c_spc, c_srpc, c_smask, c_depth, c_id, c_state, c_fresh, order, n_order, stats)
+            c, ctx = _new_warp(_RUNNING, ctx, n_order, stats)
             n_order += 1
             for j in range(width):
                 lane = first + w * width + j
-                c_lane[c, j] = lane if lane < first + n_here else -1
-            _open_stack(pool, start, lengths, lengths, first + w * width, first + n_here, width, first, left, slot,
-                        c_spc, c_srpc, c_smask, c, exit_block)
+                ctx.lane[c, j] = lane if lane < first + n_here else -1
+            open_stack(traces, traces.lengths, first + w * width, first + n_here, width, positions, ctx.stacks, c,
+                       graph.exit_block)
         while n_order > 0:
-            c = -1
-            for i in range(n_order):
-                if c_state[order[i]] == _RUNNING:
-                    c = order[i]
-                    break
-            if c >= 0:
-                while c_depth[c] > 0:
-                    top = c_depth[c] - 1
-                    pc = c_spc[c, top]
-                    if pc == c_srpc[c, top] or pc == exit_block:
-                        c_depth[c] = top
-                        continue
-                    if pc == loop_block and not c_fresh[c] and (always or _popcount(c_smask[c, top]) < width):
-                        c_state[c] = _PARKED
-                        break
-                    c_fresh[c] = False
-                    if n_steps + 1 >= s_warp.shape[0]:
-                        s_warp, s_block, s_active, s_mask, s_lines = _more_steps(s_warp, s_block, s_active, s_mask,
-                                                                                 s_lines, n_steps + 2)
-                    mem = memory[pc]
-                    for k in range(n_words):
-                        s_mask[n_steps, k] = c_smask[c, top, k]
-                    active, n_tmp, n_taken = _issue(
-                        pool, chunk, c_lane[c], first, left, slot, c_smask[c, top], pc, edges, exit_block,
-                        mem, mem_bytes[pc] - 1 + sector_bytes, addr_base[max(mem, 0)], addr_unit[max(mem, 0)],
-                        sector_shift, tmp, tmask, taken, is_taken, error)
-                    if active < 0:
-                        return s_warp[:n_steps], s_block[:n_steps], s_active[:n_steps], s_mask[:n_steps], \
-                            s_lines[:n_steps + 1], lines[:n_lines], error, stats
-                    s_warp[n_steps] = c_id[c]
-                    s_block[n_steps] = pc
-                    s_active[n_steps] = active
-                    lines, n_lines = _coalesce(tmp, n_tmp, lines, n_lines)
-                    n_steps += 1
-                    s_lines[n_steps] = n_lines
-                    if c_depth[c] + n_taken > c_spc.shape[1]:
-                        c_spc, c_srpc, c_smask = _deeper(c_spc, c_srpc, c_smask, c_depth[c] + n_taken)
-                    c_depth[c] = _branch(c_spc[c], c_srpc[c], c_smask[c], c_depth[c], pc, ipdom, taken, n_taken,
-                                         tmask, is_taken)
-                if c_depth[c] == 0:
-                    c_state[c] = _FREE
-                    i = 0
-                    while order[i] != c:
-                        i += 1
-                    for i in range(i, n_order - 1):
-                        order[i] = order[i + 1]
-                    n_order -= 1
+            # The running warp with the lowest id runs until it parks or ends.
+            i = 0
+            while i < n_order and ctx.state[ctx.order[i]] != _RUNNING:
+                i += 1
+            if i < n_order:
+                c = ctx.order[i]
+                ctx, steps, n_steps, ok = _run_warp(traces, graph, memory, policy, ctx, c, positions, scratch, steps,
+                                                    n_steps)
+                if not ok:
+                    return trimmed(steps, n_steps), scratch.error, stats
+                if ctx.stacks.depth[c] == 0:
+                    ctx.state[c] = _FREE
+                    n_order = _unlist(ctx.order, n_order, i)
                 continue
             # A barrier: every live warp is parked at the loop head.
-            c_lane, c_spc, c_srpc, c_smask, c_depth, c_id, c_state, c_fresh, order, n_order = _regroup(
-                first, n_here, width, home, loop_block, exit_block, c_lane, c_spc, c_srpc, c_smask, c_depth, c_id,
-                c_state, c_fresh, order, n_order, targets, stats)
+            ctx, n_order = _regroup(first, n_here, policy, graph.exit_block, ctx, n_order, targets, stats)
             for i in range(n_order):
-                c_state[order[i]] = _RUNNING
-                c_fresh[order[i]] = True
-    return s_warp[:n_steps], s_block[:n_steps], s_active[:n_steps], s_mask[:n_steps], s_lines[:n_steps + 1], \
-        lines[:n_lines], error, stats
+                ctx.state[ctx.order[i]] = _RUNNING
+                ctx.fresh[ctx.order[i]] = True
+    return trimmed(steps, n_steps), scratch.error, stats
 
 
 @dataclass
@@ -560,13 +610,12 @@ class RepackStats:
     lanes_moved: int = 0
 
 
-def simulate_repacked(traces, width, pool_warps, cfg, addr_base, addr_unit, block_bytes, sector_bytes,
-                      policy="dwf", warp0=0, lane0=0):
+def simulate_repacked(traces, width, cfg, memory, pool_warps, policy="dwf", warp0=0, lane0=0):
     """Replay pools of ``pool_warps`` warps of ``width`` lanes with re-packing at the traversal-loop head.
 
     Parameters
     ----------
-    traces, width, cfg, addr_base, addr_unit, block_bytes, sector_bytes
+    traces, width, cfg, memory
         As :func:`simt.warps.simulate_warps`.
     pool_warps : int
         Warps per pool, 1..1024; pool ``k`` holds lanes ``k * pool_warps * width`` on.
@@ -587,26 +636,25 @@ def simulate_repacked(traces, width, pool_warps, cfg, addr_base, addr_unit, bloc
     ------
     TraceError
         If a lane's trace leaves the control-flow graph.
+    ValueError
+        If the sector size is not a power of two.
     """
     width = check_width(width)
     pool_warps, policy = check_pool(pool_warps, policy)
-    if sector_bytes <= 0 or sector_bytes & (sector_bytes - 1):
-        raise ValueError(f"sector size {sector_bytes} is not a power of two")
-    pool, chunk = traces.pool, int(traces.chunk)
-    start = np.asarray(traces.start, dtype=np.int64)
-    lengths = np.asarray(traces.lengths, dtype=np.int64)
+    memory = memory.checked()
+    traces = TraceArrays.of(traces)
+    n_lanes = len(traces.lengths)
     per_pool = width * pool_warps
-    n_pools = -(-len(lengths) // per_pool)
+    n_pools = -(-n_lanes // per_pool)
     # Pools are independent: replay contiguous runs of them on numba's threads (the loop releases the GIL).
     n_chunks = max(1, min(nb.get_num_threads(), n_pools // 16))
     bounds = [n_pools * k // n_chunks for k in range(n_chunks + 1)]
-    args = (cfg.block("loop"), *POLICIES[policy], cfg.ipdom(), cfg.edges, cfg.exit, cfg.memory,
-            np.asarray(block_bytes, dtype=np.int64), np.asarray(addr_base, dtype=np.int64),
-            np.asarray(addr_unit, dtype=np.int64), int(sector_bytes))
+    rules = Policy(cfg.block("loop"), *POLICIES[policy])
+    graph = GraphArrays.of(cfg)
 
     def run(k):
-        a, b = bounds[k] * per_pool, min(bounds[k + 1] * per_pool, len(lengths))
-        return _repack(pool, start[a:b], lengths[a:b], chunk, b - a, width, pool_warps, *args)
+        a, b = bounds[k] * per_pool, min(bounds[k + 1] * per_pool, n_lanes)
+        return _repack(traces.lanes(a, b), width, pool_warps, rules, graph, memory)
 
     if n_chunks == 1:
         parts = [run(0)]
@@ -614,15 +662,14 @@ def simulate_repacked(traces, width, pool_warps, cfg, addr_base, addr_unit, bloc
         with ThreadPoolExecutor(n_chunks) as executor:
             parts = list(executor.map(run, range(n_chunks)))
     stats, out = RepackStats(), []
-    for k, part in enumerate(parts):
-        error = part[6]
+    for k, (steps, error, counts) in enumerate(parts):
         if error[0] >= 0:
             names = cfg.names + ("(end of trace)",)
             raise TraceError(f"lane {lane0 + bounds[k] * per_pool + error[0]}: {names[error[1]]} -> "
                              f"{names[error[2]]} is not an edge of the control-flow graph (or the lane is not "
                              "where its warp is)")
-        made, regroups, moved = (int(x) for x in part[7])
-        out.append(WarpSteps(part[0] + (warp0 + stats.warps), *part[1:6]))
+        made, regroups, moved = (int(x) for x in counts)
+        out.append(WarpSteps(steps[0] + (warp0 + stats.warps), *steps[1:]))
         stats.warps += made
         stats.regroups += regroups
         stats.lanes_moved += moved

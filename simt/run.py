@@ -27,6 +27,7 @@ from traversal.lane_maps import get_lane_map
 from traversal.tracer import Tracer
 from traversal.traces import CHUNK, LaneTraces
 
+from .addresses import MemoryLayout, memory_layout
 from .cache import CacheModel
 from .datasets import DatasetWriter, mask_columns
 from .presets import get_preset
@@ -39,39 +40,8 @@ LANE_COUNTS = {"samples": "sample", "interior": "interior", "leaves": "leaf", "v
                "pops": "pop", "drops": "drop", "restarts": "restart", "hits": "hit"}
 """Per-lane counters of the ``lanes`` dataset and the block each one counts."""
 
-_BUFFER_ALIGN = 1 << 12
-
 EVENT_BUDGET = 1 << 24
 """Trace events per batch (8 bytes each, in chunks of :data:`traversal.traces.CHUNK`): bounds a frame's memory."""
-
-
-def buffer_units(tree):
-    """Bytes per element of each buffer of :data:`traversal.cfg.BUFFERS`: how the host scales an event's index.
-
-    The traced kernels record the node index (nodes) or the ushort word index
-    (leaves), not bytes, so that no offset wraps in 32 bits.
-    """
-    units = {"nodes": tree.layout.size, "leaves": tree.leaves.itemsize}
-    return np.array([units[b] for b in BUFFERS], dtype=np.int64)
-
-
-def memory_layout(tree, cfg):
-    """Where the simulated warps read: the arguments of :func:`simt.warps.simulate_warps` that place requests.
-
-    Returns
-    -------
-    addr_base : (2,) int64
-        Byte address of each buffer of :data:`traversal.cfg.BUFFERS` (the
-        leaves after the nodes, on a 4 KiB boundary).
-    addr_unit : (2,) int64
-        :func:`buffer_units`.
-    block_bytes : (B,) int
-        Bytes each block of ``cfg`` reads.
-    """
-    nodes_bytes = -(-tree.nodes.nbytes // _BUFFER_ALIGN) * _BUFFER_ALIGN
-    block_bytes = np.array([tree.layout.size if n == "interior" else cfg.memory_bytes.get(n, 0) for n in cfg.names])
-    return np.array([0, nodes_bytes], dtype=np.int64), buffer_units(tree), block_bytes
-
 
 
 @dataclass
@@ -362,7 +332,7 @@ def simulate_frame(src, structure, rays, widths, preset="gcn-w9100", out=None, s
     sampled = len(chosen) < total_windows
     n_lanes = sum(end - first for first, end, counted in ranges if counted)
     n_traced = sum(end - first for first, end, _ in ranges)
-    addr_base, addr_unit, block_bytes = memory_layout(tree, cfg)
+    addr_base, addr_unit, block_bytes = memory_layout(tree, cfg, p.l1.sector_bytes)[:3]
     n_blocks = len(cfg.names)
     writer = DatasetWriter(out, src.name, src.resolution, structure, rays, lane_map, loop) if out is not None else None
     # Per-step results only where a dataset needs them: without, the cache models hold a few bytes per step.
@@ -489,15 +459,17 @@ def _advance(st, traces, first, cfg, weight, in_loop, addr_base, addr_unit, bloc
         if whole == 0 and not last:
             continue
         if st.repack:
-            steps, stats = simulate_repacked(seg.lanes(0, whole), st.width, st.repack[0], cfg, addr_base, addr_unit,
-                                             block_bytes, preset.l1.sector_bytes, st.repack[1], st.next_warp, lane0)
+            steps, stats = simulate_repacked(seg.lanes(0, whole), st.width, cfg,
+                                             MemoryLayout(addr_base, addr_unit, block_bytes, preset.l1.sector_bytes),
+                                             st.repack[0], st.repack[1], st.next_warp, lane0)
             st.next_warp += stats.warps
             st.regroups += stats.regroups
             st.lanes_moved += stats.lanes_moved
             _count_steps(st, steps, cfg, weight, in_loop, writer)
             continue
-        steps = simulate_warps(seg.lanes(0, whole), st.width, cfg, addr_base, addr_unit, block_bytes,
-                               preset.l1.sector_bytes, warp0=lane0 // st.width,
+        steps = simulate_warps(seg.lanes(0, whole), st.width, cfg,
+                               MemoryLayout(addr_base, addr_unit, block_bytes, preset.l1.sector_bytes),
+                               warp0=lane0 // st.width,
                                work_group=st.cache.group_items) if whole else WarpSteps.empty(st.width)
         _count_steps(st, steps, cfg, weight, in_loop, writer)
         _count_hits(st, st.cache.replay(steps, last), writer, lane_events, n_items, step_datasets)

@@ -8,6 +8,7 @@ import pytest
 
 from experiments.cli import main
 from experiments.scene_input import resolve_scene
+from simt.addresses import MemoryLayout
 from simt.repack import POLICIES, simulate_repacked
 from simt.run import simulate_frame
 from simt.warps import TraceError, simulate_warps
@@ -127,8 +128,9 @@ def test_a_pool_of_one_warp_is_the_plain_replay(width, policy):
     blocks, lengths = random_walks(61, seed=200 + width)
     offsets = np.random.default_rng(width).integers(0, 1 << 16, blocks.shape).astype(np.uint32)
     traces = as_traces(blocks, lengths, offsets)
-    plain = simulate_warps(traces, width, CFG, [0, 1 << 20], [36, 2], BYTES, 32, warp0=5)
-    steps, stats = simulate_repacked(traces, width, 1, CFG, [0, 1 << 20], [36, 2], BYTES, 32, policy, warp0=5)
+    plain = simulate_warps(traces, width, CFG, MemoryLayout([0, 1 << 20], [36, 2], BYTES, 32), warp0=5)
+    steps, stats = simulate_repacked(traces, width, CFG, MemoryLayout([0, 1 << 20], [36, 2], BYTES, 32), 1, policy,
+                                     warp0=5)
     for k in ("warp", "block", "active", "mask", "line_start", "lines"):
         np.testing.assert_array_equal(getattr(steps, k), getattr(plain, k), err_msg=k)
     assert (stats.warps, stats.regroups, stats.lanes_moved) == (-(-len(lengths) // width), 0, 0)
@@ -139,8 +141,8 @@ def test_a_pool_of_one_warp_is_the_plain_replay(width, policy):
                                                          (13, 5, 130), (64, 2, 150), (70, 3, 180)])
 def test_re_packing_matches_a_plain_python_model_step_by_step(width, pool_warps, n_lanes, policy):
     blocks, lengths = random_walks(n_lanes, seed=width * 7 + pool_warps, max_len=150)
-    steps, stats = simulate_repacked(as_traces(blocks, lengths), width, pool_warps, CFG, [0, 0], [1, 1], NO_MEMORY,
-                                     64, policy)
+    steps, stats = simulate_repacked(as_traces(blocks, lengths), width, CFG,
+                                     MemoryLayout([0, 0], [1, 1], NO_MEMORY, 64), pool_warps, policy)
     ref_steps, ref_stats, ran = reference_repack(blocks, lengths, width, pool_warps, policy)
     assert as_steps(steps, width) == ref_steps
     assert [stats.warps, stats.regroups, stats.lanes_moved] == ref_stats
@@ -155,8 +157,8 @@ def test_re_packing_matches_a_plain_python_model_step_by_step(width, pool_warps,
 @pytest.mark.parametrize("width, pool_warps", [(2, 7), (5, 3), (16, 4), (32, 8), (100, 2)])
 def test_re_packing_issues_every_event_once(width, pool_warps, policy):
     blocks, lengths = random_walks(300, seed=300 + width + pool_warps)
-    steps, stats = simulate_repacked(as_traces(blocks, lengths), width, pool_warps, CFG, [0, 0], [1, 1], NO_MEMORY,
-                                     64, policy)
+    steps, stats = simulate_repacked(as_traces(blocks, lengths), width, CFG,
+                                     MemoryLayout([0, 0], [1, 1], NO_MEMORY, 64), pool_warps, policy)
     assert steps.active.sum() == lengths.sum()
     assert sum(bin(int(x)).count("1") for x in steps.mask.ravel()) == lengths.sum()
     assert np.all((steps.active >= 1) & (steps.active <= width))
@@ -171,7 +173,7 @@ def test_re_packing_finds_a_transition_outside_the_graph():
     blocks, lengths = random_walks(40, seed=2)
     blocks[9, 1] = CFG.block("voxel")
     with pytest.raises(TraceError, match="lane 9: entry -> voxel"):
-        simulate_repacked(as_traces(blocks, lengths), 4, 3, CFG, [0, 0], [1, 1], NO_MEMORY, 64)
+        simulate_repacked(as_traces(blocks, lengths), 4, CFG, MemoryLayout([0, 0], [1, 1], NO_MEMORY, 64), 3)
 
 
 def test_re_packing_raises_the_efficiency_of_an_ao_frame():

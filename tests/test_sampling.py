@@ -7,9 +7,10 @@ import pytest
 from accel.builders.trees import build_tree
 from accel.util.errors import InputError
 from experiments.scene_input import resolve_scene
+from simt.addresses import memory_layout
 from simt.cache import CacheModel, Replayed
 from simt.presets import PRESETS, CacheLevel, GpuPreset
-from simt.run import memory_layout, simulate_frame
+from simt.run import simulate_frame
 from simt.sampling import (check_sample, check_sample_widths, choose_windows, n_windows, ratio_interval,
                            window_items)
 from simt.warps import WarpSteps, simulate_warps
@@ -119,7 +120,7 @@ def _frame(room, structure, rays, image, spp=None, seed=0):
 def _steps(tracer, traces, width, first):
     """Warp steps of traced work-items from ``first`` on, all in one batch."""
     cfg = target_cfg(TINY.target)
-    return simulate_warps(traces, width, cfg, *memory_layout(tracer.tree, cfg), TINY.l1.sector_bytes,
+    return simulate_warps(traces, width, cfg, memory_layout(tracer.tree, cfg, TINY.l1.sector_bytes),
                           warp0=first // width)
 
 

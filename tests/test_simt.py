@@ -8,10 +8,11 @@ import pyarrow.parquet as pq
 import pytest
 
 from experiments.scene_input import resolve_scene
+from simt.addresses import MemoryLayout, buffer_units
 from simt.cache import CacheModel, Replayed, lru_access
 from simt.presets import CacheLevel, GpuPreset, get_preset
 from simt.datasets import VERSION
-from simt.run import LANE_COUNTS, buffer_units, simulate_frame
+from simt.run import LANE_COUNTS, simulate_frame
 from simt.warps import TraceError, WarpSteps, simulate_warps
 from traversal.traces import CHUNK, LaneTraces, chunks_needed
 from accel.util.errors import InputError
@@ -94,14 +95,14 @@ def as_steps(result, width):
 @pytest.mark.parametrize("width", [1, 3, 5, 8, 13, 32, 70])
 def test_simulator_matches_a_plain_python_replay(width):
     blocks, lengths = random_walks(41, seed=width)
-    result = simulate_warps(as_traces(blocks, lengths), width, CFG, [0, 0], [1, 1], NO_MEMORY, 64)
+    result = simulate_warps(as_traces(blocks, lengths), width, CFG, MemoryLayout([0, 0], [1, 1], NO_MEMORY, 64))
     assert as_steps(result, width) == reference_replay(blocks, lengths, width)
 
 
 @pytest.mark.parametrize("width", [1, 2, 7, 16, 64, 100])
 def test_every_event_is_issued_exactly_once(width):
     blocks, lengths = random_walks(50, seed=100 + width)
-    result = simulate_warps(as_traces(blocks, lengths), width, CFG, [0, 0], [1, 1], NO_MEMORY, 64)
+    result = simulate_warps(as_traces(blocks, lengths), width, CFG, MemoryLayout([0, 0], [1, 1], NO_MEMORY, 64))
     assert result.active.sum() == lengths.sum()
     bits = sum(bin(int(x)).count("1") for x in result.mask.ravel())
     assert bits == lengths.sum()
@@ -113,7 +114,7 @@ def test_a_transition_outside_the_graph_is_an_error():
     blocks, lengths = random_walks(4, seed=1)
     blocks[2, 1] = CFG.block("voxel")
     with pytest.raises(TraceError, match="lane 2: entry -> voxel"):
-        simulate_warps(as_traces(blocks, lengths), 4, CFG, [0, 0], [1, 1], NO_MEMORY, 64)
+        simulate_warps(as_traces(blocks, lengths), 4, CFG, MemoryLayout([0, 0], [1, 1], NO_MEMORY, 64))
 
 
 def test_the_declared_loop_reconverges_every_iteration():
@@ -236,7 +237,7 @@ def reference_persistent_replay(lanes, width, group):
 @pytest.mark.parametrize("width", [1, 2, 4, 8, 16, 24])
 def test_persistent_threads_deal_the_queue_like_a_plain_python_replay(width, owners):
     traces, lanes = persistent_traces(44, 8, seed=width, owners=owners)
-    result = simulate_warps(traces, width, PCFG, [0, 0], [1, 1], np.zeros(len(PCFG.names), np.int64), 64,
+    result = simulate_warps(traces, width, PCFG, MemoryLayout([0, 0], [1, 1], np.zeros(len(PCFG.names), np.int64), 64),
                             work_group=8)
     assert as_steps(result, width) == reference_persistent_replay(lanes, width, 8)
     # Every event is issued once, whoever traced it.
@@ -268,7 +269,8 @@ def test_a_lane_done_early_takes_the_next_ray_of_its_group():
     for i, e in enumerate(lanes):
         ev[i, :len(e)] = e
     traces = LaneTraces.from_dense(ev, [len(e) for e in lanes])
-    result = simulate_warps(traces, 2, PCFG, [0, 0], [1, 1], np.zeros(len(PCFG.names), np.int64), 64, work_group=2)
+    result = simulate_warps(traces, 2, PCFG, MemoryLayout([0, 0], [1, 1], np.zeros(len(PCFG.names), np.int64), 64),
+                            work_group=2)
     steps = as_steps(result, 2)
     # Both take a ray at once; lane 1 runs the short one (one iteration) and then the last (two) while lane 0
     # traces its long one (six), and finds the queue empty before lane 0 does.
@@ -288,8 +290,8 @@ def test_a_queue_position_taken_twice_is_a_trace_error():
     at = [i for i in range(len(pool)) if pool[i, 0] == fetch]
     pool[at[1], 1] = pool[at[0], 1]
     with pytest.raises(TraceError, match="a fetch of queue position 0, taken twice or past"):
-        simulate_warps(LaneTraces(pool, traces.start, traces.lengths, traces.chunk), 4, PCFG, [0, 0], [1, 1],
-                       np.zeros(len(PCFG.names), np.int64), 64, work_group=8)
+        simulate_warps(LaneTraces(pool, traces.start, traces.lengths, traces.chunk), 4, PCFG,
+                       MemoryLayout([0, 0], [1, 1], np.zeros(len(PCFG.names), np.int64), 64), work_group=8)
 
 
 @pytest.mark.parametrize("width", [3, 48, 96])
@@ -297,7 +299,7 @@ def test_persistent_threads_need_widths_that_tile_the_work_group(width):
     traces, _ = persistent_traces(16, 8, seed=1, owners="first")
     with pytest.raises(InputError, match=f"SIMD width {width}: persistent threads share a work-group's queue "
                                          "of 64 lanes"):
-        simulate_warps(traces, width, PCFG, [0, 0], [1, 1], np.zeros(len(PCFG.names), np.int64), 64)
+        simulate_warps(traces, width, PCFG, MemoryLayout([0, 0], [1, 1], np.zeros(len(PCFG.names), np.int64), 64))
 
 
 class PythonLRU:
@@ -515,7 +517,7 @@ def test_cache_model_sees_lines_in_issue_order():
     blocks, lengths = random_walks(12, seed=3)
     offsets = np.random.default_rng(0).integers(0, 4096, blocks.shape).astype(np.uint32)
     bytes_ = np.array([36 if n == "interior" else CFG.memory_bytes.get(n, 0) for n in CFG.names])
-    steps = simulate_warps(as_traces(blocks, lengths, offsets), 4, CFG, [0, 1 << 20], [1, 1], bytes_, 64)
+    steps = simulate_warps(as_traces(blocks, lengths, offsets), 4, CFG, MemoryLayout([0, 1 << 20], [1, 1], bytes_, 64))
     done = CacheModel(preset, 4, GROUP).replay(steps, final=True)
     np.testing.assert_array_equal(done.steps.lines, steps.lines)
     l1, l2 = PythonLRU(preset.l1.sets, preset.l1.ways), PythonLRU(preset.l2.sets, preset.l2.ways)
@@ -532,7 +534,7 @@ def test_a_read_is_coalesced_into_every_sector_it_touches():
     interior = CFG.block("interior")
     offsets = np.full(blocks.shape, 31, dtype=np.uint32)
     bytes_ = np.array([36 if n == "interior" else 0 for n in CFG.names])
-    steps = simulate_warps(as_traces(blocks, lengths, offsets), 1, CFG, [0, 0], [1, 1], bytes_, 32)
+    steps = simulate_warps(as_traces(blocks, lengths, offsets), 1, CFG, MemoryLayout([0, 0], [1, 1], bytes_, 32))
     reads = steps.block == interior
     assert reads.any()
     # Bytes 31..66 lie in sectors 0, 1 and 2.
@@ -547,7 +549,7 @@ def test_element_indices_are_scaled_to_addresses_in_64_bits():
     index = np.where(blocks == interior, (1 << 27) + 7 * np.arange(blocks.shape[1]), 3).astype(np.uint32)
     base, unit = np.array([0, 1 << 33]), np.array([36, 2])
     bytes_ = np.array([36 if n == "interior" else CFG.memory_bytes.get(n, 0) for n in CFG.names])
-    steps = simulate_warps(as_traces(blocks, lengths, index), 1, CFG, base, unit, bytes_, 32)
+    steps = simulate_warps(as_traces(blocks, lengths, index), 1, CFG, MemoryLayout(base, unit, bytes_, 32))
     assert steps.lines.max() * 32 > 1 << 32
     pos = 0
     for lane in range(len(lengths)):
