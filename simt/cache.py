@@ -39,6 +39,7 @@ Sectors
 """
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numba as nb
 import numpy as np
@@ -86,19 +87,116 @@ def lru_access(tags, stamps, valid, sector, sectors_per_line, sets, now):
 _NEXT, _NEXT_CU, _ISSUE_CU, _ISSUED, _RESIDENT_SUM, _CLOCK = range(6)
 
 
+class Cache(NamedTuple):
+    """One cache level's lines, LRU, as :func:`lru_access` reads them; the L1s have a leading axis per unit.
+
+    Attributes
+    ----------
+    tags, stamps, valid : ([n_cu,] sets, ways) int64
+        Line tags (-1 empty), last-use stamps, and per-way bit masks of the valid sectors.
+    """
+
+    tags: np.ndarray
+    stamps: np.ndarray
+    valid: np.ndarray
+
+    @classmethod
+    def empty(cls, shape):
+        """No lines, in ``shape`` ([n_cu,] sets, ways)."""
+        return cls(*(np.full(shape, v, dtype=np.int64) for v in (-1, -1, 0)))
+
+
+class Units(NamedTuple):
+    """The compute units' warp slots and dispatch state, updated in place by :func:`_run`.
+
+    Attributes
+    ----------
+    slot_warp : (n_cu, resident) int64
+        The warp in each slot (an index of the call's warps), or -1.
+    slot_pos : (n_cu, resident) int64
+        The step it issues next.
+    turn : (n_cu,) int64
+        The slot a unit looks at first for its next issue (round-robin).
+    wait_next, wait_end : (n_cu,) int64
+        The warps of a unit's last group still waiting for a slot: ``wait_next .. wait_end - 1``.
+    state : (6,) int64
+        The scalar state (``_NEXT`` ... ``_CLOCK``).
+    """
+
+    slot_warp: np.ndarray
+    slot_pos: np.ndarray
+    turn: np.ndarray
+    wait_next: np.ndarray
+    wait_end: np.ndarray
+    state: np.ndarray
+
+
+class CallWarps(NamedTuple):
+    """The warps of one :func:`_run`, their steps contiguous per warp.
+
+    Attributes
+    ----------
+    ids : (K,) int64
+        Global ids, ascending.
+    step_start : (K+1,) int64
+        Each warp's range of steps.
+    line_start : (S+1,) int64
+        Each step's range of ``lines``.
+    lines : (M,) int64
+        The steps' sectors.
+    """
+
+    ids: np.ndarray
+    step_start: np.ndarray
+    line_start: np.ndarray
+    lines: np.ndarray
+
+
+class Hits(NamedTuple):
+    """What :func:`_run` writes: hits per warp, and per step and sector where ``per_step``.
+
+    Attributes
+    ----------
+    warp_l1, warp_l2 : (K,) int64
+        Sectors of each warp's steps that hit in L1, and that missed L1 but hit L2.
+    warp_done : (K,) bool
+        The warp finished.
+    per_step : bool
+        Write the per-step and per-sector results (without, their arrays may be empty).
+    rank : (S,) int64
+        Issue position of each step in the frame.
+    cu : (S,) int32
+        Compute unit that issued it.
+    step_l1, step_l2 : (S,) int32
+    line_l1, line_l2 : (M,) bool
+    """
+
+    warp_l1: np.ndarray
+    warp_l2: np.ndarray
+    warp_done: np.ndarray
+    per_step: bool
+    rank: np.ndarray
+    cu: np.ndarray
+    step_l1: np.ndarray
+    step_l2: np.ndarray
+    line_l1: np.ndarray
+    line_l2: np.ndarray
+
+
 @nb.njit(cache=True)
-def _dispatch(warp_ids, width, group_items, final, slot_warp, slot_pos, n_res, wait_next, wait_end, warp_start,
-              state):
-    """Hand out work-groups while a unit has room.  False to pause: the next group is not complete yet."""
-    n_warps = warp_ids.shape[0]
-    n_cu, resident = slot_warp.shape
+def _dispatch(warps, width, group_items, final, units, n_res):
+    """Hand out work-groups (of ``group_items`` work-items, warps of ``width``) while a unit has room; ``n_res``
+    counts each unit's resident warps.  False to pause: the next group is not complete yet."""
+    n_warps = warps.ids.shape[0]
+    n_cu, resident = units.slot_warp.shape
+    state = units.state
     while True:
         h = state[_NEXT]
         if h == n_warps:
             return final
-        g = warp_ids[h] * width // group_items
+        g = warps.ids[h] * width // group_items
         e = h + 1
-        while e < n_warps and warp_ids[e] * width // group_items == g:
+        while e < n_warps and warps.ids[e] * width // group_items == g:
             e += 1
         if e == n_warps and not final:
             return False
@@ -106,7 +204,7 @@ def _dispatch(warp_ids, width, group_items, final, slot_warp, slot_pos, n_res, w
         u = -1
         for k in range(n_cu):
             c = (state[_NEXT_CU] + k) % n_cu
-            if wait_next[c] == wait_end[c] and resident - n_res[c] >= need:
+            if units.wait_next[c] == units.wait_end[c] and resident - n_res[c] >= need:
                 u = c
                 break
         if u < 0:
@@ -115,38 +213,34 @@ def _dispatch(warp_ids, width, group_items, final, slot_warp, slot_pos, n_res, w
         for r in range(resident):
             if w == e:
                 break
-            if slot_warp[u, r] < 0:
-                slot_warp[u, r] = w
-                slot_pos[u, r] = warp_start[w]
+            if units.slot_warp[u, r] < 0:
+                units.slot_warp[u, r] = w
+                units.slot_pos[u, r] = warps.step_start[w]
                 n_res[u] += 1
                 w += 1
-        wait_next[u] = w
-        wait_end[u] = e
+        units.wait_next[u] = w
+        units.wait_end[u] = e
         state[_NEXT] = e
         state[_NEXT_CU] = (u + 1) % n_cu
 
 
 @nb.njit(cache=True)
-def _run(warp_ids, warp_start, line_start, lines, width, group_items, final, slot_warp, slot_pos, turn, wait_next,
-         wait_end, state, l1_tags, l1_stamps, l1_valid, l2_tags, l2_stamps, l2_valid, sectors_per_line, warp_l1,
-         warp_l2, warp_done, per_step, rank, step_cu, step_l1, step_l2, line_l1, line_l2):
+def _run(warps, width, group_items, final, units, l1, l2, sectors_per_line, hits):
     """Dispatch and issue until the warps run out or the dispatcher pauses (see the module's docstring).
 
-    Warp and step indices are local to this call's warps (``warp_ids``
-    ascending, steps contiguous per warp).  Every argument after ``final``
-    is updated in place: the per-warp hits and finish flags always, the
-    per-step and per-sector results (``rank`` ... ``line_l2``, sized by the
-    steps and sectors) only with ``per_step`` (without it they may be empty).
+    Warp and step indices are local to this call's warps.  ``units``, the
+    caches ``l1`` and ``l2`` (lines of ``sectors_per_line`` sectors) and
+    ``hits`` are updated in place.
     """
-    n_cu, resident = slot_warp.shape
+    n_cu, resident = units.slot_warp.shape
+    slot_warp, slot_pos, state = units.slot_warp, units.slot_pos, units.state
     n_res = np.zeros(n_cu, dtype=np.int64)
     for c in range(n_cu):
         for r in range(resident):
             if slot_warp[c, r] >= 0:
                 n_res[c] += 1
-    l1_sets, l2_sets = l1_tags.shape[1], l2_tags.shape[0]
-    if not _dispatch(warp_ids, width, group_items, final, slot_warp, slot_pos, n_res, wait_next, wait_end,
-                     warp_start, state):
+    l1_sets, l2_sets = l1.tags.shape[1], l2.tags.shape[0]
+    if not _dispatch(warps, width, group_items, final, units, n_res):
         return
     total = n_res.sum()
     while total > 0:
@@ -154,42 +248,41 @@ def _run(warp_ids, warp_start, line_start, lines, width, group_items, final, slo
         state[_ISSUE_CU] = (c + 1) % n_cu
         if n_res[c] == 0:
             continue
-        r = turn[c]
+        r = units.turn[c]
         while slot_warp[c, r] < 0:
             r = (r + 1) % resident
-        turn[c] = (r + 1) % resident
+        units.turn[c] = (r + 1) % resident
         s = slot_pos[c, r]
         w = slot_warp[c, r]
-        if per_step:
-            rank[s] = state[_ISSUED]
-            step_cu[s] = c
+        if hits.per_step:
+            hits.rank[s] = state[_ISSUED]
+            hits.cu[s] = c
         state[_ISSUED] += 1
         state[_RESIDENT_SUM] += n_res[c]
-        for q in range(line_start[s], line_start[s + 1]):
+        for q in range(warps.line_start[s], warps.line_start[s + 1]):
             state[_CLOCK] += 1
-            if lru_access(l1_tags[c], l1_stamps[c], l1_valid[c], lines[q], sectors_per_line, l1_sets,
-                          state[_CLOCK]):
-                warp_l1[w] += 1
-                if per_step:
-                    line_l1[q] = True
-                    step_l1[s] += 1
-            elif lru_access(l2_tags, l2_stamps, l2_valid, lines[q], sectors_per_line, l2_sets, state[_CLOCK]):
-                warp_l2[w] += 1
-                if per_step:
-                    line_l2[q] = True
-                    step_l2[s] += 1
+            sector = warps.lines[q]
+            if lru_access(l1.tags[c], l1.stamps[c], l1.valid[c], sector, sectors_per_line, l1_sets, state[_CLOCK]):
+                hits.warp_l1[w] += 1
+                if hits.per_step:
+                    hits.line_l1[q] = True
+                    hits.step_l1[s] += 1
+            elif lru_access(l2.tags, l2.stamps, l2.valid, sector, sectors_per_line, l2_sets, state[_CLOCK]):
+                hits.warp_l2[w] += 1
+                if hits.per_step:
+                    hits.line_l2[q] = True
+                    hits.step_l2[s] += 1
         slot_pos[c, r] = s + 1
-        if s + 1 == warp_start[w + 1]:
-            warp_done[w] = True
-            if wait_next[c] < wait_end[c]:
-                slot_warp[c, r] = wait_next[c]
-                slot_pos[c, r] = warp_start[wait_next[c]]
-                wait_next[c] += 1
+        if s + 1 == warps.step_start[w + 1]:
+            hits.warp_done[w] = True
+            if units.wait_next[c] < units.wait_end[c]:
+                slot_warp[c, r] = units.wait_next[c]
+                slot_pos[c, r] = warps.step_start[units.wait_next[c]]
+                units.wait_next[c] += 1
             else:
                 slot_warp[c, r] = -1
                 n_res[c] -= 1
-            if not _dispatch(warp_ids, width, group_items, final, slot_warp, slot_pos, n_res, wait_next, wait_end,
-                             warp_start, state):
+            if not _dispatch(warps, width, group_items, final, units, n_res):
                 return
             total = n_res.sum()
 
@@ -377,9 +470,8 @@ class CacheModel:
         self.preset, self.width, self.group_items = preset, int(width), int(group_items)
         self.per_step = bool(per_step)
         l1, l2, n_cu, r = preset.l1, preset.l2, preset.compute_units, preset.resident_warps
-        # Tags (-1: empty), last-use stamps and valid-sector masks of each cache.
-        self.l1 = [np.full((n_cu, l1.sets, l1.ways), v, dtype=np.int64) for v in (-1, -1, 0)]
-        self.l2 = [np.full((l2.sets, l2.ways), v, dtype=np.int64) for v in (-1, -1, 0)]
+        self.l1 = Cache.empty((n_cu, l1.sets, l1.ways))
+        self.l2 = Cache.empty((l2.sets, l2.ways))
         # Between calls slots hold global warp ids and the offset of the next step among the warp's held ones.
         self.slot_warp = np.full((n_cu, r), -1, dtype=np.int64)
         self.slot_pos = np.zeros((n_cu, r), dtype=np.int64)
@@ -456,12 +548,13 @@ class CacheModel:
         if self.per_step:
             work = Replayed.concatenate([h.steps, Replayed.fresh(steps)]) if n_held else Replayed.fresh(steps)
             line_start, lines = work.steps.line_start, work.steps.lines
-            per_step = (work.rank, work.cu, work.step_l1, work.step_l2, work.line_l1, work.line_l2)
+            hits = Hits(warp_l1, warp_l2, warp_done, True, work.rank, work.cu, work.step_l1, work.step_l2,
+                        work.line_l1, work.line_l2)
         else:
             line_start = np.concatenate([h.line_start[:-1], steps.line_start + len(h.lines)])
             lines = np.concatenate([h.lines, steps.lines], dtype=np.int64)
-            per_step = (np.zeros(0, np.int64), np.zeros(0, np.int32), np.zeros(0, np.int32), np.zeros(0, np.int32),
-                        np.zeros(0, np.bool_), np.zeros(0, np.bool_))
+            hits = Hits(warp_l1, warp_l2, warp_done, False, np.zeros(0, np.int64), np.zeros(0, np.int32),
+                        np.zeros(0, np.int32), np.zeros(0, np.int32), np.zeros(0, np.bool_), np.zeros(0, np.bool_))
         # Global ids to this call's indices and back (every id held is among warp_ids).
         held = self.slot_warp >= 0
         slot_warp = np.where(held, np.searchsorted(warp_ids, self.slot_warp), -1)
@@ -470,10 +563,9 @@ class CacheModel:
         wait_end = np.searchsorted(warp_ids, self.wait_end)
         state = self.state.copy()
         state[_NEXT] = np.searchsorted(warp_ids, state[_NEXT])
-        p = self.preset
-        _run(warp_ids, warp_start, line_start, lines, self.width, self.group_items, final, slot_warp,
-             slot_pos, self.turn, wait_next, wait_end, state, *self.l1, *self.l2, p.l1.sectors_per_line,
-             warp_l1, warp_l2, warp_done, self.per_step, *per_step)
+        _run(CallWarps(warp_ids, warp_start, line_start, lines), self.width, self.group_items, final,
+             Units(slot_warp, slot_pos, self.turn, wait_next, wait_end, state), self.l1, self.l2,
+             self.preset.l1.sectors_per_line, hits)
         ids = np.append(warp_ids, warp_ids[-1] + 1 if len(warp_ids) else self.state[_NEXT])
         held = slot_warp >= 0
         # Where each warp's held steps begin from now on: without per-step results its issued steps go.
