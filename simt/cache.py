@@ -152,6 +152,13 @@ class CallWarps(NamedTuple):
     lines: np.ndarray
 
 
+_STEP_RESULTS = ("rank", "cu", "step_l1", "step_l2", "line_l1", "line_l2")
+"""The per-step and per-sector results of a :class:`Replayed`, as :class:`StepHits` holds them."""
+
+StepHits = NamedTuple("StepHits", [(name, np.ndarray) for name in _STEP_RESULTS])
+StepHits.__doc__ = """The arrays of :class:`Replayed` that :func:`_run` writes, with their names."""
+
+
 class Hits(NamedTuple):
     """What :func:`_run` writes: hits per warp, and per step and sector where ``per_step``.
 
@@ -162,25 +169,17 @@ class Hits(NamedTuple):
     warp_done : (K,) bool
         The warp finished.
     per_step : bool
-        Write the per-step and per-sector results (without, their arrays may be empty).
-    rank : (S,) int64
-        Issue position of each step in the frame.
-    cu : (S,) int32
-        Compute unit that issued it.
-    step_l1, step_l2 : (S,) int32
-    line_l1, line_l2 : (M,) bool
+        Write ``steps``.
+    steps : StepHits
+        Each step's issue position, unit and hits, and each sector's (as
+        :class:`Replayed`); empty without ``per_step``.
     """
 
     warp_l1: np.ndarray
     warp_l2: np.ndarray
     warp_done: np.ndarray
     per_step: bool
-    rank: np.ndarray
-    cu: np.ndarray
-    step_l1: np.ndarray
-    step_l2: np.ndarray
-    line_l1: np.ndarray
-    line_l2: np.ndarray
+    steps: StepHits
 
 
 @nb.njit(cache=True)
@@ -255,8 +254,8 @@ def _run(warps, width, group_items, final, units, l1, l2, sectors_per_line, hits
         s = slot_pos[c, r]
         w = slot_warp[c, r]
         if hits.per_step:
-            hits.rank[s] = state[_ISSUED]
-            hits.cu[s] = c
+            hits.steps.rank[s] = state[_ISSUED]
+            hits.steps.cu[s] = c
         state[_ISSUED] += 1
         state[_RESIDENT_SUM] += n_res[c]
         for q in range(warps.line_start[s], warps.line_start[s + 1]):
@@ -265,13 +264,13 @@ def _run(warps, width, group_items, final, units, l1, l2, sectors_per_line, hits
             if lru_access(l1.tags[c], l1.stamps[c], l1.valid[c], sector, sectors_per_line, l1_sets, state[_CLOCK]):
                 hits.warp_l1[w] += 1
                 if hits.per_step:
-                    hits.line_l1[q] = True
-                    hits.step_l1[s] += 1
+                    hits.steps.line_l1[q] = True
+                    hits.steps.step_l1[s] += 1
             elif lru_access(l2.tags, l2.stamps, l2.valid, sector, sectors_per_line, l2_sets, state[_CLOCK]):
                 hits.warp_l2[w] += 1
                 if hits.per_step:
-                    hits.line_l2[q] = True
-                    hits.step_l2[s] += 1
+                    hits.steps.line_l2[q] = True
+                    hits.steps.step_l2[s] += 1
         slot_pos[c, r] = s + 1
         if s + 1 == warps.step_start[w + 1]:
             hits.warp_done[w] = True
@@ -377,7 +376,11 @@ class Replayed:
         """The steps of ``parts`` one after the other."""
         return cls(WarpSteps.concatenate([p.steps for p in parts]),
                    *(np.concatenate([getattr(p, k) for p in parts])
-                     for k in ("rank", "cu", "step_l1", "step_l2", "line_l1", "line_l2")))
+                     for k in _STEP_RESULTS))
+
+    def step_hits(self):
+        """The per-step and per-sector arrays, as :func:`_run` writes them (the same arrays)."""
+        return StepHits(*(getattr(self, k) for k in _STEP_RESULTS))
 
     def warp_hits(self):
         """The hits summed per warp: a :class:`WarpHits`."""
@@ -548,13 +551,11 @@ class CacheModel:
         if self.per_step:
             work = Replayed.concatenate([h.steps, Replayed.fresh(steps)]) if n_held else Replayed.fresh(steps)
             line_start, lines = work.steps.line_start, work.steps.lines
-            hits = Hits(warp_l1, warp_l2, warp_done, True, work.rank, work.cu, work.step_l1, work.step_l2,
-                        work.line_l1, work.line_l2)
+            hits = Hits(warp_l1, warp_l2, warp_done, True, work.step_hits())
         else:
             line_start = np.concatenate([h.line_start[:-1], steps.line_start + len(h.lines)])
             lines = np.concatenate([h.lines, steps.lines], dtype=np.int64)
-            hits = Hits(warp_l1, warp_l2, warp_done, False, np.zeros(0, np.int64), np.zeros(0, np.int32),
-                        np.zeros(0, np.int32), np.zeros(0, np.int32), np.zeros(0, np.bool_), np.zeros(0, np.bool_))
+            hits = Hits(warp_l1, warp_l2, warp_done, False, Replayed.fresh(WarpSteps.empty(self.width)).step_hits())
         # Global ids to this call's indices and back (every id held is among warp_ids).
         held = self.slot_warp >= 0
         slot_warp = np.where(held, np.searchsorted(warp_ids, self.slot_warp), -1)

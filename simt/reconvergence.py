@@ -5,16 +5,17 @@ exchange lanes at the loop head; both run a warp by the stack rules of
 :mod:`simt.warps`'s docstring, with the primitives here:
 
 * :func:`open_stack`: a warp's first entry;
-* :func:`advance`, :func:`take_target`, :func:`add_sectors`: what a lane
-  does in a step (the lane loop itself stays with each replay: its lanes
-  map to slots in its own way);
+* :func:`issue`: one step of the top entry, lane by lane (its events, its
+  sectors, its next block: :func:`advance`, or :func:`take_ray` from a
+  work-group's queue of persistent threads);
 * :func:`append_step`: the step recorded, its sectors coalesced;
 * :func:`branch`: the stack after the step (the path to the lowest block id
   runs first).
 
-Each replay inlines the per-step ones (``inline="always"``), so sharing
-them costs no call per step.  A mask is words of 64 slots, slot ``j`` at bit
-``j % 64`` of word ``j // 64``.
+The per-step ones are inlined (``inline="always"``), so sharing them costs
+no call per step.  A mask is words of 64 slots, slot ``j`` at bit ``j % 64``
+of word ``j // 64``; a warp's table of slots to lanes says which lane each
+slot holds.
 """
 
 from typing import NamedTuple
@@ -28,7 +29,8 @@ from traversal.traces import next_slot
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _DE_BRUIJN = np.uint64(0x03F79D71B4CB0A89)
 _DE_BRUIJN_BIT = np.zeros(64, dtype=np.int64)
-_DE_BRUIJN_BIT[(((1 << np.arange(64, dtype=object)) * int(_DE_BRUIJN)) % (1 << 64) >> 58).astype(np.int64)] = np.arange(64)
+_DE_BRUIJN_BIT[(((1 << np.arange(64, dtype=object)) * int(_DE_BRUIJN)) % (1 << 64) >> 58).astype(np.int64)] = \
+    np.arange(64)
 
 
 class TraceArrays(NamedTuple):
@@ -88,6 +90,49 @@ class GraphArrays(NamedTuple):
         return cls(cfg.ipdom(), cfg.edges, cfg.exit, cfg.memory)
 
 
+class WorkQueues(NamedTuple):
+    """How the lanes of a batch get their events (see :func:`simt.warps.simulate_warps`).
+
+    Attributes
+    ----------
+    fetch : int
+        Block id of the fetch of persistent threads, or -1: each lane runs
+        its own trace (``runs`` are the lengths, the queues are empty).
+    group_lanes : int
+        Lanes of a work-group: the scope of a queue.
+    runs : (L,) int64
+        Events of each lane's own trace up to and including its first fetch
+        (all of them where it has none).
+    tail_slot, tail_len : (L,) int64
+        Each lane's events after its last fetch (the one that found its
+        queue empty): their first slot and number.
+    queue_first : (G+1,) int64
+        Where each work-group's rays start in ``queue_slot`` and ``queue_len``.
+    queue_slot, queue_len : (R,) int64
+        Per ray, in queue order: the slot of its first event (the one after
+        the fetch that took it) and its events up to and including the next
+        fetch.
+    queue_next : (G,) int64
+        The next ray of each work-group's queue, advanced as lanes take them.
+    """
+
+    fetch: int
+    group_lanes: int
+    runs: np.ndarray
+    tail_slot: np.ndarray
+    tail_len: np.ndarray
+    queue_first: np.ndarray
+    queue_slot: np.ndarray
+    queue_len: np.ndarray
+    queue_next: np.ndarray
+
+    @classmethod
+    def own_traces(cls, lengths, group_lanes):
+        """No queues: each of the lanes of ``lengths`` runs its whole trace."""
+        none = np.zeros(0, np.int64)
+        return cls(-1, group_lanes, lengths, none, none, np.zeros(1, np.int64), none, none, none)
+
+
 class StepBuffers(NamedTuple):
     """A replay's steps so far, with room to grow (every array has at least as many rows as it holds).
 
@@ -104,6 +149,8 @@ class StepBuffers(NamedTuple):
         Step ``s``'s sectors are ``lines[line_start[s]:line_start[s+1]]``; ``line_start[0]`` is 0.
     lines : (M,) int64
         The steps' distinct sectors, each step's ascending.
+    count : (1,) int64
+        The steps recorded.
     """
 
     warp: np.ndarray
@@ -112,6 +159,7 @@ class StepBuffers(NamedTuple):
     mask: np.ndarray
     line_start: np.ndarray
     lines: np.ndarray
+    count: np.ndarray
 
 
 class Stacks(NamedTuple):
@@ -167,16 +215,16 @@ class StepScratch(NamedTuple):
         The step's distinct sectors, in the order found.
     sector_shift : int
         ``log2(sector_bytes)``: sector sizes are powers of two, so a lane's sector is a shift, not a division.
+    error : (3,) int64
+        (lane, from block, to block) of a lane that left the graph, else -1s.
     hashed, hashed_step : (2^k,) int64
         An open-addressing hash set of the step's sectors, at most half full:
         an entry holds a sector of this step where ``hashed_step`` is the step's
-        stamp, so none is cleared between steps.
+        index, so none is cleared between steps.
     hash_mask : int
         ``2^k - 1``.
     hash_shift : uint64
         ``64 - k``: a sector's slot is the top ``k`` bits of its product with the golden ratio.
-    error : (3,) int64
-        (lane, from block, to block) of a lane that left the graph, else -1s.
     """
 
     target_mask: np.ndarray
@@ -184,17 +232,64 @@ class StepScratch(NamedTuple):
     is_taken: np.ndarray
     sectors: np.ndarray
     sector_shift: int
+    error: np.ndarray
     hashed: np.ndarray
     hashed_step: np.ndarray
     hash_mask: int
     hash_shift: np.uint64
-    error: np.ndarray
+
+
+class WarpTable(NamedTuple):
+    """Warps in flight, warp ``g`` at ``[g]``: what :func:`run_turns` reads of them.
+
+    Attributes
+    ----------
+    lane : (n, W) int64
+        The lane in each slot (an index of the batch's lanes), or -1.
+    stacks : Stacks
+        Their reconvergence stacks.
+    id : (n,) int64
+        The id their steps carry.
+    """
+
+    lane: np.ndarray
+    stacks: Stacks
+    id: np.ndarray
+
+
+class Parking(NamedTuple):
+    """Where a warp stops before it issues, to wait for others (:mod:`simt.repack`); block -1 for never.
+
+    Attributes
+    ----------
+    block : int
+        The block a warp parks at (the loop head), or -1.
+    always : bool
+        Park there whatever the entry's lanes (else only with fewer than ``W``).
+    fresh : (n,) bool
+        Warps that have issued no step since the last barrier: they do not
+        park (cleared as they issue).
+    """
+
+    block: int
+    always: bool
+    fresh: np.ndarray
 
 
 @nb.njit(cache=True, inline="always")
 def bit_index(low):
     """The index of the single set bit of ``low`` (uint64)."""
     return _DE_BRUIJN_BIT[(low * _DE_BRUIJN) >> np.uint64(58)]
+
+
+@nb.njit(cache=True, inline="always")
+def popcount(m):
+    """The set bits of ``m`` (uint64)."""
+    n = 0
+    while m:
+        m &= m - np.uint64(1)
+        n += 1
+    return n
 
 
 @nb.njit(cache=True)
@@ -204,47 +299,24 @@ def step_buffers(n_words):
     line_start = np.empty(cap + 1, dtype=np.int64)
     line_start[0] = 0
     return StepBuffers(np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int16), np.empty(cap, dtype=np.int32),
-                       np.empty((cap, n_words), dtype=np.uint64), line_start, np.empty(4096, dtype=np.int64))
+                       np.empty((cap, n_words), dtype=np.uint64), line_start, np.empty(4096, dtype=np.int64),
+                       np.zeros(1, dtype=np.int64))
 
 
 @nb.njit(cache=True)
-def more_steps(steps, n):
-    """``steps`` with room for at least ``n`` steps (their sectors as they are)."""
-    warp = grow(steps.warp, n)
-    return StepBuffers(warp, grow(steps.block, n), grow(steps.active, n), grow(steps.mask, n),
-                       grow(steps.line_start, warp.shape[0] + 1), steps.lines)
-
-
-@nb.njit(cache=True, inline="always")
-def append_step(steps, n_steps, warp, pc, words, active, sectors, n_sectors):
-    """Record step ``n_steps``: ``warp`` ran block ``pc`` for the slots set in ``words`` (``active`` of them)
-    and read the distinct ``sectors[:n_sectors]``, which it sorts in place.
-
-    Returns ``steps``, grown where it had no room.
-    """
-    if n_steps + 1 >= steps.warp.shape[0]:
-        steps = more_steps(steps, n_steps + 2)
-    steps.warp[n_steps] = warp
-    steps.block[n_steps] = pc
-    steps.active[n_steps] = active
-    for k in range(words.shape[0]):
-        steps.mask[n_steps, k] = words[k]
-    n_lines = steps.line_start[n_steps]
-    if n_sectors > 0:
-        # Coalesced: the distinct sectors, ascending (sorted in place: no allocation per step).
-        srt = sectors[:n_sectors]
-        srt.sort()
-        if n_lines + n_sectors > steps.lines.shape[0]:
-            steps = StepBuffers(steps.warp, steps.block, steps.active, steps.mask, steps.line_start,
-                                grow(steps.lines, n_lines + n_sectors))
-        steps.lines[n_lines:n_lines + n_sectors] = srt
-    steps.line_start[n_steps + 1] = n_lines + n_sectors
-    return steps
+def with_room(steps, n_sectors):
+    """``steps`` with room for one more step, of ``n_sectors`` sectors (the same arrays where they have it)."""
+    n_steps = steps.count[0]
+    warp = grow(steps.warp, n_steps + 2)
+    return StepBuffers(warp, grow(steps.block, n_steps + 2), grow(steps.active, n_steps + 2),
+                       grow(steps.mask, n_steps + 2), grow(steps.line_start, warp.shape[0] + 1),
+                       grow(steps.lines, steps.line_start[n_steps] + n_sectors), steps.count)
 
 
 @nb.njit(cache=True)
-def trimmed(steps, n_steps):
-    """The first ``n_steps`` steps: (warp, block, active, mask, line_start, lines), views of ``steps``."""
+def trimmed(steps):
+    """The steps recorded: (warp, block, active, mask, line_start, lines), views of ``steps``."""
+    n_steps = steps.count[0]
     return steps.warp[:n_steps], steps.block[:n_steps], steps.active[:n_steps], steps.mask[:n_steps], \
         steps.line_start[:n_steps + 1], steps.lines[:steps.line_start[n_steps]]
 
@@ -285,9 +357,9 @@ def step_scratch(width, exit_block, memory):
     while (1 << hash_bits) < 2 * sectors.shape[0]:
         hash_bits += 1
     return StepScratch(np.zeros((exit_block + 1, n_words), dtype=np.uint64), np.empty(exit_block + 1, dtype=np.int64),
-                       np.zeros(exit_block + 1, dtype=np.bool_), sectors, sector_shift,
+                       np.zeros(exit_block + 1, dtype=np.bool_), sectors, sector_shift, np.full(3, -1, dtype=np.int64),
                        np.empty(1 << hash_bits, dtype=np.int64), np.full(1 << hash_bits, -1, dtype=np.int64),
-                       (1 << hash_bits) - 1, np.uint64(64 - hash_bits), np.full(3, -1, dtype=np.int64))
+                       (1 << hash_bits) - 1, np.uint64(64 - hash_bits))
 
 
 @nb.njit(cache=True, inline="always")
@@ -302,7 +374,7 @@ def sort_descending(a, n):
         a[i + 1] = v
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def open_stack(traces, runs, lanes, n_lanes, width, positions, stacks, g, exit_block):
     """Stack ``g``'s one entry for the warp of lanes ``lanes .. lanes+width-1`` (those below ``n_lanes``) in
     slots ``0 .. width-1``: the lanes with events, at the first one's block, reconverging at the virtual exit.
@@ -327,105 +399,223 @@ def open_stack(traces, runs, lanes, n_lanes, width, positions, stacks, g, exit_b
     stacks.depth[g] = 1
 
 
-@nb.njit(cache=True, inline="always")
-def block_reads(graph, memory, pc):
-    """How block ``pc`` reads: (buffer or -1, the buffer's base address and bytes per element, and the bytes
-    from a read's first to the first sector past its last)."""
-    mem = graph.buffer[pc]
-    return mem, memory.addr_base[max(mem, 0)], memory.addr_unit[max(mem, 0)], \
-        memory.block_bytes[pc] - 1 + memory.sector_bytes
+@nb.njit(cache=True)
+def take_ray(traces, queues, positions, i, exit_block):
+    """Lane ``positions.first + i`` at a fetch: the block of the first event of the next ray of its
+    work-group's queue, or, the queue empty, of its own events after its last fetch (``exit_block`` if none)."""
+    lane = i + positions.first
+    q = lane // queues.group_lanes
+    queue_next = queues.queue_next
+    # Lanes take the queue's rays in lane order, as an atomic counter hands them out.
+    if q < queue_next.shape[0] and queue_next[q] < queues.queue_first[q + 1]:
+        here = queues.queue_slot[queue_next[q]]
+        rest = queues.queue_len[queue_next[q]]
+        queue_next[q] += 1
+    else:
+        here = queues.tail_slot[lane]
+        rest = queues.tail_len[lane]
+    positions.slot[i] = here
+    positions.left[i] = rest
+    return np.int64(traces.pool[here, 0] & 0xFF) if rest > 0 else exit_block
 
 
-@nb.njit(cache=True, inline="always")
-def add_sectors(scratch, address, span, n_sectors, stamp):
-    """Add the sectors of a read from byte ``address`` (``span``: :func:`block_reads`) to the step stamped
-    ``stamp`` (unique per step), each once; returns the step's sectors now."""
-    shift = scratch.sector_shift
-    found, hashed, hashed_step = scratch.sectors, scratch.hashed, scratch.hashed_step
-    for sector in range(address >> shift, (address + span) >> shift):
-        if n_sectors and found[n_sectors - 1] == sector:
-            continue
-        h = np.int64((np.uint64(sector) * _GOLDEN) >> scratch.hash_shift)
-        while hashed_step[h] == stamp and hashed[h] != sector:
-            h = (h + 1) & scratch.hash_mask
-        if hashed_step[h] != stamp:
-            hashed_step[h] = stamp
-            hashed[h] = sector
-            found[n_sectors] = sector
-            n_sectors += 1
-    return n_sectors
+# What _turns stopped for.
+_DONE, _OFF_GRAPH, _NO_ROOM = range(3)
 
 
-@nb.njit(cache=True, inline="always")
-def advance(traces, positions, i, exit_block):
-    """Lane ``positions.first + i`` past its event: the block of its next one, or ``exit_block`` past its run."""
-    positions.left[i] -= 1
-    if positions.left[i] > 0:
-        here = next_slot(traces.pool, positions.slot[i], traces.chunk)
-        positions.slot[i] = here
-        return np.int64(traces.pool[here, 0] & 0xFF)
-    return exit_block
+@nb.njit(cache=True)
+def run_turns(traces, graph, memory, queues, positions, table, parking, steps, scratch, rotation):
+    """Run warps ``rotation = (first, count)`` of ``table`` taking turns, one step each, from the first, until
+    every one's stack is empty or one parks (``parking``); append their steps to ``steps``.
 
+    A step runs the top entry's block ``pc`` for its lanes, visiting only
+    its active slots (by their set bits), so it costs its active lanes, not
+    the width.  Every lane must be at ``pc``; it reads its event's sectors
+    and moves on to its next event, or at a fetch (``queues.fetch``) to its
+    next ray (:func:`take_ray`).  The step keeps its distinct sectors,
+    ascending, and the stack follows the rules of :mod:`simt.warps`.
 
-@nb.njit(cache=True, inline="always")
-def off_graph(scratch, lane, a, b):
-    """Note that ``lane`` went from block ``a`` to ``b``, no edge of the graph (or was not at the warp's
-    block); -1, the active count of a failed step."""
-    scratch.error[0], scratch.error[1], scratch.error[2] = lane, a, b
-    return -1
-
-
-@nb.njit(cache=True, inline="always")
-def take_target(scratch, t, k, low, n_taken):
-    """The slot of bit ``low`` of mask word ``k`` goes to block ``t``; returns the targets taken now."""
-    if not scratch.is_taken[t]:
-        scratch.is_taken[t] = True
-        scratch.taken[n_taken] = t
-        n_taken += 1
-    scratch.target_mask[t, k] |= low
-    return n_taken
-
-
-@nb.njit(cache=True, inline="always")
-def branch(stacks, g, pc, ipdom, scratch, n_taken):
-    """Stack ``g`` after its top entry ran block ``pc`` and its slots went to ``scratch.taken[:n_taken]``.
-
-    One target: the entry moves there.  Several: the entry's pc becomes
-    ``r = ipdom[pc]`` (or the entry is popped if it already reconverges at
-    ``r``), and an entry per target other than ``r`` is pushed, reconverging
-    at ``r``, in descending block id (the lowest runs first).  Clears the
-    targets' masks and flags in ``scratch``.
-
-    Returns ``stacks``, deeper where they had no room.
+    Returns the table (its stacks deeper where they needed room), the steps
+    (grown where they needed room) and False after an error, with
+    ``scratch.error`` set to (lane, from, to).
     """
-    taken, target_mask = scratch.taken, scratch.target_mask
-    n_words = target_mask.shape[1]
-    for q in range(n_taken):
-        scratch.is_taken[taken[q]] = False
-    depth = stacks.depth[g]
-    top = depth - 1
-    if n_taken == 1:
-        stacks.pc[g, top] = taken[0]
+    first, count = rotation
+    turn = 0
+    while True:
+        status, turn = _turns(traces, graph, memory, queues, positions, table, parking, steps, scratch,
+                              (first, count, turn))
+        if status != _NO_ROOM:
+            return table, steps, status == _DONE
+        steps = with_room(steps, scratch.sectors.shape[0])
+        need = table.stacks.depth[first:first + count].max() + scratch.taken.shape[0]
+        if need > table.stacks.pc.shape[1]:
+            table = WarpTable(table.lane, deeper(table.stacks, need), table.id)
+
+
+@nb.njit(cache=True)
+def _turns(traces, graph, memory, queues, positions, table, parking, steps, scratch, rotation):
+    """:func:`run_turns` from the turn of warp ``g0 + turn`` (``rotation = (g0, count, turn)``), until it
+    is done (``_DONE``), meets an error (``_OFF_GRAPH``), or a step may not fit in ``steps`` or a stack
+    (``_NO_ROOM``: then nothing of that step is done).  Returns that and the turn to go on from.
+    """
+    # Every array out of its tuple once, here, and no tuple assigned in the loops: either costs reference counts
+    # that numba does not prune, per step or lane (twice the replay's time, numba 0.68).
+    pool, _, _, chunk = traces
+    left, slot, first = positions
+    ipdom, edges, exit_block, buffer = graph
+    addr_base, addr_unit, block_bytes, sector_bytes = memory
+    target_mask, taken, is_taken, found, shift, error, hashed, hashed_step, hash_mask, hash_shift = scratch
+    lane, (spc, rpc, smask, depth), ids = table
+    s_warp, s_block, s_active, s_mask, line_start, lines, count = steps
+    park_block, park_always, fresh = parking
+    fetch = queues.fetch
+    width, n_words = lane.shape[1], smask.shape[2]
+    one = np.uint64(1)
+    g0, n_turns, q = rotation
+    max_sectors, max_targets = found.shape[0], taken.shape[0]
+    n_steps = count[0]
+    live = 0
+    for g in range(g0, g0 + n_turns):
+        live += depth[g] > 0
+    while live > 0:
+        g = g0 + q
+        top = depth[g] - 1
+        if top < 0:
+            q = (q + 1) % n_turns
+            continue
+        if n_steps + 1 >= s_warp.shape[0] or line_start[n_steps] + max_sectors > lines.shape[0] or \
+                top + 1 + max_targets > spc.shape[1]:
+            return _NO_ROOM, q
+        pc = spc[g, top]
+        if pc == rpc[g, top] or pc == exit_block:
+            depth[g] = top
+            live -= top == 0
+            continue
+        if pc == park_block and not fresh[g] and (park_always or _active(smask, g, top) < width):
+            return _DONE, q
+        fresh[g] = False
+        mem = buffer[pc]
+        base, unit = addr_base[max(mem, 0)], addr_unit[max(mem, 0)]
+        span = block_bytes[pc] - 1 + sector_bytes
+        active = 0
+        n_sectors = 0
+        n_taken = 0
         for k in range(n_words):
-            target_mask[taken[0], k] = 0
-        return stacks
-    if depth + n_taken > stacks.pc.shape[1]:
-        stacks = deeper(stacks, depth + n_taken)
-    r = ipdom[pc]
-    if stacks.reconverge[g, top] == r:
+            m = smask[g, top, k]
+            while m:
+                low = m & (~m + one)
+                m ^= low
+                ln = lane[g, k * 64 + bit_index(low)]
+                i = ln - first
+                here = slot[i]
+                if (pool[here, 0] & 0xFF) != pc:
+                    return _off_graph(error, ln, pc, pool[here, 0] & 0xFF), q
+                active += 1
+                if mem >= 0:
+                    # The event holds an element index: scaled in 64 bits, it stays right past 4 GiB.
+                    a = base + np.int64(pool[here, 1]) * unit
+                    # A read may cross sectors (a 36 B node spans up to three of 32 B).  The step's distinct
+                    # sectors are kept in a hash set stamped with the step, so none is cleared or sorted twice.
+                    for sector in range(a >> shift, (a + span) >> shift):
+                        if n_sectors and found[n_sectors - 1] == sector:
+                            continue
+                        h = np.int64((np.uint64(sector) * _GOLDEN) >> hash_shift)
+                        while hashed_step[h] == n_steps and hashed[h] != sector:
+                            h = (h + 1) & hash_mask
+                        if hashed_step[h] != n_steps:
+                            hashed_step[h] = n_steps
+                            hashed[h] = sector
+                            found[n_sectors] = sector
+                            n_sectors += 1
+                if pc == fetch and left[i] == 1:
+                    t = take_ray(traces, queues, positions, i, exit_block)
+                else:
+                    left[i] -= 1
+                    t = exit_block
+                    if left[i] > 0:
+                        here = next_slot(pool, here, chunk)
+                        slot[i] = here
+                        t = np.int64(pool[here, 0] & 0xFF)
+                if not edges[pc, t]:
+                    return _off_graph(error, ln, pc, t), q
+                if not is_taken[t]:
+                    is_taken[t] = True
+                    taken[n_taken] = t
+                    n_taken += 1
+                target_mask[t, k] |= low
+        # The step recorded, its sectors coalesced: distinct, ascending (sorted in place: no allocation per step).
+        s_warp[n_steps] = ids[g]
+        s_block[n_steps] = pc
+        s_active[n_steps] = active
+        for k in range(n_words):
+            s_mask[n_steps, k] = smask[g, top, k]
+        n_lines = line_start[n_steps]
+        if n_sectors > 0:
+            srt = found[:n_sectors]
+            srt.sort()
+            lines[n_lines:n_lines + n_sectors] = srt
+        n_steps += 1
+        line_start[n_steps] = n_lines + n_sectors
+        count[0] = n_steps
+        if n_taken == 1:
+            # No divergence: the entry moves on.
+            spc[g, top] = taken[0]
+            is_taken[taken[0]] = False
+            for k in range(n_words):
+                target_mask[taken[0], k] = 0
+        else:
+            depth[g] = diverge(spc, rpc, smask, g, depth[g], ipdom[pc], taken, n_taken, target_mask, is_taken)
+            live -= depth[g] == 0
+        # The warps take turns, one step each.
+        q = (q + 1) % n_turns
+    return _DONE, q
+
+
+@nb.njit(cache=True, inline="always")
+def _active(mask, g, top):
+    """The slots set in entry ``top`` of stack ``g`` (``mask`` of :class:`Stacks`)."""
+    n = 0
+    for k in range(mask.shape[2]):
+        n += popcount(mask[g, top, k])
+    return n
+
+
+@nb.njit(cache=True, inline="always")
+def _off_graph(error, lane, a, b):
+    """Note in ``error`` that ``lane`` went from block ``a`` to ``b``, no edge of the graph (or was not at the
+    warp's block ``a``); ``_OFF_GRAPH``."""
+    error[0], error[1], error[2] = lane, a, b
+    return _OFF_GRAPH
+
+
+@nb.njit(cache=True)
+def diverge(pc, reconverge, mask, g, depth, r, taken, n_taken, target_mask, is_taken):
+    """Stack ``g`` (of ``pc``, ``reconverge``, ``mask``: :class:`Stacks`) of ``depth`` entries, with room for
+    ``n_taken`` more, after its top entry ran and its slots went to the several blocks ``taken[:n_taken]``
+    (``target_mask`` of each, flagged in ``is_taken``), ``r`` the branch's immediate post-dominator: its
+    depth now.
+
+    The entry's pc becomes ``r`` (or the entry is popped if it already
+    reconverges at ``r``), and an entry per target other than ``r`` is
+    pushed, reconverging at ``r``, in descending block id (the lowest runs
+    first).  Clears the targets' masks and flags.
+    """
+    # One return, none early: numba then prunes every reference count of the arrays.
+    top = depth - 1
+    if reconverge[g, top] == r:
         depth -= 1
     else:
-        stacks.pc[g, top] = r
+        pc[g, top] = r
     sort_descending(taken, n_taken)
     for q in range(n_taken):
         t = taken[q]
+        is_taken[t] = False
         if t != r:
-            stacks.pc[g, depth] = t
-            stacks.reconverge[g, depth] = r
-            for k in range(n_words):
-                stacks.mask[g, depth, k] = target_mask[t, k]
+            pc[g, depth] = t
+            reconverge[g, depth] = r
+            for k in range(mask.shape[2]):
+                mask[g, depth, k] = target_mask[t, k]
             depth += 1
-        for k in range(n_words):
+        for k in range(mask.shape[2]):
             target_mask[t, k] = 0
-    stacks.depth[g] = depth
-    return stacks
+    return depth

@@ -80,10 +80,10 @@ lanes read coalesced as in :mod:`simt.warps`, so efficiency and lines per
 request compare with the replay's; re-packed warps mix rays of several
 static warps, which is where their extra memory traffic shows.
 
-A warp's stack, the issue of a step and its record are the primitives of
-:mod:`simt.reconvergence`, which :mod:`simt.warps` runs too; only the lane
-loop of a step (:func:`_issue`) is this module's own, as its slots map to
-lanes through the warp's slot table.  ``P = 1`` is tested equal to
+A warp's stack, the issue of its steps and their record are those of
+:mod:`simt.warps`, through the primitives of :mod:`simt.reconvergence`
+(a warp's slot table says which lane each slot holds); parking, barriers
+and regrouping are this module's own.  ``P = 1`` is tested equal to
 :mod:`simt.warps`, step for step.
 """
 
@@ -97,9 +97,8 @@ import numpy as np
 from accel.util.arrays import grow
 from accel.util.errors import InputError
 
-from .reconvergence import (GraphArrays, LanePositions, Stacks, TraceArrays, add_sectors, advance, append_step,
-                            bit_index, block_reads, branch, new_stacks, off_graph, open_stack, step_buffers,
-                            step_scratch, take_target, trimmed)
+from .reconvergence import (GraphArrays, LanePositions, Parking, Stacks, TraceArrays, WarpTable, WorkQueues,
+                            bit_index, new_stacks, open_stack, run_turns, step_buffers, step_scratch, trimmed)
 from .warps import TraceError, WarpSteps, check_width
 
 POLICIES = {"dwf": (False, True), "compact": (False, False), "wavefront": (True, False)}
@@ -181,52 +180,6 @@ class Resumes(NamedTuple):
     block: np.ndarray
     warp: np.ndarray
     slot: np.ndarray
-
-
-@nb.njit(cache=True, inline="always")
-def _issue(traces, graph, memory, lane_of, positions, words, pc, scratch, stamp):
-    """Run block ``pc`` for the slots set in ``words``, slot ``j`` holding lane ``lane_of[j]`` (of
-    ``positions``), by the rules of :func:`simt.warps._issue`; its sectors go to the hash set under ``stamp``.
-
-    Returns (active lanes, sectors in ``scratch.sectors``, targets in
-    ``scratch.taken``); active is -1 after an error, with ``scratch.error``
-    set.
-    """
-    one = np.uint64(1)
-    pool = traces.pool
-    mem, base, unit, span = block_reads(graph, memory, pc)
-    active = 0
-    n_sectors = 0
-    n_taken = 0
-    for k in range(words.shape[0]):
-        m = words[k]
-        while m:
-            low = m & (~m + one)
-            m ^= low
-            lane = lane_of[k * 64 + bit_index(low)]
-            i = lane - positions.first
-            here = positions.slot[i]
-            if (pool[here, 0] & 0xFF) != pc:
-                return off_graph(scratch, lane, pc, pool[here, 0] & 0xFF), n_sectors, n_taken
-            active += 1
-            if mem >= 0:
-                n_sectors = add_sectors(scratch, base + np.int64(pool[here, 1]) * unit, span, n_sectors, stamp)
-            t = advance(traces, positions, i, graph.exit_block)
-            if not graph.edges[pc, t]:
-                return off_graph(scratch, lane, pc, t), n_sectors, n_taken
-            n_taken = take_target(scratch, t, k, low, n_taken)
-    return active, n_sectors, n_taken
-
-
-@nb.njit(cache=True)
-def _popcount(words):
-    n = 0
-    for k in range(words.shape[0]):
-        m = words[k]
-        while m:
-            m &= m - np.uint64(1)
-            n += 1
-    return n
 
 
 @nb.njit(cache=True)
@@ -504,39 +457,10 @@ def _regroup(first, n_here, policy, exit_block, ctx, n_order, targets, stats):
     return ctx, n_order
 
 
-@nb.njit(cache=True)
-def _run_warp(traces, graph, memory, policy, ctx, c, positions, scratch, steps, n_steps):
-    """Issue warp ``c``'s steps (after ``n_steps`` steps) until it parks at the loop head or its stack empties.
-
-    Returns the contexts (their stacks deeper if they needed room), the
-    steps, their number, and False after an error (``scratch.error`` set).
-    """
-    stacks = ctx.stacks
-    width = ctx.lane.shape[1]
-    while stacks.depth[c] > 0:
-        top = stacks.depth[c] - 1
-        pc = stacks.pc[c, top]
-        if pc == stacks.reconverge[c, top] or pc == graph.exit_block:
-            stacks.depth[c] = top
-            continue
-        words = stacks.mask[c, top]
-        if pc == policy.loop_block and not ctx.fresh[c] and (policy.always or _popcount(words) < width):
-            ctx.state[c] = _PARKED
-            break
-        ctx.fresh[c] = False
-        active, n_sectors, n_taken = _issue(traces, graph, memory, ctx.lane[c], positions, words, pc, scratch,
-                                            n_steps)
-        if active < 0:
-            return ctx, steps, n_steps, False
-        steps = append_step(steps, n_steps, ctx.id[c], pc, words, active, scratch.sectors, n_sectors)
-        n_steps += 1
-        stacks = branch(stacks, c, pc, graph.ipdom, scratch, n_taken)
-    return Contexts(ctx.lane, stacks, ctx.id, ctx.state, ctx.fresh, ctx.order), steps, n_steps, True
-
-
 @nb.njit(cache=True, nogil=True)
-def _repack(traces, width, pool_warps, policy, graph, memory):
-    """Replay every pool of a batch (``traces``: :class:`~simt.reconvergence.TraceArrays`) under ``policy``.
+def _repack(traces, width, pool_warps, policy, graph, memory, queues):
+    """Replay every pool of a batch (``traces``: :class:`~simt.reconvergence.TraceArrays`) under ``policy``, each
+    lane running its own trace (``queues``: :meth:`~simt.reconvergence.WorkQueues.own_traces`).
 
     Returns the steps (:func:`simt.reconvergence.trimmed`; warp ids from 0
     in this batch); an error triple (lane, from, to) or (-1, ...); and
@@ -546,7 +470,6 @@ def _repack(traces, width, pool_warps, policy, graph, memory):
     n_words = (width + 63) // 64
     per_pool = width * pool_warps
     steps = step_buffers(n_words)
-    n_steps = 0
     stats = np.zeros(3, dtype=np.int64)
     scratch = step_scratch(width, graph.exit_block, memory)
     # Per lane of the pool: events left and next pool slot.
@@ -566,7 +489,7 @@ def _repack(traces, width, pool_warps, policy, graph, memory):
             for j in range(width):
                 lane = first + w * width + j
                 ctx.lane[c, j] = lane if lane < first + n_here else -1
-            open_stack(traces, traces.lengths, first + w * width, first + n_here, width, positions, ctx.stacks, c,
+            open_stack(traces, queues.runs, first + w * width, first + n_here, width, positions, ctx.stacks, c,
                        graph.exit_block)
         while n_order > 0:
             # The running warp with the lowest id runs until it parks or ends.
@@ -575,11 +498,16 @@ def _repack(traces, width, pool_warps, policy, graph, memory):
                 i += 1
             if i < n_order:
                 c = ctx.order[i]
-                ctx, steps, n_steps, ok = _run_warp(traces, graph, memory, policy, ctx, c, positions, scratch, steps,
-                                                    n_steps)
+                table, steps, ok = run_turns(traces, graph, memory, queues, positions,
+                                             WarpTable(ctx.lane, ctx.stacks, ctx.id),
+                                             Parking(policy.loop_block, policy.always, ctx.fresh), steps, scratch,
+                                             (c, 1))
                 if not ok:
-                    return trimmed(steps, n_steps), scratch.error, stats
-                if ctx.stacks.depth[c] == 0:
+                    return trimmed(steps), scratch.error, stats
+                ctx = Contexts(ctx.lane, table.stacks, ctx.id, ctx.state, ctx.fresh, ctx.order)
+                if ctx.stacks.depth[c] > 0:
+                    ctx.state[c] = _PARKED
+                else:
                     ctx.state[c] = _FREE
                     n_order = _unlist(ctx.order, n_order, i)
                 continue
@@ -588,7 +516,7 @@ def _repack(traces, width, pool_warps, policy, graph, memory):
             for i in range(n_order):
                 ctx.state[ctx.order[i]] = _RUNNING
                 ctx.fresh[ctx.order[i]] = True
-    return trimmed(steps, n_steps), scratch.error, stats
+    return trimmed(steps), scratch.error, stats
 
 
 @dataclass
@@ -654,7 +582,8 @@ def simulate_repacked(traces, width, cfg, memory, pool_warps, policy="dwf", warp
 
     def run(k):
         a, b = bounds[k] * per_pool, min(bounds[k + 1] * per_pool, n_lanes)
-        return _repack(traces.lanes(a, b), width, pool_warps, rules, graph, memory)
+        batch = traces.lanes(a, b)
+        return _repack(batch, width, pool_warps, rules, graph, memory, WorkQueues.own_traces(batch.lengths, per_pool))
 
     if n_chunks == 1:
         parts = [run(0)]

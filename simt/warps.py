@@ -24,7 +24,6 @@ is an error (:class:`TraceError`).
 """
 
 from concurrent.futures import ThreadPoolExecutor
-from typing import NamedTuple
 
 import numba as nb
 import numpy as np
@@ -33,9 +32,8 @@ from accel.util.errors import InputError
 from traversal.lane_maps import get_lane_map
 from traversal.traces import next_slot
 
-from .reconvergence import (GraphArrays, LanePositions, TraceArrays, add_sectors, advance, append_step, bit_index,
-                            block_reads, branch, new_stacks, off_graph, open_stack, step_buffers, step_scratch,
-                            take_target, trimmed)
+from .reconvergence import (GraphArrays, LanePositions, Parking, TraceArrays, WarpTable, WorkQueues, new_stacks,
+                            open_stack, run_turns, step_buffers, step_scratch, trimmed)
 
 
 class TraceError(ValueError):
@@ -61,167 +59,46 @@ def check_persistent_width(width, work_group):
     return width
 
 
-class WorkQueues(NamedTuple):
-    """How the lanes of a batch get their events (see :func:`simulate_warps`).
-
-    Attributes
-    ----------
-    fetch : int
-        Block id of the fetch of persistent threads, or -1: each lane runs
-        its own trace (``runs`` are the lengths, the queues are empty).
-    group_lanes : int
-        Lanes of a work-group: the scope of a queue.
-    runs : (L,) int64
-        Events of each lane's own trace up to and including its first fetch
-        (all of them where it has none).
-    tail_slot, tail_len : (L,) int64
-        Each lane's events after its last fetch (the one that found its
-        queue empty): their first slot and number.
-    queue_first : (G+1,) int64
-        Where each work-group's rays start in ``queue_slot`` and ``queue_len``.
-    queue_slot, queue_len : (R,) int64
-        Per ray, in queue order: the slot of its first event (the one after
-        the fetch that took it) and its events up to and including the next
-        fetch.
-    queue_next : (G,) int64
-        The next ray of each work-group's queue, advanced as lanes take them.
-    """
-
-    fetch: int
-    group_lanes: int
-    runs: np.ndarray
-    tail_slot: np.ndarray
-    tail_len: np.ndarray
-    queue_first: np.ndarray
-    queue_slot: np.ndarray
-    queue_len: np.ndarray
-    queue_next: np.ndarray
-
-    @classmethod
-    def own_traces(cls, lengths, group_lanes):
-        """No queues: each of the lanes of ``lengths`` runs its whole trace."""
-        none = np.zeros(0, np.int64)
-        return cls(-1, group_lanes, lengths, none, none, np.zeros(1, np.int64), none, none, none)
-
-
-@nb.njit(cache=True, inline="always")
-def _take_ray(traces, queues, positions, i, exit_block):
-    """Lane ``positions.first + i`` at a fetch: the block of the first event of the next ray of its
-    work-group's queue, or, the queue empty, of its own events after its last fetch (``exit_block`` if none)."""
-    lane = i + positions.first
-    q = lane // queues.group_lanes
-    queue_next = queues.queue_next
-    # Lanes take the queue's rays in lane order, as an atomic counter hands them out.
-    if q < queue_next.shape[0] and queue_next[q] < queues.queue_first[q + 1]:
-        here = queues.queue_slot[queue_next[q]]
-        rest = queues.queue_len[queue_next[q]]
-        queue_next[q] += 1
-    else:
-        here = queues.tail_slot[lane]
-        rest = queues.tail_len[lane]
-    positions.slot[i] = here
-    positions.left[i] = rest
-    return np.int64(traces.pool[here, 0] & 0xFF) if rest > 0 else exit_block
-
-
-@nb.njit(cache=True, inline="always")
-def _issue(traces, graph, memory, queues, positions, lane0, words, pc, scratch, stamp):
-    """Run block ``pc`` for the lanes of a set at ``lane0 + j`` (of ``positions``) with slot ``j`` set in
-    ``words``; its sectors go to the hash set under ``stamp`` (the step's index).
-
-    Masks are words of 64 lanes and a step visits only its active lanes (by
-    their set bits), so a step costs its active lanes, not the width.
-
-    Returns (active lanes, sectors in ``scratch.sectors``, targets in
-    ``scratch.taken``); active is -1 after an error, with ``scratch.error``
-    set.
-    """
-    one = np.uint64(1)
-    pool = traces.pool
-    mem, base, unit, span = block_reads(graph, memory, pc)
-    active = 0
-    n_sectors = 0
-    n_taken = 0
-    for k in range(words.shape[0]):
-        m = words[k]
-        while m:
-            low = m & (~m + one)
-            m ^= low
-            i = lane0 + k * 64 + bit_index(low)
-            here = positions.slot[i]
-            if (pool[here, 0] & 0xFF) != pc:
-                return off_graph(scratch, positions.first + i, pc, pool[here, 0] & 0xFF), n_sectors, n_taken
-            active += 1
-            if mem >= 0:
-                # The event holds an element index: scaled in 64 bits, it stays right past 4 GiB.
-                n_sectors = add_sectors(scratch, base + np.int64(pool[here, 1]) * unit, span, n_sectors, stamp)
-            if pc == queues.fetch and positions.left[i] == 1:
-                t = _take_ray(traces, queues, positions, i, graph.exit_block)
-            else:
-                t = advance(traces, positions, i, graph.exit_block)
-            if not graph.edges[pc, t]:
-                return off_graph(scratch, positions.first + i, pc, t), n_sectors, n_taken
-            n_taken = take_target(scratch, t, k, low, n_taken)
-    return active, n_sectors, n_taken
-
-
 @nb.njit(cache=True, nogil=True)
 def _simulate(traces, width, graph, memory, warp0, set_warps, queues):
     """Replay every warp of a batch (``traces``: :class:`~simt.reconvergence.TraceArrays`), warps from ``warp0``.
 
-    Warps are replayed ``set_warps`` at a time, taking turns one step each;
-    the steps are returned warp by warp.  Lanes get their events as
-    ``queues`` (a :class:`WorkQueues`) deals them.
+    Warps are replayed ``set_warps`` at a time, taking turns one step each
+    (:func:`~simt.reconvergence.run_turns`); the steps are returned warp by
+    warp.  Lanes get their events as ``queues`` (a
+    :class:`~simt.reconvergence.WorkQueues`) deals them.
 
-    Returns the steps (:func:`simt.reconvergence.trimmed`) and an error
+    Returns the steps (:func:`~simt.reconvergence.trimmed`) and an error
     triple (lane, from, to) or (-1, ...).
     """
     n_lanes = traces.lengths.shape[0]
     n_warps = (n_lanes + width - 1) // width
     steps = step_buffers((width + 63) // 64)
-    n_steps = 0
     scratch = step_scratch(width, graph.exit_block, memory)
-    # Each warp of a set has its own reconvergence stack; each lane of the set its place in its trace.
-    stacks = new_stacks(set_warps, 64, (width + 63) // 64)
+    # Each warp of a set has its own slots and reconvergence stack; each lane of the set its place in its trace.
+    table = WarpTable(np.empty((set_warps, width), dtype=np.int64), new_stacks(set_warps, 64, (width + 63) // 64),
+                      np.empty(set_warps, dtype=np.int64))
+    never = Parking(-1, False, np.zeros(set_warps, dtype=np.bool_))
     left = np.zeros(set_warps * width, dtype=np.int64)
     slot = np.zeros(set_warps * width, dtype=np.int64)
     for w0 in range(0, n_warps, set_warps):
         positions = LanePositions(left, slot, w0 * width)
-        set_begin = n_steps
-        live = 0
+        set_begin = steps.count[0]
         for g in range(set_warps):
-            stacks.depth[g] = 0
+            table.stacks.depth[g] = 0
             if w0 + g < n_warps:
-                open_stack(traces, queues.runs, (w0 + g) * width, n_lanes, width, positions, stacks, g,
+                table.id[g] = warp0 + w0 + g
+                for j in range(width):
+                    table.lane[g, j] = (w0 + g) * width + j
+                open_stack(traces, queues.runs, (w0 + g) * width, n_lanes, width, positions, table.stacks, g,
                            graph.exit_block)
-                live += 1
-        g = 0
-        while live > 0:
-            top = stacks.depth[g] - 1
-            if top < 0:
-                g = (g + 1) % set_warps
-                continue
-            pc = stacks.pc[g, top]
-            if pc == stacks.reconverge[g, top] or pc == graph.exit_block:
-                stacks.depth[g] = top
-                if top == 0:
-                    live -= 1
-                continue
-            words = stacks.mask[g, top]
-            active, n_sectors, n_taken = _issue(traces, graph, memory, queues, positions, g * width, words, pc,
-                                                scratch, n_steps)
-            if active < 0:
-                return trimmed(steps, n_steps), scratch.error
-            steps = append_step(steps, n_steps, warp0 + w0 + g, pc, words, active, scratch.sectors, n_sectors)
-            n_steps += 1
-            stacks = branch(stacks, g, pc, graph.ipdom, scratch, n_taken)
-            if stacks.depth[g] == 0:
-                live -= 1
-            # The set's warps take turns, one step each.
-            g = (g + 1) % set_warps
+        table, steps, ok = run_turns(traces, graph, memory, queues, positions, table, never, steps, scratch,
+                                     (0, set_warps))
+        if not ok:
+            break
         if set_warps > 1:
-            _by_warp(steps, set_begin, n_steps)
-    return trimmed(steps, n_steps), scratch.error
+            _by_warp(steps, set_begin, steps.count[0])
+    return trimmed(steps), scratch.error
 
 
 @nb.njit(cache=True)
