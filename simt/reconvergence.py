@@ -1,20 +1,23 @@
-"""The reconvergence (SIMT) stack of a warp, and the buffers its steps go to: the rules both replays share (numba).
+"""The reconvergence (SIMT) stacks of warps and the buffers their steps go to: the replay both simulators share (numba).
 
 :mod:`simt.warps` replays static warps and :mod:`simt.repack` warps that
-exchange lanes at the loop head; both run a warp by the stack rules of
-:mod:`simt.warps`'s docstring, with the primitives here:
+exchange lanes at the loop head; both run their warps by the stack rules of
+:mod:`simt.warps`'s docstring, here:
 
-* :func:`open_stack`: a warp's first entry;
-* :func:`issue`: one step of the top entry, lane by lane (its events, its
-  sectors, its next block: :func:`advance`, or :func:`take_ray` from a
-  work-group's queue of persistent threads);
-* :func:`append_step`: the step recorded, its sectors coalesced;
-* :func:`branch`: the stack after the step (the path to the lowest block id
-  runs first).
+* :func:`open_stack`: a warp's one entry, its lanes at the start of their
+  traces;
+* :func:`run_turns`: warps taking turns, one step each, until their stacks
+  are empty or one parks at the loop head (:class:`Parking`).  A step runs
+  lane by lane (its event, its sectors, its next block, or at a fetch the
+  next ray of a work-group's queue: :class:`WorkQueues`), is recorded in
+  :class:`StepBuffers`, and leaves the stack as the rules say.
 
-The per-step ones are inlined (``inline="always"``), so sharing them costs
-no call per step.  A mask is words of 64 slots, slot ``j`` at bit ``j % 64``
-of word ``j // 64``; a warp's table of slots to lanes says which lane each
+The arrays travel in named tuples, and the loop takes them out once: numba
+(0.68) counts the references to an array taken from a tuple, or held in a
+tuple that is passed or reassigned, at every step, which doubled the
+replay's time; it prunes those of plain arrays in a function with a single
+return.  A mask is words of 64 slots, slot ``j`` at bit ``j % 64`` of word
+``j // 64``; a warp's slot table (:class:`WarpTable`) says which lane each
 slot holds.
 """
 
@@ -207,7 +210,7 @@ class StepScratch(NamedTuple):
     Attributes
     ----------
     target_mask : (B+1, n_words) uint64
-        The slots going to each block (cleared by :func:`branch`).
+        The slots going to each block (cleared once the stack has taken them).
     taken : (B+1,) int64
         The blocks taken, in the order first taken.
     is_taken : (B+1,) bool
@@ -283,7 +286,7 @@ def bit_index(low):
 
 
 @nb.njit(cache=True, inline="always")
-def popcount(m):
+def _popcount(m):
     """The set bits of ``m`` (uint64)."""
     n = 0
     while m:
@@ -304,7 +307,7 @@ def step_buffers(n_words):
 
 
 @nb.njit(cache=True)
-def with_room(steps, n_sectors):
+def _with_room(steps, n_sectors):
     """``steps`` with room for one more step, of ``n_sectors`` sectors (the same arrays where they have it)."""
     n_steps = steps.count[0]
     warp = grow(steps.warp, n_steps + 2)
@@ -329,7 +332,7 @@ def new_stacks(n, cap, n_words):
 
 
 @nb.njit(cache=True)
-def deeper(stacks, need):
+def _deeper(stacks, need):
     """``stacks`` with room for ``need`` entries each (at least twice as deep), the entries and depths kept."""
     n, cap = stacks.pc.shape
     d = max(need, 2 * cap)
@@ -363,7 +366,7 @@ def step_scratch(width, exit_block, memory):
 
 
 @nb.njit(cache=True, inline="always")
-def sort_descending(a, n):
+def _sort_descending(a, n):
     """Sort ``a[:n]`` in place, descending (insertion: a step has few targets)."""
     for q in range(1, n):
         v = a[q]
@@ -400,7 +403,7 @@ def open_stack(traces, runs, lanes, n_lanes, width, positions, stacks, g, exit_b
 
 
 @nb.njit(cache=True)
-def take_ray(traces, queues, positions, i, exit_block):
+def _take_ray(traces, queues, positions, i, exit_block):
     """Lane ``positions.first + i`` at a fetch: the block of the first event of the next ray of its
     work-group's queue, or, the queue empty, of its own events after its last fetch (``exit_block`` if none)."""
     lane = i + positions.first
@@ -432,7 +435,7 @@ def run_turns(traces, graph, memory, queues, positions, table, parking, steps, s
     its active slots (by their set bits), so it costs its active lanes, not
     the width.  Every lane must be at ``pc``; it reads its event's sectors
     and moves on to its next event, or at a fetch (``queues.fetch``) to its
-    next ray (:func:`take_ray`).  The step keeps its distinct sectors,
+    next ray (:func:`_take_ray`).  The step keeps its distinct sectors,
     ascending, and the stack follows the rules of :mod:`simt.warps`.
 
     Returns the table (its stacks deeper where they needed room), the steps
@@ -446,10 +449,10 @@ def run_turns(traces, graph, memory, queues, positions, table, parking, steps, s
                               (first, count, turn))
         if status != _NO_ROOM:
             return table, steps, status == _DONE
-        steps = with_room(steps, scratch.sectors.shape[0])
+        steps = _with_room(steps, scratch.sectors.shape[0])
         need = table.stacks.depth[first:first + count].max() + scratch.taken.shape[0]
         if need > table.stacks.pc.shape[1]:
-            table = WarpTable(table.lane, deeper(table.stacks, need), table.id)
+            table = WarpTable(table.lane, _deeper(table.stacks, need), table.id)
 
 
 @nb.njit(cache=True)
@@ -528,7 +531,7 @@ def _turns(traces, graph, memory, queues, positions, table, parking, steps, scra
                             found[n_sectors] = sector
                             n_sectors += 1
                 if pc == fetch and left[i] == 1:
-                    t = take_ray(traces, queues, positions, i, exit_block)
+                    t = _take_ray(traces, queues, positions, i, exit_block)
                 else:
                     left[i] -= 1
                     t = exit_block
@@ -564,7 +567,7 @@ def _turns(traces, graph, memory, queues, positions, table, parking, steps, scra
             for k in range(n_words):
                 target_mask[taken[0], k] = 0
         else:
-            depth[g] = diverge(spc, rpc, smask, g, depth[g], ipdom[pc], taken, n_taken, target_mask, is_taken)
+            depth[g] = _diverge(spc, rpc, smask, g, depth[g], ipdom[pc], taken, n_taken, target_mask, is_taken)
             live -= depth[g] == 0
         # The warps take turns, one step each.
         q = (q + 1) % n_turns
@@ -576,7 +579,7 @@ def _active(mask, g, top):
     """The slots set in entry ``top`` of stack ``g`` (``mask`` of :class:`Stacks`)."""
     n = 0
     for k in range(mask.shape[2]):
-        n += popcount(mask[g, top, k])
+        n += _popcount(mask[g, top, k])
     return n
 
 
@@ -589,7 +592,7 @@ def _off_graph(error, lane, a, b):
 
 
 @nb.njit(cache=True)
-def diverge(pc, reconverge, mask, g, depth, r, taken, n_taken, target_mask, is_taken):
+def _diverge(pc, reconverge, mask, g, depth, r, taken, n_taken, target_mask, is_taken):
     """Stack ``g`` (of ``pc``, ``reconverge``, ``mask``: :class:`Stacks`) of ``depth`` entries, with room for
     ``n_taken`` more, after its top entry ran and its slots went to the several blocks ``taken[:n_taken]``
     (``target_mask`` of each, flagged in ``is_taken``), ``r`` the branch's immediate post-dominator: its
@@ -606,7 +609,7 @@ def diverge(pc, reconverge, mask, g, depth, r, taken, n_taken, target_mask, is_t
         depth -= 1
     else:
         pc[g, top] = r
-    sort_descending(taken, n_taken)
+    _sort_descending(taken, n_taken)
     for q in range(n_taken):
         t = taken[q]
         is_taken[t] = False
