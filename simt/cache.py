@@ -231,14 +231,19 @@ def _run(warps, width, group_items, final, units, l1, l2, sectors_per_line, hits
     caches ``l1`` and ``l2`` (lines of ``sectors_per_line`` sectors) and
     ``hits`` are updated in place.
     """
-    n_cu, resident = units.slot_warp.shape
-    slot_warp, slot_pos, state = units.slot_warp, units.slot_pos, units.state
+    # The arrays out of their tuples once: a field taken in the loop costs reference counts per step (numba 0.68).
+    slot_warp, slot_pos, turn, wait_next, wait_end, state = units
+    step_start, line_start, lines = warps.step_start, warps.line_start, warps.lines
+    warp_l1, warp_l2, warp_done, per_step, (rank, step_cu, step_l1, step_l2, line_l1, line_l2) = hits
+    l1_tags, l1_stamps, l1_valid = l1
+    l2_tags, l2_stamps, l2_valid = l2
+    n_cu, resident = slot_warp.shape
     n_res = np.zeros(n_cu, dtype=np.int64)
     for c in range(n_cu):
         for r in range(resident):
             if slot_warp[c, r] >= 0:
                 n_res[c] += 1
-    l1_sets, l2_sets = l1.tags.shape[1], l2.tags.shape[0]
+    l1_sets, l2_sets = l1_tags.shape[1], l2_tags.shape[0]
     if not _dispatch(warps, width, group_items, final, units, n_res):
         return
     total = n_res.sum()
@@ -247,37 +252,36 @@ def _run(warps, width, group_items, final, units, l1, l2, sectors_per_line, hits
         state[_ISSUE_CU] = (c + 1) % n_cu
         if n_res[c] == 0:
             continue
-        r = units.turn[c]
+        r = turn[c]
         while slot_warp[c, r] < 0:
             r = (r + 1) % resident
-        units.turn[c] = (r + 1) % resident
+        turn[c] = (r + 1) % resident
         s = slot_pos[c, r]
         w = slot_warp[c, r]
-        if hits.per_step:
-            hits.steps.rank[s] = state[_ISSUED]
-            hits.steps.cu[s] = c
+        if per_step:
+            rank[s] = state[_ISSUED]
+            step_cu[s] = c
         state[_ISSUED] += 1
         state[_RESIDENT_SUM] += n_res[c]
-        for q in range(warps.line_start[s], warps.line_start[s + 1]):
+        for q in range(line_start[s], line_start[s + 1]):
             state[_CLOCK] += 1
-            sector = warps.lines[q]
-            if lru_access(l1.tags[c], l1.stamps[c], l1.valid[c], sector, sectors_per_line, l1_sets, state[_CLOCK]):
-                hits.warp_l1[w] += 1
-                if hits.per_step:
-                    hits.steps.line_l1[q] = True
-                    hits.steps.step_l1[s] += 1
-            elif lru_access(l2.tags, l2.stamps, l2.valid, sector, sectors_per_line, l2_sets, state[_CLOCK]):
-                hits.warp_l2[w] += 1
-                if hits.per_step:
-                    hits.steps.line_l2[q] = True
-                    hits.steps.step_l2[s] += 1
+            if lru_access(l1_tags[c], l1_stamps[c], l1_valid[c], lines[q], sectors_per_line, l1_sets, state[_CLOCK]):
+                warp_l1[w] += 1
+                if per_step:
+                    line_l1[q] = True
+                    step_l1[s] += 1
+            elif lru_access(l2_tags, l2_stamps, l2_valid, lines[q], sectors_per_line, l2_sets, state[_CLOCK]):
+                warp_l2[w] += 1
+                if per_step:
+                    line_l2[q] = True
+                    step_l2[s] += 1
         slot_pos[c, r] = s + 1
-        if s + 1 == warps.step_start[w + 1]:
-            hits.warp_done[w] = True
-            if units.wait_next[c] < units.wait_end[c]:
-                slot_warp[c, r] = units.wait_next[c]
-                slot_pos[c, r] = warps.step_start[units.wait_next[c]]
-                units.wait_next[c] += 1
+        if s + 1 == step_start[w + 1]:
+            warp_done[w] = True
+            if wait_next[c] < wait_end[c]:
+                slot_warp[c, r] = wait_next[c]
+                slot_pos[c, r] = step_start[wait_next[c]]
+                wait_next[c] += 1
             else:
                 slot_warp[c, r] = -1
                 n_res[c] -= 1

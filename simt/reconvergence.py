@@ -7,7 +7,7 @@ exchange lanes at the loop head; both run their warps by the stack rules of
 * :func:`open_stack`: a warp's one entry, its lanes at the start of their
   traces;
 * :func:`run_turns`: warps taking turns, one step each, until their stacks
-  are empty or one parks at the loop head (:class:`Parking`).  A step runs
+  are empty or one parks at the loop head (:class:`Turns`).  A step runs
   lane by lane (its event, its sectors, its next block, or at a fetch the
   next ray of a work-group's queue: :class:`WorkQueues`), is recorded in
   :class:`StepBuffers`, and leaves the stack as the rules say.
@@ -260,22 +260,31 @@ class WarpTable(NamedTuple):
     id: np.ndarray
 
 
-class Parking(NamedTuple):
-    """Where a warp stops before it issues, to wait for others (:mod:`simt.repack`); block -1 for never.
+class Turns(NamedTuple):
+    """How warps of a :class:`WarpTable` take turns in :func:`run_turns`.
 
     Attributes
     ----------
-    block : int
-        The block a warp parks at (the loop head), or -1.
-    always : bool
+    order : (k,) int64
+        The warps, in turn order.
+    one_step : bool
+        A turn is one step, round and round (:mod:`simt.warps`); else each
+        warp, in order, runs until its stack is empty or it parks
+        (:mod:`simt.repack`).
+    park_block : int
+        The block a warp parks at before issuing it (the loop head; not
+        with ``one_step``), or -1.
+    park_always : bool
         Park there whatever the entry's lanes (else only with fewer than ``W``).
     fresh : (n,) bool
         Warps that have issued no step since the last barrier: they do not
         park (cleared as they issue).
     """
 
-    block: int
-    always: bool
+    order: np.ndarray
+    one_step: bool
+    park_block: int
+    park_always: bool
     fresh: np.ndarray
 
 
@@ -427,9 +436,9 @@ _DONE, _OFF_GRAPH, _NO_ROOM = range(3)
 
 
 @nb.njit(cache=True)
-def run_turns(traces, graph, memory, queues, positions, table, parking, steps, scratch, rotation):
-    """Run warps ``rotation = (first, count)`` of ``table`` taking turns, one step each, from the first, until
-    every one's stack is empty or one parks (``parking``); append their steps to ``steps``.
+def run_turns(traces, graph, memory, queues, positions, table, turns, steps, scratch):
+    """Run warps of ``table`` taking ``turns`` until every one's stack is empty or it parks; append their steps
+    to ``steps``.
 
     A step runs the top entry's block ``pc`` for its lanes, visiting only
     its active slots (by their set bits), so it costs its active lanes, not
@@ -442,24 +451,22 @@ def run_turns(traces, graph, memory, queues, positions, table, parking, steps, s
     (grown where they needed room) and False after an error, with
     ``scratch.error`` set to (lane, from, to).
     """
-    first, count = rotation
-    turn = 0
+    q = 0
     while True:
-        status, turn = _turns(traces, graph, memory, queues, positions, table, parking, steps, scratch,
-                              (first, count, turn))
+        status, q = _turns(traces, graph, memory, queues, positions, table, turns, steps, scratch, q)
         if status != _NO_ROOM:
             return table, steps, status == _DONE
         steps = _with_room(steps, scratch.sectors.shape[0])
-        need = table.stacks.depth[first:first + count].max() + scratch.taken.shape[0]
+        need = table.stacks.depth[turns.order].max() + scratch.taken.shape[0]
         if need > table.stacks.pc.shape[1]:
             table = WarpTable(table.lane, _deeper(table.stacks, need), table.id)
 
 
 @nb.njit(cache=True)
-def _turns(traces, graph, memory, queues, positions, table, parking, steps, scratch, rotation):
-    """:func:`run_turns` from the turn of warp ``g0 + turn`` (``rotation = (g0, count, turn)``), until it
-    is done (``_DONE``), meets an error (``_OFF_GRAPH``), or a step may not fit in ``steps`` or a stack
-    (``_NO_ROOM``: then nothing of that step is done).  Returns that and the turn to go on from.
+def _turns(traces, graph, memory, queues, positions, table, turns, steps, scratch, q):
+    """:func:`run_turns` from the turn of warp ``turns.order[q]``, until it is done (``_DONE``), meets an error
+    (``_OFF_GRAPH``), or a step may not fit in ``steps`` or a stack (``_NO_ROOM``: then nothing of that step is
+    done).  Returns that and the turn to go on from.
     """
     # Every array out of its tuple once, here, and no tuple assigned in the loops: either costs reference counts
     # that numba does not prune, per step or lane (twice the replay's time, numba 0.68).
@@ -470,18 +477,19 @@ def _turns(traces, graph, memory, queues, positions, table, parking, steps, scra
     target_mask, taken, is_taken, found, shift, error, hashed, hashed_step, hash_mask, hash_shift = scratch
     lane, (spc, rpc, smask, depth), ids = table
     s_warp, s_block, s_active, s_mask, line_start, lines, count = steps
-    park_block, park_always, fresh = parking
+    order, one_step, park_block, park_always, fresh = turns
     fetch = queues.fetch
     width, n_words = lane.shape[1], smask.shape[2]
     one = np.uint64(1)
-    g0, n_turns, q = rotation
+    n_turns = order.shape[0]
     max_sectors, max_targets = found.shape[0], taken.shape[0]
     n_steps = count[0]
+    # Warps that have yet to end or park (those before the turn have, unless each turn is one step).
     live = 0
-    for g in range(g0, g0 + n_turns):
-        live += depth[g] > 0
+    for k in range(0 if one_step else q, n_turns):
+        live += depth[order[k]] > 0
     while live > 0:
-        g = g0 + q
+        g = order[q]
         top = depth[g] - 1
         if top < 0:
             q = (q + 1) % n_turns
@@ -495,7 +503,9 @@ def _turns(traces, graph, memory, queues, positions, table, parking, steps, scra
             live -= top == 0
             continue
         if pc == park_block and not fresh[g] and (park_always or _active(smask, g, top) < width):
-            return _DONE, q
+            live -= 1
+            q = (q + 1) % n_turns
+            continue
         fresh[g] = False
         mem = buffer[pc]
         base, unit = addr_base[max(mem, 0)], addr_unit[max(mem, 0)]
@@ -569,8 +579,8 @@ def _turns(traces, graph, memory, queues, positions, table, parking, steps, scra
         else:
             depth[g] = _diverge(spc, rpc, smask, g, depth[g], ipdom[pc], taken, n_taken, target_mask, is_taken)
             live -= depth[g] == 0
-        # The warps take turns, one step each.
-        q = (q + 1) % n_turns
+        if one_step:
+            q = (q + 1) % n_turns
     return _DONE, q
 
 

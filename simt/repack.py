@@ -97,7 +97,7 @@ import numpy as np
 from accel.util.arrays import grow
 from accel.util.errors import InputError
 
-from .reconvergence import (GraphArrays, LanePositions, Parking, Stacks, TraceArrays, WarpTable, WorkQueues,
+from .reconvergence import (GraphArrays, LanePositions, Stacks, TraceArrays, Turns, WarpTable, WorkQueues,
                             bit_index, new_stacks, open_stack, run_turns, step_buffers, step_scratch, trimmed)
 from .warps import TraceError, WarpSteps, check_width
 
@@ -106,7 +106,7 @@ POLICIES = {"dwf": (False, True), "compact": (False, False), "wavefront": (True,
 
 MAX_POOL = 1024
 
-_FREE, _RUNNING, _PARKED = 0, 1, 2
+_FREE, _LIVE = 0, 1
 
 
 def check_pool(pool_warps, policy="dwf"):
@@ -149,7 +149,7 @@ class Contexts(NamedTuple):
     id : (n,) int64
         Each warp's id (the ``warp`` of its steps).
     state : (n,) int8
-        Free, running or parked.
+        Free or live.
     fresh : (n,) bool
         Has issued no step since the last barrier (so it does not park).
     order : (n,) int64
@@ -203,8 +203,8 @@ def _more_contexts(ctx):
 
 
 @nb.njit(cache=True)
-def _new_warp(state, ctx, n_order, stats):
-    """A free warp (grown room if none is) made ``state``, not fresh, with the next id (``stats[0]``) and a stack of
+def _new_warp(ctx, n_order, stats):
+    """A free warp (grown room if none is) made live, not fresh, with the next id (``stats[0]``) and a stack of
     one entry (to set), listed last in ``ctx.order[:n_order]``.
 
     Returns the warp and the contexts.
@@ -214,7 +214,7 @@ def _new_warp(state, ctx, n_order, stats):
         c += 1
     if c == ctx.state.shape[0]:
         ctx = _more_contexts(ctx)
-    ctx.state[c] = state
+    ctx.state[c] = _LIVE
     ctx.fresh[c] = False
     ctx.id[c] = stats[0]
     stats[0] += 1
@@ -409,7 +409,7 @@ def _move_lanes(first, home, exit_block, ctx, n_order, resumes, p, targets, n_re
         t_i = 0 if home else t_first
         while True:
             if t_i == n_used:
-                c, ctx = _new_warp(_PARKED, ctx, n_order, stats)
+                c, ctx = _new_warp(ctx, n_order, stats)
                 n_order += 1
                 ctx.stacks.pc[c, 0] = p
                 ctx.stacks.reconverge[c, 0] = exit_block
@@ -484,7 +484,7 @@ def _repack(traces, width, pool_warps, policy, graph, memory, queues):
         positions = LanePositions(left, slot, first)
         n_order = 0
         for w in range((n_here + width - 1) // width):
-            c, ctx = _new_warp(_RUNNING, ctx, n_order, stats)
+            c, ctx = _new_warp(ctx, n_order, stats)
             n_order += 1
             for j in range(width):
                 lane = first + w * width + j
@@ -492,30 +492,24 @@ def _repack(traces, width, pool_warps, policy, graph, memory, queues):
             open_stack(traces, queues.runs, first + w * width, first + n_here, width, positions, ctx.stacks, c,
                        graph.exit_block)
         while n_order > 0:
-            # The running warp with the lowest id runs until it parks or ends.
+            # The warps run by id, each until it parks or ends; then those parked are at a barrier.
+            table, steps, ok = run_turns(traces, graph, memory, queues, positions,
+                                         WarpTable(ctx.lane, ctx.stacks, ctx.id),
+                                         Turns(ctx.order[:n_order], False, policy.loop_block, policy.always,
+                                               ctx.fresh), steps, scratch)
+            if not ok:
+                return trimmed(steps), scratch.error, stats
+            ctx = Contexts(ctx.lane, table.stacks, ctx.id, ctx.state, ctx.fresh, ctx.order)
             i = 0
-            while i < n_order and ctx.state[ctx.order[i]] != _RUNNING:
-                i += 1
-            if i < n_order:
-                c = ctx.order[i]
-                table, steps, ok = run_turns(traces, graph, memory, queues, positions,
-                                             WarpTable(ctx.lane, ctx.stacks, ctx.id),
-                                             Parking(policy.loop_block, policy.always, ctx.fresh), steps, scratch,
-                                             (c, 1))
-                if not ok:
-                    return trimmed(steps), scratch.error, stats
-                ctx = Contexts(ctx.lane, table.stacks, ctx.id, ctx.state, ctx.fresh, ctx.order)
-                if ctx.stacks.depth[c] > 0:
-                    ctx.state[c] = _PARKED
-                else:
-                    ctx.state[c] = _FREE
+            while i < n_order:
+                if ctx.stacks.depth[ctx.order[i]] == 0:
+                    ctx.state[ctx.order[i]] = _FREE
                     n_order = _unlist(ctx.order, n_order, i)
-                continue
-            # A barrier: every live warp is parked at the loop head.
-            ctx, n_order = _regroup(first, n_here, policy, graph.exit_block, ctx, n_order, targets, stats)
-            for i in range(n_order):
-                ctx.state[ctx.order[i]] = _RUNNING
-                ctx.fresh[ctx.order[i]] = True
+                else:
+                    i += 1
+            if n_order:
+                ctx, n_order = _regroup(first, n_here, policy, graph.exit_block, ctx, n_order, targets, stats)
+                ctx.fresh[ctx.order[:n_order]] = True
     return trimmed(steps), scratch.error, stats
 
 

@@ -32,7 +32,7 @@ from accel.util.errors import InputError
 from traversal.lane_maps import get_lane_map
 from traversal.traces import next_slot
 
-from .reconvergence import (GraphArrays, LanePositions, Parking, TraceArrays, WarpTable, WorkQueues, new_stacks,
+from .reconvergence import (GraphArrays, LanePositions, TraceArrays, Turns, WarpTable, WorkQueues, new_stacks,
                             open_stack, run_turns, step_buffers, step_scratch, trimmed)
 
 
@@ -78,7 +78,8 @@ def _simulate(traces, width, graph, memory, warp0, set_warps, queues):
     # Each warp of a set has its own slots and reconvergence stack; each lane of the set its place in its trace.
     table = WarpTable(np.empty((set_warps, width), dtype=np.int64), new_stacks(set_warps, 64, (width + 63) // 64),
                       np.empty(set_warps, dtype=np.int64))
-    never = Parking(-1, False, np.zeros(set_warps, dtype=np.bool_))
+    # The set's warps take turns, one step each (and never park).
+    turns = Turns(np.arange(set_warps), True, -1, False, np.zeros(set_warps, dtype=np.bool_))
     left = np.zeros(set_warps * width, dtype=np.int64)
     slot = np.zeros(set_warps * width, dtype=np.int64)
     for w0 in range(0, n_warps, set_warps):
@@ -92,8 +93,7 @@ def _simulate(traces, width, graph, memory, warp0, set_warps, queues):
                     table.lane[g, j] = (w0 + g) * width + j
                 open_stack(traces, queues.runs, (w0 + g) * width, n_lanes, width, positions, table.stacks, g,
                            graph.exit_block)
-        table, steps, ok = run_turns(traces, graph, memory, queues, positions, table, never, steps, scratch,
-                                     (0, set_warps))
+        table, steps, ok = run_turns(traces, graph, memory, queues, positions, table, turns, steps, scratch)
         if not ok:
             break
         if set_warps > 1:
