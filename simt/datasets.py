@@ -36,7 +36,7 @@ still in progress.
     none), ``index`` int64 (what the kernel recorded: the node index in
     ``nodes``, the ushort word index in ``leaves``; 0 for none), ``offset``
     int64 (bytes from the buffer's start: ``index`` times the buffer's
-    element size, :func:`simt.run.buffer_units`, scaled on the host in 64
+    element size, :func:`simt.addresses.buffer_units`, scaled on the host in 64
     bits; 0 for none).
 ``cache_trace`` (per width, optional)
     ``cu`` int32 (the compute unit that issued it), ``warp`` int64, ``step``

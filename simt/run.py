@@ -32,6 +32,7 @@ from traversal.cfg import BUFFERS
 from traversal.tracer import Tracer
 from traversal.traces import CHUNK, LaneTraces
 
+from .addresses import memory_layout
 from .cache import CacheModel
 from .datasets import DatasetWriter, mask_columns
 from .repack import simulate_repacked
@@ -42,38 +43,8 @@ LANE_COUNTS = {"samples": "sample", "interior": "interior", "leaves": "leaf", "v
                "pops": "pop", "drops": "drop", "restarts": "restart", "hits": "hit"}
 """Per-lane counters of the ``lanes`` dataset and the block each one counts."""
 
-_BUFFER_ALIGN = 1 << 12
-
 EVENT_BUDGET = 1 << 24
 """Trace events per batch (8 bytes each, in chunks of :data:`traversal.traces.CHUNK`): bounds a frame's memory."""
-
-
-def buffer_units(tree):
-    """Bytes per element of each buffer of :data:`traversal.cfg.BUFFERS`: how the host scales an event's index.
-
-    The traced kernels record the node index (nodes) or the ushort word index
-    (leaves), not bytes, so that no offset wraps in 32 bits.
-    """
-    units = {"nodes": tree.layout.size, "leaves": tree.leaves.itemsize}
-    return np.array([units[b] for b in BUFFERS], dtype=np.int64)
-
-
-def memory_layout(tree, cfg):
-    """Where the simulated warps read: the arguments of :func:`simt.warps.simulate_warps` that place requests.
-
-    Returns
-    -------
-    addr_base : (2,) int64
-        Byte address of each buffer of :data:`traversal.cfg.BUFFERS` (the
-        leaves after the nodes, on a 4 KiB boundary).
-    addr_unit : (2,) int64
-        :func:`buffer_units`.
-    block_bytes : (B,) int
-        Bytes each block of ``cfg`` reads.
-    """
-    nodes_bytes = -(-tree.nodes.nbytes // _BUFFER_ALIGN) * _BUFFER_ALIGN
-    block_bytes = np.array([tree.layout.size if n == "interior" else cfg.memory_bytes.get(n, 0) for n in cfg.names])
-    return np.array([0, nodes_bytes], dtype=np.int64), buffer_units(tree), block_bytes
 
 
 @dataclass
@@ -142,7 +113,7 @@ class _FrameRun:
         pixels = sum(int((frame.lanes.pixels(first, end - first, w, h)[:, 0] >= 0).sum())
                      for first, end, counted, _ in plan.ranges if counted)
         self.traced_rays, self.frame_rays = pixels * (frame.spp // plan.stride), w * h * frame.spp
-        self.addr_base, self.addr_unit, self.block_bytes = memory_layout(self.tracer.tree, cfg)
+        self.memory = memory_layout(self.tracer.tree, cfg, preset.l1.sector_bytes)
         named = {"lane_map": frame.lane_map, "loop": frame.loop}
         self.writer = None if out is None else DatasetWriter(
             out, src.name, src.resolution, structure, frame.rays,
@@ -349,7 +320,7 @@ def _write_lanes(run, traces, count_cols, first):
         writer.write("lane_events", pa.table({
             "lane": rows + first, "seq": seq.astype(np.int32), "block": (word & 0xFF).astype(np.int16),
             "buffer": buf, "index": index,
-            "offset": np.where(buf >= 0, index * run.addr_unit[np.maximum(buf, 0)], 0)}))
+            "offset": np.where(buf >= 0, index * run.memory.addr_unit[np.maximum(buf, 0)], 0)}))
 
 
 def _advance(run, st, traces, first, final):
@@ -359,7 +330,7 @@ def _advance(run, st, traces, first, final):
     The lanes of a warp (a re-packing pool) cut by the batch's end wait in ``st.pending`` (a copy: the pool is
     reused) and are replayed with the head of the next batch.
     """
-    repack, sector_bytes = run.options.repack, run.options.preset.l1.sector_bytes
+    repack = run.options.repack
     unit = st.width * (repack.pool_warps if repack else 1)
     segments, take = [], 0
     if st.pending is not None:
@@ -376,16 +347,14 @@ def _advance(run, st, traces, first, final):
         if whole == 0 and not last:
             continue
         if repack:
-            steps, stats = simulate_repacked(seg.lanes(0, whole), st.width, repack.pool_warps, run.cfg,
-                                             run.addr_base, run.addr_unit, run.block_bytes, sector_bytes,
+            steps, stats = simulate_repacked(seg.lanes(0, whole), st.width, run.cfg, run.memory, repack.pool_warps,
                                              repack.policy, st.next_warp, lane0)
             st.next_warp += stats.warps
             st.regroups += stats.regroups
             st.lanes_moved += stats.lanes_moved
             _count_steps(run, st, steps)
             continue
-        steps = simulate_warps(seg.lanes(0, whole), st.width, run.cfg, run.addr_base, run.addr_unit,
-                               run.block_bytes, sector_bytes, warp0=lane0 // st.width,
+        steps = simulate_warps(seg.lanes(0, whole), st.width, run.cfg, run.memory, warp0=lane0 // st.width,
                                work_group=st.cache.group_items) if whole else WarpSteps.empty(st.width)
         _count_steps(run, st, steps)
         _count_hits(run, st, st.cache.replay(steps, last))
@@ -394,8 +363,7 @@ def _advance(run, st, traces, first, final):
 def _advance_units(run, st, traces, lanes, final):
     """Simulate whole units of work-items drawn apart, gathered one after the other in ``traces``: the lanes
     ``lanes`` of the frame.  Every width divides a unit, so each warp is one of the frame's, and is numbered so."""
-    steps = simulate_warps(traces, st.width, run.cfg, run.addr_base, run.addr_unit, run.block_bytes,
-                           run.options.preset.l1.sector_bytes, work_group=st.cache.group_items)
+    steps = simulate_warps(traces, st.width, run.cfg, run.memory, work_group=st.cache.group_items)
     steps.warp = lanes[::st.width][steps.warp] // st.width
     _count_steps(run, st, steps)
     _count_hits(run, st, st.cache.replay(steps, final))

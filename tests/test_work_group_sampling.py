@@ -8,9 +8,9 @@ import pytest
 from accel.builders.trees import build_tree
 from accel.util.errors import OptionError
 from experiments.scene_input import resolve_scene
+from simt.addresses import memory_layout
 from simt.options import SimulationOptions
 from simt.presets import get_preset
-from simt.run import memory_layout
 from simt.sampling import Sampling, UnitCounts, ratio_interval, sample_stride
 from simt.warps import simulate_warps
 from traversal.camera import make_view
@@ -156,7 +156,7 @@ def test_the_frames_efficiency_lies_in_at_least_90_percent_of_the_two_stage_inte
     for w in widths:
         sums = []
         for traces in by_start:
-            steps = simulate_warps(traces, w, cfg, *memory_layout(tracer.tree, cfg), PRESET.l1.sector_bytes)
+            steps = simulate_warps(traces, w, cfg, memory_layout(tracer.tree, cfg, PRESET.l1.sector_bytes))
             counts = UnitCounts(np.arange(plan0.total_units), items, w, weight, in_loop, expand)
             counts.count_steps(steps)
             sums.append(counts.sums)

@@ -1,0 +1,634 @@
+"""The reconvergence (SIMT) stacks of warps and the buffers their steps go to: the replay both simulators share (numba).
+
+:mod:`simt.warps` replays static warps and :mod:`simt.repack` warps that
+exchange lanes at the loop head; both run their warps by the stack rules of
+:mod:`simt.warps`'s docstring, here:
+
+* :func:`open_stack`: a warp's one entry, its lanes at the start of their
+  traces;
+* :func:`run_turns`: warps taking turns, one step each, until their stacks
+  are empty or one parks at the loop head (:class:`Turns`).  A step runs
+  lane by lane (its event, its sectors, its next block, or at a fetch the
+  next ray of a work-group's queue: :class:`WorkQueues`), is recorded in
+  :class:`StepBuffers`, and leaves the stack as the rules say.
+
+The arrays travel in named tuples, and the loop takes them out once: numba
+(0.68) counts the references to an array taken from a tuple, or held in a
+tuple that is passed or reassigned, at every step, which doubled the
+replay's time; it prunes those of plain arrays in a function with a single
+return.  A mask is words of 64 slots, slot ``j`` at bit ``j % 64`` of word
+``j // 64``; a warp's slot table (:class:`WarpTable`) says which lane each
+slot holds.
+"""
+
+from typing import NamedTuple
+
+import numba as nb
+import numpy as np
+
+from accel.util.arrays import grow
+from traversal.traces import next_slot
+
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_DE_BRUIJN = np.uint64(0x03F79D71B4CB0A89)
+_DE_BRUIJN_BIT = np.zeros(64, dtype=np.int64)
+_DE_BRUIJN_BIT[(((1 << np.arange(64, dtype=object)) * int(_DE_BRUIJN)) % (1 << 64) >> 58).astype(np.int64)] = \
+    np.arange(64)
+
+
+class TraceArrays(NamedTuple):
+    """The lane traces of a batch, as numba takes them (:class:`traversal.traces.LaneTraces`'s arrays).
+
+    Attributes
+    ----------
+    pool : (N, 2) uint32
+        Events (``block | buffer << 8``, element index) and chunk links.
+    start : (L,) int64
+        Slot of each lane's first event.
+    lengths : (L,) int64
+        Events per lane.
+    chunk : int
+        Slots per chunk.
+    """
+
+    pool: np.ndarray
+    start: np.ndarray
+    lengths: np.ndarray
+    chunk: int
+
+    @classmethod
+    def of(cls, traces):
+        """The arrays of a :class:`traversal.traces.LaneTraces`, with int64 starts and lengths."""
+        return cls(traces.pool, np.asarray(traces.start, dtype=np.int64), np.asarray(traces.lengths, dtype=np.int64),
+                   int(traces.chunk))
+
+    def lanes(self, a, b):
+        """Lanes ``a .. b-1``, sharing the pool."""
+        return TraceArrays(self.pool, self.start[a:b], self.lengths[a:b], self.chunk)
+
+
+class GraphArrays(NamedTuple):
+    """A kernel's control-flow graph as the replays read it (:class:`traversal.cfg.ControlFlowGraph`).
+
+    Attributes
+    ----------
+    ipdom : (B+1,) int64
+        Immediate post-dominator of each block, the virtual exit's itself.
+    edges : (B+1, B+1) bool
+        ``edges[a, b]``: block ``b`` may follow block ``a``.
+    exit_block : int
+        Id of the virtual exit block, ``B``.
+    buffer : (B,) int8
+        Buffer each block reads (-1: none).
+    """
+
+    ipdom: np.ndarray
+    edges: np.ndarray
+    exit_block: int
+    buffer: np.ndarray
+
+    @classmethod
+    def of(cls, cfg):
+        """The arrays of a :class:`traversal.cfg.ControlFlowGraph`."""
+        return cls(cfg.ipdom(), cfg.edges, cfg.exit, cfg.memory)
+
+
+class WorkQueues(NamedTuple):
+    """How the lanes of a batch get their events (see :func:`simt.warps.simulate_warps`).
+
+    Attributes
+    ----------
+    fetch : int
+        Block id of the fetch of persistent threads, or -1: each lane runs
+        its own trace (``runs`` are the lengths, the queues are empty).
+    group_lanes : int
+        Lanes of a work-group: the scope of a queue.
+    runs : (L,) int64
+        Events of each lane's own trace up to and including its first fetch
+        (all of them where it has none).
+    tail_slot, tail_len : (L,) int64
+        Each lane's events after its last fetch (the one that found its
+        queue empty): their first slot and number.
+    queue_first : (G+1,) int64
+        Where each work-group's rays start in ``queue_slot`` and ``queue_len``.
+    queue_slot, queue_len : (R,) int64
+        Per ray, in queue order: the slot of its first event (the one after
+        the fetch that took it) and its events up to and including the next
+        fetch.
+    queue_next : (G,) int64
+        The next ray of each work-group's queue, advanced as lanes take them.
+    """
+
+    fetch: int
+    group_lanes: int
+    runs: np.ndarray
+    tail_slot: np.ndarray
+    tail_len: np.ndarray
+    queue_first: np.ndarray
+    queue_slot: np.ndarray
+    queue_len: np.ndarray
+    queue_next: np.ndarray
+
+    @classmethod
+    def own_traces(cls, lengths, group_lanes):
+        """No queues: each of the lanes of ``lengths`` runs its whole trace."""
+        none = np.zeros(0, np.int64)
+        return cls(-1, group_lanes, lengths, none, none, np.zeros(1, np.int64), none, none, none)
+
+
+class StepBuffers(NamedTuple):
+    """A replay's steps so far, with room to grow (every array has at least as many rows as it holds).
+
+    Attributes
+    ----------
+    warp : (cap,) int64
+        Warp of each step.
+    block : (cap,) int16
+    active : (cap,) int32
+        Active lanes of each step.
+    mask : (cap, n_words) uint64
+        Active slots of each step.
+    line_start : (cap+1,) int64
+        Step ``s``'s sectors are ``lines[line_start[s]:line_start[s+1]]``; ``line_start[0]`` is 0.
+    lines : (M,) int64
+        The steps' distinct sectors, each step's ascending.
+    count : (1,) int64
+        The steps recorded.
+    """
+
+    warp: np.ndarray
+    block: np.ndarray
+    active: np.ndarray
+    mask: np.ndarray
+    line_start: np.ndarray
+    lines: np.ndarray
+    count: np.ndarray
+
+
+class Stacks(NamedTuple):
+    """The reconvergence stacks of several warps: entry ``d`` of warp ``g`` at ``[g, d]``.
+
+    Attributes
+    ----------
+    pc : (n, cap) int64
+        Block each entry runs next.
+    reconverge : (n, cap) int64
+        Its reconvergence pc: the entry is popped when ``pc`` reaches it.
+    mask : (n, cap, n_words) uint64
+        Its active slots.
+    depth : (n,) int64
+        Entries of each stack.
+    """
+
+    pc: np.ndarray
+    reconverge: np.ndarray
+    mask: np.ndarray
+    depth: np.ndarray
+
+
+class LanePositions(NamedTuple):
+    """Where lanes ``first, first+1, ...`` of a batch stand in their traces; lane ``first + i`` at ``[i]``.
+
+    Attributes
+    ----------
+    left : (n,) int64
+        Events left of the run the lane is on (its own trace, or a ray it took).
+    slot : (n,) int64
+        Pool slot of its next event.
+    first : int
+        The batch's lane at index 0.
+    """
+
+    left: np.ndarray
+    slot: np.ndarray
+    first: int
+
+
+class StepScratch(NamedTuple):
+    """Room for what one step of up to ``W`` lanes finds, reused step after step.
+
+    Attributes
+    ----------
+    target_mask : (B+1, n_words) uint64
+        The slots going to each block (cleared once the stack has taken them).
+    taken : (B+1,) int64
+        The blocks taken, in the order first taken.
+    is_taken : (B+1,) bool
+    sectors : (n,) int64
+        The step's distinct sectors, in the order found.
+    sector_shift : int
+        ``log2(sector_bytes)``: sector sizes are powers of two, so a lane's sector is a shift, not a division.
+    error : (3,) int64
+        (lane, from block, to block) of a lane that left the graph, else -1s.
+    hashed, hashed_step : (2^k,) int64
+        An open-addressing hash set of the step's sectors, at most half full:
+        an entry holds a sector of this step where ``hashed_step`` is the step's
+        index, so none is cleared between steps.
+    hash_mask : int
+        ``2^k - 1``.
+    hash_shift : uint64
+        ``64 - k``: a sector's slot is the top ``k`` bits of its product with the golden ratio.
+    """
+
+    target_mask: np.ndarray
+    taken: np.ndarray
+    is_taken: np.ndarray
+    sectors: np.ndarray
+    sector_shift: int
+    error: np.ndarray
+    hashed: np.ndarray
+    hashed_step: np.ndarray
+    hash_mask: int
+    hash_shift: np.uint64
+
+
+class WarpTable(NamedTuple):
+    """Warps in flight, warp ``g`` at ``[g]``: what :func:`run_turns` reads of them.
+
+    Attributes
+    ----------
+    lane : (n, W) int64
+        The lane in each slot (an index of the batch's lanes), or -1.
+    stacks : Stacks
+        Their reconvergence stacks.
+    id : (n,) int64
+        The id their steps carry.
+    """
+
+    lane: np.ndarray
+    stacks: Stacks
+    id: np.ndarray
+
+
+class Turns(NamedTuple):
+    """How warps of a :class:`WarpTable` take turns in :func:`run_turns`.
+
+    Attributes
+    ----------
+    order : (k,) int64
+        The warps, in turn order.
+    one_step : bool
+        A turn is one step, round and round (:mod:`simt.warps`); else each
+        warp, in order, runs until its stack is empty or it parks
+        (:mod:`simt.repack`).
+    park_block : int
+        The block a warp parks at before issuing it (the loop head; not
+        with ``one_step``), or -1.
+    park_always : bool
+        Park there whatever the entry's lanes (else only with fewer than ``W``).
+    fresh : (n,) bool
+        Warps that have issued no step since the last barrier: they do not
+        park (cleared as they issue).
+    """
+
+    order: np.ndarray
+    one_step: bool
+    park_block: int
+    park_always: bool
+    fresh: np.ndarray
+
+
+@nb.njit(cache=True, inline="always")
+def bit_index(low):
+    """The index of the single set bit of ``low`` (uint64)."""
+    return _DE_BRUIJN_BIT[(low * _DE_BRUIJN) >> np.uint64(58)]
+
+
+@nb.njit(cache=True, inline="always")
+def _popcount(m):
+    """The set bits of ``m`` (uint64)."""
+    n = 0
+    while m:
+        m &= m - np.uint64(1)
+        n += 1
+    return n
+
+
+@nb.njit(cache=True)
+def step_buffers(n_words):
+    """No steps yet, with room for some, masks of ``n_words`` words."""
+    cap = 1024
+    line_start = np.empty(cap + 1, dtype=np.int64)
+    line_start[0] = 0
+    return StepBuffers(np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int16), np.empty(cap, dtype=np.int32),
+                       np.empty((cap, n_words), dtype=np.uint64), line_start, np.empty(4096, dtype=np.int64),
+                       np.zeros(1, dtype=np.int64))
+
+
+@nb.njit(cache=True)
+def _with_room(steps, n_sectors):
+    """``steps`` with room for one more step, of ``n_sectors`` sectors (the same arrays where they have it)."""
+    n_steps = steps.count[0]
+    warp = grow(steps.warp, n_steps + 2)
+    return StepBuffers(warp, grow(steps.block, n_steps + 2), grow(steps.active, n_steps + 2),
+                       grow(steps.mask, n_steps + 2), grow(steps.line_start, warp.shape[0] + 1),
+                       grow(steps.lines, steps.line_start[n_steps] + n_sectors), steps.count)
+
+
+@nb.njit(cache=True)
+def trimmed(steps):
+    """The steps recorded: (warp, block, active, mask, line_start, lines), views of ``steps``."""
+    n_steps = steps.count[0]
+    return steps.warp[:n_steps], steps.block[:n_steps], steps.active[:n_steps], steps.mask[:n_steps], \
+        steps.line_start[:n_steps + 1], steps.lines[:steps.line_start[n_steps]]
+
+
+@nb.njit(cache=True)
+def new_stacks(n, cap, n_words):
+    """``n`` empty stacks with room for ``cap`` entries each (masks of ``n_words`` words, zero)."""
+    return Stacks(np.empty((n, cap), dtype=np.int64), np.empty((n, cap), dtype=np.int64),
+                  np.zeros((n, cap, n_words), dtype=np.uint64), np.zeros(n, dtype=np.int64))
+
+
+@nb.njit(cache=True)
+def _deeper(stacks, need):
+    """``stacks`` with room for ``need`` entries each (at least twice as deep), the entries and depths kept."""
+    n, cap = stacks.pc.shape
+    d = max(need, 2 * cap)
+    pc = np.empty((n, d), dtype=stacks.pc.dtype)
+    reconverge = np.empty((n, d), dtype=stacks.reconverge.dtype)
+    mask = np.zeros((n, d, stacks.mask.shape[2]), dtype=stacks.mask.dtype)
+    pc[:, :cap] = stacks.pc
+    reconverge[:, :cap] = stacks.reconverge
+    mask[:, :cap] = stacks.mask
+    return Stacks(pc, reconverge, mask, stacks.depth)
+
+
+@nb.njit(cache=True)
+def step_scratch(width, exit_block, memory):
+    """Room for one step of ``width`` lanes of a graph whose exit is ``exit_block``, reading as ``memory``
+    (a :class:`simt.addresses.MemoryLayout`) says: a lane reads at most ``block_bytes.max()`` bytes."""
+    n_words = (width + 63) // 64
+    sector_shift = 0
+    while (1 << sector_shift) < memory.sector_bytes:
+        sector_shift += 1
+    # A read may cross sectors (a 36 B node spans up to three of 32 B).
+    sectors = np.empty(width * (max(memory.block_bytes.max(), 1) // memory.sector_bytes + 2), dtype=np.int64)
+    # Open addressing at most half full: a power of two of at least twice the sectors a step can read.
+    hash_bits = 1
+    while (1 << hash_bits) < 2 * sectors.shape[0]:
+        hash_bits += 1
+    return StepScratch(np.zeros((exit_block + 1, n_words), dtype=np.uint64), np.empty(exit_block + 1, dtype=np.int64),
+                       np.zeros(exit_block + 1, dtype=np.bool_), sectors, sector_shift, np.full(3, -1, dtype=np.int64),
+                       np.empty(1 << hash_bits, dtype=np.int64), np.full(1 << hash_bits, -1, dtype=np.int64),
+                       (1 << hash_bits) - 1, np.uint64(64 - hash_bits))
+
+
+@nb.njit(cache=True, inline="always")
+def _sort_descending(a, n):
+    """Sort ``a[:n]`` in place, descending (insertion: a step has few targets)."""
+    for q in range(1, n):
+        v = a[q]
+        i = q - 1
+        while i >= 0 and a[i] < v:
+            a[i + 1] = a[i]
+            i -= 1
+        a[i + 1] = v
+
+
+@nb.njit(cache=True)
+def open_stack(traces, runs, lanes, n_lanes, width, positions, stacks, g, exit_block):
+    """Stack ``g``'s one entry for the warp of lanes ``lanes .. lanes+width-1`` (those below ``n_lanes``) in
+    slots ``0 .. width-1``: the lanes with events, at the first one's block, reconverging at the virtual exit.
+
+    Sets each lane's events left (``runs[lane]``) and next slot (its trace's first) in ``positions``.
+    """
+    one = np.uint64(1)
+    stacks.reconverge[g, 0] = exit_block
+    stacks.pc[g, 0] = exit_block
+    for k in range(stacks.mask.shape[2]):
+        stacks.mask[g, 0, k] = 0
+    for j in range(width):
+        lane = lanes + j
+        i = lane - positions.first
+        positions.left[i] = 0
+        if lane < n_lanes and traces.lengths[lane] > 0:
+            positions.left[i] = runs[lane]
+            stacks.mask[g, 0, j // 64] |= one << np.uint64(j % 64)
+            positions.slot[i] = traces.start[lane]
+            if stacks.pc[g, 0] == exit_block:
+                stacks.pc[g, 0] = traces.pool[positions.slot[i], 0] & 0xFF
+    stacks.depth[g] = 1
+
+
+@nb.njit(cache=True)
+def _take_ray(traces, queues, positions, i, exit_block):
+    """Lane ``positions.first + i`` at a fetch: the block of the first event of the next ray of its
+    work-group's queue, or, the queue empty, of its own events after its last fetch (``exit_block`` if none)."""
+    lane = i + positions.first
+    q = lane // queues.group_lanes
+    queue_next = queues.queue_next
+    # Lanes take the queue's rays in lane order, as an atomic counter hands them out.
+    if q < queue_next.shape[0] and queue_next[q] < queues.queue_first[q + 1]:
+        here = queues.queue_slot[queue_next[q]]
+        rest = queues.queue_len[queue_next[q]]
+        queue_next[q] += 1
+    else:
+        here = queues.tail_slot[lane]
+        rest = queues.tail_len[lane]
+    positions.slot[i] = here
+    positions.left[i] = rest
+    return np.int64(traces.pool[here, 0] & 0xFF) if rest > 0 else exit_block
+
+
+# What _turns stopped for.
+_DONE, _OFF_GRAPH, _NO_ROOM = range(3)
+
+
+@nb.njit(cache=True)
+def run_turns(traces, graph, memory, queues, positions, table, turns, steps, scratch):
+    """Run warps of ``table`` taking ``turns`` until every one's stack is empty or it parks; append their steps
+    to ``steps``.
+
+    A step runs the top entry's block ``pc`` for its lanes, visiting only
+    its active slots (by their set bits), so it costs its active lanes, not
+    the width.  Every lane must be at ``pc``; it reads its event's sectors
+    and moves on to its next event, or at a fetch (``queues.fetch``) to its
+    next ray (:func:`_take_ray`).  The step keeps its distinct sectors,
+    ascending, and the stack follows the rules of :mod:`simt.warps`.
+
+    Returns the table (its stacks deeper where they needed room), the steps
+    (grown where they needed room) and False after an error, with
+    ``scratch.error`` set to (lane, from, to).
+    """
+    q = 0
+    while True:
+        status, q = _turns(traces, graph, memory, queues, positions, table, turns, steps, scratch, q)
+        if status != _NO_ROOM:
+            return table, steps, status == _DONE
+        steps = _with_room(steps, scratch.sectors.shape[0])
+        need = table.stacks.depth[turns.order].max() + scratch.taken.shape[0]
+        if need > table.stacks.pc.shape[1]:
+            table = WarpTable(table.lane, _deeper(table.stacks, need), table.id)
+
+
+@nb.njit(cache=True)
+def _turns(traces, graph, memory, queues, positions, table, turns, steps, scratch, q):
+    """:func:`run_turns` from the turn of warp ``turns.order[q]``, until it is done (``_DONE``), meets an error
+    (``_OFF_GRAPH``), or a step may not fit in ``steps`` or a stack (``_NO_ROOM``: then nothing of that step is
+    done).  Returns that and the turn to go on from.
+    """
+    # Every array out of its tuple once, here, and no tuple assigned in the loops: either costs reference counts
+    # that numba does not prune, per step or lane (twice the replay's time, numba 0.68).
+    pool, _, _, chunk = traces
+    left, slot, first = positions
+    ipdom, edges, exit_block, buffer = graph
+    addr_base, addr_unit, block_bytes, sector_bytes = memory
+    target_mask, taken, is_taken, found, shift, error, hashed, hashed_step, hash_mask, hash_shift = scratch
+    lane, (spc, rpc, smask, depth), ids = table
+    s_warp, s_block, s_active, s_mask, line_start, lines, count = steps
+    order, one_step, park_block, park_always, fresh = turns
+    fetch = queues.fetch
+    width, n_words = lane.shape[1], smask.shape[2]
+    one = np.uint64(1)
+    n_turns = order.shape[0]
+    max_sectors, max_targets = found.shape[0], taken.shape[0]
+    n_steps = count[0]
+    # Warps that have yet to end or park (those before the turn have, unless each turn is one step).
+    live = 0
+    for k in range(0 if one_step else q, n_turns):
+        live += depth[order[k]] > 0
+    while live > 0:
+        g = order[q]
+        top = depth[g] - 1
+        if top < 0:
+            q = (q + 1) % n_turns
+            continue
+        if n_steps + 1 >= s_warp.shape[0] or line_start[n_steps] + max_sectors > lines.shape[0] or \
+                top + 1 + max_targets > spc.shape[1]:
+            return _NO_ROOM, q
+        pc = spc[g, top]
+        if pc == rpc[g, top] or pc == exit_block:
+            depth[g] = top
+            live -= top == 0
+            continue
+        if pc == park_block and not fresh[g] and (park_always or _active(smask, g, top) < width):
+            live -= 1
+            q = (q + 1) % n_turns
+            continue
+        fresh[g] = False
+        mem = buffer[pc]
+        base, unit = addr_base[max(mem, 0)], addr_unit[max(mem, 0)]
+        span = block_bytes[pc] - 1 + sector_bytes
+        active = 0
+        n_sectors = 0
+        n_taken = 0
+        for k in range(n_words):
+            m = smask[g, top, k]
+            while m:
+                low = m & (~m + one)
+                m ^= low
+                ln = lane[g, k * 64 + bit_index(low)]
+                i = ln - first
+                here = slot[i]
+                if (pool[here, 0] & 0xFF) != pc:
+                    return _off_graph(error, ln, pc, pool[here, 0] & 0xFF), q
+                active += 1
+                if mem >= 0:
+                    # The event holds an element index: scaled in 64 bits, it stays right past 4 GiB.
+                    a = base + np.int64(pool[here, 1]) * unit
+                    # A read may cross sectors (a 36 B node spans up to three of 32 B).  The step's distinct
+                    # sectors are kept in a hash set stamped with the step, so none is cleared or sorted twice.
+                    for sector in range(a >> shift, (a + span) >> shift):
+                        if n_sectors and found[n_sectors - 1] == sector:
+                            continue
+                        h = np.int64((np.uint64(sector) * _GOLDEN) >> hash_shift)
+                        while hashed_step[h] == n_steps and hashed[h] != sector:
+                            h = (h + 1) & hash_mask
+                        if hashed_step[h] != n_steps:
+                            hashed_step[h] = n_steps
+                            hashed[h] = sector
+                            found[n_sectors] = sector
+                            n_sectors += 1
+                if pc == fetch and left[i] == 1:
+                    t = _take_ray(traces, queues, positions, i, exit_block)
+                else:
+                    left[i] -= 1
+                    t = exit_block
+                    if left[i] > 0:
+                        here = next_slot(pool, here, chunk)
+                        slot[i] = here
+                        t = np.int64(pool[here, 0] & 0xFF)
+                if not edges[pc, t]:
+                    return _off_graph(error, ln, pc, t), q
+                if not is_taken[t]:
+                    is_taken[t] = True
+                    taken[n_taken] = t
+                    n_taken += 1
+                target_mask[t, k] |= low
+        # The step recorded, its sectors coalesced: distinct, ascending (sorted in place: no allocation per step).
+        s_warp[n_steps] = ids[g]
+        s_block[n_steps] = pc
+        s_active[n_steps] = active
+        for k in range(n_words):
+            s_mask[n_steps, k] = smask[g, top, k]
+        n_lines = line_start[n_steps]
+        if n_sectors > 0:
+            srt = found[:n_sectors]
+            srt.sort()
+            lines[n_lines:n_lines + n_sectors] = srt
+        n_steps += 1
+        line_start[n_steps] = n_lines + n_sectors
+        count[0] = n_steps
+        if n_taken == 1:
+            # No divergence: the entry moves on.
+            spc[g, top] = taken[0]
+            is_taken[taken[0]] = False
+            for k in range(n_words):
+                target_mask[taken[0], k] = 0
+        else:
+            depth[g] = _diverge(spc, rpc, smask, g, depth[g], ipdom[pc], taken, n_taken, target_mask, is_taken)
+            live -= depth[g] == 0
+        if one_step:
+            q = (q + 1) % n_turns
+    return _DONE, q
+
+
+@nb.njit(cache=True, inline="always")
+def _active(mask, g, top):
+    """The slots set in entry ``top`` of stack ``g`` (``mask`` of :class:`Stacks`)."""
+    n = 0
+    for k in range(mask.shape[2]):
+        n += _popcount(mask[g, top, k])
+    return n
+
+
+@nb.njit(cache=True, inline="always")
+def _off_graph(error, lane, a, b):
+    """Note in ``error`` that ``lane`` went from block ``a`` to ``b``, no edge of the graph (or was not at the
+    warp's block ``a``); ``_OFF_GRAPH``."""
+    error[0], error[1], error[2] = lane, a, b
+    return _OFF_GRAPH
+
+
+@nb.njit(cache=True)
+def _diverge(pc, reconverge, mask, g, depth, r, taken, n_taken, target_mask, is_taken):
+    """Stack ``g`` (of ``pc``, ``reconverge``, ``mask``: :class:`Stacks`) of ``depth`` entries, with room for
+    ``n_taken`` more, after its top entry ran and its slots went to the several blocks ``taken[:n_taken]``
+    (``target_mask`` of each, flagged in ``is_taken``), ``r`` the branch's immediate post-dominator: its
+    depth now.
+
+    The entry's pc becomes ``r`` (or the entry is popped if it already
+    reconverges at ``r``), and an entry per target other than ``r`` is
+    pushed, reconverging at ``r``, in descending block id (the lowest runs
+    first).  Clears the targets' masks and flags.
+    """
+    # One return, none early: numba then prunes every reference count of the arrays.
+    top = depth - 1
+    if reconverge[g, top] == r:
+        depth -= 1
+    else:
+        pc[g, top] = r
+    _sort_descending(taken, n_taken)
+    for q in range(n_taken):
+        t = taken[q]
+        is_taken[t] = False
+        if t != r:
+            pc[g, depth] = t
+            reconverge[g, depth] = r
+            for k in range(mask.shape[2]):
+                mask[g, depth, k] = target_mask[t, k]
+            depth += 1
+        for k in range(mask.shape[2]):
+            target_mask[t, k] = 0
+    return depth
