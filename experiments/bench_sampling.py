@@ -89,11 +89,11 @@ def _line(name, whole, runs, seconds):
     return text + ("  ok" if ok else "  MISSED"), ok
 
 
-def run_sampling_benchmark(scene="builtin:room", res=128, width=320, height=180, spp=16, fraction=0.05,
-                           seeds=5, widths=(16, 32, 64), structures=STRUCTURES, rays=RAY_TYPES, scenes=None):
-    """Run the benchmark and print its table (see the module docstring)."""
+def run_sampling_benchmark(scene="builtin:room", res=128, image=(320, 180), spp=16, fraction=0.05, seeds=5,
+                           widths=(16, 32, 64), structures=STRUCTURES, rays=RAY_TYPES, scenes=None):
+    """Run the benchmark and print its table (see the module docstring); ``image`` is (width, height)."""
     src = resolve_scene(scene, res, scenes)
-    print(f"scene {scene} at {res}, {width} x {height}, {spp} samples of soft and AO rays, W = "
+    print(f"scene {scene} at {res}, {image[0]} x {image[1]}, {spp} samples of soft and AO rays, W = "
           f"{', '.join(map(str, widths))}, F = {fraction:g}, {seeds} sample seeds of one frame")
     print(f"targets: at most {RAY_TARGET:.0%} of the rays, |error| of the efficiencies <= {ERROR_TARGET} points, "
           f"coverage >= {COVERAGE_TARGET:.0%}")
@@ -104,7 +104,7 @@ def run_sampling_benchmark(scene="builtin:room", res=128, width=320, height=180,
     for structure in structures:
         tracer = Tracer(src.tree_for(structure))
         for ray_type in rays:
-            frame = FrameOptions(ray_type, samples_for(ray_type, spp), image=(width, height))
+            frame = FrameOptions(ray_type, samples_for(ray_type, spp), image=image)
             whole, sampled, seconds = compare(src, structure, frame, widths, fraction, range(seeds), tracer)
             for name, runs in sampled.items():
                 line, _ = _line(name, whole, runs, seconds)

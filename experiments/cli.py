@@ -154,7 +154,7 @@ def cmd_bench_sampling(args):
     from experiments.bench_sampling import run_sampling_benchmark
     from traversal.ray_types import RAY_TYPES
 
-    run_sampling_benchmark(args.scene, args.res, args.width, args.height, args.spp, args.sample, args.seeds,
+    run_sampling_benchmark(args.scene, args.res, (args.width, args.height), args.spp, args.sample, args.seeds,
                            tuple(sorted(set(args.simd or (16, 32, 64)))), tuple(args.structure or STRUCTURES),
                            tuple(args.rays or RAY_TYPES), args.scenes)
 
