@@ -12,6 +12,7 @@ import signal
 import sys
 import time
 import warnings
+from dataclasses import replace
 from pathlib import Path
 
 from accel.util.atomic import check_output_dir, check_output_file, display
@@ -260,11 +261,13 @@ def cmd_validate(args):
     from experiments.scene_input import resolve_scene
     from experiments.measured_vs_simulated import ValidationOptions, run_validate
 
+    # Checked before the scene is voxelised; the structures follow from it.
+    options = ValidationOptions((), tuple(args.rays or ("primary", "ao")), args.spp, args.stack, args.seed,
+                                args.lane_map, _image(args), args.simd, args.preset, args.profile,
+                                args.profile_format, args.repeats, args.backend, args.device)
     src = resolve_scene(args.scene, args.res, args.scenes, args.seed, args.tree_scene)
     structures = args.structure or ([src.tree.structure] if src.tree is not None else ["bvh", "kd", "octree"])
-    options = ValidationOptions(tuple(structures), tuple(args.rays or ("primary", "ao")), args.spp, args.stack,
-                                args.seed, args.lane_map, _image(args), args.simd, args.preset, args.profile,
-                                args.profile_format, args.repeats, args.backend, args.device)
+    options = replace(options, structures=tuple(structures))
     if src.tree is not None:
         # A structure the tree file is not is refused before anything is traced or written.
         for structure in structures:

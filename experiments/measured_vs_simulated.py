@@ -27,7 +27,7 @@ from traversal.frame import FrameOptions
 from traversal.cfg import kernel_cfg, target_cfg
 from traversal.lane_maps import get_lane_map
 from traversal.probes import histogram_width, measured_efficiency
-from traversal.ray_types import KERNELS, samples_for
+from traversal.ray_types import KERNELS, RAY_TYPES, samples_for
 from traversal.tracer import Tracer
 
 
@@ -86,6 +86,10 @@ class ValidationOptions:
     device: str = None
 
     def __post_init__(self):
+        unknown = [r for r in self.rays if r not in RAY_TYPES]
+        if unknown:
+            raise OptionError("{rays} {value!r}: unknown ray type; choose one of {valid}", value=unknown[0],
+                              valid=", ".join(RAY_TYPES))
         for rays in self.rays:
             self.frame(rays)
         if self.simd is not None:

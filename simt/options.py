@@ -173,7 +173,8 @@ class SimulationOptions:
         if self.repack is not None:
             clash = [name for name, on in (("lane_events", self.lane_events is not None),
                                            ("step_datasets", self.step_datasets),
-                                           ("sample", not self.sampling.whole)) if on]
+                                           ("sample", self.sampling.fraction < 1),
+                                           ("samples_per_pixel", self.sampling.samples_per_pixel is not None)) if on]
             if clash:
                 raise OptionError("{repack} runs no cache model and mixes lanes across warps: {%s} can not go "
                                   "with it" % clash[0])
@@ -200,6 +201,6 @@ class SimulationOptions:
                                   "queues: use {loop} if-if or while-while with it", value=frame.loop)
             for w in self.widths:
                 check_persistent_width(w, group, frame.loop)
-        self.sampling.check_frame(frame.spp, self.widths, self.preset, group)
+        self.sampling.check_frame(frame.spp, self.widths, self.preset, group, not persistent(frame.loop))
         self.graph(frame)
 

@@ -36,6 +36,7 @@ from .addresses import memory_layout
 from .cache import CacheModel
 from .datasets import DatasetWriter, mask_columns
 from .repack import simulate_repacked
+from .options import persistent
 from .sampling import RATIOS, UnitCounts, step_counts
 from .warps import WarpSteps, simulate_warps
 
@@ -101,7 +102,8 @@ class _FrameRun:
         self.view = make_view(src.scene, src.grid_to_world, src.dims, *(frame.image or (None, None)))
         n_items = frame.lanes.work_items(self.view.width, self.view.height)
         self.sample_seed = frame.seed if options.sampling.seed is None else options.sampling.seed
-        self.plan = plan = options.sampling.plan(n_items, frame.spp, options.widths, preset, group, self.sample_seed)
+        self.plan = plan = options.sampling.plan(n_items, frame.spp, options.widths, preset, group, self.sample_seed,
+                                                 not persistent(frame.loop))
         self.traced = self.tracer.traced_pass(self.view, frame, sample_subset=plan.stride > 1)
         self.n_items = self.traced.n_items
         if options.lane_events is not None:
@@ -110,8 +112,8 @@ class _FrameRun:
         self.n_traced = sum(end - first for first, end, _, _ in plan.ranges)
         self.expand = plan.expansion(cfg)
         w, h = self.view.width, self.view.height
-        pixels = sum(int((frame.lanes.pixels(first, end - first, w, h)[:, 0] >= 0).sum())
-                     for first, end, counted, _ in plan.ranges if counted)
+        pixels = w * h if not plan.sampled else sum(int((frame.lanes.pixels(a, b - a, w, h)[:, 0] >= 0).sum())
+                                                     for a, b, counted, _ in plan.ranges if counted)
         self.traced_rays, self.frame_rays = pixels * (frame.spp // plan.stride), w * h * frame.spp
         self.memory = memory_layout(self.tracer.tree, cfg, preset.l1.sector_bytes)
         named = {"lane_map": frame.lane_map, "loop": frame.loop}
@@ -212,7 +214,9 @@ def _run_batches(run, progress):
                     _advance(run, st, traces, first, final)
             else:
                 gathered.append((first, traces.compact()[0]))
-                if final or sum(len(t) for _, t in gathered) >= batch:
+                # A batch ends with a unit: every width divides one, so no warp is cut.
+                whole = (first + count) % run.plan.unit_items == 0 or first + count == run.n_items
+                if final or whole and sum(len(t) for _, t in gathered) >= batch:
                     pieces = LaneTraces.concatenate([t for _, t in gathered])
                     lanes = np.concatenate([np.arange(f, f + len(t)) for f, t in gathered])
                     for st in run.states:
@@ -259,7 +263,7 @@ def _summary_row(run, st):
         "seconds": run.seconds, "trace_seconds": run.trace_seconds, "simulate_seconds": run.simulate_seconds,
         "device": run.tracer.device_info.label,
         "sample": options.sampling.fraction, "sample_design": plan.design, "unit_items": plan.unit_items,
-        "units": plan.total_units, "units_sampled": len(plan.chosen), "sampled_units": [int(k) for k in plan.chosen],
+        "units": plan.total_units, "units_sampled": len(plan.chosen), "sampled_units": [int(k) for k in plan.chosen] if plan.sampled else [],
         "samples_traced": frame.spp // plan.stride, "traced_lanes": run.n_traced,
         "traced_rays": run.traced_rays, "frame_rays": run.frame_rays,
     }

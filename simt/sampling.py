@@ -280,17 +280,30 @@ class Sampling:
         """Whether the run traces the whole frame."""
         return self.fraction == 1.0 and self.samples_per_pixel is None
 
-    def check_frame(self, spp, widths, preset, group_items):
-        """Refuse a sampling that does not fit a frame of ``spp`` samples per pixel at ``widths``."""
+    def check_frame(self, spp, widths, preset, group_items, per_ray_loop=True):
+        """Refuse a sampling that does not fit a frame of ``spp`` samples per pixel at ``widths``; without a
+        ``per_ray_loop`` (persistent threads, whose lanes run the loop around their rays once each, not per ray)
+        a subset of the samples is refused."""
         if self.design == "windows" and not self.whole:
             check_sample_widths(widths, preset, group_items)
         k = self.samples_per_pixel
-        if k is not None and spp > 1 and spp % k:
+        if k is None or k == spp:
+            return
+        if spp == 1:
+            raise OptionError("{samples_per_pixel} {value}: the frame traces one ray per pixel", value=k)
+        if spp % k:
             raise OptionError("{samples_per_pixel} {value}: does not divide the frame's {spp_value} samples per "
                               "pixel", value=k, spp_value=spp)
+        if k / spp < self.fraction:
+            raise OptionError("{samples_per_pixel} {value} of {spp_value} samples per pixel trace fewer rays than "
+                              "{sample} {fraction} asks for", value=k, spp_value=spp, fraction=self.fraction)
+        if not per_ray_loop:
+            raise OptionError("{samples_per_pixel}: persistent threads run their loop once a lane, not once a "
+                              "ray, so its steps can not be weighed by the samples left out; leave it unset")
 
-    def plan(self, n_items, spp, widths, preset, group_items, seed):
-        """The :class:`SamplePlan` of a frame of ``n_items`` work-items and ``spp`` samples per pixel."""
+    def plan(self, n_items, spp, widths, preset, group_items, seed, per_ray_loop=True):
+        """The :class:`SamplePlan` of a frame of ``n_items`` work-items and ``spp`` samples per pixel; without a
+        ``per_ray_loop`` (:meth:`check_frame`), every sample of the units drawn."""
         if self.design == "windows":
             items = window_items(preset, group_items)
             total = n_windows(n_items, items)
@@ -299,7 +312,7 @@ class Sampling:
             return SamplePlan(self.design, items, total, chosen, ranges, 1, spp)
         items = math.lcm(group_items, *widths)
         total = -(-n_items // items)
-        stride = sample_stride(spp, self.fraction, self.samples_per_pixel)
+        stride = sample_stride(spp, self.fraction, self.samples_per_pixel) if per_ray_loop else 1
         n = min(total, max(MIN_WINDOWS, math.ceil(min(1.0, self.fraction * stride) * total)))
         rng = np.random.default_rng([int(seed), _SALT, 2])
         # One unit drawn in each of n strata of consecutive units, independently: spread over the image like a

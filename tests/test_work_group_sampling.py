@@ -109,14 +109,38 @@ def test_a_bad_sampling_is_refused_naming_its_field(bad, field):
     assert caught.value.fields[0] == field
 
 
-def test_samples_per_pixel_must_divide_the_frames_and_re_packing_refuses_a_sample():
-    with pytest.raises(OptionError, match="samples_per_pixel 3: does not divide the frame's 4 samples per pixel"):
-        SimulationOptions((32,), sampling=Sampling(0.5, samples_per_pixel=3)).check_frame(FrameOptions("ao", 4))
-    SimulationOptions((32,), sampling=Sampling(0.5, samples_per_pixel=3)).check_frame(FrameOptions("primary"))
+@pytest.mark.parametrize("k, frame, message", [
+    (3, FrameOptions("ao", 4), "samples_per_pixel 3: does not divide the frame's 4 samples per pixel"),
+    (3, FrameOptions("primary"), "samples_per_pixel 3: the frame traces one ray per pixel"),
+    (1, FrameOptions("ao", 4), "samples_per_pixel 1 of 4 samples per pixel trace fewer rays than sample 0.5"),
+    (2, FrameOptions("ao", 4, loop="persistent"), "samples_per_pixel: persistent threads run their loop once a lane")])
+def test_samples_per_pixel_must_fit_the_frame(k, frame, message):
+    with pytest.raises(OptionError, match=message):
+        SimulationOptions((64,), sampling=Sampling(0.5, samples_per_pixel=k)).check_frame(frame)
+
+
+def test_re_packing_refuses_a_sample_naming_what_made_it_one():
     from simt.options import Repacking
 
     with pytest.raises(OptionError, match="^repack runs no cache model .*: sample can not go with it"):
         SimulationOptions((32,), sampling=0.5, repack=Repacking(4))
+    with pytest.raises(OptionError, match="^repack runs no cache model .*: samples_per_pixel can not go with it"):
+        SimulationOptions((32,), sampling=Sampling(1.0, samples_per_pixel=2), repack=Repacking(4))
+
+
+def test_a_gathered_batch_ends_with_a_unit_when_a_warp_is_wider_than_the_work_group(room):
+    # W = 128 makes units of two work-groups; a batch of an odd number of work-groups must not cut a warp.
+    rows = simulate(room, "kd", "ao", [32, 128], spp=4, image=(160, 96), sample=0.3, batch_items=192)
+    whole = simulate(room, "kd", "ao", [32, 128], spp=4, image=(160, 96), sample=0.3)
+    for a, b in zip(rows, whole):
+        assert a["unit_items"] == 128 and a["units_sampled"] < a["units"]
+        assert (a["efficiency"], a["steps"], a["l1_hit_rate"]) == pytest.approx(
+            (b["efficiency"], b["steps"], b["l1_hit_rate"]), rel=1e-12)
+
+
+def test_persistent_threads_are_sampled_by_work_groups_with_every_sample(room):
+    (row,) = simulate(room, "bvh", "ao", [64], spp=4, image=(64, 48), sample=0.25, loop="persistent", seed=1)
+    assert row["samples_traced"] == 4 and row["units_sampled"] < row["units"]
 
 
 def test_units_are_whole_work_groups_that_every_width_divides(room):
