@@ -35,7 +35,7 @@ from simt.sampling import Sampling
 from traversal.cfg import DEFAULT_LOOP, LOOPS
 from traversal.frame import FrameOptions
 from traversal.lane_maps import DEFAULT_LANE_MAP, LANE_MAPS
-from traversal.ray_types import RAY_TYPES, samples_for
+from traversal.ray_types import DEFAULT_SPP, RAY_TYPES, samples_for
 
 STUDIES_DIR = Path(__file__).parent / "studies"
 
@@ -75,10 +75,10 @@ class Study:
     sample_design: str = "work-groups"
     samples_per_pixel: int = None
 
-    @property
-    def sampling(self):
-        """The :class:`simt.sampling.Sampling` of every frame of the study."""
-        return Sampling(self.sample, self.sample_design, self.samples_per_pixel)
+    def sampling(self, rays):
+        """The :class:`simt.sampling.Sampling` of the study's frames of ray type ``rays``: ``samples_per_pixel``
+        applies to those of several samples a pixel (soft shadows and AO) only."""
+        return _sampling(self.sample, self.sample_design, self.samples_per_pixel, rays)
 
     def frame(self, job):
         """The :class:`traversal.frame.FrameOptions` of a job (:class:`experiments.cells.Job`)."""
@@ -88,7 +88,7 @@ class Study:
     def simulation(self, job, preset):
         """The :class:`simt.options.SimulationOptions` of a job with one of the study's presets; the datasets are
         partitioned by the study's axes (:attr:`experiments.cells.Job.axes`)."""
-        return SimulationOptions(self.simd, preset, self.sampling, step_datasets=self.step_datasets,
+        return SimulationOptions(self.simd, preset, self.sampling(job.rays), step_datasets=self.step_datasets,
                                  partition_by=job.axes)
 
 
@@ -101,6 +101,10 @@ _FIELDS = {
 _OPTIONAL = {"description": "", "device": "", "stack": 8, "seed": 0, "repeats": 3, "step_datasets": False,
              "lane_maps": [DEFAULT_LANE_MAP], "sample": 1.0, "loops": [DEFAULT_LOOP], "sample_design": "work-groups",
              "samples_per_pixel": None}
+
+
+def _sampling(fraction, design, samples_per_pixel, rays):
+    return Sampling(fraction, design, samples_per_pixel if DEFAULT_SPP[rays] > 1 else None)
 
 
 def _fail(path, field, message):
@@ -222,7 +226,7 @@ def load_study(spec, scenes=None):
         for loop in loops:
             for name, ray_type in ((m, r) for m in lane_maps for r in rays):
                 try:
-                    sampling = Sampling(data["sample"], data["sample_design"], data["samples_per_pixel"])
+                    sampling = _sampling(data["sample"], data["sample_design"], data["samples_per_pixel"], ray_type)
                     options = SimulationOptions(simd, preset, sampling, step_datasets=data["step_datasets"])
                     options.check_frame(FrameOptions(ray_type, samples_for(ray_type, data["samples"]),
                                                      data["stack"], loop, name, data["seed"], image))
