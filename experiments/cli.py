@@ -30,7 +30,8 @@ FLAGS = {
     "repack": "--repack", "repack_policy": "--repack-policy", "lane_events": "--lane-events",
     "step_datasets": "--steps", "weights": "--weights", "image": "--width/--height", "structure": "--structure",
     "rays": "--rays", "device": "--device", "sample_design": "--sample-design",
-    "samples_per_pixel": "--samples-per-pixel", "sample_seed": "--sample-seed", "profile": "--profile", "backend": "--backend",
+    "samples_per_pixel": "--samples-per-pixel", "sample_seed": "--sample-seed", "profile": "--profile",
+    "backend": "--backend",
 }
 """The flag of each option field that the library's :class:`~accel.util.errors.OptionError` names."""
 

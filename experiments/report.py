@@ -127,8 +127,8 @@ def _sampling(study, cells):
                   "after a warm-up window")
     else:
         design = (f"runs of work-groups ({rows[0]['unit_items']:,} work-items, one drawn in each stratum of "
-                  "consecutive units) and, in frames of several samples per pixel, every m-th sample from a random start per "
-                  "run (a two-stage design)")
+                  "consecutive units) and, in frames of several samples per pixel, every m-th sample from a random "
+                  "start per run (a two-stage design)")
     return [f"Sampled: each frame asked for a fraction {study.sample:g} of its rays, drawn as {design}: {counts}; "
             f"{rays:.1%} of the rays traced in all. Every ratio is given as the estimate ± the half-width of its "
             "95 % interval over units (bootstrap-t; sampling error only, see `simt/sampling.py`). Step and request "

@@ -115,8 +115,10 @@ SUMMARY_COLUMNS = {
     "sample": "the fraction of the frame's rays asked for (simt.sampling)",
     "sample_design": "work-groups or windows (simt.sampling.DESIGNS)",
     "unit_items": "work-items per sampling unit: a run of work-groups, or a dispatch window",
-    "units": "units of the frame", "units_sampled": "units drawn", "sampled_units": "their indices (none listed for a whole frame)",
-    "samples_traced": "samples each drawn pixel traced, of spp", "traced_lanes": "work-items traced: with warm-up windows'",
+    "units": "units of the frame", "units_sampled": "units drawn",
+    "sampled_units": "their indices (none listed for a whole frame)",
+    "samples_traced": "samples each drawn pixel traced, of spp",
+    "traced_lanes": "work-items traced: with warm-up windows'",
     "traced_rays": "pixels of the counted units x samples_traced (a pixel without a primary hit traces none)",
     "frame_rays": "the frame's pixels x spp",
     **{f"{m}_ci": f"95 % interval [low, high] of {m} over the sampled units (zero width for a whole frame)"

@@ -191,7 +191,7 @@ def _run_batches(run, progress):
     batch, lanes_done, traced_events = max(group, first_batch // group * group), 0, 0
     ranges = run.plan.ranges
     # Units drawn apart are gathered into batches: one replay per batch, not one per unit.
-    gather, gathered = run.plan.sampled and run.plan.design == "work-groups", []
+    gather, gathered, gathered_lanes = run.plan.sampled and run.plan.design == "work-groups", [], 0
     for r, (first, end, counted, samples) in enumerate(ranges):
         last_range = r == len(ranges) - 1
         while first < end:
@@ -214,14 +214,15 @@ def _run_batches(run, progress):
                     _advance(run, st, traces, first, final)
             else:
                 gathered.append((first, traces.compact()[0]))
+                gathered_lanes += count
                 # A batch ends with a unit: every width divides one, so no warp is cut.
                 whole = (first + count) % run.plan.unit_items == 0 or first + count == run.n_items
-                if final or whole and sum(len(t) for _, t in gathered) >= batch:
+                if final or whole and gathered_lanes >= batch:
                     pieces = LaneTraces.concatenate([t for _, t in gathered])
                     lanes = np.concatenate([np.arange(f, f + len(t)) for f, t in gathered])
                     for st in run.states:
                         _advance_units(run, st, pieces, lanes, final)
-                    gathered = []
+                    gathered, gathered_lanes = [], 0
             run.simulate_seconds += time.perf_counter() - tb
             lanes_done += count
             if progress is not None:
@@ -263,7 +264,8 @@ def _summary_row(run, st):
         "seconds": run.seconds, "trace_seconds": run.trace_seconds, "simulate_seconds": run.simulate_seconds,
         "device": run.tracer.device_info.label,
         "sample": options.sampling.fraction, "sample_design": plan.design, "unit_items": plan.unit_items,
-        "units": plan.total_units, "units_sampled": len(plan.chosen), "sampled_units": [int(k) for k in plan.chosen] if plan.sampled else [],
+        "units": plan.total_units, "units_sampled": len(plan.chosen),
+        "sampled_units": [int(k) for k in plan.chosen] if plan.sampled else [],
         "samples_traced": frame.spp // plan.stride, "traced_lanes": run.n_traced,
         "traced_rays": run.traced_rays, "frame_rays": run.frame_rays,
     }

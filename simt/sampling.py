@@ -75,7 +75,8 @@ Cache model state
     traffic a window makes against the L2's size: with ``gcn-w9100`` (the
     room at 128, 2560 x 1440, W = 64, 33 windows, six draws of five) the
     frame's 0.950 and 0.984 came out 0.944-0.962 (mean 0.951) and
-    0.967-0.989 (mean 0.984), inside the sampling error.  This bias is not in the intervals (they are sampling error only), and
+    0.967-0.989 (mean 0.984), inside the sampling error.  This bias is not
+    in the intervals (they are sampling error only), and
     the intervals of the cache ratios treat windows as independent though
     their caches are not; efficiencies do not depend on the cache model at
     all.

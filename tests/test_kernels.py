@@ -51,7 +51,8 @@ def tracers(scene):
 @pytest.mark.parametrize("rays", ["primary", "shadow", "soft", "ao"])
 def test_every_ray_of_a_frame_agrees_with_the_dda(scene, tracers, structure, rays):
     view = make_view(scene.scene, scene.grid.grid_to_world, scene.grid.dims, 64, 40)
-    result = tracers[structure].trace(view, FrameOptions(rays, spp=SPP if rays in ("soft", "ao") else None, seed=3), repeats=0)
+    frame = FrameOptions(rays, spp=SPP if rays in ("soft", "ao") else None, seed=3)
+    result = tracers[structure].trace(view, frame, repeats=0)
     if rays == "primary":
         dirs = camera_rays(view)
         origins = np.broadcast_to(view.eye, dirs.shape)
@@ -72,7 +73,8 @@ def test_every_ray_of_a_frame_agrees_with_the_dda(scene, tracers, structure, ray
 def test_every_loop_variant_gives_the_default_loops_hits_and_agrees_with_the_dda(scene, tracers, structure, rays):
     view = make_view(scene.scene, scene.grid.grid_to_world, scene.grid.dims, 40, 24)
     spp = SPP if rays in ("soft", "ao") else None
-    results = {loop: tracers[structure].trace(view, FrameOptions(rays, spp=spp, seed=5, loop=loop), repeats=0, counters=True)
+    results = {loop: tracers[structure].trace(view, FrameOptions(rays, spp=spp, seed=5, loop=loop), repeats=0,
+                                              counters=True)
                for loop in LOOPS}
     base = results[LOOPS[0]]
     if rays == "primary":
@@ -226,7 +228,8 @@ def test_host_regenerates_the_kernels_rays_bit_for_bit(rays, loop):
     src = resolve_scene("builtin:room", 64)
     tracer = Tracer(build_tree(src.grid, "octree"))
     view = make_view(src.scene, src.grid.grid_to_world, src.grid.dims, 40, 24)
-    result = tracer.trace(view, FrameOptions(rays, spp=SPP if rays in ("soft", "ao") else None, seed=11, loop=loop), repeats=0, store_rays=True)
+    frame = FrameOptions(rays, spp=SPP if rays in ("soft", "ao") else None, seed=11, loop=loop)
+    result = tracer.trace(view, frame, repeats=0, store_rays=True)
     if rays == "primary":
         dirs, tmax = camera_rays(view), np.inf
         origins = np.broadcast_to(view.eye, dirs.shape)
