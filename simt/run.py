@@ -230,8 +230,9 @@ def _run_batches(run, progress):
             first += count
             # Keep a batch's events near the budget: the pool holds a lane's events and a chunk's links.
             mean = traced_events / lanes_done
-            # (and at most twice the last: the first lanes, the top of the image, may be sky).
-            batch = min(2 * count, options.batch_items, int(EVENT_BUDGET / (mean * (1 + 1 / CHUNK) + CHUNK)))
+            # (and at most twice the last: the first lanes, the top of the image, may be sky).  Twice the last
+            # limit, not the last count: a sampled run's ranges are single units, and gathered batches grow.
+            batch = min(2 * batch, options.batch_items, int(EVENT_BUDGET / (mean * (1 + 1 / CHUNK) + CHUNK)))
             batch = max(group, batch // group * group)
 
 

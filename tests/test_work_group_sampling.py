@@ -9,6 +9,7 @@ from accel.builders.trees import build_tree
 from accel.util.errors import OptionError
 from experiments.scene_input import resolve_scene
 from simt.addresses import memory_layout
+from simt import run as run_module
 from simt.options import SimulationOptions
 from simt.presets import get_preset
 from simt.sampling import Sampling, UnitCounts, ratio_interval, sample_stride
@@ -136,6 +137,22 @@ def test_a_gathered_batch_ends_with_a_unit_when_a_warp_is_wider_than_the_work_gr
         assert a["unit_items"] == 128 and a["units_sampled"] < a["units"]
         assert (a["efficiency"], a["steps"], a["l1_hit_rate"]) == pytest.approx(
             (b["efficiency"], b["steps"], b["l1_hit_rate"]), rel=1e-12)
+
+
+def test_units_drawn_apart_are_replayed_in_batches_that_grow_not_one_or_two_units_at_a_time(room, monkeypatch):
+    # The cache model carries its resident warps from one replay to the next: a replay per unit or two cost a
+    # sampled frame four times its replay (a range is one unit, so a batch must grow past the ranges).
+    replayed = []
+    real = run_module._advance_units
+    monkeypatch.setattr(run_module, "_advance_units",
+                        lambda run, st, traces, lanes, final: replayed.append(len(traces)) or
+                        real(run, st, traces, lanes, final))
+    (row,) = simulate(room, "bvh", "ao", [64], spp=4, image=(320, 192), sample=0.5, samples_per_pixel=4,
+                      batch_items=4096)
+    units = row["units_sampled"]
+    assert units >= 200 and sum(replayed) == units * row["unit_items"]
+    # Batches double from the first (at most 2 units) up to batch_items.
+    assert len(replayed) <= 12 + units * row["unit_items"] // 4096
 
 
 def test_persistent_threads_are_sampled_by_work_groups_with_every_sample(room):
