@@ -47,7 +47,7 @@ import numpy as np
 from .warps import WarpSteps
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def lru_access(tags, stamps, valid, sector, sectors_per_line, sets, now):
     """Look one sector up in one cache; insert it on a miss.  True on a hit.
 
@@ -64,9 +64,12 @@ def lru_access(tags, stamps, valid, sector, sectors_per_line, sets, now):
     now : int
         Stamp of this access (increasing).
     """
-    line = sector // sectors_per_line
-    bit = np.int64(1) << (sector % sectors_per_line)
-    s = line % sets
+    # Divisions cost more than the lookup: a sector that is its line, and sets a power of two, take none.
+    line, bit = sector, np.int64(1)
+    if sectors_per_line > 1:
+        line = sector // sectors_per_line
+        bit <<= sector - line * sectors_per_line
+    s = line & (sets - 1) if sets & (sets - 1) == 0 else line % sets
     victim = 0
     for w in range(tags.shape[1]):
         if tags[s, w] == line:
@@ -223,7 +226,7 @@ def _dispatch(warps, width, group_items, final, units, n_res):
         state[_NEXT_CU] = (u + 1) % n_cu
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _run(warps, width, group_items, final, units, l1, l2, sectors_per_line, hits):
     """Dispatch and issue until the warps run out or the dispatcher pauses (see the module's docstring).
 
@@ -290,7 +293,7 @@ def _run(warps, width, group_items, final, units, l1, l2, sectors_per_line, hits
             total = n_res.sum()
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _keep_steps(line_start, lines, start, end, kept):
     """The steps ``start[k] .. end[k] - 1`` of each warp ``k`` kept, one warp after another; their sectors
     into ``kept`` (sized for them: any integer type that holds them).

@@ -386,6 +386,30 @@ def _sort_descending(a, n):
         a[i + 1] = v
 
 
+@nb.njit(cache=True, inline="always")
+def _sorted_into(found, n, out, at):
+    """``found[:n]`` ascending into ``out[at:at+n]`` (``found`` is reordered where ``n`` is large)."""
+    # A step has a few sectors: an insertion sort beats numba's sort (its call and slices cost a quarter of the
+    # replay, 100 ns a step); quicksort where a wide, incoherent step has many.
+    if n > 32:
+        _sort_into(found, n, out, at)
+        return
+    for a in range(n):
+        v = found[a]
+        b = at + a - 1
+        while b >= at and out[b] > v:
+            out[b + 1] = out[b]
+            b -= 1
+        out[b + 1] = v
+
+
+@nb.njit(cache=True)
+def _sort_into(found, n, out, at):
+    srt = found[:n]
+    srt.sort()
+    out[at:at + n] = srt
+
+
 @nb.njit(cache=True)
 def open_stack(traces, runs, lanes, n_lanes, width, positions, stacks, g, exit_block):
     """Stack ``g``'s one entry for the warp of lanes ``lanes .. lanes+width-1`` (those below ``n_lanes``) in
@@ -556,17 +580,14 @@ def _turns(traces, graph, memory, queues, positions, table, turns, steps, scratc
                     taken[n_taken] = t
                     n_taken += 1
                 target_mask[t, k] |= low
-        # The step recorded, its sectors coalesced: distinct, ascending (sorted in place: no allocation per step).
+        # The step recorded, its sectors coalesced: distinct, ascending.
         s_warp[n_steps] = ids[g]
         s_block[n_steps] = pc
         s_active[n_steps] = active
         for k in range(n_words):
             s_mask[n_steps, k] = smask[g, top, k]
         n_lines = line_start[n_steps]
-        if n_sectors > 0:
-            srt = found[:n_sectors]
-            srt.sort()
-            lines[n_lines:n_lines + n_sectors] = srt
+        _sorted_into(found, n_sectors, lines, n_lines)
         n_steps += 1
         line_start[n_steps] = n_lines + n_sectors
         count[0] = n_steps

@@ -21,8 +21,11 @@ a per-step dataset (:attr:`simt.options.SimulationOptions.per_step`) needs
 each step's results.
 """
 
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import pyarrow as pa
@@ -37,8 +40,8 @@ from .cache import CacheModel
 from .datasets import DatasetWriter, mask_columns
 from .repack import simulate_repacked
 from .options import persistent
-from .sampling import RATIOS, UnitCounts, step_counts
-from .warps import WarpSteps, simulate_warps
+from .sampling import RATIOS, STEP_COUNTS, UnitCounts, step_sums
+from .warps import WarpReplay, WarpSteps
 
 LANE_COUNTS = {"samples": "sample", "interior": "interior", "leaves": "leaf", "voxels": "voxel", "pushes": "push",
                "pops": "pop", "drops": "drop", "restarts": "restart", "hits": "hit"}
@@ -183,6 +186,34 @@ def simulate_frame(src, structure, frame, options, out=None, tracer=None, device
 
 def _run_batches(run, progress):
     """Trace the frame's ranges batch by batch and advance every width's replay over each batch."""
+    # The widths' replays and cache models are independent, and their cores release the GIL.
+    workers = len(os.sched_getaffinity(0))
+    with ThreadPoolExecutor(workers) as pool:
+        _trace_and_replay(run, progress, lambda segments: _replay_widths(run, pool, workers, segments))
+
+
+def _replay_widths(run, pool, workers, segments):
+    """Replay every width's ``segments`` (a list per width of :class:`_Segment`) on ``pool``'s ``workers``
+    threads: the warps of all widths first, in runs of warps that balance the threads, then each width's
+    steps through its counts and cache model, in order, as soon as its warps are done."""
+    replays = []
+    for st, segs in zip(run.states, segments):
+        replays.append([])
+        for seg in segs:
+            rep = None if run.options.repack or not len(seg.traces) else WarpReplay(
+                seg.traces, st.width, run.cfg, run.memory, warp0=seg.lane0 // st.width,
+                work_group=st.cache.group_items, chunks=workers)
+            replays[-1].append((rep, [pool.submit(rep.chunk, k) for k in range(rep.n_chunks)] if rep else []))
+    accounted = []
+    for st, segs, reps in zip(run.states, segments, replays):
+        steps = [rep.steps([f.result() for f in futures]) if rep else None for rep, futures in reps]
+        accounted.append(pool.submit(_account, run, st, segs, steps))
+    for done in accounted:
+        done.result()
+
+
+def _trace_and_replay(run, progress, replay):
+    """:func:`_run_batches`, with ``replay(segments)`` replaying a list per width of :class:`_Segment`."""
     options, group = run.options, run.frame.lanes.group_items
     count_cols = {k: run.cfg.block(b) for k, b in LANE_COUNTS.items()}
     # A first batch small for the rays a work-item traces (a few thousand events each at most); then batches
@@ -210,8 +241,7 @@ def _run_batches(run, progress):
             final = last_range and first + count >= end
             tb = time.perf_counter()
             if not gather:
-                for st in run.states:
-                    _advance(run, st, traces, first, final)
+                replay([_segments(run, st, traces, first, final) for st in run.states])
             else:
                 gathered.append((first, traces.compact()[0]))
                 gathered_lanes += count
@@ -220,8 +250,7 @@ def _run_batches(run, progress):
                 if final or whole and gathered_lanes >= batch:
                     pieces = LaneTraces.concatenate([t for _, t in gathered])
                     lanes = np.concatenate([np.arange(f, f + len(t)) for f, t in gathered])
-                    for st in run.states:
-                        _advance_units(run, st, pieces, lanes, final)
+                    replay([[_Segment(pieces, 0, final, lanes)] for _ in run.states])
                     gathered, gathered_lanes = [], 0
             run.simulate_seconds += time.perf_counter() - tb
             lanes_done += count
@@ -330,61 +359,75 @@ def _write_lanes(run, traces, count_cols, first):
             "offset": np.where(buf >= 0, index * run.memory.addr_unit[np.maximum(buf, 0)], 0)}))
 
 
-def _advance(run, st, traces, first, final):
-    """Simulate the complete warps now available at this width: count their steps at once, and the hits of the
-    warps the cache model finished.
+class _Segment(NamedTuple):
+    """Lanes of a batch to replay at one width: whole warps (all of them where ``last``), from lane ``lane0``
+    of the frame on, or, gathered from units drawn apart, the frame's lanes ``lanes``."""
 
-    The lanes of a warp (a re-packing pool) cut by the batch's end wait in ``st.pending`` (a copy: the pool is
-    reused) and are replayed with the head of the next batch.
+    traces: LaneTraces
+    lane0: int
+    last: bool
+    lanes: np.ndarray = None
+
+
+def _segments(run, st, traces, first, final):
+    """The segments of a batch (``traces``, from lane ``first``) that complete warps at this width (or re-packing
+    pools).
+
+    The lanes of a warp cut by the batch's end wait in ``st.pending`` (a copy: the pool is reused) and are
+    replayed with the head of the next batch.
     """
     repack = run.options.repack
     unit = st.width * (repack.pool_warps if repack else 1)
-    segments, take = [], 0
+    pieces, take, segments = [], 0, []
     if st.pending is not None:
         take = min(unit - len(st.pending), len(traces))
-        segments.append((LaneTraces.concatenate([st.pending, traces.lanes(0, take)]), st.pending_first))
+        pieces.append((LaneTraces.concatenate([st.pending, traces.lanes(0, take)]), st.pending_first))
         st.pending = None
-    segments.append((traces.lanes(take, len(traces)), first + take))
-    for k, (seg, lane0) in enumerate(segments):
-        last = final and k == len(segments) - 1
+    pieces.append((traces.lanes(take, len(traces)), first + take))
+    for k, (seg, lane0) in enumerate(pieces):
+        last = final and k == len(pieces) - 1
         n = len(seg)
         whole = n if final else n // unit * unit
         if whole < n:
             st.pending, st.pending_first = seg.lanes(whole, n).compact()[0], lane0 + whole
-        if whole == 0 and not last:
-            continue
+        if whole or last:
+            segments.append(_Segment(seg.lanes(0, whole), lane0, last))
+    return segments
+
+
+def _account(run, st, segments, steps):
+    """Count the replayed ``steps`` of each of a width's ``segments`` (None: re-packed, replayed here) and send
+    them through its cache model."""
+    repack = run.options.repack
+    for seg, seg_steps in zip(segments, steps):
         if repack:
-            steps, stats = simulate_repacked(seg.lanes(0, whole), st.width, run.cfg, run.memory, repack.pool_warps,
-                                             repack.policy, st.next_warp, lane0)
+            seg_steps, stats = simulate_repacked(seg.traces, st.width, run.cfg, run.memory, repack.pool_warps,
+                                                 repack.policy, st.next_warp, seg.lane0)
             st.next_warp += stats.warps
             st.regroups += stats.regroups
             st.lanes_moved += stats.lanes_moved
-            _count_steps(run, st, steps)
+            _count_steps(run, st, seg_steps)
             continue
-        steps = simulate_warps(seg.lanes(0, whole), st.width, run.cfg, run.memory, warp0=lane0 // st.width,
-                               work_group=st.cache.group_items) if whole else WarpSteps.empty(st.width)
-        _count_steps(run, st, steps)
-        _count_hits(run, st, st.cache.replay(steps, last))
-
-
-def _advance_units(run, st, traces, lanes, final):
-    """Simulate whole units of work-items drawn apart, gathered one after the other in ``traces``: the lanes
-    ``lanes`` of the frame.  Every width divides a unit, so each warp is one of the frame's, and is numbered so."""
-    steps = simulate_warps(traces, st.width, run.cfg, run.memory, work_group=st.cache.group_items)
-    steps.warp = lanes[::st.width][steps.warp] // st.width
-    _count_steps(run, st, steps)
-    _count_hits(run, st, st.cache.replay(steps, final))
+        if seg_steps is None:
+            seg_steps = WarpSteps.empty(st.width)
+        elif seg.lanes is not None:
+            # Every width divides a unit, so each warp is one of the frame's, and is numbered so.
+            seg_steps.warp = seg.lanes[::st.width][seg_steps.warp] // st.width
+        _count_steps(run, st, seg_steps)
+        _count_hits(run, st, st.cache.replay(seg_steps, seg.last))
 
 
 def _count_steps(run, st, steps):
     """Add replayed warps' steps to the width's totals and write their ``warps`` rows: all that does not depend
     on the caches, so that the cache model need not keep it.  A sampled run's warm-up windows count for nothing."""
+    counts = (st.block_steps, st.block_active)
     if st.units is not None:
-        steps = st.units.count_steps(steps)
+        steps, total = st.units.count_steps(steps, counts)
+    else:
+        total = step_sums(steps, st.width, run.weight, run.in_loop, run.expand, block_counts=counts)[0]
     if len(steps) == 0:
         return
-    total = {k: v.sum() * f for k, (v, f) in step_counts(steps, st.width, run.weight, run.in_loop,
-                                                         run.expand).items()}
+    total = dict(zip(STEP_COUNTS, total))
     st.steps += len(steps)
     st.active += int(total["active"])
     st.lane_slots += int(total["lane_slots"])
@@ -394,8 +437,6 @@ def _count_steps(run, st, steps):
     st.loop_issued += float(total["loop_issued"])
     st.requests += int(total["requests"])
     st.lines += int(total["lines"])
-    st.block_steps += np.bincount(steps.block, minlength=len(st.block_steps))
-    st.block_active += np.bincount(steps.block, weights=steps.active, minlength=len(st.block_active)).astype(np.int64)
     if run.writer is None:
         return
     w = run.weight[steps.block]

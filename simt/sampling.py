@@ -117,6 +117,7 @@ Estimator
 import math
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
 from accel.util.errors import OptionError
@@ -146,7 +147,7 @@ RATIOS = {
 
 STEP_COUNTS = ("weighted_active", "weighted_issued", "active", "lane_slots", "loop_active", "loop_issued", "requests",
                "lines")
-"""The counts of :data:`COUNTS` that do not depend on the caches: sums over the steps (:func:`step_counts`)."""
+"""The counts of :data:`COUNTS` that do not depend on the caches: sums over the steps (:func:`step_sums`)."""
 
 COUNTS = STEP_COUNTS + ("l1_hits", "l1_misses", "l2_hits")
 """What :class:`UnitCounts` sums per window: :data:`STEP_COUNTS` and the sectors that hit in L1, missed L1
@@ -455,9 +456,9 @@ def half_width(value, interval):
     return max(interval[1] - value, value - interval[0])
 
 
-def step_counts(steps, width, weight, in_loop, expand=None):
-    """Per step, the numbers behind each of :data:`STEP_COUNTS`: the one source of the frame's totals
-    (:func:`simt.run.simulate_frame`) and of each window's (:class:`UnitCounts`).
+def step_sums(steps, width, weight, in_loop, expand=None, slot=None, n_slots=1, block_counts=None):
+    """The sums of :data:`STEP_COUNTS` over steps, per slot: the one source of the frame's totals
+    (:func:`simt.run.simulate_frame`) and of each unit's (:class:`UnitCounts`).
 
     Parameters
     ----------
@@ -471,23 +472,46 @@ def step_counts(steps, width, weight, in_loop, expand=None):
         Per block, how many of the frame's steps a traced one stands for
         (:meth:`SamplePlan.expansion`): the lane counts behind the
         efficiencies are weighed by it, the memory counts are not.
+    slot : (S,) int64, optional
+        The slot (unit) each step counts in, ``0 .. n_slots-1``; default all in 0.
+    n_slots : int
+    block_counts : ((B,) int64, (B,) int64), optional
+        Steps and active lanes per block, added to in place.
 
     Returns
     -------
-    dict of str to ((S,) array, int)
-        By :data:`STEP_COUNTS`: ``(v, f)``, the count over some steps being
-        ``f`` times the sum of their ``v`` (``f`` is ``width`` for the counts
-        of lane slots, which are summed as weights and then scaled, 1
-        otherwise).
+    (n_slots, len(STEP_COUNTS)) float64
+        Column ``k``: the sum of count ``STEP_COUNTS[k]`` over each slot's steps.
     """
-    e = 1.0 if expand is None else expand[steps.block]
-    w = weight[steps.block]
-    w_loop = np.where(in_loop[steps.block], w, 0.0)
-    active = steps.active.astype(np.float64)
-    n_lines = np.diff(steps.line_start)
-    return {"weighted_active": (w * active * e, 1), "weighted_issued": (w * e, width), "active": (active * e, 1),
-            "lane_slots": (np.ones(len(steps)) * e, width), "loop_active": (w_loop * active * e, 1),
-            "loop_issued": (w_loop * e, width), "requests": (n_lines > 0, 1), "lines": (n_lines, 1)}
+    n_blocks = len(weight)
+    expand = np.ones(n_blocks) if expand is None else np.asarray(expand, np.float64)
+    slot = np.zeros(len(steps), np.int64) if slot is None else np.asarray(slot, np.int64)
+    counts = block_counts or (np.zeros(n_blocks, np.int64), np.zeros(n_blocks, np.int64))
+    sums = np.zeros((n_slots, len(STEP_COUNTS)))
+    _add_step_sums(steps.block, steps.active, steps.line_start, slot, np.asarray(weight, np.float64),
+                   np.asarray(in_loop, np.bool_), expand, float(width), sums, *counts)
+    return sums
+
+
+@nb.njit(cache=True, nogil=True)
+def _add_step_sums(block, active, line_start, slot, weight, in_loop, expand, width, sums, block_steps,
+                   block_active):
+    # One pass, in STEP_COUNTS's order (a dozen numpy passes of S floats each cost as much as the cache model).
+    for s in range(block.shape[0]):
+        b, u = block[s], slot[s]
+        e, w, a = expand[b], weight[b], np.float64(active[s])
+        n_lines = line_start[s + 1] - line_start[s]
+        sums[u, 0] += w * a * e
+        sums[u, 1] += w * e * width
+        sums[u, 2] += a * e
+        sums[u, 3] += e * width
+        if in_loop[b]:
+            sums[u, 4] += w * a * e
+            sums[u, 5] += w * e * width
+        sums[u, 6] += n_lines > 0
+        sums[u, 7] += n_lines
+        block_steps[b] += 1
+        block_active[b] += active[s]
 
 
 class UnitCounts:
@@ -496,7 +520,7 @@ class UnitCounts:
 
     The same sums as the totals :func:`simt.run.simulate_frame` keeps
     (``efficiency`` is ``weighted_active / weighted_issued`` of each; both
-    from :func:`step_counts` and the cache model's hits per warp), split by
+    from :func:`step_sums` and the cache model's hits per warp), split by
     the unit of each warp.  Steps are counted as the warps are replayed
     (:meth:`count_steps`), hits as the cache model finishes them
     (:meth:`count_hits`).
@@ -547,26 +571,30 @@ class UnitCounts:
         slot = np.minimum(np.searchsorted(self.units, unit), len(self.units) - 1)
         return self.units[slot] == unit, slot
 
-    def count_steps(self, steps):
+    def count_steps(self, steps, block_counts=None):
         """Count the steps of replayed warps; return those of sampled units.
 
         Parameters
         ----------
         steps : simt.warps.WarpSteps
+        block_counts : ((B,) int64, (B,) int64), optional
+            Steps and active lanes per block of the sampled units' steps, added to in place.
 
         Returns
         -------
-        simt.warps.WarpSteps
+        steps : simt.warps.WarpSteps
             ``steps`` without the warps of warm-up windows.
+        sums : (len(STEP_COUNTS),) float64
+            Their sums of :data:`STEP_COUNTS`.
         """
         keep, slot = self.sampled(steps.warp)
         if not keep.all():
             steps, slot = steps.take(keep), slot[keep]
-        if len(steps):
-            n = len(self.units)
-            for k, (v, f) in step_counts(steps, self.width, self.weight, self.in_loop, self.expand).items():
-                self._sums[k] += np.bincount(slot, weights=v, minlength=n) * f
-        return steps
+        sums = step_sums(steps, self.width, self.weight, self.in_loop, self.expand, slot, len(self.units),
+                         block_counts)
+        for k, name in enumerate(STEP_COUNTS):
+            self._sums[name] += sums[:, k]
+        return steps, sums.sum(axis=0)
 
     def count_hits(self, hits):
         """Count the hits of the warps the cache model finished (a :class:`simt.cache.WarpHits`); return

@@ -334,50 +334,67 @@ def simulate_warps(traces, width, cfg, memory, warp0=0, work_group=None):
     its queue, so they are replayed together, taking turns one step each
     (equal issue rates: a model of the warp scheduler).
     """
-    width = check_width(width)
-    memory = memory.checked()
-    traces = TraceArrays.of(traces)
-    n_lanes = len(traces.lengths)
-    n_warps = -(-n_lanes // width)
-    fetch = cfg.block("fetch") if "fetch" in cfg.names else -1
-    work_group = get_lane_map().group_items if work_group is None else int(work_group)
-    set_warps = 1
-    if fetch >= 0:
-        check_persistent_width(width, work_group)
-        if warp0 * width % work_group:
-            raise ValueError(f"warp {warp0} of {width} lanes does not start a work-group")
-        set_warps = max(1, work_group // width)
-    # Sets of warps are independent: replay contiguous runs of them on numba's threads (the loop releases the GIL).
-    n_sets = -(-n_warps // set_warps)
-    n_chunks = max(1, min(nb.get_num_threads(), n_sets // 64))
-    bounds = [min(n_sets * k // n_chunks * set_warps, n_warps) for k in range(n_chunks + 1)]
-    graph = GraphArrays.of(cfg)
+    replay = WarpReplay(traces, width, cfg, memory, warp0, work_group)
+    if replay.n_chunks == 1:
+        return replay.steps([replay.chunk(0)])
+    with ThreadPoolExecutor(replay.n_chunks) as executor:
+        return replay.steps(list(executor.map(replay.chunk, range(replay.n_chunks))))
 
-    def run(k):
-        a, b = bounds[k] * width, min(bounds[k + 1] * width, n_lanes)
-        batch = traces.lanes(a, b)
+
+class WarpReplay:
+    """:func:`simulate_warps` in parts: the batch's warps in ``n_chunks`` runs of whole warp sets, which
+    replay independently (:meth:`chunk`, on any thread: the core releases the GIL), and their steps joined
+    (:meth:`steps`).  The parameters are :func:`simulate_warps`'s; ``chunks`` is at most how many runs (default
+    numba's threads), each of at least 64 sets.
+    """
+
+    def __init__(self, traces, width, cfg, memory, warp0=0, work_group=None, chunks=None):
+        self.width = width = check_width(width)
+        self.memory = memory.checked()
+        self.traces = traces = TraceArrays.of(traces)
+        self.n_lanes = n_lanes = len(traces.lengths)
+        n_warps = -(-n_lanes // width)
+        self.cfg, self.warp0 = cfg, warp0
+        self.fetch = fetch = cfg.block("fetch") if "fetch" in cfg.names else -1
+        self.work_group = work_group = get_lane_map().group_items if work_group is None else int(work_group)
+        self.set_warps = 1
         if fetch >= 0:
-            queues, error = _queues(batch, fetch, cfg.block("sample"), work_group)
+            check_persistent_width(width, work_group)
+            if warp0 * width % work_group:
+                raise ValueError(f"warp {warp0} of {width} lanes does not start a work-group")
+            self.set_warps = max(1, work_group // width)
+        n_sets = -(-n_warps // self.set_warps)
+        self.n_chunks = max(1, min(nb.get_num_threads() if chunks is None else chunks, n_sets // 64))
+        self.bounds = [min(n_sets * k // self.n_chunks * self.set_warps, n_warps) for k in range(self.n_chunks + 1)]
+        self.graph = GraphArrays.of(cfg)
+
+    def chunk(self, k):
+        """Replay run ``k`` of the warps: the :func:`_simulate` result, and (lane, position) of a broken queue."""
+        width, bounds = self.width, self.bounds
+        a, b = bounds[k] * width, min(bounds[k + 1] * width, self.n_lanes)
+        batch = self.traces.lanes(a, b)
+        if self.fetch >= 0:
+            queues, error = _queues(batch, self.fetch, self.cfg.block("sample"), self.work_group)
             if error[0] >= 0:
                 return None, (a + error[0], error[1])
         else:
-            queues = WorkQueues.own_traces(batch.lengths, work_group)
-        return _simulate(batch, width, graph, memory, int(warp0 + bounds[k]), set_warps, queues), None
+            queues = WorkQueues.own_traces(batch.lengths, self.work_group)
+        return _simulate(batch, width, self.graph, self.memory, int(self.warp0 + bounds[k]), self.set_warps,
+                         queues), None
 
-    if n_chunks == 1:
-        parts = [run(0)]
-    else:
-        with ThreadPoolExecutor(n_chunks) as executor:
-            parts = list(executor.map(run, range(n_chunks)))
-    for k, (part, bad_fetch) in enumerate(parts):
-        if bad_fetch is not None:
-            lane, position = bad_fetch
-            raise TraceError(f"lane {warp0 * width + lane}: a fetch of queue position {position}, taken twice or "
-                             "past its work-group's rays")
-        error = part[1]
-        if error[0] >= 0:
-            names = cfg.names + ("(end of trace)",)
-            raise TraceError(f"lane {(warp0 + bounds[k]) * width + error[0]}: {names[error[1]]} -> "
-                             f"{names[error[2]]} is not an edge of the control-flow graph (or the lane is not "
-                             "where its warp is)")
-    return WarpSteps.concatenate([WarpSteps(*part[0]) for part, _ in parts])
+    def steps(self, parts):
+        """The :class:`WarpSteps` of the runs' results ``parts`` (in run order); :class:`TraceError` where a lane
+        left the graph or a fetch broke its queue."""
+        width, warp0 = self.width, self.warp0
+        for k, (part, bad_fetch) in enumerate(parts):
+            if bad_fetch is not None:
+                lane, position = bad_fetch
+                raise TraceError(f"lane {warp0 * width + lane}: a fetch of queue position {position}, taken twice "
+                                 "or past its work-group's rays")
+            error = part[1]
+            if error[0] >= 0:
+                names = self.cfg.names + ("(end of trace)",)
+                raise TraceError(f"lane {(warp0 + self.bounds[k]) * width + error[0]}: {names[error[1]]} -> "
+                                 f"{names[error[2]]} is not an edge of the control-flow graph (or the lane is not "
+                                 "where its warp is)")
+        return WarpSteps.concatenate([WarpSteps(*part[0]) for part, _ in parts])

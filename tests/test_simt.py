@@ -671,6 +671,12 @@ def test_chunked_traces_read_as_their_contiguous_copy():
     for lane, ev in enumerate(events):
         np.add.at(expected[lane], ev[:, 0] & 0xFF, 1)
     np.testing.assert_array_equal(traces.block_counts(256), expected)
+    # Concatenated, chunked and compact parts (a compact one taken as it is, a slice of one copied) hold the
+    # lanes' events in order.
+    assert compact.is_compact() and not traces.is_compact() and not compact.lanes(1, 3).is_compact()
+    joined = LaneTraces.concatenate([traces.lanes(2, 5), compact, compact.lanes(1, 3)])
+    assert joined.is_compact()
+    np.testing.assert_array_equal(joined.pool, np.concatenate(events[2:5] + events + events[1:3]))
 
 
 def test_a_simulated_frame_writes_datasets_pandas_reads(room, tmp_path):

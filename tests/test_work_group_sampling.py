@@ -143,10 +143,9 @@ def test_units_drawn_apart_are_replayed_in_batches_that_grow_not_one_or_two_unit
     # The cache model carries its resident warps from one replay to the next: a replay per unit or two cost a
     # sampled frame four times its replay (a range is one unit, so a batch must grow past the ranges).
     replayed = []
-    real = run_module._advance_units
-    monkeypatch.setattr(run_module, "_advance_units",
-                        lambda run, st, traces, lanes, final: replayed.append(len(traces)) or
-                        real(run, st, traces, lanes, final))
+    real = run_module._account
+    monkeypatch.setattr(run_module, "_account", lambda run, st, segments, steps: replayed.extend(
+        len(seg.traces) for seg in segments) or real(run, st, segments, steps))
     (row,) = simulate(room, "bvh", "ao", [64], spp=4, image=(320, 192), sample=0.5, samples_per_pixel=4,
                       batch_items=4096)
     units = row["units_sampled"]

@@ -128,6 +128,12 @@ class LaneTraces:
         pool = _gather(self.pool, self.start, self.lengths, self.chunk, lanes, out_start)
         return LaneTraces(pool, out_start[:-1], self.lengths[lanes].copy()), out_start
 
+    def is_compact(self):
+        """Whether the pool holds exactly the lanes' events, one lane after the other (as :meth:`compact` makes)."""
+        n = int(self.lengths.sum())
+        return self.chunk == CONTIGUOUS and len(self.pool) == n and (len(self) == 0 or (
+            self.start[0] == 0 and np.array_equal(self.start[1:], np.cumsum(self.lengths[:-1]))))
+
     def lane(self, i):
         """(n, 2) uint32: lane ``i``'s events in order."""
         return self.compact([i])[0].pool
@@ -139,7 +145,7 @@ class LaneTraces:
     @classmethod
     def concatenate(cls, parts):
         """One contiguous copy of the lanes of ``parts``, one after the other."""
-        copies = [p.compact()[0] for p in parts]
+        copies = [p if p.is_compact() else p.compact()[0] for p in parts]
         offset = np.cumsum([0] + [len(c.pool) for c in copies[:-1]])
         return cls(np.concatenate([c.pool for c in copies]).reshape(-1, 2),
                    np.concatenate([c.start + o for c, o in zip(copies, offset)]),
