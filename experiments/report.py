@@ -457,7 +457,7 @@ def write_study_report(study, out, keys=None):
         *_block_steps(study, at_hw),
         "## Execution time (ms, measured on the device)",
         "Device time of the measured pass (for secondary rays, pass 2 only), median of "
-        f"{study.repeats} runs after a warm-up.",
+        f"{study.repeats} runs after a warm-up launch of one work-group.",
         _grid_table(study, at_hw, lambda c: c["timing"]["median_seconds"] * 1e3, lambda v: f"{v:.1f}"),
         f"## Cache hit rates at W = {hw} (L1 / L2, achieved occupancy)",
         # Cells simulated before occupancy was modelled have none.

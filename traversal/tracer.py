@@ -1,8 +1,8 @@
 """Running the kernels: scene buffers uploaded once, kernel builds cached, profiled passes.
 
-Times come from OpenCL profiling events: each timed pass is run once to warm
-up and then ``repeats`` times; :attr:`TraceResult.seconds` holds every timed
-run.  For secondary rays only pass 2 is timed, as in the reference study.
+Times come from OpenCL profiling events: each timed pass is warmed up on one
+work-group and then run ``repeats`` times; :attr:`TraceResult.seconds` holds
+every timed run.  For secondary rays only pass 2 is timed, as in the reference study.
 """
 
 import statistics
@@ -149,15 +149,18 @@ class Tracer:
         self.queue.finish()
 
     def _run(self, kernel, args, n, repeats, group, first=0):
-        """Launch ``n`` work-items from ``first`` on in work-groups of ``group``, ``repeats`` timed runs after a
-        warm-up."""
+        """Launch ``n`` work-items from ``first`` on in work-groups of ``group``: once, or ``repeats`` timed runs
+        after a warm-up of one work-group."""
+        if repeats:
+            # What a warm-up is for (the device's compilation of the kernel for this work-group size, its first
+            # launch) one work-group does: a warm-up of the whole frame doubled a study's cost for nothing.
+            kernel(self.queue, (group,), (group,), *args, global_offset=(first,)).wait()
         times = []
-        for i in range(repeats + 1):
+        for _ in range(max(repeats, 1)):
             event = kernel(self.queue, (n,), (group,), *args, global_offset=(first,))
             event.wait()
-            if i:
-                times.append((event.profile.end - event.profile.start) * 1e-9)
-        return times
+            times.append((event.profile.end - event.profile.start) * 1e-9)
+        return times[:repeats]
 
     def trace_rays(self, origins, directions, t_min=0.0, t_max=np.inf, stack_size=8, counters=False,
                    loop=DEFAULT_LOOP):
