@@ -4,6 +4,10 @@
   model on, over the plain kernel's device time for the same frame (median
   of ``repeats`` after a warm-up);
 * lane-steps (events) simulated per second;
+* an AO frame at W = 16, 32 and 64 together, the cache model on: the
+  trace's and the replay's seconds apart (the replay includes the cache
+  model), and events per second of each, against a target of a replay no
+  slower than the trace (issue 18);
 * peak resident memory of a 36-sample AO frame, in a fresh process (the
   growth over the process's size once the scene and tree are built).
 """
@@ -26,6 +30,12 @@ TARGET = 4.0
 
 W64 = SimulationOptions((64,))
 """One width, the default preset, the cache model on."""
+
+THREE_WIDTHS = SimulationOptions((16, 32, 64))
+"""The reference study's widths, the default preset, the cache model on."""
+
+REPLAY_TARGET = 1.0
+"""Replay (warps and cache model) seconds / trace seconds, AO rays at three widths (issue 18)."""
 
 
 def _ao_peak(scene, res, image, spp, structure, queue):
@@ -57,6 +67,14 @@ def run_simulate_benchmark(scene="builtin:courtyard", res=512, width=1280, heigh
           f"{row['events'] / row['simulate_seconds'] / 1e6:.1f} M/s ({row['steps']:,} warp steps, "
           f"efficiency {row['efficiency']:.3f})")
     image = ao_image or (width, height)
+    simulate_frame(src, structure, FrameOptions("ao", 4, image=(64, 64)), THREE_WIDTHS, tracer=tracer)
+    ao = simulate_frame(src, structure, FrameOptions("ao", ao_spp, image=image), THREE_WIDTHS, tracer=tracer)[0]
+    trace_s, replay_s = ao["trace_seconds"], ao["simulate_seconds"]
+    print(f"AO frame {image[0]} x {image[1]} x {ao_spp} rays at W = 16, 32, 64: trace {trace_s:.3f} s "
+          f"({ao['events'] / trace_s / 1e6:.1f} M events/s), replay and cache {replay_s:.3f} s "
+          f"({3 * ao['events'] / replay_s / 1e6:.1f} M lane-steps/s over the three widths)")
+    ratio = replay_s / trace_s
+    print(f"replay / trace {ratio:.2f} (target <= {REPLAY_TARGET})  {'ok' if ratio <= REPLAY_TARGET else 'MISSED'}")
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
     proc = ctx.Process(target=_ao_peak, args=(scene, res, image, ao_spp, structure, queue))
