@@ -207,6 +207,8 @@ def _replay_widths(run, pool, workers, segments):
     accounted = []
     for st, segs, reps in zip(run.states, segments, replays):
         steps = [rep.steps([f.result() for f in futures]) if rep else None for rep, futures in reps]
+        # The runs' step buffers (views of arrays with room to grow) go before the cache model runs.
+        reps.clear()
         accounted.append(pool.submit(_account, run, st, segs, steps))
     for done in accounted:
         done.result()
