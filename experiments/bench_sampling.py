@@ -14,6 +14,7 @@ the efficiencies at most :data:`ERROR_TARGET` points, coverage at least
 """
 
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -33,18 +34,22 @@ EFFICIENCIES = ("efficiency", "efficiency_unweighted")
 HIT_RATES = ("l1_hit_rate", "l2_hit_rate")
 
 
-def _designs(fraction, spp):
-    """The designs compared at ``fraction``: name and :class:`simt.sampling.Sampling` without its seed."""
-    designs = [("work-groups", dict(fraction=fraction))]
+DESIGNS = ("work-groups", "samples", "windows")
+"""The designs compared, by default all (``samples`` only for frames of several samples a pixel)."""
+
+
+def _designs(fraction, spp, names=DESIGNS):
+    """The designs ``names`` compared at ``fraction``: name and :class:`simt.sampling.Sampling` without its
+    seed."""
+    designs = {"work-groups": dict(fraction=fraction), "windows": dict(fraction=fraction, design="windows")}
     if spp > 1:
         # Every unit, the fewest samples per pixel that keep at least the fraction of the rays.
         k = min(k for k in range(1, spp + 1) if spp % k == 0 and k / spp >= fraction)
-        designs.append(("samples", dict(fraction=k / spp, samples_per_pixel=k)))
-    designs.append(("windows", dict(fraction=fraction, design="windows")))
-    return designs
+        designs["samples"] = dict(fraction=k / spp, samples_per_pixel=k)
+    return [(name, designs[name]) for name in DESIGNS if name in names and name in designs]
 
 
-def compare(src, structure, frame, widths, fraction, seeds, tracer=None):
+def compare(src, structure, frame, widths, fraction, seeds, tracer=None, designs=DESIGNS):
     """The whole frame's summary rows and, per design, the sampled rows of each seed and their seconds.
 
     Returns
@@ -57,14 +62,15 @@ def compare(src, structure, frame, widths, fraction, seeds, tracer=None):
         The whole frame's wall time.
     """
     tracer = tracer or Tracer(src.tree_for(structure))
-    # Timed after a first run that builds the kernels: the sampled runs find them built.
-    for _ in range(2):
-        t0 = time.perf_counter()
-        whole = {r["width"]: r for r in simulate_frame(src, structure, frame, SimulationOptions(widths),
-                                                       tracer=tracer)}
-        seconds = time.perf_counter() - t0
+    # Timed after a small frame that builds the kernels (the whole and the sampled builds): all runs find them.
+    small = replace(frame, image=(64, 64))
+    simulate_frame(src, structure, small, SimulationOptions(widths), tracer=tracer)
+    simulate_frame(src, structure, small, SimulationOptions(widths, sampling=Sampling(0.5)), tracer=tracer)
+    t0 = time.perf_counter()
+    whole = {r["width"]: r for r in simulate_frame(src, structure, frame, SimulationOptions(widths), tracer=tracer)}
+    seconds = time.perf_counter() - t0
     sampled = {}
-    for name, kw in _designs(fraction, frame.spp):
+    for name, kw in _designs(fraction, frame.spp, designs):
         for seed in seeds:
             t0 = time.perf_counter()
             options = SimulationOptions(widths, sampling=Sampling(**kw, seed=seed))
@@ -90,7 +96,8 @@ def _line(name, whole, runs, seconds):
 
 
 def run_sampling_benchmark(scene="builtin:room", res=128, image=(320, 180), spp=16, fraction=0.05, seeds=5,
-                           widths=(16, 32, 64), structures=STRUCTURES, rays=RAY_TYPES, scenes=None):
+                           widths=(16, 32, 64), structures=STRUCTURES, rays=RAY_TYPES, scenes=None,
+                           designs=DESIGNS):
     """Run the benchmark and print its table (see the module docstring); ``image`` is (width, height)."""
     src = resolve_scene(scene, res, scenes)
     print(f"scene {scene} at {res}, {image[0]} x {image[1]}, {spp} samples of soft and AO rays, W = "
@@ -105,7 +112,8 @@ def run_sampling_benchmark(scene="builtin:room", res=128, image=(320, 180), spp=
         tracer = Tracer(src.tree_for(structure))
         for ray_type in rays:
             frame = FrameOptions(ray_type, samples_for(ray_type, spp), image=image)
-            whole, sampled, seconds = compare(src, structure, frame, widths, fraction, range(seeds), tracer)
+            whole, sampled, seconds = compare(src, structure, frame, widths, fraction, range(seeds), tracer,
+                                              designs)
             for name, runs in sampled.items():
                 line, _ = _line(name, whole, runs, seconds)
                 print(f"{structure + ' ' + ray_type:20s} {line}")

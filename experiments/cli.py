@@ -153,12 +153,12 @@ def cmd_bench_simulate(args):
 
 def cmd_bench_sampling(args):
     from accel.builders.trees import STRUCTURES
-    from experiments.bench_sampling import run_sampling_benchmark
+    from experiments.bench_sampling import DESIGNS, run_sampling_benchmark
     from traversal.ray_types import RAY_TYPES
 
     run_sampling_benchmark(args.scene, args.res, (args.width, args.height), args.spp, args.sample, args.seeds,
                            tuple(sorted(set(args.simd or (16, 32, 64)))), tuple(args.structure or STRUCTURES),
-                           tuple(args.rays or RAY_TYPES), args.scenes)
+                           tuple(args.rays or RAY_TYPES), args.scenes, tuple(args.design or DESIGNS))
 
 
 def cmd_bench(args):
@@ -446,6 +446,8 @@ def _add_bench_sampling(bsub):
     bp.add_argument("--simd", type=SIMD, action="append", help="SIMD width (repeat; default 16, 32, 64)")
     bp.add_argument("--structure", action="append", choices=STRUCTURES, help="repeat for several (default all)")
     bp.add_argument("--rays", action="append", choices=RAY_TYPES, help="repeat for several (default all)")
+    bp.add_argument("--design", action="append", choices=("work-groups", "samples", "windows"),
+                    help="repeat for several (default all)")
     bp.add_argument("--scenes", help=SCENES_HELP)
     bp.set_defaults(func=cmd_bench_sampling)
 

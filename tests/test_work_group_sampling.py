@@ -236,3 +236,9 @@ def test_bench_sampling_prints_each_design_against_the_whole_frame(capsys):
     assert all(line.endswith((" ok", " MISSED")) for line in lines)
     # The windows of gcn-w9100 are larger than this frame: its one window is the whole frame, without error.
     assert lines[2].split()[3:8] == ["100.0%", "0.00", "0.00", "0.00", "0.00"]
+    # --design picks which are compared; a design a frame cannot take (samples of primary rays) is left out.
+    assert main(["bench", "sampling", "--res", "32", "--width", "64", "--height", "32", "--spp", "4", "--sample",
+                 "0.25", "--seeds", "2", "--structure", "bvh", "--rays", "primary", "--rays", "ao", "--simd", "32",
+                 "--design", "samples", "--design", "work-groups"]) == 0
+    picked = [line.split()[:3] for line in capsys.readouterr().out.splitlines() if line.startswith("bvh ")]
+    assert picked == [["bvh", "primary", "work-groups"], ["bvh", "ao", "work-groups"], ["bvh", "ao", "samples"]]
