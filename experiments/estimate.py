@@ -69,13 +69,14 @@ def _finished(study, out, keys):
     return [(j, s) for j, s in done.items() if job_done(out, j, study, keys)]
 
 
-def plan(study, out, scenes=None):
+def plan(study, out, scenes=None, keys=None):
     """The jobs of ``study`` still to run in ``out``, each with an estimate (see the module docstring).
 
     Reads ``out`` only; a missing folder has no job done.  ``scenes`` is the folder of scene meshes, as for
-    :func:`experiments.study_runner.run_study`.
+    :func:`experiments.study_runner.run_study`; ``keys`` the scenes' cell keys where known
+    (:func:`experiments.cells.study_keys`).
     """
-    keys = study_keys(study, scenes)
+    keys = study_keys(study, scenes) if keys is None else keys
     todo = [j for j in study_jobs(study) if not job_done(out, j, study, keys)]
     finished = _finished(study, out, keys)
     return [Planned(j, tuple(w for w in study.simd if read_cell(cell_path(out, j, w), keys[j.scene]) is None),
@@ -183,7 +184,7 @@ def format_plan(study, out, planned, calibration=None):
     lines = [f"study {study.name}: {len(planned)} of {n_jobs} jobs to run in {out}"]
     for p in planned:
         j = p.job
-        when = "no estimate yet" if p.seconds is None else _duration(p.seconds)
+        when = "no estimate yet" if p.seconds is None else duration(p.seconds)
         axes = "".join(f" {v}" for v in (j.lane_map, j.loop) if v)
         lines.append(f"  {scene_name(j.scene)} {j.resolution} {j.structure} {j.rays}{axes}  "
                      f"W = {', '.join(map(str, p.widths))}  {when}")
@@ -193,18 +194,19 @@ def format_plan(study, out, planned, calibration=None):
         lines.append("no estimate yet: no job of this study is done in this folder (--calibrate measures one)")
     elif calibration is not None:
         c = calibration
-        lines.append(f"estimated {_duration(sum(p.seconds for p in planned))} in all, from a calibration on "
+        lines.append(f"estimated {duration(sum(p.seconds for p in planned))} in all, from a calibration on "
                      f"{c.scene} at {c.resolution} ({c.voxels:,} voxels) with 1/{c.scale:.0f} of the "
-                     f"image's pixels; voxelising and building: {_duration(c.build_seconds)} there, about "
-                     f"{_duration(c.build_estimate(study))} for every scene and resolution (4x per doubling)")
+                     f"image's pixels; voxelising and building: {duration(c.build_seconds)} there, about "
+                     f"{duration(c.build_estimate(study))} for every scene and resolution (4x per doubling)")
     else:
         done = n_jobs - len(planned)
-        lines.append(f"estimated {_duration(sum(p.seconds for p in planned))} in all, from {done} jobs done "
+        lines.append(f"estimated {duration(sum(p.seconds for p in planned))} in all, from {done} jobs done "
                      "(voxelising and building not counted)")
     return "\n".join(lines)
 
 
-def _duration(seconds):
+def duration(seconds):
+    """``seconds`` in the unit a reader takes in at a glance: s, min, h or days."""
     if seconds < 90:
         return f"{seconds:.0f} s"
     if seconds < 5400:

@@ -135,6 +135,47 @@ def _sampling(study, cells):
             "counts are those of the traced rays; `data/units` holds each sampled unit's counts."]
 
 
+def _commits(cells, manifest):
+    """The commits that made the cells (short hashes; the manifest's where cells do not say)."""
+    made = sorted({(c.get("code") or {}).get("commit") or manifest.get("git_commit") or "unknown" for c in cells})
+    return ", ".join(m[:10] for m in made) or (manifest.get("git_commit") or "unknown")[:10]
+
+
+def _other_widths(study, cells):
+    """The ISA-weighted efficiency tables of the widths other than the hardware's (Table 1 form)."""
+    parts = []
+    for w in study.simd:
+        at = [c for c in cells if c["width"] == w]
+        if w != study.hardware_width and at:
+            parts += [f"### SIMD efficiency at W = {w} (ISA-weighted)",
+                      _grid_table(study, at, lambda c: _figure(c["summary"][0], "efficiency", 3), str)]
+    return parts
+
+
+def _costs(study, out, cells, keys):
+    """What each cell cost, in seconds, and the estimate of the cells still to run."""
+    from experiments.estimate import duration, plan
+
+    def cost(c):
+        rows = c["summary"]
+        return (sum(r["trace_seconds"] for r in rows), sum(r["simulate_seconds"] for r in rows),
+                sum(c["timing"]["seconds"]))
+
+    if not cells:
+        return []
+    totals = np.sum([cost(c) for c in cells], axis=0)
+    left = [p.seconds for p in plan(study, out, keys=keys)]
+    rest = "" if not left else (
+        f" The {len(left)} jobs still to run: about {duration(sum(left))} by `voxtrace run {study.source} "
+        "--dry-run` (from the cells done)." if all(v is not None for v in left) else "")
+    return ["## Cost of each cell",
+            "Seconds of the traced pass + the replay and cache model (three widths together) + the plain kernel's "
+            "timed runs, wall time on the device above. Voxelising and building are not counted. In all: "
+            f"{duration(totals.sum())} ({duration(totals[0])} tracing, {duration(totals[1])} replaying, "
+            f"{duration(totals[2])} timing) for {len(cells)} jobs (a job: its cells of every width).{rest}",
+            _grid_table(study, cells, cost, lambda v: f"{v[0]:.1f} + {v[1]:.1f} + {v[2]:.1f}")]
+
+
 def _weight_tables(cells):
     """The weight tables the cells were simulated with, for the text ("unknown" for cells from before tables)."""
     names = sorted({c["summary"][0].get("weights", "unknown") for c in cells})
@@ -422,7 +463,8 @@ def write_study_report(study, out, keys=None):
     The tables that do not compare lane maps (loop variants) are of the study's first lane map (loop variant).
     """
     out = Path(out)
-    every = read_cells(study, out, study_keys(study) if keys is None else keys)
+    keys = study_keys(study) if keys is None else keys
+    every = read_cells(study, out, keys)
     first_map = [c for c in every if cell_lane_map(c) == study.lane_maps[0]]
     first_loop = [c for c in every if cell_loop(c) == study.loops[0]]
     cells = [c for c in first_map if cell_loop(c) == study.loops[0]]
@@ -444,8 +486,9 @@ def write_study_report(study, out, keys=None):
         *_sampling(study, cells),
         f"Device: {manifest['device']} ({manifest['compute_units']} compute units). Image {study.image[0]} x "
         f"{study.image[1]}, {study.samples} rays per pixel for soft shadows and AO{fewer}, short stack of {study.stack}. "
-        f"Simulated with the `{preset}` cache preset.{lanes} {done} of {n_jobs} cells done. Reproduce with "
-        f"`voxtrace run {study.source}`; `manifest.json` has the versions and the commit.",
+        f"Simulated with the `{preset}` cache preset.{lanes} {done} of {n_jobs} cells done, by commit "
+        f"{_commits(every, manifest)}. Reproduce with `voxtrace run {study.source}`; `manifest.json` has the "
+        "versions.",
         *_model(study, at_hw),
         f"## Coherency: SIMD efficiency at W = {hw}",
         "Each cell: ISA-weighted / unweighted / traversal loop only. ISA-weighted: every block weighs as many "
@@ -454,7 +497,9 @@ def write_study_report(study, out, keys=None):
         "Table 1 form: its hardware counters measured VALU utilisation on a 64-wide GPU). Unweighted: every "
         "block weighs 1. Loop: ISA-weighted over the blocks of the traversal loop only.",
         _grid_table(study, at_hw, lambda c: _efficiencies(c["summary"][0]), lambda v: " / ".join(v)),
+        *_other_widths(study, cells),
         *_block_steps(study, at_hw),
+        *_costs(study, out, at_hw, keys),
         "## Execution time (ms, measured on the device)",
         "Device time of the measured pass (for secondary rays, pass 2 only), median of "
         f"{study.repeats} runs after a warm-up launch of one work-group.",

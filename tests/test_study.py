@@ -170,6 +170,19 @@ def test_run_writes_the_report_and_resumes(tmp_path, capsys):
     study = load_study(str(path))
     cells = {job: [cell_path(out, job, w) for w in study.simd] for job in study_jobs(study)}
     assert all(p.exists() for paths in cells.values() for p in paths)
+    # The other width's table, each job's cost as its cells recorded it, and the commit that made them.
+    assert "### SIMD efficiency at W = 8 (ISA-weighted)" in report
+    costs = report.split("## Cost of each cell")[1].split("\n## ")[0]
+    assert "for 4 jobs" in costs
+    for job in study_jobs(study):
+        cell = json.loads(cell_path(out, job, 64).read_text())
+        trace, replay = (sum(r[k] for r in cell["summary"]) for k in ("trace_seconds", "simulate_seconds"))
+        row = next(line for line in costs.splitlines() if line.startswith("| blob | 32 |"))
+        column = 3 + [(s, r) for s in study.structures for r in study.rays].index((job.structure, job.rays))
+        assert row.split("|")[column].strip() == \
+            f"{trace:.1f} + {replay:.1f} + {sum(cell['timing']['seconds']):.1f}"
+    commit = json.loads(cell_path(out, job, 64).read_text())["code"]["commit"]
+    assert commit is None or f"by commit {commit[:10]}" in report
 
     # A killed run loses only the cell in progress: remove one cell, and only its job runs again.
     victim = next(iter(cells))
