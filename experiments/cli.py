@@ -110,7 +110,10 @@ def cmd_voxelize(args):
     from accel.voxels.voxelize import voxelize
 
     check_output_file(args.output)
-    mesh = load_scene(args.scene, scene_dir=args.scenes, seed=args.seed).mesh()
+    scene = load_scene(args.scene, scene_dir=args.scenes, seed=args.seed)
+    # Only the scene says which files it reads (a description names its mesh).
+    check_output_file(args.output, reads=scene.files)
+    mesh = scene.mesh()
     t0 = time.perf_counter()
     grid = voxelize(mesh, args.res)
     seconds = time.perf_counter() - t0
@@ -126,7 +129,7 @@ def cmd_build(args):
     from accel.builders.trees import build_tree
     from accel.files.voxel_files import load_voxels
 
-    check_output_file(args.output)
+    check_output_file(args.output, reads=[args.voxels])
     tree = build_tree(load_voxels(args.voxels), args.structure)
     save_tree(tree, args.output)
     if args.json:

@@ -124,7 +124,8 @@ def _default_scene(spec, lo, hi, resolution):
     """A scene named after the file, with the default camera and lights of the world box ``lo .. hi``."""
     bounds = np.stack([lo[:3], hi[:3]])
     point, area = default_lights(bounds)
-    return Scene(Path(spec).stem, lambda: None, default_camera(bounds), point, area, (resolution,), str(spec))
+    return Scene(Path(spec).stem, lambda: None, default_camera(bounds), point, area, (resolution,), str(spec),
+                 (str(spec),))
 
 
 def _tree_input(spec, scene, scenes, seed):

@@ -720,3 +720,32 @@ def test_nan_kernel_output_is_refused():
     with pytest.raises(InputError, match="NaN"):
         check_finite(SimpleNamespace(primary_t=np.array([1.0, np.nan], np.float32), t=None), "scene")
     check_finite(SimpleNamespace(primary_t=np.array([1.0, np.inf], np.float32), t=None), "scene")
+
+
+@pytest.mark.parametrize("link", ["same", "hard", "symbolic"])
+def test_no_command_writes_over_a_file_it_reads(link, voxel_file, tmp_path, capsys):
+    # build's voxels, voxelize's mesh and a description's mesh: named as they are, or through a link.
+    mesh = tmp_path / "tetra.obj"
+    mesh.write_text(TETRA)
+    voxels = tmp_path / "in.parquet"
+    voxels.write_bytes(voxel_file.read_bytes())
+    desc = tmp_path / "scene.toml"
+    desc.write_text('name = "tetra"\nmesh = "tetra.obj"\n' + GOOD_CAMERA)
+
+    def output(target):
+        if link == "same":
+            return target
+        alias = tmp_path / f"alias-{target.name}"
+        alias.unlink(missing_ok=True)
+        (os.link if link == "hard" else os.symlink)(target, alias)
+        return alias
+
+    cases = [(["build", voxels, "--structure", "bvh", "-o"], voxels), (["voxelize", mesh, "--res", "8", "-o"], mesh),
+             (["voxelize", desc, "--res", "8", "-o"], mesh), (["voxelize", desc, "--res", "8", "-o"], desc)]
+    for argv, target in cases:
+        before = target.read_bytes()
+        out = output(target)
+        cli(argv + [out], capsys, message="which the output would replace")
+        assert target.read_bytes() == before
+    # Another name is fine.
+    cli(["build", voxels, "--structure", "bvh", "-o", tmp_path / "tree.parquet"], capsys, status=0)

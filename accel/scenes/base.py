@@ -93,6 +93,9 @@ class Scene:
         Voxel resolutions (voxels along the longest axis) to study.
     source : str
         The description file, mesh file or ``builtin:NAME`` it came from.
+    files : tuple of str
+        The files it reads (a description and its mesh; none for a built-in):
+        what no command may write over.
     """
 
     name: str
@@ -102,6 +105,7 @@ class Scene:
     area_light: AreaLight
     resolutions: tuple[int, ...]
     source: str
+    files: tuple[str, ...] = ()
 
     def mesh(self) -> Mesh:
         """The scene's mesh, loaded on the first call and cached."""

@@ -236,6 +236,7 @@ def _scene_from_mesh_file(path: Path, scene_dir: str | Path | None) -> Scene:
         area_light=area,
         resolutions=DEFAULT_RESOLUTIONS,
         source=str(path),
+        files=(str(path),),
     )
 
 
@@ -299,6 +300,7 @@ def _scene_from_description(path: Path, scene_dir: str | Path | None) -> Scene:
         area_light=area,
         resolutions=resolutions,
         source=str(path),
+        files=(str(path), str(mesh_path)),
     )
 
 

@@ -90,15 +90,28 @@ def _writable_ancestor(path):
         raise InputError(f"{display(path)}: folder {display(parent)} is not writable")
 
 
-def check_output_file(path):
-    """Check an output file's path before the work that fills it."""
+def check_output_file(path, reads=()):
+    """Check an output file's path before the work that fills it: not a folder, not one of the files ``reads``
+    that the command reads (the same file by device and inode, so a hard or symbolic link is caught too)."""
     check_name(path)
     path = Path(path)
     if path.is_dir():
         raise InputError(f"{display(path)}: is a folder; name the output file")
+    for source in reads:
+        if _same_file(path, source):
+            raise InputError(f"{display(path)}: is the input {display(source)}, which the output would replace; "
+                             "name another output file")
     if path.exists() and not os.access(path.parent, os.W_OK | os.X_OK):
         raise InputError(f"{display(path)}: folder {display(path.parent)} is not writable")
     _writable_ancestor(path)
+
+
+def _same_file(a, b):
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        # One of them does not exist (yet): the same file only if both name the same place.
+        return Path(a).resolve() == Path(b).resolve()
 
 
 def check_output_dir(path, owned=None):
