@@ -126,6 +126,15 @@ def _choices(path, field, values, valid):
     bad = [v for v in values if v not in valid]
     if bad:
         _fail(path, field, f"unknown {bad[0]!r}; choose from {', '.join(valid)}")
+    return _once(path, field, values)
+
+
+def _once(path, field, values):
+    """``values`` as a tuple, refused where an entry is repeated: a job would run twice, its rows be reported
+    twice."""
+    repeated = [v for i, v in enumerate(values) if v in values[:i]]
+    if repeated:
+        _fail(path, field, f"{list(values)} names {repeated[0]!r} more than once; name each entry once")
     return tuple(values)
 
 
@@ -198,6 +207,7 @@ def load_study(spec, scenes=None):
         except InputError as err:
             # The scene folder is the caller's option: its error keeps its fields, for the front end to name.
             raise with_context(err, f"{path}: scenes: ") from None
+    _once(path, "resolutions", data["resolutions"])
     for r in data["resolutions"]:
         if not isinstance(r, int) or isinstance(r, bool):
             _fail(path, "resolutions", f"expected integers, got {r!r}")
@@ -205,7 +215,7 @@ def load_study(spec, scenes=None):
             check_resolution(r)
         except InputError as err:
             _fail(path, "resolutions", str(err))
-    simd = _ints(path, "simd", data["simd"], 1, 1024)
+    simd = _once(path, "simd", _ints(path, "simd", data["simd"], 1, 1024))
     if data["hardware_width"] not in simd:
         _fail(path, "hardware_width", f"{data['hardware_width']} is not one of simd {list(simd)}")
     image = _ints(path, "image", data["image"], 1, 16384)
@@ -214,11 +224,7 @@ def load_study(spec, scenes=None):
     for key, low, high in (("samples", 1, 1024), ("stack", 1, 64), ("repeats", 1, 100), ("seed", 0, 2**32 - 1)):
         _ints(path, key, [data[key]], low, high)
     lane_maps = _choices(path, "lane_maps", data["lane_maps"], tuple(LANE_MAPS))
-    if len(set(lane_maps)) != len(lane_maps):
-        _fail(path, "lane_maps", f"{list(lane_maps)} names a lane map twice")
     loops = _choices(path, "loops", data["loops"], LOOPS)
-    if len(set(loops)) != len(loops):
-        _fail(path, "loops", f"{list(loops)} names a loop variant twice; name each of {', '.join(LOOPS)} once at most")
     presets = _choices(path, "presets", data["presets"], tuple(PRESETS))
     # What the frames and their simulations check, as the runner will make them.
     rays = _choices(path, "rays", data["rays"], RAY_TYPES)

@@ -53,15 +53,21 @@ def test_shipped_studies_are_valid():
     ('resolutions = [0]', "resolutions:"),
     ('loops = ["if-if", "whilst"]', "loops: unknown 'whilst'; choose from if-if, while-while, persistent, "
                                     "persistent-while-while"),
-    ('loops = ["while-while", "while-while"]', "loops: .* names a loop variant twice; name each of if-if, "
-                                               "while-while, persistent, persistent-while-while once"),
+    ('loops = ["while-while", "while-while"]', "loops: .* names 'while-while' more than once; name each entry once"),
+    # Every list refuses a repeated entry (a job would run twice, and the report have its rows twice).
+    ('structures = ["bvh", "octree", "bvh"]', "structures: .* names 'bvh' more than once"),
+    ('rays = ["ao", "primary", "ao"]', "rays: .* names 'ao' more than once"),
+    ('resolutions = [32, 32]', "resolutions: .* names 32 more than once"),
+    ('simd = [8, 64, 8]', "simd: .* names 8 more than once"),
+    ('presets = ["gcn-w9100", "gcn-w9100"]', "presets: .* names 'gcn-w9100' more than once"),
+    ('scenes = ["builtin:blob", "builtin:blob"]', "scenes: .* would share the name 'blob'"),
     ('loops = []', "loops: expected a non-empty list"),
     # The key of studies from before the loop axis: one line saying what to write instead.
     ('loop = "while-while"', 'loop: .* write loops = \\["while-while"\\] instead$'),
     ('simd = [8, 48, 64]\nloops = ["if-if", "persistent"]',
      "loops: persistent: SIMD width 48: persistent threads share"),
     ('lane_maps = ["morton8", "hilbert"]', "lane_maps: unknown 'hilbert'; choose from morton8, rows8, wg16, scanline"),
-    ('lane_maps = ["wg16", "wg16"]', "lane_maps: .* names a lane map twice"),
+    ('lane_maps = ["wg16", "wg16"]', "lane_maps: .* names 'wg16' more than once"),
     ('lane_maps = []', "lane_maps: expected a non-empty list"),
     ('sample = 0', "sample: 0: expected a fraction of the frame's rays in \\(0, 1\\]"),
     ('sample = 1.5', "sample: 1.5: expected a fraction"),
