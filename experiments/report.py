@@ -116,12 +116,13 @@ def _mean_efficiency(rows):
 
 def _sampling(study, cells):
     """What the report says about sampling: nothing where every frame was simulated whole."""
-    rows = [c["summary"][0] for c in cells]
-    if not any(_sampled(r) for r in rows):
+    every = [c["summary"][0] for c in cells]
+    rows = [r for r in every if _sampled(r)]
+    if not rows:
         return []
     n = sorted({(r["units_sampled"], r["units"], r["samples_traced"], r["spp"]) for r in rows})
     counts = "; ".join(f"{a} of {b} units, {k} of {spp} samples per pixel" for a, b, k, spp in n)
-    rays = sum(r["traced_rays"] for r in rows) / max(1, sum(r["frame_rays"] for r in rows))
+    rays = sum(r["traced_rays"] for r in every) / max(1, sum(r["frame_rays"] for r in every))
     if rows[0]["sample_design"] == "windows":
         design = (f"dispatch windows ({rows[0]['unit_items']:,} work-items, one fill of the preset's GPU), each "
                   "after a warm-up window")
@@ -129,10 +130,16 @@ def _sampling(study, cells):
         design = (f"runs of work-groups ({rows[0]['unit_items']:,} work-items, one drawn in each stratum of "
                   "consecutive units) and, in frames of several samples per pixel, every m-th sample from a random "
                   "start per run (a two-stage design)")
-    return [f"Sampled: each frame asked for a fraction {study.sample:g} of its rays, drawn as {design}: {counts}; "
+    whole = [r for r in study.rays if r not in study.sample_rays]
+    which = "each frame" if not whole else (f"each frame of {', '.join(r for r in study.rays if r not in whole)} "
+                                            f"rays ({', '.join(whole)}: whole frames)")
+    return [f"Sampled: {which} asked for a fraction {study.sample:g} of its rays, drawn as {design}: {counts}; "
             f"{rays:.1%} of the rays traced in all. Every ratio is given as the estimate ± the half-width of its "
             "95 % interval over units (bootstrap-t; sampling error only, see `simt/sampling.py`). Step and request "
-            "counts are those of the traced rays; `data/units` holds each sampled unit's counts."]
+            "counts are those of the traced rays; `data/units` holds each sampled unit's counts. Cache hit rates of "
+            "a sampled frame are those of the sampled units' own stream of requests, not estimates of the whole "
+            "frame's: units drawn apart meet in the caches as neighbours they are not in the frame, so these are biased "
+            "(the validation measures by how much)."]
 
 
 def _commits(cells, manifest):

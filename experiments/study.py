@@ -1,8 +1,8 @@
 """Study descriptions (TOML in ``experiments/studies/``), checked whole before anything runs.
 
 Keys (all required but ``description``, ``device``, ``stack``, ``seed``,
-``repeats``, ``step_datasets``, ``lane_maps``, ``sample``, ``sample_design``, ``samples_per_pixel`` and
-``loops``): ``name``, ``scenes`` (scene specs, see
+``repeats``, ``step_datasets``, ``lane_maps``, ``sample``, ``sample_rays``, ``sample_design``,
+``samples_per_pixel`` and ``loops``): ``name``, ``scenes`` (scene specs, see
 :func:`accel.scenes.description.load_scene`), ``resolutions``, ``structures``, ``rays``,
 ``samples`` (rays per pixel of soft shadows and AO), ``image`` ([width,
 height]), ``simd`` (widths), ``hardware_width`` (the width of the coherency
@@ -12,7 +12,8 @@ the per-step ``warp_steps`` dataset, which is as large as the simulation; defaul
 (which pixels share a warp, :mod:`traversal.lane_maps`: an axis of the study, every job run with each;
 default ``["morton8"]``, the first the one of the tables that do not compare lane maps), ``sample``
 (the fraction in (0, 1] of each frame's rays that is traced and simulated, :mod:`simt.sampling`;
-default 1, the whole frame), ``sample_design`` (``work-groups``, the default, or ``windows``),
+default 1, the whole frame), ``sample_rays`` (the ray types whose frames are sampled; default all:
+frames of the others are simulated whole), ``sample_design`` (``work-groups``, the default, or ``windows``),
 ``samples_per_pixel`` (with ``work-groups``, the samples each drawn pixel of soft shadows and AO traces;
 default: chosen with ``sample``), and ``loops``  (the kernels' loop variants,
 :data:`traversal.cfg.LOOPS`: an axis like ``lane_maps``, every job run with each; default ``["if-if"]``,
@@ -74,11 +75,12 @@ class Study:
     loops: tuple = (DEFAULT_LOOP,)
     sample_design: str = "work-groups"
     samples_per_pixel: int = None
+    sample_rays: tuple = RAY_TYPES
 
     def sampling(self, rays):
         """The :class:`simt.sampling.Sampling` of the study's frames of ray type ``rays``: ``samples_per_pixel``
         applies to those of several samples a pixel (soft shadows and AO) only."""
-        return _sampling(self.sample, self.sample_design, self.samples_per_pixel, rays)
+        return _sampling(self.sample, self.sample_design, self.samples_per_pixel, rays, self.sample_rays)
 
     def frame(self, job):
         """The :class:`traversal.frame.FrameOptions` of a job (:class:`experiments.cells.Job`)."""
@@ -96,14 +98,16 @@ _FIELDS = {
     "name": str, "description": str, "scenes": list, "resolutions": list, "structures": list, "rays": list,
     "samples": int, "image": list, "simd": list, "hardware_width": int, "presets": list, "device": str,
     "stack": int, "seed": int, "repeats": int, "step_datasets": bool, "lane_maps": list, "sample": (int, float),
-    "loops": list, "sample_design": str, "samples_per_pixel": int,
+    "loops": list, "sample_design": str, "samples_per_pixel": int, "sample_rays": list,
 }
 _OPTIONAL = {"description": "", "device": "", "stack": 8, "seed": 0, "repeats": 3, "step_datasets": False,
              "lane_maps": [DEFAULT_LANE_MAP], "sample": 1.0, "loops": [DEFAULT_LOOP], "sample_design": "work-groups",
-             "samples_per_pixel": None}
+             "samples_per_pixel": None, "sample_rays": list(RAY_TYPES)}
 
 
-def _sampling(fraction, design, samples_per_pixel, rays):
+def _sampling(fraction, design, samples_per_pixel, rays, sample_rays):
+    if rays not in sample_rays:
+        return Sampling()
     return Sampling(fraction, design, samples_per_pixel if DEFAULT_SPP[rays] > 1 else None)
 
 
@@ -228,11 +232,13 @@ def load_study(spec, scenes=None):
     presets = _choices(path, "presets", data["presets"], tuple(PRESETS))
     # What the frames and their simulations check, as the runner will make them.
     rays = _choices(path, "rays", data["rays"], RAY_TYPES)
+    sample_rays = _choices(path, "sample_rays", data["sample_rays"], RAY_TYPES)
     for preset in presets:
         for loop in loops:
             for name, ray_type in ((m, r) for m in lane_maps for r in rays):
                 try:
-                    sampling = _sampling(data["sample"], data["sample_design"], data["samples_per_pixel"], ray_type)
+                    sampling = _sampling(data["sample"], data["sample_design"], data["samples_per_pixel"], ray_type,
+                                         sample_rays)
                     options = SimulationOptions(simd, preset, sampling, step_datasets=data["step_datasets"])
                     options.check_frame(FrameOptions(ray_type, samples_for(ray_type, data["samples"]),
                                                      data["stack"], loop, name, data["seed"], image))
@@ -249,5 +255,5 @@ def load_study(spec, scenes=None):
         presets=presets, device=data["device"], stack=data["stack"], seed=data["seed"], repeats=data["repeats"],
         step_datasets=data["step_datasets"], sample=float(data["sample"]),
         source=_source(spec, path), text=text, lane_maps=lane_maps, loops=loops,
-        sample_design=data["sample_design"], samples_per_pixel=data["samples_per_pixel"],
+        sample_design=data["sample_design"], samples_per_pixel=data["samples_per_pixel"], sample_rays=sample_rays,
     )

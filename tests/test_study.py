@@ -9,7 +9,7 @@ import pytest
 from accel.util.errors import InputError
 from experiments.cli import main
 from experiments.study import STUDIES_DIR, load_study
-from experiments.cells import Job, cell_path, study_jobs
+from experiments.cells import Job, cell_path, settings_key, study_jobs
 from traversal.cfg import kernel_cfg
 from frames import simulate
 from traversal.frame import FrameOptions
@@ -43,6 +43,24 @@ def test_shipped_studies_are_valid():
     assert len(study_jobs(quick)) == 4 * 2 * 3 * 4
 
 
+def test_sample_rays_samples_only_the_frames_of_those_ray_types(tmp_path):
+    text = TINY + 'sample = 0.5\nsample_rays = ["ao"]\n'
+    study = load_study(str(write(tmp_path, text)))
+    assert study.sampling("primary").fraction == 1.0 and study.sampling("ao").fraction == 0.5
+    out = tmp_path / "out"
+    from experiments.study_runner import run_study
+
+    run_study(study, out, quiet=True)
+    for job in study_jobs(study):
+        row = json.loads(cell_path(out, job, 64).read_text())["summary"][0]
+        assert (row["traced_rays"] < row["frame_rays"]) == (job.rays == "ao")
+    assert "each frame of ao rays (primary: whole frames) asked for a fraction 0.5" in (out / "REPORT.md").read_text()
+    # A study that samples every ray type keeps the key of studies from before sample_rays.
+    every = load_study(str(write(tmp_path, TINY + 'sample = 0.5\nsample_rays = ["primary", "ao"]\n', "b.toml")))
+    before = load_study(str(write(tmp_path, TINY + 'sample = 0.5\n', "c.toml")))
+    assert settings_key(every) == settings_key(before) != settings_key(study)
+
+
 @pytest.mark.parametrize("change, message", [
     ('colour = "red"', "colour: unknown key"),
     ('samples = "many"', "samples: expected int"),
@@ -69,6 +87,7 @@ def test_shipped_studies_are_valid():
     ('lane_maps = ["morton8", "hilbert"]', "lane_maps: unknown 'hilbert'; choose from morton8, rows8, wg16, scanline"),
     ('lane_maps = ["wg16", "wg16"]', "lane_maps: .* names 'wg16' more than once"),
     ('lane_maps = []', "lane_maps: expected a non-empty list"),
+    ('sample_rays = ["ao", "glints"]', "sample_rays: unknown 'glints'; choose from primary, shadow, soft, ao"),
     ('sample = 0', "sample: 0: expected a fraction of the frame's rays in \\(0, 1\\]"),
     ('sample = 1.5', "sample: 1.5: expected a fraction"),
     ('sample = "all"', "sample: expected a number, got str 'all'"),
