@@ -188,8 +188,12 @@ def _run_batches(run, progress):
     """Trace the frame's ranges batch by batch and advance every width's replay over each batch."""
     # The widths' replays and cache models are independent, and their cores release the GIL.
     workers = len(os.sched_getaffinity(0))
-    with ThreadPoolExecutor(workers) as pool:
+    pool = ThreadPoolExecutor(workers)
+    try:
         _trace_and_replay(run, progress, lambda segments: _replay_widths(run, pool, workers, segments))
+    finally:
+        # After an error or a signal, the batch's queued replays are dropped, not run to their end.
+        pool.shutdown(cancel_futures=True)
 
 
 def _replay_widths(run, pool, workers, segments):
