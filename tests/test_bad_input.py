@@ -95,6 +95,9 @@ MESHES = {
     "huge": ("huge.obj", TETRA.replace("v 1 0 0", "v 1e300 0 0").replace("v 0 1 0", "v 0 -1e300 0")),
     "unknown-suffix": ("mesh.xyz", TETRA),
     "no-suffix": ("mesh", TETRA),
+    # OBJ counts from 1: an index of 0 (of a vertex, or of its texture coordinate) is no vertex.
+    "index-0": ("zero.obj", TETRA.replace("f 1 2 3", "f 0 2 3")),
+    "texture-index-0": ("zero-vt.obj", "vt 0 0\n" + TETRA.replace("f 1 2 4", "f 1/1 2/0 4/1")),
 }
 
 
@@ -106,6 +109,21 @@ def test_bad_mesh(case, tmp_path, capsys):
     out = tmp_path / "out"
     cli(["voxelize", mesh, "--res", 8, "-o", out / "v.parquet"], capsys, message=str(mesh))
     assert not out.exists()
+
+
+def test_obj_text_in_latin_1_is_read_and_bytes_no_encoding_explains_are_refused(tmp_path, capsys):
+    plain, latin = tmp_path / "plain.obj", tmp_path / "latin.obj"
+    plain.write_text(TETRA)
+    latin.write_bytes("# mod\xe8le export\xe9 par Caf\xe9 3D\no t\xeate\n".encode("cp1252") + TETRA.encode())
+    for mesh in (plain, latin):
+        cli(["voxelize", mesh, "--res", 8, "-o", tmp_path / f"{mesh.stem}.parquet"], capsys, status=0)
+    a, b = (load_voxels(tmp_path / f"{m}.parquet") for m in ("plain", "latin"))
+    np.testing.assert_array_equal(a.positions, b.positions)
+    # 0x81 and 0x8d are no character of Windows-1252, and are not UTF-8 either.
+    garbled = tmp_path / "garbled.obj"
+    garbled.write_bytes(b"# \x81\x8d\n" + TETRA.encode())
+    cli(["voxelize", garbled, "--res", 8, "-o", tmp_path / "g.parquet"], capsys, message="not text in any of")
+    assert not (tmp_path / "g.parquet").exists()
 
 
 def test_mesh_missing_and_folder(tmp_path, capsys):

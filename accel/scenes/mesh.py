@@ -16,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import io
 import os
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -167,6 +168,11 @@ def load_mesh(path: str | Path) -> Mesh:
     except UnicodeEncodeError:
         # A name that is not UTF-8: trimesh can not open it, so hand it the bytes.
         source = dict(file_obj=io.BytesIO(data), file_type=suffix[1:])
+    if suffix == ".obj":
+        text = _obj_text(path, data)
+        if text is not None:
+            # Text trimesh would guess at (with a library it does not require): handed over as UTF-8.
+            source = dict(file_obj=io.BytesIO(text.encode("utf-8")), file_type="obj")
     try:
         if isinstance(source, dict):
             loaded = trimesh.load(**source, force="mesh", process=False)
@@ -183,6 +189,33 @@ def load_mesh(path: str | Path) -> Mesh:
         display(path),
         sha256=hashlib.sha256(data).hexdigest(),
     )
+
+
+OBJ_ENCODINGS = ("utf-8", "cp1252")
+"""The text encodings an OBJ file is read in, in order: real exporters write Windows-1252 (Latin-1) comments and
+names."""
+
+_OBJ_INDEX_ZERO = re.compile(rb"^f[ \t](?:[^\n]*?[ \t/])?0(?=[/ \t\r\n]|$)", re.M)
+
+
+def _obj_text(path: Path, data: bytes) -> str | None:
+    """Check an OBJ file's bytes: None where they are UTF-8, else their text in the first of
+    :data:`OBJ_ENCODINGS` that explains them; :class:`InputError` for a face index of 0 (OBJ counts from 1) or
+    bytes that are no such text."""
+    bad = _OBJ_INDEX_ZERO.search(data)
+    if bad:
+        line = data.count(b"\n", 0, bad.start()) + 1
+        raise InputError(f"{display(path)}: line {line}: face index 0; OBJ indices count from 1 (negative ones from "
+                         "the end)")
+    if b"\0" in data:
+        raise InputError(f"{display(path)}: holds NUL bytes: not OBJ text")
+    for k, encoding in enumerate(OBJ_ENCODINGS):
+        try:
+            text = data.decode(encoding)
+        except UnicodeDecodeError:
+            continue
+        return None if k == 0 else text
+    raise InputError(f"{display(path)}: not text in any of {', '.join(OBJ_ENCODINGS)}")
 
 
 def _validated(
