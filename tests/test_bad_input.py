@@ -10,6 +10,7 @@ non-finite geometry.  Property-based corruptions are in
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -767,3 +768,19 @@ def test_no_command_writes_over_a_file_it_reads(link, voxel_file, tmp_path, caps
         assert target.read_bytes() == before
     # Another name is fine.
     cli(["build", voxels, "--structure", "bvh", "-o", tmp_path / "tree.parquet"], capsys, status=0)
+
+
+def test_a_name_at_the_file_systems_limit_is_written_whole(voxel_file, tmp_path, capsys):
+    # The temporary sibling's name must fit too: the limit is the user's name's, not the user's less the affixes.
+    limit = os.pathconf(tmp_path, "PC_NAME_MAX")
+    for suffix, argv in ((".parquet", ["build", voxel_file, "--structure", "octree", "-o"]),
+                         ("", ["render", "builtin:blob", "--res", "16", "--rays", "primary", "--structure", "bvh",
+                               *FRAME, "-o"])):
+        out = tmp_path / ("n" * (limit - len(suffix)) + suffix)
+        cli(argv + [out], capsys, status=0)
+        assert out.exists() and leftovers(tmp_path) == sorted(
+            str(p.relative_to(tmp_path)) for p in [out, *(out.rglob("*") if out.is_dir() else [])])
+        if out.is_dir():
+            shutil.rmtree(out)
+        else:
+            out.unlink()

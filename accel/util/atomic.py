@@ -142,6 +142,19 @@ def _umask():
     return umask
 
 
+def _sibling_prefix(path, suffix):
+    """The prefix of a hidden temporary sibling of ``path`` (``.NAME.``) whose whole name, with ``suffix`` and
+    tempfile's 8 random characters, fits the file system's limit: ``NAME`` cut where the user's name is near it."""
+    try:
+        limit = os.pathconf(path.parent, "PC_NAME_MAX")
+    except (OSError, ValueError):
+        limit = 255
+    name = path.name
+    while name and len(f".{name}.{'x' * 8}{suffix}".encode("utf-8", "surrogateescape")) > limit:
+        name = name[:-1]
+    return f".{name}."
+
+
 @contextlib.contextmanager
 def atomic_path(path):
     """Yield a temporary path beside ``path``; rename it to ``path`` on success.
@@ -156,7 +169,8 @@ def atomic_path(path):
     with user_path(path):
         path.parent.mkdir(parents=True, exist_ok=True)
         # The real suffix last, for writers that pick the format from the name.
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".tmp{path.suffix}", dir=path.parent)
+        fd, tmp = tempfile.mkstemp(prefix=_sibling_prefix(path, f".tmp{path.suffix}"), suffix=f".tmp{path.suffix}",
+                                   dir=path.parent)
         os.close(fd)
         # mkstemp makes the file private; give the result the permissions a plain open() would.
         os.chmod(tmp, 0o666 & ~_umask())
@@ -181,14 +195,14 @@ def atomic_dir(path):
     path = Path(path)
     with user_path(path):
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+        tmp = Path(tempfile.mkdtemp(prefix=_sibling_prefix(path, ".tmp"), suffix=".tmp", dir=path.parent))
         os.chmod(tmp, 0o777 & ~_umask())
     old = None
     try:
         with shown_as(tmp, path):
             yield tmp
             if path.exists():
-                old = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".old", dir=path.parent))
+                old = Path(tempfile.mkdtemp(prefix=_sibling_prefix(path, ".old"), suffix=".old", dir=path.parent))
                 os.replace(path, old / "x")
             os.replace(tmp, path)
     except BaseException:
