@@ -148,6 +148,16 @@ def _commits(cells, manifest):
     return ", ".join(m[:10] for m in made) or (manifest.get("git_commit") or "unknown")[:10]
 
 
+def _timed_samples(cells):
+    """What the time table says of frames timed on a subset of each pixel's samples."""
+    strides = sorted({c["timing"].get("sample_stride", 1) for c in cells} - {1})
+    if not strides:
+        return ""
+    return (" Sampled frames of several samples a pixel are timed on the samples their sampled run traces, 1 in "
+            f"{' or '.join(map(str, strides))} of each pixel's, and the time is scaled by that stride to the whole "
+            "frame's.")
+
+
 def _other_widths(study, cells):
     """The ISA-weighted efficiency tables of the widths other than the hardware's (Table 1 form)."""
     parts = []
@@ -509,8 +519,9 @@ def write_study_report(study, out, keys=None):
         *_costs(study, out, at_hw, keys),
         "## Execution time (ms, measured on the device)",
         "Device time of the measured pass (for secondary rays, pass 2 only), median of "
-        f"{study.repeats} runs after a warm-up launch of one work-group.",
-        _grid_table(study, at_hw, lambda c: c["timing"]["median_seconds"] * 1e3, lambda v: f"{v:.1f}"),
+        f"{study.repeats} runs after a warm-up launch of one work-group.{_timed_samples(at_hw)}",
+        _grid_table(study, at_hw, lambda c: c["timing"].get("frame_seconds", c["timing"]["median_seconds"]) * 1e3,
+                    lambda v: f"{v:.1f}"),
         f"## Cache hit rates at W = {hw} (L1 / L2, achieved occupancy)",
         # Cells simulated before occupancy was modelled have none.
         _grid_table(study, at_hw, lambda c: c["summary"][0],

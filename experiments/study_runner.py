@@ -43,6 +43,7 @@ from experiments.cells import (CELL_VERSION, cell_path, job_done, job_partition,
 from experiments.cluster import check_workers, close_cluster, open_cluster, parse_cluster
 from experiments.estimate import job_costs
 from experiments.study_files import StudyFiles
+from simt.options import persistent
 from simt.run import simulate_frame
 from traversal.camera import make_view
 from traversal.outputs import save_image
@@ -86,7 +87,10 @@ def run_job(job, study, out, cache, key):
     tracer = cache.tracer(job)
     frame = study.frame(job)
     view = make_view(src.scene, src.grid.grid_to_world, src.grid.dims, *frame.image)
-    timed = tracer.trace(view, frame, repeats=study.repeats)
+    # A sampled frame of several samples a pixel is timed on the samples its sampled run traces, 1 in m of each
+    # pixel's: a whole frame of them cost as much as its sampled simulation.
+    stride = study.sampling(job.rays).stride(frame.spp, not persistent(frame.loop))
+    timed = tracer.trace(view, frame, repeats=study.repeats, samples=(0, stride))
     # Renders do not depend on the lane map or the loop variant: one per (scene, resolution, rays).
     if (job.structure, frame.lane_map, frame.loop) == (study.structures[0], study.lane_maps[0], study.loops[0]):
         save_image(timed, Path(out, "renders", f"{src.name}-{job.resolution}-{job.rays}.png"))
@@ -106,7 +110,8 @@ def run_job(job, study, out, cache, key):
     replace_partitions(scratch, Path(out, "data"), Path(*job_partition(job, src.name)))
     shutil.rmtree(scratch, ignore_errors=True)
     timing = {"seconds": timed.seconds, "median_seconds": timed.median_seconds, "rays": timed.n_rays,
-              "device": tracer.device_info.label}
+              "device": tracer.device_info.label, "sample_stride": stride,
+              "frame_seconds": timed.median_seconds * stride}
     code = {"digest": code_digest(), "commit": git_commit()}
     for width, rows in summaries.items():
         cell = {"version": CELL_VERSION, "settings": key, "code": code, "job": job.__dict__,

@@ -303,6 +303,13 @@ class Sampling:
             raise OptionError("{samples_per_pixel}: persistent threads run their loop once a lane, not once a "
                               "ray, so its steps can not be weighed by the samples left out; leave it unset")
 
+    def stride(self, spp, per_ray_loop=True):
+        """Every how many of a pixel's ``spp`` samples the run traces (:func:`sample_stride`; 1 under
+        ``windows``, for the whole frame, and without a ``per_ray_loop``)."""
+        if self.design == "windows" or self.whole or not per_ray_loop:
+            return 1
+        return sample_stride(spp, self.fraction, self.samples_per_pixel)
+
     def plan(self, n_items, spp, widths, preset, group_items, seed, per_ray_loop=True):
         """The :class:`SamplePlan` of a frame of ``n_items`` work-items and ``spp`` samples per pixel; without a
         ``per_ray_loop`` (:meth:`check_frame`), every sample of the units drawn."""
@@ -314,7 +321,7 @@ class Sampling:
             return SamplePlan(self.design, items, total, chosen, ranges, 1, spp)
         items = math.lcm(group_items, *widths)
         total = -(-n_items // items)
-        stride = sample_stride(spp, self.fraction, self.samples_per_pixel) if per_ray_loop else 1
+        stride = self.stride(spp, per_ray_loop)
         n = min(total, max(MIN_WINDOWS, math.ceil(min(1.0, self.fraction * stride) * total)))
         rng = np.random.default_rng([int(seed), _SALT, 2])
         # One unit drawn in each of n strata of consecutive units, independently: spread over the image like a

@@ -54,7 +54,16 @@ def test_sample_rays_samples_only_the_frames_of_those_ray_types(tmp_path):
     for job in study_jobs(study):
         row = json.loads(cell_path(out, job, 64).read_text())["summary"][0]
         assert (row["traced_rays"] < row["frame_rays"]) == (job.rays == "ao")
-    assert "each frame of ao rays (primary: whole frames) asked for a fraction 0.5" in (out / "REPORT.md").read_text()
+    report = (out / "REPORT.md").read_text()
+    assert "each frame of ao rays (primary: whole frames) asked for a fraction 0.5" in report
+    # The sampled AO frames are timed on the samples their runs trace (1 of the 2 here), the time scaled to the frame.
+    for job in study_jobs(study):
+        cell = json.loads(cell_path(out, job, 64).read_text())
+        timing, row = cell["timing"], cell["summary"][0]
+        stride = 2 if job.rays == "ao" else 1
+        assert timing["sample_stride"] == stride == row["spp"] // row["samples_traced"]
+        assert timing["frame_seconds"] == pytest.approx(timing["median_seconds"] * stride)
+    assert "timed on the samples their sampled run traces, 1 in 2 of each pixel's" in report
     # A study that samples every ray type keeps the key of studies from before sample_rays.
     every = load_study(str(write(tmp_path, TINY + 'sample = 0.5\nsample_rays = ["primary", "ao"]\n', "b.toml")))
     before = load_study(str(write(tmp_path, TINY + 'sample = 0.5\n', "c.toml")))

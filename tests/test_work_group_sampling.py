@@ -63,6 +63,27 @@ def test_each_drawn_sample_is_traced_as_in_the_full_frame_and_the_others_not_at_
     assert subset.lengths.sum() < full.lengths.sum()
 
 
+@pytest.mark.parametrize("loop", ["if-if", "persistent"])
+def test_a_plain_pass_over_a_subset_of_samples_traces_those_as_the_whole_frame_does(room, loop):
+    from traversal.outputs import image
+
+    tracer = Tracer(build_tree(room.grid, "octree"))
+    view, frame = _view(room, (40, 24)), FrameOptions("ao", 6, loop=loop, seed=2)
+    whole = tracer.trace(view, frame, repeats=1)
+    part = tracer.trace(view, frame, repeats=1, samples=(0, 3))
+    drawn = np.tile(np.arange(6) % 3 == 0, 40 * 24)
+    np.testing.assert_array_equal(part.voxel[drawn], whole.voxel[drawn])
+    np.testing.assert_array_equal(part.t[drawn], whole.t[drawn])
+    assert not part.voxel[~drawn, 3].any() and part.n_rays * 3 == whole.n_rays and part.samples == (0, 3)
+    # The picture is of the samples traced: the whole frame's where its pixels' drawn samples agree with the rest.
+    free = (whole.voxel[:, 0] < 0).reshape(-1, 6)
+    same = free[:, ::3].mean(axis=1) == free.mean(axis=1)
+    assert same.sum() > 100
+    np.testing.assert_array_equal(image(part).ravel()[same], image(whole).ravel()[same])
+    with pytest.raises(ValueError, match="divides its 6"):
+        tracer.trace(view, frame, samples=(0, 4))
+
+
 def test_a_sampled_run_launches_both_passes_only_over_the_units_it_draws(room, monkeypatch):
     launched, first_passes = [], []
     run, first_pass = TracedPass.run, None

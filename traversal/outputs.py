@@ -31,13 +31,15 @@ def image(result):
 
     Primary rays shade each hit by the face it entered; shadow, soft-shadow
     and ambient-occlusion images multiply that by the fraction of the pixel's
-    secondary rays that reached the light or escaped.  Misses are black.
+    secondary rays that reached the light or escaped (of those it traced, where a pass traced a subset of the
+    samples).  Misses are black.
     """
     face = result.primary_voxel[:, 3]
     shade = np.where(face >= 0, _FACE_SHADE[np.clip(face, 0, 5)], 0.0)
     if result.voxel is not None:
         spp = result.options.spp
-        free = (result.voxel[:, 0] < 0).reshape(-1, spp).mean(axis=1)
+        traced = (result.voxel[:, 3] != 0).reshape(-1, spp)
+        free = ((result.voxel[:, 0] < 0).reshape(-1, spp) & traced).sum(axis=1) / np.maximum(traced.sum(axis=1), 1)
         shade = shade * (0.15 + 0.85 * free)
     return (255 * shade).astype(np.uint8).reshape(result.height, result.width)
 

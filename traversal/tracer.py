@@ -42,6 +42,8 @@ class TraceResult:
         With ``counters``: :data:`COUNTER_NAMES` per ray of the timed pass.
     seconds : list of float
         Device time of each timed run of the measured pass.
+    samples : (int, int)
+        The samples each pixel traced: ``(first, stride)`` (:meth:`Tracer.trace`).
     """
 
     rays: str
@@ -56,6 +58,7 @@ class TraceResult:
     ray_direction: np.ndarray = None
     counters: np.ndarray = None
     seconds: list = field(default_factory=list)
+    samples: tuple = (0, 1)
 
     @property
     def median_seconds(self):
@@ -250,7 +253,7 @@ class Tracer:
         """
         return TracedPass(self, view, frame, sample_subset)
 
-    def trace(self, view, frame, repeats=1, counters=False, store_rays=False):
+    def trace(self, view, frame, repeats=1, counters=False, store_rays=False, samples=(0, 1)):
         """Trace one frame over the image.
 
         Parameters
@@ -264,12 +267,23 @@ class Tracer:
             Timed runs after the warm-up.
         counters, store_rays : bool
             Build with per-ray counters / ray stores (see :class:`TraceResult`).
+        samples : (int, int)
+            ``(first, stride)``: each pixel traces its samples ``first, first +
+            stride, ...`` only, each with the direction it has in the whole frame
+            (a sample-subset build); the others' slots stay untraced.  (0, 1): all.
 
         Returns
         -------
         TraceResult
         """
-        run = _Frame(self, view, frame, counters=counters, store_rays=store_rays)
+        first, stride = samples
+        subset = (first, stride) != (0, 1)
+        if subset and (frame.spp == 1 or not 0 <= first < stride or frame.spp % stride):
+            raise ValueError(f"samples {samples}: a subset of a pixel's samples needs a frame of several samples a "
+                             f"pixel and a stride that divides its {frame.spp}")
+        run = _Frame(self, view, frame, counters=counters, store_rays=store_rays, sample_subset=subset)
+        if subset:
+            run.args[run.samples_arg:run.samples_arg + 2] = np.uint32(first), np.uint32(stride)
         options = run.options
         slots = len(run.t) if run.t is not None else view.width * view.height
         extra, hosts = [], []
@@ -282,7 +296,7 @@ class Tracer:
             cnt, d_cnt = self._buffer((slots, 7), np.int32)
             extra.append(d_cnt)
             hosts.append((cnt, d_cnt))
-        result = TraceResult(frame.rays, options, view.width, view.height, run.pv, run.pt)
+        result = TraceResult(frame.rays, options, view.width, view.height, run.pv, run.pt, samples=(first, stride))
         result.seconds = run.run(run.args + extra, repeats)
         run.fetch()
         result.voxel, result.t = run.v, run.t
