@@ -144,8 +144,13 @@ def _sampling(study, cells):
 
 def _commits(cells, manifest):
     """The commits that made the cells (short hashes; the manifest's where cells do not say)."""
+    def short(commit):
+        # The hash shortened, its "+dirty" (code changed since the commit) kept.
+        sha, plus, rest = commit.partition("+")
+        return sha[:10] + plus + rest
+
     made = sorted({(c.get("code") or {}).get("commit") or manifest.get("git_commit") or "unknown" for c in cells})
-    return ", ".join(m[:10] for m in made) or (manifest.get("git_commit") or "unknown")[:10]
+    return ", ".join(short(m) for m in made) or short(manifest.get("git_commit") or "unknown")
 
 
 def _timed_samples(cells):
@@ -153,9 +158,9 @@ def _timed_samples(cells):
     strides = sorted({c["timing"].get("sample_stride", 1) for c in cells} - {1})
     if not strides:
         return ""
-    return (" Sampled frames of several samples a pixel are timed on the samples their sampled run traces, 1 in "
-            f"{' or '.join(map(str, strides))} of each pixel's, and the time is scaled by that stride to the whole "
-            "frame's.")
+    return (" Sampled frames of several samples a pixel are timed on as many samples as their sampled runs trace, "
+            f"1 in {' or '.join(map(str, strides))} of each pixel's (samples 0, m, 2m, ...), and the time is scaled by "
+            "that stride to the whole frame's (an upper bound: a pixel's own costs, its primary hit, do not scale).")
 
 
 def _other_widths(study, cells):
@@ -186,8 +191,9 @@ def _costs(study, out, cells, keys):
         f" The {len(left)} jobs still to run: about {duration(sum(left))} by `voxtrace run {study.source} "
         "--dry-run` (from the cells done)." if all(v is not None for v in left) else "")
     return ["## Cost of each cell",
-            "Seconds of the traced pass + the replay and cache model (three widths together) + the plain kernel's "
-            "timed runs, wall time on the device above. Voxelising and building are not counted. In all: "
+            f"Seconds of the traced pass + the replay and cache model (W = {', '.join(map(str, study.simd))} "
+            "together), wall time, + the plain kernel's timed runs, device time, on the device above. Voxelising and "
+            "building are not counted. In all: "
             f"{duration(totals.sum())} ({duration(totals[0])} tracing, {duration(totals[1])} replaying, "
             f"{duration(totals[2])} timing) for {len(cells)} jobs (a job: its cells of every width).{rest}",
             _grid_table(study, cells, cost, lambda v: f"{v[0]:.1f} + {v[1]:.1f} + {v[2]:.1f}")]

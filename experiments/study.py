@@ -211,7 +211,6 @@ def load_study(spec, scenes=None):
         except InputError as err:
             # The scene folder is the caller's option: its error keeps its fields, for the front end to name.
             raise with_context(err, f"{path}: scenes: ") from None
-    _once(path, "resolutions", data["resolutions"])
     for r in data["resolutions"]:
         if not isinstance(r, int) or isinstance(r, bool):
             _fail(path, "resolutions", f"expected integers, got {r!r}")
@@ -219,6 +218,7 @@ def load_study(spec, scenes=None):
             check_resolution(r)
         except InputError as err:
             _fail(path, "resolutions", str(err))
+    _once(path, "resolutions", data["resolutions"])
     simd = _once(path, "simd", _ints(path, "simd", data["simd"], 1, 1024))
     if data["hardware_width"] not in simd:
         _fail(path, "hardware_width", f"{data['hardware_width']} is not one of simd {list(simd)}")
@@ -251,7 +251,7 @@ def load_study(spec, scenes=None):
         resolutions=tuple(sorted(data["resolutions"])), structures=_choices(path, "structures", data["structures"],
                                                                              STRUCTURES),
         rays=rays, samples=data["samples"], image=image,
-        simd=tuple(sorted(set(simd))), hardware_width=data["hardware_width"],
+        simd=tuple(sorted(simd)), hardware_width=data["hardware_width"],
         presets=presets, device=data["device"], stack=data["stack"], seed=data["seed"], repeats=data["repeats"],
         step_datasets=data["step_datasets"], sample=float(data["sample"]),
         source=_source(spec, path), text=text, lane_maps=lane_maps, loops=loops,

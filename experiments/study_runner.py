@@ -87,8 +87,8 @@ def run_job(job, study, out, cache, key):
     tracer = cache.tracer(job)
     frame = study.frame(job)
     view = make_view(src.scene, src.grid.grid_to_world, src.grid.dims, *frame.image)
-    # A sampled frame of several samples a pixel is timed on the samples its sampled run traces, 1 in m of each
-    # pixel's: a whole frame of them cost as much as its sampled simulation.
+    # A sampled frame of several samples a pixel is timed on as many samples as its sampled run traces (1 in m of
+    # each pixel's, from the first): a whole frame of them cost as much as its sampled simulation.
     stride = study.sampling(job.rays).stride(frame.spp, not persistent(frame.loop))
     timed = tracer.trace(view, frame, repeats=study.repeats, samples=(0, stride))
     # Renders do not depend on the lane map or the loop variant: one per (scene, resolution, rays).

@@ -12,8 +12,10 @@ drawn, and of their pixels only the samples drawn: :mod:`simt.sampling`);
 a batch's complete warps
 are simulated at once and the lanes of an incomplete last warp wait for the
 next batch; the cache model keeps its unfinished warps for the next batch too
-(see :mod:`simt.cache`), so memory stays bounded by the batch and the
-resident warps, whatever the widths.  What does not depend on the caches
+(see :mod:`simt.cache`), so memory stays bounded by the batch, its steps at
+each width and the resident warps.  The widths replay on numba's threads
+together (:func:`_replay_widths`): a width's warps while the cache models of
+the widths before it run.  What does not depend on the caches
 (steps, lanes, weights, sectors, the ``warps`` dataset) is counted as the
 warps are replayed; the cache model returns only hits per warp, and holds
 only the sectors of the steps its resident warps have still to issue, unless
@@ -21,12 +23,12 @@ a per-step dataset (:attr:`simt.options.SimulationOptions.per_step`) needs
 each step's results.
 """
 
-import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import numba as nb
 import numpy as np
 import pyarrow as pa
 
@@ -186,8 +188,9 @@ def simulate_frame(src, structure, frame, options, out=None, tracer=None, device
 
 def _run_batches(run, progress):
     """Trace the frame's ranges batch by batch and advance every width's replay over each batch."""
-    # The widths' replays and cache models are independent, and their cores release the GIL.
-    workers = len(os.sched_getaffinity(0))
+    # The widths' replays and cache models are independent, and their cores release the GIL: numba's threads
+    # (NUMBA_NUM_THREADS, which a cluster's workers set to their share of the cores).
+    workers = nb.get_num_threads()
     pool = ThreadPoolExecutor(workers)
     try:
         _trace_and_replay(run, progress, lambda segments: _replay_widths(run, pool, workers, segments))
@@ -198,21 +201,18 @@ def _run_batches(run, progress):
 
 def _replay_widths(run, pool, workers, segments):
     """Replay every width's ``segments`` (a list per width of :class:`_Segment`) on ``pool``'s ``workers``
-    threads: the warps of all widths first, in runs of warps that balance the threads, then each width's
-    steps through its counts and cache model, in order, as soon as its warps are done."""
-    replays = []
+    threads: a width's warps in runs that share the threads out, then its steps through its counts and cache
+    model, while the next width's warps replay.  One width's step buffers are in flight at a time, beside the
+    finished steps of those whose cache models have not yet taken them."""
+    accounted = []
     for st, segs in zip(run.states, segments):
-        replays.append([])
+        steps = []
         for seg in segs:
             rep = None if run.options.repack or not len(seg.traces) else WarpReplay(
                 seg.traces, st.width, run.cfg, run.memory, warp0=seg.lane0 // st.width,
                 work_group=st.cache.group_items, chunks=workers)
-            replays[-1].append((rep, [pool.submit(rep.chunk, k) for k in range(rep.n_chunks)] if rep else []))
-    accounted = []
-    for st, segs, reps in zip(run.states, segments, replays):
-        steps = [rep.steps([f.result() for f in futures]) if rep else None for rep, futures in reps]
-        # The runs' step buffers (views of arrays with room to grow) go before the cache model runs.
-        reps.clear()
+            parts = [f.result() for f in [pool.submit(rep.chunk, k) for k in range(rep.n_chunks)]] if rep else []
+            steps.append(rep.steps(parts) if rep else None)
         accounted.append(pool.submit(_account, run, st, segs, steps))
     for done in accounted:
         done.result()
@@ -232,7 +232,7 @@ def _trace_and_replay(run, progress, replay):
     for r, (first, end, counted, samples) in enumerate(ranges):
         last_range = r == len(ranges) - 1
         while first < end:
-            count = min(batch, end - first)
+            count = wanted = min(batch, end - first)
             tb = time.perf_counter()
             # At most the budget's events in the pool: a batch whose traces are longer comes back shorter.
             traces = run.traced.run(first, count, max_chunks=EVENT_BUDGET // (CHUNK - 1) + count, samples=samples)
@@ -266,8 +266,10 @@ def _trace_and_replay(run, progress, replay):
             # Keep a batch's events near the budget: the pool holds a lane's events and a chunk's links.
             mean = traced_events / lanes_done
             # (and at most twice the last: the first lanes, the top of the image, may be sky).  Twice the last
-            # limit, not the last count: a sampled run's ranges are single units, and gathered batches grow.
-            batch = min(2 * batch, options.batch_items, int(EVENT_BUDGET / (mean * (1 + 1 / CHUNK) + CHUNK)))
+            # limit where the range's end cut the batch (a sampled run's ranges are single units, and gathered
+            # batches grow), else twice what came back (a batch the pool cut short is traced twice).
+            base = batch if count == wanted else count
+            batch = min(2 * base, options.batch_items, int(EVENT_BUDGET / (mean * (1 + 1 / CHUNK) + CHUNK)))
             batch = max(group, batch // group * group)
 
 

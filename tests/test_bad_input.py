@@ -99,6 +99,8 @@ MESHES = {
     # OBJ counts from 1: an index of 0 (of a vertex, or of its texture coordinate) is no vertex.
     "index-0": ("zero.obj", TETRA.replace("f 1 2 3", "f 0 2 3")),
     "texture-index-0": ("zero-vt.obj", "vt 0 0\n" + TETRA.replace("f 1 2 4", "f 1/1 2/0 4/1")),
+    "index-minus-0": ("minus-zero.obj", TETRA.replace("f 1 2 3", "f 1 -0 3")),
+    "index-0-continued": ("continued.obj", TETRA.replace("f 1 2 3", "f 1 2 \\\n0")),
 }
 
 
@@ -110,6 +112,13 @@ def test_bad_mesh(case, tmp_path, capsys):
     out = tmp_path / "out"
     cli(["voxelize", mesh, "--res", 8, "-o", out / "v.parquet"], capsys, message=str(mesh))
     assert not out.exists()
+
+
+def test_obj_zeros_outside_face_indices_are_no_error(tmp_path, capsys):
+    # A 0 in a comment, in a vertex, or as a digit of an index (10) is not an index of 0.
+    mesh = tmp_path / "fine.obj"
+    mesh.write_text("# f 0 0 0\n" + TETRA.replace("v 0 0 0", "v 0.0 0 0") + "v 0 0 2\n" * 6 + "f 10 2 3\n")
+    cli(["voxelize", mesh, "--res", 8, "-o", tmp_path / "v.parquet"], capsys, status=0)
 
 
 def test_obj_text_in_latin_1_is_read_and_bytes_no_encoding_explains_are_refused(tmp_path, capsys):
@@ -764,7 +773,7 @@ def test_no_command_writes_over_a_file_it_reads(link, voxel_file, tmp_path, caps
     for argv, target in cases:
         before = target.read_bytes()
         out = output(target)
-        cli(argv + [out], capsys, message="which the output would replace")
+        cli(argv + [out], capsys, message="(the same file); name another output file")
         assert target.read_bytes() == before
     # Another name is fine.
     cli(["build", voxels, "--structure", "bvh", "-o", tmp_path / "tree.parquet"], capsys, status=0)

@@ -15,7 +15,7 @@ def test_bench_simulate_prints_the_ao_replay_against_its_trace_with_a_verdict(ca
                  "--ao-spp", "2", "--repeats", "1"]) == 0
     out = capsys.readouterr().out
     ratio = float(re.search(r"^ratio ([0-9.]+) \(target <= ([0-9.]+)\)\s+(ok|MISSED)$", out, re.M).group(1))
-    assert re.search(rf"target <= {TARGET}\)\s+{'ok' if ratio <= TARGET else 'MISSED'}$", out, re.M)
+    assert re.search(rf"target <= {re.escape(str(TARGET))}\)\s+{'ok' if ratio <= TARGET else 'MISSED'}$", out, re.M)
     ao = re.search(r"AO frame 64 x 32 x 2 rays at W = 16, 32, 64: .*", out).group(0)
     trace, replay = _seconds(ao, "trace"), _seconds(ao, "replay and cache")
     line = re.search(r"^replay / trace ([0-9.]+) \(target <= ([0-9.]+)\)\s+(ok|MISSED)$", out, re.M)

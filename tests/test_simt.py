@@ -763,3 +763,21 @@ def test_a_summary_row_has_exactly_the_columns_simt_datasets_describes(room):
     assert list(plain) == list(SUMMARY_COLUMNS)
     repacked = simulate(room, "bvh", "primary", [32], image=(16, 8), repack=2)[0]
     assert set(repacked) == set(SUMMARY_COLUMNS) | set(REPACK_COLUMNS)
+
+
+@pytest.mark.parametrize("sample", [1.0, 0.4])
+def test_widths_replayed_together_give_each_width_alone_to_the_byte(room, tmp_path, sample):
+    # The widths share one thread pool (their warps, counts and cache models interleaved): each width's figures
+    # and datasets are those of a run of that width alone.
+    widths = [16, 32, 64]
+    kw = dict(spp=4, image=(64, 48), batch_items=640, sample=sample)
+    together = simulate(room, "kd", "ao", widths, out=tmp_path / "all", **kw)
+    for w, row in zip(widths, together):
+        (alone,) = simulate(room, "kd", "ao", [w], out=tmp_path / f"w{w}", **kw)
+        # (compared as text: the efficiency of a block never run is nan, which equals nothing)
+        assert repr(sorted((k, v) for k, v in row.items() if "seconds" not in k)) == \
+            repr(sorted((k, v) for k, v in alone.items() if "seconds" not in k))
+        for name in ("warps", "blocks", "units") if sample < 1 else ("warps", "blocks"):
+            mine = sorted((tmp_path / "all" / name).rglob(f"width={w}/*.parquet"))
+            theirs = sorted((tmp_path / f"w{w}" / name).rglob(f"width={w}/*.parquet"))
+            assert [p.read_bytes() for p in mine] == [p.read_bytes() for p in theirs] and mine

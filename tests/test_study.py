@@ -63,7 +63,7 @@ def test_sample_rays_samples_only_the_frames_of_those_ray_types(tmp_path):
         stride = 2 if job.rays == "ao" else 1
         assert timing["sample_stride"] == stride == row["spp"] // row["samples_traced"]
         assert timing["frame_seconds"] == pytest.approx(timing["median_seconds"] * stride)
-    assert "timed on the samples their sampled run traces, 1 in 2 of each pixel's" in report
+    assert "timed on as many samples as their sampled runs trace, 1 in 2 of each pixel's" in report
     # A study that samples every ray type keeps the key of studies from before sample_rays.
     every = load_study(str(write(tmp_path, TINY + 'sample = 0.5\nsample_rays = ["primary", "ao"]\n', "b.toml")))
     before = load_study(str(write(tmp_path, TINY + 'sample = 0.5\n', "c.toml")))
@@ -216,7 +216,8 @@ def test_run_writes_the_report_and_resumes(tmp_path, capsys):
         assert row.split("|")[column].strip() == \
             f"{trace:.1f} + {replay:.1f} + {sum(cell['timing']['seconds']):.1f}"
     commit = json.loads(cell_path(out, job, 64).read_text())["code"]["commit"]
-    assert commit is None or f"by commit {commit[:10]}" in report
+    sha, plus, rest = (commit or "").partition("+")
+    assert commit is None or f"by commit {sha[:10]}{plus}{rest}." in report
 
     # A killed run loses only the cell in progress: remove one cell, and only its job runs again.
     victim = next(iter(cells))

@@ -78,7 +78,8 @@ def test_a_plain_pass_over_a_subset_of_samples_traces_those_as_the_whole_frame_d
     # The picture is of the samples traced: the whole frame's where its pixels' drawn samples agree with the rest.
     free = (whole.voxel[:, 0] < 0).reshape(-1, 6)
     same = free[:, ::3].mean(axis=1) == free.mean(axis=1)
-    assert same.sum() > 100
+    # (pixels that see some sky and some wall among them: an average over all slots would darken them)
+    assert same.sum() > 100 and (same & (free.mean(axis=1) > 0) & (free.mean(axis=1) < 1)).sum() > 10
     np.testing.assert_array_equal(image(part).ravel()[same], image(whole).ravel()[same])
     with pytest.raises(ValueError, match="divides its 6"):
         tracer.trace(view, frame, samples=(0, 4))

@@ -195,7 +195,11 @@ OBJ_ENCODINGS = ("utf-8", "cp1252")
 """The text encodings an OBJ file is read in, in order: real exporters write Windows-1252 (Latin-1) comments and
 names."""
 
-_OBJ_INDEX_ZERO = re.compile(rb"^f[ \t](?:[^\n]*?[ \t/])?0(?=[/ \t\r\n]|$)", re.M)
+# A face line ('f', a line continued by a backslash included, a comment not) with an index of 0, -0 or 00: a field
+# after a blank, a slash or a continuation.
+_OBJ_SEP = rb"(?:[ \t/]|\\\r?\n)"
+_OBJ_INDEX_ZERO = re.compile(rb"^f" + _OBJ_SEP + rb"(?:(?:\\\r?\n|[^\n#])*?" + _OBJ_SEP + rb")?[-+]?0+"
+                             rb"(?=[/ \t\r\n#]|\\\r?\n|$)", re.M)
 
 
 def _obj_text(path: Path, data: bytes) -> str | None:

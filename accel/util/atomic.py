@@ -27,6 +27,7 @@ import errno
 import os
 import shutil
 import tempfile
+import threading
 from pathlib import Path
 
 from accel.util.errors import InputError
@@ -99,8 +100,8 @@ def check_output_file(path, reads=()):
         raise InputError(f"{display(path)}: is a folder; name the output file")
     for source in reads:
         if _same_file(path, source):
-            raise InputError(f"{display(path)}: is the input {display(source)}, which the output would replace; "
-                             "name another output file")
+            raise InputError(f"{display(path)}: is the input {display(source)} (the same file); name another "
+                             "output file")
     if path.exists() and not os.access(path.parent, os.W_OK | os.X_OK):
         raise InputError(f"{display(path)}: folder {display(path.parent)} is not writable")
     _writable_ancestor(path)
@@ -136,9 +137,22 @@ def check_output_dir(path, owned=None):
     _writable_ancestor(path)
 
 
+_UMASK_LOCK = threading.Lock()
+
+
 def _umask():
-    umask = os.umask(0)
-    os.umask(umask)
+    # os.umask can only be read by setting it, and a thread that creates a file meanwhile gets the 0 set for the
+    # read: Linux says it in /proc; elsewhere the reads at least do not interleave (and restore a 0).
+    try:
+        with open("/proc/self/status") as status:
+            for line in status:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    with _UMASK_LOCK:
+        umask = os.umask(0)
+        os.umask(umask)
     return umask
 
 
