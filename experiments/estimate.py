@@ -5,7 +5,7 @@ A done job's cost is what its cells recorded: the plain kernel's timed runs
 (``seconds`` of each summary row).  A job still to run is estimated from
 the done jobs most like it, in this order: same structure, ray type and
 loop variant, same structure and ray type, same structure, any; their cost per sample (pixels x samples per pixel) is
-averaged, scaled by the job's samples and by ``log2`` of the resolution
+averaged, scaled by the job's samples (the fraction a sampled frame traces) and by ``log2`` of the resolution
 over theirs, since a ray visits about one more tree level per doubling of
 the resolution.  That is a rough model: the cost of a frame also follows
 how much of it the scene covers.  Voxelising and building are not counted
@@ -38,7 +38,9 @@ class Planned:
 
 
 def _samples(study, rays):
-    return study.image[0] * study.image[1] * samples_for(rays, study.samples)
+    # The rays a job traces: a sampled frame's fraction of them (a sampled AO frame costs about what a whole
+    # primary frame of as many rays does, not 36 of them).
+    return study.image[0] * study.image[1] * samples_for(rays, study.samples) * study.sampling(rays).fraction
 
 
 def _cost(cell):

@@ -366,6 +366,12 @@ def test_estimates_scale_by_samples_and_resolution_from_the_most_alike_jobs():
     assert estimate(study, Job("builtin:room", 128, "bvh", "ao"), done) == pytest.approx(6.0 * 4 * 7 / 6)
     assert estimate(study, Job("builtin:room", 64, "octree", "primary"), done) == pytest.approx((6.0 + 25.0) / 2)
     assert estimate(study, Job("builtin:room", 64, "octree", "primary"), []) is None
+    # A sampled frame traces its fraction of the rays: half of the AO rays here, primary frames whole.
+    from dataclasses import replace
+
+    half = replace(study, sample=0.5, sample_rays=("ao",))
+    assert estimate(half, Job("builtin:room", 128, "bvh", "ao"), done) == pytest.approx(6.0 * 4 * 0.5 * 7 / 6)
+    assert estimate(half, Job("builtin:room", 64, "bvh", "primary"), done) == pytest.approx(6.0)
 
 
 def test_dry_run_lists_the_jobs_to_run_and_writes_nothing(tmp_path, capsys):
