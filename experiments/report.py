@@ -131,8 +131,8 @@ def _sampling(study, cells):
                   "consecutive units) and, in frames of several samples per pixel, every m-th sample from a random "
                   "start per run (a two-stage design)")
     whole = [r for r in study.rays if r not in study.sample_rays]
-    which = "each frame" if not whole else (f"each frame of {', '.join(r for r in study.rays if r not in whole)} "
-                                            f"rays ({', '.join(whole)}: whole frames)")
+    sampled = [r for r in study.rays if r in study.sample_rays]
+    which = "each frame" if not whole else f"each frame of {', '.join(sampled)} rays ({', '.join(whole)}: whole frames)"
     return [f"Sampled: {which} asked for a fraction {study.sample:g} of its rays, drawn as {design}: {counts}; "
             f"{rays:.1%} of the rays traced in all. Every ratio is given as the estimate ± the half-width of its "
             "95 % interval over units (bootstrap-t; sampling error only, see `simt/sampling.py`). Step and request "
