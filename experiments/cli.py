@@ -7,7 +7,9 @@ keeps its traceback.
 """
 
 import argparse
+import contextlib
 import json
+import os
 import signal
 import sys
 import time
@@ -727,5 +729,27 @@ def main(argv=None):
     return 0
 
 
+def entry():
+    """The ``voxtrace`` console script: :func:`main`, then the process ends with its exit status at once.
+
+    Native libraries keep threads of their own (PoCL's device and compiler,
+    Arrow's thread pool, the OpenMP runtime numba's parallel loops run on),
+    and a C++ thread that a static destructor meets still running at
+    interpreter exit aborts the process ("terminate called without an active
+    exception", status 134) after the command is done: a refused ``build``
+    exited 2 or 134 by luck (which library did it was not reproduced here).
+    When :func:`main` returns, every output is whole and closed, so the exit
+    skips the interpreter's teardown and those destructors with it.
+    """
+    import logging
+
+    status = main()
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(OSError, ValueError):
+            stream.flush()
+    os._exit(status)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

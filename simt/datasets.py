@@ -77,14 +77,12 @@ path only.
 
 import contextlib
 import json
-import shutil
-import tempfile
 from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from accel.util.atomic import atomic_path, replace_partitions, shown_as, user_path
+from accel.util.atomic import atomic_path, replace_partitions, scratch_dir, shown_as
 
 from .sampling import RATIOS
 
@@ -164,15 +162,10 @@ def run_scratch(root, scene, resolution, structure, rays, lane_map=None, loop=No
     removed and ``root`` is as it was.
     """
     root = Path(root)
-    with user_path(root):
-        root.mkdir(parents=True, exist_ok=True)
-        scratch = Path(tempfile.mkdtemp(prefix=".run.", suffix=".tmp", dir=root))
-    try:
+    with scratch_dir(root, ".run.", ".tmp") as scratch:
         with shown_as(scratch, root):
             yield scratch
         replace_partitions(scratch, root, run_partition(scene, resolution, structure, rays, lane_map, loop))
-    finally:
-        shutil.rmtree(scratch, ignore_errors=True)
 
 
 class DatasetWriter:

@@ -802,3 +802,13 @@ def test_a_name_at_the_file_systems_limit_is_written_whole(voxel_file, tmp_path,
             shutil.rmtree(out)
         else:
             out.unlink()
+
+
+def test_a_refusal_exits_2_in_every_one_of_20_fresh_processes(voxel_file):
+    # The campaign's refused build exited 2 134 134 2 2: "terminate called without an active exception" after
+    # its error line, a native thread torn down at interpreter exit (experiments.cli.entry ends the process first).
+    runs = [subprocess.run([sys.executable, "-m", "experiments.cli", "build", str(voxel_file), "--structure", "bvh",
+                            "-o", str(voxel_file)], capture_output=True, text=True) for _ in range(20)]
+    assert [r.returncode for r in runs] == [2] * 20, [r.stderr for r in runs if r.returncode != 2][:1]
+    assert all(r.stderr.splitlines() == [runs[0].stderr.splitlines()[0]] for r in runs)
+    assert "the same file" in runs[0].stderr

@@ -4,44 +4,21 @@ import json
 import os
 import socket
 
-import pyarrow.parquet as pq
 import pytest
 
+from accel.util.faults import FAULT_VARIABLE, ONCE_VARIABLE
 from experiments.cells import cell_path, study_jobs
 from experiments.cli import main
 from experiments.cluster import (check_workers, close_cluster, local_cores, open_cluster, parse_cluster,
                                  thread_share)
 from experiments.study import load_study
+from outputs import outputs
 from test_study import TINY, write
-
-TIMING = {"seconds", "trace_seconds", "simulate_seconds", "median_seconds", "timing", "build_seconds", "data"}
-"""What a run's timing decides: the fields of a cell, and the columns of a dataset, left out of the comparison
-(``data``, the digests of a job's files, covers the summary's timing columns; the tables are compared instead)."""
-
-
-def _untimed(value):
-    """``value`` without the fields named in :data:`TIMING`, NaN as a string (so that it equals itself)."""
-    if isinstance(value, dict):
-        return {k: _untimed(v) for k, v in value.items() if k not in TIMING}
-    if isinstance(value, list):
-        return [_untimed(v) for v in value]
-    if isinstance(value, float) and value != value:
-        return "NaN"
-    return value
 
 
 def _outputs(out):
-    """Every cell (without timing), dataset table (without timing columns) and render of a study folder."""
-    found = {}
-    for path in sorted(p for p in out.rglob("*") if p.is_file()):
-        rel = path.relative_to(out).as_posix()
-        if rel.startswith("cells/"):
-            found[rel] = _untimed(json.loads(path.read_text()))
-        elif rel.startswith("data/") and path.suffix == ".parquet":
-            found[rel] = _untimed(pq.read_table(path).to_pydict())
-        elif rel.startswith("renders/"):
-            found[rel] = path.read_bytes()
-    return found
+    """Every cell and dataset table (without timing) and render of a study folder."""
+    return outputs(out, only=("cells/", "data/", "renders/"))
 
 
 def test_a_local_cluster_gives_the_cells_and_datasets_of_a_serial_run(tmp_path, monkeypatch):
@@ -57,7 +34,14 @@ def test_a_local_cluster_gives_the_cells_and_datasets_of_a_serial_run(tmp_path, 
 
     # Workers are processes of their own (spawned), so this reaches the client only.
     monkeypatch.setattr(study_runner, "run_job", refuse)
+    # A worker is killed in its first job (at its second traced frame or batch), once: the scheduler gives the
+    # job to the other worker or to the one that replaces it, and the study ends with the serial run's cells.
+    killed = tmp_path / "killed"
+    monkeypatch.setenv(FAULT_VARIABLE, "traced:2:KILL")
+    monkeypatch.setenv(ONCE_VARIABLE, str(killed))
     assert study_runner.run_study(study, spread, quiet=True, cluster="local:2") == (jobs, 0)
+    assert killed.exists(), "a worker was killed"
+    monkeypatch.delenv(FAULT_VARIABLE)
     expected = _outputs(serial)
     assert sum(k.startswith("cells/") for k in expected) == jobs * len(study.simd)
     assert {k.split("/")[1] for k in expected if k.startswith("data/")} >= {"summary", "warps", "lanes", "blocks"}

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from accel.util.errors import OptionError
+from accel.util.faults import fault_point, signals_held
 from accel.builders.layouts import opencl_header
 from accel.builders.trees import check_structure
 
@@ -217,7 +218,11 @@ def build_program(context, options):
     key = (context.int_ptr, hashlib.sha256(source.encode()).hexdigest(), tuple(flags))
     if key not in _BUILT:
         try:
-            _BUILT[key] = cl.Program(context, source).build(options=flags)
+            # A Ctrl-C during the native build would fail it with an OpenCL error and a traceback: held until
+            # the build is done, it ends the run as interrupted.
+            with signals_held():
+                fault_point("compile")
+                _BUILT[key] = cl.Program(context, source).build(options=flags)
         except cl.RuntimeError as err:
             raise RuntimeError(f"OpenCL build failed for {options}:\n{err}") from None
     return _BUILT[key]

@@ -10,6 +10,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from accel.util.faults import fault_point
+
 from .cfg import DEFAULT_LOOP
 from .devices import choose_device
 from .lane_maps import DEFAULT_LANE_MAP, get_lane_map
@@ -311,6 +313,7 @@ class Tracer:
             result.ray_origin, result.ray_direction = hosts[0][0], hosts[1][0]
         if counters:
             result.counters = hosts[-1][0]
+        fault_point("traced")
         return result
 
 
@@ -402,6 +405,7 @@ class TracedPass:
                 need = chunks_needed(lengths[:count])
             want = need
         self._chunks_per_lane = max(need / count - 1.0, 0.0)
+        fault_point("traced")
         return LaneTraces(pool.map(need), np.arange(count, dtype=np.int64) * CHUNK, lengths, CHUNK)
 
 

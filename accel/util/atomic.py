@@ -31,6 +31,7 @@ import threading
 from pathlib import Path
 
 from accel.util.errors import InputError
+from accel.util.faults import fault_point
 
 
 def display(path):
@@ -180,22 +181,26 @@ def atomic_path(path):
     path = Path(path)
     if path.is_dir():
         raise InputError(f"{display(path)}: is a folder; name the output file")
+    # The real suffix last, for writers that pick the format from the name.
+    prefix, suffix = _sibling_prefix(path, f".tmp{path.suffix}"), f".tmp{path.suffix}"
     with user_path(path):
         path.parent.mkdir(parents=True, exist_ok=True)
-        # The real suffix last, for writers that pick the format from the name.
-        fd, tmp = tempfile.mkstemp(prefix=_sibling_prefix(path, f".tmp{path.suffix}"), suffix=f".tmp{path.suffix}",
-                                   dir=path.parent)
-        os.close(fd)
+        _sweep(path.parent, prefix, suffix)
+        fd, tmp = tempfile.mkstemp(prefix=prefix, suffix=suffix, dir=path.parent)
         # mkstemp makes the file private; give the result the permissions a plain open() would.
         os.chmod(tmp, 0o666 & ~_umask())
     try:
+        _claim(fd)
         with user_path(path):
             yield Path(tmp)
+            fault_point("write")
             os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+    finally:
+        os.close(fd)
 
 
 @contextlib.contextmanager
@@ -209,24 +214,81 @@ def atomic_dir(path):
     path = Path(path)
     with user_path(path):
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=_sibling_prefix(path, ".tmp"), suffix=".tmp", dir=path.parent))
+        _sweep(path.parent, _sibling_prefix(path, ".old"), ".old")
+    with scratch_dir(path.parent, _sibling_prefix(path, ".tmp"), ".tmp", shown=path) as tmp:
         os.chmod(tmp, 0o777 & ~_umask())
-    old = None
-    try:
         with shown_as(tmp, path):
             yield tmp
-            if path.exists():
-                old = Path(tempfile.mkdtemp(prefix=_sibling_prefix(path, ".old"), suffix=".old", dir=path.parent))
-                os.replace(path, old / "x")
-            os.replace(tmp, path)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        if old is not None and (old / "x").exists() and not path.exists():
-            os.replace(old / "x", path)
-        raise
+            fault_point("write")
+            if not path.exists():
+                os.replace(tmp, path)
+                return
+            # The earlier output goes aside (and is put back on an error) until the new one is in place.
+            with scratch_dir(path.parent, _sibling_prefix(path, ".old"), ".old", shown=path) as old:
+                try:
+                    os.replace(path, old / "x")
+                    os.replace(tmp, path)
+                except BaseException:
+                    if not path.exists() and (old / "x").exists():
+                        os.replace(old / "x", path)
+                    raise
+
+
+def _claim(fd):
+    """Mark the temporary open as ``fd`` as this process's, in use until ``fd`` is closed (or the process dies)."""
+    import fcntl
+
+    fcntl.flock(fd, fcntl.LOCK_EX)
+
+
+def _sweep(folder, prefix, suffix):
+    """Remove the temporaries ``PREFIX????????SUFFIX`` (tempfile's names) in ``folder`` that no live process
+    holds (:func:`_claim`): the leftovers of a killed run, removed by the next write of the same output."""
+    import fcntl
+
+    size = len(prefix) + 8 + len(suffix)
+    with contextlib.suppress(OSError), os.scandir(folder) as entries:
+        found = [e.path for e in entries if len(e.name) == size and e.name.startswith(prefix)
+                 and e.name.endswith(suffix)]
+    for name in found:
+        try:
+            fd = os.open(name, os.O_RDONLY)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            continue
+        try:
+            if os.path.isdir(name):
+                shutil.rmtree(name, ignore_errors=True)
+            else:
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(name)
+        finally:
+            os.close(fd)
+
+
+@contextlib.contextmanager
+def scratch_dir(folder, prefix, suffix=".tmp", shown=None):
+    """A new temporary folder ``PREFIX????????SUFFIX`` in ``folder``, removed at the end whatever happens.
+
+    One that a killed run left under the same pattern is removed first (it is
+    held, :func:`_claim`, while in use).  Errors name ``shown`` (default:
+    ``folder``).
+    """
+    with user_path(shown or folder):
+        Path(folder).mkdir(parents=True, exist_ok=True)
+        _sweep(folder, prefix, suffix)
+        tmp = Path(tempfile.mkdtemp(prefix=prefix, suffix=suffix, dir=folder))
+    fd = os.open(tmp, os.O_RDONLY)
+    try:
+        _claim(fd)
+        yield tmp
     finally:
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+        shutil.rmtree(tmp, ignore_errors=True)
+        os.close(fd)
 
 
 def replace_partitions(scratch, out, partition):
@@ -242,8 +304,7 @@ def replace_partitions(scratch, out, partition):
     scratch, out = Path(scratch), Path(out)
     names = sorted({p.name for root in (scratch, out) if root.is_dir() for p in root.iterdir()
                     if p.is_dir() and not p.name.startswith(".")})
-    with user_path(out):
-        trash = Path(tempfile.mkdtemp(prefix=".replaced.", dir=out))
+    with scratch_dir(out, ".replaced.", "") as trash, user_path(out):
         moved, placed = [], []
         try:
             for i, name in enumerate(names):
@@ -251,6 +312,7 @@ def replace_partitions(scratch, out, partition):
                 if target.exists():
                     os.replace(target, trash / str(i))
                     moved.append((trash / str(i), target))
+            fault_point("write")
             for name in names:
                 source = scratch / name / partition
                 if source.exists():
@@ -266,8 +328,6 @@ def replace_partitions(scratch, out, partition):
                 with contextlib.suppress(OSError):
                     os.replace(aside, target)
             raise
-        finally:
-            shutil.rmtree(trash, ignore_errors=True)
 
 
 @contextlib.contextmanager
