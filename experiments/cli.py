@@ -19,6 +19,7 @@ from pathlib import Path
 
 from accel.util.atomic import check_output_dir, check_output_file, display
 from accel.util.errors import InputError, OptionError
+from accel.util.limits import NO_LIMITS_FLAG
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
@@ -94,14 +95,32 @@ def _frame(args):
     """The :class:`traversal.frame.FrameOptions` of a frame command's options."""
     from traversal.frame import FrameOptions
 
-    from traversal.frame import check_frame_memory
-
     frame = FrameOptions(args.rays, args.spp, args.stack, args.loop, args.lane_map, args.seed, _image(args),
                          args.light, args.soft_light)
     if frame.image is not None and None not in frame.image:
-        # Before the scene is voxelised (the tracer checks a camera's own size when it knows it).
-        check_frame_memory(*frame.image, frame.spp, frame.rays)
+        # Before the scene is voxelised; an image of the scene camera's size is checked when the scene is read.
+        _check_work(args, frame, frame.image)
     return frame
+
+
+def _check_work(args, frame, image, ray_file=False):
+    """Refuse a frame of ``image`` (width, height) past this machine's memory or, with ``ray_file``, the free disk
+    of --output for the rays ``render`` writes (:mod:`accel.util.limits`); --no-limits skips it."""
+    from accel.util.limits import check_work
+    from traversal.frame import frame_label, frame_work
+    from traversal.outputs import RAY_ROW_BYTES
+
+    if args.no_limits:
+        return
+    work = frame_work(*image, frame.spp, frame.rays)
+    check_work(frame_label(*image, frame.spp), memory=work.memory,
+               disk=work.measured_rays * RAY_ROW_BYTES if ray_file else 0, output=args.output)
+
+
+def _camera_image(frame, src):
+    """The image of ``frame``: its own size, or the scene camera's."""
+    camera = src.scene.camera
+    return frame.image if frame.image is not None and None not in frame.image else (camera.width, camera.height)
 
 
 def _build(args):
@@ -200,6 +219,7 @@ def cmd_render(args):
     check_output_dir(args.output, owned=RENDER_FILES)
     src = resolve_scene(args.scene, args.res, args.scenes, args.seed, args.tree_scene, _build(args))
     structure = _structure(args, src)
+    _check_work(args, frame, _camera_image(frame, src), ray_file=True)
     out = Path(args.output)
     report = render_frame(src, structure, frame, out, args.repeats, args.device)
     seconds = report["median_seconds"]
@@ -232,6 +252,7 @@ def cmd_simulate(args):
     check_output_dir(args.output)
     src = resolve_scene(args.scene, args.res, args.scenes, args.seed, args.tree_scene, _build(args))
     structure = _structure(args, src)
+    _check_work(args, frame, _camera_image(frame, src))
     bars = []
 
     def progress(done, total):
@@ -275,6 +296,15 @@ def cmd_run(args):
         return
     if args.calibrate:
         raise InputError("--calibrate goes with --dry-run")
+    if not args.no_limits:
+        from accel.util.limits import check_work
+        from traversal.frame import frame_label, frame_work
+        from traversal.ray_types import samples_for
+
+        for rays in study.rays:
+            spp = samples_for(rays, study.samples)
+            check_work(f"{display(args.study)}: {rays} frames of {frame_label(*study.image, spp)}",
+                       memory=frame_work(*study.image, spp, rays).memory, smaller="give a smaller image or fewer samples")
     check_output_dir(out)
     run_study(study, out, scenes=args.scenes, quiet=args.quiet, cluster=cluster)
 
@@ -424,6 +454,9 @@ def _frame_options(p):
     p.add_argument("--scene", dest="tree_scene", metavar="SCENE",
                    help="with a tree file as SCENE: the scene it was built from, for its camera, lights and name "
                         "(default: the default camera of the tree's grid box)")
+    p.add_argument(NO_LIMITS_FLAG, action="store_true",
+                   help="start a frame whose estimate passes this machine's memory or the output's free disk "
+                        "(default: refused before anything runs, naming what it would need)")
 
 
 def _add_voxelize(sub):
@@ -596,6 +629,8 @@ def _add_run(sub):
     run.add_argument("-o", "--output", help="output folder (default: reports/NAME)")
     run.add_argument("--scenes", help=SCENES_HELP)
     run.add_argument("--quiet", action="store_true", help="no progress bars or summary line")
+    run.add_argument(NO_LIMITS_FLAG, action="store_true",
+                     help="start a study whose frames' estimate passes this machine's memory (default: refused)")
     run.add_argument("--dry-run", action="store_true",
                      help="list the jobs still to run with their time estimated from the jobs done; write nothing")
     run.add_argument("--calibrate", action="store_true",

@@ -553,9 +553,48 @@ def test_full_disk_voxelize_names_the_path(small_mount, capsys):
 def test_full_disk_render_leaves_no_partial_folder(voxel_file, small_mount, capsys):
     fill(small_mount)
     out = small_mount / "r"
-    cli(["render", voxel_file, "--structure", "bvh", "--rays", "ao", "--spp", 8, *FRAME, "-o", out], capsys,
-        message=str(out))
+    # Past the estimate's refusal, so that the disk fills while the folder is written.
+    cli(["render", voxel_file, "--structure", "bvh", "--rays", "ao", "--spp", 8, *FRAME, "-o", out, "--no-limits"],
+        capsys, message=str(out))
     assert leftovers(small_mount) == ["ballast"]
+
+
+def test_a_render_past_the_free_disk_is_refused_before_tracing_with_what_it_needs(voxel_file, small_mount, capsys,
+                                                                                   monkeypatch):
+    from traversal.tracer import Tracer
+
+    fill(small_mount)
+    monkeypatch.setattr(Tracer, "trace", lambda *a, **k: pytest.fail("traced"))
+    out = small_mount / "r"
+    # 16 x 12 x 8 AO rays, 50 bytes each in rays.parquet before compression: 75 KiB, against 16 KiB free.
+    err = cli(["render", voxel_file, "--structure", "bvh", "--rays", "ao", "--spp", 8, *FRAME, "-o", out], capsys,
+              message=f"{out}: the frame's outputs take about 0.0 GiB, more than the 0.0 GiB free there")
+    assert "--no-limits" in err
+    assert leftovers(small_mount) == ["ballast"]
+
+
+@pytest.mark.parametrize("command", ["render", "simulate"])
+def test_a_scene_cameras_frame_past_the_machines_memory_is_refused_once_the_scene_is_read(command, tmp_path, capsys,
+                                                                                          monkeypatch):
+    from traversal.tracer import Tracer
+
+    monkeypatch.setattr(Tracer, "trace", lambda *a, **k: pytest.fail("traced"))
+    monkeypatch.setattr(Tracer, "traced_pass", lambda *a, **k: pytest.fail("traced"))
+    camera = GOOD_CAMERA.replace("width = 16", "width = 16384").replace("height = 12", "height = 16384")
+    path = scene_toml(tmp_path, 'mesh = "tetra.obj"\n' + camera)
+    cli([command, path, "--res", 8, "--structure", "bvh", "--rays", "ao", "--spp", 1024, "-o", tmp_path / "o"],
+        capsys, message="16384 x 16384 at 1024 samples a pixel: the frame's results take 10250.0 GiB")
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_study_of_frames_past_the_machines_memory_is_refused_before_anything_runs(tmp_path, capsys):
+    study = tmp_path / "big.toml"
+    study.write_text(STUDY.replace("image = [16, 12]", "image = [16384, 16384]").replace('["primary"]', '["ao"]')
+                     .replace("samples = 2", "samples = 1024"))
+    out = tmp_path / "out"
+    cli(["run", study, "-o", out], capsys, message="big.toml: ao frames of 16384 x 16384 at 1024 samples a pixel: "
+        "the frame's results take 10250.0 GiB")
+    assert not out.exists()
 
 
 def test_full_disk_simulate_leaves_no_partial_dataset(voxel_file, small_mount, capsys):

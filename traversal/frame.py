@@ -25,24 +25,37 @@ RESULT_BYTES = 20
 (``int4``) and distance (``float``)."""
 
 
-def check_frame_memory(width, height, spp, rays):
-    """Refuse a frame whose result buffers can not fit this machine's memory, naming their size.
+@dataclass(frozen=True)
+class FrameWork:
+    """What a frame costs before it is traced (:func:`frame_work`).
 
-    Pass 1 holds a slot per pixel and, for secondary rays, pass 2 one per pixel and sample, each on the host
-    and on the device (:data:`RESULT_BYTES`; the optional ray, counter and trace buffers come on top).  Where
-    the system does not say its memory (no ``sysconf``), nothing is refused.
+    Attributes
+    ----------
+    rays : int
+        Rays traced: a ray a pixel in pass 1 and, for secondary rays, a ray a pixel and sample in pass 2.
+    measured_rays : int
+        Rays of the measured pass (pass 2 of secondary rays): those ``render`` writes.
+    memory : int
+        Bytes of the result buffers on the host and the device (:data:`RESULT_BYTES` a slot).  A floor: the
+        optional ray, counter and trace buffers come on top.
     """
-    import os
 
-    try:
-        have = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (AttributeError, ValueError, OSError):
-        return
-    need = 2 * RESULT_BYTES * width * height * (1 + (spp if rays != "primary" else 0))
-    if need > have:
-        raise OptionError("{image} " + f"{width} x {height}" + (f" at {spp} samples a pixel" if spp > 1 else "")
-                          + ": the frame's results take {need:.1f} GiB, more than this machine's {have:.1f} GiB of "
-                          "memory; trace a smaller image or fewer samples", need=need / 2**30, have=have / 2**30)
+    rays: int
+    measured_rays: int
+    memory: int
+
+
+def frame_work(width, height, spp, rays):
+    """The :class:`FrameWork` of a ``width`` x ``height`` frame of ``rays`` at ``spp`` samples a pixel."""
+    pixels = width * height
+    measured = pixels * (spp if rays != "primary" else 1)
+    slots = pixels + (measured if rays != "primary" else 0)
+    return FrameWork(rays=slots, measured_rays=measured, memory=2 * RESULT_BYTES * slots)
+
+
+def frame_label(width, height, spp):
+    """A frame's size as the user named it: ``16384 x 16384 at 1024 samples a pixel``."""
+    return f"{width} x {height}" + (f" at {spp} samples a pixel" if spp > 1 else "")
 
 
 def traces_to_point_light(rays, soft_light):

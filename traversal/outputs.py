@@ -63,13 +63,20 @@ def save_image(result, path):
         imsave(tmp, image(result), check_contrast=False)
 
 
+RAY_SCHEMA = pa.schema([("pixel", pa.uint32()), ("sample", pa.uint16())]
+                       + [(f"{v}_{a}", pa.float32()) for v in ("origin", "direction") for a in "xyz"]
+                       + [("t_max", pa.float32())] + [(f"hit_{a}", pa.int32()) for a in "xyz"]
+                       + [("t", pa.float32())])
+"""The columns of ``rays.parquet`` (:func:`save_rays`)."""
+
+RAY_ROW_BYTES = sum(f.type.bit_width // 8 for f in RAY_SCHEMA)
+"""Bytes of a row of :data:`RAY_SCHEMA` before compression: a ceiling of what a ray costs on disk."""
+
+
 def _ray_table(pixel, sample, origins, dirs, tmax, voxel, t):
-    return pa.table({
-        "pixel": pa.array(pixel, pa.uint32()), "sample": pa.array(sample, pa.uint16()),
-        "origin_x": origins[:, 0], "origin_y": origins[:, 1], "origin_z": origins[:, 2],
-        "direction_x": dirs[:, 0], "direction_y": dirs[:, 1], "direction_z": dirs[:, 2],
-        "t_max": tmax, "hit_x": voxel[:, 0], "hit_y": voxel[:, 1], "hit_z": voxel[:, 2], "t": t,
-    })
+    columns = [pixel, sample, origins[:, 0], origins[:, 1], origins[:, 2], dirs[:, 0], dirs[:, 1], dirs[:, 2], tmax,
+               voxel[:, 0], voxel[:, 1], voxel[:, 2], t]
+    return pa.Table.from_arrays([pa.array(c, f.type) for c, f in zip(columns, RAY_SCHEMA)], schema=RAY_SCHEMA)
 
 
 def save_rays(result, view, path, seed=0):

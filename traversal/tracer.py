@@ -15,7 +15,6 @@ from accel.util.faults import fault_point
 from .cfg import DEFAULT_LOOP
 from .devices import choose_device
 from .lane_maps import DEFAULT_LANE_MAP, get_lane_map
-from .frame import check_frame_memory
 from .program import KernelOptions, build_program
 from .traces import CHUNK, LaneTraces, chunks_needed
 
@@ -457,8 +456,6 @@ class _Frame:
 
     def __init__(self, tracer, view, frame, whole_first_pass=True, **build):
         w, h = view.width, view.height
-        # An image of the scene camera's size is known here first.
-        check_frame_memory(w, h, frame.spp, frame.rays)
         self.tracer = tracer
         self.options = options = frame.kernel(tracer.tree.structure, **build)
         self.group = options.lanes.group_items
