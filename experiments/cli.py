@@ -281,7 +281,7 @@ def cmd_run(args):
     # Checked also with --dry-run, which does not use it: a mistyped value is told before a long run is planned.
     cluster = parse_cluster(args.cluster) if args.cluster is not None else None
     study = load_study(args.study, scenes=args.scenes)
-    out = args.output or Path("reports") / study.name
+    out = Path("reports") / study.name if args.output is None else args.output
     if args.dry_run:
         from experiments.estimate import format_plan, plan
 

@@ -513,6 +513,21 @@ def test_output_name_not_utf8(voxel_file, tmp_path, capsys):
     assert leftovers(tmp_path) == []
 
 
+@pytest.mark.parametrize("command", ["voxelize", "build", "render", "simulate", "run"])
+def test_an_empty_output_name_is_refused_not_taken_for_the_current_folder(command, voxel_file, tmp_path, capsys,
+                                                                          monkeypatch):
+    # "" had named the current folder (render: "the folder holds other files"), and run's default folder.
+    monkeypatch.chdir(tmp_path)
+    study = tmp_path / "study.toml"
+    study.write_text(STUDY)
+    argv = {"voxelize": ["voxelize", "builtin:blob", "--res", 8], "build": ["build", voxel_file, "--structure", "bvh"],
+            "render": ["render", voxel_file, "--structure", "bvh", "--rays", "primary", *FRAME],
+            "simulate": ["simulate", voxel_file, "--structure", "bvh", "--rays", "primary", *FRAME[:4]],
+            "run": ["run", study]}[command]
+    cli([*argv, "-o", ""], capsys, message="the output name is empty")
+    assert leftovers(tmp_path) == ["study.toml"]
+
+
 @pytest.fixture
 def small_mount(tmp_path):
     """A 1 MiB tmpfs (the full disk); read-only with ``remount``; skipped where it can not be mounted."""
@@ -524,7 +539,8 @@ def small_mount(tmp_path):
                       capture_output=True).returncode:
         pytest.skip("mount -t tmpfs failed here")
     yield folder
-    subprocess.run(["umount", str(folder)], check=False)
+    # Lazily: a file the failed write left open (until the garbage collector closes it) keeps the mount busy.
+    subprocess.run(["umount", "-l", str(folder)], check=False)
 
 
 def test_read_only_folder(voxel_file, small_mount, capsys):

@@ -493,7 +493,15 @@ def test_an_override_file_may_weigh_one_ray_type(room, tmp_path):
     ("[weights.kd]\nentry = 1\n[weights.kd.ao]\n" + _blocks(),
      "weights.kd.entry: a block weight beside per-ray-type tables (ao); give one or the other"),
     ("[weights.kd.soft]\nentry = 1\n", "weights.kd.soft: missing blocks ["),
-    ("[weights.kd.soft]\n" + _blocks(-1), "weights.kd.soft.entry: expected a number >= 0"),
+    ("[weights.kd.soft]\n" + _blocks(-1), "weights.kd.soft.entry: expected a finite number >= 0, got -1"),
+    # TOML has nan and inf: a NaN compares false with 0 and had passed, making every figure NaN.
+    ("[weights.kd.soft]\n" + _blocks("nan"), "weights.kd.soft.entry: expected a finite number >= 0, got nan"),
+    ("[weights.kd.soft]\n" + _blocks("inf"), "weights.kd.soft.entry: expected a finite number >= 0, got inf"),
+    # A table the file format does not have (a typo, another tool's file) had been ignored: no weight replaced.
+    ("[blocks]\nloop = 1\n", "blocks: not a table of a weights file"),
+    ("[weight.kd.ao]\n" + _blocks(), "weight: not a table of a weights file"),
+    ("weights = 3\n", "no [weights.STRUCTURE] or [weights.STRUCTURE.RAYS] table"),
+    ("# nothing\n", "no [weights.STRUCTURE] or [weights.STRUCTURE.RAYS] table"),
     ("[weights.tree.ao]\n" + _blocks(), "weights.tree: unknown structure; use bvh, kd, octree"),
     ("[weights.bvh]\n" + _blocks() + "[weights.kd.ao]\n" + _blocks(),
      "[weights.STRUCTURE.RAYS] tables needed for every structure and ray type; missing weights.kd.primary, "),

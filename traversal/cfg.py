@@ -24,6 +24,7 @@ ray type runs its own build of the kernels.  Any TOML of that shape, or with
 alike, can override them (:meth:`ControlFlowGraph.with_weights`).
 """
 
+import math
 import tomllib
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
@@ -366,8 +367,15 @@ def _weights(data, names, edges, path, required=True):
     dict of (str, str) to ((B,) float64, dict of (int, int) to float)
         Block weights and edge weights.
     """
+    unknown = sorted(set(data) - {"weights", "counts"})
+    if unknown:
+        raise InputError(f"{path}: {unknown[0]}: not a table of a weights file; it has [weights.STRUCTURE] or "
+                         "[weights.STRUCTURE.RAYS] tables")
+    if not isinstance(data.get("weights"), dict) or not data["weights"]:
+        raise InputError(f"{path}: no [weights.STRUCTURE] or [weights.STRUCTURE.RAYS] table: the file weighs "
+                         "nothing")
     out = {}
-    for structure, table in data.get("weights", {}).items():
+    for structure, table in data["weights"].items():
         field_ = f"weights.{structure}"
         if structure not in STRUCTURES:
             raise InputError(f"{path}: {field_}: unknown structure; use {', '.join(STRUCTURES)}")
@@ -396,9 +404,10 @@ def _weights(data, names, edges, path, required=True):
 def _block_weights(table, names, edges, path, field_):
     """(B,) float64 of a table with a number >= 0 for every block, and the ``"a -> b"`` edge weights it gives;
     else an :class:`InputError` naming ``field_``."""
-    bad = [k for k, v in table.items() if isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0]
+    bad = [k for k, v in table.items()
+           if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0]
     if bad:
-        raise InputError(f"{path}: {field_}.{bad[0]}: expected a number >= 0")
+        raise InputError(f"{path}: {field_}.{bad[0]}: expected a finite number >= 0, got {table[bad[0]]!r}")
     on_edges = {k: v for k, v in table.items() if EDGE_ARROW in k}
     blocks = {k: v for k, v in table.items() if k not in on_edges}
     unknown = set(blocks) - set(names)

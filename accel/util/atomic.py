@@ -40,7 +40,10 @@ def display(path):
 
 
 def check_name(path):
-    """Refuse an output name that is not valid UTF-8 (Parquet and JSON tools can not store it)."""
+    """Refuse an output name that is empty (it would name the current folder) or not valid UTF-8 (Parquet and
+    JSON tools can not store it)."""
+    if not os.fspath(path):
+        raise InputError("the output name is empty; name a file or folder")
     try:
         os.fspath(path).encode("utf-8")
     except UnicodeEncodeError:
