@@ -162,3 +162,30 @@ def test_a_ctrl_c_during_a_kernel_build_ends_the_run_after_the_build_not_with_a_
     with pytest.raises(KeyboardInterrupt):
         program.build_program(context, program.KernelOptions("bvh"))
     assert len(program._BUILT) == 1, "the build finished before the interrupt"
+
+
+def test_the_next_write_sweeps_a_dead_writers_temporaries_and_leaves_a_live_ones(tmp_path):
+    from accel.util.atomic import atomic_dir, atomic_path
+
+    target = tmp_path / "out.parquet"
+    # What a SIGKILL leaves: a temporary of atomic_path's pattern that no process holds; another file's stays.
+    dead = tmp_path / ".out.parquet.abcd1234.tmp.parquet"
+    other = tmp_path / ".other.parquet.abcd1234.tmp.parquet"
+    for path in (dead, other):
+        path.write_bytes(b"partial")
+    with atomic_path(target) as live:
+        live.write_bytes(b"one")
+        # A second writer of the same output meanwhile (held by this one: its sweep must not take it).
+        with atomic_path(target) as second:
+            second.write_bytes(b"two")
+        assert live.exists()
+    assert target.read_bytes() == b"one"
+    assert sorted(p.name for p in tmp_path.iterdir()) == [other.name, target.name]
+
+    folder = tmp_path / "render"
+    stale = [tmp_path / ".render.abcd1234.tmp", tmp_path / ".render.efgh5678.old"]
+    for path in stale:
+        (path / "x").mkdir(parents=True)
+    with atomic_dir(folder) as tmp:
+        (tmp / "image.png").write_bytes(b"png")
+    assert sorted(p.name for p in tmp_path.iterdir()) == [other.name, target.name, "render"]
