@@ -153,6 +153,22 @@ def _stage_build(path, structure, repeat, tree_path):
     return out
 
 
+def _stage_merge(path, repeat):
+    """The octree of the voxels, then its identical subtrees merged (:func:`accel.builders.svdag.build_svdag`)."""
+    from accel.builders.octree import build_octree, octree_levels
+    from accel.builders.svdag import build_svdag
+    from accel.files.voxel_files import load_voxels
+
+    grid = load_voxels(path)
+    nodes, leaves, root, _, _ = build_octree(grid.positions, grid.dims)
+    levels = octree_levels(grid.dims)
+    small = build_octree(grid.positions[:1024].copy(), grid.dims)
+    build_svdag(*small[:3], levels)
+    sort_s = _shuffled_sort_seconds(grid.positions, repeat)
+    dag, secs, peak, before = _measure(lambda: build_svdag(nodes, leaves, root, levels), repeat)
+    return {"merge": (secs, peak, before), "sort": sort_s, "stats": dag.statistics(nodes, leaves)}
+
+
 def _child(fn, args, results):
     try:
         results.put(("ok", fn(*args)))
@@ -265,6 +281,15 @@ def run_build_benchmark(scene, res, scenes=None, repeat=3, min_voxels=5_000_000,
             print(_row(f"{structure} build", times, peak, before, n,
                        f"{out['sort']:6.3f} {ratio:5.2f} <= {BUILDER_TARGETS[structure]:<4}") + f"  {verdict}")
             print(_row(f"{structure} write", *out["write"], n))
+        out = in_fresh_process("svdag merge", _stage_merge, vox_path, repeat)
+        times, peak, before = out["merge"]
+        print(_row("svdag merge", times, peak, before, n, f"{out['sort']:6.3f} {times[1] / out['sort']:5.2f}")
+              + "  (no target)")
+        dag = out["stats"]
+        print(f"sparse voxel DAG of the octree: {dag['nodes']:,} of its {dag['octree_nodes']:,} nodes "
+              f"({dag['nodes'] / dag['octree_nodes']:.1%}), {dag['leaf_words']:,} of its {dag['octree_leaf_words']:,} "
+              f"leaf words ({dag['leaf_words'] / dag['octree_leaf_words']:.1%}), {dag['bytes'] / _MIB:.1f} of "
+              f"{dag['octree_bytes'] / _MIB:.1f} MiB ({dag['bytes'] / dag['octree_bytes']:.1%})")
     print("CPU s: the stage process's CPU time (the voxeliser's over its threads); peak: the stage's peak "
           "resident set;\n+: its growth over what the process held before the stage (its inputs)"
           + ("" if resets else " (peaks are whole-process: this kernel refused clear_refs)"))
