@@ -99,28 +99,31 @@ def _frame(args):
                          args.light, args.soft_light)
     if frame.image is not None and None not in frame.image:
         # Before the scene is voxelised; an image of the scene camera's size is checked when the scene is read.
-        _check_work(args, frame, frame.image)
+        _check_work(args, frame.rays, frame.spp, frame.image)
     return frame
 
 
-def _check_work(args, frame, image, ray_file=False):
-    """Refuse a frame of ``image`` (width, height) past this machine's memory or, with ``ray_file``, the free disk
-    of --output for the rays ``render`` writes (:mod:`accel.util.limits`); --no-limits skips it."""
+def _check_work(args, rays, spp, image, ray_file=False):
+    """Refuse a frame of ``rays`` at ``spp`` over ``image`` (width, height) past this machine's memory or, with
+    ``ray_file``, the free disk of --output for the rays ``render`` writes (:mod:`accel.util.limits`);
+    --no-limits skips it."""
     from accel.util.limits import check_work
     from traversal.frame import frame_label, frame_work
     from traversal.outputs import RAY_ROW_BYTES
 
     if args.no_limits:
         return
-    work = frame_work(*image, frame.spp, frame.rays)
-    check_work(frame_label(*image, frame.spp), memory=work.memory,
+    work = frame_work(*image, spp, rays)
+    check_work(frame_label(*image, spp), memory=work.memory,
                disk=work.measured_rays * RAY_ROW_BYTES if ray_file else 0, output=args.output)
 
 
-def _camera_image(frame, src):
-    """The image of ``frame``: its own size, or the scene camera's."""
+def _view_image(image, src):
+    """The image a frame is traced at: ``image`` (width, height, either None), the scene camera's size where
+    it is None, as :func:`traversal.camera.make_view` takes it."""
     camera = src.scene.camera
-    return frame.image if frame.image is not None and None not in frame.image else (camera.width, camera.height)
+    width, height = image or (None, None)
+    return (camera.width if width is None else width, camera.height if height is None else height)
 
 
 def _build(args):
@@ -219,7 +222,7 @@ def cmd_render(args):
     check_output_dir(args.output, owned=RENDER_FILES)
     src = resolve_scene(args.scene, args.res, args.scenes, args.seed, args.tree_scene, _build(args))
     structure = _structure(args, src)
-    _check_work(args, frame, _camera_image(frame, src), ray_file=True)
+    _check_work(args, frame.rays, frame.spp, _view_image(frame.image, src), ray_file=True)
     out = Path(args.output)
     report = render_frame(src, structure, frame, out, args.repeats, args.device)
     seconds = report["median_seconds"]
@@ -252,7 +255,7 @@ def cmd_simulate(args):
     check_output_dir(args.output)
     src = resolve_scene(args.scene, args.res, args.scenes, args.seed, args.tree_scene, _build(args))
     structure = _structure(args, src)
-    _check_work(args, frame, _camera_image(frame, src))
+    _check_work(args, frame.rays, frame.spp, _view_image(frame.image, src))
     bars = []
 
     def progress(done, total):
@@ -326,6 +329,7 @@ def cmd_model(args):
 def cmd_validate(args):
     from experiments.scene_input import resolve_scene
     from experiments.measured_vs_simulated import ValidationOptions, run_validate
+    from traversal.ray_types import samples_for
 
     if args.light != "scene" or args.soft_light != "area":
         raise InputError("validate traces primary and AO rays only: --light and --soft-light do not apply")
@@ -334,6 +338,8 @@ def cmd_validate(args):
                                 args.lane_map, _image(args), args.simd, args.preset, args.profile,
                                 args.profile_format, args.repeats, args.backend, args.device)
     src = resolve_scene(args.scene, args.res, args.scenes, args.seed, args.tree_scene, _build(args))
+    for rays in options.rays:
+        _check_work(args, rays, samples_for(rays, options.spp), _view_image(options.image, src))
     structures = args.structure or ([src.tree.structure] if src.tree is not None else ["bvh", "kd", "octree"])
     options = replace(options, structures=tuple(structures))
     if src.tree is not None:
@@ -780,9 +786,16 @@ def entry():
 
     status = main()
     logging.shutdown()
-    for stream in (sys.stdout, sys.stderr):
-        with contextlib.suppress(OSError, ValueError):
-            stream.flush()
+    try:
+        sys.stdout.flush()
+    except BrokenPipeError:
+        pass
+    except (OSError, ValueError) as err:
+        # What the interpreter's exit would have said, and more plainly (a full disk under a redirect).
+        print(f"voxtrace: error: standard output: {getattr(err, 'strerror', None) or err}", file=sys.stderr)
+        status = status or EXIT_USAGE
+    with contextlib.suppress(OSError, ValueError):
+        sys.stderr.flush()
     os._exit(status)
 
 

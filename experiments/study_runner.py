@@ -25,9 +25,7 @@ the times they record.
 
 import contextlib
 import json
-import os
 import shutil
-import signal
 import tempfile
 import threading
 import time
@@ -37,6 +35,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from accel.util.atomic import atomic_path, folder_lock, replace_partitions
+from accel.util.signals import signals_held
 from experiments.code_version import code_digest, git_commit
 from experiments.cells import (CELL_VERSION, cell_path, data_digests, job_done, job_partition,
                                scene_name, study_jobs, study_keys)
@@ -124,33 +123,6 @@ def run_job(job, study, out, cache, key):
             tmp.write_text(json.dumps(cell, indent=1))
 
 
-@contextlib.contextmanager
-def _signals_held():
-    """Hold SIGINT and SIGTERM back until the block is done, then act on the first one that came.
-
-    Python runs signal handlers on the main thread whichever thread the signal
-    was delivered to (numba's and PoCL's threads included), so a blocking mask
-    on the main thread alone would not hold it: handlers that only take note
-    do.
-    """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    came = []
-    old = {sig: signal.signal(sig, lambda signum, frame: came.append(signum)) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
-        if came:
-            handler = old[came[0]]
-            if callable(handler):
-                handler(came[0], None)
-            elif handler == signal.SIG_DFL:
-                os.kill(os.getpid(), came[0])
-
-
 def run_study(study, out, scenes=None, quiet=False, cluster=None):
     """Run every job not yet done, then write the report.
 
@@ -206,7 +178,7 @@ def _run_study(study, out, scenes, quiet, cluster, client, write_manifest, write
         # Also when interrupted: the report of the cells done so far.  A signal that comes while it is
         # written waits until it is whole (and then ends the run as it would have).
         progress.close()
-        with _signals_held():
+        with signals_held():
             if client is not None:
                 # Local workers stop before the report, so that no cell lands after it.
                 close_cluster(client)

@@ -584,7 +584,7 @@ def test_a_render_past_the_free_disk_is_refused_before_tracing_with_what_it_need
     out = small_mount / "r"
     # 16 x 12 x 8 AO rays, 50 bytes each in rays.parquet before compression: 75 KiB, against 16 KiB free.
     err = cli(["render", voxel_file, "--structure", "bvh", "--rays", "ao", "--spp", 8, *FRAME, "-o", out], capsys,
-              message=f"{out}: the frame's outputs take about 0.0 GiB, more than the 0.0 GiB free there")
+              message=f"{out}: the frame's outputs take about 75.0 KiB, more than the ")
     assert "--no-limits" in err
     assert leftovers(small_mount) == ["ballast"]
 
@@ -601,6 +601,25 @@ def test_a_scene_cameras_frame_past_the_machines_memory_is_refused_once_the_scen
     cli([command, path, "--res", 8, "--structure", "bvh", "--rays", "ao", "--spp", 1024, "-o", tmp_path / "o"],
         capsys, message="16384 x 16384 at 1024 samples a pixel: the frame's results take 10250.0 GiB")
     assert not (tmp_path / "o").exists()
+
+
+def test_an_image_size_given_on_one_axis_is_checked_at_the_size_traced(tmp_path, capsys, monkeypatch):
+    from traversal.tracer import Tracer
+
+    # --width alone: 16384 x the camera's 12 rows, at 1024 AO samples a pixel: 7.5 GiB of results, past 4 (the
+    # camera's own 16 x 12 would pass: the check had taken the camera's size where only one axis was given).
+    monkeypatch.setattr(Tracer, "trace", lambda *a, **k: pytest.fail("traced"))
+    monkeypatch.setattr("accel.util.limits.machine_memory", lambda: 4 * 2**30)
+    path = scene_toml(tmp_path, 'mesh = "tetra.obj"\n' + GOOD_CAMERA)
+    cli(["render", path, "--res", 8, "--structure", "bvh", "--rays", "ao", "--spp", 1024, "--width", 16384, "-o",
+         tmp_path / "o"], capsys, message="16384 x 12 at 1024 samples a pixel: the frame's results take 7.5 GiB, "
+        "more than this machine's 4.0 GiB of memory")
+
+
+def test_validate_checks_its_frames_before_tracing(voxel_file, tmp_path, capsys):
+    cli(["validate", voxel_file, "--structure", "bvh", "--width", 16384, "--height", 16384, "--spp", 1024, "-o",
+         tmp_path / "v"], capsys, message="16384 x 16384 at 1024 samples a pixel: the frame's results take")
+    assert not (tmp_path / "v").exists()
 
 
 def test_a_study_of_frames_past_the_machines_memory_is_refused_before_anything_runs(tmp_path, capsys):
@@ -867,3 +886,16 @@ def test_a_refusal_exits_2_in_every_one_of_20_fresh_processes(voxel_file):
     assert [r.returncode for r in runs] == [2] * 20, [r.stderr for r in runs if r.returncode != 2][:1]
     assert all(r.stderr.splitlines() == [runs[0].stderr.splitlines()[0]] for r in runs)
     assert "the same file" in runs[0].stderr
+
+
+def test_a_standard_output_that_can_not_be_written_is_an_error_not_a_silent_success(small_mount):
+    # Redirected to a file on a full disk: the console script ends the process itself (experiments.cli.entry),
+    # so what the interpreter's exit would have flushed, and failed loudly on, it flushes and reports itself.
+    fill(small_mount, leave=0)
+    # Buffered, as a shell's redirect is (unless PYTHONUNBUFFERED): the short listing waits in the buffer.
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+    with open(small_mount / "devices.txt", "w") as listing:
+        run = subprocess.run([sys.executable, "-m", "experiments.cli", "devices"], stdout=listing,
+                             stderr=subprocess.PIPE, text=True, env=env)
+    assert run.returncode == 2, run.stderr
+    assert run.stderr.strip() == "voxtrace: error: standard output: No space left on device"

@@ -17,7 +17,8 @@ import time
 
 import pytest
 
-from accel.util.faults import FAULT_VARIABLE, ONCE_VARIABLE, fault_point, signals_held
+from accel.util.faults import FAULT_VARIABLE, ONCE_VARIABLE, fault_point
+from accel.util.signals import signals_held
 from experiments.cli import main
 from outputs import hidden, outputs
 from traversal.devices import choose_device
@@ -54,6 +55,8 @@ COMMANDS = {
 CASES = [("run", stage, step, sig) for stage, step in (("compile", 3), ("traced", 3), ("write", 20))
          for sig in STATUS] + [
     ("render", "compile", 1, "INT"), ("render", "traced", 1, "TERM"), ("render", "write", 4, "KILL"),
+    # Between its two renames: the earlier output aside, the new one not yet in place.
+    ("render", "write", 5, "KILL"),
     ("simulate", "compile", 1, "KILL"), ("simulate", "traced", 1, "TERM"), ("simulate", "write", 6, "KILL"),
     ("simulate", "write", 6, "INT")]
 
@@ -138,14 +141,26 @@ def test_a_malformed_fault_is_refused_naming_what_is_valid(monkeypatch, value):
         fault_point("write")
 
 
-def test_a_signal_while_signals_are_held_is_acted_on_when_the_block_ends():
+@pytest.mark.parametrize("to", ["the main thread", "the process"])
+def test_a_signal_while_signals_are_held_is_acted_on_when_the_block_ends(to):
+    # A Ctrl-C goes to the process: with the main thread's mask blocking it, another thread (here one that waits)
+    # takes it, and Python would act on it at the main thread's next bytecode but for the noting handlers.
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait)
+    other.start()
     done = []
-    with pytest.raises(KeyboardInterrupt):
-        with signals_held():
-            signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
-            # Unheld, the interrupt would come at the next bytecode; held, it waits for the block's end.
-            time.sleep(0.05)
-            done.append("the block ran to its end")
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with signals_held():
+                if to == "the process":
+                    os.kill(os.getpid(), signal.SIGINT)
+                else:
+                    signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
+                time.sleep(0.05)
+                done.append("the block ran to its end")
+    finally:
+        stop.set()
+        other.join()
     assert done == ["the block ran to its end"]
 
 

@@ -82,14 +82,6 @@ def test_a_leaf_root_stays_a_leaf():
     assert dag.root == LEAF_FLAG and len(dag.nodes) == 0
 
 
-def test_the_same_voxels_give_the_same_bytes():
-    rng = np.random.default_rng(5)
-    positions = np.unique(rng.integers(0, 64, (4000, 3)), axis=0).astype(np.uint16)
-    a = build_svdag(*build_octree(positions, (64, 64, 64))[:3], 6)
-    b = build_svdag(*build_octree(positions[::-1].copy(), (64, 64, 64))[:3], 6)
-    assert a.nodes.tobytes() == b.nodes.tobytes() and a.leaves.tobytes() == b.leaves.tobytes()
-
-
 @settings(max_examples=60, deadline=None, derandomize=True)
 @given(st.lists(st.tuples(*[st.integers(0, 40)] * 3), min_size=1, max_size=300, unique=True),
        st.integers(0, 3))

@@ -20,7 +20,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from accel.util.errors import OptionError
-from accel.util.faults import fault_point, signals_held
+from accel.util.faults import fault_point
+from accel.util.signals import signals_held
 from accel.builders.layouts import opencl_header
 from accel.builders.trees import check_structure
 

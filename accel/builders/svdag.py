@@ -11,10 +11,10 @@ tables, their entries compared whole on a collision: no merge rests on a
 hash alone).
 
 The DAG keeps the octree's node layout (:data:`~accel.builders.layouts.OCTREE_NODE`,
-eight child references) and its leaf format; its nodes are laid out in the
-depth-first order of their first visit from the root, octant 0 first, so a
-parent comes before its children, and its leaves in the order of their
-first visit.  A ray meets the same cells in it as in the octree, in the same
+eight child references) and its leaf format; each node is numbered at its
+first visit in a depth-first walk from the root (node 0), octant 0 first,
+and the leaves are laid out in the order of their first reference (a shared
+node may come before a parent that a later octant reaches it from).  A ray meets the same cells in it as in the octree, in the same
 order; only their addresses differ.  The kernels read leaves as grid
 positions: tracing a DAG needs the octree's leaf test to add the cell's
 corner, which the octree's traversal knows.
@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from accel.builders.layouts import EMPTY_CHILD, LEAF_FLAG, OCTREE_NODE
+from accel.builders.layouts import EMPTY_CHILD, LEAF_FLAG, MAX_LEAF_VOXELS, OCTREE_NODE
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 
@@ -96,7 +96,7 @@ def _merge_leaves(child, words, level, root_words):
         size *= 2
     table = np.full(size, -1, dtype=np.int64)
     n_out = 0
-    rel = np.empty(1 + 3 * 8, dtype=np.uint16)
+    rel = np.empty(1 + 3 * MAX_LEAF_VOXELS, dtype=np.uint16)
     for i in range(-1 if root_words else 0, child.shape[0]):
         for o in range(8 if i >= 0 else 1):
             if i < 0:

@@ -189,12 +189,11 @@ def atomic_path(path):
     with user_path(path):
         path.parent.mkdir(parents=True, exist_ok=True)
         _sweep(path.parent, prefix, suffix)
-        fd, tmp = tempfile.mkstemp(prefix=prefix, suffix=suffix, dir=path.parent)
-        # mkstemp makes the file private; give the result the permissions a plain open() would.
-        os.chmod(tmp, 0o666 & ~_umask())
+        fd, tmp = _claimed(lambda: tempfile.mkstemp(prefix=prefix, suffix=suffix, dir=path.parent))
     try:
-        _claim(fd)
         with user_path(path):
+            # mkstemp makes the file private; give the result the permissions a plain open() would.
+            os.chmod(tmp, 0o666 & ~_umask())
             yield Path(tmp)
             fault_point("write")
             os.replace(tmp, path)
@@ -215,21 +214,25 @@ def atomic_dir(path):
     """
     check_name(path)
     path = Path(path)
+    old_prefix = _sibling_prefix(path, ".old")
     with user_path(path):
         path.parent.mkdir(parents=True, exist_ok=True)
-        _sweep(path.parent, _sibling_prefix(path, ".old"), ".old")
+        # A run killed between its two renames left the earlier output aside, and none in its place: put back.
+        _sweep(path.parent, old_prefix, ".old",
+               keep=lambda old: (old / "x").is_dir() and not path.exists() and os.replace(old / "x", path))
     with scratch_dir(path.parent, _sibling_prefix(path, ".tmp"), ".tmp", shown=path) as tmp:
-        os.chmod(tmp, 0o777 & ~_umask())
         with shown_as(tmp, path):
+            os.chmod(tmp, 0o777 & ~_umask())
             yield tmp
             fault_point("write")
             if not path.exists():
                 os.replace(tmp, path)
                 return
             # The earlier output goes aside (and is put back on an error) until the new one is in place.
-            with scratch_dir(path.parent, _sibling_prefix(path, ".old"), ".old", shown=path) as old:
+            with scratch_dir(path.parent, old_prefix, ".old", shown=path) as old:
                 try:
                     os.replace(path, old / "x")
+                    fault_point("write")
                     os.replace(tmp, path)
                 except BaseException:
                     if not path.exists() and (old / "x").exists():
@@ -237,37 +240,76 @@ def atomic_dir(path):
                     raise
 
 
-def _claim(fd):
-    """Mark the temporary open as ``fd`` as this process's, in use until ``fd`` is closed (or the process dies)."""
+_TEMP_CHARACTERS = frozenset("abcdefghijklmnopqrstuvwxyz0123456789_")
+"""The characters of the 8 that :mod:`tempfile` puts in a temporary's name."""
+
+
+def _claimed(create):
+    """``(fd, name)`` of a temporary that ``create()`` makes (``mkstemp``'s pair, or ``mkdtemp``'s name, opened
+    here), claimed (``flock``) as this process's until ``fd`` is closed or the process dies.
+
+    A sweep (:func:`_sweep`) of another process may remove the name between its creation and the claim; the
+    claim then holds a file the name no longer leads to, and a new temporary is made.  Where the file system
+    has no ``flock`` for it (NFS for folders), the temporary is not claimed, and no sweep removes it either.
+    """
     import fcntl
 
-    fcntl.flock(fd, fcntl.LOCK_EX)
+    while True:
+        made = create()
+        if isinstance(made, tuple):
+            fd, name = made
+        else:
+            name = made
+            try:
+                fd = os.open(name, os.O_RDONLY)
+            except FileNotFoundError:
+                continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        except OSError as err:
+            if err.errno in (errno.EBADF, errno.ENOLCK, errno.EINVAL, errno.EOPNOTSUPP):
+                return fd, name
+            os.close(fd)
+            raise
+        try:
+            if os.stat(name).st_ino == os.fstat(fd).st_ino:
+                return fd, name
+        except FileNotFoundError:
+            pass
+        os.close(fd)
 
 
-def _sweep(folder, prefix, suffix):
+def _sweep(folder, prefix, suffix, keep=None):
     """Remove the temporaries ``PREFIX????????SUFFIX`` (tempfile's names) in ``folder`` that no live process
-    holds (:func:`_claim`): the leftovers of a killed run, removed by the next write of the same output."""
+    holds (:func:`_claimed`): the leftovers of a killed run, removed by the next write of the same output.
+    ``keep(path)``, where given, first takes out what the leftover holds that must not be lost."""
     import fcntl
 
     size = len(prefix) + 8 + len(suffix)
+    found = []
     with contextlib.suppress(OSError), os.scandir(folder) as entries:
         found = [e.path for e in entries if len(e.name) == size and e.name.startswith(prefix)
-                 and e.name.endswith(suffix)]
+                 and e.name.endswith(suffix) and set(e.name[len(prefix):len(prefix) + 8]) <= _TEMP_CHARACTERS]
     for name in found:
         try:
-            fd = os.open(name, os.O_RDONLY)
+            # Not a FIFO's open that waits for a writer, not a link's target.
+            fd = os.open(name, os.O_RDONLY | os.O_NONBLOCK | os.O_NOFOLLOW)
         except OSError:
             continue
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
+            # Held by a live process, or not lockable here: not known to be a leftover.
             os.close(fd)
             continue
         try:
+            if keep is not None:
+                with contextlib.suppress(OSError):
+                    keep(Path(name))
             if os.path.isdir(name):
                 shutil.rmtree(name, ignore_errors=True)
             else:
-                with contextlib.suppress(FileNotFoundError):
+                with contextlib.suppress(OSError):
                     os.unlink(name)
         finally:
             os.close(fd)
@@ -278,17 +320,15 @@ def scratch_dir(folder, prefix, suffix=".tmp", shown=None):
     """A new temporary folder ``PREFIX????????SUFFIX`` in ``folder``, removed at the end whatever happens.
 
     One that a killed run left under the same pattern is removed first (it is
-    held, :func:`_claim`, while in use).  Errors name ``shown`` (default:
+    held, :func:`_claimed`, while in use).  Errors name ``shown`` (default:
     ``folder``).
     """
     with user_path(shown or folder):
         Path(folder).mkdir(parents=True, exist_ok=True)
         _sweep(folder, prefix, suffix)
-        tmp = Path(tempfile.mkdtemp(prefix=prefix, suffix=suffix, dir=folder))
-    fd = os.open(tmp, os.O_RDONLY)
+        fd, tmp = _claimed(lambda: tempfile.mkdtemp(prefix=prefix, suffix=suffix, dir=folder))
     try:
-        _claim(fd)
-        yield tmp
+        yield Path(tmp)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
         os.close(fd)

@@ -11,7 +11,8 @@ The stages (:data:`STAGES`):
 
 ``compile``
     inside a kernel build, with the signal pending while the native build
-    runs (:func:`signals_held`), as a Ctrl-C that lands during it would be;
+    runs (:func:`accel.util.signals.signals_held`), as a Ctrl-C that lands
+    during it would be;
 ``traced``
     a frame, or a batch of a frame's work-items, has just been traced;
 ``write``
@@ -21,7 +22,6 @@ The stages (:data:`STAGES`):
 Unset, a fault point costs one dictionary lookup.
 """
 
-import contextlib
 import os
 import signal
 import threading
@@ -70,20 +70,3 @@ def fault_point(stage):
     if fault[2] == signal.SIGKILL:
         os.kill(os.getpid(), signal.SIGKILL)
     signal.pthread_kill(threading.main_thread().ident, fault[2])
-
-
-@contextlib.contextmanager
-def signals_held():
-    """Block SIGINT and SIGTERM for this thread while inside; one that came is acted on when the block ends.
-
-    For native calls that a signal must not cut short: a kernel build that a
-    Ctrl-C interrupts fails with an OpenCL error instead of ending the run as
-    interrupted.  Blocked, the signal waits (or goes to a thread that does not
-    block it, whose handler Python runs on the main thread after the call).
-    """
-    held = {signal.SIGINT, signal.SIGTERM}
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, held)
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)

@@ -38,6 +38,14 @@ def free_disk(path):
         return None
 
 
+def size_text(n):
+    """``n`` bytes in the largest binary unit up to GiB that keeps them at 1 or more: ``75.0 KiB``."""
+    for unit, scale in (("GiB", GIB), ("MiB", 2**20), ("KiB", 2**10)):
+        if n >= scale:
+            return f"{n / scale:.1f} {unit}"
+    return f"{int(n)} B"
+
+
 def check_work(what, memory=0, disk=0, output=None, smaller="trace a smaller image or fewer samples"):
     """Refuse work whose estimate passes this machine's memory or the output's free disk, in one line.
 
@@ -52,10 +60,10 @@ def check_work(what, memory=0, disk=0, output=None, smaller="trace a smaller ima
     """
     have = machine_memory()
     if have is not None and memory > have:
-        raise InputError(f"{what}: the frame's results take {memory / GIB:.1f} GiB, more than this machine's "
-                         f"{have / GIB:.1f} GiB of memory; {smaller}, or give {NO_LIMITS_FLAG} to start it anyway")
+        raise InputError(f"{what}: the frame's results take {size_text(memory)}, more than this machine's "
+                         f"{size_text(have)} of memory; {smaller}, or give {NO_LIMITS_FLAG} to start it anyway")
     free = free_disk(output) if output is not None and disk else None
     if free is not None and disk > free:
-        raise InputError(f"{display(output)}: the frame's outputs take about {disk / GIB:.1f} GiB, more than the "
-                         f"{free / GIB:.1f} GiB free there; {smaller}, free some space, or give {NO_LIMITS_FLAG} "
+        raise InputError(f"{display(output)}: the frame's outputs take about {size_text(disk)}, more than the "
+                         f"{size_text(free)} free there; {smaller}, free some space, or give {NO_LIMITS_FLAG} "
                          "to start it anyway")
