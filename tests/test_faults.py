@@ -11,7 +11,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import textwrap
 import threading
 import time
 
@@ -21,6 +20,7 @@ from accel.util.faults import FAULT_VARIABLE, ONCE_VARIABLE, fault_point
 from accel.util.signals import signals_held
 from experiments.cli import main
 from outputs import hidden, outputs
+from test_study import TINY
 from traversal.devices import choose_device
 
 STATUS = {"KILL": -signal.SIGKILL, "TERM": 143, "INT": 130}
@@ -29,19 +29,10 @@ MESSAGE = {"TERM": "voxtrace: terminated", "INT": "voxtrace: interrupted"}
 
 FRAME = ["--structure", "bvh", "--rays", "ao", "--spp", "2", "--width", "16", "--height", "12"]
 
-STUDY = textwrap.dedent("""\
-    name = "faults"
-    scenes = ["builtin:blob"]
-    resolutions = [16]
-    structures = ["bvh", "octree"]
-    rays = ["primary", "ao"]
-    samples = 2
-    image = [16, 12]
-    simd = [8]
-    hardware_width = 8
-    presets = ["gcn-w9100"]
-    repeats = 1
-    """)
+# test_study's TINY on a smaller grid and image, at one width: its 4 jobs (2 structures x 2 ray types).
+STUDY = (TINY.replace('"tiny"', '"faults"').replace("resolutions = [32]", "resolutions = [16]")
+         .replace("image = [32, 16]", "image = [16, 12]").replace("simd = [8, 64]", "simd = [8]")
+         .replace("hardware_width = 64", "hardware_width = 8"))
 
 COMMANDS = {
     "render": lambda vox, study, out: ["render", vox, *FRAME, "--repeats", "1", "-o", out],
