@@ -12,7 +12,7 @@ from experiments.cli import main
 from experiments.cluster import (check_workers, close_cluster, local_cores, open_cluster, parse_cluster,
                                  thread_share)
 from experiments.study import load_study
-from outputs import outputs
+from outputs import hidden, outputs
 from test_study import TINY, write
 
 
@@ -46,7 +46,8 @@ def test_a_local_cluster_gives_the_cells_and_datasets_of_a_serial_run(tmp_path, 
     assert sum(k.startswith("cells/") for k in expected) == jobs * len(study.simd)
     assert {k.split("/")[1] for k in expected if k.startswith("data/")} >= {"summary", "warps", "lanes", "blocks"}
     assert _outputs(spread) == expected
-    assert not (spread / ".scratch").exists()
+    # Nothing of the killed worker's job is left: only the folder's lock.
+    assert [h for h in hidden(spread) if h != ".lock"] == []
     assert json.loads((spread / "manifest.json").read_text())["workers"].startswith("on local:2 (2 workers")
 
     # A resumed cluster run makes only the missing job again, and the same.
