@@ -103,10 +103,10 @@ def _frame(args):
     return frame
 
 
-def _check_work(args, rays, spp, image, ray_file=False):
+def _check_work(args, rays, spp, image, ray_file=False, where=""):
     """Refuse a frame of ``rays`` at ``spp`` over ``image`` (width, height) past this machine's memory or, with
-    ``ray_file``, the free disk of --output for the rays ``render`` writes (:mod:`accel.util.limits`);
-    --no-limits skips it."""
+    ``ray_file``, the free disk of --output for the rays ``render`` writes (:mod:`accel.util.limits`); the
+    message starts with ``where``.  --no-limits skips it."""
     from accel.util.limits import check_work
     from traversal.frame import frame_label, frame_work
     from traversal.outputs import RAY_ROW_BYTES
@@ -114,7 +114,7 @@ def _check_work(args, rays, spp, image, ray_file=False):
     if args.no_limits:
         return
     work = frame_work(*image, spp, rays)
-    check_work(frame_label(*image, spp), memory=work.memory,
+    check_work(where + frame_label(*image, spp), memory=work.memory,
                disk=work.measured_rays * RAY_ROW_BYTES if ray_file else 0, output=args.output)
 
 
@@ -299,15 +299,11 @@ def cmd_run(args):
         return
     if args.calibrate:
         raise InputError("--calibrate goes with --dry-run")
-    if not args.no_limits:
-        from accel.util.limits import check_work
-        from traversal.frame import frame_label, frame_work
-        from traversal.ray_types import samples_for
+    from traversal.ray_types import samples_for
 
-        for rays in study.rays:
-            spp = samples_for(rays, study.samples)
-            check_work(f"{display(args.study)}: {rays} frames of {frame_label(*study.image, spp)}",
-                       memory=frame_work(*study.image, spp, rays).memory, smaller="give a smaller image or fewer samples")
+    for rays in study.rays:
+        _check_work(args, rays, samples_for(rays, study.samples), study.image,
+                    where=f"{display(args.study)}: {rays} frames of ")
     check_output_dir(out)
     run_study(study, out, scenes=args.scenes, quiet=args.quiet, cluster=cluster)
 
