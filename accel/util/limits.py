@@ -1,11 +1,12 @@
 """Work limits, checked before a command launches anything: the memory and disk its estimate needs.
 
-A frame's estimate (:func:`traversal.frame.frame_work`) is a floor: its
-result buffers on the host and the device, and the files it would write.  Work
-past this machine's physical memory or past the free space of the output's
-file system is refused with one line that says what it would need; the
-command-line flag :data:`NO_LIMITS_FLAG` starts it anyway (for a machine with
-swap, or a disk that will be freed).
+A frame's estimate (:func:`traversal.frame.frame_work`): its result buffers
+on the host and the device (a floor: the optional buffers come on top), and
+the rays ``render`` writes (uncompressed: about a ceiling).  Work past this
+machine's physical memory or past the free space of the output's file system
+is refused with one line that says what it would need; the command-line flag
+:data:`NO_LIMITS_FLAG` starts it anyway (for a machine with swap, or a disk
+that will be freed).
 """
 
 import os
