@@ -229,10 +229,14 @@ def _run_on_cluster(client, study, out, scenes, keys, todo, done):
     """Run ``todo`` as tasks on ``client``'s workers, calling ``done(job)`` as each job ends.
 
     Each (scene, resolution)'s voxel grid is a task, each of its trees a task
-    waiting for it, each job a task waiting for its tree; tasks of earlier
-    jobs go first.  Paths go to the workers absolute (their working folder
-    may be another).  An error in a job ends the run, as in the in-process loop;
-    so does an interrupt, and the tasks not yet done are cancelled.
+    waiting for it, each job a task waiting for its tree.  Jobs are handed to
+    the scheduler in their order, two a worker at a time, each with the grid
+    and tree tasks it is the first to need: given them all at once, the
+    scheduler filled idle workers with the largest grids' builds (20 GiB at
+    8192, killed for memory beside the jobs), and ran jobs out of order.
+    Paths go to the workers absolute (their working folder may be another).
+    An error in a job ends the run, as in the in-process loop; so does an
+    interrupt, and the tasks not yet done are cancelled.
     """
     from distributed import as_completed
 
@@ -241,7 +245,10 @@ def _run_on_cluster(client, study, out, scenes, keys, todo, done):
     # Keys are the scheduler's for all its clients: this run's own, whatever an earlier run left running.
     run = uuid.uuid4().hex[:8]
     grids, trees, jobs = {}, {}, {}
-    for rank, job in enumerate(todo):
+    queue = iter(enumerate(todo))
+
+    def submit_next():
+        rank, job = next(queue)
         grid = (job.scene, job.resolution)
         if grid not in grids:
             grids[grid] = client.submit(_grid_task, study, out, scenes, *grid, pure=False, priority=-rank,
@@ -251,15 +258,21 @@ def _run_on_cluster(client, study, out, scenes, keys, todo, done):
             trees[tree] = client.submit(_tree_task, study, out, scenes, *tree, grids[grid], pure=False,
                                         priority=-rank, key=f"{job.structure} {scene_name(job.scene)} "
                                                             f"{job.resolution}-{run}")
-        jobs[client.submit(_job_task, job, study, out, scenes, keys[job.scene], trees[tree], pure=False,
-                           priority=-rank, key=f"job {_label(job)}-{run}")] = job
-    futures = [*grids.values(), *trees.values(), *jobs]
+        future = client.submit(_job_task, job, study, out, scenes, keys[job.scene], trees[tree], pure=False,
+                               priority=-rank, key=f"job {_label(job)}-{run}")
+        jobs[future] = job
+        return future
+
+    window = 2 * max(len(client.scheduler_info()["workers"]), 1)
+    running = as_completed([submit_next() for _ in range(min(window, len(todo)))])
     try:
-        for future in as_completed(jobs):
+        for future in running:
             future.result()
             done(jobs[future])
+            with contextlib.suppress(StopIteration):
+                running.add(submit_next())
     finally:
-        client.cancel(futures, force=True)
+        client.cancel([*grids.values(), *trees.values(), *jobs], force=True)
 
 
 _worker = threading.local()

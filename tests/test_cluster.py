@@ -145,3 +145,28 @@ def test_the_progress_weighs_jobs_by_their_samples_before_any_is_done(tmp_path):
     for job, cost in costs.items():
         primary = costs[Job(job.scene, job.resolution, job.structure, "primary")]
         assert cost == pytest.approx(primary * (2 if job.rays == "ao" else 1))
+
+
+def test_jobs_go_to_the_scheduler_in_their_order_two_a_worker_at_a_time(tmp_path):
+    import experiments.study_runner as study_runner
+    from experiments.cells import study_keys
+
+    # Handed over all at once, idle workers took the largest grids' builds first (20 GiB at 8192, killed for
+    # memory beside the jobs) and ran jobs out of order.
+    study = load_study(str(write(tmp_path, TINY.replace('["bvh", "octree"]', '["bvh", "kd", "octree"]'))))
+    todo = study_jobs(study)
+    submitted, finished = [], []
+    with open_cluster(parse_cluster("local:2")) as client:
+        real = client.submit
+
+        def submit(fn, *args, key, **kwargs):
+            submitted.append(key)
+            return real(fn, *args, key=key, **kwargs)
+
+        client.submit = submit
+        study_runner._run_on_cluster(client, study, tmp_path / "out", None, study_keys(study), todo,
+                                     lambda job: finished.append(sum(k.startswith("job ") for k in submitted)))
+    jobs = [k.rsplit("-", 1)[0] for k in submitted if k.startswith("job ")]
+    assert jobs == [f"job {study_runner._label(j)}" for j in todo]
+    assert len(todo) == 6 and finished[0] <= 4, "at most two jobs a worker before the first is done"
+    assert len(finished) == len(todo)
