@@ -232,8 +232,9 @@ def _run_on_cluster(client, study, out, scenes, keys, todo, done):
     waiting for it, each job a task waiting for its tree.  Jobs are handed to
     the scheduler in their order, two a worker at a time, each with the grid
     and tree tasks it is the first to need: given them all at once, the
-    scheduler filled idle workers with the largest grids' builds (20 GiB at
-    8192, killed for memory beside the jobs), and ran jobs out of order.
+    scheduler filled idle workers with later grids' and trees' builds (up to
+    8192) beside the jobs, which ran out of order, and workers were killed
+    for memory.
     Paths go to the workers absolute (their working folder may be another).
     An error in a job ends the run, as in the in-process loop; so does an
     interrupt, and the tasks not yet done are cancelled.

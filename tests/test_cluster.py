@@ -151,8 +151,8 @@ def test_jobs_go_to_the_scheduler_in_their_order_two_a_worker_at_a_time(tmp_path
     import experiments.study_runner as study_runner
     from experiments.cells import study_keys
 
-    # Handed over all at once, idle workers took the largest grids' builds first (20 GiB at 8192, killed for
-    # memory beside the jobs) and ran jobs out of order.
+    # Handed over all at once, idle workers took later grids' and trees' builds beside the jobs (workers were
+    # killed for memory in the paper grid) and ran jobs out of order.
     study = load_study(str(write(tmp_path, TINY.replace('["bvh", "octree"]', '["bvh", "kd", "octree"]'))))
     todo = study_jobs(study)
     submitted, finished = [], []
