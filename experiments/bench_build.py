@@ -155,17 +155,16 @@ def _stage_build(path, structure, repeat, tree_path):
 
 def _stage_merge(path, repeat):
     """The octree of the voxels, then its identical subtrees merged (:func:`accel.builders.svdag.build_svdag`)."""
-    from accel.builders.octree import build_octree, octree_levels
+    from accel.builders.octree import build_octree
     from accel.builders.svdag import build_svdag
     from accel.files.voxel_files import load_voxels
 
     grid = load_voxels(path)
     nodes, leaves, root, _, _ = build_octree(grid.positions, grid.dims)
-    levels = octree_levels(grid.dims)
     small = build_octree(grid.positions[:1024].copy(), grid.dims)
-    build_svdag(*small[:3], levels)
+    build_svdag(*small[:3])
     sort_s = _shuffled_sort_seconds(grid.positions, repeat)
-    dag, secs, peak, before = _measure(lambda: build_svdag(nodes, leaves, root, levels), repeat)
+    dag, secs, peak, before = _measure(lambda: build_svdag(nodes, leaves, root), repeat)
     return {"merge": (secs, peak, before), "sort": sort_s, "stats": dag.statistics(nodes, leaves)}
 
 
@@ -237,7 +236,7 @@ def run_build_benchmark(scene, res, scenes=None, repeat=3, min_voxels=5_000_000,
     peer_res : int
         Resolution of the comparison with trimesh's voxeliser; 0 leaves it out.
     """
-    from accel.builders.trees import STRUCTURES
+    from accel.builders.trees import TRAVERSAL_KERNELS
     from accel.scenes.description import load_scene
     from accel.voxels.voxelize import check_resolution
 
@@ -271,7 +270,8 @@ def run_build_benchmark(scene, res, scenes=None, repeat=3, min_voxels=5_000_000,
               f"{'peak MiB':>9s} {'B/voxel':>7s} {'+MiB':>9s} {'B/voxel':>7s}")
         for name in ("voxelise", "write voxels"):
             print(_row(name, *vox[name], n))
-        for structure in STRUCTURES:
+        # The DAG's build is the octree's and the merge, measured on its own below.
+        for structure in TRAVERSAL_KERNELS:
             tree_path = os.path.join(tmp, f"{structure}.parquet")
             out = in_fresh_process(f"{structure} build", _stage_build, vox_path, structure, repeat, tree_path)
             os.remove(tree_path)

@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from accel.builders.octree import build_octree, octree_levels
+from accel.builders.octree import build_octree
 from accel.builders.svdag import build_svdag
 from accel.files.tree_files import load_tree
 
@@ -23,7 +23,7 @@ MIB = 2**20
 def main(paths):
     # numba's compilation, on a small octree, before anything is timed.
     build_svdag(*build_octree(np.unique(np.random.default_rng(0).integers(0, 64, (500, 3)), axis=0)
-                              .astype(np.uint16), (64, 64, 64))[:3], 6)
+                              .astype(np.uint16), (64, 64, 64))[:3])
     print("| tree | octree nodes | DAG nodes | octree leaves MiB | DAG leaves MiB | octree MiB | DAG MiB | merge | "
           "merge / sort |")
     print("|---|---|---|---|---|---|---|---|---|")
@@ -31,13 +31,12 @@ def main(paths):
         tree = load_tree(path)
         if tree.structure != "octree":
             sys.exit(f"{path}: a {tree.structure} tree; give octree files")
-        levels = octree_levels(tree.dims)
         keys = np.random.default_rng(0).permutation(np.arange(int(tree.stats["voxels"]), dtype=np.uint64))
         t0 = time.process_time()
         np.sort(keys)
         sort_s = time.process_time() - t0
         t0 = time.process_time()
-        dag = build_svdag(tree.nodes, tree.leaves, tree.root, levels)
+        dag = build_svdag(tree.nodes, tree.leaves, tree.root)
         merge_s = time.process_time() - t0
         s = dag.statistics(tree.nodes, tree.leaves)
         name = path.rsplit("/", 1)[-1].rsplit(".", 1)[0]

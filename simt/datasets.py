@@ -94,7 +94,7 @@ indices that the host scales to bytes in 64 bits."""
 
 
 SUMMARY_COLUMNS = {
-    "scene": "scene name", "resolution": "voxels along the longest axis", "structure": "bvh, kd or octree",
+    "scene": "scene name", "resolution": "voxels along the longest axis", "structure": "bvh, kd, octree or svdag",
     "rays": "ray type", "width": "SIMD width W", "preset": "cache preset (simt.presets)",
     "spp": "rays per pixel of the secondary pass", "stack_size": "short-stack entries", "loop": "loop variant",
     "lane_map": "work-item to pixel map",

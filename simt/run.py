@@ -290,7 +290,7 @@ def _summary_row(run, st):
         "light": light_label(frame.light),
         "soft_light": frame.soft_light,
         "lanes": run.n_lanes, "frame_lanes": run.n_items, "events": run.events, "steps": st.steps,
-        "weights": run.cfg.weight_sources[(run.structure, frame.rays)],
+        "weights": run.cfg.weight_source(run.structure, frame.rays),
         "efficiency": _ratio(st.weighted_active, st.weighted_issued),
         "efficiency_unweighted": _ratio(st.active, st.lane_slots),
         "efficiency_loop": _ratio(st.loop_active, st.loop_issued),

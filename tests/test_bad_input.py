@@ -22,7 +22,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from accel.files.tree_files import load_tree, save_tree
+from accel.files.tree_files import VERSION as TREE_VERSION, load_tree, save_tree
 from accel.files.voxel_files import load_voxels, save_voxels
 from accel.util.errors import InputError
 from experiments.cli import main
@@ -223,7 +223,7 @@ VOXEL_META = {
                        "voxtrace.grid_to_world"),
     "g2w-text": ({"grid_to_world": "identity"}, "voxtrace.grid_to_world"),
     "g2w-missing": ({"grid_to_world": None}, "voxtrace.grid_to_world"),
-    "format-wrong": ({"format": "tree"}, "voxtrace.format"),
+    "format-wrong": ({"format": "tree", "format_version": TREE_VERSION}, "voxtrace.format"),
     "format-missing": ({"format": None}, "voxtrace.format"),
     "version-2": ({"format_version": 2}, "version"),
     "version-bool": ({"format_version": True}, "version"),

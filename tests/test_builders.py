@@ -327,7 +327,7 @@ def test_octree_cells_hold_their_voxels_and_leaves_stop_at_eight(grid):
             offset = np.array([(octant >> k) & 1 for k in range(3)]) * half
             if int(child) != 0xFFFFFFFF:
                 check(int(child), lo + offset, half)
-                below = walk(tree, lambda *a: None, start=int(child))
+                below = walk(tree, lambda *a: None, start=int(child), corner=lo + offset, side=half)
                 assert np.all((np.asarray(below) >= lo + offset) & (np.asarray(below) < lo + offset + half))
 
     check(tree.root, np.zeros(3, dtype=int), side)
@@ -375,7 +375,8 @@ def test_builds_are_deterministic():
         assert a.nodes.tobytes() == b.nodes.tobytes() and a.leaves.tobytes() == b.leaves.tobytes()
 
 
-@pytest.mark.parametrize("structure", STRUCTURES)
+# The DAG's merge sizes its tables once (tests/test_svdag.py).
+@pytest.mark.parametrize("structure", [s for s in STRUCTURES if s != "svdag"])
 def test_a_build_that_grows_its_arrays_gives_the_same_tree(grid, structure):
     # One-row first arrays: every growable array grows many times, and the build resumes after each.
     dims = np.asarray(grid.dims)

@@ -6,7 +6,7 @@ import pytest
 from accel.builders import layouts
 from accel.builders.layouts import (BVH_NODE, EMPTY_CHILD, KD_NODE, LAYOUTS, LEAF_FLAG, OCTREE_NODE, REFERENCE_LIMIT,
                                     check_references, opencl_header)
-from accel.builders.trees import STRUCTURES, build_tree
+from accel.builders.trees import TRAVERSAL_KERNELS, build_tree
 from accel.util.errors import InputError
 from accel.voxels.voxelize import VoxelGrid
 
@@ -58,7 +58,8 @@ def small_grid():
                      np.eye(4), 40)
 
 
-@pytest.mark.parametrize("structure", STRUCTURES)
+# The DAG is merged from an octree, which is refused first (the same check).
+@pytest.mark.parametrize("structure", TRAVERSAL_KERNELS)
 def test_a_tree_that_would_overflow_a_child_reference_is_refused(structure, monkeypatch):
     # The limit lowered to this grid's leaf buffer stands in for a grid of a billion voxels (the
     # leaf buffer, three words per voxel, reaches it long before the nodes do).

@@ -7,7 +7,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from accel.builders.trees import STRUCTURES
+from accel.builders.trees import TRAVERSAL_KERNELS
 from accel.util.errors import InputError, OptionError
 from experiments.scene_input import resolve_scene
 from simt.options import SimulationOptions
@@ -294,7 +294,7 @@ def test_nothing_but_copies_runs_under_a_branch_inside_a_block(target):
     # The default loop's kernels, as the weight tables count them: every other instruction runs with the lanes
     # of a marker or of an edge between two, which the simulator knows.
     t = compiled.get_target(target)
-    for structure in STRUCTURES:
+    for structure in TRAVERSAL_KERNELS:
         for rays in RAY_TYPES:
             options = KernelOptions(structure, rays=rays, spp=DEFAULT_SPP[rays], stack_size=STACK_SIZE, mark=True)
             functions = split_functions(compiled.compile_kernel(options, t), t.isa)
@@ -302,6 +302,16 @@ def test_nothing_but_copies_runs_under_a_branch_inside_a_block(target):
             names = kernel_cfg().names
             other = {(names[b], m) for b, _, branched in copies for m in branched if not COPIES[t.isa].match(m)}
             assert not other, f"{structure} {rays}: (block, instruction) under a branch inside a block: {other}"
+
+
+def test_the_dag_is_weighed_as_the_octree_whose_kernel_traces_it():
+    for preset in PRESETS.values():
+        cfg = target_cfg(preset.target)
+        for rays in RAY_TYPES:
+            np.testing.assert_array_equal(cfg.weights_for("svdag", rays), cfg.weights_for("octree", rays))
+            np.testing.assert_array_equal(cfg.edge_weights_for("svdag", rays), cfg.edge_weights_for("octree", rays))
+            assert cfg.weight_source("svdag", rays) == cfg.weight_source("octree", rays) == preset.target
+    assert KernelOptions("svdag", rays="ao", spp=4) == KernelOptions("octree", rays="ao", spp=4)
 
 
 def test_committed_tables_are_those_the_compiler_makes_now():
@@ -322,7 +332,7 @@ def test_tables_cover_every_block_structure_and_ray_type_and_load_per_target(loo
         loaded = target_cfg(preset.target, loop)
         assert loaded.names == cfg.names and loaded.loop == loop
         data = tomllib.loads(weight_table_path(preset.target, loop).read_text())
-        assert list(data["weights"]) == list(STRUCTURES)
+        assert list(data["weights"]) == list(TRAVERSAL_KERNELS)
         for structure, per_rays in data["weights"].items():
             assert list(per_rays) == list(RAY_TYPES) and list(data["counts"][structure]) == list(RAY_TYPES)
             for rays, table in per_rays.items():
@@ -503,6 +513,7 @@ def test_an_override_file_may_weigh_one_ray_type(room, tmp_path):
     ("weights = 3\n", "no [weights.STRUCTURE] or [weights.STRUCTURE.RAYS] table"),
     ("# nothing\n", "no [weights.STRUCTURE] or [weights.STRUCTURE.RAYS] table"),
     ("[weights.tree.ao]\n" + _blocks(), "weights.tree: unknown structure; use bvh, kd, octree"),
+    ("[weights.svdag.ao]\n" + _blocks(), "weights.svdag: svdag is traced, and weighed, as octree; use bvh, kd, octree"),
     ("[weights.bvh]\n" + _blocks() + "[weights.kd.ao]\n" + _blocks(),
      "[weights.STRUCTURE.RAYS] tables needed for every structure and ray type; missing weights.kd.primary, "),
 ])

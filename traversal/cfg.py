@@ -34,7 +34,7 @@ from typing import NamedTuple
 import numpy as np
 
 from accel.util.errors import InputError
-from accel.builders.trees import STRUCTURES
+from accel.builders.trees import TRAVERSAL_KERNELS, TRAVERSALS
 
 from .ray_types import RAY_TYPES
 
@@ -234,7 +234,7 @@ class ControlFlowGraph:
         """
         out = np.zeros((self.edges.shape[0], SUCCESSOR_COLUMNS))
         column = self.successor_columns()
-        for (a, b), w in self.edge_weights.get((structure, rays), {}).items():
+        for (a, b), w in self.edge_weights.get((TRAVERSALS[structure], rays), {}).items():
             out[a, column[a, b]] = w
         return out
 
@@ -254,13 +254,18 @@ class ControlFlowGraph:
         """The :class:`StepWeights` of a ray type through a structure: block and edge weights together."""
         return StepWeights(self.weights_for(structure, rays), self.edge_weights_for(structure, rays))
 
+    def weight_source(self, structure, rays):
+        """What the weights of a ray type through a structure came from (:attr:`weight_sources`)."""
+        return self.weight_sources[(TRAVERSALS[structure], rays)]
+
     def weights_for(self, structure, rays):
         """The weights of the blocks a ray type runs through a structure.
 
         Parameters
         ----------
         structure : str
-            One of :data:`accel.builders.trees.STRUCTURES`.
+            One of :data:`accel.builders.trees.STRUCTURES`, weighed as the kernel that traces it
+            (:data:`~accel.builders.trees.TRAVERSALS`).
         rays : str
             One of :data:`traversal.ray_types.RAY_TYPES`.
 
@@ -270,7 +275,7 @@ class ControlFlowGraph:
             Instructions per execution of each block in the kernel build of
             that ray type (:data:`weights`).
         """
-        return self.weights[(structure, rays)]
+        return self.weights[(TRAVERSALS[structure], rays)]
 
     def with_weights(self, path, source=None, complete=False):
         """A copy whose weights of the (structure, ray type) pairs a TOML file gives are replaced.
@@ -377,8 +382,10 @@ def _weights(data, names, edges, path, required=True):
     out = {}
     for structure, table in data["weights"].items():
         field_ = f"weights.{structure}"
-        if structure not in STRUCTURES:
-            raise InputError(f"{path}: {field_}: unknown structure; use {', '.join(STRUCTURES)}")
+        if structure not in TRAVERSAL_KERNELS:
+            what = (f"{structure} is traced, and weighed, as {TRAVERSALS[structure]}" if structure in TRAVERSALS
+                    else "unknown structure")
+            raise InputError(f"{path}: {field_}: {what}; use {', '.join(TRAVERSAL_KERNELS)}")
         if not isinstance(table, dict):
             raise InputError(f"{path}: {field_}: expected a table of block weights or of ray types")
         per_rays = {k: v for k, v in table.items() if isinstance(v, dict)}
@@ -394,7 +401,7 @@ def _weights(data, names, edges, path, required=True):
             if rays not in RAY_TYPES:
                 raise InputError(f"{path}: {field_}.{rays}: unknown ray type; use {', '.join(RAY_TYPES)}")
             out[(structure, rays)] = _block_weights(sub, names, edges, path, f"{field_}.{rays}")
-    missing = [f"{s}.{r}" for s in STRUCTURES for r in RAY_TYPES if (s, r) not in out]
+    missing = [f"{s}.{r}" for s in TRAVERSAL_KERNELS for r in RAY_TYPES if (s, r) not in out]
     if required and missing:
         raise InputError(f"{path}: [weights.STRUCTURE.RAYS] tables needed for every structure and ray type; "
                          f"missing weights.{', weights.'.join(missing)}")

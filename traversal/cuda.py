@@ -330,7 +330,7 @@ def main(argv=None):
     """``ptx FOLDER``: make here the PTX ``validate --backend cuda`` needs (every structure, primary and AO, plain and probed)."""
     import argparse
 
-    from accel.builders.trees import STRUCTURES
+    from accel.builders.trees import TRAVERSAL_KERNELS
     from .program import KernelOptions
     from .ray_types import samples_for
 
@@ -341,7 +341,7 @@ def main(argv=None):
     ptx.add_argument("--spp", type=int, default=4, help="AO rays per pixel of the validate run")
     ptx.add_argument("--stack", type=int, default=8)
     args = p.parse_args(argv)
-    for structure in STRUCTURES:
+    for structure in TRAVERSAL_KERNELS:
         for rays in ("primary", "ao"):
             for probe in (None, "nv"):
                 kernel_ptx(KernelOptions(structure, rays, args.stack, samples_for(rays, args.spp), probe=probe),

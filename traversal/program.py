@@ -23,7 +23,7 @@ from accel.util.errors import OptionError
 from accel.util.faults import fault_point
 from accel.util.signals import signals_held
 from accel.builders.layouts import opencl_header
-from accel.builders.trees import check_structure
+from accel.builders.trees import TRAVERSALS, check_structure
 
 from .cfg import DEFAULT_LOOP, check_loop, kernel_cfg, loop_defines
 from . import lane_maps, traces
@@ -72,7 +72,9 @@ class KernelOptions:
 
     Attributes
     ----------
-    structure : {"bvh", "kd", "octree"}
+    structure : str
+        A structure of :data:`accel.builders.trees.STRUCTURES`, kept as the one whose kernel traces it
+        (:data:`~accel.builders.trees.TRAVERSALS`: ``svdag`` becomes ``octree``), so that both share builds.
     rays : {"primary", "shadow", "soft", "ao"}
     stack_size : int
         Entries of the short stack, 1..64.
@@ -123,7 +125,7 @@ class KernelOptions:
     soft_light: str = "area"
 
     def __post_init__(self):
-        check_structure(self.structure)
+        object.__setattr__(self, "structure", TRAVERSALS[check_structure(self.structure)])
         if self.soft_light not in SOFT_LIGHTS or self.soft_light != "area" and self.rays != "soft":
             raise ValueError(f"soft-shadow sampling {self.soft_light!r} of {self.rays} rays")
         check_kernel_settings(self.rays, self.stack_size, self.spp, self.loop, self.lane_map)
@@ -188,7 +190,7 @@ def _expand(path, seen):
 
 def kernel_source(structure, loop=DEFAULT_LOOP):
     """The complete OpenCL source for ``structure``, with the block ids of loop variant ``loop``."""
-    check_structure(structure)
+    structure = TRAVERSALS[check_structure(structure)]
     seen = set()
     parts = [opencl_header(), kernel_cfg(loop).opencl_header(), traces.opencl_header(), lane_maps.opencl_header()]
     for name in ("vx_common.h", "vx_leaf.h", f"{structure}_traverse.h", "vx_traverse.h", "render.cl"):

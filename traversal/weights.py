@@ -112,7 +112,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from accel.builders.trees import STRUCTURES
+from accel.builders.trees import TRAVERSAL_KERNELS
 
 from . import compiled
 from .cfg import DEFAULT_LOOP, EDGE_ARROW, EXIT_NAME, check_loop, immediate_dominators, kernel_cfg, loop_doc, \
@@ -649,13 +649,13 @@ class WeightTables:
         if missing:
             lines.append(f"# Blocks without a marker in a kernel (counted 0 there): {', '.join(missing)}.")
         names = self.names + (EXIT_NAME,)
-        for s in STRUCTURES:
+        for s in TRAVERSAL_KERNELS:
             for r in RAY_TYPES:
                 lines += ["", f"[weights.{s}.{r}]"]
                 lines += [f"{n} = {_number(w)}" for n, w in zip(self.names, self.weights(s, r))]
                 lines += [f'"{names[a]}{EDGE_ARROW}{names[z]}" = {_number(c[q])}'
                           for (a, z), c in self.edge_counts(s, r).items() if c[q]]
-        for s in STRUCTURES:
+        for s in TRAVERSAL_KERNELS:
             for r in RAY_TYPES:
                 lines += ["", f"[counts.{s}.{r}]"]
                 for n, (c, copies, branched) in zip(self.names, self.rows(s, r)):
@@ -687,7 +687,7 @@ def weight_tables(target, loop=DEFAULT_LOOP):
     """
     t = compiled.get_target(target)
     names = kernel_cfg(check_loop(loop)).names
-    builds = [(s, rays) for s in STRUCTURES for rays in RAY_TYPES]
+    builds = [(s, rays) for s in TRAVERSAL_KERNELS for rays in RAY_TYPES]
     # The compiles are clang processes: run them side by side.
     with ThreadPoolExecutor(os.cpu_count() or 1) as pool:
         asm = list(pool.map(lambda b: compiled.compile_kernel(_options(*b, loop), t), builds))

@@ -14,7 +14,10 @@ Every structure has two buffers:
 *leaf buffer*
     A stream of uint16 words.  A leaf is ``count`` followed by ``count``
     voxel positions ``x, y, z`` (so ``1 + 3 * count`` words); ``count`` is
-    1..8, or 0 for the KD tree's empty leaf.
+    1..8, or 0 for the KD tree's empty leaf.  The octree's and the sparse
+    voxel DAG's positions are relative to the lower corner of the leaf's
+    cell (a DAG's leaf has no one cell: it may be shared), the others' are
+    grid positions.
 
 *empty leaves*
     A KD split may leave one side without voxels (it cuts off empty space).
@@ -181,7 +184,7 @@ OCTREE_NODE = NodeLayout(
     "Octree interior node, 32 bytes; cell positions are implicit in the path from the root.",
 )
 
-LAYOUTS = {"bvh": BVH_NODE, "kd": KD_NODE, "octree": OCTREE_NODE}
+LAYOUTS = {"bvh": BVH_NODE, "kd": KD_NODE, "octree": OCTREE_NODE, "svdag": OCTREE_NODE}
 """Interior-node layout of each structure."""
 
 
@@ -213,7 +216,7 @@ def opencl_header():
         f"#define VX_EMPTY_CHILD 0x{EMPTY_CHILD:08X}u",
         f"#define VX_MAX_LEAF_VOXELS {MAX_LEAF_VOXELS}",
     ]
-    for layout in LAYOUTS.values():
+    for layout in dict.fromkeys(LAYOUTS.values()):
         lines.append(f"/* {layout.doc} */")
         lines.append(f"#define VX_{layout.name.upper()}_SIZE {layout.size}")
         lines.append(f"#define VX_{layout.name.upper()}_WORDS {layout.size // 4}")

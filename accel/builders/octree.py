@@ -5,6 +5,9 @@ holds the grid) at the origin.  A node becomes a leaf as soon as it holds at
 most :data:`~accel.builders.layouts.MAX_LEAF_VOXELS` voxels, so leaves may sit high up
 in sparse space; empty octants get :data:`~accel.builders.layouts.EMPTY_CHILD`, so
 there are no empty nodes.  Nodes are laid out depth first, octant 0 first.
+A leaf stores its voxels relative to its cell's lower corner (the kernel
+adds the corner, which the traversal knows): then a subtree's buffers do not
+depend on where it lies, and :mod:`accel.builders.svdag` can merge equal ones.
 
 Because the voxels are sorted by Morton code, every cell's voxels are one
 contiguous run, and a depth-first walk meets the voxels in their stored
@@ -88,7 +91,7 @@ def _walk_from(F, levels, state, st_node, st_level, child, in_depth, in_area, wo
         side = np.int64(1) << level
         words[wpos] = j - i
         for w in range(3 * (j - i)):
-            words[wpos + 1 + w] = F[3 * i + w]
+            words[wpos + 1 + w] = F[3 * i + w] & (side - 1)
         lf_depth[n_leaves] = levels - level
         lf_count[n_leaves] = j - i
         lf_area[n_leaves] = box_area(0, 0, 0, side, side, side)

@@ -1,31 +1,30 @@
 """Sparse voxel DAG (Kämpe, Sintorn & Assarsson 2013): the octree with its identical subtrees merged.
 
-Merging needs subtrees that are equal wherever they lie, so a leaf stores its
-voxels relative to the lower corner of its cell (an octree leaf stores grid
-positions): voxel ``p`` of a leaf whose cell has side ``2**l`` is stored as
-``p mod 2**l`` per axis.  Then, bottom-up (the octree's nodes are depth
+Merging needs subtrees that are equal wherever they lie, which the octree's
+leaves are: they store their voxels relative to the lower corner of their
+cell (:mod:`accel.builders.octree`).  Bottom-up (the octree's nodes are depth
 first, so every child comes after its parent), each leaf is keyed by its
 words and each node by its eight child references after its children were
 merged, and equal keys become one leaf or one node (open-addressing hash
 tables, their entries compared whole on a collision: no merge rests on a
-hash alone).
+hash alone).  A leaf may then be shared by cells of different sizes, and a
+node by cells of different levels: the positions fit the smallest of them.
 
 The DAG keeps the octree's node layout (:data:`~accel.builders.layouts.OCTREE_NODE`,
 eight child references) and its leaf format; each node is numbered at its
 first visit in a depth-first walk from the root (node 0), octant 0 first,
 and the leaves are laid out in the order of their first reference (a shared
-node may come before a parent that a later octant reaches it from).  A ray meets the same cells in it as in the octree, in the same
-order; only their addresses differ.  The kernels read leaves as grid
-positions: tracing a DAG needs the octree's leaf test to add the cell's
-corner, which the octree's traversal knows.
+node may come before a parent that a later octant reaches it from).  A ray
+meets the same cells in it as in the octree, in the same order, and the
+octree's kernel, which knows each cell's corner, traces it: only the
+addresses it reads differ.
 """
-
 from dataclasses import dataclass
 
 import numba as nb
 import numpy as np
 
-from accel.builders.layouts import EMPTY_CHILD, LEAF_FLAG, MAX_LEAF_VOXELS, OCTREE_NODE
+from accel.builders.layouts import EMPTY_CHILD, LEAF_FLAG, OCTREE_NODE
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 
@@ -64,22 +63,8 @@ def _mix(h, v):
 
 
 @nb.njit(cache=True)
-def _levels(child, levels):
-    """Level of each node's cell (side ``2**level``): the root's ``levels``, one less a generation down."""
-    level = np.empty(child.shape[0], dtype=np.int64)
-    if child.shape[0]:
-        level[0] = levels
-    for i in range(child.shape[0]):
-        for o in range(8):
-            c = child[i, o]
-            if c != EMPTY_CHILD and not c & LEAF_FLAG:
-                level[c] = level[i] - 1
-    return level
-
-
-@nb.njit(cache=True)
-def _merge_leaves(child, words, level, root_words):
-    """Every leaf of ``child`` (and a leaf root of ``root_words`` words) made cell-relative and merged.
+def _merge_leaves(child, words, root_words):
+    """Every leaf of ``child`` (and a leaf root of ``root_words`` words) merged.
 
     Returns the merged words and, per leaf reference of the octree (by its word
     offset), the merged leaf's reference.
@@ -96,37 +81,33 @@ def _merge_leaves(child, words, level, root_words):
         size *= 2
     table = np.full(size, -1, dtype=np.int64)
     n_out = 0
-    rel = np.empty(1 + 3 * MAX_LEAF_VOXELS, dtype=np.uint16)
     for i in range(-1 if root_words else 0, child.shape[0]):
         for o in range(8 if i >= 0 else 1):
             if i < 0:
-                w, side = 0, np.int64(1) << 62
+                w = np.int64(0)
             else:
                 c = child[i, o]
                 if c == EMPTY_CHILD or not c & LEAF_FLAG:
                     continue
-                w, side = np.int64(c & ~LEAF_FLAG), np.int64(1) << (level[i] - 1)
-            count = np.int64(words[w])
-            n = 1 + 3 * count
-            rel[0] = count
-            h = _mix(np.uint64(0), count)
-            for k in range(3 * count):
-                rel[1 + k] = np.int64(words[w + 1 + k]) & (side - 1)
-                h = _mix(h, rel[1 + k])
+                w = np.int64(c & ~LEAF_FLAG)
+            n = 1 + 3 * np.int64(words[w])
+            h = np.uint64(0)
+            for k in range(n):
+                h = _mix(h, words[w + k])
             slot = np.int64(h >> np.uint64(32)) & (size - 1)
             while table[slot] >= 0:
                 at = table[slot]
-                same = out[at] == count
-                k = 1
+                same = True
+                k = 0
                 while same and k < n:
-                    same = out[at + k] == rel[k]
+                    same = out[at + k] == words[w + k]
                     k += 1
                 if same:
                     break
                 slot = (slot + 1) & (size - 1)
             if table[slot] < 0:
                 table[slot] = n_out
-                out[n_out:n_out + n] = rel[:n]
+                out[n_out:n_out + n] = words[w:w + n]
                 n_out += n
             new_ref[w] = LEAF_FLAG | np.uint32(table[slot])
     return out[:n_out], new_ref
@@ -220,7 +201,7 @@ def _depth_first(unique, root, leaf_words):
     return out[:n_seen], words[:n_words]
 
 
-def build_svdag(nodes, leaves, root, levels):
+def build_svdag(nodes, leaves, root):
     """Merge the identical subtrees of an octree.
 
     Parameters
@@ -229,8 +210,6 @@ def build_svdag(nodes, leaves, root, levels):
     leaves : (W,) uint16
     root : int
         The octree's buffers and root reference (:func:`~accel.builders.octree.build_octree`).
-    levels : int
-        The root cell's side is ``2**levels`` (:func:`~accel.builders.octree.octree_levels`).
 
     Returns
     -------
@@ -238,9 +217,8 @@ def build_svdag(nodes, leaves, root, levels):
     """
     child = np.ascontiguousarray(nodes["child"], dtype=np.uint32).reshape(-1, 8)
     words = np.ascontiguousarray(leaves, dtype=np.uint16)
-    level = _levels(child, int(levels))
     leaf_root = root != EMPTY_CHILD and bool(root & LEAF_FLAG)
-    merged, leaf_ref = _merge_leaves(child, words, level, leaf_root)
+    merged, leaf_ref = _merge_leaves(child, words, leaf_root)
     if leaf_root:
         return SparseVoxelDAG(OCTREE_NODE.pack(child=child[:0]), merged, int(LEAF_FLAG))
     unique, canon = _merge_nodes(child, leaf_ref)

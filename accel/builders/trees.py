@@ -11,8 +11,16 @@ from accel.builders.kd import DEFAULT_KD_BUILDER, KD_BUILDERS, build_kd
 from accel.builders.layouts import LAYOUTS, MAX_LEAF_VOXELS, check_references
 from accel.builders.octree import build_octree
 from accel.builders.statistics import tree_statistics
+from accel.builders.svdag import build_svdag
 
-STRUCTURES = ("bvh", "kd", "octree")
+STRUCTURES = ("bvh", "kd", "octree", "svdag")
+
+TRAVERSALS = {"bvh": "bvh", "kd": "kd", "octree": "octree", "svdag": "octree"}
+"""The traversal kernel that traces each structure: the sparse voxel DAG keeps the octree's nodes and leaves,
+and a ray walks the same cells through it, so the octree's kernel traces it (its weights are the octree's)."""
+
+TRAVERSAL_KERNELS = tuple(dict.fromkeys(TRAVERSALS.values()))
+"""The structures whose traversal has a kernel of its own (``*_traverse.h``): those weight tables weigh."""
 
 
 @dataclass(frozen=True)
@@ -21,7 +29,7 @@ class Tree:
 
     Attributes
     ----------
-    structure : {"bvh", "kd", "octree"}
+    structure : {"bvh", "kd", "octree", "svdag"}
     nodes : (I,) structured array
         Interior buffer, of dtype ``LAYOUTS[structure].dtype``.
     leaves : (W,) uint16
@@ -31,7 +39,7 @@ class Tree:
     root_cell : (6,) int64
         Corners ``lo x, y, z, hi x, y, z`` of the root's region in grid units:
         the voxels' bounds (BVH; the root's box is stored in no node), the
-        grid (KD tree), or the power-of-two cube (octree).
+        grid (KD tree), or the power-of-two cube (octree, DAG).
     dims : (3,) int64
         Grid size.
     grid_to_world : (4, 4) float64
@@ -74,7 +82,7 @@ class BuildOptions:
 
     def builder(self, structure):
         """The name of the builder of ``structure`` (what a tree's statistics call it)."""
-        return {"bvh": "middle", "kd": self.kd, "octree": "morton"}[structure]
+        return {"bvh": "middle", "kd": self.kd, "octree": "morton", "svdag": "morton-merged"}[structure]
 
 
 def check_structure(structure):
@@ -91,7 +99,10 @@ def build_tree(grid, structure, options=None):
     ----------
     grid : accel.voxels.voxelize.VoxelGrid
         At least one voxel.
-    structure : {"bvh", "kd", "octree"}
+    structure : {"bvh", "kd", "octree", "svdag"}
+        ``svdag``: the octree's, with its identical subtrees merged (:func:`~accel.builders.svdag.build_svdag`).
+        Its statistics are the octree's as a ray meets it (leaf depths, leaves, SAH cost) with the DAG's
+        nodes and bytes, and ``octree_interior_nodes`` and ``octree_bytes`` beside them.
     options : BuildOptions, optional
         Default ``BuildOptions()``.
 
@@ -105,16 +116,23 @@ def build_tree(grid, structure, options=None):
         raise InputError("the voxel grid is empty: there is nothing to build a tree over")
     dims = np.asarray(grid.dims, dtype=np.int64)
     options = options or BuildOptions()
-    builder = {"bvh": build_bvh, "kd": lambda p, d: build_kd(p, d, options.kd), "octree": build_octree}[structure]
+    builder = {"bvh": build_bvh, "kd": lambda p, d: build_kd(p, d, options.kd), "octree": build_octree,
+               "svdag": build_octree}[structure]
     # Three words per voxel and a header per leaf of at most MAX_LEAF_VOXELS: refused before
     # the build where even that overflows a reference, and checked exactly after it.
     n = positions.shape[0]
     check_references(structure, 0, 3 * n + -(-n // MAX_LEAF_VOXELS))
     t0 = time.perf_counter()
     nodes, leaves, root, records, root_cell = builder(positions, dims)
+    merged_from = {}
+    if structure == "svdag":
+        merged_from = {"octree_interior_nodes": int(len(nodes)), "octree_bytes": int(nodes.nbytes + leaves.nbytes)}
+        dag = build_svdag(nodes, leaves, root)
+        nodes, leaves, root = dag.nodes, dag.leaves, dag.root
     seconds = time.perf_counter() - t0
     check_references(structure, nodes.shape[0], leaves.shape[0])
     stats = tree_statistics(structure, LAYOUTS[structure], nodes, leaves, records, seconds,
                             options.builder(structure))
+    stats.update(merged_from)
     return Tree(structure, nodes, leaves, root, root_cell, dims,
                 np.asarray(grid.grid_to_world, dtype=np.float64), stats)

@@ -10,13 +10,19 @@ So a loaded tree must be one the builders could have made (see
   and voxels lie in the leaf buffer (the octree's empty octants are
   ``EMPTY_CHILD``);
 - every interior node is reached exactly once from the root (a tree: no
-  cycle, no sharing, nothing unreachable);
+  cycle, no sharing, nothing unreachable); the sparse voxel DAG's nodes at
+  least once, and shared ones are checked again wherever they lie in a
+  smaller cell than before (a cycle then runs past the depth rule below);
 - a leaf holds 1 to :data:`~accel.builders.layouts.MAX_LEAF_VOXELS` voxels
   (the KD tree's empty leaves 0), each inside the grid and inside the region
   of the node that holds it (the BVH's box stored in its parent, the KD
-  tree's and octree's cell), as the kernels' box and cell tests assume;
+  tree's, octree's and DAG's cell, whose corner the latter two's positions
+  are relative to), as the kernels' box and cell tests assume (a DAG's node
+  is walked again only where it lies deeper than before, so its leaves are
+  checked against the grid at those places only: every place would unfold
+  the DAG);
 - split axes are 0, 1 or 2 and a KD split lies strictly inside its cell;
-- the octree's root cell is a power-of-two cube and no interior node lies
+- the octree's and the DAG's root cell is a power-of-two cube and no interior node lies
   deeper than its side allows (each level halves the cell; the kernel shifts
   by the level).
 
@@ -31,7 +37,7 @@ import numpy as np
 
 from accel.builders.layouts import EMPTY_CHILD, LAYOUTS, LEAF_FLAG, MAX_LEAF_VOXELS
 
-_STRUCTURE = {"bvh": 0, "kd": 1, "octree": 2}
+_STRUCTURE = {"bvh": 0, "kd": 1, "octree": 2, "svdag": 3}
 
 # Error codes of _walk, and the words of each (the node, the slot, the value are filled in).
 _OK, _REF, _SHARED, _LEAF_WORDS, _LEAF_COUNT, _VOXEL_GRID, _VOXEL_REGION, _AXIS, _SPLIT, _DEPTH, _ORPHAN = range(11)
@@ -50,8 +56,9 @@ _MESSAGES = {
 
 
 @nb.njit(cache=True)
-def _leaf(leaves, ref, kd, lo, hi, dims):
-    """``(code, value)`` of a leaf reference whose voxels must lie in ``lo .. hi`` (exclusive) and the grid."""
+def _leaf(leaves, ref, kd, relative, lo, hi, dims):
+    """``(code, value)`` of a leaf reference whose voxels must lie in ``lo .. hi`` (exclusive) and the grid;
+    ``relative``: its positions are from ``lo`` (the voxel named is then the grid position)."""
     w = np.int64(ref & ~LEAF_FLAG)
     if w >= leaves.shape[0]:
         return _LEAF_WORDS, w
@@ -63,12 +70,12 @@ def _leaf(leaves, ref, kd, lo, hi, dims):
     for v in range(count):
         inside_grid = True
         inside = True
+        packed = np.int64(0)
         for k in range(3):
-            c = np.int64(leaves[w + 1 + 3 * v + k])
+            c = np.int64(leaves[w + 1 + 3 * v + k]) + (lo[k] if relative else 0)
             inside_grid &= c < dims[k]
             inside &= lo[k] <= c < hi[k]
-        packed = (np.int64(leaves[w + 1 + 3 * v]) << 32) | (np.int64(leaves[w + 2 + 3 * v]) << 16) | \
-            np.int64(leaves[w + 3 + 3 * v])
+            packed = (packed << 16) | (c & 0xFFFF)
         if not inside_grid:
             return _VOXEL_GRID, packed
         if not inside:
@@ -82,19 +89,21 @@ def _walk(structure, words, halves, bytes_, size, n_nodes, leaves, root, root_ce
 
     ``words``, ``halves`` and ``bytes_`` are the interior buffer as uint32, uint16 and uint8, ``size`` a node's
     bytes.  Leaves are checked where their parent names them; interior nodes wait on a stack of (reference,
-    depth, region lo x, y, z, hi x, y, z).
+    depth, region lo x, y, z, hi x, y, z).  ``seen`` holds one more than the deepest depth a node was met at.
     """
     kd = structure == 1
+    cells = structure >= 2
+    dag = structure == 3
     region = np.empty(6, dtype=np.int64)
     if root & LEAF_FLAG:
-        code, value = _leaf(leaves, root, kd, root_cell[:3], root_cell[3:], dims)
+        code, value = _leaf(leaves, root, kd, cells, root_cell[:3], root_cell[3:], dims)
         if code == _OK and n_nodes > 0:
             # A leaf root reaches no interior node: any there are hang off nothing.
             return _ORPHAN, 0, 0, 0
         return code, -1, 0, value
     if root >= n_nodes:
         return _REF, -1, 0, root
-    seen = np.zeros(n_nodes, dtype=np.uint8)
+    seen = np.zeros(n_nodes, dtype=np.int64)
     seen[root] = 1
     stack = np.empty((64, 8), dtype=np.int64)
     stack[0, 0], stack[0, 1] = root, 0
@@ -110,7 +119,7 @@ def _walk(structure, words, halves, bytes_, size, n_nodes, leaves, root, root_ce
         base = node * size
         axis = np.int64(0)
         split = np.int64(0)
-        if structure != 2:
+        if not cells:
             axis = np.int64(bytes_[base + (32 if structure == 0 else 10)])
             if axis > 2:
                 return _AXIS, node, 0, axis
@@ -120,9 +129,9 @@ def _walk(structure, words, halves, bytes_, size, n_nodes, leaves, root, root_ce
                     return _SPLIT, node, 0, split
         elif depth + 1 > max_depth:
             return _DEPTH, node, 0, depth + 1
-        for c in range(8 if structure == 2 else 2):
+        for c in range(8 if cells else 2):
             child = np.int64(words[base // 4 + c])
-            if structure == 2 and child == EMPTY_CHILD:
+            if cells and child == EMPTY_CHILD:
                 continue
             # The child's region: the box its parent stores (BVH, inclusive bounds), or its part of the cell.
             for k in range(3):
@@ -138,15 +147,18 @@ def _walk(structure, words, halves, bytes_, size, n_nodes, leaves, root, root_ce
                     region[k] = lo[k] + half * ((c >> k) & 1)
                     region[3 + k] = region[k] + half
             if child & LEAF_FLAG:
-                code, value = _leaf(leaves, child, kd, region[:3], region[3:], dims)
+                code, value = _leaf(leaves, child, kd, cells, region[:3], region[3:], dims)
                 if code != _OK:
                     return code, node, c, value
                 continue
             if child >= n_nodes:
                 return _REF, node, c, child
-            if seen[child]:
+            if seen[child] and not dag:
                 return _SHARED, node, c, child
-            seen[child] = 1
+            # A DAG's node met before in a cell as small or smaller: its leaves fit this one.
+            if seen[child] >= depth + 2:
+                continue
+            seen[child] = depth + 2
             if top == stack.shape[0]:
                 grown = np.empty((2 * top, 8), dtype=np.int64)
                 grown[:top] = stack
@@ -178,7 +190,7 @@ def check_tree(tree, shown):
     cell = np.asarray(tree.root_cell, dtype=np.int64)
     dims = np.asarray(tree.dims, dtype=np.int64)
     max_depth = 0
-    if tree.structure == "octree":
+    if tree.structure in ("octree", "svdag"):
         side = cell[3] - cell[0]
         if np.any(cell[:3] != 0) or np.any(cell[3:] != side) or side < 1 or side & (side - 1):
             raise InputError(f"{shown}: root_cell {cell.tolist()} is not a power-of-two cube at the origin, as an "

@@ -3,7 +3,8 @@
 Rows ``(buffer, chunk, data)``: ``buffer`` is ``"interior"`` or ``"leaves"``,
 ``data`` holds up to 64 MiB of the buffer's bytes (little-endian, exactly as
 uploaded to a device), ``chunk`` orders them.  Schema metadata (JSON values):
-``voxtrace.format`` = ``"tree"``, ``voxtrace.format_version`` = 1,
+``voxtrace.format`` = ``"tree"``, ``voxtrace.format_version`` = 2 (1 held the
+octree's leaves in grid positions),
 ``structure``, ``node_layout`` (name and size in bytes), ``root``,
 ``root_cell``, ``dims``, ``grid_to_world``, ``stats`` (less
 ``build_seconds``: the same voxels give the same bytes) and ``digest``, a
@@ -30,7 +31,7 @@ from accel.builders.trees import Tree, check_structure
 from accel.files.tree_check import check_tree
 
 FORMAT = "tree"
-VERSION = 1
+VERSION = 2
 _CHUNK = 64 << 20
 
 
@@ -121,7 +122,7 @@ def load_tree(path):
     Raises
     ------
     InputError
-        If the file is not a version-1 tree file or its node layout differs
+        If the file is not a version-2 tree file or its node layout differs
         from this voxtrace's.
     """
     with RowGroups(path, FORMAT, VERSION) as groups:

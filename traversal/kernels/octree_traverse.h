@@ -24,6 +24,14 @@ inline VxEntry vx_root_entry(uint root, float t0, float t1, float3 root_lo, floa
     return e;
 }
 
+/* A leaf holds its voxels relative to its cell's lower corner, so that the
+ * sparse voxel DAG, whose merged leaves have no one position, is traced by
+ * this same code. */
+inline int3 vx_leaf_origin(const VxEntry *e)
+{
+    return (int3)(e->lo[0], e->lo[1], e->lo[2]);
+}
+
 /* Octant of the child holding the ray at distance t0, and the distance where
  * the ray leaves that child (clamped to t1).  Selects, not branches: the
  * compiled code has no branch inside the step's blocks, so every lane of a

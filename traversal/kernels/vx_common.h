@@ -241,7 +241,7 @@ inline float2 vx_concentric_disk(float u1, float u2)
     float2 sc = vx_sincos_quarter(0.78539816f * ((by_a ? b : a) / m));
     float2 q = (float2)(m * sc.x, m * sc.y);
     float2 p = by_a ? q.yx : q;
-    return (a == 0.0f) & (b == 0.0f) ? (float2)(0.0f, 0.0f) : p;
+    return ((a == 0.0f) & (b == 0.0f)) ? (float2)(0.0f, 0.0f) : p;
 }
 
 /* Cosine-weighted direction about the axis-aligned normal (axis, sign). */

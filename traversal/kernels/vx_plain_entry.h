@@ -11,3 +11,9 @@ inline VxEntry vx_root_entry(uint root, float t0, float t1, float3 root_lo, floa
     VxEntry e = {root, t0, t1};
     return e;
 }
+
+/* Their leaves hold grid positions. */
+inline int3 vx_leaf_origin(const VxEntry *e)
+{
+    return (int3)(0, 0, 0);
+}

@@ -2,7 +2,8 @@
  *
  * The structure's header, included before this one, defines VxEntry (a stack
  * entry: node reference, distance interval, and whatever else locates the
- * node), vx_root_entry() and vx_interior(): one interior-node step, which
+ * node), vx_root_entry(), vx_leaf_origin() (what a leaf's positions are
+ * relative to) and vx_interior(): one interior-node step, which
  * either moves cur to a child (pushing what it leaves for later) and returns
  * false, or finishes the node, records the distance it finished at, and
  * returns true.  An iteration of the loop has one of two shapes
@@ -135,7 +136,7 @@ __attribute__((always_inline)) inline int vx_iteration(__global const uint *node
     }
     VX_EVENT(VX_BLOCK_FOUND);
     if (!none) {
-        vx_leaf_test(leaves, cur->ref, r, best VX_TRACE_ARG);
+        vx_leaf_test(leaves, cur->ref, vx_leaf_origin(cur), r, best VX_TRACE_ARG);
         *last_exit = cur->t1;
     }
     /* Every node of the iteration is finished: no descent is left to the latch. */
@@ -143,7 +144,7 @@ __attribute__((always_inline)) inline int vx_iteration(__global const uint *node
 #else
     bool done = true;
     if (cur->ref & VX_LEAF_FLAG) {
-        vx_leaf_test(leaves, cur->ref, r, best VX_TRACE_ARG);
+        vx_leaf_test(leaves, cur->ref, vx_leaf_origin(cur), r, best VX_TRACE_ARG);
         *last_exit = cur->t1;
     } else {
         VX_COUNT(best, interior, 1);
