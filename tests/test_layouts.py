@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from accel.builders import layouts
-from accel.builders.layouts import (BVH_NODE, EMPTY_CHILD, KD_NODE, LAYOUTS, LEAF_FLAG, OCTREE_NODE, REFERENCE_LIMIT,
-                                    check_references, opencl_header)
+from accel.builders.layouts import (BVH4_NODE, BVH8_NODE, BVH_NODE, EMPTY_CHILD, KD_NODE, LEAF_FLAG, NODE_LAYOUTS,
+                                    OCTREE_NODE, REFERENCE_LIMIT, check_references, opencl_header)
 from accel.builders.trees import TRAVERSAL_KERNELS, build_tree
 from accel.util.errors import InputError
 from accel.voxels.voxelize import VoxelGrid
@@ -34,6 +34,16 @@ def test_octree_node_is_eight_32_bit_offsets():
     assert OCTREE_NODE.size == OCTREE_NODE.dtype.itemsize == OCTREE_NODE.payload == 32
     assert offsets(OCTREE_NODE) == {"child": 0}
     assert OCTREE_NODE.dtype["child"].shape == (8,) and OCTREE_NODE.dtype["child"].base == np.dtype("<u4")
+
+
+@pytest.mark.parametrize("layout, width, size", [(BVH4_NODE, 4, 52), (BVH8_NODE, 8, 92)], ids=["bvh4", "bvh8"])
+def test_wide_bvh_nodes_hold_references_one_frame_and_8_bit_planes(layout, width, size):
+    # width references, a 16-bit origin and three exponents, then 3 lo and 3 hi planes a child, one byte each.
+    assert layout.payload == 4 * width + 6 + 3 + 6 * width and layout.size == layout.dtype.itemsize == size
+    assert offsets(layout) == {"child": 0, "origin": 4 * width, "exponent": 4 * width + 6, "lo": 4 * width + 9,
+                               "hi": 4 * width + 9 + 3 * width}
+    assert layout.dtype["lo"].shape == layout.dtype["hi"].shape == (3 * width,)
+    assert layout.dtype["lo"].base == np.dtype("u1") and layout.dtype["origin"].base == np.dtype("<u2")
 
 
 def test_child_reference_flags_do_not_collide():
@@ -113,14 +123,13 @@ def opencl_reader(layout):
     return opencl_header() + src, k
 
 
-@pytest.mark.parametrize("structure", list(LAYOUTS))
-def test_opencl_accessors_read_the_same_bytes_as_numpy(structure):
+@pytest.mark.parametrize("layout", NODE_LAYOUTS, ids=lambda layout: layout.name)
+def test_opencl_accessors_read_the_same_bytes_as_numpy(layout):
     cl = pytest.importorskip("pyopencl")
     try:
         ctx = cl.Context(devices=[cl.get_platforms()[0].get_devices()[0]])
     except (cl.Error, IndexError) as err:
         pytest.skip(f"no OpenCL device: {err}")
-    layout = LAYOUTS[structure]
     nodes = random_nodes(layout, 257, np.random.default_rng(11))
     src, per_node = opencl_reader(layout)
     queue = cl.CommandQueue(ctx)

@@ -184,8 +184,36 @@ OCTREE_NODE = NodeLayout(
     "Octree interior node, 32 bytes; cell positions are implicit in the path from the root.",
 )
 
+
+def _wide_bvh_node(width):
+    """The node of a ``width``-wide BVH with quantised child boxes (:mod:`accel.builders.wide_bvh`)."""
+    planes = 3 * width
+    hi = 4 * width + 9 + planes
+    size = -(-(hi + planes) // 4) * 4
+    return NodeLayout(
+        f"bvh{width}_node", size,
+        (
+            Field("child", "u32", width, 0, "child references, EMPTY_CHILD in unused slots"),
+            Field("origin", "u16", 3, 4 * width, "the node box's lower corner x, y, z (grid units)"),
+            Field("exponent", "u8", 3, 4 * width + 6, "per axis: a plane step is 2**exponent grid units"),
+            Field("lo", "u8", planes, 4 * width + 9, "per child: x, y, z of the box's lower corner, in steps "
+                                                      "from origin (rounded down)"),
+            Field("hi", "u8", planes, hi, "per child: x, y, z of the box's upper corner (exclusive), in steps "
+                                          "from origin (rounded up)"),
+        ),
+        f"BVH{width} interior node, {hi + planes} bytes padded to {size}: one local frame, 8-bit child planes "
+        "(Ylitie, Karras & Laine 2017).",
+    )
+
+
+BVH4_NODE = _wide_bvh_node(4)
+BVH8_NODE = _wide_bvh_node(8)
+
 LAYOUTS = {"bvh": BVH_NODE, "kd": KD_NODE, "octree": OCTREE_NODE, "svdag": OCTREE_NODE}
 """Interior-node layout of each structure."""
+
+NODE_LAYOUTS = (BVH_NODE, KD_NODE, OCTREE_NODE, BVH4_NODE, BVH8_NODE)
+"""Every node layout, each once: the kernels' header has accessors for all."""
 
 
 def _accessor(layout, f):
@@ -216,7 +244,7 @@ def opencl_header():
         f"#define VX_EMPTY_CHILD 0x{EMPTY_CHILD:08X}u",
         f"#define VX_MAX_LEAF_VOXELS {MAX_LEAF_VOXELS}",
     ]
-    for layout in dict.fromkeys(LAYOUTS.values()):
+    for layout in NODE_LAYOUTS:
         lines.append(f"/* {layout.doc} */")
         lines.append(f"#define VX_{layout.name.upper()}_SIZE {layout.size}")
         lines.append(f"#define VX_{layout.name.upper()}_WORDS {layout.size // 4}")
