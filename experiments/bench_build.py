@@ -270,8 +270,9 @@ def run_build_benchmark(scene, res, scenes=None, repeat=3, min_voxels=5_000_000,
               f"{'peak MiB':>9s} {'B/voxel':>7s} {'+MiB':>9s} {'B/voxel':>7s}")
         for name in ("voxelise", "write voxels"):
             print(_row(name, *vox[name], n))
-        # The DAG's build is the octree's and the merge, measured on its own below.
-        for structure in TRAVERSAL_KERNELS:
+        # The DAG's build is the octree's and the merge, measured on its own below; the wide BVHs' the BVH's and
+        # a collapse.
+        for structure in (s for s in TRAVERSAL_KERNELS if s in BUILDER_TARGETS):
             tree_path = os.path.join(tmp, f"{structure}.parquet")
             out = in_fresh_process(f"{structure} build", _stage_build, vox_path, structure, repeat, tree_path)
             os.remove(tree_path)

@@ -1,10 +1,12 @@
 """``voxtrace beyond``: what the reference study could not measure on its one GPU, measured in the simulator.
 
 Each *section* compares the variants of one choice (:data:`SECTIONS`): which
-pixels share a warp (lane maps), the shape of the traversal loop, and
-re-packing rays into full warps in the simulator.  A *cell* is one frame of
-one variant, simulated at every SIMD width of :data:`WIDTHS`, over a scene,
-structure and ray type; it is kept as JSON in ``OUT/cells/`` with a key of its
+pixels share a warp (lane maps), the shape of the traversal loop, re-packing
+rays into full warps in the simulator, and the structures GPUs trace today
+(wide BVHs, the sparse voxel DAG) on today's GPU presets.  A *cell* is one
+frame of one variant, simulated at every SIMD width of :data:`WIDTHS` (the
+structures section: the widths of its preset, :data:`PRESET_WIDTHS`), over a
+scene, structure and ray type; it is kept as JSON in ``OUT/cells/`` with a key of its
 settings and the code that made it (:func:`experiments.code_version.code_digest`),
 so a run resumes where it stopped and never mixes cells of other code.  The
 report, ``OUT/REPORT.md``, has a table and a figure per section; its text
@@ -29,6 +31,10 @@ WIDTHS = (4, 8, 16, 32, 64)
 STRUCTURES = ("bvh", "kd", "octree")
 RAYS = ("primary", "shadow", "soft", "ao")
 
+PRESET_WIDTHS = {"gcn-w9100": (32, 64), "rx7900xtx": (32,), "rx7900xtx-w64": (64,)}
+"""The structures section's presets and the widths each is simulated at: the reference study's GCN, and RDNA 3
+in wave32 (its default) and wave64 (each wave size with its own compiled weights)."""
+
 
 @dataclass(frozen=True)
 class BeyondScene:
@@ -48,6 +54,11 @@ class BeyondScene:
 SCENES = (BeyondScene("builtin:courtyard", 256, (320, 180), 4), BeyondScene("builtin:room", 128, (320, 180), 4),
           BeyondScene("conference", 1024, (320, 180), 4))
 """The built-in scenes, and the reference study's Conference room at 1024 (a sixteenth of its pixels, 4 samples)."""
+
+STRUCTURE_SCENES = (BeyondScene("conference", 1024, (1280, 720), 36, 0.05),
+                    BeyondScene("bunny_scans", 1024, (1280, 720), 36, 0.05))
+"""The structures section's scenes: the Conference room and the scanned bunny at 1024, the study's 1280 x 720 and
+36 samples, 5 % of the work-groups (intervals from the sampling design)."""
 
 
 def _lane_maps():
@@ -72,12 +83,32 @@ def _loops():
     return [{"loop": name} for name in LOOPS]
 
 
-SECTIONS = {"lane_maps": _lane_maps, "loops": _loops, "repacking": _repacking}
+def _presets():
+    return [{"preset": name} for name in PRESET_WIDTHS]
+
+
+SECTIONS = {"lane_maps": _lane_maps, "loops": _loops, "repacking": _repacking, "structures": _presets}
 """Section name: a function giving its variants, each the keyword arguments of
 :func:`simt.run.simulate_frame` that make it."""
 
 TITLES = {"lane_maps": "Warp shapes (lane maps)", "loops": "Traversal-loop variants (Aila & Laine 2009)",
-          "repacking": f"Ray re-packing (pools of {REPACK_POOL} warps)"}
+          "repacking": f"Ray re-packing (pools of {REPACK_POOL} warps)",
+          "structures": "Structures on today's GPUs (wide BVHs, the sparse voxel DAG, RDNA 3)"}
+
+
+SECTION_SCENES = {"structures": STRUCTURE_SCENES}
+"""Sections with scenes of their own (the others run over :data:`SCENES`)."""
+
+
+def _section_structures(section):
+    """The structures a section runs by default: every one for the structures section, the study's three else."""
+    from accel.builders.trees import STRUCTURES as EVERY
+
+    return EVERY if section == "structures" else STRUCTURES
+
+
+def _widths(variant):
+    return PRESET_WIDTHS[variant["preset"]] if "preset" in variant else WIDTHS
 
 
 def _label(variant):
@@ -90,7 +121,7 @@ def _label(variant):
 
 def _key(section, scene, structure, rays, variant):
     settings = {"section": section, "scene": asdict(scene), "structure": structure, "rays": rays,
-                "variant": variant, "widths": WIDTHS, "code": code_digest()}
+                "variant": variant, "widths": _widths(variant), "code": code_digest()}
     return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -118,12 +149,31 @@ def _run_cell(scene, structure, rays, variant, scenes, cache):
     frame = FrameOptions(rays, scene.spp if rays in ("soft", "ao") else None, loop=variant.get("loop"),
                          lane_map=variant.get("lane_map"), image=scene.image)
     repack = Repacking(variant["repack"], variant["repack_policy"]) if "repack" in variant else None
+    options = SimulationOptions(_widths(variant), preset=variant.get("preset", "gcn-w9100"), sampling=scene.sample,
+                                repack=repack)
     t0 = time.perf_counter()
-    rows = simulate_frame(src, structure, frame, SimulationOptions(WIDTHS, sampling=scene.sample, repack=repack),
-                          tracer=tracers[structure])
-    keep = ("width", "efficiency", "efficiency_unweighted", "efficiency_loop", "l1_hit_rate", "lines_per_request",
-            "steps", "events", "lanes", "efficiency_ci", "regroups", "lanes_moved")
-    return {"rows": [{k: r[k] for k in keep if k in r} for r in rows], "seconds": time.perf_counter() - t0}
+    rows = simulate_frame(src, structure, frame, options, tracer=tracers[structure])
+    keep = ("width", "efficiency", "efficiency_unweighted", "efficiency_loop", "l1_hit_rate", "l2_hit_rate",
+            "lines_per_request", "steps", "events", "lanes", "efficiency_ci", "efficiency_unweighted_ci",
+            "regroups", "lanes_moved", "l1_bytes", "traced_rays", "frame_rays", "weights")
+    out = [{k: r[k] for k in keep if k in r} for r in rows]
+    for row, r in zip(out, rows):
+        # Per ray traced, from the lanes each block ran with: every traversal runs "root" once.
+        lanes = dict(zip(_block_names(frame.loop), r["block_lanes"]))
+        rays = max(lanes["root"], 1)
+        row["rays_traced"] = lanes["root"]
+        row["nodes_per_ray"] = (lanes["interior"] + lanes["leaf"]) / rays
+        row["voxels_per_ray"] = lanes["voxel"] / rays
+        row["bytes_per_ray"] = r["l1_bytes"] / rays
+    stats = tracers[structure].tree.stats
+    return {"rows": out, "seconds": time.perf_counter() - t0, "settings": asdict(scene),
+            "tree_bytes": int(stats["interior_buffer_bytes"] + stats["leaf_buffer_bytes"])}
+
+
+def _block_names(loop):
+    from traversal.cfg import DEFAULT_LOOP, kernel_cfg
+
+    return kernel_cfg(loop or DEFAULT_LOOP).names
 
 
 def run_cells(out, todo, path_of, key_of, run_of, report, quiet=False, label=_label):
@@ -160,8 +210,8 @@ def run_cells(out, todo, path_of, key_of, run_of, report, quiet=False, label=_la
     return ran, skipped
 
 
-def run_beyond(out, scenes=None, sections=None, scene_names=None, quiet=False, scene_list=SCENES,
-               structures=STRUCTURES, rays_list=RAYS):
+def run_beyond(out, scenes=None, sections=None, scene_names=None, quiet=False, scene_list=None, structures=None,
+               rays_list=RAYS):
     """Run every cell not yet done, then write the report.
 
     Parameters
@@ -172,8 +222,12 @@ def run_beyond(out, scenes=None, sections=None, scene_names=None, quiet=False, s
         Folder of the real scenes (``../shared/scenes``).
     sections, scene_names : sequence of str, optional
         Only these sections / scenes (by name); default all.
-    scene_list, structures, rays_list : sequence
-        The scenes (:class:`BeyondScene`), structures and ray types of the cells.
+    scene_list, structures : sequence, optional
+        The scenes (:class:`BeyondScene`) and structures of the cells; default each section's own
+        (:data:`SECTION_SCENES`, else :data:`SCENES`; every structure for the structures section, the study's
+        three for the others).
+    rays_list : sequence of str
+        The ray types of the cells.
 
     Returns
     -------
@@ -182,12 +236,20 @@ def run_beyond(out, scenes=None, sections=None, scene_names=None, quiet=False, s
     """
     out = Path(out)
     chosen = [s for s in SECTIONS if sections is None or s in sections]
+    groups = {}
+    for section in chosen:
+        key = (tuple(scene_list or SECTION_SCENES.get(section, SCENES)),
+               tuple(structures or _section_structures(section)))
+        groups.setdefault(key, []).append(section)
+    # Scene by scene and structure by structure, so that one scene and one tree are held at a time.
     todo = ((section, scene, structure, rays, variant)
-            for scene in scene_list if scene_names is None or scene.name in scene_names
-            for structure in structures for rays in rays_list for section in chosen
+            for (scene_group, structure_group), group in groups.items()
+            for scene in scene_group if scene_names is None or scene.name in scene_names
+            for structure in structure_group for rays in rays_list for section in group
             for variant in SECTIONS[section]())
+    every_scene = tuple(dict.fromkeys(scene for scene_group, _ in groups for scene in scene_group))
     return run_cells(out, todo, _cell_path, _key, lambda *cell: _run_cell(*cell[:4], scenes, cell[4]),
-                     lambda: write_beyond_report(out, scene_list), quiet)
+                     lambda: write_beyond_report(out, every_scene), quiet)
 
 
 def _cells(out):
@@ -291,24 +353,165 @@ def _findings(section, cells):
     return " ".join(text)
 
 
+def _half(row, key):
+    """Half-width of a row's 95 % interval of ``key``, in the quantity's units (0 for a whole frame)."""
+    low, high = row.get(f"{key}_ci") or (row[key], row[key])
+    return (high - low) / 2
+
+
+def _structure_rows(cells):
+    """(cell, row) per cell and width of the structures section, by scene, rays, preset, width and structure."""
+    order = {x: i for i, x in enumerate(_section_structures("structures"))}
+    presets = list(PRESET_WIDTHS)
+    pairs = [(c, r) for c in cells for r in c["rows"]]
+    return sorted(pairs, key=lambda cr: (cr[0]["scene"], RAYS.index(cr[0]["rays"]),
+                                        presets.index(cr[0]["variant"]["preset"]), cr[1]["width"],
+                                        order[cr[0]["structure"]]))
+
+
+def _machine(cell, row):
+    return f"{cell['variant']['preset']} W = {row['width']}"
+
+
+def _structures_table(cells):
+    mib = 2**20
+    rows = []
+    for c, r in _structure_rows(cells):
+        rows.append([c["scene"], c["rays"], c["variant"]["preset"], str(r["width"]), c["structure"],
+                     f"{r['efficiency']:.3f} ± {_half(r, 'efficiency'):.3f}",
+                     f"{r['efficiency_unweighted']:.3f}", f"{r['nodes_per_ray']:.1f}", f"{r['voxels_per_ray']:.1f}",
+                     f"{100 * r['l1_hit_rate']:.1f}", f"{100 * r['l2_hit_rate']:.1f}", f"{r['bytes_per_ray']:.0f}",
+                     f"{c['tree_bytes'] / mib:.1f}"])
+    return table(["scene", "rays", "preset", "W", "structure", "efficiency", "unweighted", "nodes / ray",
+                  "voxels / ray", "L1 %", "L2 %", "bytes / ray", "tree MiB"], rows)
+
+
+def _structures_figure(cells, path):
+    """Efficiency against bytes fetched per ray: a panel per ray type, a colour per structure, a marker per
+    preset and width, one point per scene."""
+    plt = _pyplot()
+    structures = [x for x in _section_structures("structures") if any(c["structure"] == x for c in cells)]
+    machines = list(dict.fromkeys(_machine(c, r) for c, r in _structure_rows(cells)))
+    markers = dict(zip(machines, "os^vDP"))
+    colours = dict(zip(structures, plt.rcParams["axes.prop_cycle"].by_key()["color"]))
+    fig, axes = plt.subplots(1, len(RAYS), figsize=(3.4 * len(RAYS), 3.0), sharey=True, squeeze=False)
+    for ax, rays in zip(axes[0], RAYS):
+        for c, r in _structure_rows(cells):
+            if c["rays"] == rays:
+                ax.scatter(r["bytes_per_ray"], r["efficiency"], color=colours[c["structure"]],
+                           marker=markers[_machine(c, r)], s=18)
+        ax.set_xscale("log")
+        ax.set_ylim(0, 1.05)
+        ax.set_title(rays)
+        ax.set_xlabel("bytes fetched per ray (L1)")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("SIMD efficiency")
+    handles = ([plt.Line2D([], [], color=colours[x], marker="o", linestyle="", label=x) for x in structures]
+               + [plt.Line2D([], [], color="grey", marker=markers[m], linestyle="", label=m) for m in machines])
+    axes[0][-1].legend(handles=handles, fontsize=6)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+
+
+def _structures_findings(cells):
+    """What the structures section's figures show, and which structure they point to, in words made of them."""
+    pairs = _structure_rows(cells)
+    machines = list(dict.fromkeys(_machine(c, r) for c, r in pairs))
+    structures = [x for x in _section_structures("structures") if any(c["structure"] == x for c in cells)]
+
+    def mean(key, structure, machine):
+        values = [r[key] for c, r in pairs if c["structure"] == structure and _machine(c, r) == machine]
+        return float(np.mean(values)) if values else None
+
+    text = []
+    for m in machines:
+        eff = {x: mean("efficiency", x, m) for x in structures if mean("efficiency", x, m) is not None}
+        ranked = sorted(eff, key=eff.get, reverse=True)
+        text.append(f"{m}: mean efficiency over scenes and ray types " +
+                    ", ".join(f"{x} {eff[x]:.3f}" for x in ranked) + ".")
+    main = next((m for m in machines if m == "gcn-w9100 W = 64"), machines[0])
+    traffic = {x: mean("bytes_per_ray", x, main) for x in structures if mean("bytes_per_ray", x, main) is not None}
+    text.append(f"Bytes fetched per ray ({main}, means): " + ", ".join(f"{x} {traffic[x]:.0f}"
+                                                                     for x in sorted(traffic, key=traffic.get)) + ".")
+    sizes = {}
+    for c in cells:
+        sizes.setdefault(c["scene"], {})[c["structure"]] = c["tree_bytes"]
+    for scene, by in sorted(sizes.items()):
+        beside = [f"{x} {by[x] / by[base]:.0%} of {base}" for x, base in (("bvh4", "bvh"), ("bvh8", "bvh"),
+                                                                           ("svdag", "octree"))
+                  if x in by and base in by]
+        if beside:
+            text.append(f"Tree bytes, {scene}: " + ", ".join(beside) + ".")
+    same = [(a, b) for a in cells for b in cells if a["structure"] == "octree" and b["structure"] == "svdag"
+            and (a["scene"], a["rays"], a["variant"]) == (b["scene"], b["rays"], b["variant"])]
+    if same:
+        gap = max(abs(ra["efficiency"] - rb["efficiency"]) for a, b in same for ra, rb in zip(a["rows"], b["rows"]))
+        l1 = np.mean([rb["l1_hit_rate"] - ra["l1_hit_rate"] for a, b in same for ra, rb in zip(a["rows"], b["rows"])])
+        text.append(f"The DAG against the octree: the largest efficiency difference over {len(same)} cell pairs is "
+                    f"{gap:.3g} (the same kernel walks the same cells), the L1 hit rate {100 * l1:+.1f} points on "
+                    "average (its nodes are shared, so more of them are in the cache).")
+    rdna = next((m for m in machines if m.startswith("rx7900xtx W = 32")), main)
+    eff = {x: mean("efficiency", x, rdna) for x in structures if mean("efficiency", x, rdna) is not None}
+    traffic = {x: mean("bytes_per_ray", x, rdna) for x in eff}
+    fullest, lightest = max(eff, key=eff.get), min(traffic, key=traffic.get)
+    close = [x for x in eff if eff[x] >= eff[fullest] - 0.02]
+    pick = min(close, key=traffic.get)
+    text.append(f"Which to pick, from these figures alone ({rdna}): {fullest} keeps warps fullest ({eff[fullest]:.3f}), "
+                f"{lightest} fetches the fewest bytes per ray ({traffic[lightest]:.0f}). Of the structures within "
+                f"0.02 of the best efficiency ({', '.join(close)}), {pick} fetches the fewest bytes "
+                f"({traffic[pick]:.0f} per ray): a renderer on today's GPUs should pick {pick}"
+                + ("." if pick == fullest else f", giving up {eff[fullest] - eff[pick]:.3f} of efficiency to "
+                                                  f"{fullest} for {traffic[fullest] / traffic[pick]:.1f}x fewer "
+                                                  "bytes than it fetches."))
+    return " ".join(text)
+
+
+def _structures_part(out, cells):
+    """The structures section: what its cells are, what they show, a figure and the table."""
+    made = {BeyondScene(**{**c["settings"], "image": tuple(c["settings"]["image"])}) for c in cells}
+    scenes = "; ".join(f"{s.name} at {s.resolution}, {s.image[0]} x {s.image[1]}, {s.spp} samples of soft and AO "
+                       "rays, " + (f"{s.sample:.0%} of the work-groups" if s.sample < 1 else "whole frames")
+                       for s in sorted(made, key=lambda s: s.name))
+    figure = out / "structures.png"
+    _structures_figure(cells, figure)
+    return [f"## {TITLES['structures']}",
+            f"Scenes: {scenes}. Every structure of `voxtrace build`, every ray type, on the `gcn-w9100` preset at "
+            "W = 32 and 64 (gfx701 weights) and RDNA 3's `rx7900xtx` at W = 32 (gfx1100) and `rx7900xtx-w64` at "
+            "W = 64 (gfx1100-w64), each with its caches. Efficiency carries its 95 % interval from the sampling "
+            "design (± half its width); nodes (interior and leaves) and voxels per ray and bytes per ray (sectors "
+            "that reached L1) are over the rays traced; tree MiB is both buffers.",
+            _structures_findings(cells), f"![structures]({figure.name})", _structures_table(cells)]
+
+
 def write_beyond_report(out, scene_list=SCENES):
     """``REPORT.md`` and its figures from the cells in ``out`` (made over the scenes of ``scene_list``)."""
     out = Path(out)
     cells = _cells(out)
     present = [s for s in SECTIONS if any(c["section"] == s for c in cells)]
     commits = sorted({(c.get("commit") or "unknown")[:12] for c in cells})
-    parts = ["# Beyond the study: " + ", ".join(TITLES[s].split(" (")[0].lower() for s in present),
+    classic = {c["scene"] for c in cells if c["section"] != "structures"}
+    parts = ["# Beyond the study: " + ", ".join(TITLES[s].split(" (")[0][0].lower() + TITLES[s].split(" (")[0][1:]
+                                                for s in present),
              "Made by `voxtrace beyond -o reports/beyond --scenes ../shared/scenes`; its cells were made at commit "
              f"{', '.join(f'`{c}`' for c in commits)} and this report at `{(git_commit() or 'unknown')[:12]}`. "
-             f"Every cell is one frame simulated at W = {', '.join(map(str, WIDTHS))} with the `gcn-w9100` preset's "
-             "caches and gfx701 weights: each loop variant's own table (`traversal/kernels/weights/gfx701*.toml`), "
-             "the default lane map's for every lane map (for gfx701 only the entry block differs between maps).",
+             f"Every cell of the lane-map, loop and re-packing sections is one frame simulated at W = "
+             f"{', '.join(map(str, WIDTHS))} "
+             "with the `gcn-w9100` preset's caches and gfx701 weights: each loop variant's own table "
+             "(`traversal/kernels/weights/gfx701*.toml`), the default lane map's for every lane map (for gfx701 only "
+             "the entry block differs between maps).",
              "Scenes: " + "; ".join(f"{s.name} at {s.resolution}, {s.image[0]} x {s.image[1]}, {s.spp} samples "
                                     f"of soft and AO rays" + (f", sampled {s.sample:g}" if s.sample < 1 else "")
-                                    for s in scene_list if s.name in {c["scene"] for c in cells}) + "."]
+                                    for s in scene_list if s.name in classic and s not in STRUCTURE_SCENES) + "."]
+    if not classic:
+        parts.pop()
     for section in SECTIONS:
         mine = [c for c in cells if c["section"] == section]
         if not mine:
+            continue
+        if section == "structures":
+            parts += _structures_part(out, mine)
             continue
         parts.append(f"## {TITLES[section]}")
         parts.append(_findings(section, mine))

@@ -34,7 +34,8 @@ still in progress.
     ``lane`` int64 (work-item), ``x``, ``y`` int32 (its pixel, -1 outside the
     image), ``events`` int32, and per-lane counts ``samples``, ``interior``,
     ``leaves``, ``voxels``, ``pushes``, ``pops``, ``drops``, ``restarts``,
-    ``hits`` int32.
+    ``hits`` int32 (a wide BVH's ``pushes`` and ``drops`` count steps: one pushes all
+    the children a node leaves, and may lose several).
 ``lane_events`` (optional)
     ``lane`` int64, ``seq`` int32, ``block`` int16, ``buffer`` int16 (-1 for
     none), ``index`` int64 (what the kernel recorded: the node index in
@@ -94,7 +95,7 @@ indices that the host scales to bytes in 64 bits."""
 
 
 SUMMARY_COLUMNS = {
-    "scene": "scene name", "resolution": "voxels along the longest axis", "structure": "bvh, kd, octree or svdag",
+    "scene": "scene name", "resolution": "voxels along the longest axis", "structure": "bvh, kd, octree, svdag, bvh4 or bvh8",
     "rays": "ray type", "width": "SIMD width W", "preset": "cache preset (simt.presets)",
     "spp": "rays per pixel of the secondary pass", "stack_size": "short-stack entries", "loop": "loop variant",
     "lane_map": "work-item to pixel map",

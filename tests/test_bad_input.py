@@ -15,6 +15,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -881,8 +882,11 @@ def test_a_name_at_the_file_systems_limit_is_written_whole(voxel_file, tmp_path,
 def test_a_refusal_exits_2_in_every_one_of_20_fresh_processes(voxel_file):
     # The campaign's refused build exited 2 134 134 2 2: "terminate called without an active exception" after
     # its error line, a native thread torn down at interpreter exit (experiments.cli.entry ends the process first).
-    runs = [subprocess.run([sys.executable, "-m", "experiments.cli", "build", str(voxel_file), "--structure", "bvh",
-                            "-o", str(voxel_file)], capture_output=True, text=True) for _ in range(20)]
+    # Four at a time: each process is its own, as in sequence, and the cores are kept busy.
+    argv = [sys.executable, "-m", "experiments.cli", "build", str(voxel_file), "--structure", "bvh", "-o",
+            str(voxel_file)]
+    with ThreadPoolExecutor(4) as pool:
+        runs = list(pool.map(lambda _: subprocess.run(argv, capture_output=True, text=True), range(20)))
     assert [r.returncode for r in runs] == [2] * 20, [r.stderr for r in runs if r.returncode != 2][:1]
     assert all(r.stderr.splitlines() == [runs[0].stderr.splitlines()[0]] for r in runs)
     assert "the same file" in runs[0].stderr

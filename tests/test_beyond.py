@@ -78,3 +78,31 @@ def test_the_loop_section_simulates_every_variant_over_the_same_work_items(tmp_p
         assert all(0 < r["efficiency"] <= 1 for r in c["rows"])
     text = (tmp_path / "REPORT.md").read_text()
     assert "## Traversal-loop variants" in text and text.count("| blob | bvh | ao |") == len(LOOPS)
+
+
+def test_the_structures_section_runs_every_preset_at_its_widths_and_the_dag_keeps_the_octrees_efficiency(tmp_path):
+    from experiments.beyond import PRESET_WIDTHS
+
+    structures = ("octree", "svdag", "bvh8")
+    assert run_beyond(tmp_path, sections=["structures"], quiet=True, scene_list=TINY, structures=structures,
+                      rays_list=("ao",)) == (len(structures) * len(PRESET_WIDTHS), 0)
+    cells = [json.loads(p.read_text()) for p in (tmp_path / "cells" / "structures").glob("*.json")]
+    by = {(c["structure"], c["variant"]["preset"]): c for c in cells}
+    for (structure, preset), c in by.items():
+        assert [r["width"] for r in c["rows"]] == list(PRESET_WIDTHS[preset])
+        for r in c["rows"]:
+            assert r["nodes_per_ray"] > 1 and r["voxels_per_ray"] > 0 and r["bytes_per_ray"] > 0
+            assert 0 < r["efficiency"] <= 1 and 0 <= r["l2_hit_rate"] <= 1
+        # The DAG is the octree's kernel over merged nodes: the same steps, so the same efficiency, to the bit.
+        if structure == "svdag":
+            octree = by[("octree", preset)]
+            assert [r["efficiency"] for r in c["rows"]] == [r["efficiency"] for r in octree["rows"]]
+            assert [r["nodes_per_ray"] for r in c["rows"]] == [r["nodes_per_ray"] for r in octree["rows"]]
+            assert c["tree_bytes"] < octree["tree_bytes"]
+    assert by[("bvh8", "rx7900xtx")]["rows"][0]["weights"] == "gfx1100"
+    text = (tmp_path / "REPORT.md").read_text()
+    assert "## Structures on today's GPUs" in text and "![structures](structures.png)" in text
+    assert (tmp_path / "structures.png").stat().st_size > 0
+    # A table row per cell and width, and the findings name the largest DAG-octree gap: none.
+    assert text.count("| blob | ao |") == sum(len(c["rows"]) for c in cells)
+    assert "the largest efficiency difference over 3 cell pairs is 0 " in text and "should pick" in text

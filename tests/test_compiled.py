@@ -11,18 +11,20 @@ from functools import lru_cache
 
 import pytest
 
+from accel.builders.trees import TRAVERSAL_KERNELS
+from accel.builders.wide_bvh import WIDE_STRUCTURES
 from traversal.cfg import LOOPS, kernel_cfg
 from traversal.compiled import (FUNCTION_ENTRY, FUNCTION_RETURN, TARGETS, compile_kernel, compile_source,
                                 ir_functions, marker_graphs)
 from traversal.program import KERNEL_DIR, KernelOptions
 
 CFG = kernel_cfg()
-STRUCTURES = ("bvh", "kd", "octree")
+STRUCTURES = TRAVERSAL_KERNELS
 # (rays, spp, kernels): the primary pass and vx_trace_rays of one build, and
 # the secondary pass of each ray type, with a sample loop where it has one.
 BUILDS = (("primary", 1, ("vx_primary", "vx_trace_rays")), ("ao", 4, ("vx_secondary",)),
           ("soft", 2, ("vx_secondary",)), ("shadow", 1, ("vx_secondary",)))
-ABSENT = {"kd": {"up", "skip"}, "bvh": {"skip"}}
+ABSENT = {"kd": {"up", "skip"}, "bvh": {"skip"}, "bvh4": {"skip"}, "bvh8": {"skip"}}
 """Blocks a structure's kernels lack: the kd step never finishes a node (it always descends into a side), so
 while-while's pop inside the descent is never compiled for it; only the octree step passes empty octants."""
 
@@ -52,8 +54,11 @@ def compiled(structure, rays, spp, kernel, target, loop=LOOPS[0]):
     return g, edges, ipdom
 
 
+WIDE_BUILDS = ("primary", "ao")
+"""The builds checked for the wide BVHs: shadow and soft-shadow builds differ from AO's in their sample block only,
+which the other structures' builds check."""
 CASES = [(s, rays, spp, k, t, loop) for loop in LOOPS for t in TARGETS for s in STRUCTURES
-         for rays, spp, kernels in BUILDS for k in kernels]
+         for rays, spp, kernels in BUILDS if s not in WIDE_STRUCTURES or rays in WIDE_BUILDS for k in kernels]
 IDS = [f"{loop}-{t}-{s}-{rays}-{k}" for s, rays, spp, k, t, loop in CASES]
 
 

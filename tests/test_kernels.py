@@ -69,7 +69,8 @@ def test_every_ray_of_a_frame_agrees_with_the_dda(scene, tracers, structure, ray
     assert_agrees(scene.grid, origins, dirs, 0.0, tmax, voxel, t)
 
 
-@pytest.mark.parametrize("structure", STRUCTURES)
+# The DAG runs the octree's kernel (its hits are the octree's, ray for ray: tests/test_svdag.py).
+@pytest.mark.parametrize("structure", [s for s in STRUCTURES if s != "svdag"])
 @pytest.mark.parametrize("rays", ["primary", "shadow", "soft", "ao"])
 def test_every_loop_variant_gives_the_default_loops_hits_and_agrees_with_the_dda(scene, tracers, structure, rays):
     view = make_view(scene.scene, scene.grid.grid_to_world, scene.grid.dims, 40, 24)

@@ -7,6 +7,7 @@ from accel.builders import layouts
 from accel.builders.layouts import (BVH4_NODE, BVH8_NODE, BVH_NODE, EMPTY_CHILD, KD_NODE, LEAF_FLAG, NODE_LAYOUTS,
                                     OCTREE_NODE, REFERENCE_LIMIT, check_references, opencl_header)
 from accel.builders.trees import TRAVERSAL_KERNELS, build_tree
+from accel.builders.wide_bvh import WIDE_STRUCTURES
 from accel.util.errors import InputError
 from accel.voxels.voxelize import VoxelGrid
 
@@ -68,8 +69,8 @@ def small_grid():
                      np.eye(4), 40)
 
 
-# The DAG is merged from an octree, which is refused first (the same check).
-@pytest.mark.parametrize("structure", TRAVERSAL_KERNELS)
+# The DAG is merged from an octree and the wide BVHs collapsed from a BVH, which are refused first (the same check).
+@pytest.mark.parametrize("structure", [s for s in TRAVERSAL_KERNELS if s not in WIDE_STRUCTURES])
 def test_a_tree_that_would_overflow_a_child_reference_is_refused(structure, monkeypatch):
     # The limit lowered to this grid's leaf buffer stands in for a grid of a billion voxels (the
     # leaf buffer, three words per voxel, reaches it long before the nodes do).

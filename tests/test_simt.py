@@ -16,7 +16,7 @@ from simt.run import LANE_COUNTS
 from simt.warps import TraceError, WarpSteps, simulate_warps
 from traversal.traces import CHUNK, LaneTraces, chunks_needed
 from accel.util.errors import InputError
-from accel.builders.trees import build_tree
+from accel.builders.trees import TRAVERSAL_KERNELS, build_tree
 from traversal.camera import make_view
 from traversal.cfg import LOOPS, kernel_cfg
 from traversal.lane_maps import get_lane_map
@@ -574,7 +574,7 @@ def room():
     return resolve_scene("builtin:room", 64)
 
 
-@pytest.mark.parametrize("structure", ["bvh", "kd", "octree"])
+@pytest.mark.parametrize("structure", TRAVERSAL_KERNELS)
 def test_trace_counts_equal_the_kernels_own_counters_and_hits_do_not_change(room, structure):
     tracer = Tracer(build_tree(room.grid, structure))
     view = make_view(room.scene, room.grid.grid_to_world, room.grid.dims, 24, 16)
@@ -599,7 +599,7 @@ def test_trace_counts_equal_the_kernels_own_counters_and_hits_do_not_change(room
             assert np.count_nonzero(seq == CFG.block(LANE_COUNTS[lane_name])) == expected, (gid, lane_name)
 
 
-@pytest.mark.parametrize("structure", ["bvh", "kd", "octree"])
+@pytest.mark.parametrize("structure", TRAVERSAL_KERNELS)
 def test_memory_events_carry_node_and_word_indices(room, structure):
     tree = build_tree(room.grid, structure)
     view = make_view(room.scene, room.grid.grid_to_world, room.grid.dims, 16, 16)

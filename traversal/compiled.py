@@ -49,10 +49,13 @@ differences are for the probes (:mod:`traversal.probes`) to measure, not for
 this check.
 """
 
+import hashlib
 import re
 import shutil
 import subprocess
 import tempfile
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -181,6 +184,11 @@ def compile_source(source, target, flags=(), emit="asm", what="the source"):
         The compiler's output.
     """
     t = get_target(target) if isinstance(target, str) else target
+    key = (hashlib.sha256(source.encode()).hexdigest(), t.name, tuple(flags), emit)
+    with _COMPILED_LOCK:
+        if key in _COMPILED:
+            _COMPILED.move_to_end(key)
+            return _COMPILED[key]
     lib = LIBCLC_DIR / t.libclc if t.libclc else None
     if lib is not None and not lib.exists():
         raise CompilerMissing(f"{lib}: libclc's bitcode for {t.name} is missing (Debian: apt-get install libclc-19)")
@@ -198,7 +206,19 @@ def compile_source(source, target, flags=(), emit="asm", what="the source"):
         run = subprocess.run(cmd, capture_output=True, text=True)
         if run.returncode:
             raise RuntimeError(f"clang failed for {what} on {t.name}:\n{run.stderr}")
-        return out.read_text()
+        text = out.read_text()
+    with _COMPILED_LOCK:
+        _COMPILED[key] = text
+        if len(_COMPILED) > _COMPILED_KEPT:
+            _COMPILED.popitem(last=False)
+    return text
+
+
+_COMPILED = OrderedDict()
+"""The process's latest compiles by (source digest, target, flags, emit): the weight tables and the checks of
+the compiled code build the same kernels (a test session builds each several times)."""
+_COMPILED_KEPT = 512
+_COMPILED_LOCK = threading.Lock()  # weight_tables compiles from a thread pool
 
 
 FUNCTION_ENTRY = -1

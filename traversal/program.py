@@ -24,6 +24,7 @@ from accel.util.faults import fault_point
 from accel.util.signals import signals_held
 from accel.builders.layouts import opencl_header
 from accel.builders.trees import TRAVERSALS, check_structure
+from accel.builders.wide_bvh import WIDE_STRUCTURES
 
 from .cfg import DEFAULT_LOOP, check_loop, kernel_cfg, loop_defines
 from . import lane_maps, traces
@@ -193,7 +194,8 @@ def kernel_source(structure, loop=DEFAULT_LOOP):
     structure = TRAVERSALS[check_structure(structure)]
     seen = set()
     parts = [opencl_header(), kernel_cfg(loop).opencl_header(), traces.opencl_header(), lane_maps.opencl_header()]
-    for name in ("vx_common.h", "vx_leaf.h", f"{structure}_traverse.h", "vx_traverse.h", "render.cl"):
+    step = "wide_bvh_traverse.h" if structure in WIDE_STRUCTURES else f"{structure}_traverse.h"
+    for name in ("vx_common.h", "vx_leaf.h", step, "vx_traverse.h", "render.cl"):
         seen.add(name)
         parts.append(_expand(KERNEL_DIR / name, seen))
     return "\n".join(parts)

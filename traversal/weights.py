@@ -635,7 +635,8 @@ class WeightTables:
             "# The kernel each ray type runs, and the options of its build:",
         ]
         lines += [f"#   {r}: {KERNELS[r]} of " + " ".join(_options("bvh", r, self.loop).flags())
-                  .replace("VX_STRUCTURE_BVH", "VX_STRUCTURE_{BVH,KD,OCTREE}") for r in RAY_TYPES]
+                  .replace("VX_STRUCTURE_BVH", "VX_STRUCTURE_{" + ",".join(s.upper() for s in TRAVERSAL_KERNELS) + "}")
+                  for r in RAY_TYPES]
         lines += [
             f"# [weights.STRUCTURE.RAYS]: per block, the {q} count ({what}) in the kernel that ray type",
             "# runs, and per edge (\"a -> b\") that of the code between the two, run by the lanes that go",

@@ -209,7 +209,8 @@ def _wide_bvh_node(width):
 BVH4_NODE = _wide_bvh_node(4)
 BVH8_NODE = _wide_bvh_node(8)
 
-LAYOUTS = {"bvh": BVH_NODE, "kd": KD_NODE, "octree": OCTREE_NODE, "svdag": OCTREE_NODE}
+LAYOUTS = {"bvh": BVH_NODE, "kd": KD_NODE, "octree": OCTREE_NODE, "svdag": OCTREE_NODE, "bvh4": BVH4_NODE,
+           "bvh8": BVH8_NODE}
 """Interior-node layout of each structure."""
 
 NODE_LAYOUTS = (BVH_NODE, KD_NODE, OCTREE_NODE, BVH4_NODE, BVH8_NODE)

@@ -12,10 +12,11 @@ from accel.builders.layouts import LAYOUTS, MAX_LEAF_VOXELS, check_references
 from accel.builders.octree import build_octree
 from accel.builders.statistics import tree_statistics
 from accel.builders.svdag import build_svdag
+from accel.builders.wide_bvh import WIDE_STRUCTURES, build_wide_bvh
 
-STRUCTURES = ("bvh", "kd", "octree", "svdag")
+STRUCTURES = ("bvh", "kd", "octree", "svdag", "bvh4", "bvh8")
 
-TRAVERSALS = {"bvh": "bvh", "kd": "kd", "octree": "octree", "svdag": "octree"}
+TRAVERSALS = {"bvh": "bvh", "kd": "kd", "octree": "octree", "svdag": "octree", "bvh4": "bvh4", "bvh8": "bvh8"}
 """The traversal kernel that traces each structure: the sparse voxel DAG keeps the octree's nodes and leaves,
 and a ray walks the same cells through it, so the octree's kernel traces it (its weights are the octree's)."""
 
@@ -29,7 +30,7 @@ class Tree:
 
     Attributes
     ----------
-    structure : {"bvh", "kd", "octree", "svdag"}
+    structure : {"bvh", "kd", "octree", "svdag", "bvh4", "bvh8"}
     nodes : (I,) structured array
         Interior buffer, of dtype ``LAYOUTS[structure].dtype``.
     leaves : (W,) uint16
@@ -38,7 +39,7 @@ class Tree:
         Child reference of the root (a leaf when the grid holds at most 8 voxels).
     root_cell : (6,) int64
         Corners ``lo x, y, z, hi x, y, z`` of the root's region in grid units:
-        the voxels' bounds (BVH; the root's box is stored in no node), the
+        the voxels' bounds (the BVHs; the root's box is stored in no node), the
         grid (KD tree), or the power-of-two cube (octree, DAG).
     dims : (3,) int64
         Grid size.
@@ -82,7 +83,8 @@ class BuildOptions:
 
     def builder(self, structure):
         """The name of the builder of ``structure`` (what a tree's statistics call it)."""
-        return {"bvh": "middle", "kd": self.kd, "octree": "morton", "svdag": "morton-merged"}[structure]
+        return {"bvh": "middle", "kd": self.kd, "octree": "morton", "svdag": "morton-merged",
+                "bvh4": "middle-collapsed", "bvh8": "middle-collapsed"}[structure]
 
 
 def check_structure(structure):
@@ -99,10 +101,12 @@ def build_tree(grid, structure, options=None):
     ----------
     grid : accel.voxels.voxelize.VoxelGrid
         At least one voxel.
-    structure : {"bvh", "kd", "octree", "svdag"}
+    structure : {"bvh", "kd", "octree", "svdag", "bvh4", "bvh8"}
         ``svdag``: the octree's, with its identical subtrees merged (:func:`~accel.builders.svdag.build_svdag`).
         Its statistics are the octree's as a ray meets it (leaf depths, leaves, SAH cost) with the DAG's
-        nodes and bytes, and ``octree_interior_nodes`` and ``octree_bytes`` beside them.
+        nodes and bytes, and ``octree_interior_nodes`` and ``octree_bytes`` beside them.  ``bvh4``, ``bvh8``:
+        the BVH's, collapsed (:func:`~accel.builders.wide_bvh.build_wide_bvh`), with ``bvh_interior_nodes``
+        and ``bvh_bytes`` of the binary BVH beside its own.
     options : BuildOptions, optional
         Default ``BuildOptions()``.
 
@@ -117,22 +121,26 @@ def build_tree(grid, structure, options=None):
     dims = np.asarray(grid.dims, dtype=np.int64)
     options = options or BuildOptions()
     builder = {"bvh": build_bvh, "kd": lambda p, d: build_kd(p, d, options.kd), "octree": build_octree,
-               "svdag": build_octree}[structure]
+               "svdag": build_octree, "bvh4": build_bvh, "bvh8": build_bvh}[structure]
     # Three words per voxel and a header per leaf of at most MAX_LEAF_VOXELS: refused before
     # the build where even that overflows a reference, and checked exactly after it.
     n = positions.shape[0]
     check_references(structure, 0, 3 * n + -(-n // MAX_LEAF_VOXELS))
     t0 = time.perf_counter()
     nodes, leaves, root, records, root_cell = builder(positions, dims)
-    merged_from = {}
+    made_from = {}
     if structure == "svdag":
-        merged_from = {"octree_interior_nodes": int(len(nodes)), "octree_bytes": int(nodes.nbytes + leaves.nbytes)}
+        made_from = {"octree_interior_nodes": int(len(nodes)), "octree_bytes": int(nodes.nbytes + leaves.nbytes)}
         dag = build_svdag(nodes, leaves, root)
         nodes, leaves, root = dag.nodes, dag.leaves, dag.root
+    elif structure in WIDE_STRUCTURES:
+        made_from = {"bvh_interior_nodes": int(len(nodes)), "bvh_bytes": int(nodes.nbytes + leaves.nbytes)}
+        wide = build_wide_bvh(nodes, leaves, root, root_cell, WIDE_STRUCTURES[structure])
+        nodes, leaves, root, records = wide.nodes, wide.leaves, wide.root, wide.records
     seconds = time.perf_counter() - t0
     check_references(structure, nodes.shape[0], leaves.shape[0])
     stats = tree_statistics(structure, LAYOUTS[structure], nodes, leaves, records, seconds,
                             options.builder(structure))
-    stats.update(merged_from)
+    stats.update(made_from)
     return Tree(structure, nodes, leaves, root, root_cell, dims,
                 np.asarray(grid.grid_to_world, dtype=np.float64), stats)

@@ -19,10 +19,10 @@ step per side; where the node spans at most 255 voxels on an axis, it is
 exact on that axis.  Unused child slots hold
 :data:`~accel.builders.layouts.EMPTY_CHILD` and zero planes.
 
-Siblings' exact boxes are separated by the binary splits between them, so
-front-to-back order is exact on them, but rounding may make quantised
-siblings overlap: a traversal must not take the first leaf hit for the
-nearest, nor restart from a distance, without accounting for that.
+Siblings' exact boxes are separated by the binary splits between them, but
+rounding may make quantised siblings overlap: the first leaf hit need not be
+the nearest, and a distance does not tell what is done, so the kernel keeps
+the nearest hit and restarts by a trail (``wide_bvh_traverse.h``).
 """
 
 from dataclasses import dataclass
@@ -32,9 +32,17 @@ import numpy as np
 
 from accel.builders.common import NodeRecords, box_area
 from accel.builders.layouts import BVH4_NODE, BVH8_NODE, EMPTY_CHILD, LEAF_FLAG
+from accel.util.errors import InputError
+
+WIDE_STRUCTURES = {"bvh4": 4, "bvh8": 8}
+"""The wide BVHs' structure names and widths."""
 
 WIDE_LAYOUTS = {4: BVH4_NODE, 8: BVH8_NODE}
 """The node layout of each width."""
+
+TRAIL_LEVELS = {w: 63 // (w - 1).bit_length() for w in WIDE_LAYOUTS}
+"""Interior levels the kernel's restart trail holds (``wide_bvh_traverse.h``: a child's place in
+``log2(width)`` bits a level, in 63 bits): 31 for BVH4, 21 for BVH8."""
 
 _STEPS = 255
 
@@ -195,6 +203,11 @@ def build_wide_bvh(nodes, leaves, root, root_cell, width):
     Returns
     -------
     WideBVH
+
+    Raises
+    ------
+    InputError
+        If the tree is deeper than :data:`TRAIL_LEVELS` allows.
     """
     layout = WIDE_LAYOUTS[width]
     root_cell = np.asarray(root_cell, dtype=np.int64)
@@ -206,6 +219,9 @@ def build_wide_bvh(nodes, leaves, root, root_cell, width):
     child = np.ascontiguousarray(nodes["child"], dtype=np.int64).reshape(-1, 2)
     box = np.ascontiguousarray(nodes["box"], dtype=np.int64).reshape(-1, 12)
     refs, boxes, depth, made_from = _collapse(child, box, int(root), root_cell, width)
+    if depth.max() >= TRAIL_LEVELS[width]:
+        raise InputError(f"the bvh{width} tree of this grid has {depth.max() + 1} levels of interior nodes, more "
+                         f"than the {TRAIL_LEVELS[width]} its kernel's restart trail holds; lower the resolution")
     out, origin, exponent, lo, hi, in_area, lf_depth, lf_count, lf_area = _quantise(
         refs, boxes, depth, made_from, len(child), np.ascontiguousarray(leaves, dtype=np.uint16), root_area)
     packed = layout.pack(child=out, origin=origin, exponent=exponent, lo=lo, hi=hi)

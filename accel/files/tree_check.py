@@ -23,7 +23,9 @@ So a loaded tree must be one the builders could have made (see
   the DAG);
 - split axes are 0, 1 or 2 and a KD split lies strictly inside its cell;
 - the octree's and the DAG's root cell is a power-of-two cube and no interior node lies
-  deeper than its side allows (each level halves the cell; the kernel shifts
+  deeper than its side allows; no wide BVH's interior node lies deeper than
+  its kernel's restart trail holds, and no scale exponent passes 16 (a box
+  corner then fits the kernel's 32-bit arithmetic exactly) (each level halves the cell; the kernel shifts
   by the level).
 
 The first rule broken names the node (or the root) and what is wrong.  Page
@@ -36,11 +38,14 @@ import numba as nb
 import numpy as np
 
 from accel.builders.layouts import EMPTY_CHILD, LAYOUTS, LEAF_FLAG, MAX_LEAF_VOXELS
+from accel.builders.wide_bvh import TRAIL_LEVELS, WIDE_STRUCTURES
 
-_STRUCTURE = {"bvh": 0, "kd": 1, "octree": 2, "svdag": 3}
+_STRUCTURE = {"bvh": 0, "kd": 1, "octree": 2, "svdag": 3, "bvh4": 4, "bvh8": 8}
+"""The walk's code of each structure: a wide BVH's is its width."""
 
 # Error codes of _walk, and the words of each (the node, the slot, the value are filled in).
-_OK, _REF, _SHARED, _LEAF_WORDS, _LEAF_COUNT, _VOXEL_GRID, _VOXEL_REGION, _AXIS, _SPLIT, _DEPTH, _ORPHAN = range(11)
+(_OK, _REF, _SHARED, _LEAF_WORDS, _LEAF_COUNT, _VOXEL_GRID, _VOXEL_REGION, _AXIS, _SPLIT, _DEPTH, _ORPHAN, _TRAIL,
+ _EXPONENT) = range(13)
 _MESSAGES = {
     _REF: "child {slot} refers to node {value}, past the {n_nodes} interior nodes",
     _SHARED: "child {slot} refers to node {value}, reached before from another node (a tree's nodes have one parent)",
@@ -52,6 +57,8 @@ _MESSAGES = {
     _SPLIT: "split plane {value} is not strictly inside the node's cell",
     _DEPTH: "child {slot} at depth {value} lies deeper than the root cell's side allows",
     _ORPHAN: "is not reached from the root",
+    _TRAIL: "child {slot} at depth {value} lies deeper than the kernel's restart trail holds",
+    _EXPONENT: "scale exponent {value}; at most 16",
 }
 
 
@@ -92,8 +99,9 @@ def _walk(structure, words, halves, bytes_, size, n_nodes, leaves, root, root_ce
     depth, region lo x, y, z, hi x, y, z).  ``seen`` holds one more than the deepest depth a node was met at.
     """
     kd = structure == 1
-    cells = structure >= 2
+    cells = structure == 2 or structure == 3
     dag = structure == 3
+    width = structure if structure >= 4 else 8 if cells else 2
     region = np.empty(6, dtype=np.int64)
     if root & LEAF_FLAG:
         code, value = _leaf(leaves, root, kd, cells, root_cell[:3], root_cell[3:], dims)
@@ -119,7 +127,13 @@ def _walk(structure, words, halves, bytes_, size, n_nodes, leaves, root, root_ce
         base = node * size
         axis = np.int64(0)
         split = np.int64(0)
-        if not cells:
+        if width > 2:
+            if depth + 1 > max_depth:
+                return _DEPTH if cells else _TRAIL, node, 0, depth + 1
+            for k in range(3 if not cells else 0):
+                if bytes_[base + 4 * width + 6 + k] > 16:
+                    return _EXPONENT, node, k, np.int64(bytes_[base + 4 * width + 6 + k])
+        else:
             axis = np.int64(bytes_[base + (32 if structure == 0 else 10)])
             if axis > 2:
                 return _AXIS, node, 0, axis
@@ -127,13 +141,12 @@ def _walk(structure, words, halves, bytes_, size, n_nodes, leaves, root, root_ce
                 split = np.int64(halves[(base + 8) // 2])
                 if not lo[axis] < split < hi[axis]:
                     return _SPLIT, node, 0, split
-        elif depth + 1 > max_depth:
-            return _DEPTH, node, 0, depth + 1
-        for c in range(8 if cells else 2):
+        for c in range(width):
             child = np.int64(words[base // 4 + c])
-            if cells and child == EMPTY_CHILD:
+            if width > 2 and child == EMPTY_CHILD:
                 continue
-            # The child's region: the box its parent stores (BVH, inclusive bounds), or its part of the cell.
+            # The child's region: the box its parent stores (BVH, inclusive bounds; a wide BVH's, in its frame),
+            # or its part of the cell.
             for k in range(3):
                 region[k], region[3 + k] = lo[k], hi[k]
             if structure == 0:
@@ -141,6 +154,11 @@ def _walk(structure, words, halves, bytes_, size, n_nodes, leaves, root, root_ce
                     region[k] = np.int64(halves[(base + 8) // 2 + 6 * c + k]) + (1 if k >= 3 else 0)
             elif kd:
                 region[3 + axis if c == 0 else axis] = split
+            elif not cells:
+                for k in range(3):
+                    origin, e = np.int64(halves[(base + 4 * width) // 2 + k]), np.int64(bytes_[base + 4 * width + 6 + k])
+                    region[k] = origin + (np.int64(bytes_[base + 4 * width + 9 + 3 * c + k]) << e)
+                    region[3 + k] = origin + (np.int64(bytes_[base + 7 * width + 9 + 3 * c + k]) << e)
             else:
                 half = (hi[0] - lo[0]) // 2
                 for k in range(3):
@@ -189,7 +207,7 @@ def check_tree(tree, shown):
     raw = np.ascontiguousarray(tree.nodes).view(np.uint8).reshape(-1)
     cell = np.asarray(tree.root_cell, dtype=np.int64)
     dims = np.asarray(tree.dims, dtype=np.int64)
-    max_depth = 0
+    max_depth = TRAIL_LEVELS.get(WIDE_STRUCTURES.get(tree.structure), 0)
     if tree.structure in ("octree", "svdag"):
         side = cell[3] - cell[0]
         if np.any(cell[:3] != 0) or np.any(cell[3:] != side) or side < 1 or side & (side - 1):

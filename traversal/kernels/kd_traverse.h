@@ -28,7 +28,7 @@ inline bool vx_interior(__global const uint *nodes, VxEntry *cur, VxStack *stack
     VxEntry e = {lies ? above : far, lies ? cur->t0 : ts, cur->t1};
     if (lies | both)
         vx_push(stack, e, best VX_TRACE_ARG);
-    cur->ref = on ? (lies | (d < 0.0f) ? below : above) : only_far ? far : near;
+    cur->ref = on ? ((lies | (d < 0.0f)) ? below : above) : only_far ? far : near;
     cur->t1 = both ? ts : cur->t1;
     return false;
 }

@@ -79,10 +79,16 @@ inline int vx_latch(VxStack *s, VxEntry *cur, bool done, int steps, VxHit *h, co
      * has one exit block, as cfg.toml declares. */
     h->voxel.x = steps >= VX_MAX_STEPS ? VX_STEP_LIMIT : h->voxel.x;
     bool hit = h->voxel.x != VX_MISS;
-    bool miss = !hit & done & (s->count == 0) & !s->dropped;
+    bool empty = done & (s->count == 0) & !s->dropped;
+#ifdef VX_TRAIL
+    /* The nearest hit is known once nothing is left (or the step limit is reached). */
+    bool end = empty | (steps >= VX_MAX_STEPS);
+#else
+    bool end = hit | empty;
+#endif
     /* The result made before the branch and returned after it, once: made on one side, the compiler would
      * leave it there. */
-    int result = hit ? VX_LATCH_HIT : miss ? VX_LATCH_MISS : VX_LATCH_GO;
+    int result = end ? (hit ? VX_LATCH_HIT : VX_LATCH_MISS) : VX_LATCH_GO;
     if (result == VX_LATCH_GO) {
         VX_EVENT(VX_BLOCK_CONT);
         /* A finished node with the stack empty here has dropped entries: restart. */
@@ -95,10 +101,16 @@ inline int vx_latch(VxStack *s, VxEntry *cur, bool done, int steps, VxHit *h, co
             VX_COUNT(h, restarts, 1);
             s->top = 0;
             s->dropped = false;
+#ifdef VX_TRAIL
+            bool left = vx_trail_advance(s, cur->level);
+            *cur = vx_root(start, r, *tlo);
+            result = (!left | (cur->t0 >= cur->t1)) ? (hit ? VX_LATCH_HIT : VX_LATCH_MISS) : VX_LATCH_GO;
+#else
             *tlo = last_exit;
             *cur = vx_root(start, r, *tlo);
             /* Nothing of the root is left beyond the last finished distance: a miss. */
             result = cur->t0 >= cur->t1 ? VX_LATCH_MISS : VX_LATCH_GO;
+#endif
         }
     }
     return result;
@@ -154,7 +166,9 @@ __attribute__((always_inline)) inline int vx_iteration(__global const uint *node
 #endif
 }
 
-inline VxHit vx_trace(__global const uint *nodes, __global const ushort *leaves, uint root,
+/* Inlined always: the compiled-graph checks read the kernel as one function (an 8-wide step made it too
+ * large for the inliner on NVPTX). */
+__attribute__((always_inline)) inline VxHit vx_trace(__global const uint *nodes, __global const ushort *leaves, uint root,
                       float3 root_lo, float3 root_hi, const VxRay *r VX_TRACE_PARAM)
 {
     /* As vx_start does for persistent threads, in variables declared with
