@@ -161,7 +161,7 @@ def _run_cell(scene, structure, rays, variant, scenes, cache):
         # Per ray traced, from the lanes each block ran with: every traversal runs "root" once.
         lanes = dict(zip(_block_names(frame.loop), r["block_lanes"]))
         rays = max(lanes["root"], 1)
-        row["rays_traced"] = lanes["root"]
+        row["traversals"] = lanes["root"]
         row["nodes_per_ray"] = (lanes["interior"] + lanes["leaf"]) / rays
         row["voxels_per_ray"] = lanes["voxel"] / rays
         row["bytes_per_ray"] = r["l1_bytes"] / rays
@@ -247,7 +247,9 @@ def run_beyond(out, scenes=None, sections=None, scene_names=None, quiet=False, s
             for scene in scene_group if scene_names is None or scene.name in scene_names
             for structure in structure_group for rays in rays_list for section in group
             for variant in SECTIONS[section]())
-    every_scene = tuple(dict.fromkeys(scene for scene_group, _ in groups for scene in scene_group))
+    # The report describes every cell in the folder, of earlier runs too.
+    every_scene = tuple(dict.fromkeys([scene for scene_group, _ in groups for scene in scene_group]
+                                      + list(SCENES) + list(STRUCTURE_SCENES)))
     return run_cells(out, todo, _cell_path, _key, lambda *cell: _run_cell(*cell[:4], scenes, cell[4]),
                      lambda: write_beyond_report(out, every_scene), quiet)
 
@@ -421,8 +423,17 @@ def _structures_findings(cells):
     machines = list(dict.fromkeys(_machine(c, r) for c, r in pairs))
     structures = [x for x in _section_structures("structures") if any(c["structure"] == x for c in cells)]
 
+    # Means over the (scene, ray type) pairs every structure has on a machine, so that all are ranked alike.
+    have = {}
+    for c, r in pairs:
+        have.setdefault((_machine(c, r), c["structure"]), set()).add((c["scene"], c["rays"]))
+    common = {m: set.intersection(*[have.get((m, x), set()) for x in structures]) for m in machines}
+
     def mean(key, structure, machine):
-        values = [r[key] for c, r in pairs if c["structure"] == structure and _machine(c, r) == machine]
+        """The mean of a row's ``key`` (a column, or a function of the row)."""
+        get = key if callable(key) else lambda r: r[key]
+        values = [get(r) for c, r in pairs if c["structure"] == structure and _machine(c, r) == machine
+                  and (c["scene"], c["rays"]) in common[machine]]
         return float(np.mean(values)) if values else None
 
     text = []
@@ -451,17 +462,19 @@ def _structures_findings(cells):
         l1 = np.mean([rb["l1_hit_rate"] - ra["l1_hit_rate"] for a, b in same for ra, rb in zip(a["rows"], b["rows"])])
         text.append(f"The DAG against the octree: the largest efficiency difference over {len(same)} cell pairs is "
                     f"{gap:.3g} (the same kernel walks the same cells), the L1 hit rate {100 * l1:+.1f} points on "
-                    "average (its nodes are shared, so more of them are in the cache).")
+                    "average" + (" (its nodes are shared, so more of them are in the cache)." if l1 > 0 else "."))
     rdna = next((m for m in machines if m.startswith("rx7900xtx W = 32")), main)
     eff = {x: mean("efficiency", x, rdna) for x in structures if mean("efficiency", x, rdna) is not None}
     traffic = {x: mean("bytes_per_ray", x, rdna) for x in eff}
+    half = {x: mean(lambda r: _half(r, "efficiency"), x, rdna) for x in eff}
     fullest, lightest = max(eff, key=eff.get), min(traffic, key=traffic.get)
-    close = [x for x in eff if eff[x] >= eff[fullest] - 0.02]
+    # Within 0.02 of the best, or within the two intervals' half-widths where they are wider: not told apart.
+    close = [x for x in eff if eff[x] >= eff[fullest] - max(0.02, half[x] + half[fullest])]
     pick = min(close, key=traffic.get)
     text.append(f"Which to pick, from these figures alone ({rdna}): {fullest} keeps warps fullest ({eff[fullest]:.3f}), "
                 f"{lightest} fetches the fewest bytes per ray ({traffic[lightest]:.0f}). Of the structures within "
-                f"0.02 of the best efficiency ({', '.join(close)}), {pick} fetches the fewest bytes "
-                f"({traffic[pick]:.0f} per ray): a renderer on today's GPUs should pick {pick}"
+                f"0.02 of the best efficiency, or within their intervals of it ({', '.join(close)}), {pick} fetches "
+                f"the fewest bytes ({traffic[pick]:.0f} per ray): a renderer on today's GPUs should pick {pick}"
                 + ("." if pick == fullest else f", giving up {eff[fullest] - eff[pick]:.3f} of efficiency to "
                                                   f"{fullest} for {traffic[fullest] / traffic[pick]:.1f}x fewer "
                                                   "bytes than it fetches."))
@@ -481,7 +494,9 @@ def _structures_part(out, cells):
             "W = 32 and 64 (gfx701 weights) and RDNA 3's `rx7900xtx` at W = 32 (gfx1100) and `rx7900xtx-w64` at "
             "W = 64 (gfx1100-w64), each with its caches. Efficiency carries its 95 % interval from the sampling "
             "design (± half its width); nodes (interior and leaves) and voxels per ray and bytes per ray (sectors "
-            "that reached L1) are over the rays traced; tree MiB is both buffers.",
+            "that reached L1) are over the rays traced; tree MiB is both buffers. Every ray type takes the nearest "
+            "hit: the other structures stop at their first, the wide BVHs, whose quantised boxes may overlap, go on "
+            "until nothing nearer is left (an any-hit shadow ray would stop at its first).",
             _structures_findings(cells), f"![structures]({figure.name})", _structures_table(cells)]
 
 

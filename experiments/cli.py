@@ -646,8 +646,8 @@ def _add_run(sub):
 
 
 def _add_beyond(sub):
-    by = sub.add_parser("beyond", help="warp shapes, loop variants and re-packing across SIMD widths: "
-                                       "cells and a report (experiments/beyond.py)")
+    by = sub.add_parser("beyond", help="warp shapes, loop variants and re-packing across SIMD widths, and every "
+                                       "structure on GCN and RDNA 3: cells and a report (experiments/beyond.py)")
     by.add_argument("-o", "--output", default="reports/beyond", help="output folder (default: reports/beyond)")
     by.add_argument("--scenes", help=SCENES_HELP)
     by.add_argument("--section", action="append", help="only this section (repeat for several)")

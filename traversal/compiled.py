@@ -184,7 +184,7 @@ def compile_source(source, target, flags=(), emit="asm", what="the source"):
         The compiler's output.
     """
     t = get_target(target) if isinstance(target, str) else target
-    key = (hashlib.sha256(source.encode()).hexdigest(), t.name, tuple(flags), emit)
+    key = (hashlib.sha256(source.encode()).hexdigest(), t, tuple(flags), emit, clang())
     with _COMPILED_LOCK:
         if key in _COMPILED:
             _COMPILED.move_to_end(key)

@@ -21,7 +21,8 @@ TRAVERSALS = {"bvh": "bvh", "kd": "kd", "octree": "octree", "svdag": "octree", "
 and a ray walks the same cells through it, so the octree's kernel traces it (its weights are the octree's)."""
 
 TRAVERSAL_KERNELS = tuple(dict.fromkeys(TRAVERSALS.values()))
-"""The structures whose traversal has a kernel of its own (``*_traverse.h``): those weight tables weigh."""
+"""The structures whose traversal has a kernel of its own (a ``*_traverse.h`` header; BVH4 and BVH8 share
+``wide_bvh_traverse.h``, built for each width): those weight tables weigh."""
 
 
 @dataclass(frozen=True)

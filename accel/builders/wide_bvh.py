@@ -78,11 +78,11 @@ def _exponent(extent):
 
 
 @nb.njit(cache=True)
-def _collapse(child, box, root, root_box, width):
+def _collapse(child, box, root, width):
     """The wide tree of a binary BVH, its nodes in depth-first order.
 
     ``child`` (I, 2) and ``box`` (I, 12) are the binary nodes' child references and inclusive child bounds,
-    ``root`` an interior binary node and ``root_box`` its box (lo, hi exclusive).  Returns per wide node its
+    ``root`` an interior binary node.  Returns per wide node its
     children as binary references, their exact boxes (lo, hi exclusive), its depth, and the binary node it
     was made from.
     """
@@ -218,7 +218,7 @@ def build_wide_bvh(nodes, leaves, root, root_cell, width):
         return WideBVH(np.zeros(0, dtype=layout.dtype), leaves, int(root), records)
     child = np.ascontiguousarray(nodes["child"], dtype=np.int64).reshape(-1, 2)
     box = np.ascontiguousarray(nodes["box"], dtype=np.int64).reshape(-1, 12)
-    refs, boxes, depth, made_from = _collapse(child, box, int(root), root_cell, width)
+    refs, boxes, depth, made_from = _collapse(child, box, int(root), width)
     if depth.max() >= TRAIL_LEVELS[width]:
         raise InputError(f"the bvh{width} tree of this grid has {depth.max() + 1} levels of interior nodes, more "
                          f"than the {TRAIL_LEVELS[width]} its kernel's restart trail holds; lower the resolution")

@@ -20,13 +20,14 @@ So a loaded tree must be one the builders could have made (see
   are relative to), as the kernels' box and cell tests assume (a DAG's node
   is walked again only where it lies deeper than before, so its leaves are
   checked against the grid at those places only: every place would unfold
-  the DAG);
+  the DAG, so a forged DAG may make a hit outside the grid, though nothing
+  is read out of bounds);
 - split axes are 0, 1 or 2 and a KD split lies strictly inside its cell;
 - the octree's and the DAG's root cell is a power-of-two cube and no interior node lies
-  deeper than its side allows; no wide BVH's interior node lies deeper than
-  its kernel's restart trail holds, and no scale exponent passes 16 (a box
-  corner then fits the kernel's 32-bit arithmetic exactly) (each level halves the cell; the kernel shifts
-  by the level).
+  deeper than its side allows (each level halves the cell; the kernel shifts
+  by the level); no wide BVH's interior node lies deeper than its kernel's
+  restart trail holds, and no scale exponent passes 16 (a box corner is then
+  below 2**24, exact as the kernel's float).
 
 The first rule broken names the node (or the root) and what is wrong.  Page
 checksums and the file's digest (:mod:`accel.files.tree_files`) catch damage
@@ -111,7 +112,7 @@ def _walk(structure, words, halves, bytes_, size, n_nodes, leaves, root, root_ce
         return code, -1, 0, value
     if root >= n_nodes:
         return _REF, -1, 0, root
-    seen = np.zeros(n_nodes, dtype=np.int64)
+    seen = np.zeros(n_nodes, dtype=np.uint8)
     seen[root] = 1
     stack = np.empty((64, 8), dtype=np.int64)
     stack[0, 0], stack[0, 1] = root, 0
@@ -176,7 +177,7 @@ def _walk(structure, words, halves, bytes_, size, n_nodes, leaves, root, root_ce
             # A DAG's node met before in a cell as small or smaller: its leaves fit this one.
             if seen[child] >= depth + 2:
                 continue
-            seen[child] = depth + 2
+            seen[child] = np.uint8(depth + 2)
             if top == stack.shape[0]:
                 grown = np.empty((2 * top, 8), dtype=np.int64)
                 grown[:top] = stack

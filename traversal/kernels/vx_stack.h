@@ -43,7 +43,7 @@ inline bool vx_push_if(VxStack *s, VxEntry v, bool take)
 #ifdef VX_TRAIL
     s->e[take ? s->top : VX_STACK_SIZE] = v;
 #else
-    s->e[s->top] = v;
+    s->e[s->top] = take ? v : s->e[s->top];
 #endif
     bool full = s->count == VX_STACK_SIZE;
     s->top = take ? (s->top + 1) % VX_STACK_SIZE : s->top;

@@ -1,4 +1,4 @@
-/* The traversal loop shared by the three structures.
+/* The traversal loop shared by the structures' steps.
  *
  * The structure's header, included before this one, defines VxEntry (a stack
  * entry: node reference, distance interval, and whatever else locates the
@@ -26,7 +26,9 @@
  * Front to back, stopping at the first hit; on a stack that ran empty after
  * drops it restarts at the root from the last finished distance (a node
  * ending there now has an empty interval), so results do not depend on the
- * stack size. */
+ * stack size.  With VX_TRAIL (the wide BVHs, whose quantised boxes may
+ * overlap) the traversal keeps the nearest hit until nothing is left, and
+ * restarts along its restart trail (wide_bvh_traverse.h). */
 
 /* Where a traversal starts and restarts: the root node, its box, and the
  * ray's distances in that box. */
@@ -60,9 +62,10 @@ inline bool vx_start(uint root, float3 root_lo, float3 root_hi, const VxRay *r, 
 
 /* The end of an iteration shared by the traversals (blocks "next" and "cont"
  * of kernels/cfg.toml; the caller's block "join" follows): leave on a hit
- * (or after VX_MAX_STEPS iterations), or when a finished node leaves nothing
- * to pop and nothing was dropped (VX_LATCH_HIT, VX_LATCH_MISS); otherwise
- * pop, restart at the root beyond the last finished distance, or descend
+ * (with VX_TRAIL not before nothing is left), after VX_MAX_STEPS iterations,
+ * or when a finished node leaves nothing to pop and nothing was dropped
+ * (VX_LATCH_HIT, VX_LATCH_MISS); otherwise pop, restart at the root beyond
+ * the last finished distance (with VX_TRAIL: along the trail), or descend
  * (cur already set), and go on (VX_LATCH_GO).
  *
  * The ways out are one test of flags made with & and selects, and the

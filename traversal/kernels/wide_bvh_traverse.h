@@ -148,7 +148,7 @@ inline bool vx_interior(__global const uint *nodes, VxEntry *cur, VxStack *stack
             VX_COUNT(best, drops, 1);
         }
     }
-    *last_exit = finished ? cur->t1 : *last_exit;
+    /* last_exit is not set: a restart follows the trail, not a distance. */
     *cur = next;
     return finished;
 }
