@@ -182,9 +182,23 @@ def _file_digest(path):
     return h.hexdigest()
 
 
+def data_present(out, cell):
+    """Whether any of the files a cell's job wrote is in ``out/data``.
+
+    None is where the cells were kept without their datasets: committed or copied without ``data/`` (which git
+    ignores), so that a later run resumes from them.
+    """
+    return any(Path(out, "data", rel).exists() for rel in cell.get("data", {}))
+
+
 def data_intact(out, cell):
-    """Whether the datasets a cell's job wrote are in ``out/data`` as it recorded them (cells from before the
-    record: yes)."""
+    """Whether the datasets a cell's job wrote are in ``out/data`` as it recorded them, or are wholly absent
+    (:func:`data_present`; cells from before the record: yes).
+
+    Some of a job's files there and one of them missing or changed is damage: the job is made again.
+    """
+    if not data_present(out, cell):
+        return True
     for rel, (size, digest, *mtime) in cell.get("data", {}).items():
         path = Path(out, "data", rel)
         try:
@@ -199,7 +213,8 @@ def data_intact(out, cell):
 
 def job_done(out, job, study, keys):
     """Whether every width's cell of ``job`` is in ``out``, made with its scene's key (:func:`study_keys`), and
-    the datasets it wrote are as it left them (a damaged or deleted partition makes the job again)."""
+    the datasets it wrote are as it left them or wholly absent (:func:`data_intact`: a damaged partition, or one
+    file of it deleted, makes the job again; its cells deleted make it again too)."""
     cells = [read_cell(cell_path(out, job, w), keys[job.scene]) for w in study.simd]
     return all(c is not None for c in cells) and data_intact(out, cells[0])
 

@@ -23,8 +23,8 @@ from traversal.ray_types import DEFAULT_SPP
 from traversal.lane_maps import get_lane_map
 
 from .code_version import git_commit
-from .cells import (Job, cell_lane_map, cell_loop, job_partition, read_cells, scene_name, settings_key, study_jobs,
-                    study_keys, study_lane_maps, study_loops)
+from .cells import (Job, cell_lane_map, cell_loop, data_present, job_partition, read_cells, scene_name, settings_key,
+                    study_jobs, study_keys, study_lane_maps, study_loops)
 
 LIBRARIES = ("numpy", "numba", "pyopencl", "pyarrow", "trimesh", "scikit-image", "matplotlib", "distributed",
              "voxtrace")
@@ -321,7 +321,7 @@ def _heatmaps(study, out, cells, path):
     plt = _pyplot()
 
     w_hw = study.hardware_width
-    pick = [c for c in cells if c["width"] == w_hw and c["job"]["rays"] == study.rays[0]]
+    pick = [c for c in cells if c["width"] == w_hw and c["job"]["rays"] == study.rays[0] and data_present(out, c)]
     if not pick:
         return None
     res = max(c["job"]["resolution"] for c in pick)
@@ -626,5 +626,9 @@ def write_study_report(study, out, keys=None):
     parts.append(f"`data/` holds the simulator's datasets ({steps}`warps`, `lanes`, `blocks`, `summary`, "
                  "`cfg`; schemas in `simt/datasets.py`), `cells/` one JSON per (scene, resolution, structure, "
                  f"rays{axis}, width), `cache/` the voxel and tree files a re-run loads instead of making them again.")
+    kept = sum(not data_present(out, c) for c in at_hw)
+    if kept:
+        parts.append(f"{kept} of the {len(at_hw)} jobs here have their cells without their datasets (cells are "
+                     "committed, `data/` is not): their figures are the cells', and a resume keeps them.")
     with atomic_path(out / "REPORT.md") as tmp:
         tmp.write_text("\n\n".join(parts) + "\n")

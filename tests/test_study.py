@@ -556,3 +556,35 @@ def test_a_damaged_data_partition_makes_its_job_again(tmp_path):
     files[0].unlink()
     assert run_study(study, out, quiet=True) == (1, 1)
     assert run_study(study, out, quiet=True) == (0, 2)
+
+
+def test_cells_kept_without_their_datasets_resume(tmp_path):
+    """Cells are committed and ``data/`` is not: a run in a fresh clone resumes from them, and makes only the
+    cells that are missing."""
+    import shutil
+
+    from experiments.study_runner import run_study
+
+    study = load_study(str(write(tmp_path, TINY.replace('rays = ["primary", "ao"]', 'rays = ["primary"]'))))
+    out = tmp_path / "out"
+    assert run_study(study, out, quiet=True) == (2, 0)
+    made = {p: p.read_bytes() for p in (out / "cells").rglob("*.json")}
+    clone = tmp_path / "clone"
+    clone.mkdir()
+    shutil.copytree(out / "cells", clone / "cells")
+    (clone / "manifest.json").write_bytes((out / "manifest.json").read_bytes())
+    octree = [p for p in (clone / "cells").rglob("*.json") if "structure=octree" in str(p)]
+    for p in octree:
+        p.unlink()
+    # The BVH's job stands on its cells; the octree's is made, with its datasets.
+    assert run_study(study, clone, quiet=True) == (1, 1)
+    for p, content in made.items():
+        if "structure=bvh" in str(p):
+            assert (clone / p.relative_to(out)).read_bytes() == content
+    assert not any("structure=bvh" in str(p) for p in (clone / "data").rglob("*.parquet"))
+    assert any("structure=octree" in str(p) for p in (clone / "data").rglob("*.parquet"))
+    report = (clone / "REPORT.md").read_text()
+    assert "1 of the 2 jobs here have their cells without their datasets" in report
+    # The heatmaps are drawn from the job whose datasets are here.
+    assert "## Per-pixel heatmaps" in report
+    assert run_study(study, clone, quiet=True) == (0, 2)
