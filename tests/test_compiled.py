@@ -6,7 +6,9 @@ known to be the compiled one while they run.  Every loop variant has its own
 graph and builds, and is checked alike.
 """
 
+import os
 import re
+from concurrent.futures import ThreadPoolExecutor
 from functools import lru_cache
 
 import pytest
@@ -17,6 +19,7 @@ from traversal.cfg import LOOPS, kernel_cfg
 from traversal.compiled import (FUNCTION_ENTRY, FUNCTION_RETURN, TARGETS, compile_kernel, compile_source,
                                 ir_functions, marker_graphs)
 from traversal.program import KERNEL_DIR, KernelOptions
+from matrix import in_default_run, matrix_param
 
 CFG = kernel_cfg()
 STRUCTURES = TRAVERSAL_KERNELS
@@ -40,9 +43,23 @@ def name(block, loop=LOOPS[0]):
 
 
 @lru_cache(maxsize=None)
-def graphs(structure, rays, spp, target, loop=LOOPS[0]):
+def _graphs(structure, rays, spp, target, loop):
     ir = compile_kernel(KernelOptions(structure, rays=rays, spp=spp, mark=True, loop=loop), target, emit="llvm")
     return marker_graphs(ir)
+
+
+@lru_cache(maxsize=None)
+def _default_run_graphs():
+    # The compiles are clang processes: run side by side, the module takes half the time on two cores.
+    builds = sorted({(s, rays, spp, t, loop) for s, rays, spp, _, t, loop in CASES if in_default_run(t, loop)})
+    with ThreadPoolExecutor(os.cpu_count() or 1) as pool:
+        return dict(zip(builds, pool.map(lambda b: _graphs(*b), builds)))
+
+
+def graphs(structure, rays, spp, target, loop=LOOPS[0]):
+    build = (structure, rays, spp, target, loop)
+    every = _default_run_graphs()
+    return every[build] if build in every else _graphs(*build)
 
 
 def compiled(structure, rays, spp, kernel, target, loop=LOOPS[0]):
@@ -59,10 +76,11 @@ WIDE_BUILDS = ("primary", "ao")
 which the other structures' builds check."""
 CASES = [(s, rays, spp, k, t, loop) for loop in LOOPS for t in TARGETS for s in STRUCTURES
          for rays, spp, kernels in BUILDS if s not in WIDE_STRUCTURES or rays in WIDE_BUILDS for k in kernels]
-IDS = [f"{loop}-{t}-{s}-{rays}-{k}" for s, rays, spp, k, t, loop in CASES]
+PARAMS = [matrix_param(*case, target=case[4], loop=case[5], id="-".join((case[5], case[4], *case[:2], case[3])))
+          for case in CASES]
 
 
-@pytest.mark.parametrize("structure, rays, spp, kernel, target, loop", CASES, ids=IDS)
+@pytest.mark.parametrize("structure, rays, spp, kernel, target, loop", PARAMS)
 def test_every_compiled_transition_is_a_declared_edge(structure, rays, spp, kernel, target, loop):
     cfg = kernel_cfg(loop)
     g, edges, _ = compiled(structure, rays, spp, kernel, target, loop)
@@ -74,8 +92,8 @@ def test_every_compiled_transition_is_a_declared_edge(structure, rays, spp, kern
     assert not undeclared, f"compiled transitions missing from cfg.toml ({loop}): {undeclared}"
 
 
-@pytest.mark.parametrize("loop", LOOPS)
-@pytest.mark.parametrize("target", TARGETS)
+@pytest.mark.parametrize("target, loop", [matrix_param(t, loop, target=t, loop=loop, id=f"{t}-{loop}")
+                                          for loop in LOOPS for t in TARGETS])
 def test_every_declared_edge_is_compiled(target, loop):
     seen = set()
     for s, rays, spp, k, t, lp in CASES:
@@ -85,7 +103,7 @@ def test_every_declared_edge_is_compiled(target, loop):
     assert not unseen, f"declared edges no compiled kernel has ({loop}): {unseen}"
 
 
-@pytest.mark.parametrize("structure, rays, spp, kernel, target, loop", CASES, ids=IDS)
+@pytest.mark.parametrize("structure, rays, spp, kernel, target, loop", PARAMS)
 def test_compiled_reconvergence_points_are_the_declared_ipdoms(structure, rays, spp, kernel, target, loop):
     cfg = kernel_cfg(loop)
     _, edges, ipdom = compiled(structure, rays, spp, kernel, target, loop)

@@ -69,9 +69,12 @@ def test_every_ray_of_a_frame_agrees_with_the_dda(scene, tracers, structure, ray
     assert_agrees(scene.grid, origins, dirs, 0.0, tmax, voxel, t)
 
 
-# The DAG runs the octree's kernel (its hits are the octree's, ray for ray: tests/test_svdag.py).
+# The DAG runs the octree's kernel (its hits are the octree's, ray for ray: tests/test_svdag.py).  Shadow and
+# soft-shadow builds differ from AO's in their sample block only, and every loop variant shares it: they are
+# checked under -m slow (the default loop's hits of every ray type agree with the DDA above).
 @pytest.mark.parametrize("structure", [s for s in STRUCTURES if s != "svdag"])
-@pytest.mark.parametrize("rays", ["primary", "shadow", "soft", "ao"])
+@pytest.mark.parametrize("rays", ["primary", pytest.param("shadow", marks=pytest.mark.slow),
+                                  pytest.param("soft", marks=pytest.mark.slow), "ao"])
 def test_every_loop_variant_gives_the_default_loops_hits_and_agrees_with_the_dda(scene, tracers, structure, rays):
     view = make_view(scene.scene, scene.grid.grid_to_world, scene.grid.dims, 40, 24)
     spp = SPP if rays in ("soft", "ao") else None

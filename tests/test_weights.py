@@ -20,6 +20,7 @@ from traversal.program import KernelOptions
 from traversal.ray_types import DEFAULT_SPP, KERNELS, RAY_TYPES
 from traversal.weights import STACK_SIZE, attribute, kernel_counts, split_functions, weight_tables
 from frames import simulate
+from matrix import matrix_param
 
 # Hand-written GCN: a prologue, an if without an else, a join, a loop whose header
 # has code before its marker, and block 3 twice (on the loop's two ways out).
@@ -284,6 +285,21 @@ def test_weighted_efficiency_is_a_replay_of_the_machine_blocks_with_their_lanes(
     assert counts[0][2]["valu"] == _valu_lines(inner[0]) and counts[1][2]["valu"] == 0 and not edges
 
 
+def test_a_table_per_target_and_loop_variant_and_no_other():
+    assert set(WEIGHTS_DIR.glob("*.toml")) == {weight_table_path(t, loop) for t in compiled.TARGETS for loop in LOOPS}
+
+
+# Placed before the tests below that compile the same kernels: they find them in compiled.py's cache.
+@pytest.mark.parametrize("target, loop", [matrix_param(t, loop, target=t, loop=loop, id=f"{t}-{loop}")
+                                          for t in compiled.TARGETS for loop in LOOPS])
+def test_committed_tables_are_those_the_compiler_makes_now(target, loop):
+    path = weight_table_path(target, loop)
+    fresh = weight_tables(target, loop).to_toml()
+    # Compared as data: the header's compiler line may name another patch release.
+    assert tomllib.loads(fresh) == tomllib.loads(path.read_text()), (
+        f"{path} is stale; regenerate it with: {regenerate_command(target, loop)}")
+
+
 COPIES = {"gcn": re.compile(r"v_mov_b32(_e32|_e64)?$"), "ptx": re.compile(r"(mov|bra)(\.\w+)*$")}
 """What may run under a branch inside a block: register copies (a join's values on one way into it) and PTX's
 jumps."""
@@ -312,17 +328,6 @@ def test_the_dag_is_weighed_as_the_octree_whose_kernel_traces_it():
             np.testing.assert_array_equal(cfg.edge_weights_for("svdag", rays), cfg.edge_weights_for("octree", rays))
             assert cfg.weight_source("svdag", rays) == cfg.weight_source("octree", rays) == preset.target
     assert KernelOptions("svdag", rays="ao", spp=4) == KernelOptions("octree", rays="ao", spp=4)
-
-
-def test_committed_tables_are_those_the_compiler_makes_now():
-    # A table per target and loop variant, and no other.
-    tables = {weight_table_path(t, loop): (t, loop) for t in compiled.TARGETS for loop in LOOPS}
-    assert set(WEIGHTS_DIR.glob("*.toml")) == set(tables)
-    for path, (target, loop) in tables.items():
-        fresh = weight_tables(target, loop).to_toml()
-        # Compared as data: the header's compiler line may name another patch release.
-        assert tomllib.loads(fresh) == tomllib.loads(path.read_text()), (
-            f"{path} is stale; regenerate it with: {regenerate_command(target, loop)}")
 
 
 @pytest.mark.parametrize("loop", LOOPS)
