@@ -64,7 +64,10 @@ class _Cache:
     def grid(self, scene, resolution):
         key = (scene, resolution)
         if key not in self.grids:
-            self.grids = {k: v for k, v in self.grids.items() if k[1] == resolution}
+            # One grid at a time, the last dropped before the next is read: the jobs come scene by scene, and
+            # keeping a resolution's other scenes had the paper grid at 14.8 GiB resident in its fourth scene at
+            # 4096 (and killed for memory at 8192).
+            self.grids = {}
             self.grids[key] = self.files.scene_input(scene, resolution, self.scenes, self.study.seed,
                                                      self.study.build)
         return self.grids[key]
