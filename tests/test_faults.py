@@ -40,16 +40,20 @@ COMMANDS = {
     "run": lambda vox, study, out: ["run", study, "--quiet", "-o", out],
 }
 
-# The study's whole matrix, every stage with every signal, from an empty folder.  The single frames over an earlier
-# output, every stage and every signal (SIGINT and SIGTERM end a command by one path, the CLI's Terminated): the
-# writes that replace it (render's folder, simulate's partitions moved aside) with SIGKILL, which no handler sees.
-CASES = [("run", stage, step, sig) for stage, step in (("compile", 3), ("traced", 3), ("write", 20))
-         for sig in STATUS] + [
-    ("render", "compile", 1, "INT"), ("render", "traced", 1, "TERM"), ("render", "write", 4, "KILL"),
-    # Between its two renames: the earlier output aside, the new one not yet in place.
-    ("render", "write", 5, "KILL"),
-    ("simulate", "compile", 1, "KILL"), ("simulate", "traced", 1, "TERM"), ("simulate", "write", 6, "KILL"),
-    ("simulate", "write", 6, "INT")]
+# The study's whole matrix, every stage with every signal, from an empty folder (SIGINT and SIGTERM end a command
+# by one path, the CLI's Terminated: the default run takes one of the two at each stage, -m slow the other).  The
+# single frames over an earlier output, every stage and every signal: the writes that replace it (render's folder,
+# simulate's partitions moved aside) with SIGKILL, which no handler sees.
+_HANDLED_IN_DEFAULT_RUN = {"compile": "INT", "traced": "TERM", "write": "INT"}
+CASES = [pytest.param("run", stage, step, sig, id=f"run-{stage}-{step}-{sig}",
+                      marks=() if sig in ("KILL", _HANDLED_IN_DEFAULT_RUN[stage]) else pytest.mark.slow)
+         for stage, step in (("compile", 3), ("traced", 3), ("write", 20)) for sig in STATUS] + [
+    pytest.param(*case, id="-".join(map(str, case))) for case in (
+        ("render", "compile", 1, "INT"), ("render", "traced", 1, "TERM"), ("render", "write", 4, "KILL"),
+        # Between its two renames: the earlier output aside, the new one not yet in place.
+        ("render", "write", 5, "KILL"),
+        ("simulate", "compile", 1, "KILL"), ("simulate", "traced", 1, "TERM"), ("simulate", "write", 6, "KILL"),
+        ("simulate", "write", 6, "INT"))]
 
 
 def _report(folder):
@@ -83,7 +87,7 @@ def _voxtrace(argv, env=None):
                           env={**os.environ, **(env or {})}, timeout=300)
 
 
-@pytest.mark.parametrize("command, stage, step, sig", CASES, ids=["-".join(map(str, c)) for c in CASES])
+@pytest.mark.parametrize("command, stage, step, sig", CASES)
 def test_a_command_stopped_at_a_fault_gives_a_clean_runs_outputs_when_run_again(inputs, tmp_path, command, stage,
                                                                                   step, sig):
     vox, study, clean = inputs
