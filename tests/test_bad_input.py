@@ -879,6 +879,8 @@ def test_a_name_at_the_file_systems_limit_is_written_whole(voxel_file, tmp_path,
             out.unlink()
 
 
+# A soak of 20 processes (about a minute on two cores), under -m slow: the other refusal tests check each status once.
+@pytest.mark.slow
 def test_a_refusal_exits_2_in_every_one_of_20_fresh_processes(voxel_file):
     # The campaign's refused build exited 2 134 134 2 2: "terminate called without an active exception" after
     # its error line, a native thread torn down at interpreter exit (experiments.cli.entry ends the process first).
