@@ -49,17 +49,17 @@ def _graphs(structure, rays, spp, target, loop):
 
 
 @lru_cache(maxsize=None)
-def _default_run_graphs():
-    # The compiles are clang processes: run side by side, the module takes half the time on two cores.
+def _compile_default_run():
+    # The compiles are clang processes: run side by side (into _graphs' cache), the module takes half the time on
+    # two cores.
     builds = sorted({(s, rays, spp, t, loop) for s, rays, spp, _, t, loop in CASES if in_default_run(t, loop)})
     with ThreadPoolExecutor(os.cpu_count() or 1) as pool:
-        return dict(zip(builds, pool.map(lambda b: _graphs(*b), builds)))
+        list(pool.map(lambda b: _graphs(*b), builds))
 
 
 def graphs(structure, rays, spp, target, loop=LOOPS[0]):
-    build = (structure, rays, spp, target, loop)
-    every = _default_run_graphs()
-    return every[build] if build in every else _graphs(*build)
+    _compile_default_run()
+    return _graphs(structure, rays, spp, target, loop)
 
 
 def compiled(structure, rays, spp, kernel, target, loop=LOOPS[0]):
