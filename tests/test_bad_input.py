@@ -317,6 +317,12 @@ TREE_META = {
                      "voxtrace.grid_to_world"),
     "stats-list": ({"stats": [1, 2]}, "voxtrace.stats"),
     "format-voxels": ({"format": "voxels"}, "voxtrace.format"),
+    "version-2": ({"format_version": 2}, "version"),
+    "buffer-bytes-missing": ({"buffer_bytes": None}, "voxtrace.buffer_bytes"),
+    "buffer-bytes-list": ({"buffer_bytes": [64, 64]}, "voxtrace.buffer_bytes must map"),
+    "buffer-bytes-negative": ({"buffer_bytes": {"interior": -1, "leaves": 2}}, "voxtrace.buffer_bytes must map"),
+    "buffer-bytes-short": ({"buffer_bytes": {"interior": 0, "leaves": 0}}, "larger than metadata voxtrace.buffer"),
+    "buffer-bytes-long": ({"buffer_bytes": {"interior": 10**6, "leaves": 10**6}}, "where metadata voxtrace.buffer"),
 }
 
 

@@ -152,14 +152,12 @@ def saved(trees, tmp_path_factory):
     return folder
 
 
-@pytest.mark.parametrize("name", ["bvh", "kd", "octree"])
-@settings(max_examples=150, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(at=st.integers(0, 2**30), bit=st.integers(0, 7))
-def test_any_bit_changed_in_a_tree_file_is_refused_or_changes_nothing_the_kernels_read(saved, trees, name, at, bit,
-                                                                                       tmp_path_factory):
+def _flip_and_load(saved, trees, name, at, bit, folder):
+    """Load the saved ``name`` tree with bit ``bit`` of byte ``at`` flipped: refused in one line naming the
+    file, or accepted with everything the kernels read unchanged (a flip in the statistics, say)."""
     data = bytearray((saved / f"{name}.parquet").read_bytes())
     data[at % len(data)] ^= 1 << bit
-    path = tmp_path_factory.getbasetemp() / f"flipped-{name}.parquet"
+    path = folder / f"flipped-{name}.parquet"
     path.write_bytes(bytes(data))
     try:
         tree = load_tree(path)
@@ -167,8 +165,26 @@ def test_any_bit_changed_in_a_tree_file_is_refused_or_changes_nothing_the_kernel
         assert "flipped" in str(err) and "\n" not in str(err)
         return
     want = trees[name]
-    # Accepted: then everything the kernels read is the original's (a flip in the statistics, say, is not).
     assert tree.nodes.tobytes() == want.nodes.tobytes() and tree.leaves.tobytes() == want.leaves.tobytes()
     assert (tree.structure, tree.root) == (want.structure, want.root)
     for a, b in ((tree.root_cell, want.root_cell), (tree.dims, want.dims), (tree.grid_to_world, want.grid_to_world)):
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("name", ["bvh", "kd", "octree"])
+@settings(max_examples=150, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(at=st.integers(0, 2**30), bit=st.integers(0, 7))
+def test_any_bit_changed_in_a_tree_file_is_refused_or_changes_nothing_the_kernels_read(saved, trees, name, at, bit,
+                                                                                       tmp_path_factory):
+    _flip_and_load(saved, trees, name, at, bit, tmp_path_factory.getbasetemp())
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["bvh", "kd", "octree"])
+def test_every_bit_changed_in_a_tree_file_is_refused_or_changes_nothing_the_kernels_read(saved, trees, name,
+                                                                                         tmp_path):
+    # Every one, not a sample: a few bytes of the footer once made pyarrow abort the process (a C++
+    # exception thrown through its metadata accessors), and 150 samples of 6,000 bytes missed them.
+    for at in range(len((saved / f"{name}.parquet").read_bytes())):
+        for bit in range(8):
+            _flip_and_load(saved, trees, name, at, bit, tmp_path)

@@ -109,13 +109,6 @@ class RowGroups:
     def __exit__(self, *exc):
         self._file.close()
 
-    def uncompressed_bytes(self, group, column):
-        """Bytes of column ``column`` (by name) of row group ``group`` once decoded, as the file's footer says:
-        an upper bound of its values' bytes (Parquet stores each binary value with its length)."""
-        meta = self._parquet.metadata.row_group(group)
-        index = self.schema.get_field_index(column)
-        return meta.column(index).total_uncompressed_size
-
     def read(self, group, columns=None):
         """Row group ``group`` as a table (of ``columns``, default all), checked whole."""
         with _readable(self.shown):

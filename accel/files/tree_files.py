@@ -3,9 +3,10 @@
 Rows ``(buffer, chunk, data)``: ``buffer`` is ``"interior"`` or ``"leaves"``,
 ``data`` holds up to 64 MiB of the buffer's bytes (little-endian, exactly as
 uploaded to a device), ``chunk`` orders them.  Schema metadata (JSON values):
-``voxtrace.format`` = ``"tree"``, ``voxtrace.format_version`` = 2 (1 held the
-octree's leaves in grid positions),
-``structure``, ``node_layout`` (name and size in bytes), ``root``,
+``voxtrace.format`` = ``"tree"``, ``voxtrace.format_version`` = 3 (1 held the
+octree's leaves in grid positions; 2 had no ``buffer_bytes``),
+``structure``, ``node_layout`` (name and size in bytes), ``buffer_bytes``
+(each buffer's size, by which the loader allocates it), ``root``,
 ``root_cell``, ``dims``, ``grid_to_world``, ``stats`` (less
 ``build_seconds``: the same voxels give the same bytes) and ``digest``, a
 BLAKE2b digest of the buffers and of the fields the traversal reads
@@ -31,7 +32,7 @@ from accel.builders.trees import Tree, check_structure
 from accel.files.tree_check import check_tree
 
 FORMAT = "tree"
-VERSION = 2
+VERSION = 3
 _CHUNK = 64 << 20
 
 
@@ -70,6 +71,8 @@ def save_tree(tree, path):
     meta = {
         "structure": tree.structure,
         "node_layout": {"name": tree.layout.name, "size": tree.layout.size},
+        "buffer_bytes": {name: int(np.asarray(buf).nbytes) for name, buf in (("interior", tree.nodes),
+                                                                            ("leaves", tree.leaves))},
         "root": int(tree.root),
         "root_cell": [int(v) for v in tree.root_cell],
         "dims": [int(v) for v in tree.dims],
@@ -90,26 +93,34 @@ def _no_nulls(shown, table, columns):
             raise InputError(f"{shown}: column {name!r} holds nulls")
 
 
-def _read_buffer(groups, chunks):
-    """The bytes of one buffer: its ``chunks`` ((chunk, row group, row) in chunk order) one after the other.
+def _read_buffer(groups, chunks, size, group_rows):
+    """The ``size`` bytes of one buffer: its ``chunks`` ((chunk, row group, row) in chunk order) one after
+    the other; a group holding several chunks is read once for all of them.
 
-    The array is sized by the footer's decoded sizes of the groups, an upper
-    bound; a group holding several chunks is read once for all of them.
+    ``size`` comes from the file's metadata rather than from the footer's column sizes: pyarrow aborts the
+    process (a C++ exception it does not catch) on some damaged column statistics in the footer.
+    ``group_rows`` holds each group's row count as its index columns read; the data column must agree.
     """
-    bound = sum(groups.uncompressed_bytes(g, "data") for g in sorted({g for _, g, _ in chunks}))
-    out = np.empty(bound, dtype=np.uint8)
+    out = np.empty(size, dtype=np.uint8)
     at, held, table = 0, None, None
     for _, g, r in chunks:
         if g != held:
             table = groups.read(g, ["data"])
             _no_nulls(groups.shown, table, ("data",))
+            if table.num_rows != group_rows[g]:
+                raise InputError(f"{groups.shown}: row group {g} holds {table.num_rows} data values and "
+                                 f"{group_rows[g]} index rows; a damaged file")
             held = g
         piece = np.frombuffer(table.column("data")[r].as_buffer(), dtype=np.uint8)
         if at + piece.size > out.size:
-            raise InputError(f"{groups.shown}: chunk data larger than the file's footer says; a damaged file")
+            raise InputError(f"{groups.shown}: chunk data larger than metadata voxtrace.buffer_bytes says; "
+                             "a damaged file")
         out[at:at + piece.size] = piece
         at += piece.size
-    return out[:at]
+    if at != size:
+        raise InputError(f"{groups.shown}: chunk data of {at} bytes where metadata voxtrace.buffer_bytes says "
+                         f"{size}; a damaged file")
+    return out
 
 
 def load_tree(path):
@@ -146,10 +157,16 @@ def load_tree(path):
         stats = checks.require(path, meta, "stats")
         if not isinstance(stats, dict):
             raise InputError(f"{shown}: metadata voxtrace.stats must be a JSON object")
-        rows = []  # (buffer, chunk, row group, row within it)
+        sizes = checks.require(path, meta, "buffer_bytes")
+        if not isinstance(sizes, dict) or sorted(sizes) != ["interior", "leaves"] or not all(
+                type(v) is int and 0 <= v < 1 << 48 for v in sizes.values()):
+            raise InputError(f"{shown}: metadata voxtrace.buffer_bytes must map 'interior' and 'leaves' to "
+                             "byte counts")
+        rows, group_rows = [], []  # rows: (buffer, chunk, row group, row within it)
         for g in range(groups.num_row_groups):
             index = groups.read(g, ["buffer", "chunk"])
             _no_nulls(shown, index, ("buffer", "chunk"))
+            group_rows.append(index.num_rows)
             rows += [(n, c, g, r) for r, (n, c) in enumerate(zip(index.column("buffer").to_pylist(),
                                                                     index.column("chunk").to_pylist()))]
         unknown = {n for n, *_ in rows} - {"interior", "leaves"}
@@ -162,7 +179,7 @@ def load_tree(path):
             if [c for c, _, _ in mine] != list(range(len(mine))) or not mine:
                 raise InputError(f"{shown}: buffer {name!r} has chunks {[c for c, _, _ in mine][:8]}; "
                                  "expected 0, 1, ...")
-            buffers[name] = _read_buffer(groups, mine)
+            buffers[name] = _read_buffer(groups, mine, sizes[name], group_rows)
     if buffers["interior"].size % layout.dtype.itemsize or buffers["leaves"].size % 2:
         raise InputError(f"{shown}: buffer sizes {buffers['interior'].size} and {buffers['leaves'].size} bytes "
                          f"are not whole {layout.name} nodes ({layout.dtype.itemsize} bytes) and uint16 leaves")
