@@ -40,13 +40,14 @@ COMMANDS = {
     "run": lambda vox, study, out: ["run", study, "--quiet", "-o", out],
 }
 
-# The study's whole matrix, every stage with every signal, from an empty folder (SIGINT and SIGTERM end a command
-# by one path, the CLI's Terminated: the default run takes one of the two at each stage, -m slow the other).  The
+# The study's whole matrix, every stage with every signal, from an empty folder: the default run takes one signal
+# at each stage and each signal at one stage (SIGINT and SIGTERM end a command by one path, the CLI's
+# Terminated), -m slow the other six.  The
 # single frames over an earlier output, every stage and every signal: the writes that replace it (render's folder,
 # simulate's partitions moved aside) with SIGKILL, which no handler sees.
-_HANDLED_IN_DEFAULT_RUN = {"compile": "INT", "traced": "TERM", "write": "INT"}
+_SIGNAL_IN_DEFAULT_RUN = {"compile": "KILL", "traced": "TERM", "write": "INT"}
 CASES = [pytest.param("run", stage, step, sig, id=f"run-{stage}-{step}-{sig}",
-                      marks=() if sig in ("KILL", _HANDLED_IN_DEFAULT_RUN[stage]) else pytest.mark.slow)
+                      marks=() if sig == _SIGNAL_IN_DEFAULT_RUN[stage] else pytest.mark.slow)
          for stage, step in (("compile", 3), ("traced", 3), ("write", 20)) for sig in STATUS] + [
     pytest.param(*case, id="-".join(map(str, case))) for case in (
         ("render", "compile", 1, "INT"), ("render", "traced", 1, "TERM"), ("render", "write", 4, "KILL"),
