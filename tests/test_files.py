@@ -6,6 +6,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
 
 from accel.util.errors import InputError
 from accel.files import tree_files
@@ -13,6 +14,7 @@ from accel.files.tree_files import load_tree, save_tree
 from accel.builders.trees import STRUCTURES, build_tree
 from accel.files.voxel_files import load_voxels, save_voxels
 from accel.voxels.voxelize import VoxelGrid
+from tests.flips import flipped
 
 
 @pytest.fixture
@@ -35,10 +37,43 @@ def test_voxel_file_round_trip_and_plain_parquet_view(grid, tmp_path):
     table = pq.read_table(path)
     assert [table.schema.field(a).type for a in "xyz"] == [pa.uint16()] * 3
     meta = {k.decode(): json.loads(v) for k, v in table.schema.metadata.items() if k.startswith(b"voxtrace.")}
-    assert meta["voxtrace.format_version"] == 1
+    assert meta["voxtrace.format_version"] == 2
     assert meta["voxtrace.resolution"] == 50
     assert meta["voxtrace.source_sha256"] == "ab" * 32
     assert np.allclose(meta["voxtrace.grid_to_world"], grid.grid_to_world)
+
+
+def _flip_and_load(saved, grid, at, bit, folder):
+    """Load ``saved`` (``grid``'s file) with one bit flipped: refused in one line naming the file, or accepted
+    with the same voxels in the same grid (a flip in the source's name, say)."""
+    path = flipped(saved, at, bit, folder / "flipped.parquet")
+    try:
+        back = load_voxels(path)
+    except InputError as err:
+        assert "flipped" in str(err) and "\n" not in str(err)
+        return
+    np.testing.assert_array_equal(back.positions, grid.positions)
+    np.testing.assert_array_equal(back.dims, grid.dims)
+    np.testing.assert_array_equal(back.grid_to_world, grid.grid_to_world)
+    assert back.resolution == grid.resolution
+
+
+@settings(max_examples=150, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(at=st.integers(0, 2**30), bit=st.integers(0, 7))
+def test_any_bit_changed_in_a_voxel_file_is_refused_or_changes_no_voxel(grid, tmp_path, at, bit):
+    # tmp_path is the test's, not an example's: the file is saved by the first example.
+    if not (tmp_path / "saved.parquet").exists():
+        save_voxels(grid, tmp_path / "saved.parquet")
+    _flip_and_load(tmp_path / "saved.parquet", grid, at, bit, tmp_path)
+
+
+@pytest.mark.slow
+def test_every_bit_changed_in_a_voxel_file_is_refused_or_changes_no_voxel(grid, tmp_path):
+    # Every one: before the digest, a flipped bit in the positions' pages gave other voxels, loaded silently.
+    save_voxels(grid, tmp_path / "saved.parquet")
+    for at in range(len((tmp_path / "saved.parquet").read_bytes())):
+        for bit in range(8):
+            _flip_and_load(tmp_path / "saved.parquet", grid, at, bit, tmp_path)
 
 
 def test_same_input_gives_the_same_bytes(grid, tmp_path):

@@ -15,6 +15,7 @@ from accel.scenes.description import load_scene
 from accel.util.errors import InputError
 from accel.voxels.voxelize import voxelize
 from experiments.cli import main
+from tests.flips import flipped
 
 
 @pytest.fixture(scope="module")
@@ -155,10 +156,7 @@ def saved(trees, tmp_path_factory):
 def _flip_and_load(saved, trees, name, at, bit, folder):
     """Load the saved ``name`` tree with bit ``bit`` of byte ``at`` flipped: refused in one line naming the
     file, or accepted with everything the kernels read unchanged (a flip in the statistics, say)."""
-    data = bytearray((saved / f"{name}.parquet").read_bytes())
-    data[at % len(data)] ^= 1 << bit
-    path = folder / f"flipped-{name}.parquet"
-    path.write_bytes(bytes(data))
+    path = flipped(saved / f"{name}.parquet", at, bit, folder / f"flipped-{name}.parquet")
     try:
         tree = load_tree(path)
     except InputError as err:

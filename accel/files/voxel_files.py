@@ -3,7 +3,7 @@
 Rows are unique voxels sorted by Morton code.  Schema metadata (JSON values):
 
 ``voxtrace.format``          ``"voxels"``
-``voxtrace.format_version``  ``1``
+``voxtrace.format_version``  ``2`` (1 had no digest)
 ``voxtrace.resolution``      voxels on the longest axis
 ``voxtrace.dims``            ``[nx, ny, nz]``
 ``voxtrace.grid_to_world``   4x4 row-major affine matrix (grid corner ``(0,0,0)`` at integers)
@@ -11,7 +11,13 @@ Rows are unique voxels sorted by Morton code.  Schema metadata (JSON values):
 ``voxtrace.source_sha256``   sha256 of the source mesh
 ``voxtrace.triangles``       triangles voxelised
 ``voxtrace.degenerate_dropped``  degenerate triangles dropped
+``voxtrace.digest``          BLAKE2b digest of the positions and the fields above them (:func:`_digest`): a
+                             changed byte that leaves a valid voxel set is found on load
 """
+
+import hashlib
+import json
+
 
 import numpy as np
 import pyarrow as pa
@@ -26,7 +32,18 @@ from accel.files.parquet import read_table, write_table
 from accel.voxels.voxelize import VoxelGrid
 
 FORMAT = "voxels"
-VERSION = 1
+VERSION = 2
+
+
+def _digest(resolution, dims, grid_to_world, positions):
+    """Hex BLAKE2b digest of a grid's resolution, dims, transform and positions (their bytes, in file order)."""
+    h = hashlib.blake2b(digest_size=16)
+    h.update(json.dumps([int(resolution), [int(v) for v in dims],
+                         np.asarray(grid_to_world, dtype=np.float64).tolist()]).encode())
+    raw = np.ascontiguousarray(positions, dtype=np.uint16).view(np.uint8).reshape(-1)
+    h.update(np.int64(raw.size).tobytes())
+    h.update(memoryview(raw))
+    return h.hexdigest()
 
 
 def save_voxels(grid, path):
@@ -38,6 +55,7 @@ def save_voxels(grid, path):
         "grid_to_world": np.asarray(grid.grid_to_world).tolist(),
     }
     meta.update(grid.metadata)
+    meta["digest"] = _digest(grid.resolution, grid.dims, grid.grid_to_world, grid.positions)
     write_table(table, path, FORMAT, VERSION, meta)
 
 
@@ -51,7 +69,8 @@ def load_voxels(path):
     Raises
     ------
     InputError
-        If the file is not a version-1 voxel file or its columns are not uint16.
+        If the file is not a version-2 voxel file, its columns are not uint16, or its positions or
+        fields differ from those its digest was made of.
     """
     table, meta = read_table(path, FORMAT, VERSION)
     for axis in "xyz":
@@ -80,13 +99,16 @@ def load_voxels(path):
     for k, axis in enumerate("xyz"):
         positions[:, k] = table.column(axis).to_numpy()
     del table
+    if checks.require(path, meta, "digest") != _digest(resolution, dims, grid_to_world, positions):
+        raise InputError(f"{display(path)}: its voxels or fields differ from those it was written with (metadata "
+                         "voxtrace.digest): the file is damaged; voxelise the scene again")
     # Files keep the voxels in Morton order: then they are unique without a sort.
     if len(positions) > 1 and not morton_increasing(positions):
         codes = np.sort(morton_encode(positions))
         if not np.all(codes[1:] > codes[:-1]):
             raise InputError(f"{display(path)}: voxel positions repeat; each voxel must appear once")
     extra = {k: v for k, v in meta.items()
-             if k not in ("format", "format_version", "resolution", "dims", "grid_to_world")}
+             if k not in ("format", "format_version", "resolution", "dims", "grid_to_world", "digest")}
     return VoxelGrid(
         positions=positions,
         dims=dims,
