@@ -6,4 +6,3 @@ import signal
 # interrupt a run with SIGINT need Python's own handler, however the suite was started.
 if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
-

@@ -14,7 +14,7 @@ from accel.files.tree_files import load_tree, save_tree
 from accel.builders.trees import STRUCTURES, build_tree
 from accel.files.voxel_files import load_voxels, save_voxels
 from accel.voxels.voxelize import VoxelGrid
-from tests.flips import flipped
+from flips import flipped
 
 
 @pytest.fixture

@@ -15,7 +15,7 @@ from accel.scenes.description import load_scene
 from accel.util.errors import InputError
 from accel.voxels.voxelize import voxelize
 from experiments.cli import main
-from tests.flips import flipped
+from flips import flipped
 
 
 @pytest.fixture(scope="module")
