@@ -324,7 +324,12 @@ TREE_META = {
     "buffer-bytes-list": ({"buffer_bytes": [64, 64]}, "voxtrace.buffer_bytes must map"),
     "buffer-bytes-negative": ({"buffer_bytes": {"interior": -1, "leaves": 2}}, "voxtrace.buffer_bytes must map"),
     "buffer-bytes-short": ({"buffer_bytes": {"interior": 0, "leaves": 0}}, "larger than metadata voxtrace.buffer"),
-    "buffer-bytes-long": ({"buffer_bytes": {"interior": 10**6, "leaves": 10**6}}, "where metadata voxtrace.buffer"),
+    "buffer-bytes-long": ({"buffer_bytes": {"interior": 36 * 10**5, "leaves": 10**6}},
+                          "where metadata voxtrace.buffer"),
+    # Not allocated: the file holds one chunk a buffer, not the 2**40 its size would take.
+    "buffer-bytes-huge": ({"buffer_bytes": {"interior": 36 << 40, "leaves": 2}}, "expected 0 to"),
+    "buffer-bytes-part-node": ({"buffer_bytes": {"interior": 35, "leaves": 2}}, "whole bvh_node nodes"),
+    "digest-missing": ({"digest": None}, "voxtrace.digest"),
 }
 
 

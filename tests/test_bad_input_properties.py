@@ -83,9 +83,9 @@ def rewrite(src, dst, key, value):
 
 METADATA_KEYS = {
     "voxels": ["format", "format_version", "resolution", "dims", "grid_to_world", "source", "triangles",
-               "degenerate_dropped"],
-    "tree": ["format", "format_version", "structure", "node_layout", "root", "root_cell", "dims", "grid_to_world",
-             "stats"],
+               "degenerate_dropped", "digest"],
+    "tree": ["format", "format_version", "structure", "node_layout", "buffer_bytes", "root", "root_cell", "dims",
+             "grid_to_world", "stats", "digest"],
 }
 
 

@@ -41,11 +41,11 @@ COMMANDS = {
 }
 
 # The study's whole matrix, every stage with every signal, from an empty folder: the default run takes one signal
-# at each stage and each signal at one stage (SIGINT and SIGTERM end a command by one path, the CLI's
-# Terminated), -m slow the other six.  The
-# single frames over an earlier output, every stage and every signal: the writes that replace it (render's folder,
-# simulate's partitions moved aside) with SIGKILL, which no handler sees.
-_SIGNAL_IN_DEFAULT_RUN = {"compile": "KILL", "traced": "TERM", "write": "INT"}
+# at each stage and each signal at one stage (SIGINT and SIGTERM end a command by one path, the CLI's Terminated;
+# SIGINT in a kernel build waits for the build), -m slow the other six.  The single frames over an earlier
+# output, every stage and every signal: the writes that replace it (render's folder, simulate's partitions moved
+# aside) with SIGKILL, which no handler sees.
+_SIGNAL_IN_DEFAULT_RUN = {"compile": "INT", "traced": "TERM", "write": "KILL"}
 CASES = [pytest.param("run", stage, step, sig, id=f"run-{stage}-{step}-{sig}",
                       marks=() if sig == _SIGNAL_IN_DEFAULT_RUN[stage] else pytest.mark.slow)
          for stage, step in (("compile", 3), ("traced", 3), ("write", 20)) for sig in STATUS] + [

@@ -43,6 +43,20 @@ def test_voxel_file_round_trip_and_plain_parquet_view(grid, tmp_path):
     assert np.allclose(meta["voxtrace.grid_to_world"], grid.grid_to_world)
 
 
+def test_a_voxel_moved_to_another_free_cell_is_refused_by_the_digest(grid, tmp_path):
+    # Still unique, in the grid, and files need not be in Morton order: only the digest tells.
+    save_voxels(grid, tmp_path / "v.parquet")
+    table = pq.read_table(tmp_path / "v.parquet")
+    x = table.column("x").to_numpy().copy()
+    taken = {tuple(p) for p in grid.positions.tolist()}
+    y0, z0 = int(grid.positions[0, 1]), int(grid.positions[0, 2])
+    x[0] = next(v for v in range(50) if (v, y0, z0) not in taken)
+    moved = table.set_column(0, "x", pa.array(x, pa.uint16())).replace_schema_metadata(table.schema.metadata)
+    pq.write_table(moved, tmp_path / "moved.parquet")
+    with pytest.raises(InputError, match=r"moved\.parquet: its voxels or fields differ .*voxtrace\.digest"):
+        load_voxels(tmp_path / "moved.parquet")
+
+
 def _flip_and_load(saved, grid, at, bit, folder):
     """Load ``saved`` (``grid``'s file) with one bit flipped: refused in one line naming the file, or accepted
     with the same voxels in the same grid (a flip in the source's name, say)."""

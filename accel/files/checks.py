@@ -1,5 +1,8 @@
 """Checks of the metadata fields of voxtrace's Parquet files: each failure names the file and field."""
 
+import hashlib
+import json
+
 import numpy as np
 
 from accel.util.atomic import display
@@ -61,3 +64,18 @@ def transform(path, meta, key="grid_to_world"):
 def optional(path, meta, key, kind, what):
     if key in meta and type(meta[key]) is not kind:
         _fail(path, key, what, meta[key])
+
+
+def digest(fields, *buffers):
+    """Hex BLAKE2b digest of JSON-able ``fields`` and the bytes of each array in ``buffers`` (with its size).
+
+    A file stores it in its metadata, and its loader compares it with the digest of what it read: a changed
+    byte that still gives valid values is found.
+    """
+    h = hashlib.blake2b(digest_size=16)
+    h.update(json.dumps(fields).encode())
+    for buf in buffers:
+        raw = np.ascontiguousarray(buf).view(np.uint8).reshape(-1)
+        h.update(np.int64(raw.size).tobytes())
+        h.update(memoryview(raw))
+    return h.hexdigest()

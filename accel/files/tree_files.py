@@ -13,12 +13,8 @@ BLAKE2b digest of the buffers and of the fields the traversal reads
 (:func:`_digest`), so that a changed byte is found on load.  A loaded tree
 is walked from its root first (:func:`accel.files.tree_check.check_tree`:
 where the walk finds the fault, it names the node), then its digest is
-checked; the walk also stands guard over files without a digest.
+checked.
 """
-
-import hashlib
-import json
-
 
 import numpy as np
 import pyarrow as pa
@@ -45,15 +41,10 @@ def _chunks(data):
 
 
 def _digest(structure, root, root_cell, dims, grid_to_world, nodes, leaves):
-    """Hex BLAKE2b digest of what a traversal of the tree reads: its fields and both buffers' bytes."""
-    h = hashlib.blake2b(digest_size=16)
-    h.update(json.dumps([structure, int(root), [int(v) for v in root_cell], [int(v) for v in dims],
-                         np.asarray(grid_to_world, dtype=np.float64).tolist()]).encode())
-    for buf in (nodes, leaves):
-        raw = np.ascontiguousarray(buf).view(np.uint8).reshape(-1)
-        h.update(np.int64(raw.size).tobytes())
-        h.update(memoryview(raw))
-    return h.hexdigest()
+    """Digest (:func:`accel.files.checks.digest`) of what a traversal of the tree reads: its fields and both
+    buffers."""
+    return checks.digest([structure, int(root), [int(v) for v in root_cell], [int(v) for v in dims],
+                          np.asarray(grid_to_world, dtype=np.float64).tolist()], nodes, leaves)
 
 
 def save_tree(tree, path):
@@ -127,14 +118,15 @@ def load_tree(path):
     """Read a tree file written by :func:`save_tree`.
 
     The file is read one row group (one chunk, as :func:`save_tree` writes
-    them) at a time into the tree's own buffers, sized by the footer, so
-    loading holds about one chunk beside the tree.
+    them) at a time into the tree's own buffers, sized by its metadata
+    ``buffer_bytes``, so loading holds about one chunk beside the tree.
 
     Raises
     ------
     InputError
-        If the file is not a version-2 tree file or its node layout differs
-        from this voxtrace's.
+        If the file is not a version-3 tree file, its node layout differs
+        from this voxtrace's, or it is damaged (a one-line message naming
+        the file, and the node where the walk finds the fault).
     """
     with RowGroups(path, FORMAT, VERSION) as groups:
         meta, shown = groups.meta, groups.shown
@@ -158,10 +150,12 @@ def load_tree(path):
         if not isinstance(stats, dict):
             raise InputError(f"{shown}: metadata voxtrace.stats must be a JSON object")
         sizes = checks.require(path, meta, "buffer_bytes")
+        item = {"interior": layout.dtype.itemsize, "leaves": 2}
         if not isinstance(sizes, dict) or sorted(sizes) != ["interior", "leaves"] or not all(
-                type(v) is int and 0 <= v < 1 << 48 for v in sizes.values()):
+                type(v) is int and v >= 0 and v % item[k] == 0 for k, v in sizes.items()):
             raise InputError(f"{shown}: metadata voxtrace.buffer_bytes must map 'interior' and 'leaves' to "
-                             "byte counts")
+                             f"byte counts of whole {layout.name} nodes ({item['interior']} bytes) and uint16 "
+                             "leaves")
         rows, group_rows = [], []  # rows: (buffer, chunk, row group, row within it)
         for g in range(groups.num_row_groups):
             index = groups.read(g, ["buffer", "chunk"])
@@ -176,13 +170,13 @@ def load_tree(path):
         buffers = {}
         for name in ("interior", "leaves"):
             mine = sorted((c, g, r) for n, c, g, r in rows if n == name)
-            if [c for c, _, _ in mine] != list(range(len(mine))) or not mine:
-                raise InputError(f"{shown}: buffer {name!r} has chunks {[c for c, _, _ in mine][:8]}; "
-                                 "expected 0, 1, ...")
+            # As save_tree cuts them: then the size allocated is that of the chunks the file holds.
+            expected = max(1, -(-sizes[name] // _CHUNK))
+            if [c for c, _, _ in mine] != list(range(expected)):
+                raise InputError(f"{shown}: buffer {name!r} has chunks {[c for c, _, _ in mine][:8]}; expected "
+                                 f"0 to {expected - 1}, as its {sizes[name]} bytes (metadata voxtrace.buffer_bytes) "
+                                 "make")
             buffers[name] = _read_buffer(groups, mine, sizes[name], group_rows)
-    if buffers["interior"].size % layout.dtype.itemsize or buffers["leaves"].size % 2:
-        raise InputError(f"{shown}: buffer sizes {buffers['interior'].size} and {buffers['leaves'].size} bytes "
-                         f"are not whole {layout.name} nodes ({layout.dtype.itemsize} bytes) and uint16 leaves")
     # A reference: an interior node or a leaf (check_tree says whether it is one of this file's).
     root = checks.integer(path, meta, "root", 0, (1 << 32) - 1)
     # The walk first: where it finds the fault, its message names the node.
@@ -198,8 +192,8 @@ def load_tree(path):
         grid_to_world=grid_to_world,
         stats=stats,
     ), shown)
-    if "digest" in meta and meta["digest"] != _digest(structure, root, root_cell, dims, grid_to_world,
-                                                      tree.nodes, tree.leaves):
+    if checks.require(path, meta, "digest") != _digest(structure, root, root_cell, dims, grid_to_world,
+                                                       tree.nodes, tree.leaves):
         raise InputError(f"{shown}: its buffers or fields differ from those it was written with (metadata "
                          "voxtrace.digest): the file is damaged; build the tree again")
     return tree

@@ -11,12 +11,9 @@ Rows are unique voxels sorted by Morton code.  Schema metadata (JSON values):
 ``voxtrace.source_sha256``   sha256 of the source mesh
 ``voxtrace.triangles``       triangles voxelised
 ``voxtrace.degenerate_dropped``  degenerate triangles dropped
-``voxtrace.digest``          BLAKE2b digest of the positions and the fields above them (:func:`_digest`): a
-                             changed byte that leaves a valid voxel set is found on load
+``voxtrace.digest``          BLAKE2b digest of the positions, resolution, dims and grid_to_world
+                             (:func:`_digest`): a changed byte that leaves a valid voxel set is found on load
 """
-
-import hashlib
-import json
 
 
 import numpy as np
@@ -36,14 +33,10 @@ VERSION = 2
 
 
 def _digest(resolution, dims, grid_to_world, positions):
-    """Hex BLAKE2b digest of a grid's resolution, dims, transform and positions (their bytes, in file order)."""
-    h = hashlib.blake2b(digest_size=16)
-    h.update(json.dumps([int(resolution), [int(v) for v in dims],
-                         np.asarray(grid_to_world, dtype=np.float64).tolist()]).encode())
-    raw = np.ascontiguousarray(positions, dtype=np.uint16).view(np.uint8).reshape(-1)
-    h.update(np.int64(raw.size).tobytes())
-    h.update(memoryview(raw))
-    return h.hexdigest()
+    """Digest (:func:`accel.files.checks.digest`) of a grid's resolution, dims, transform and positions (in file
+    order)."""
+    fields = [int(resolution), [int(v) for v in dims], np.asarray(grid_to_world, dtype=np.float64).tolist()]
+    return checks.digest(fields, np.asarray(positions, dtype=np.uint16))
 
 
 def save_voxels(grid, path):
@@ -99,14 +92,15 @@ def load_voxels(path):
     for k, axis in enumerate("xyz"):
         positions[:, k] = table.column(axis).to_numpy()
     del table
-    if checks.require(path, meta, "digest") != _digest(resolution, dims, grid_to_world, positions):
-        raise InputError(f"{display(path)}: its voxels or fields differ from those it was written with (metadata "
-                         "voxtrace.digest): the file is damaged; voxelise the scene again")
     # Files keep the voxels in Morton order: then they are unique without a sort.
     if len(positions) > 1 and not morton_increasing(positions):
         codes = np.sort(morton_encode(positions))
         if not np.all(codes[1:] > codes[:-1]):
             raise InputError(f"{display(path)}: voxel positions repeat; each voxel must appear once")
+    # Last: the checks above name what is wrong where they find it.
+    if checks.require(path, meta, "digest") != _digest(resolution, dims, grid_to_world, positions):
+        raise InputError(f"{display(path)}: its voxels or fields differ from those it was written with (metadata "
+                         "voxtrace.digest): the file is damaged; voxelise the scene again")
     extra = {k: v for k, v in meta.items()
              if k not in ("format", "format_version", "resolution", "dims", "grid_to_world", "digest")}
     return VoxelGrid(
