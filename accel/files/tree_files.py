@@ -32,10 +32,15 @@ VERSION = 3
 _CHUNK = 64 << 20
 
 
+def _chunk_count(nbytes):
+    """How many chunks :func:`_chunks` cuts ``nbytes`` bytes into (one, if empty)."""
+    return max(1, -(-nbytes // _CHUNK))
+
+
 def _chunks(data):
     """``data``'s bytes as a large-binary array of chunks of up to 64 MiB, without a copy."""
     raw = np.ascontiguousarray(data).view(np.uint8).reshape(-1)
-    n = max(1, -(-raw.size // _CHUNK))
+    n = _chunk_count(raw.size)
     offsets = np.minimum(np.arange(n + 1, dtype=np.int64) * _CHUNK, raw.size)
     return pa.LargeBinaryArray.from_buffers(pa.large_binary(), n, [None, pa.py_buffer(offsets), pa.py_buffer(raw)])
 
@@ -171,7 +176,7 @@ def load_tree(path):
         for name in ("interior", "leaves"):
             mine = sorted((c, g, r) for n, c, g, r in rows if n == name)
             # As save_tree cuts them: then the size allocated is that of the chunks the file holds.
-            expected = max(1, -(-sizes[name] // _CHUNK))
+            expected = _chunk_count(sizes[name])
             if [c for c, _, _ in mine] != list(range(expected)):
                 raise InputError(f"{shown}: buffer {name!r} has chunks {[c for c, _, _ in mine][:8]}; expected "
                                  f"0 to {expected - 1}, as its {sizes[name]} bytes (metadata voxtrace.buffer_bytes) "
