@@ -390,8 +390,9 @@ def test_a_build_that_grows_its_arrays_gives_the_same_tree(grid, structure):
         leaves_a, root_a, rec_a, leaves_b, root_b, rec_b = a.words, a.root, a.records, b.words, b.root, b.records
     assert nodes_a.tobytes() == nodes_b.tobytes() and leaves_a.tobytes() == leaves_b.tobytes()
     assert root_a == root_b
-    for field in ("interior_depth", "interior_area", "leaf_depth", "leaf_count", "leaf_area"):
+    for field in ("interior_depth", "leaf_depth", "leaf_count"):
         np.testing.assert_array_equal(getattr(rec_a, field), getattr(rec_b, field))
+    assert (rec_a.interior_area_sum, rec_a.leaf_cost_sum) == (rec_b.interior_area_sum, rec_b.leaf_cost_sum)
 
 
 def test_a_plane_at_the_voxels_bounds_moves_them_as_the_partition_does():

@@ -71,20 +71,25 @@ def _cut_empty_side(P, s, e, all_above, tight, st, lo_row, hi_row):
     return s
 
 
-# Entries of the build's state (see _build_from).
+# Entries of the build's state (see _build_from), and of its area sums.
 _TOP, _NODES, _LEAVES, _WPOS, _ROOT, _EMPTY = range(6)
+_INTERIOR_AREA, _LEAF_COST = range(2)
+
+# The largest depth a record holds (uint16).
+_MAX_DEPTH = 65535
 
 # Position words of the largest leaf.
 _LEAF_WORDS = 3 * MAX_LEAF_VOXELS
 
 
 @nb.njit(cache=True)
-def _build_from(P, rule, state, st, n8, n16, n32, at, in_depth, in_area, words, lf_depth, lf_count, lf_area,
-                counts):
+def _build_from(P, rule, state, sums, st, n8, n16, n32, at, in_depth, words, lf_depth, lf_count, counts):
     """Go on with the build from ``state`` until the stack is empty (True) or an array may be full (False).
 
     ``n8``, ``n16`` and ``n32`` are the nodes' bytes as rows of uint8, uint16
     and uint32, ``at`` the fields' offsets in them (see :func:`_node_views`).
+    ``sums`` holds the interior nodes' areas summed and the leaves' areas times
+    their voxel counts summed (:class:`~accel.builders.common.NodeRecords`).
     Kept apart from the growing of the arrays (:func:`_build`): numba
     compiles a loop that may replace an array it writes into far slower.
     """
@@ -103,11 +108,13 @@ def _build_from(P, rule, state, st, n8, n16, n32, at, in_depth, in_area, words, 
         if rule != MIDDLE:
             for k in range(6):
                 cell[k] = st[top, _CELL + k]
-        # The bounds of an empty side are not a box (lo 65535, hi 0); its record says 0.
+        # The bounds of an empty side are not a box (lo 65535, hi 0); it adds its area times 0 voxels to the sums.
         if rule == MIDDLE:
             area = box_area(tight[0], tight[1], tight[2], tight[3] + 1, tight[4] + 1, tight[5] + 1)
         else:
             area = box_area(cell[0], cell[1], cell[2], cell[3], cell[4], cell[5])
+        if depth > _MAX_DEPTH:
+            raise ValueError("the tree is deeper than the 65535 levels its node records hold")
         split = e - s > MAX_LEAF_VOXELS
         if split or rule == SURFACE and e > s:
             if rule == MIDDLE:
@@ -120,7 +127,7 @@ def _build_from(P, rule, state, st, n8, n16, n32, at, in_depth, in_area, words, 
         if not split:
             lf_depth[n_leaves] = depth
             lf_count[n_leaves] = e - s
-            lf_area[n_leaves] = area if e > s or rule != MIDDLE else 0.0
+            sums[_LEAF_COST] += area * (e - s)
             n_leaves += 1
             if e == s and empty_ref >= 0:
                 # An empty side of a SAH split: a leaf of its own in the records, the one
@@ -160,7 +167,7 @@ def _build_from(P, rule, state, st, n8, n16, n32, at, in_depth, in_area, words, 
             else:
                 n16[node, at_split] = plane
             in_depth[node] = depth
-            in_area[node] = area
+            sums[_INTERIOR_AREA] += area
             for side in range(2):
                 row = top + 1 - side
                 st[row, _S] = s if side == 0 else m
@@ -216,7 +223,9 @@ def _grown_nodes(nodes, rows):
 def _build(P, root_cell, rule, cap):
     """The build; ``cap`` is the first size of the nodes' and leaves' arrays and of the stack (grown on demand).
 
-    The arrays are numpy's (see :func:`accel.util.arrays.grown`).
+    The arrays are numpy's (see :func:`accel.util.arrays.grown`).  Growing
+    one holds the old and the new copy at once, so the first size should
+    rather be too large: memory the build does not write is never resident.
     """
     n = P.shape[0]
     # Leaves hold at most MAX_LEAF_VOXELS voxels and one count-0 leaf serves all empty ones, so
@@ -226,12 +235,11 @@ def _build(P, root_cell, rule, cap):
     layout = BVH_NODE if rule == MIDDLE else KD_NODE
     at = _field_offsets(layout)
     nodes = np.zeros(cap, dtype=layout.dtype)
-    in_depth = np.empty(cap, dtype=np.int32)
-    in_area = np.empty(cap, dtype=np.float64)
+    in_depth = np.empty(cap, dtype=np.uint16)
     words = np.empty(4 * n + 1, dtype=np.uint16)
-    lf_depth = np.empty(cap + 1, dtype=np.int32)
-    lf_count = np.empty(cap + 1, dtype=np.int32)
-    lf_area = np.empty(cap + 1, dtype=np.float64)
+    lf_depth = np.empty(cap + 1, dtype=np.uint16)
+    lf_count = np.empty(cap + 1, dtype=np.uint8)
+    sums = np.zeros(2, dtype=np.float64)
     counts = np.empty((3, 32), dtype=np.int64)
     st = np.empty((min(cap, 64) + 1, _WIDTH), dtype=np.int64)
     root_tight = bounds_of(P)
@@ -241,20 +249,20 @@ def _build(P, root_cell, rule, cap):
     state = np.zeros(6, dtype=np.int64)
     state[_TOP] = 1
     state[_EMPTY] = -1
-    while not _build_from(P, rule, state, st, *_node_views(nodes), at, in_depth, in_area, words, lf_depth,
-                          lf_count, lf_area, counts):
+    while not _build_from(P, rule, state, sums, st, *_node_views(nodes), at, in_depth, words, lf_depth, lf_count,
+                          counts):
         if state[_TOP] >= st.shape[0]:
             st = grown(st, 2 * st.shape[0])
         if state[_NODES] >= nodes.shape[0]:
             rows = 2 * nodes.shape[0]
             nodes = _grown_nodes(nodes, rows)
-            in_depth, in_area = grown(in_depth, rows), grown(in_area, rows)
+            in_depth = grown(in_depth, rows)
         if state[_LEAVES] >= lf_depth.shape[0]:
             rows = 2 * lf_depth.shape[0]
-            lf_depth, lf_count, lf_area = grown(lf_depth, rows), grown(lf_count, rows), grown(lf_area, rows)
+            lf_depth, lf_count = grown(lf_depth, rows), grown(lf_count, rows)
     n_nodes, n_leaves, wpos = state[_NODES], state[_LEAVES], state[_WPOS]
-    return (nodes[:n_nodes], in_depth[:n_nodes], in_area[:n_nodes], words[:wpos], int(state[_ROOT]),
-            lf_depth[:n_leaves], lf_count[:n_leaves], lf_area[:n_leaves], root_tight)
+    return (nodes[:n_nodes], in_depth[:n_nodes], words[:wpos], int(state[_ROOT]), lf_depth[:n_leaves],
+            lf_count[:n_leaves], sums, root_tight)
 
 
 @dataclass(frozen=True)
@@ -290,9 +298,10 @@ def build_binary(positions, root_cell, rule, capacity=None):
         bounds for MIDDLE (a BVH node's box) and of the nodes' cells for the KD rules
         (a KD node's cell); an empty leaf's box area is 0.
     capacity : int, optional
-        First size of the arrays that grow during the build (default a
-        quarter of N: leaves hold about six voxels); any size gives the same
-        tree.
+        First size of the arrays that grow during the build (default N for
+        the BVH, which has fewer than N leaves, and 2 N for the KD tree, whose
+        empty leaves and cuts make up to about N of each on the real scenes);
+        any size gives the same tree.
 
     Returns
     -------
@@ -300,8 +309,9 @@ def build_binary(positions, root_cell, rule, capacity=None):
     """
     P = np.array(positions, dtype=np.uint16, order="C")
     cell = np.asarray(root_cell, dtype=np.int64)
-    cap = P.shape[0] // 4 + 1 if capacity is None else max(int(capacity), 1)
-    nodes, idep, iarea, words, root, ldep, lcnt, larea, tight = _build(P, cell, rule, cap)
+    if capacity is None:
+        capacity = P.shape[0] if rule == MIDDLE else 2 * P.shape[0]
+    nodes, idep, words, root, ldep, lcnt, sums, tight = _build(P, cell, rule, max(int(capacity), 1))
     root_area = box_area(*tight[:3], *(tight[3:] + 1)) if rule == MIDDLE else box_area(*cell)
-    records = NodeRecords(idep, iarea, ldep, lcnt, larea, root_area)
+    records = NodeRecords(idep, ldep, lcnt, float(sums[_INTERIOR_AREA]), float(sums[_LEAF_COST]), root_area)
     return BinaryBuild(nodes, words, int(root), records, tight)

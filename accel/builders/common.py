@@ -1,9 +1,9 @@
 """numba helpers shared by the builders: the partition, surface areas, node records.
 
 The binary builders work on a private copy of the voxel positions that they
-permute in place, and every builder records for every node its depth and
-surface area (grid units) so that :mod:`accel.builders.statistics` can
-compute the statistics without walking the finished buffers.
+permute in place, and every builder records every node's depth and sums the
+nodes' surface areas (grid units), so that :mod:`accel.builders.statistics`
+can compute the statistics without walking the finished buffers.
 """
 
 from dataclasses import dataclass
@@ -130,21 +130,29 @@ def box_area(lo0, lo1, lo2, hi0, hi1, hi2):
 
 @dataclass(frozen=True)
 class NodeRecords:
-    """Per-node depth and surface area that a builder returns beside its buffers.
+    """Per-node depths and leaf voxel counts, and the sums of node areas, that a builder returns beside its buffers.
 
     Depth 0 is the root.  Areas are in grid units: a BVH node's box, a KD or
-    octree node's cell.
+    octree node's cell.  The areas are summed rather than kept per node: the
+    surface-area cost needs only the sums, and a per-node float64 is the
+    largest record of a deep tree (8 bytes a node where a depth takes 2).
+    Every area is a whole number of grid units, so sums below 2**53 are exact
+    whatever the order of the additions.
 
     Attributes
     ----------
-    interior_depth, interior_area : (I,) arrays
-    leaf_depth, leaf_count, leaf_area : (L,) arrays
+    interior_depth : (I,) unsigned integer array
+    leaf_depth, leaf_count : (L,) unsigned integer arrays
+    interior_area_sum : float
+        The sum of the interior nodes' areas.
+    leaf_cost_sum : float
+        The sum over leaves of area times voxel count.
     root_area : float
     """
 
     interior_depth: np.ndarray
-    interior_area: np.ndarray
     leaf_depth: np.ndarray
     leaf_count: np.ndarray
-    leaf_area: np.ndarray
+    interior_area_sum: float
+    leaf_cost_sum: float
     root_area: float

@@ -181,6 +181,7 @@ def build_octree(positions, dims, capacity=None):
     cap = P.shape[0] // 8 if capacity is None else int(capacity)
     child, in_depth, in_area, words, lf_depth, lf_count, lf_area, root = _walk(P.reshape(-1), levels, cap)
     side = 1 << levels
-    records = NodeRecords(in_depth, in_area, lf_depth, lf_count, lf_area, box_area(0, 0, 0, side, side, side))
+    records = NodeRecords(in_depth, lf_depth, lf_count, float(in_area.sum()), float((lf_area * lf_count).sum()),
+                          box_area(0, 0, 0, side, side, side))
     root_cell = np.array([0, 0, 0, side, side, side], dtype=np.int64)
     return OCTREE_NODE.pack(child=child), words, int(root), records, root_cell

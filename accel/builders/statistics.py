@@ -21,25 +21,42 @@ the KD tree ... are the global bounds of the scene"); both are 0 for the BVH
 and the octree, whose empty space is in no node.
 """
 
+import numba as nb
 import numpy as np
 
 from accel.builders.layouts import LEAF_FLAG, MAX_LEAF_VOXELS
+
+
+@nb.njit(cache=True)
+def _empty_cuts_by_depth(child, leaves, depth, levels):
+    """Interior nodes, and those with an empty leaf child, at each depth: two (levels,) int64 arrays.
+
+    ``child`` (I, 2) are the nodes' child references, ``depth`` (I,) their depths.
+    """
+    nodes = np.zeros(levels, dtype=np.int64)
+    cuts = np.zeros(levels, dtype=np.int64)
+    flag = np.uint32(LEAF_FLAG)
+    for i in range(child.shape[0]):
+        d = depth[i]
+        nodes[d] += 1
+        for k in range(2):
+            ref = child[i, k]
+            if ref & flag and leaves[ref & ~flag] == 0:
+                cuts[d] += 1
+                break
+    return nodes, cuts
 
 
 def _empty_cuts(structure, nodes, leaves, records):
     """``(empty_cuts, empty_cut_levels)`` of the module docstring."""
     if structure != "kd" or not len(nodes):
         return 0, 0
-    child = nodes["child"].astype(np.int64)
-    leaf = (child & LEAF_FLAG) != 0
-    words = np.where(leaf, child & ~LEAF_FLAG, 0)
-    empty = (leaf & (leaves[words] == 0)).any(axis=1)
     depth = records.interior_depth
+    per_level, cuts = _empty_cuts_by_depth(nodes["child"], leaves, depth, int(depth.max()) + 1)
     # Levels whose every node cuts empty space, from the root down: those before the first depth with one
     # that does not.
-    levels = depth.max() + 1
-    full = np.bincount(depth, minlength=levels) == np.bincount(depth, weights=empty, minlength=levels)
-    return int(empty.sum()), int(full.size if full.all() else np.argmin(full))
+    full = per_level == cuts
+    return int(cuts.sum()), int(full.size if full.all() else np.argmin(full))
 
 
 def tree_statistics(structure, layout, nodes, leaves, records, build_seconds, builder):
@@ -60,16 +77,17 @@ def tree_statistics(structure, layout, nodes, leaves, records, build_seconds, bu
     dict
         JSON-serialisable statistics (see the module docstring).
     """
-    depth = records.leaf_depth.astype(np.float64)
+    # numpy sums and averages integers in float64: the depths stay in their records' small type, without a copy.
+    depth = records.leaf_depth
     occupied = depth[records.leaf_count > 0]
     hist = np.bincount(records.leaf_count, minlength=MAX_LEAF_VOXELS + 1)
-    sah = (records.interior_area.sum() + (records.leaf_area * records.leaf_count).sum()) / records.root_area
+    sah = (records.interior_area_sum + records.leaf_cost_sum) / records.root_area
     max_depth = int(max(depth.max(initial=0), records.interior_depth.max(initial=0)))
     empty_cuts, empty_cut_levels = _empty_cuts(structure, nodes, leaves, records)
     return {
         "structure": structure,
         "builder": builder,
-        "voxels": int(records.leaf_count.sum()),
+        "voxels": int(records.leaf_count.sum(dtype=np.int64)),
         "interior_nodes": int(nodes.shape[0]),
         "leaves": int(records.leaf_count.shape[0]),
         "empty_leaves": int(hist[0]),

@@ -213,8 +213,9 @@ def build_wide_bvh(nodes, leaves, root, root_cell, width):
     root_cell = np.asarray(root_cell, dtype=np.int64)
     root_area = box_area(*root_cell)
     if root & LEAF_FLAG:
-        records = NodeRecords(np.zeros(0, np.int32), np.zeros(0), np.zeros(1, np.int32),
-                              np.array([leaves[root & ~LEAF_FLAG]], np.int32), np.array([root_area]), root_area)
+        count = int(leaves[root & ~LEAF_FLAG])
+        records = NodeRecords(np.zeros(0, np.int32), np.zeros(1, np.int32), np.array([count], np.int32), 0.0,
+                              root_area * count, root_area)
         return WideBVH(np.zeros(0, dtype=layout.dtype), leaves, int(root), records)
     child = np.ascontiguousarray(nodes["child"], dtype=np.int64).reshape(-1, 2)
     box = np.ascontiguousarray(nodes["box"], dtype=np.int64).reshape(-1, 12)
@@ -225,5 +226,6 @@ def build_wide_bvh(nodes, leaves, root, root_cell, width):
     out, origin, exponent, lo, hi, in_area, lf_depth, lf_count, lf_area = _quantise(
         refs, boxes, depth, made_from, len(child), np.ascontiguousarray(leaves, dtype=np.uint16), root_area)
     packed = layout.pack(child=out, origin=origin, exponent=exponent, lo=lo, hi=hi)
-    records = NodeRecords(depth.astype(np.int32), in_area, lf_depth, lf_count, lf_area, root_area)
+    records = NodeRecords(depth.astype(np.int32), lf_depth, lf_count, float(in_area.sum()),
+                          float((lf_area * lf_count).sum()), root_area)
     return WideBVH(packed, leaves, 0, records)
