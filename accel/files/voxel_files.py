@@ -92,6 +92,9 @@ def load_voxels(path):
     for k, axis in enumerate("xyz"):
         positions[:, k] = table.column(axis).to_numpy()
     del table
+    # Arrow's allocator (mimalloc) keeps the freed columns for its own next use, out of numpy's reach: as much
+    # again as the voxels until the process ends (1.2 GiB beside Sponza's 0.9 GiB of voxels at 4096).
+    pa.default_memory_pool().release_unused()
     # Files keep the voxels in Morton order: then they are unique without a sort.
     if len(positions) > 1 and not morton_increasing(positions):
         codes = np.sort(morton_encode(positions))
