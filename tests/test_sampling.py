@@ -1,6 +1,9 @@
 """Sampled simulation by dispatch windows (simt.sampling): the windows it traces, its counts, and the coverage of
 its intervals (tests/test_work_group_sampling.py: the work-groups design)."""
 
+import gc
+import weakref
+
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
@@ -321,3 +324,17 @@ def test_simulate_prints_the_intervals_of_a_sampled_frame(tmp_path, capsys, monk
     assert "sampled 6 of 30 dispatch windows" in printed
     lo, hi = row["efficiency_ci"]
     assert f"{row['efficiency']:.3f}±{max(hi - row['efficiency'], row['efficiency'] - lo):.3f}" in printed
+
+
+def test_a_tracer_dropped_after_a_simulated_frame_is_freed_at_once(room):
+    # A reference cycle would keep a study's previous tree (gigabytes at 8192) until Python's cycle collector ran,
+    # which counts objects, not bytes: a study switching structures was killed for memory that way.
+    tracer = Tracer(build_tree(room.grid, "kd"))
+    simulate(room, "kd", "ao", (32,), spp=2, image=(16, 16), tracer=tracer)
+    gone = weakref.ref(tracer)
+    gc.disable()
+    try:
+        del tracer
+        assert gone() is None
+    finally:
+        gc.enable()

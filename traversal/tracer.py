@@ -96,8 +96,8 @@ class Tracer:
     def __init__(self, tree, device=None):
         self.tree = tree
         self._kernels = {}
-        self._trace_pool = _TracePool(self)
         self._open(device)
+        self._trace_pool = _TracePool(self.context, self.queue)
         # The node bytes as they are (a view: no copy of a tree of gigabytes); a tree whose root is a leaf has
         # no interior nodes, and device buffers can not be empty.
         nodes = np.ascontiguousarray(tree.nodes).view(np.uint8).reshape(-1)
@@ -409,10 +409,14 @@ class TracedPass:
 
 
 class _TracePool:
-    """A tracer's trace pool, kept across batches and passes: fresh pages would cost a page fault each."""
+    """A tracer's trace pool, kept across batches and passes: fresh pages would cost a page fault each.
 
-    def __init__(self, tracer):
-        self.tracer = tracer
+    It holds the tracer's context and queue, not the tracer: a cycle would keep a dropped tracer's tree (gigabytes
+    at 8192) until Python's cycle collector happened to run, which counts objects, not bytes.
+    """
+
+    def __init__(self, context, queue):
+        self.context, self.queue = context, queue
         self.buffer, self.chunks, self._mapped = None, 0, None
 
     def reserve(self, chunks):
@@ -423,7 +427,7 @@ class _TracePool:
             raise ValueError(f"a batch of {chunks} trace chunks is past the kernels' 32-bit slot index")
         if self.chunks < chunks:
             self.buffer = self.chunks = None
-            self.buffer = cl.Buffer(self.tracer.context, cl.mem_flags.READ_WRITE | cl.mem_flags.ALLOC_HOST_PTR,
+            self.buffer = cl.Buffer(self.context, cl.mem_flags.READ_WRITE | cl.mem_flags.ALLOC_HOST_PTR,
                                     chunks * CHUNK * 8)
             self.chunks = chunks
 
@@ -431,15 +435,15 @@ class _TracePool:
         """(chunks * CHUNK, 2) uint32: the first ``chunks`` chunks, readable on the host until :meth:`unmap`."""
         import pyopencl as cl
 
-        self._mapped, _ = cl.enqueue_map_buffer(self.tracer.queue, self.buffer, cl.map_flags.READ, 0,
+        self._mapped, _ = cl.enqueue_map_buffer(self.queue, self.buffer, cl.map_flags.READ, 0,
                                                 (chunks * CHUNK, 2), np.uint32, is_blocking=True)
         return self._mapped
 
     def unmap(self):
         """Give the pool back to the device (before a kernel writes it again)."""
         if self._mapped is not None:
-            self._mapped.base.release(self.tracer.queue)
-            self.tracer.queue.finish()
+            self._mapped.base.release(self.queue)
+            self.queue.finish()
             self._mapped = None
 
 
