@@ -66,8 +66,8 @@ class _Cache:
         if key not in self.grids:
             # One grid at a time, the last dropped before the next is read: the jobs come scene by scene, and
             # keeping a resolution's other scenes had the paper grid at 14.8 GiB resident in its fourth scene at
-            # 4096.
-            self.grids = {}
+            # 4096.  The tracers go too: a tracer's tree beside the next grid is the peak when the scene changes.
+            self.grids, self.tracers = {}, {}
             self.grids[key] = self.files.scene_input(scene, resolution, self.scenes, self.study.seed,
                                                      self.study.build)
         return self.grids[key]

@@ -329,11 +329,11 @@ def test_simulate_prints_the_intervals_of_a_sampled_frame(tmp_path, capsys, monk
 def test_a_tracer_dropped_after_a_simulated_frame_is_freed_at_once(room):
     # A reference cycle would keep a study's previous tree (gigabytes at 8192) until Python's cycle collector ran,
     # which counts objects, not bytes: a study switching structures was killed for memory that way.
-    tracer = Tracer(build_tree(room.grid, "kd"))
-    simulate(room, "kd", "ao", (32,), spp=2, image=(16, 16), tracer=tracer)
-    gone = weakref.ref(tracer)
     gc.disable()
     try:
+        tracer = Tracer(build_tree(room.grid, "kd"))
+        simulate(room, "kd", "ao", (32,), spp=2, image=(16, 16), tracer=tracer)
+        gone = weakref.ref(tracer.tree)
         del tracer
         assert gone() is None
     finally:

@@ -294,12 +294,12 @@ def build_binary(positions, root_cell, rule, capacity=None):
     root_cell : (6,) int
         The root's cell, corners ``lo x, y, z, hi x, y, z``.
     rule : {split_rules.MIDDLE, split_rules.VOLUME, split_rules.SURFACE}
-        The split rule.  The node records carry the areas of the voxels'
+        The split rule.  The node records sum the areas of the voxels'
         bounds for MIDDLE (a BVH node's box) and of the nodes' cells for the KD rules
-        (a KD node's cell); an empty leaf's box area is 0.
+        (a KD node's cell); an empty leaf adds nothing.
     capacity : int, optional
         First size of the arrays that grow during the build (default N for
-        the BVH, which has fewer than N leaves, and 2 N for the KD tree, whose
+        the BVH, which has at most N leaves, and 2 N for the KD tree, whose
         empty leaves and cuts make up to about N of each on the real scenes);
         any size gives the same tree.
 

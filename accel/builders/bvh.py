@@ -30,7 +30,7 @@ def build_bvh(positions, dims):
     root : int
         Child reference of the root.
     records : NodeRecords
-        Depths, and areas of the nodes' boxes.
+        Depths, and sums of the nodes' box areas.
     root_cell : (6,) int64
         The voxels' bounds, ``lo x, y, z`` and ``hi x, y, z`` exclusive (the
         root's box, stored in no node).

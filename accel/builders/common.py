@@ -141,8 +141,9 @@ class NodeRecords:
 
     Attributes
     ----------
-    interior_depth : (I,) unsigned integer array
-    leaf_depth, leaf_count : (L,) unsigned integer arrays
+    interior_depth : (I,) integer array
+    leaf_depth, leaf_count : (L,) integer arrays
+        uint16 and uint8 from the binary builder.
     interior_area_sum : float
         The sum of the interior nodes' areas.
     leaf_cost_sum : float

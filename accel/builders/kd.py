@@ -55,7 +55,7 @@ def build_kd(positions, dims, builder=DEFAULT_KD_BUILDER):
     root : int
         Child reference of the root.
     records : NodeRecords
-        Depths, and areas of the nodes' cells.
+        Depths, and sums of the nodes' cell areas.
     root_cell : (6,) int64
         The grid's cube, ``0, 0, 0, s, s, s`` with ``s`` its longest side, or the grid, ``0, 0, 0, dims``.
     """

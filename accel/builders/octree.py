@@ -170,7 +170,7 @@ def build_octree(positions, dims, capacity=None):
     root : int
         Child reference of the root.
     records : NodeRecords
-        Depths, and areas of the nodes' cells.
+        Depths, and sums of the nodes' cell areas.
     root_cell : (6,) int64
         The power-of-two cube at the origin.
     """

@@ -77,7 +77,8 @@ def tree_statistics(structure, layout, nodes, leaves, records, build_seconds, bu
     dict
         JSON-serialisable statistics (see the module docstring).
     """
-    # numpy sums and averages integers in float64: the depths stay in their records' small type, without a copy.
+    # numpy sums and averages integers in float64, as it did their float64 copies: the depths stay in their
+    # records' small type (the variance still makes one float64 temporary).
     depth = records.leaf_depth
     occupied = depth[records.leaf_count > 0]
     hist = np.bincount(records.leaf_count, minlength=MAX_LEAF_VOXELS + 1)

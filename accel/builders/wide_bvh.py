@@ -59,7 +59,7 @@ class WideBVH:
     root : int
         Child reference of the root.
     records : NodeRecords
-        Depths in the wide tree and areas of the quantised boxes (the root's: the exact voxel bounds).
+        Depths in the wide tree and sums of the quantised boxes' areas (the root's: the exact voxel bounds).
     """
 
     nodes: np.ndarray
