@@ -44,6 +44,10 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
+from accel.util.arrays import grown
+from accel.util.bits import trailing_zeros
+
+from .reconvergence import next_in_round
 from .warps import WarpSteps
 
 
@@ -141,16 +145,18 @@ class CallWarps(NamedTuple):
     ----------
     ids : (K,) int64
         Global ids, ascending.
-    step_start : (K+1,) int64
-        Each warp's range of steps.
+    step_begin, step_end : (K,) int64
+        Each warp's range of steps (ascending and disjoint; steps between
+        them belong to no warp of the call).
     line_start : (S+1,) int64
         Each step's range of ``lines``.
-    lines : (M,) int64
+    lines : (M,) int64 or uint32
         The steps' sectors.
     """
 
     ids: np.ndarray
-    step_start: np.ndarray
+    step_begin: np.ndarray
+    step_end: np.ndarray
     line_start: np.ndarray
     lines: np.ndarray
 
@@ -185,10 +191,26 @@ class Hits(NamedTuple):
     steps: StepHits
 
 
+@nb.njit(cache=True, inline="always")
+def _occupied(occupied, c, r):
+    """The first slot of unit ``c`` at or after slot ``r``, round the slots, that holds a warp: ``occupied[c]``
+    has a bit per slot (slot ``r`` at bit ``r % 64`` of word ``r // 64``), and at least one is set.
+
+    The scan it replaces, slot by slot, took a fifth of the model's time where units hold few warps."""
+    n_words = occupied.shape[1]
+    k = r >> 6
+    m = occupied[c, k] & (~np.uint64(0) << np.uint64(r & 63))
+    while not m:
+        k = k + 1 if k + 1 < n_words else 0
+        m = occupied[c, k]
+    return (k << 6) + trailing_zeros(m)
+
+
 @nb.njit(cache=True)
-def _dispatch(warps, width, group_items, final, units, n_res):
+def _dispatch(warps, width, group_items, final, units, n_res, occupied):
     """Hand out work-groups (of ``group_items`` work-items, warps of ``width``) while a unit has room; ``n_res``
-    counts each unit's resident warps.  False to pause: the next group is not complete yet."""
+    counts each unit's resident warps, and ``occupied`` has a bit set per slot that holds one (:func:`_occupied`).
+    False to pause: the next group is not complete yet."""
     n_warps = warps.ids.shape[0]
     n_cu, resident = units.slot_warp.shape
     state = units.state
@@ -217,7 +239,8 @@ def _dispatch(warps, width, group_items, final, units, n_res):
                 break
             if units.slot_warp[u, r] < 0:
                 units.slot_warp[u, r] = w
-                units.slot_pos[u, r] = warps.step_start[w]
+                units.slot_pos[u, r] = warps.step_begin[w]
+                occupied[u, r >> 6] |= np.uint64(1) << np.uint64(r & 63)
                 n_res[u] += 1
                 w += 1
         units.wait_next[u] = w
@@ -236,29 +259,29 @@ def _run(warps, width, group_items, final, units, l1, l2, sectors_per_line, hits
     """
     # The arrays out of their tuples once: a field taken in the loop costs reference counts per step (numba 0.68).
     slot_warp, slot_pos, turn, wait_next, wait_end, state = units
-    step_start, line_start, lines = warps.step_start, warps.line_start, warps.lines
+    step_begin, step_end, line_start, lines = warps.step_begin, warps.step_end, warps.line_start, warps.lines
     warp_l1, warp_l2, warp_done, per_step, (rank, step_cu, step_l1, step_l2, line_l1, line_l2) = hits
     l1_tags, l1_stamps, l1_valid = l1
     l2_tags, l2_stamps, l2_valid = l2
     n_cu, resident = slot_warp.shape
     n_res = np.zeros(n_cu, dtype=np.int64)
+    occupied = np.zeros((n_cu, (resident + 63) >> 6), dtype=np.uint64)
     for c in range(n_cu):
         for r in range(resident):
             if slot_warp[c, r] >= 0:
                 n_res[c] += 1
+                occupied[c, r >> 6] |= np.uint64(1) << np.uint64(r & 63)
     l1_sets, l2_sets = l1_tags.shape[1], l2_tags.shape[0]
-    if not _dispatch(warps, width, group_items, final, units, n_res):
+    if not _dispatch(warps, width, group_items, final, units, n_res, occupied):
         return
     total = n_res.sum()
     while total > 0:
         c = state[_ISSUE_CU]
-        state[_ISSUE_CU] = (c + 1) % n_cu
+        state[_ISSUE_CU] = next_in_round(c, n_cu)
         if n_res[c] == 0:
             continue
-        r = turn[c]
-        while slot_warp[c, r] < 0:
-            r = (r + 1) % resident
-        turn[c] = (r + 1) % resident
+        r = _occupied(occupied, c, turn[c])
+        turn[c] = next_in_round(r, resident)
         s = slot_pos[c, r]
         w = slot_warp[c, r]
         if per_step:
@@ -279,46 +302,43 @@ def _run(warps, width, group_items, final, units, l1, l2, sectors_per_line, hits
                     line_l2[q] = True
                     step_l2[s] += 1
         slot_pos[c, r] = s + 1
-        if s + 1 == step_start[w + 1]:
+        if s + 1 == step_end[w]:
             warp_done[w] = True
             if wait_next[c] < wait_end[c]:
                 slot_warp[c, r] = wait_next[c]
-                slot_pos[c, r] = step_start[wait_next[c]]
+                slot_pos[c, r] = step_begin[wait_next[c]]
                 wait_next[c] += 1
             else:
                 slot_warp[c, r] = -1
+                occupied[c, r >> 6] &= ~(np.uint64(1) << np.uint64(r & 63))
                 n_res[c] -= 1
-            if not _dispatch(warps, width, group_items, final, units, n_res):
+            if not _dispatch(warps, width, group_items, final, units, n_res, occupied):
                 return
             total = n_res.sum()
 
 
 @nb.njit(cache=True, nogil=True)
-def _keep_steps(line_start, lines, start, end, kept):
-    """The steps ``start[k] .. end[k] - 1`` of each warp ``k`` kept, one warp after another; their sectors
-    into ``kept`` (sized for them: any integer type that holds them).
+def _compact(line_start, lines, begin, end):
+    """Move the steps ``begin[k] .. end[k] - 1`` of each warp ``k`` (ranges ascending and disjoint) and their
+    sectors to the front of ``line_start`` and ``lines``, in order, in place; ``begin`` and ``end`` follow them.
 
-    Returns
-    -------
-    warp_start : (K+1,) int64
-    line_start : (S+1,) int64
+    Returns the steps and the sectors kept.
     """
-    n = start.shape[0]
-    warp_start = np.empty(n + 1, dtype=np.int64)
-    warp_start[0] = 0
-    for k in range(n):
-        warp_start[k + 1] = warp_start[k] + end[k] - start[k]
-    kept_start = np.empty(warp_start[n] + 1, dtype=np.int64)
-    kept_start[0] = 0
+    # Every write lands at or before what is still to be read: step t <= s, sector q <= p.
     t = q = 0
-    for k in range(n):
-        for s in range(start[k], end[k]):
-            for p in range(line_start[s], line_start[s + 1]):
-                kept[q] = lines[p]
+    for k in range(begin.shape[0]):
+        b, e = begin[k], end[k]
+        begin[k] = t
+        for s in range(b, e):
+            first, last = line_start[s], line_start[s + 1]
+            line_start[t] = q
+            for p in range(first, last):
+                lines[q] = lines[p]
                 q += 1
             t += 1
-            kept_start[t] = q
-    return warp_start, kept_start
+        end[k] = t
+    line_start[t] = q
+    return t, q
 
 
 @dataclass
@@ -407,26 +427,37 @@ class _Held:
     ----------
     warp : (P,) int64
         Their global ids, ascending.
-    warp_start : (P+1,) int64
-        Each one's range of held steps.
+    begin, end : (P,) int64
+        Each one's range of held steps (ascending, disjoint).
     l1, l2 : (P,) int64
         Hits of their steps issued so far.
-    line_start : (S+1,) int64
-    lines : (M,) int64 or uint32
-        The held steps' sectors: without per-step results, only the steps not
-        issued yet (an issued step's hits are in ``l1``, ``l2``), in 32 bits
-        while every sector so far fits.
+    line_start : (C+1,) int64
+    lines : (N,) int64 or uint32
+        The held steps' sectors: with per-step results, those of ``steps``
+        (contiguous); without, an arena of room ``C`` steps and ``N``
+        sectors whose first ``n_steps`` and ``n_lines`` are in use, holding
+        only the steps not issued yet (an issued step's hits are in ``l1``,
+        ``l2``), in 32 bits while every sector so far fits.  Batches are
+        appended to the arena, and it is compacted when it holds more steps
+        no warp needs than steps it does: each step is then copied about
+        once, however many calls its warp waits for, where copying every
+        held step at every call cost more than the model's lookups (a
+        1280 x 720 frame's resident warps are twenty batches).
+    n_steps, n_lines : int
+        Steps and sectors of the arena in use.
     steps : Replayed or None
-        With per-step results, the held steps whole, issued ones among them
-        (their sectors are ``line_start``, ``lines``).
+        With per-step results, the held steps whole, issued ones among them.
     """
 
     warp: np.ndarray
-    warp_start: np.ndarray
+    begin: np.ndarray
+    end: np.ndarray
     l1: np.ndarray
     l2: np.ndarray
     line_start: np.ndarray
     lines: np.ndarray
+    n_steps: int = 0
+    n_lines: int = 0
     steps: Replayed = None
 
     @classmethod
@@ -434,17 +465,38 @@ class _Held:
         """No warps held, at SIMD width ``width``; with the per-step results' arrays where ``per_step``."""
         none = np.zeros(0, np.int64)
         steps = Replayed.fresh(WarpSteps.empty(width)) if per_step else None
-        return cls(none, np.zeros(1, np.int64), none, none, np.zeros(1, np.int64), none, steps)
+        return cls(none, none, none, none, none, np.zeros(1, np.int64), np.zeros(0, np.uint32), 0, 0, steps)
 
     @property
     def nbytes(self):
         """Bytes of the arrays held."""
-        arrays = [self.warp, self.warp_start, self.l1, self.l2, self.line_start, self.lines]
+        arrays = [self.warp, self.begin, self.end, self.l1, self.l2, self.line_start, self.lines]
         if self.steps is not None:
             s = self.steps
             arrays += [s.steps.warp, s.steps.block, s.steps.active, s.steps.mask, s.steps.successors, s.rank, s.cu,
                        s.step_l1, s.step_l2, s.line_l1, s.line_l2]
         return sum(a.nbytes for a in arrays)
+
+    def appended(self, steps, wide):
+        """The arena (without per-step results) with ``steps`` (a :class:`~simt.warps.WarpSteps`) after its
+        steps in use, compacted first where it holds more dead steps than live ones, and in 64 bits where
+        ``wide``; and the index of ``steps``' first step in it."""
+        begin, end = self.begin.copy(), self.end.copy()
+        line_start, lines = self.line_start, self.lines
+        n_steps, n_lines = self.n_steps, self.n_lines
+        if n_steps - int((end - begin).sum()) > n_steps // 2:
+            n_steps, n_lines = _compact(line_start, lines, begin, end)
+        if wide and lines.dtype != np.int64:
+            lines = lines.astype(np.int64)
+        need_steps, need_lines = n_steps + len(steps), n_lines + len(steps.lines)
+        if need_steps + 1 > len(line_start):
+            line_start = grown(line_start[:n_steps + 1], max(need_steps + 1, 2 * len(line_start)))
+        if need_lines > len(lines):
+            lines = grown(lines[:n_lines], max(need_lines, 2 * len(lines)))
+        line_start[n_steps + 1:need_steps + 1] = steps.line_start[1:] + n_lines
+        lines[n_lines:need_lines] = steps.lines
+        held = _Held(self.warp, begin, end, self.l1, self.l2, line_start, lines, need_steps, need_lines)
+        return held, n_steps
 
 
 class CacheModel:
@@ -548,36 +600,37 @@ class CacheModel:
         if len(steps.lines):
             self.sector_max = max(self.sector_max, int(steps.lines.max()))
         h = self.held
-        n_held = len(h.line_start) - 1
         first = np.flatnonzero(np.r_[True, steps.warp[1:] != steps.warp[:-1]]) if len(steps) else \
             np.zeros(0, np.int64)
-        warp_ids = np.concatenate([h.warp, steps.warp[first]])
-        warp_start = np.concatenate([h.warp_start[:-1], first + n_held, [n_held + len(steps)]]).astype(np.int64)
-        warp_l1, warp_l2 = (np.concatenate([a, np.zeros(len(first), np.int64)]) for a in (h.l1, h.l2))
-        warp_done = np.zeros(len(warp_ids), np.bool_)
         if self.per_step:
+            n_held = len(h.line_start) - 1
             work = Replayed.concatenate([h.steps, Replayed.fresh(steps)]) if n_held else Replayed.fresh(steps)
             line_start, lines = work.steps.line_start, work.steps.lines
-            hits = Hits(warp_l1, warp_l2, warp_done, True, work.step_hits())
         else:
-            line_start = np.concatenate([h.line_start[:-1], steps.line_start + len(h.lines)])
-            lines = np.concatenate([h.lines, steps.lines], dtype=np.int64)
-            hits = Hits(warp_l1, warp_l2, warp_done, False, Replayed.fresh(WarpSteps.empty(self.width)).step_hits())
+            h, n_held = h.appended(steps, self.sector_max >= 1 << 32)
+            line_start, lines = h.line_start[:h.n_steps + 1], h.lines[:h.n_lines]
+        warp_ids = np.concatenate([h.warp, steps.warp[first]])
+        begin = np.concatenate([h.begin, first + n_held]).astype(np.int64)
+        end = np.concatenate([h.end, first[1:] + n_held, [n_held + len(steps)] if len(steps) else []]).astype(np.int64)
+        warp_l1, warp_l2 = (np.concatenate([a, np.zeros(len(first), np.int64)]) for a in (h.l1, h.l2))
+        warp_done = np.zeros(len(warp_ids), np.bool_)
+        step_hits = work.step_hits() if self.per_step else Replayed.fresh(WarpSteps.empty(self.width)).step_hits()
+        hits = Hits(warp_l1, warp_l2, warp_done, self.per_step, step_hits)
         # Global ids to this call's indices and back (every id held is among warp_ids).
         held = self.slot_warp >= 0
         slot_warp = np.where(held, np.searchsorted(warp_ids, self.slot_warp), -1)
-        slot_pos = np.where(held, warp_start[np.maximum(slot_warp, 0)] + self.slot_pos, 0)
+        slot_pos = np.where(held, begin[np.maximum(slot_warp, 0)] + self.slot_pos, 0)
         wait_next = np.searchsorted(warp_ids, self.wait_next)
         wait_end = np.searchsorted(warp_ids, self.wait_end)
         state = self.state.copy()
         state[_NEXT] = np.searchsorted(warp_ids, state[_NEXT])
-        _run(CallWarps(warp_ids, warp_start, line_start, lines), self.width, self.group_items, final,
+        _run(CallWarps(warp_ids, begin, end, line_start, lines), self.width, self.group_items, final,
              Units(slot_warp, slot_pos, self.turn, wait_next, wait_end, state), self.l1, self.l2,
              self.preset.l1.sectors_per_line, hits)
         ids = np.append(warp_ids, warp_ids[-1] + 1 if len(warp_ids) else self.state[_NEXT])
         held = slot_warp >= 0
         # Where each warp's held steps begin from now on: without per-step results its issued steps go.
-        keep_from = warp_start[:-1].copy()
+        keep_from = begin.copy()
         if not self.per_step:
             keep_from[slot_warp[held]] = slot_pos[held]
         self.slot_warp = np.where(held, ids[np.maximum(slot_warp, 0)], -1)
@@ -587,15 +640,12 @@ class CacheModel:
         self.state = state
         left = ~warp_done
         if self.per_step:
-            done = np.repeat(warp_done, np.diff(warp_start))
+            done = np.repeat(warp_done, end - begin)
             rest = work.take(~done)
-            kept_start = np.r_[0, np.cumsum(np.diff(warp_start)[left])].astype(np.int64)
-            self.held = _Held(warp_ids[left], kept_start, warp_l1[left], warp_l2[left], rest.steps.line_start,
-                              rest.steps.lines, rest)
+            kept_start = np.r_[0, np.cumsum((end - begin)[left])].astype(np.int64)
+            self.held = _Held(warp_ids[left], kept_start[:-1], kept_start[1:], warp_l1[left], warp_l2[left],
+                              rest.steps.line_start, rest.steps.lines, steps=rest)
             return work.take(done)
-        start, end = keep_from[left], warp_start[1:][left]
-        kept_lines = np.empty(int((line_start[end] - line_start[start]).sum()),
-                              np.uint32 if self.sector_max < 1 << 32 else np.int64)
-        kept_start, kept_line_start = _keep_steps(line_start, lines, start, end, kept_lines)
-        self.held = _Held(warp_ids[left], kept_start, warp_l1[left], warp_l2[left], kept_line_start, kept_lines)
+        self.held = _Held(warp_ids[left], keep_from[left], end[left], warp_l1[left], warp_l2[left], h.line_start,
+                          h.lines, h.n_steps, h.n_lines) if left.any() or not final else _Held.empty(self.width, False)
         return WarpHits(warp_ids[warp_done], warp_l1[warp_done], warp_l2[warp_done])

@@ -27,13 +27,10 @@ import numba as nb
 import numpy as np
 
 from accel.util.arrays import grow
+from accel.util.bits import popcount, trailing_zeros
 from traversal.traces import next_slot
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
-_DE_BRUIJN = np.uint64(0x03F79D71B4CB0A89)
-_DE_BRUIJN_BIT = np.zeros(64, dtype=np.int64)
-_DE_BRUIJN_BIT[(((1 << np.arange(64, dtype=object)) * int(_DE_BRUIJN)) % (1 << 64) >> 58).astype(np.int64)] = \
-    np.arange(64)
 
 
 class TraceArrays(NamedTuple):
@@ -297,19 +294,11 @@ class Turns(NamedTuple):
 
 
 @nb.njit(cache=True, inline="always")
-def bit_index(low):
-    """The index of the single set bit of ``low`` (uint64)."""
-    return _DE_BRUIJN_BIT[(low * _DE_BRUIJN) >> np.uint64(58)]
-
-
-@nb.njit(cache=True, inline="always")
-def _popcount(m):
-    """The set bits of ``m`` (uint64)."""
-    n = 0
-    while m:
-        m &= m - np.uint64(1)
-        n += 1
-    return n
+def next_in_round(i, n):
+    """``(i + 1) % n`` for ``0 <= i < n``, without the division: a step's turn (and the cache model's unit and
+    slot) advance once a step, where a division costs a tenth of the loop."""
+    i += 1
+    return i if i < n else 0
 
 
 @nb.njit(cache=True)
@@ -525,7 +514,7 @@ def _turns(traces, graph, memory, queues, positions, table, turns, steps, scratc
         g = order[q]
         top = depth[g] - 1
         if top < 0:
-            q = (q + 1) % n_turns
+            q = next_in_round(q, n_turns)
             continue
         if n_steps + 1 >= s_warp.shape[0] or line_start[n_steps] + max_sectors > lines.shape[0] or \
                 top + 1 + max_targets > spc.shape[1]:
@@ -537,7 +526,7 @@ def _turns(traces, graph, memory, queues, positions, table, turns, steps, scratc
             continue
         if pc == park_block and not fresh[g] and (park_always or _active(smask, g, top) < width):
             live -= 1
-            q = (q + 1) % n_turns
+            q = next_in_round(q, n_turns)
             continue
         fresh[g] = False
         mem = buffer[pc]
@@ -551,7 +540,7 @@ def _turns(traces, graph, memory, queues, positions, table, turns, steps, scratc
             while m:
                 low = m & (~m + one)
                 m ^= low
-                ln = lane[g, k * 64 + bit_index(low)]
+                ln = lane[g, k * 64 + trailing_zeros(low)]
                 i = ln - first
                 here = slot[i]
                 if (pool[here, 0] & 0xFF) != pc:
@@ -604,7 +593,7 @@ def _turns(traces, graph, memory, queues, positions, table, turns, steps, scratc
                 t = taken[x]
                 on = 0
                 for k in range(n_words):
-                    on += _popcount(target_mask[t, k])
+                    on += popcount(target_mask[t, k])
                 s_succ[n_steps, column[pc, t]] = on
         n_lines = line_start[n_steps]
         _sorted_into(found, n_sectors, lines, n_lines)
@@ -621,7 +610,7 @@ def _turns(traces, graph, memory, queues, positions, table, turns, steps, scratc
             depth[g] = _diverge(spc, rpc, smask, g, depth[g], ipdom[pc], taken, n_taken, target_mask, is_taken)
             live -= depth[g] == 0
         if one_step:
-            q = (q + 1) % n_turns
+            q = next_in_round(q, n_turns)
     return _DONE, q
 
 
@@ -630,7 +619,7 @@ def _active(mask, g, top):
     """The slots set in entry ``top`` of stack ``g`` (``mask`` of :class:`Stacks`)."""
     n = 0
     for k in range(mask.shape[2]):
-        n += _popcount(mask[g, top, k])
+        n += popcount(mask[g, top, k])
     return n
 
 

@@ -95,12 +95,13 @@ import numba as nb
 import numpy as np
 
 from accel.util.arrays import grow
+from accel.util.bits import trailing_zeros
 from accel.util.errors import InputError
 
 from traversal.cfg import SUCCESSOR_COLUMNS
 
 from .reconvergence import (GraphArrays, LanePositions, Stacks, TraceArrays, Turns, WarpTable, WorkQueues,
-                            bit_index, new_stacks, open_stack, run_turns, step_buffers, step_scratch, trimmed)
+                            new_stacks, open_stack, run_turns, step_buffers, step_scratch, trimmed)
 from .warps import TraceError, WarpSteps, check_width
 
 POLICIES = {"dwf": (False, True), "compact": (False, False), "wavefront": (True, False)}
@@ -292,7 +293,7 @@ def _resume_points(first, n_here, ctx, n_order, exit_block, home):
                 while m:
                     low = m & (~m + one)
                     m ^= low
-                    j = k * 64 + bit_index(low)
+                    j = k * 64 + trailing_zeros(low)
                     lane = ctx.lane[c, j] - first
                     where[lane], owner[lane], slot_of[lane] = ctx.stacks.pc[c, d], c, j
                     remaining[c] += 1

@@ -12,10 +12,11 @@ drawn, and of their pixels only the samples drawn: :mod:`simt.sampling`);
 a batch's complete warps
 are simulated at once and the lanes of an incomplete last warp wait for the
 next batch; the cache model keeps its unfinished warps for the next batch too
-(see :mod:`simt.cache`), so memory stays bounded by the batch, its steps at
-each width and the resident warps.  The widths replay on numba's threads
-together (:func:`_replay_widths`): a width's warps while the cache models of
-the widths before it run.  What does not depend on the caches
+(see :mod:`simt.cache`), so memory stays bounded by two batches, their steps
+at each width and the resident warps.  The widths replay on numba's threads
+together (:func:`_replay_widths`), and each width's cache model takes its
+batches in order on a thread of its own, beside the replays of the widths
+after it and the tracing of the next batch.  What does not depend on the caches
 (steps, lanes, weights, sectors, the ``warps`` dataset) is counted as the
 warps are replayed; the cache model returns only hits per warp, and holds
 only the sectors of the steps its resident warps have still to issue, unless
@@ -190,33 +191,50 @@ def simulate_frame(src, structure, frame, options, out=None, tracer=None, device
 def _run_batches(run, progress):
     """Trace the frame's ranges batch by batch and advance every width's replay over each batch."""
     # The widths' replays and cache models are independent, and their cores release the GIL: numba's threads
-    # (NUMBA_NUM_THREADS, which a cluster's workers set to their share of the cores).
+    # (NUMBA_NUM_THREADS, which a cluster's workers set to their share of the cores) replay the warps, and each
+    # width's cache model takes its batches in order on a thread of its own.
     workers = nb.get_num_threads()
     pool = ThreadPoolExecutor(workers)
+    models = [ThreadPoolExecutor(1) for _ in run.states]
+    accounting = [None] * len(run.states)
     try:
-        _trace_and_replay(run, progress, lambda segments: _replay_widths(run, pool, workers, segments))
+        _trace_and_replay(run, progress, lambda segments: _replay_widths(run, pool, workers, models, accounting,
+                                                                         segments))
+        tb = time.perf_counter()
+        for done in accounting:
+            if done is not None:
+                done.result()
+        run.simulate_seconds += time.perf_counter() - tb
     finally:
         # After an error or a signal, the batch's queued replays are dropped, not run to their end.
         pool.shutdown(cancel_futures=True)
+        for model in models:
+            model.shutdown(cancel_futures=True)
 
 
-def _replay_widths(run, pool, workers, segments):
+def _replay_widths(run, pool, workers, models, accounting, segments):
     """Replay every width's ``segments`` (a list per width of :class:`_Segment`) on ``pool``'s ``workers``
-    threads: a width's warps in runs that share the threads out, then its steps through its counts and cache
-    model, while the next width's warps replay.  One width's step buffers are in flight at a time, beside the
-    finished steps of those whose cache models have not yet taken them."""
-    accounted = []
+    threads: each width's warps in runs, twice as many as the threads so that an uneven run holds none of them
+    idle, and every width's runs queued at once; then a width's steps go through its counts and cache model on
+    its own thread of ``models``, beside the replays still running and the tracing of the next batch.
+    ``accounting`` holds each width's last such task: a width's steps wait for the previous batch's to be
+    taken, so at most one batch of steps per width waits beside the one being replayed (re-packed warps, which
+    replay in the cache model's task, are taken before the batch ends)."""
+    queued = []
     for st, segs in zip(run.states, segments):
-        steps = []
-        for seg in segs:
-            rep = None if run.options.repack or not len(seg.traces) else WarpReplay(
-                seg.traces, st.width, run.cfg, run.memory, warp0=seg.lane0 // st.width,
-                work_group=st.cache.group_items, chunks=workers)
-            parts = [f.result() for f in [pool.submit(rep.chunk, k) for k in range(rep.n_chunks)]] if rep else []
-            steps.append(rep.steps(parts) if rep else None)
-        accounted.append(pool.submit(_account, run, st, segs, steps))
-    for done in accounted:
-        done.result()
+        replays = [None if run.options.repack or not len(seg.traces) else WarpReplay(
+            seg.traces, st.width, run.cfg, run.memory, warp0=seg.lane0 // st.width,
+            work_group=st.cache.group_items, chunks=2 * workers) for seg in segs]
+        queued.append([(rep, [pool.submit(rep.chunk, k) for k in range(rep.n_chunks)]) if rep else (None, None)
+                       for rep in replays])
+    for w, (st, segs, runs) in enumerate(zip(run.states, segments, queued)):
+        steps = [rep.steps([f.result() for f in futures]) if rep else None for rep, futures in runs]
+        if accounting[w] is not None:
+            accounting[w].result()
+        accounting[w] = models[w].submit(_account, run, st, segs, steps)
+        if run.options.repack:
+            # Re-packing replays from the traces, whose pool the next batch reuses.
+            accounting[w].result()
 
 
 def _trace_and_replay(run, progress, replay):

@@ -422,7 +422,9 @@ def tiny_preset(n_cu, resident, width, sector_bytes=None):
 
 @pytest.mark.parametrize("width, n_cu, resident, sector_bytes, cuts",
                          [(8, 3, 10, None, [37]), (24, 2, 5, 32, [13, 14]), (64, 5, 3, 32, [20]),
-                          (96, 3, 4, None, [7]), (4, 2, 6, None, [50]), (32, 4, 2, 32, [])])
+                          (96, 3, 4, None, [7]), (4, 2, 6, None, [50]), (32, 4, 2, 32, []),
+                          # More slots than a word of the occupancy mask: slots 64..69 hold warps.
+                          (4, 1, 80, None, [50])])
 def test_dispatch_issue_and_caches_agree_with_a_brute_force_model(width, n_cu, resident, sector_bytes, cuts):
     steps = synthetic_steps(70, width, seed=width + n_cu)
     preset = tiny_preset(n_cu, resident, width, sector_bytes)
@@ -470,14 +472,21 @@ def test_the_lean_cache_model_returns_the_full_ones_hits_per_warp_holding_only_s
         # the work-groups' still waiting, not the batches'.
         held = lean.held
         handed = int(np.count_nonzero(steps.warp < b))
-        assert lean.issued + len(held.line_start) - 1 == handed
+        live_steps = int((held.end - held.begin).sum())
+        assert lean.issued + live_steps == handed
         rest = full.held.steps
-        np.testing.assert_array_equal(held.lines, rest.steps.take(rest.rank < 0).lines)
+        live_lines = [held.lines[held.line_start[s]:held.line_start[e]] for s, e in zip(held.begin, held.end)]
+        np.testing.assert_array_equal(np.concatenate([np.zeros(0, held.lines.dtype)] + live_lines),
+                                      rest.steps.take(rest.rank < 0).lines)
         np.testing.assert_array_equal(held.warp, np.unique(rest.steps.warp))
         assert len(held.warp) <= slots + n_cu * max(0, group_warps - resident) + (0 if last else group_warps)
-        assert lean.held_bytes <= 8 * (len(held.lines) + 2 * len(held.line_start) + 4 * len(held.warp))
+        # The arena: at most as many dead steps as live ones before a batch is appended, then room doubled.
+        arena_steps, arena_lines = 2 * (2 * live_steps + len(part)), 2 * (2 * held.n_lines + len(part.lines))
+        assert lean.held_bytes <= 8 * (arena_lines + arena_steps + 5 * len(held.warp)) + 64
+        if not last:
+            assert held.lines.dtype == (np.int64 if steps.lines[:steps.line_start[handed]].max() >= 1 << 32
+                                        else np.uint32)
     assert lean.held_bytes < 100 and len(lean.held.warp) == 0
-    assert lean.held.lines.dtype == (np.int64 if steps.lines.max() >= 1 << 32 else np.uint32)
 
 
 @pytest.mark.parametrize("lane_map", ["morton8", "wg16"])

@@ -1,0 +1,30 @@
+"""Bit counts of 64-bit words for numba loops, as single instructions (LLVM's ``cttz`` and ``ctpop``)."""
+
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
+
+
+def _unary(name, doc):
+    @intrinsic
+    def count(typingctx, word):
+        if word != types.uint64:
+            return None
+
+        def codegen(context, builder, sig, args):
+            i64 = ir.IntType(64)
+            if name == "llvm.cttz":
+                # The second operand: a zero word's result is defined (64), not poison.
+                fn = builder.module.declare_intrinsic(name, [i64], ir.FunctionType(i64, [i64, ir.IntType(1)]))
+                return builder.call(fn, [args[0], ir.IntType(1)(0)])
+            fn = builder.module.declare_intrinsic(name, [i64], ir.FunctionType(i64, [i64]))
+            return builder.call(fn, [args[0]])
+
+        return types.int64(word), codegen
+
+    count.__doc__ = doc
+    return count
+
+
+trailing_zeros = _unary("llvm.cttz", "The zero bits of ``word`` (uint64) below its lowest set bit, an int64; 64 for 0.")
+popcount = _unary("llvm.ctpop", "The set bits of ``word`` (uint64), an int64.")
