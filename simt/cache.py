@@ -26,7 +26,9 @@ Carry-over
     (``per_step``), the model returns hits per finished warp and holds of an
     unfinished warp only its hits so far and the sectors of the steps it has
     not issued yet (an issued step's hits are final): 8 bytes per such step
-    and 4 per sector (8 once a sector index passes 32 bits), where the
+    and 4 per sector (8 once a sector index passes 32 bits), in an arena
+    that holds at most as many steps no warp needs as steps it does before a
+    batch is appended, and doubles its room when it grows, where the
     per-step results hold the whole warp, its masks and each step's issue
     order, unit and hits, until it finishes.
 Sectors
