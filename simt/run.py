@@ -54,6 +54,10 @@ LANE_COUNTS = {"samples": "sample", "interior": "interior", "leaves": "leaf", "v
 EVENT_BUDGET = 1 << 24
 """Trace events per batch (8 bytes each, in chunks of :data:`traversal.traces.CHUNK`): bounds a frame's memory."""
 
+LANE_ROWS = 1 << 20
+"""``lanes`` rows gathered before they are written as one part file (about 50 bytes each): a sampled frame's
+units are traced a work-group at a time, and a part file per work-group cost a quarter of its simulation."""
+
 
 @dataclass
 class _WidthState:
@@ -136,6 +140,8 @@ class _FrameRun:
                                               self.expand) if plan.sampled else None)
                        for w in options.widths]
         self.events = 0
+        # The lanes rows not yet written (tables), and their count.
+        self.lane_rows, self.n_lane_rows = [], 0
         self.seconds = self.trace_seconds = self.simulate_seconds = 0.0
 
 
@@ -290,6 +296,8 @@ def _trace_and_replay(run, progress, replay):
             base = batch if count == wanted else count
             batch = min(2 * base, options.batch_items, int(EVENT_BUDGET / (mean * (1 + 1 / CHUNK) + CHUNK)))
             batch = max(group, batch // group * group)
+    if run.writer is not None:
+        _flush_lanes(run)
 
 
 def _ratio(num, den):
@@ -370,7 +378,10 @@ def _write_lanes(run, traces, count_cols, first):
     cols = {"lane": pa.array(np.arange(first, first + count)), "x": xy[:, 0], "y": xy[:, 1],
             "events": traces.lengths.astype(np.int32)}
     cols.update({k: counts[:, b] for k, b in count_cols.items()})
-    writer.write("lanes", pa.table(cols))
+    run.lane_rows.append(pa.table(cols))
+    run.n_lane_rows += count
+    if run.n_lane_rows >= LANE_ROWS:
+        _flush_lanes(run)
     if selection is None:
         return
     chosen = selection.selects(np.arange(first, first + count), run.frame.lanes.group_items)
@@ -387,6 +398,13 @@ def _write_lanes(run, traces, count_cols, first):
             "lane": rows + first, "seq": seq.astype(np.int32), "block": (word & 0xFF).astype(np.int16),
             "buffer": buf, "index": index,
             "offset": np.where(buf >= 0, index * run.memory.addr_unit[np.maximum(buf, 0)], 0)}))
+
+
+def _flush_lanes(run):
+    """Write the ``lanes`` rows gathered so far as one part."""
+    if run.lane_rows:
+        run.writer.write("lanes", pa.concat_tables(run.lane_rows))
+    run.lane_rows, run.n_lane_rows = [], 0
 
 
 class _Segment(NamedTuple):

@@ -64,8 +64,7 @@ def _gather(pool, start, lengths, chunk, lanes, out_start):
     return out
 
 
-@nb.njit(cache=True, parallel=True)
-def _block_counts(pool, start, lengths, chunk, n_blocks):
+def _count_blocks(pool, start, lengths, chunk, n_blocks):
     out = np.zeros((len(lengths), n_blocks), dtype=np.int32)
     for lane in nb.prange(len(lengths)):
         slot = start[lane]
@@ -74,6 +73,15 @@ def _block_counts(pool, start, lengths, chunk, n_blocks):
                 slot = next_slot(pool, slot, chunk)
             out[lane, pool[slot, 0] & 0xFF] += 1
     return out
+
+
+# One loop, compiled twice: a parallel region waits for numba's threads to be scheduled, which beside a frame's
+# replay threads cost 3 ms a call, more than counting a work-group's events (a sampled frame traces its units a
+# work-group at a time); a batch of many events is counted in parallel.
+_block_counts_serial = nb.njit(cache=True)(_count_blocks)
+_block_counts_parallel = nb.njit(cache=True, parallel=True)(_count_blocks)
+PARALLEL_EVENTS = 1 << 20
+"""Events of a batch from which its blocks are counted on numba's threads."""
 
 
 @dataclass
@@ -140,7 +148,8 @@ class LaneTraces:
 
     def block_counts(self, n_blocks):
         """(L, n_blocks) int32: how often each lane ran each block."""
-        return _block_counts(self.pool, self.start, self.lengths, self.chunk, n_blocks)
+        count = _block_counts_parallel if self.lengths.sum() >= PARALLEL_EVENTS else _block_counts_serial
+        return count(self.pool, self.start, self.lengths, self.chunk, n_blocks)
 
     @classmethod
     def concatenate(cls, parts):
