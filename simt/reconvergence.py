@@ -28,7 +28,7 @@ import numpy as np
 
 from accel.util.arrays import grow
 from accel.util.bits import popcount, trailing_zeros
-from traversal.traces import next_slot
+from traversal.traces import event_words, next_event_slot
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 
@@ -493,15 +493,18 @@ def _turns(traces, graph, memory, queues, positions, table, turns, steps, scratc
     # Every array out of its tuple once, here, and no tuple assigned in the loops: either costs reference counts
     # that numba does not prune, per step or lane (twice the replay's time, numba 0.68).
     pool, _, _, chunk = traces
+    # An event's two words as one: its block and index in a single load, and no stride per lane.
+    events = event_words(pool)
     left, slot, first = positions
     ipdom, edges, exit_block, buffer, column = graph
     addr_base, addr_unit, block_bytes, sector_bytes = memory
     target_mask, taken, is_taken, found, shift, error, hashed, hashed_step, hash_mask, hash_shift = scratch
+    hash_mask = np.uint64(hash_mask)
     lane, (spc, rpc, smask, depth), ids = table
     s_warp, s_block, s_active, s_mask, line_start, lines, s_succ, count = steps
     order, one_step, park_block, park_always, fresh = turns
     fetch = queues.fetch
-    width, n_words = lane.shape[1], smask.shape[2]
+    width, n_words, n_columns = lane.shape[1], smask.shape[2], s_succ.shape[1]
     one = np.uint64(1)
     n_turns = order.shape[0]
     max_sectors, max_targets = found.shape[0], taken.shape[0]
@@ -535,49 +538,55 @@ def _turns(traces, graph, memory, queues, positions, table, turns, steps, scratc
         active = 0
         n_sectors = 0
         n_taken = 0
+        upc, ug = np.uint64(pc), np.uint64(g)
         for k in range(n_words):
-            m = smask[g, top, k]
+            uk = np.uint64(k)
+            m = smask[ug, np.uint64(top), uk]
             while m:
                 low = m & (~m + one)
                 m ^= low
-                ln = lane[g, k * 64 + trailing_zeros(low)]
-                i = ln - first
+                # Unsigned indices: numba wraps a signed index that may be negative, three instructions and a
+                # spilled length per array read, a fifth of a lane's.
+                ln = lane[ug, np.uint64(k * 64 + trailing_zeros(low))]
+                i = np.uint64(ln - first)
                 here = slot[i]
-                if (pool[here, 0] & 0xFF) != pc:
-                    return _off_graph(error, ln, pc, pool[here, 0] & 0xFF), q
+                event = events[np.uint64(here)]
+                if np.int64(event & 0xFF) != pc:
+                    return _off_graph(error, ln, pc, np.int64(event & 0xFF)), q
                 active += 1
                 if mem >= 0:
                     # The event holds an element index: scaled in 64 bits, it stays right past 4 GiB.
-                    a = base + np.int64(pool[here, 1]) * unit
+                    a = base + np.int64(event >> 32) * unit
                     # A read may cross sectors (a 36 B node spans up to three of 32 B).  The step's distinct
                     # sectors are kept in a hash set stamped with the step, so none is cleared or sorted twice.
                     for sector in range(a >> shift, (a + span) >> shift):
-                        if n_sectors and found[n_sectors - 1] == sector:
+                        if n_sectors and found[np.uint64(n_sectors - 1)] == sector:
                             continue
-                        h = np.int64((np.uint64(sector) * _GOLDEN) >> hash_shift)
+                        h = (np.uint64(sector) * _GOLDEN) >> hash_shift
                         while hashed_step[h] == n_steps and hashed[h] != sector:
-                            h = (h + 1) & hash_mask
+                            h = (h + one) & hash_mask
                         if hashed_step[h] != n_steps:
                             hashed_step[h] = n_steps
                             hashed[h] = sector
-                            found[n_sectors] = sector
+                            found[np.uint64(n_sectors)] = sector
                             n_sectors += 1
                 if pc == fetch and left[i] == 1:
-                    t = _take_ray(traces, queues, positions, i, exit_block)
+                    t = _take_ray(traces, queues, positions, np.int64(i), exit_block)
                 else:
                     left[i] -= 1
                     t = exit_block
                     if left[i] > 0:
-                        here = next_slot(pool, here, chunk)
+                        here = next_event_slot(events, here, chunk)
                         slot[i] = here
-                        t = np.int64(pool[here, 0] & 0xFF)
-                if not edges[pc, t]:
+                        t = np.int64(events[np.uint64(here)] & 0xFF)
+                ut = np.uint64(t)
+                if not edges[upc, ut]:
                     return _off_graph(error, ln, pc, t), q
-                if not is_taken[t]:
-                    is_taken[t] = True
+                if not is_taken[ut]:
+                    is_taken[ut] = True
                     taken[n_taken] = t
                     n_taken += 1
-                target_mask[t, k] |= low
+                target_mask[ut, uk] |= low
         # The step recorded, its sectors coalesced: distinct, ascending.
         s_warp[n_steps] = ids[g]
         s_block[n_steps] = pc
@@ -585,7 +594,9 @@ def _turns(traces, graph, memory, queues, positions, table, turns, steps, scratc
         for k in range(n_words):
             s_mask[n_steps, k] = smask[g, top, k]
         # The lanes going on to each successor: what the code on the way there runs with.
-        s_succ[n_steps] = 0
+        # Column by column: a row assigned at once is a call to memset, a step's only call.
+        for c in range(n_columns):
+            s_succ[n_steps, c] = 0
         if n_taken == 1:
             s_succ[n_steps, column[pc, taken[0]]] = active
         else:

@@ -50,6 +50,25 @@ def next_slot(pool, slot, chunk):
     return slot
 
 
+_LOW_WORD = np.uint64(0xFFFFFFFF)
+
+
+@nb.njit(cache=True, inline="always")
+def event_words(pool):
+    """The (N, 2) uint32 pool as (N,) uint64, one load per event: the block word in the low half, the index in
+    the high half (the byte order of the hosts numba targets: little-endian)."""
+    return pool.view(np.uint64).reshape(pool.shape[0])
+
+
+@nb.njit(cache=True, inline="always")
+def next_event_slot(words, slot, chunk):
+    """:func:`next_slot` over :func:`event_words` (``slot`` int64)."""
+    slot += 1
+    if slot & (chunk - 1) == chunk - 1:
+        return np.int64(words[np.uint64(slot)] & _LOW_WORD) * chunk
+    return slot
+
+
 @nb.njit(cache=True)
 def _gather(pool, start, lengths, chunk, lanes, out_start):
     out = np.empty((out_start[-1], 2), dtype=np.uint32)
