@@ -488,9 +488,8 @@ def _count_steps(run, st, steps):
     if run.writer is None:
         return
     weighted_active, weighted_issued = run.weights.per_step(steps.block, steps.active, steps.successors, st.width)
-    warp_ids, warp_index = np.unique(steps.warp, return_inverse=True)
-    hist = np.zeros((len(warp_ids), st.width + 1), dtype=np.int32)
-    np.add.at(hist, (warp_index, steps.active), 1)
+    warp_ids, warp_index = _warp_index(steps.warp)
+    hist = _active_histogram(warp_index, steps.active, len(warp_ids), st.width)
     restart_block = run.cfg.block("restart")
     run.writer.write("warps", pa.table({
         "warp": warp_ids, "steps": np.bincount(warp_index).astype(np.int32),
@@ -499,6 +498,38 @@ def _count_steps(run, st, steps):
         "restarts": np.bincount(warp_index, weights=steps.block == restart_block).astype(np.int32),
         "active_histogram": pa.array(list(hist), pa.list_(pa.int32())),
     }), width=st.width)
+
+
+def _warp_index(warp):
+    """``np.unique(warp, return_inverse=True)``, in one pass where the steps come warp by warp in ascending
+    order, as a replay's do (the sort took half a batch's warp replay)."""
+    if len(warp) and np.all(warp[1:] >= warp[:-1]):
+        return _runs(warp)
+    return np.unique(warp, return_inverse=True)
+
+
+@nb.njit(cache=True, nogil=True)
+def _runs(warp):
+    index = np.empty(warp.shape[0], dtype=np.int64)
+    n = 0
+    for s in range(warp.shape[0]):
+        if s and warp[s] != warp[s - 1]:
+            n += 1
+        index[s] = n
+    ids = np.empty(n + 1, dtype=warp.dtype)
+    for s in range(warp.shape[0]):
+        ids[index[s]] = warp[s]
+    return ids, index
+
+
+@nb.njit(cache=True, nogil=True)
+def _active_histogram(warp_index, active, n_warps, width):
+    """Steps per (warp, active lanes): ``warp_index`` (S,) in ``0 .. n_warps-1``, ``active`` (S,) in
+    ``0 .. width`` (``np.add.at`` took twice a batch's warp replay)."""
+    hist = np.zeros((n_warps, width + 1), dtype=np.int32)
+    for s in range(warp_index.shape[0]):
+        hist[warp_index[s], active[s]] += 1
+    return hist
 
 
 def _count_hits(run, st, done):

@@ -12,7 +12,7 @@ from simt.addresses import MemoryLayout, buffer_units
 from simt.cache import CacheModel, Replayed, lru_access
 from simt.presets import CacheLevel, GpuPreset, get_preset
 from simt.datasets import VERSION
-from simt.run import LANE_COUNTS
+from simt.run import LANE_COUNTS, _active_histogram, _warp_index
 from simt.warps import TraceError, WarpSteps, simulate_warps
 from traversal.traces import CHUNK, LaneTraces, chunks_needed
 from accel.util.errors import InputError
@@ -790,3 +790,18 @@ def test_widths_replayed_together_give_each_width_alone_to_the_byte(room, tmp_pa
             mine = sorted((tmp_path / "all" / name).rglob(f"width={w}/*.parquet"))
             theirs = sorted((tmp_path / f"w{w}" / name).rglob(f"width={w}/*.parquet"))
             assert [p.read_bytes() for p in mine] == [p.read_bytes() for p in theirs] and mine
+
+
+@pytest.mark.parametrize("in_order", [True, False])
+def test_warps_rows_count_as_numpy_does(in_order):
+    # The warps dataset's grouping: a replay's steps come warp by warp (one pass), re-packed ones need not.
+    rng = np.random.default_rng(3)
+    warp = np.repeat(rng.choice(1000, 40, replace=False), rng.integers(1, 60, 40)).astype(np.int64)
+    warp = np.sort(warp) if in_order else warp
+    active = rng.integers(0, 33, len(warp)).astype(np.int32)
+    ids, index = _warp_index(warp)
+    want_ids, want_index = np.unique(warp, return_inverse=True)
+    assert np.array_equal(ids, want_ids) and np.array_equal(index, want_index)
+    hist = np.zeros((len(ids), 33), np.int32)
+    np.add.at(hist, (index, active), 1)
+    assert np.array_equal(_active_histogram(index, active, len(ids), 32), hist)

@@ -253,6 +253,24 @@ def test_compiled_gcn_counts_agree_with_reading_the_assembly():
     assert not edges and not any(b["valu"] for _, _, b in counts)
 
 
+def test_step_weights_are_the_sums_a_step_runs_with_to_the_bit():
+    # Per step: its block's weight per active lane plus, per successor column, the edge's weight per lane that
+    # takes it; issued, the same per lane slot for every edge some lane takes.  Written out with numpy's
+    # arithmetic, which the warps dataset's figures were made with.
+    rng = np.random.default_rng(7)
+    n_blocks, width, n = 12, 32, 5000
+    weights = StepWeights(rng.random(n_blocks) * 40,
+                          rng.random((n_blocks + 1, SUCCESSOR_COLUMNS)) * 25 * (rng.random((n_blocks + 1, 1)) > 0.3))
+    block = rng.integers(0, n_blocks, n).astype(np.int16)
+    successors = rng.integers(0, 9, (n, SUCCESSOR_COLUMNS)).astype(np.int16) * (rng.random((n, SUCCESSOR_COLUMNS)) > 0.4)
+    active = successors.sum(axis=1).astype(np.int32)
+    edge, lanes = weights.edge[block], successors.astype(np.float64)
+    expected = (weights.block[block] * active + (edge * lanes).sum(axis=1),
+                (weights.block[block] + (edge * (lanes > 0)).sum(axis=1)) * float(width))
+    for got, want in zip(weights.per_step(block, active, successors, width), expected):
+        assert got.dtype == np.float64 and np.array_equal(got.view(np.int64), want.view(np.int64))
+
+
 def _efficiency(weights, steps, width):
     """Weighted efficiency of (block, active lanes, lanes per successor column) steps."""
     block, active, successors = (np.array(x) for x in zip(*steps))

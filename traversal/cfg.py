@@ -31,6 +31,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import NamedTuple
 
+import numba as nb
 import numpy as np
 
 from accel.util.errors import InputError
@@ -109,10 +110,25 @@ class StepWeights(NamedTuple):
 
         ``block`` (S,) ints, ``active`` (S,) ints, ``successors`` (S, D) lanes per successor column.
         """
-        e = self.edge[block]
-        succ = np.asarray(successors, np.float64)
-        return (self.block[block] * active + (e * succ).sum(axis=1),
-                (self.block[block] + (e * (succ > 0)).sum(axis=1)) * float(width))
+        return _per_step(np.asarray(block), np.asarray(active), np.asarray(successors),
+                         np.asarray(self.block, np.float64), np.asarray(self.edge, np.float64), float(width))
+
+
+@nb.njit(cache=True, nogil=True)
+def _per_step(block, active, successors, weight, edge, width):
+    # One pass: numpy's (S, D) temporaries cost twice a batch's warp replay.  The edges' sums run column by
+    # column, as numpy's reduction of a row adds them.
+    n = block.shape[0]
+    weighted, issued = np.empty(n), np.empty(n)
+    for s in range(n):
+        b = block[s]
+        on, taken = 0.0, 0.0
+        for c in range(successors.shape[1]):
+            on += edge[b, c] * np.float64(successors[s, c])
+            taken += edge[b, c] * np.float64(successors[s, c] > 0)
+        weighted[s] = weight[b] * np.float64(active[s]) + on
+        issued[s] = (weight[b] + taken) * width
+    return weighted, issued
 
 
 @dataclass(frozen=True)
