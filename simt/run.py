@@ -502,7 +502,7 @@ def _count_steps(run, st, steps):
 
 def _warp_index(warp):
     """``np.unique(warp, return_inverse=True)``, in one pass where the steps come warp by warp in ascending
-    order, as a replay's do (the sort took half a batch's warp replay)."""
+    order, as a replay's do (the sort took a tenth of a batch's warp replay)."""
     if len(warp) and np.all(warp[1:] >= warp[:-1]):
         return _runs(warp)
     return np.unique(warp, return_inverse=True)
@@ -525,7 +525,7 @@ def _runs(warp):
 @nb.njit(cache=True, nogil=True)
 def _active_histogram(warp_index, active, n_warps, width):
     """Steps per (warp, active lanes): ``warp_index`` (S,) in ``0 .. n_warps-1``, ``active`` (S,) in
-    ``0 .. width`` (``np.add.at`` took twice a batch's warp replay)."""
+    ``0 .. width`` (``np.add.at`` took about as long as a batch's warp replay)."""
     hist = np.zeros((n_warps, width + 1), dtype=np.int32)
     for s in range(warp_index.shape[0]):
         hist[warp_index[s], active[s]] += 1

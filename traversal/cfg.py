@@ -116,7 +116,7 @@ class StepWeights(NamedTuple):
 
 @nb.njit(cache=True, nogil=True)
 def _per_step(block, active, successors, weight, edge, width):
-    # One pass: numpy's (S, D) temporaries cost twice a batch's warp replay.  The edges' sums run column by
+    # One pass: numpy's (S, D) temporaries cost half a batch's warp replay or more.  The edges' sums run column by
     # column, as numpy's reduction of a row adds them.
     n = block.shape[0]
     weighted, issued = np.empty(n), np.empty(n)
