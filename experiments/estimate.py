@@ -14,9 +14,16 @@ how much of it the scene covers.  Voxelising and building are not counted
 With no job done, ``--calibrate`` measures instead (:func:`calibrate`): the
 study's first scene at its smallest resolution is voxelised and each
 structure built, and every (structure, ray type, loop variant) job is timed as the study
-would run it on the image shrunk 4x along each side (8 pixels at least),
-then scaled to the whole image.  It also times voxelising and building, and scales them to the other
-resolutions by the voxel count, 4x per doubling for a surface.
+would run it on the image shrunk 8x and 4x along each side (8 pixels at least), after an untimed
+warm-up frame.  The two sizes are fitted as a fixed cost and a cost per pixel
+(:func:`extrapolate`), and only the second is scaled to the whole image: a
+frame's set-up (the tracer's buffers, the primary pass's launch, the
+simulator's threads) costs the same in a small frame as in a large one, and
+scaling it by the pixels overestimated the paper grid threefold.
+Voxelising and building are timed the same way at two resolutions, a
+quarter of the smallest and the smallest, fitted as a fixed cost and a cost
+per voxel, and extrapolated to the other resolutions by the voxel count, 4x
+per doubling for a surface.
 """
 
 import math
@@ -104,8 +111,40 @@ def job_costs(study, out, keys, jobs):
     return [_samples(study, j.rays) * _depth(j.resolution) for j in jobs]
 
 
-CALIBRATION_SHRINK = 4
-"""A calibration frame is the study's image shrunk this many times along each side."""
+CALIBRATION_SHRINK = (8, 4)
+"""A calibration frame is the study's image shrunk this many times along each side: two sizes, for
+:func:`extrapolate`."""
+
+
+def extrapolate(sizes, seconds, size):
+    """Seconds at ``size`` from two timed runs, as a fixed cost plus a cost per unit of size.
+
+    Parameters
+    ----------
+    sizes : (float, float)
+        The sizes timed (pixels, or voxels), smaller first.
+    seconds : (float, float)
+        Their seconds.
+    size : float
+        The size to estimate.
+
+    Returns
+    -------
+    float
+        ``a + b * size``, the line through the two points.  Where timing noise
+        makes the smaller run the dearer (``b <= 0``), the larger run's seconds
+        stand for every size.  Where the line has no fixed cost (``a < 0``), and
+        where the two sizes are one, the larger run's seconds are scaled in
+        proportion to the size.
+    """
+    (x0, x1), (t0, t1) = sizes, seconds
+    if x1 <= x0:
+        return t1 * size / x1
+    per_unit = (t1 - t0) / (x1 - x0)
+    if per_unit <= 0:
+        return t1
+    fixed = t1 - per_unit * x1
+    return t1 * size / x1 if fixed < 0 else fixed + per_unit * size
 
 
 @dataclass(frozen=True)
@@ -116,61 +155,80 @@ class Calibration:
     ----------
     jobs : list of (Job, float)
         Each (structure, ray type, loop variant) job of the first scene at the smallest
-        resolution, with its seconds scaled to the study's whole image.
+        resolution, with its seconds extrapolated to the study's whole image.
     scene : str
-    resolution : int
-    voxels : int
-        Voxels of that grid.
-    build_seconds : float
-        Voxelising it and building every structure.
-    scale : float
-        The study's pixels over the calibration frame's.
+    resolutions : (int, int)
+        The two resolutions built: a quarter of the study's smallest (16 at least) and the smallest, on which
+        the frames were timed.
+    voxels : (int, int)
+        Voxels of their grids.
+    build_seconds : (float, float)
+        Voxelising each of them and building every structure.
+    shrink : (int, int)
+        :data:`CALIBRATION_SHRINK`, as the frames were timed.
     """
 
     jobs: list
     scene: str
-    resolution: int
-    voxels: int
-    build_seconds: float
-    scale: float
+    resolutions: tuple
+    voxels: tuple
+    build_seconds: tuple
+    shrink: tuple
 
     def build_estimate(self, study):
         """Seconds of voxelising and building every scene at every resolution of ``study``."""
-        return len(study.scenes) * sum(self.build_seconds * (r / self.resolution) ** 2 for r in study.resolutions)
+        return len(study.scenes) * sum(
+            extrapolate(self.voxels, self.build_seconds, self.voxels[1] * (r / self.resolutions[1]) ** 2)
+            for r in study.resolutions)
+
+
+def _timed_build(scene, res, study, scenes):
+    from experiments.scene_input import resolve_scene
+
+    t0 = time.perf_counter()
+    src = resolve_scene(scene, res, scenes, study.seed, build=study.build)
+    trees = {x: src.tree_for(x) for x in study.structures}
+    return src, trees, time.perf_counter() - t0
 
 
 def calibrate(study, scenes=None):
-    """Time the study's jobs on its first scene at its smallest resolution and a shrunk image (module docstring).
+    """Time the study's jobs on its first scene at its smallest resolution and two shrunk images (module docstring).
 
     Returns
     -------
     Calibration
     """
-    from experiments.scene_input import resolve_scene
     from simt.run import simulate_frame
     from traversal.camera import make_view
     from traversal.tracer import Tracer
 
     scene, res = study.scenes[0], study.resolutions[0]
-    image = tuple(max(8, n // CALIBRATION_SHRINK) for n in study.image)
-    scale = study.image[0] * study.image[1] / (image[0] * image[1])
-    t0 = time.perf_counter()
-    src = resolve_scene(scene, res, scenes, study.seed, build=study.build)
-    trees = {x: src.tree_for(x) for x in study.structures}
-    build = time.perf_counter() - t0
+    small_res = max(16, res // 4)
+    # The first build loads the builders' compiled code, which a study loads once, not once a resolution.
+    _timed_build(scene, max(16, res // 16), study, scenes)
+    small, _, small_seconds = _timed_build(scene, small_res, study, scenes)
+    src, trees, build = _timed_build(scene, res, study, scenes)
+    images = [tuple(max(8, n // k) for n in study.image) for k in CALIBRATION_SHRINK]
+    pixels = [w * h for w, h in images]
     jobs = []
     for structure in study.structures:
         tracer = Tracer(trees[structure], study.device or None)
         for rays in study.rays:
             for job in (Job(scene, res, structure, rays, loop=v) for v in study_loops(study)):
-                frame = replace(study.frame(job), image=image)
-                view = make_view(src.scene, src.grid_to_world, src.dims, *image, frame.light)
-                t = time.perf_counter()
-                tracer.trace(view, frame, repeats=study.repeats)
-                for preset in study.presets:
-                    simulate_frame(src, structure, frame, study.simulation(job, preset), tracer=tracer)
-                jobs.append((job, (time.perf_counter() - t) * scale))
-    return Calibration(jobs, scene_name(scene), res, len(src.grid), build, scale)
+                seconds = []
+                # The warm-up frame takes the first use of a kernel or a compiled function, which a study pays
+                # once, not once a frame.
+                for image in [images[0], *images]:
+                    frame = replace(study.frame(job), image=image)
+                    view = make_view(src.scene, src.grid_to_world, src.dims, *image, frame.light)
+                    t = time.perf_counter()
+                    tracer.trace(view, frame, repeats=study.repeats)
+                    for preset in study.presets:
+                        simulate_frame(src, structure, frame, study.simulation(job, preset), tracer=tracer)
+                    seconds.append(time.perf_counter() - t)
+                jobs.append((job, extrapolate(pixels, seconds[1:], study.image[0] * study.image[1])))
+    return Calibration(jobs, scene_name(scene), (small_res, res), (len(small.grid), len(src.grid)),
+                       (small_seconds, build), CALIBRATION_SHRINK)
 
 
 def format_plan(study, out, planned, calibration=None):
@@ -196,10 +254,13 @@ def format_plan(study, out, planned, calibration=None):
         lines.append("no estimate yet: no job of this study is done in this folder (--calibrate measures one)")
     elif calibration is not None:
         c = calibration
-        lines.append(f"estimated {duration(sum(p.seconds for p in planned))} in all, from a calibration on "
-                     f"{c.scene} at {c.resolution} ({c.voxels:,} voxels) with 1/{c.scale:.0f} of the "
-                     f"image's pixels; voxelising and building: {duration(c.build_seconds)} there, about "
-                     f"{duration(c.build_estimate(study))} for every scene and resolution (4x per doubling)")
+        frames, builds = sum(p.seconds for p in planned), c.build_estimate(study)
+        lines.append(f"estimated {duration(frames + builds)} in all: {duration(frames)} of frames, from a "
+                     f"calibration on {c.scene} at {c.resolutions[1]} ({c.voxels[1]:,} voxels) with "
+                     f"1/{c.shrink[0] ** 2} and 1/{c.shrink[1] ** 2} of the image's pixels, and {duration(builds)} "
+                     f"of voxelising and building every scene and resolution, from {duration(c.build_seconds[0])} "
+                     f"at {c.resolutions[0]} and {duration(c.build_seconds[1])} at {c.resolutions[1]} (4x the "
+                     "voxels per doubling)")
     else:
         done = n_jobs - len(planned)
         lines.append(f"estimated {duration(sum(p.seconds for p in planned))} in all, from {done} jobs done "

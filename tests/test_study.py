@@ -409,6 +409,19 @@ def test_dry_run_lists_the_jobs_to_run_and_writes_nothing(tmp_path, capsys):
     assert {p: (p.stat().st_mtime_ns, p.stat().st_size) for p in out.rglob("*")} == snapshot
 
 
+def test_a_calibration_scales_only_the_cost_that_grows_with_size():
+    from experiments.estimate import extrapolate
+
+    # 2 s fixed and 0.01 s a pixel: 3 s at 100 pixels, 6 s at 400, 18 s at 1,600.
+    assert extrapolate((100, 400), (3.0, 6.0), 1600) == pytest.approx(18.0)
+    # The smaller run the dearer (noise): nothing is seen to grow, the larger run stands for every size.
+    assert extrapolate((100, 400), (5.0, 4.0), 1600) == pytest.approx(4.0)
+    # A line that would cost less than nothing at no size: no fixed cost, the larger run in proportion.
+    assert extrapolate((100, 400), (1.0, 10.0), 1600) == pytest.approx(40.0)
+    # One size timed twice: in proportion to the larger run.
+    assert extrapolate((100, 100), (2.0, 3.0), 1600) == pytest.approx(48.0)
+
+
 def test_a_calibrated_dry_run_estimates_every_job_from_a_shrunk_frame_and_writes_nothing(tmp_path, capsys,
                                                                                        monkeypatch):
     import simt.run
@@ -430,10 +443,12 @@ def test_a_calibrated_dry_run_estimates_every_job_from_a_shrunk_frame_and_writes
     lines = text.strip().splitlines()
     assert "4 of 4 jobs to run" in lines[0] and "no estimate" not in text
     assert all(re.search(r"\d+ s$", line) for line in lines[1:5]), text
-    assert "from a calibration on blob at 32" in lines[5]
-    # One shrunk frame per job and preset: a quarter of each side, 8 pixels at least.
-    shrunk = (max(8, study.image[0] // 4), max(8, study.image[1] // 4))
-    assert frames == [shrunk] * len(study_jobs(study)) * len(study.presets)
+    assert "from a calibration on blob at 32" in lines[5] and "at 16 and" in lines[5], text
+    # Three shrunk frames per job and preset: a warm-up and the first timed at an eighth of each side, the
+    # second at a quarter, 8 pixels at least.
+    eighth, quarter = ((max(8, study.image[0] // k), max(8, study.image[1] // k)) for k in (8, 4))
+    per_job = [f for f in (eighth, eighth, quarter) for _ in study.presets]
+    assert frames == per_job * len(study_jobs(study))
     assert not out.exists()
     assert main(["run", str(path), "-o", str(out), "--calibrate"]) == 2
     assert "--calibrate goes with --dry-run" in capsys.readouterr().err
