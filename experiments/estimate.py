@@ -19,7 +19,8 @@ warm-up frame.  The two sizes are fitted as a fixed cost and a cost per pixel
 (:func:`extrapolate`), and only the second is scaled to the whole image: a
 frame's set-up (the tracer's buffers, the primary pass's launch, the
 simulator's threads) costs the same in a small frame as in a large one, and
-scaling it by the pixels overestimated the paper grid threefold.
+scaling it by the pixels put the paper grid's frames at ten times what they
+took (``reports/paper/RUN.md``).
 Voxelising and building are timed the same way at two resolutions, a
 quarter of the smallest and the smallest, fitted as a fixed cost and a cost
 per voxel, and extrapolated to the other resolutions by the voxel count, 4x
