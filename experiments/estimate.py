@@ -165,8 +165,6 @@ class Calibration:
         Voxels of their grids.
     build_seconds : (float, float)
         Voxelising each of them and building every structure.
-    shrink : (int, int)
-        :data:`CALIBRATION_SHRINK`, as the frames were timed.
     """
 
     jobs: list
@@ -174,7 +172,6 @@ class Calibration:
     resolutions: tuple
     voxels: tuple
     build_seconds: tuple
-    shrink: tuple
 
     def build_estimate(self, study):
         """Seconds of voxelising and building every scene at every resolution of ``study``."""
@@ -229,7 +226,7 @@ def calibrate(study, scenes=None):
                     seconds.append(time.perf_counter() - t)
                 jobs.append((job, extrapolate(pixels, seconds[1:], study.image[0] * study.image[1])))
     return Calibration(jobs, scene_name(scene), (small_res, res), (len(small.grid), len(src.grid)),
-                       (small_seconds, build), CALIBRATION_SHRINK)
+                       (small_seconds, build))
 
 
 def format_plan(study, out, planned, calibration=None):
@@ -258,7 +255,7 @@ def format_plan(study, out, planned, calibration=None):
         frames, builds = sum(p.seconds for p in planned), c.build_estimate(study)
         lines.append(f"estimated {duration(frames + builds)} in all: {duration(frames)} of frames, from a "
                      f"calibration on {c.scene} at {c.resolutions[1]} ({c.voxels[1]:,} voxels) with "
-                     f"1/{c.shrink[0] ** 2} and 1/{c.shrink[1] ** 2} of the image's pixels, and {duration(builds)} "
+                     f"1/{CALIBRATION_SHRINK[0] ** 2} and 1/{CALIBRATION_SHRINK[1] ** 2} of the image's pixels, and {duration(builds)} "
                      f"of voxelising and building every scene and resolution, from {duration(c.build_seconds[0])} "
                      f"at {c.resolutions[0]} and {duration(c.build_seconds[1])} at {c.resolutions[1]} (4x the "
                      "voxels per doubling)")
