@@ -424,14 +424,37 @@ _NO_SPREAD = 1e-12
 """A standard error below this share of its ratio is rounding (weighted sums of windows of one ratio), not spread."""
 
 
-def _standard_errors(estimate, y, x):
-    """Linearised standard errors of ratio estimates, without the finite-population correction.
+@nb.njit(cache=True, error_model="numpy")
+def _standard_error(y, x, pick, ratio):
+    """The linearised standard error of ratio ``ratio`` over the windows ``pick`` (indices into ``y`` and
+    ``x``, at least two), without the finite-population correction."""
+    n = len(pick)
+    squares = total_x = 0.0
+    for i in pick:
+        d = y[i] - ratio * x[i]
+        squares += d * d
+        total_x += x[i]
+    return math.sqrt(squares / ((n - 1) * n)) / (total_x / n)
 
-    ``estimate`` (...), ``y`` and ``x`` (..., n): one estimate per row of windows.
+
+@nb.njit(cache=True, error_model="numpy")
+def _bootstrap_t(y, x, pick, estimate):
+    """Per resample (a row of ``pick``), its ratio's distance from ``estimate`` in its own standard errors.
+
+    nan where a resample has none of the denominator (no ratio), or where its ratios differ by rounding only
+    (no spread): neither says anything of the ratio's.  A loop over each resample's windows, where numpy
+    gathered them into (resamples, n) arrays: a 1280 x 720 frame's intervals took 2.3 s a width.
     """
-    n = y.shape[-1]
-    d = y - estimate[..., None] * x
-    return np.sqrt((d * d).sum(axis=-1) / ((n - 1) * n)) / x.mean(axis=-1)
+    out = np.empty(pick.shape[0])
+    for b in range(pick.shape[0]):
+        total_y = total_x = 0.0
+        for i in pick[b]:
+            total_y += y[i]
+            total_x += x[i]
+        ratio = total_y / total_x
+        se = _standard_error(y, x, pick[b], ratio)
+        out[b] = (ratio - estimate) / se if se > _NO_SPREAD * abs(ratio) else np.nan
+    return out
 
 
 def ratio_interval(estimate, y, x, total, seed, level=LEVEL):
@@ -466,17 +489,11 @@ def ratio_interval(estimate, y, x, total, seed, level=LEVEL):
     if np.count_nonzero(x) < 2:
         return [math.nan, math.nan]
     fpc = 1.0 if total is None else 1.0 - n / total
-    se = math.sqrt(fpc) * float(_standard_errors(np.float64(estimate), y, x))
+    se = math.sqrt(fpc) * _standard_error(y, x, np.arange(n), float(estimate))
     if se <= _NO_SPREAD * abs(estimate):
         return [estimate, estimate]
     pick = np.random.default_rng([int(seed), _SALT, 1]).integers(0, n, (RESAMPLES, n))
-    yb, xb = y[pick], x[pick]
-    # A resample of windows without any of the denominator has no ratio, one of a window over and over (or of
-    # windows whose ratios differ by rounding only) no spread: neither says anything of the ratio's.
-    with np.errstate(divide="ignore", invalid="ignore"):
-        rb = yb.sum(axis=1) / xb.sum(axis=1)
-        seb = _standard_errors(rb, yb, xb)
-        tb = np.where(seb > _NO_SPREAD * np.abs(rb), (rb - estimate) / seb, np.nan)
+    tb = _bootstrap_t(y, x, pick, float(estimate))
     q_lo, q_hi = np.quantile(tb[np.isfinite(tb)], [0.5 - level / 2, 0.5 + level / 2])
     return [estimate - float(q_hi) * se, estimate - float(q_lo) * se]
 

@@ -126,13 +126,21 @@ class Tracer:
         return self._kernels[key]
 
     def _buffer(self, shape, dtype, fill=0):
+        """A device buffer of ``shape`` and ``dtype`` filled with ``fill`` (a scalar, or one row's values), and
+        the host array :meth:`_copy_back` copies it into: slots a kernel does not write read back as ``fill``.
+
+        The host array is left unwritten until then.  Filled on the host and copied, an AO frame's 33 M output
+        slots cost a second copy of 660 MB and a second each time a frame was traced.
+        """
         import pyopencl as cl
 
-        # Filled on the device too: slots a kernel does not write read back as ``fill`` (zeros by default).
-        host = np.full(shape, fill, dtype=dtype)
+        host = np.empty(shape, dtype=dtype)
         if host.nbytes == 0:
             return host, cl.Buffer(self.context, cl.mem_flags.READ_WRITE, 4)
-        return host, cl.Buffer(self.context, cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR, hostbuf=host)
+        buf = cl.Buffer(self.context, cl.mem_flags.READ_WRITE, host.nbytes)
+        row = host.shape[-1] if np.ndim(fill) else 1
+        cl.enqueue_fill_buffer(self.queue, buf, np.full(row, fill, dtype=dtype), 0, host.nbytes)
+        return host, buf
 
     def _upload(self, host):
         """A read-only device buffer of the host array ``host``, which must outlive it.

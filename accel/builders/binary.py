@@ -116,7 +116,8 @@ def _build_from(P, rule, state, sums, st, n8, n16, n32, at, in_depth, words, lf_
         if depth > _MAX_DEPTH:
             raise ValueError("the tree is deeper than the 65535 levels its node records hold")
         split = e - s > MAX_LEAF_VOXELS
-        if split or rule == SURFACE and e > s:
+        # A split costs a step more than testing one voxel: a node of one voxel is a leaf without a search.
+        if split or rule == SURFACE and e - s > 1:
             if rule == MIDDLE:
                 a, plane = middle_split(tight)
             else:

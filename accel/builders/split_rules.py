@@ -68,9 +68,16 @@ one multiply and one shift per axis instead of a division.
 
 @nb.njit(cache=True)
 def _bin_multiplier(cell, k):
-    """``min(32, extent) * ceil(2**37 / extent)`` for axis ``k`` of ``cell``: bin = (c - lo) * this >> 37."""
-    ext = cell[3 + k] - cell[k]
-    return np.uint64(min(N_BINS, ext) * (((np.int64(1) << _BIN_SHIFT) + ext - 1) // ext))
+    """``min(32, extent) * ceil(2**37 / extent)`` for axis ``k`` of ``cell``: bin = (c - lo) * this >> 37.
+
+    A cell at most 32 long has a bin per plane, ``c - lo``, which ``2**37`` gives without a division: most
+    nodes of a tree are that small, and the division was the largest part of their split's cost.
+    """
+    ext = np.uint64(cell[3 + k] - cell[k])
+    one = np.uint64(1) << np.uint64(_BIN_SHIFT)
+    if ext <= N_BINS:
+        return one
+    return np.uint64(N_BINS) * ((one + ext - np.uint64(1)) // ext)
 
 
 @nb.njit(cache=True)
@@ -85,6 +92,43 @@ def _cost(rule, cross, around, below_len, above_len, below, above):
         return float(cross * below_len) * below + float(cross * above_len) * above
     cost = 2.0 * (float(below_len * around + cross) * below + float(above_len * around + cross) * above)
     return cost * (1.0 - EMPTY_BONUS) if below == 0 or above == 0 else cost
+
+
+_RUN_VOXELS = 64
+"""Nodes of at least this many voxels are binned by runs (:func:`_count_runs`)."""
+
+
+@nb.njit(cache=True)
+def _count_runs(P, s, e, c0, c1, c2, m0, m1, m2, counts):
+    """Add voxels ``s:e`` to their bins (``counts``, cleared), each axis a run of voxels of one bin at a time.
+
+    A large node's voxels lie near their neighbours in the array, so most voxels fall in the bin of the one
+    before.  Adding each to its bin chains every add to the last through memory: 15 ns a voxel, where the runs
+    take 3.  A small node's voxels change bins from one to the next, and the runs' branches then cost more.
+    """
+    x0, x1, x2 = np.uint64(0), np.uint64(1), np.uint64(2)
+    shift = np.uint64(_BIN_SHIFT)
+    b0, b1, b2 = np.uint64(0), np.uint64(0), np.uint64(0)
+    r0 = r1 = r2 = 0
+    for i in range(np.uint64(s), np.uint64(e)):
+        n0 = ((np.uint64(P[i, x0]) - c0) * m0) >> shift
+        n1 = ((np.uint64(P[i, x1]) - c1) * m1) >> shift
+        n2 = ((np.uint64(P[i, x2]) - c2) * m2) >> shift
+        if n0 != b0:
+            counts[x0, b0] += r0
+            b0, r0 = n0, 0
+        if n1 != b1:
+            counts[x1, b1] += r1
+            b1, r1 = n1, 0
+        if n2 != b2:
+            counts[x2, b2] += r2
+            b2, r2 = n2, 0
+        r0 += 1
+        r1 += 1
+        r2 += 1
+    counts[x0, b0] += r0
+    counts[x1, b1] += r1
+    counts[x2, b2] += r2
 
 
 @nb.njit(cache=True)
@@ -116,12 +160,15 @@ def sah_split(P, s, e, tight, cell, counts, rule):
     x0, x1, x2 = np.uint64(0), np.uint64(1), np.uint64(2)
     shift = np.uint64(_BIN_SHIFT)
     for k in range(3):
-        for j in range(N_BINS):
+        for j in range(min(N_BINS, cell[3 + k] - cell[k])):
             counts[k, j] = 0
-    for i in range(np.uint64(s), np.uint64(e)):
-        counts[x0, ((np.uint64(P[i, x0]) - c0) * m0) >> shift] += 1
-        counts[x1, ((np.uint64(P[i, x1]) - c1) * m1) >> shift] += 1
-        counts[x2, ((np.uint64(P[i, x2]) - c2) * m2) >> shift] += 1
+    if e - s < _RUN_VOXELS:
+        for i in range(np.uint64(s), np.uint64(e)):
+            counts[x0, ((np.uint64(P[i, x0]) - c0) * m0) >> shift] += 1
+            counts[x1, ((np.uint64(P[i, x1]) - c1) * m1) >> shift] += 1
+            counts[x2, ((np.uint64(P[i, x2]) - c2) * m2) >> shift] += 1
+    else:
+        _count_runs(P, s, e, c0, c1, c2, m0, m1, m2, counts)
     n = e - s
     best_cost = np.inf
     best_axis = -1
@@ -145,9 +192,8 @@ def sah_split(P, s, e, tight, cell, counts, rule):
                 best_cost, best_axis, best_plane = cost, k, tight[k]
         below = 0
         # Plane j (the smallest coordinate whose bin is >= j) is lo + ceil(j * ext / nbins), stepped
-        # without a division: ext = step * nbins + rest.
-        step = ext // nbins
-        rest = ext - step * nbins
+        # without a division: ext = step * nbins + rest (step 1 and rest 0 where nbins is ext; else nbins is 32).
+        step, rest = (1, 0) if ext <= N_BINS else (ext // N_BINS, ext % N_BINS)
         whole = 0
         frac = 0
         for j in range(1, nbins):
