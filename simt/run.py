@@ -252,53 +252,78 @@ def _trace_and_replay(run, progress, replay):
     first_batch = min(options.batch_items, EVENT_BUDGET // (4096 * run.frame.spp))
     batch, lanes_done, traced_events = max(group, first_batch // group * group), 0, 0
     ranges = run.plan.ranges
-    # Units drawn apart are gathered into batches: one replay per batch, not one per unit.
+    # Units drawn apart are gathered: traced in one launch and replayed in one batch, not one of each per unit.
     gather, gathered, gathered_lanes = run.plan.sampled and run.plan.design == "work-groups", [], 0
-    for r, (first, end, counted, samples) in enumerate(ranges):
-        last_range = r == len(ranges) - 1
-        while first < end:
-            count = wanted = min(batch, end - first)
-            tb = time.perf_counter()
-            # At most the budget's events in the pool: a batch whose traces are longer comes back shorter.
-            traces = run.traced.run(first, count, max_chunks=EVENT_BUDGET // (CHUNK - 1) + count, samples=samples)
-            count = len(traces)
-            run.trace_seconds += time.perf_counter() - tb
-            events = int(traces.lengths.sum())
-            traced_events += events
-            if counted:
-                run.events += events
-                if run.writer is not None:
-                    _write_lanes(run, traces, count_cols, first)
-            final = last_range and first + count >= end
-            tb = time.perf_counter()
+    r, first = 0, ranges[0][0] if ranges else 0
+    while r < len(ranges):
+        # The launch: from (range r, lane first) on, up to a batch of lanes; gathered, from as many ranges as fit.
+        pieces, wanted = [], 0
+        while r + len(pieces) < len(ranges) and wanted < batch and (gather or not pieces):
+            a, end, _, _ = ranges[r + len(pieces)]
+            a = first if not pieces else a
+            pieces.append((a, min(batch - wanted, end - a), r + len(pieces)))
+            wanted += pieces[-1][1]
+        groups = np.concatenate([np.arange(a // group, (a + n) // group) for a, n, _ in pieces])
+        firsts = np.concatenate([np.full(n // group, ranges[k][3][0]) for _, n, k in pieces])
+        tb = time.perf_counter()
+        # At most the budget's events in the pool: a launch whose traces are longer comes back shorter.
+        traces = run.traced.run_groups(groups, max_chunks=EVENT_BUDGET // (CHUNK - 1) + wanted,
+                                       samples=(firsts, ranges[r][3][1]))
+        count = len(traces)
+        run.trace_seconds += time.perf_counter() - tb
+        done, lanes = 0, []
+        for a, n, k in pieces:
+            n = min(n, count - done)
+            if n <= 0:
+                break
+            piece = traces.lanes(done, done + n) if len(pieces) > 1 else traces
+            _, end, counted, _ = ranges[k]
+            final = k == len(ranges) - 1 and a + n >= end
+            traced_events += _count_lanes(run, piece, a, counted, count_cols)
             if not gather:
-                replay([_segments(run, st, traces, first, final) for st in run.states])
-            else:
-                gathered.append((first, traces.compact()[0]))
-                gathered_lanes += count
-                # A batch ends with a unit: every width divides one, so no warp is cut.
-                whole = (first + count) % run.plan.unit_items == 0 or first + count == run.n_items
-                if final or whole and gathered_lanes >= batch:
-                    pieces = LaneTraces.concatenate([t for _, t in gathered])
-                    lanes = np.concatenate([np.arange(f, f + len(t)) for f, t in gathered])
-                    replay([[_Segment(pieces, 0, final, lanes)] for _ in run.states])
-                    gathered, gathered_lanes = [], 0
+                tb = time.perf_counter()
+                replay([_segments(run, st, piece, a, final) for st in run.states])
+                run.simulate_seconds += time.perf_counter() - tb
+            lanes.append(np.arange(a, a + n))
+            done, stop = done + n, a + n
+            r, first = (k + 1, ranges[k + 1][0] if k + 1 < len(ranges) else 0) if stop >= end else (k, stop)
+        lanes_done += done
+        if gather:
+            tb = time.perf_counter()
+            gathered.append((np.concatenate(lanes), traces.compact()[0]))
+            gathered_lanes += done
+            # A batch ends with a unit: every width divides one, so no warp is cut.
+            whole = stop % run.plan.unit_items == 0 or stop == run.n_items
+            if final or whole and gathered_lanes >= batch:
+                batch_traces = LaneTraces.concatenate([t for _, t in gathered])
+                batch_lanes = np.concatenate([f for f, _ in gathered])
+                replay([[_Segment(batch_traces, 0, final, batch_lanes)] for _ in run.states])
+                gathered.clear()
+                gathered_lanes = 0
             run.simulate_seconds += time.perf_counter() - tb
-            lanes_done += count
-            if progress is not None:
-                progress(lanes_done, run.n_traced)
-            first += count
-            # Keep a batch's events near the budget: the pool holds a lane's events and a chunk's links.
-            mean = traced_events / lanes_done
-            # (and at most twice the last: the first lanes, the top of the image, may be sky).  Twice the last
-            # limit where the range's end cut the batch (a sampled run's ranges are single units, and gathered
-            # batches grow), else twice what came back (a batch the pool cut short is traced twice).
-            base = batch if count == wanted else count
-            batch = min(2 * base, options.batch_items, int(EVENT_BUDGET / (mean * (1 + 1 / CHUNK) + CHUNK)))
-            batch = max(group, batch // group * group)
+        if progress is not None:
+            progress(lanes_done, run.n_traced)
+        # Keep a batch's events near the budget: the pool holds a lane's events and a chunk's links.
+        mean = traced_events / lanes_done
+        # (and at most twice the last: the first lanes, the top of the image, may be sky).  Twice the last
+        # limit where the ranges' ends cut the launch (a sampled run's ranges are single units), else twice what
+        # came back (a launch the pool cut short is traced twice).
+        base = batch if count == wanted else count
+        batch = min(2 * base, options.batch_items, int(EVENT_BUDGET / (mean * (1 + 1 / CHUNK) + CHUNK)))
+        batch = max(group, batch // group * group)
     if run.writer is not None:
         _flush_lanes(run)
 
+
+def _count_lanes(run, traces, first, counted, count_cols):
+    """Count the traced lanes ``traces`` (from lane ``first``) where they are ``counted``, and write their
+    ``lanes`` rows; their events."""
+    events = int(traces.lengths.sum())
+    if counted:
+        run.events += events
+        if run.writer is not None:
+            _write_lanes(run, traces, count_cols, first)
+    return events
 
 def _ratio(num, den):
     return num / den if den else float("nan")

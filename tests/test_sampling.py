@@ -138,14 +138,15 @@ def _steps(tracer, traces, width, first):
 def test_a_sampled_run_equals_the_frame_restricted_to_its_windows(room, tmp_path, monkeypatch):
     structure, rays, spp, image, widths, seed = "bvh", "ao", 2, (160, 96), [8, 64, 128], 5
     launched = []
-    run = TracedPass.run
+    run_groups = TracedPass.run_groups
 
-    def recording(self, first, count, pool_chunks=None, max_chunks=None, samples=(0, 1)):
-        traces = run(self, first, count, pool_chunks, max_chunks, samples)
-        launched.append((first, len(traces)))
+    def recording(self, groups, pool_chunks=None, max_chunks=None, samples=(0, 1)):
+        traces = run_groups(self, groups, pool_chunks, max_chunks, samples)
+        group = self.lane_map.group_items
+        launched.extend((int(g) * group, group) for g in groups[:len(traces) // group])
         return traces
 
-    monkeypatch.setattr(TracedPass, "run", recording)
+    monkeypatch.setattr(TracedPass, "run_groups", recording)
     tracer, traced = _frame(room, structure, rays, image, spp, seed)
     rows = simulate(room, structure, rays, widths, preset=TINY, out=tmp_path, spp=spp, image=image,
                           tracer=tracer, seed=seed, sample=0.2, sample_design="windows", batch_items=192,

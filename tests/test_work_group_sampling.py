@@ -17,6 +17,7 @@ from simt.warps import simulate_warps
 from traversal.camera import make_view
 from traversal.cfg import target_cfg
 from traversal.frame import FrameOptions
+from traversal.lane_maps import get_lane_map
 from traversal.tracer import TracedPass, Tracer
 from frames import simulate
 
@@ -86,15 +87,18 @@ def test_a_plain_pass_over_a_subset_of_samples_traces_those_as_the_whole_frame_d
 
 
 def test_a_sampled_run_launches_both_passes_only_over_the_units_it_draws(room, monkeypatch):
-    launched, first_passes = [], []
-    run, first_pass = TracedPass.run, None
+    launches, traced, first_passes = [], [], []
+    run_groups = TracedPass.run_groups
 
-    def recording(self, first, count, pool_chunks=None, max_chunks=None, samples=(0, 1)):
-        traces = run(self, first, count, pool_chunks, max_chunks, samples)
-        launched.append((first, len(traces), tuple(samples)))
+    def recording(self, groups, pool_chunks=None, max_chunks=None, samples=(0, 1)):
+        traces = run_groups(self, groups, pool_chunks, max_chunks, samples)
+        n = len(traces) // self.lane_map.group_items
+        launches.append(len(groups))
+        firsts = np.broadcast_to(samples[0], len(groups))
+        traced.extend((int(g), int(s), samples[1]) for g, s in zip(groups[:n], firsts[:n]))
         return traces
 
-    monkeypatch.setattr(TracedPass, "run", recording)
+    monkeypatch.setattr(TracedPass, "run_groups", recording)
     from traversal import tracer as tracer_module
 
     first_pass = tracer_module._Frame.first_pass
@@ -108,10 +112,15 @@ def test_a_sampled_run_launches_both_passes_only_over_the_units_it_draws(room, m
     (row, *_) = simulate(room, "octree", "ao", widths, spp=4, image=image, seed=7, sample=0.1)
     plan = Sampling(0.1).plan(row["frame_lanes"], 4, widths, PRESET, 64, 7)
     assert row["sampled_units"] == plan.chosen.tolist() and row["units_sampled"] < row["units"]
-    want = [(first, end - first, samples) for first, end, _, samples in plan.ranges]
-    assert launched == want
-    assert first_passes == [(first, count) for first, count, _ in want]
-    assert row["samples_traced"] == 4 // plan.stride and row["traced_lanes"] == sum(c for _, c, _ in want)
+    # Every drawn work-group traced once, in order, with its unit's samples; the units in fewer launches.
+    group = get_lane_map().group_items
+    want = [(g, start, stride) for first, end, _, (start, stride) in plan.ranges for g in range(first // group,
+                                                                                                 end // group)]
+    assert traced == want and len(launches) < len(plan.ranges)
+    # Pass 1 over the drawn work-items and no others.
+    assert {i for first, count in first_passes for i in range(first, first + count)} == {
+        i for first, end, _, _ in plan.ranges for i in range(first, end)}
+    assert row["samples_traced"] == 4 // plan.stride and row["traced_lanes"] == len(want) * group
     assert row["traced_rays"] / row["frame_rays"] == pytest.approx(len(plan.chosen) / row["units"] / plan.stride,
                                                                    rel=0.05)
 

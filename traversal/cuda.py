@@ -305,6 +305,9 @@ class CudaTracer(Tracer):
     def _finish(self):
         self._call("cuCtxSynchronize")
 
+    def _launch(self, kernel, args, n, group, first=0):
+        self._run(kernel, args, n, 0, group, first)
+
     def _run(self, kernel, args, n, repeats, group, first=0):
         if first:
             raise NotImplementedError("CUDA launches start at work-item 0: run partial frames on OpenCL (PoCL)")

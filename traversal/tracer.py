@@ -164,6 +164,10 @@ class Tracer:
     def _finish(self):
         self.queue.finish()
 
+    def _launch(self, kernel, args, n, group, first=0):
+        """Queue ``n`` work-items from ``first`` on in work-groups of ``group``, without waiting for them."""
+        kernel(self.queue, (n,), (group,), *args, global_offset=(first,))
+
     def _run(self, kernel, args, n, repeats, group, first=0):
         """Launch ``n`` work-items from ``first`` on in work-groups of ``group``: once, or ``repeats`` timed runs
         after a warm-up of one work-group."""
@@ -349,12 +353,23 @@ class TracedPass:
         return self._frame.v, self._frame.t
 
     def run(self, first, count, pool_chunks=None, max_chunks=None, samples=(0, 1)):
-        """Trace work-items ``first .. first+count`` (multiples of the lane map's work-group size), or fewer.
+        """Trace work-items ``first .. first+count`` (multiples of the lane map's work-group size), or fewer:
+        :meth:`run_groups` of the work-groups they make up."""
+        group = self.lane_map.group_items
+        if first % group or count % group:
+            raise ValueError(f"batches must cover whole work-groups of {group} work-items")
+        return self.run_groups(np.arange(first // group, (first + count) // group), pool_chunks, max_chunks, samples)
 
-        For secondary rays pass 1 runs first over the same work-items, and
-        ``samples = (first, stride)`` picks the samples each pixel traces:
-        ``first, first + stride, ...`` below the frame's samples per pixel,
-        each with the direction it has in the whole frame ((0, 1): all).
+    def run_groups(self, groups, pool_chunks=None, max_chunks=None, samples=(0, 1)):
+        """Trace the work-groups ``groups`` (ascending work-group indices of the frame), or the first of them,
+        in one launch.
+
+        For secondary rays pass 1 runs first over the same work-items (a
+        launch per run of consecutive groups: pass 1's build is the timed
+        kernel's, which runs ranges), and ``samples = (first, stride)`` picks the samples each pixel traces: ``first, first +
+        stride, ...`` below the frame's samples per pixel, each with the
+        direction it has in the whole frame ((0, 1): all).  ``first`` is
+        one for all groups or an array of one per group.
 
         The pool has ``pool_chunks`` chunks (default: as many as the chunks
         per lane of the batches so far ask for); a batch that runs out of
@@ -367,26 +382,34 @@ class TracedPass:
         Returns
         -------
         traversal.traces.LaneTraces
-            The events of the work-items traced (``len`` of it: ``count`` or
-            fewer), read where the kernel wrote them (mapped, not copied, on a
-            device sharing the host's memory); the pool is reused by the next
-            call: copy what must outlive it.
+            The events of the work-items traced, the groups' items one group
+            after another (``len`` of it: the groups' items or fewer), read
+            where the kernel wrote them (mapped, not copied, on a device
+            sharing the host's memory); the pool is reused by the next call:
+            copy what must outlive it.
         """
         import pyopencl as cl
 
         t = self.tracer
         group = self.lane_map.group_items
-        if first % group or count % group:
-            raise ValueError(f"batches must cover whole work-groups of {group} work-items")
+        groups = np.asarray(groups, dtype=np.int64)
+        count = len(groups) * group
         pool = t._trace_pool
         pool.unmap()
         if self._frame.v is not None:
-            self._frame.first_pass(first, count)
+            # One launch of pass 1 per run of consecutive groups, queued before the traced launch without a wait.
+            cuts = np.flatnonzero(np.diff(groups) != 1) + 1
+            for run in np.split(groups, cuts):
+                self._frame.first_pass(int(run[0]) * group, len(run) * group)
+        first_samples, stride = samples
         k = self._frame.samples_arg
         if k is not None:
-            self._args[k:k + 2] = np.uint32(samples[0]), np.uint32(samples[1])
-        elif tuple(samples) != (0, 1):
+            self._args[k] = np.uint32(stride)
+        elif stride != 1 or np.any(first_samples):
             raise ValueError("a subset of the samples needs a sample_subset build (TracedPass of such a frame)")
+        listed = np.empty((len(groups), 2), dtype=np.uint32)
+        listed[:, 0], listed[:, 1] = groups, first_samples
+        d_groups = t._upload(listed)
         want = pool_chunks or count + int(count * self._chunks_per_lane * 1.25) + group
         want = max(want, count) if max_chunks is None else max(min(want, max_chunks), count)
         while True:
@@ -395,8 +418,8 @@ class TracedPass:
             handed, d_handed = t._buffer(1, np.uint32)
             cl.enqueue_copy(t.queue, d_handed, np.array([count], dtype=np.uint32))
             # The kernel may use ``want`` chunks of the buffer (it may hold more, from an earlier batch).
-            args = self._args + [pool.buffer, d_handed, np.uint32(want), d_len, np.uint32(first)]
-            self._kernel(t.queue, (count,), (group,), *args, global_offset=(first,)).wait()
+            args = self._args + [pool.buffer, d_handed, np.uint32(want), d_len, d_groups]
+            self._kernel(t.queue, (count,), (group,), *args).wait()
             cl.enqueue_copy(t.queue, lengths, d_len)
             cl.enqueue_copy(t.queue, handed, d_handed)
             t.queue.finish()
@@ -494,16 +517,18 @@ class _Frame:
         self.kernel = tracer._kernel(options, "vx_secondary")
         self.args = primary + [_float4(light), _float4(view.area_u), _float4(view.area_v), np.float32(view.ao_length),
                                np.uint32(frame.seed)]
-        # The samples a subset build traces (all: from 0 in steps of 1), set per batch by TracedPass.run.
+        # The samples a subset build traces (all: from 0 in steps of 1): the first and the stride, set by
+        # Tracer.trace; a traced build's stride, set per batch by TracedPass.run_groups with each group's first.
         self.samples_arg = len(self.args) if options.sample_subset else None
-        self.args += [np.uint32(0), np.uint32(1)] if options.sample_subset else []
+        if options.sample_subset:
+            self.args += [np.uint32(1)] if options.trace else [np.uint32(0), np.uint32(1)]
         self.args += [self._d_v, self._d_t]
 
     def first_pass(self, first, count):
-        """Run pass 1 (untraced) over work-items ``first .. first+count``: the primary hits the secondary rays
-        of those work-items' pixels start from."""
+        """Queue pass 1 (untraced) over work-items ``first .. first+count``: the primary hits the secondary rays
+        of those work-items' pixels start from (the queue is in order: a later launch or copy sees them)."""
         kernel, args = self._first_pass
-        self.tracer._run(kernel, args, count, 0, self.group, first)
+        self.tracer._launch(kernel, args, count, self.group, first)
 
     def run(self, args, repeats):
         """Launch the measured pass over the whole frame with ``args``; its timed runs' seconds."""

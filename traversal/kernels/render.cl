@@ -59,23 +59,30 @@ inline void vx_store_counters(__global int *c, size_t slot, const VxHit *h)
 
 #if defined(VX_TRACE)
 #define VX_TRACE_ARGS , __global uint2 *trace_pool, __global uint *trace_chunks, uint trace_pool_chunks, \
-                      __global uint *trace_counts, uint trace_first
-/* This work-item starts in the pool's chunk of its index in the launch (which covers trace_first onwards). */
-#define VX_TRACE_BEGIN(gid) \
-    VxTrace trace_slice = {trace_pool, trace_chunks, trace_pool_chunks, ((gid) - trace_first) * VX_TRACE_CHUNK, \
+                      __global uint *trace_counts, __global const uint2 *trace_groups
+/* A traced launch runs the frame's work-groups that trace_groups lists (.x), in its order: a sampled frame's
+ * units lie apart, and a launch for each cost more than tracing it.  .y is the first sample the group's pixels
+ * trace (see VX_SUBSET_FIRST).  Work-item k of the launch is the frame's item VX_ITEM(), and starts in the pool's
+ * chunk k. */
+#define VX_ITEM() ((size_t)trace_groups[get_group_id(0)].x * get_local_size(0) + get_local_id(0))
+#define VX_TRACE_BEGIN() \
+    VxTrace trace_slice = {trace_pool, trace_chunks, trace_pool_chunks, (uint)get_global_id(0) * VX_TRACE_CHUNK, \
                            0u, 0}; \
     VxTrace *trace = &trace_slice
-#define VX_TRACE_END(gid) (trace_counts[(gid) - trace_first] = trace_slice.n)
+#define VX_TRACE_END() (trace_counts[get_global_id(0)] = trace_slice.n)
 #elif defined(VX_PROBE)
 #define VX_TRACE_ARGS , __global uint *probe_hist
-#define VX_TRACE_BEGIN(gid) \
+#define VX_TRACE_BEGIN() \
     VxTrace trace_slice = {0, 0, 0u, 0u, 0u, probe_hist}; \
     VxTrace *trace = &trace_slice
-#define VX_TRACE_END(gid) ((void)0)
+#define VX_TRACE_END() ((void)0)
 #else
 #define VX_TRACE_ARGS
-#define VX_TRACE_BEGIN(gid) ((void)0)
-#define VX_TRACE_END(gid) ((void)0)
+#define VX_TRACE_BEGIN() ((void)0)
+#define VX_TRACE_END() ((void)0)
+#endif
+#ifndef VX_ITEM
+#define VX_ITEM() get_global_id(0)
 #endif
 
 /* Trace one ray and record how it ended.  Every lane leaves vx_trace through
@@ -227,8 +234,8 @@ inline int vx_entry_face(const VxRay *r, int3 voxel, float t)
 __kernel void vx_primary(VX_SCENE_ARGS, __global int4 *out_voxel, __global float *out_t VX_RAY_ARGS VX_COUNTER_ARGS
                          VX_TRACE_ARGS)
 {
-    size_t gid = get_global_id(0);
-    VX_TRACE_BEGIN(gid);
+    size_t gid = VX_ITEM();
+    VX_TRACE_BEGIN();
     VX_EVENT(VX_BLOCK_ENTRY);
     int2 px = vx_pixel_of((uint)gid, width);
 #ifdef VX_PERSISTENT
@@ -260,7 +267,7 @@ __kernel void vx_primary(VX_SCENE_ARGS, __global int4 *out_voxel, __global float
     }
 #endif
     VX_EVENT(VX_BLOCK_EXIT);
-    VX_TRACE_END(gid);
+    VX_TRACE_END();
 }
 
 /* Given rays, for tests and benchmarks: origin.xyz with tmin in .w, direction.xyz with tmax in .w. */
@@ -268,8 +275,8 @@ __kernel void vx_trace_rays(__global const uint *nodes, __global const ushort *l
                             float4 root_hi, __global const float4 *origin, __global const float4 *direction, uint n,
                             __global int4 *out_voxel, __global float *out_t VX_COUNTER_ARGS VX_TRACE_ARGS)
 {
-    size_t i = get_global_id(0);
-    VX_TRACE_BEGIN(i);
+    size_t i = VX_ITEM();
+    VX_TRACE_BEGIN();
     VX_EVENT(VX_BLOCK_ENTRY);
 #ifdef VX_PERSISTENT
     __local uint queue[2], items[VX_GROUP_ITEMS];
@@ -296,18 +303,24 @@ __kernel void vx_trace_rays(__global const uint *nodes, __global const ushort *l
     }
 #endif
     VX_EVENT(VX_BLOCK_EXIT);
-    VX_TRACE_END(i);
+    VX_TRACE_END();
 }
 
 #ifdef VX_RAYS
 /* With VX_SAMPLE_SUBSET (a sampled run's build), a pixel traces its samples sample_first, sample_first +
  * sample_stride, ... below VX_SPP, each with the direction it has in the whole frame; without, all of them,
- * compiled as they always were. */
+ * compiled as they always were.  A traced launch takes each work-group's first sample from trace_groups: its
+ * groups are units drawn each with its own. */
 #ifdef VX_SAMPLE_SUBSET
+#ifdef VX_TRACE
+#define VX_SUBSET_ARGS , uint sample_stride
+#define VX_SUBSET_FIRST ((int)trace_groups[get_group_id(0)].y)
+#else
 #define VX_SUBSET_ARGS , uint sample_first, uint sample_stride
 #define VX_SUBSET_FIRST ((int)sample_first)
+#endif
 #define VX_SUBSET_STRIDE ((int)sample_stride)
-#define VX_SUBSET_COUNT (((uint)VX_SPP - sample_first + sample_stride - 1u) / sample_stride)
+#define VX_SUBSET_COUNT (((uint)VX_SPP - (uint)VX_SUBSET_FIRST + sample_stride - 1u) / sample_stride)
 #else
 #define VX_SUBSET_ARGS
 #define VX_SUBSET_FIRST 0
@@ -341,8 +354,8 @@ __kernel void vx_secondary(VX_SCENE_ARGS, __global const int4 *prim_voxel, __glo
                            float4 light, float4 edge_u, float4 edge_v, float ao_length, uint seed VX_SUBSET_ARGS,
                            __global int4 *out_voxel, __global float *out_t VX_RAY_ARGS VX_COUNTER_ARGS VX_TRACE_ARGS)
 {
-    size_t gid = get_global_id(0);
-    VX_TRACE_BEGIN(gid);
+    size_t gid = VX_ITEM();
+    VX_TRACE_BEGIN();
     VX_EVENT(VX_BLOCK_ENTRY);
     int2 px = vx_pixel_of((uint)gid, width);
     size_t p = (size_t)px.y * width + (size_t)px.x;
@@ -399,6 +412,6 @@ __kernel void vx_secondary(VX_SCENE_ARGS, __global const int4 *prim_voxel, __glo
     }
 #endif
     VX_EVENT(VX_BLOCK_EXIT);
-    VX_TRACE_END(gid);
+    VX_TRACE_END();
 }
 #endif
