@@ -20,7 +20,8 @@ Work-groups (the default)
     unless ``samples_per_pixel`` sets it; ``F_g = F m``), each with the
     direction it has in the whole frame (the kernels' random numbers hash
     the seed, the sample and the pixel).  Only the units drawn are launched,
-    in both passes.  Under the static loops a warp's steps depend only on
+    in both passes, the traced one in a launch per batch of units (a list
+    of their work-groups, each with its first sample).  Under the static loops a warp's steps depend only on
     its own lanes, and each sample is an iteration of the sample loop that
     its lanes run together, so a warp's figures over the samples drawn are a
     sample of its figures over all of them: the lane counts of the blocks a

@@ -13,9 +13,9 @@ launches it with ``cuLaunchKernel``; :class:`CudaTracer` is a
 :class:`~traversal.tracer.Tracer` on that path, with the same buffers, the
 same passes and the same outputs, so :meth:`~Tracer.trace` and
 :meth:`~Tracer.probe` (the NVIDIA probe, ``VX_PROBE_NV``) work unchanged.
-Traced passes (``VX_TRACE``) launch over work-item ranges with a global
-offset, which the PTX has no notion of: they stay on OpenCL (PoCL on the
-CPU gives the same events, the kernel being deterministic).
+Traced passes (``VX_TRACE``) stay on OpenCL: their pass 1 launches over
+work-item ranges with a global offset, which the PTX has no notion of (PoCL
+on the CPU gives the same events, the kernel being deterministic).
 
 Kernel arguments are packed for the driver from the kernel's own PTX
 ``.param`` list (:func:`entry_params`, :func:`pack_args`): a pointer
@@ -268,7 +268,7 @@ class CudaTracer(Tracer):
                                       "and %laneid")
 
     def traced_pass(self, *args, **kwargs):
-        raise NotImplementedError("traced passes launch with a global offset: run them on OpenCL (PoCL)")
+        raise NotImplementedError("a traced pass's pass 1 launches with a global offset: run it on OpenCL (PoCL)")
 
     def _kernel(self, options, name):
         key = (options, name)
