@@ -1,6 +1,10 @@
 """``voxtrace bench simulate`` prints each ratio beside the figures it divides, and its verdict against the target."""
 
+import contextlib
+import io
 import re
+
+import pytest
 
 from experiments.bench_simulate import REPLAY_TARGET, TARGET
 from experiments.cli import main
@@ -10,10 +14,17 @@ def _seconds(text, label):
     return float(re.search(label + r" ([0-9.]+) s", text).group(1))
 
 
-def test_bench_simulate_prints_the_ao_replay_against_its_trace_with_a_verdict(capsys):
-    assert main(["bench", "simulate", "--scene", "builtin:room", "--res", "32", "--width", "64", "--height", "32",
-                 "--ao-spp", "2", "--repeats", "1"]) == 0
-    out = capsys.readouterr().out
+@pytest.fixture(scope="module")
+def out():
+    """What a small ``bench simulate`` prints (run once for the module's tests)."""
+    text = io.StringIO()
+    with contextlib.redirect_stdout(text):
+        assert main(["bench", "simulate", "--scene", "builtin:room", "--res", "32", "--width", "64", "--height",
+                     "32", "--ao-spp", "2", "--repeats", "1"]) == 0
+    return text.getvalue()
+
+
+def test_bench_simulate_prints_the_ao_replay_against_its_trace_with_a_verdict(out):
     ratio = float(re.search(r"^ratio ([0-9.]+) \(target <= ([0-9.]+)\)\s+(ok|MISSED)$", out, re.M).group(1))
     assert re.search(rf"target <= {re.escape(str(TARGET))}\)\s+{'ok' if ratio <= TARGET else 'MISSED'}$", out, re.M)
     ao = re.search(r"AO frame 64 x 32 x 2 rays at W = 16, 32, 64: .*", out).group(0)
@@ -24,3 +35,20 @@ def test_bench_simulate_prints_the_ao_replay_against_its_trace_with_a_verdict(ca
     assert lo - 0.005 <= float(line.group(1)) <= hi + 0.005
     assert float(line.group(2)) == REPLAY_TARGET
     assert line.group(3) == ("ok" if float(line.group(1)) <= REPLAY_TARGET else "MISSED")
+
+
+def test_bench_simulate_prints_each_stage_apart_with_its_rate(out):
+    events = int(re.search(r"stages apart, on one batch of ([0-9,]+) events", out).group(1).replace(",", ""))
+    trace = _seconds(out, "  trace:")
+    widths = re.findall(r"^  W = (\d+): warp replay ([0-9.]+) s \(([0-9.]+) M lane-steps/s\), cache model "
+                        r"([0-9.]+) s \(([0-9.]+) M sectors/s, ([0-9,]+) sectors\)$", out, re.M)
+    # The AO frame of 64 x 32 x 2 rays fits one batch, and every width replays all of its events.
+    assert [int(w[0]) for w in widths] == [16, 32, 64]
+    assert events > 0
+    warps = sum(float(w[1]) for w in widths)
+    cache = sum(float(w[3]) for w in widths)
+    total = re.search(r"the widths together: warp replay ([0-9.]+) s \+ cache model ([0-9.]+) s = ([0-9.]+)x", out)
+    assert abs(float(total.group(1)) - warps) <= 2e-3 and abs(float(total.group(2)) - cache) <= 2e-3
+    # Each printed seconds figure is rounded to 1 ms, each ratio to 0.01.
+    lo, hi = (warps + cache - 3e-3) / (trace + 5e-4), (warps + cache + 3e-3) / max(trace - 5e-4, 1e-9)
+    assert lo - 0.005 <= float(total.group(3)) <= hi + 0.005
