@@ -87,20 +87,21 @@ def _stage_seconds(src, tracer, frame, options):
     return int(traces.lengths.sum()), trace_s, widths
 
 
+def _rate(n, seconds):
+    """Millions of ``n`` a second (a small frame's stage may take less than the clock's step)."""
+    return n / max(seconds, 1e-9) / 1e6
+
+
 def _print_stages(src, tracer, frame, options, frame_row):
     """The stages' seconds and rates on one batch, and what they put the frame's replay at (``frame_row``: its
     summary row) on numba's threads, against what it took."""
     events, trace_s, widths = _stage_seconds(src, tracer, frame, options)
     print(f"stages apart, on one batch of {events:,} events (CPU seconds; the trace's over the device's threads, "
           "the others' on one thread each):")
-    # A small frame's stage may take less than the clock's step.
-    def rate(n, seconds):
-        return n / max(seconds, 1e-9) / 1e6
-
-    print(f"  trace: {trace_s:.3f} s ({rate(events, trace_s):.1f} M events/s)")
+    print(f"  trace: {trace_s:.3f} s ({_rate(events, trace_s):.1f} M events/s)")
     for width, warps_s, cache_s, sectors in widths:
-        print(f"  W = {width}: warp replay {warps_s:.3f} s ({rate(events, warps_s):.1f} M lane-steps/s), "
-              f"cache model {cache_s:.3f} s ({rate(sectors, cache_s):.1f} M sectors/s, {sectors:,} sectors)")
+        print(f"  W = {width}: warp replay {warps_s:.3f} s ({_rate(events, warps_s):.1f} M lane-steps/s), "
+              f"cache model {cache_s:.3f} s ({_rate(sectors, cache_s):.1f} M sectors/s, {sectors:,} sectors)")
     warps_s, cache_s = sum(w[1] for w in widths), sum(w[2] for w in widths)
     print(f"  the widths together: warp replay {warps_s:.3f} s + cache model {cache_s:.3f} s = "
           f"{(warps_s + cache_s) / max(trace_s, 1e-9):.2f}x the trace's CPU time")

@@ -3,13 +3,19 @@
 A done job's cost is what its cells recorded: the plain kernel's timed runs
 (``timing.seconds``) plus the traced and simulated frame of every preset
 (``seconds`` of each summary row).  A job still to run is estimated from
-the done jobs most like it, in this order: same structure, ray type and
-loop variant, same structure and ray type, same structure, any; their cost per sample (pixels x samples per pixel) is
-averaged, scaled by the job's samples (the fraction a sampled frame traces) and by ``log2`` of the resolution
-over theirs, since a ray visits about one more tree level per doubling of
-the resolution.  That is a rough model: the cost of a frame also follows
-how much of it the scene covers.  Voxelising and building are not counted
-(a study keeps their files, :mod:`experiments.study_files`).
+the done jobs most like it, in this order: of the same scene, the same
+structure, ray type, lane map and loop variant, then the same structure and
+ray type; then of any scene, the same structure, ray type, lane map and
+loop variant, the same structure and ray type, the same structure, any.
+Their cost per sample (pixels x samples per pixel) is averaged and scaled
+by the job's samples (the fraction a sampled frame traces), whatever the
+resolution.  The scene comes first because it decides more than the
+resolution does: in the paper grid (``reports/paper``) a job of the
+Conference room cost four times one of a bunny, while the cells of each
+resolution from 1024 to 8192 cost the same within 8 % in all (a factor of
+``log2`` of the resolution, which this model had, put them 30 % apart).
+Voxelising and building are not counted (a study keeps their files,
+:mod:`experiments.study_files`).
 
 With no job done, ``--calibrate`` measures instead (:func:`calibrate`): the
 study's first scene at its smallest resolution is voxelised and each
@@ -27,7 +33,6 @@ per voxel, and extrapolated to the other resolutions by the voxel count, 4x
 per doubling for a surface.
 """
 
-import math
 import time
 from dataclasses import dataclass, replace
 
@@ -58,17 +63,16 @@ def _cost(cell):
 
 def estimate(study, job, done):
     """Estimated seconds of ``job`` from ``done``, a list of (job, seconds); None if ``done`` is empty."""
-    for alike in (lambda j: (j.structure, j.rays, j.loop) == (job.structure, job.rays, job.loop),
+    kind = (job.structure, job.rays, job.lane_map, job.loop)
+    for alike in (lambda j: (j.scene, j.structure, j.rays, j.lane_map, j.loop) == (job.scene, *kind),
+                  lambda j: (j.scene, j.structure, j.rays) == (job.scene, job.structure, job.rays),
+                  lambda j: (j.structure, j.rays, j.lane_map, j.loop) == kind,
                   lambda j: (j.structure, j.rays) == (job.structure, job.rays),
                   lambda j: j.structure == job.structure, lambda j: True):
-        rates = [seconds / (_samples(study, j.rays) * _depth(j.resolution)) for j, seconds in done if alike(j)]
+        rates = [seconds / _samples(study, j.rays) for j, seconds in done if alike(j)]
         if rates:
-            return sum(rates) / len(rates) * _samples(study, job.rays) * _depth(job.resolution)
+            return sum(rates) / len(rates) * _samples(study, job.rays)
     return None
-
-
-def _depth(resolution):
-    return max(1.0, math.log2(resolution))
 
 
 def _finished(study, out, keys):
@@ -97,9 +101,9 @@ def job_costs(study, out, keys, jobs):
     """The expected cost of each of ``jobs``, to weigh them against each other (the progress bar of a run).
 
     Estimated seconds (:func:`estimate`) where some job of the study is done
-    in ``out``; else the same model with one rate for every job (samples x
-    ``log2`` of the resolution), which tells a cheap primary frame from a
-    many-sample AO frame but not one structure from another.
+    in ``out``; else the same model with one rate for every job (its
+    samples), which tells a cheap primary frame from a many-sample AO frame
+    but not one structure from another.
 
     Returns
     -------
@@ -109,7 +113,7 @@ def job_costs(study, out, keys, jobs):
     finished = _finished(study, out, keys)
     if finished:
         return [estimate(study, j, finished) for j in jobs]
-    return [_samples(study, j.rays) * _depth(j.resolution) for j in jobs]
+    return [_samples(study, j.rays) for j in jobs]
 
 
 CALIBRATION_SHRINK = (8, 4)

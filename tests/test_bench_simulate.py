@@ -44,7 +44,9 @@ def test_bench_simulate_prints_each_stage_apart_with_its_rate(out):
                         r"([0-9.]+) s \(([0-9.]+) M sectors/s, ([0-9,]+) sectors\)$", out, re.M)
     # The AO frame of 64 x 32 x 2 rays fits one batch, and every width replays all of its events.
     assert [int(w[0]) for w in widths] == [16, 32, 64]
-    assert events > 0
+    frame = int(re.search(r"AO frame 64 x 32 x 2 rays at W = 64: ([0-9,]+) lane-steps", out).group(1).replace(",", ""))
+    assert events == frame > 0
+    assert re.search(rf"at these rates the frame's {frame:,} events need ", out)
     warps = sum(float(w[1]) for w in widths)
     cache = sum(float(w[3]) for w in widths)
     total = re.search(r"the widths together: warp replay ([0-9.]+) s \+ cache model ([0-9.]+) s = ([0-9.]+)x", out)

@@ -364,22 +364,35 @@ def test_a_second_run_loads_the_cached_voxels_and_trees(tmp_path, monkeypatch):
     assert built == ["bvh"] and sorted((out / "cache" / "trees").iterdir()) == sorted(trees + [other])
 
 
-def test_estimates_scale_by_samples_and_resolution_from_the_most_alike_jobs():
+def test_estimates_scale_by_samples_from_the_most_alike_jobs_of_the_same_scene_first():
     from experiments.cells import Job
     from experiments.estimate import estimate
 
     study = load_study("quick")  # 128 x 72 pixels, 4 samples of soft and AO rays
     done = [(Job("builtin:blob", 64, "bvh", "primary"), 6.0), (Job("builtin:blob", 64, "kd", "ao"), 100.0)]
     assert estimate(study, Job("builtin:room", 64, "bvh", "primary"), done) == pytest.approx(6.0)
-    # Four samples a pixel, and log2(128) / log2(64) deeper.
-    assert estimate(study, Job("builtin:room", 128, "bvh", "ao"), done) == pytest.approx(6.0 * 4 * 7 / 6)
+    # Four samples a pixel; the resolution does not scale the cost.
+    assert estimate(study, Job("builtin:room", 128, "bvh", "ao"), done) == pytest.approx(6.0 * 4)
     assert estimate(study, Job("builtin:room", 64, "octree", "primary"), done) == pytest.approx((6.0 + 25.0) / 2)
     assert estimate(study, Job("builtin:room", 64, "octree", "primary"), []) is None
+    # A job of the scene itself outweighs the others: the same structure and rays, then the same structure and
+    # rays of another loop variant, before another scene's of the same loop variant.
+    room = done + [(Job("builtin:room", 32, "bvh", "primary"), 2.0),
+                   (Job("builtin:room", 32, "bvh", "primary", loop="while-while"), 4.0)]
+    assert estimate(study, Job("builtin:room", 128, "bvh", "primary"), room) == pytest.approx(2.0)
+    assert estimate(study, Job("builtin:room", 128, "bvh", "primary", loop="persistent"), room) == \
+        pytest.approx(3.0)
+    assert estimate(study, Job("builtin:blob", 128, "bvh", "primary", loop="while-while"), room) == \
+        pytest.approx(6.0)
+    assert estimate(study, Job("builtin:courtyard", 128, "bvh", "primary", loop="while-while"), room) == \
+        pytest.approx(4.0)
+    assert estimate(study, Job("builtin:courtyard", 128, "bvh", "primary", loop="persistent"), room) == \
+        pytest.approx((6.0 + 2.0 + 4.0) / 3)
     # A sampled frame traces its fraction of the rays: half of the AO rays here, primary frames whole.
     from dataclasses import replace
 
     half = replace(study, sample=0.5, sample_rays=("ao",))
-    assert estimate(half, Job("builtin:room", 128, "bvh", "ao"), done) == pytest.approx(6.0 * 4 * 0.5 * 7 / 6)
+    assert estimate(half, Job("builtin:room", 128, "bvh", "ao"), done) == pytest.approx(6.0 * 4 * 0.5)
     assert estimate(half, Job("builtin:room", 64, "bvh", "primary"), done) == pytest.approx(6.0)
 
 
