@@ -636,7 +636,7 @@ def _add_run(sub):
     run.add_argument("--dry-run", action="store_true",
                      help="list the jobs still to run with their time estimated from the jobs done; write nothing")
     run.add_argument("--calibrate", action="store_true",
-                     help="with --dry-run and no job done: time the jobs on the first scene at the smallest "
+                     help="with --dry-run and no job done: time the jobs on every scene at the smallest "
                           "resolution and a 64th and a 16th of the image, and estimate from that")
     run.add_argument("--cluster", metavar="local[:N]|tcp://HOST:PORT",
                      help="run the jobs as Dask tasks: on N worker processes of this machine (local: one per core) "

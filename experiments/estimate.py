@@ -17,8 +17,8 @@ resolution from 1024 to 8192 cost the same within 8 % in all (a factor of
 Voxelising and building are not counted (a study keeps their files,
 :mod:`experiments.study_files`).
 
-With no job done, ``--calibrate`` measures instead (:func:`calibrate`): the
-study's first scene at its smallest resolution is voxelised and each
+With no job done, ``--calibrate`` measures instead (:func:`calibrate`): each
+of the study's scenes at its smallest resolution is voxelised and each
 structure built, and every (structure, ray type, loop variant) job is timed as the study
 would run it on the image shrunk 8x and 4x along each side (8 pixels at least), after an untimed
 warm-up frame.  The two sizes are fitted as a fixed cost and a cost per pixel
@@ -30,7 +30,9 @@ took (``reports/paper/RUN.md``).
 Voxelising and building are timed the same way at two resolutions, a
 quarter of the smallest and the smallest, fitted as a fixed cost and a cost
 per voxel, and extrapolated to the other resolutions by the voxel count, 4x
-per doubling for a surface.
+per doubling for a surface.  Every scene is calibrated, not the first alone:
+job for job, the paper grid's bunnies cost a quarter to a half of what the
+Conference room does, and Sponza has twice its voxels.
 """
 
 import time
@@ -153,15 +155,13 @@ def extrapolate(sizes, seconds, size):
 
 
 @dataclass(frozen=True)
-class Calibration:
-    """What :func:`calibrate` measured.
+class SceneCalibration:
+    """What :func:`calibrate` measured of one scene's voxelising and building.
 
     Attributes
     ----------
-    jobs : list of (Job, float)
-        Each (structure, ray type, loop variant) job of the first scene at the smallest
-        resolution, with its seconds extrapolated to the study's whole image.
     scene : str
+        Its name.
     resolutions : (int, int)
         The two resolutions built: a quarter of the study's smallest (16 at least) and the smallest, on which
         the frames were timed.
@@ -171,17 +171,36 @@ class Calibration:
         Voxelising each of them and building every structure.
     """
 
-    jobs: list
     scene: str
     resolutions: tuple
     voxels: tuple
     build_seconds: tuple
 
     def build_estimate(self, study):
+        """Seconds of voxelising and building this scene at every resolution of ``study``."""
+        return sum(extrapolate(self.voxels, self.build_seconds, self.voxels[1] * (r / self.resolutions[1]) ** 2)
+                   for r in study.resolutions)
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """What :func:`calibrate` measured.
+
+    Attributes
+    ----------
+    jobs : list of (Job, float)
+        Each (structure, ray type, loop variant) job of every scene at the smallest resolution, with its
+        seconds extrapolated to the study's whole image.
+    scenes : list of SceneCalibration
+        Each scene's builds, in the study's order.
+    """
+
+    jobs: list
+    scenes: list
+
+    def build_estimate(self, study):
         """Seconds of voxelising and building every scene at every resolution of ``study``."""
-        return len(study.scenes) * sum(
-            extrapolate(self.voxels, self.build_seconds, self.voxels[1] * (r / self.resolutions[1]) ** 2)
-            for r in study.resolutions)
+        return sum(c.build_estimate(study) for c in self.scenes)
 
 
 def _timed_build(scene, res, study, scenes):
@@ -194,7 +213,8 @@ def _timed_build(scene, res, study, scenes):
 
 
 def calibrate(study, scenes=None):
-    """Time the study's jobs on its first scene at its smallest resolution and two shrunk images (module docstring).
+    """Time the study's jobs on each of its scenes at its smallest resolution and two shrunk images (module
+    docstring).
 
     Returns
     -------
@@ -204,33 +224,35 @@ def calibrate(study, scenes=None):
     from traversal.camera import make_view
     from traversal.tracer import Tracer
 
-    scene, res = study.scenes[0], study.resolutions[0]
+    res = study.resolutions[0]
     small_res = max(16, res // 4)
     # The first build loads the builders' compiled code, which a study loads once, not once a resolution.
-    _timed_build(scene, max(16, res // 16), study, scenes)
-    small, _, small_seconds = _timed_build(scene, small_res, study, scenes)
-    src, trees, build = _timed_build(scene, res, study, scenes)
+    _timed_build(study.scenes[0], max(16, res // 16), study, scenes)
     images = [tuple(max(8, n // k) for n in study.image) for k in CALIBRATION_SHRINK]
     pixels = [w * h for w, h in images]
-    jobs = []
-    for structure in study.structures:
-        tracer = Tracer(trees[structure], study.device or None)
-        for rays in study.rays:
-            for job in (Job(scene, res, structure, rays, loop=v) for v in study_loops(study)):
-                seconds = []
-                # The warm-up frame takes the first use of a kernel or a compiled function, which a study pays
-                # once, not once a frame.
-                for image in [images[0], *images]:
-                    frame = replace(study.frame(job), image=image)
-                    view = make_view(src.scene, src.grid_to_world, src.dims, *image, frame.light)
-                    t = time.perf_counter()
-                    tracer.trace(view, frame, repeats=study.repeats)
-                    for preset in study.presets:
-                        simulate_frame(src, structure, frame, study.simulation(job, preset), tracer=tracer)
-                    seconds.append(time.perf_counter() - t)
-                jobs.append((job, extrapolate(pixels, seconds[1:], study.image[0] * study.image[1])))
-    return Calibration(jobs, scene_name(scene), (small_res, res), (len(small.grid), len(src.grid)),
-                       (small_seconds, build))
+    jobs, builds = [], []
+    for scene in study.scenes:
+        small, _, small_seconds = _timed_build(scene, small_res, study, scenes)
+        src, trees, build = _timed_build(scene, res, study, scenes)
+        builds.append(SceneCalibration(scene_name(scene), (small_res, res), (len(small.grid), len(src.grid)),
+                                       (small_seconds, build)))
+        for structure in study.structures:
+            tracer = Tracer(trees[structure], study.device or None)
+            for rays in study.rays:
+                for job in (Job(scene, res, structure, rays, loop=v) for v in study_loops(study)):
+                    seconds = []
+                    # The warm-up frame takes the first use of a kernel or a compiled function, which a study
+                    # pays once, not once a frame.
+                    for image in [images[0], *images]:
+                        frame = replace(study.frame(job), image=image)
+                        view = make_view(src.scene, src.grid_to_world, src.dims, *image, frame.light)
+                        t = time.perf_counter()
+                        tracer.trace(view, frame, repeats=study.repeats)
+                        for preset in study.presets:
+                            simulate_frame(src, structure, frame, study.simulation(job, preset), tracer=tracer)
+                        seconds.append(time.perf_counter() - t)
+                    jobs.append((job, extrapolate(pixels, seconds[1:], study.image[0] * study.image[1])))
+    return Calibration(jobs, builds)
 
 
 def format_plan(study, out, planned, calibration=None):
@@ -255,14 +277,16 @@ def format_plan(study, out, planned, calibration=None):
     elif any(p.seconds is None for p in planned):
         lines.append("no estimate yet: no job of this study is done in this folder (--calibrate measures one)")
     elif calibration is not None:
-        c = calibration
-        frames, builds = sum(p.seconds for p in planned), c.build_estimate(study)
+        scenes = calibration.scenes
+        frames, builds = sum(p.seconds for p in planned), calibration.build_estimate(study)
+        small_res, res = scenes[0].resolutions
         lines.append(f"estimated {duration(frames + builds)} in all: {duration(frames)} of frames, from a "
-                     f"calibration on {c.scene} at {c.resolutions[1]} ({c.voxels[1]:,} voxels) with "
-                     f"1/{CALIBRATION_SHRINK[0] ** 2} and 1/{CALIBRATION_SHRINK[1] ** 2} of the image's pixels, and {duration(builds)} "
-                     f"of voxelising and building every scene and resolution, from {duration(c.build_seconds[0])} "
-                     f"at {c.resolutions[0]} and {duration(c.build_seconds[1])} at {c.resolutions[1]} (4x the "
-                     "voxels per doubling)")
+                     f"calibration on {', '.join(c.scene for c in scenes)} at {res} "
+                     f"({sum(c.voxels[1] for c in scenes):,} voxels) with 1/{CALIBRATION_SHRINK[0] ** 2} and "
+                     f"1/{CALIBRATION_SHRINK[1] ** 2} of the image's pixels, and {duration(builds)} of voxelising and "
+                     f"building every scene and resolution, from "
+                     f"{duration(sum(c.build_seconds[0] for c in scenes))} at {small_res} and "
+                     f"{duration(sum(c.build_seconds[1] for c in scenes))} at {res} (4x the voxels per doubling)")
     else:
         done = n_jobs - len(planned)
         lines.append(f"estimated {duration(sum(p.seconds for p in planned))} in all, from {done} jobs done "

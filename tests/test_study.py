@@ -435,17 +435,17 @@ def test_a_calibration_scales_only_the_cost_that_grows_with_size():
     assert extrapolate((100, 100), (2.0, 3.0), 1600) == pytest.approx(48.0)
 
 
-def test_a_calibrated_dry_run_estimates_every_job_from_a_shrunk_frame_and_writes_nothing(tmp_path, capsys,
-                                                                                       monkeypatch):
+def test_a_calibrated_dry_run_estimates_every_job_from_shrunk_frames_of_its_scene_and_writes_nothing(
+        tmp_path, capsys, monkeypatch):
     import simt.run
 
-    path = write(tmp_path, TINY)
+    path = write(tmp_path, TINY.replace('scenes = ["builtin:blob"]', 'scenes = ["builtin:blob", "builtin:room"]'))
     out = tmp_path / "out"
     frames = []
     original = simt.run.simulate_frame
 
     def recorded(src, structure, frame, options, **kwargs):
-        frames.append(frame.image)
+        frames.append((src.name, frame.image))
         args = (src, structure, frame, options)
         return original(*args, **kwargs)
 
@@ -454,14 +454,15 @@ def test_a_calibrated_dry_run_estimates_every_job_from_a_shrunk_frame_and_writes
     text = capsys.readouterr().out
     study = load_study(str(path))
     lines = text.strip().splitlines()
-    assert "4 of 4 jobs to run" in lines[0] and "no estimate" not in text
-    assert all(re.search(r"\d+ s$", line) for line in lines[1:5]), text
-    assert "from a calibration on blob at 32" in lines[5] and "at 16 and" in lines[5], text
-    # Three shrunk frames per job and preset: a warm-up and the first timed at an eighth of each side, the
-    # second at a quarter, 8 pixels at least.
+    assert "8 of 8 jobs to run" in lines[0] and "no estimate" not in text
+    assert all(re.search(r"\d+ s$", line) for line in lines[1:9]), text
+    assert "from a calibration on blob, room at 32" in lines[9] and "at 16 and" in lines[9], text
+    # Three shrunk frames per job and preset, of each scene: a warm-up and the first timed at an eighth of each
+    # side, the second at a quarter, 8 pixels at least.
     eighth, quarter = ((max(8, study.image[0] // k), max(8, study.image[1] // k)) for k in (8, 4))
     per_job = [f for f in (eighth, eighth, quarter) for _ in study.presets]
-    assert frames == per_job * len(study_jobs(study))
+    jobs = [j for j in study_jobs(study) if j.scene == "builtin:blob"]
+    assert frames == [(name, f) for name in ("blob", "room") for f in per_job * len(jobs)]
     assert not out.exists()
     assert main(["run", str(path), "-o", str(out), "--calibrate"]) == 2
     assert "--calibrate goes with --dry-run" in capsys.readouterr().err
