@@ -220,39 +220,47 @@ def calibrate(study, scenes=None):
     -------
     Calibration
     """
-    from simt.run import simulate_frame
-    from traversal.camera import make_view
-    from traversal.tracer import Tracer
-
     res = study.resolutions[0]
     small_res = max(16, res // 4)
     # The first build loads the builders' compiled code, which a study loads once, not once a resolution.
     _timed_build(study.scenes[0], max(16, res // 16), study, scenes)
-    images = [tuple(max(8, n // k) for n in study.image) for k in CALIBRATION_SHRINK]
-    pixels = [w * h for w, h in images]
     jobs, builds = [], []
     for scene in study.scenes:
         small, _, small_seconds = _timed_build(scene, small_res, study, scenes)
         src, trees, build = _timed_build(scene, res, study, scenes)
         builds.append(SceneCalibration(scene_name(scene), (small_res, res), (len(small.grid), len(src.grid)),
                                        (small_seconds, build)))
-        for structure in study.structures:
-            tracer = Tracer(trees[structure], study.device or None)
-            for rays in study.rays:
-                for job in (Job(scene, res, structure, rays, loop=v) for v in study_loops(study)):
-                    seconds = []
-                    # The warm-up frame takes the first use of a kernel or a compiled function, which a study
-                    # pays once, not once a frame.
-                    for image in [images[0], *images]:
-                        frame = replace(study.frame(job), image=image)
-                        view = make_view(src.scene, src.grid_to_world, src.dims, *image, frame.light)
-                        t = time.perf_counter()
-                        tracer.trace(view, frame, repeats=study.repeats)
-                        for preset in study.presets:
-                            simulate_frame(src, structure, frame, study.simulation(job, preset), tracer=tracer)
-                        seconds.append(time.perf_counter() - t)
-                    jobs.append((job, extrapolate(pixels, seconds[1:], study.image[0] * study.image[1])))
+        jobs += _timed_jobs(study, scene, res, src, trees)
     return Calibration(jobs, builds)
+
+
+def _timed_jobs(study, scene, res, src, trees):
+    """Each (structure, ray type, loop variant) job of ``scene`` at ``res`` (``src``, with ``trees``), timed on
+    the shrunk images and extrapolated to the study's image: a list of (Job, seconds)."""
+    from simt.run import simulate_frame
+    from traversal.camera import make_view
+    from traversal.tracer import Tracer
+
+    images = [tuple(max(8, n // k) for n in study.image) for k in CALIBRATION_SHRINK]
+    pixels = [w * h for w, h in images]
+    jobs = []
+    for structure in study.structures:
+        tracer = Tracer(trees[structure], study.device or None)
+        for job in (Job(scene, res, structure, rays, loop=v) for rays in study.rays
+                    for v in study_loops(study)):
+            seconds = []
+            # The warm-up frame takes the first use of a kernel or a compiled function, which a study pays once,
+            # not once a frame.
+            for image in [images[0], *images]:
+                frame = replace(study.frame(job), image=image)
+                view = make_view(src.scene, src.grid_to_world, src.dims, *image, frame.light)
+                t = time.perf_counter()
+                tracer.trace(view, frame, repeats=study.repeats)
+                for preset in study.presets:
+                    simulate_frame(src, structure, frame, study.simulation(job, preset), tracer=tracer)
+                seconds.append(time.perf_counter() - t)
+            jobs.append((job, extrapolate(pixels, seconds[1:], study.image[0] * study.image[1])))
+    return jobs
 
 
 def format_plan(study, out, planned, calibration=None):
