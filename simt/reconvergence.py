@@ -27,7 +27,7 @@ import numba as nb
 import numpy as np
 
 from accel.util.arrays import grow
-from accel.util.bits import popcount, trailing_zeros
+from accel.util.bits import popcount, prefetch, trailing_zeros
 from traversal.traces import event_words, next_event_slot
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
@@ -80,6 +80,9 @@ class GraphArrays(NamedTuple):
     successor_column : (B+1, B+1) int8
         ``successor_column[a, b]``: where a step of ``a`` counts the lanes
         that go on to ``b`` (:meth:`traversal.cfg.ControlFlowGraph.successor_columns`).
+    successors : (B+1, S) int64
+        The blocks that may follow each block, ascending, then -1s; ``S`` is
+        the most any block has.
     """
 
     ipdom: np.ndarray
@@ -87,11 +90,17 @@ class GraphArrays(NamedTuple):
     exit_block: int
     buffer: np.ndarray
     successor_column: np.ndarray
+    successors: np.ndarray
 
     @classmethod
     def of(cls, cfg):
         """The arrays of a :class:`traversal.cfg.ControlFlowGraph`."""
-        return cls(cfg.ipdom(), cfg.edges, cfg.exit, cfg.memory, cfg.successor_columns())
+        edges = np.asarray(cfg.edges, dtype=bool)
+        successors = np.full((len(edges), max(1, edges.sum(axis=1).max())), -1, dtype=np.int64)
+        for a in range(len(edges)):
+            after = np.flatnonzero(edges[a])
+            successors[a, :len(after)] = after
+        return cls(cfg.ipdom(), edges, cfg.exit, cfg.memory, cfg.successor_columns(), successors)
 
 
 class WorkQueues(NamedTuple):
@@ -217,8 +226,7 @@ class StepScratch(NamedTuple):
     target_mask : (B+1, n_words) uint64
         The slots going to each block (cleared once the stack has taken them).
     taken : (B+1,) int64
-        The blocks taken, in the order first taken.
-    is_taken : (B+1,) bool
+        The blocks taken, ascending.
     sectors : (n,) int64
         The step's distinct sectors, in the order found.
     sector_shift : int
@@ -237,7 +245,6 @@ class StepScratch(NamedTuple):
 
     target_mask: np.ndarray
     taken: np.ndarray
-    is_taken: np.ndarray
     sectors: np.ndarray
     sector_shift: int
     error: np.ndarray
@@ -301,15 +308,31 @@ def next_in_round(i, n):
     return i if i < n else 0
 
 
-@nb.njit(cache=True)
-def step_buffers(n_words, n_columns):
-    """No steps yet, with room for some, masks of ``n_words`` words, ``n_columns`` successor counts."""
-    cap = 1024
+def step_buffers(n_words, n_columns, traces, memory):
+    """No steps yet, masks of ``n_words`` words, ``n_columns`` successor counts, with room for every step that
+    ``traces`` (:class:`TraceArrays`) can make read as ``memory`` says.
+
+    A step runs at least one event, so the batch's events bound its steps,
+    and their reads its sectors.  The arrays are numpy's, made here, not in
+    a numba loop: numpy asks the kernel for huge pages, and the untouched
+    rest of each array costs neither memory nor page faults, where numba's
+    arrays, grown as the steps come, cost a fault every 4 KiB (a fifth of a
+    replay at W = 16).
+    """
+    cap = int(traces.lengths.sum()) + 2
     line_start = np.empty(cap + 1, dtype=np.int64)
     line_start[0] = 0
     return StepBuffers(np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int16), np.empty(cap, dtype=np.int32),
-                       np.empty((cap, n_words), dtype=np.uint64), line_start, np.empty(4096, dtype=np.int64),
+                       np.empty((cap, n_words), dtype=np.uint64), line_start,
+                       np.empty(cap * sectors_per_read(memory), dtype=np.int64),
                        np.empty((cap, n_columns), dtype=np.int16), np.zeros(1, dtype=np.int64))
+
+
+@nb.njit(cache=True)
+def sectors_per_read(memory):
+    """The most sectors one lane's read spans (``memory``: :class:`simt.addresses.MemoryLayout`): a read may
+    cross sectors (a 36 B node spans up to three of 32 B)."""
+    return max(memory.block_bytes.max(), 1) // memory.sector_bytes + 2
 
 
 @nb.njit(cache=True)
@@ -360,28 +383,15 @@ def step_scratch(width, exit_block, memory):
     sector_shift = 0
     while (1 << sector_shift) < memory.sector_bytes:
         sector_shift += 1
-    # A read may cross sectors (a 36 B node spans up to three of 32 B).
-    sectors = np.empty(width * (max(memory.block_bytes.max(), 1) // memory.sector_bytes + 2), dtype=np.int64)
+    sectors = np.empty(width * sectors_per_read(memory), dtype=np.int64)
     # Open addressing at most half full: a power of two of at least twice the sectors a step can read.
     hash_bits = 1
     while (1 << hash_bits) < 2 * sectors.shape[0]:
         hash_bits += 1
     return StepScratch(np.zeros((exit_block + 1, n_words), dtype=np.uint64), np.empty(exit_block + 1, dtype=np.int64),
-                       np.zeros(exit_block + 1, dtype=np.bool_), sectors, sector_shift, np.full(3, -1, dtype=np.int64),
+                       sectors, sector_shift, np.full(3, -1, dtype=np.int64),
                        np.empty(1 << hash_bits, dtype=np.int64), np.full(1 << hash_bits, -1, dtype=np.int64),
                        (1 << hash_bits) - 1, np.uint64(64 - hash_bits))
-
-
-@nb.njit(cache=True, inline="always")
-def _sort_descending(a, n):
-    """Sort ``a[:n]`` in place, descending (insertion: a step has few targets)."""
-    for q in range(1, n):
-        v = a[q]
-        i = q - 1
-        while i >= 0 and a[i] < v:
-            a[i + 1] = a[i]
-            i -= 1
-        a[i + 1] = v
 
 
 @nb.njit(cache=True, inline="always")
@@ -496,9 +506,9 @@ def _turns(traces, graph, memory, queues, positions, table, turns, steps, scratc
     # An event's two words as one: its block and index in a single load, and no stride per lane.
     events = event_words(pool)
     left, slot, first = positions
-    ipdom, edges, exit_block, buffer, column = graph
+    ipdom, edges, exit_block, buffer, column, successors = graph
     addr_base, addr_unit, block_bytes, sector_bytes = memory
-    target_mask, taken, is_taken, found, shift, error, hashed, hashed_step, hash_mask, hash_shift = scratch
+    target_mask, taken, found, shift, error, hashed, hashed_step, hash_mask, hash_shift = scratch
     hash_mask = np.uint64(hash_mask)
     lane, (spc, rpc, smask, depth), ids = table
     s_warp, s_block, s_active, s_mask, line_start, lines, s_succ, count = steps
@@ -542,6 +552,9 @@ def _turns(traces, graph, memory, queues, positions, table, turns, steps, scratc
         for k in range(n_words):
             uk = np.uint64(k)
             m = smask[ug, np.uint64(top), uk]
+            # The word's lanes whose next block is no successor of pc: noted without a branch, checked once the
+            # word is done (a branch per lane on its target cost a misprediction wherever lanes diverge).
+            bad = np.uint64(0)
             while m:
                 low = m & (~m + one)
                 m ^= low
@@ -552,6 +565,8 @@ def _turns(traces, graph, memory, queues, positions, table, turns, steps, scratc
                 here = slot[i]
                 event = events[np.uint64(here)]
                 if np.int64(event & 0xFF) != pc:
+                    if bad:
+                        return _first_off_graph(error, lane, positions, events, g, k, bad, pc, exit_block), q
                     return _off_graph(error, ln, pc, np.int64(event & 0xFF)), q
                 active += 1
                 if mem >= 0:
@@ -578,15 +593,26 @@ def _turns(traces, graph, memory, queues, positions, table, turns, steps, scratc
                     if left[i] > 0:
                         here = next_event_slot(events, here, chunk)
                         slot[i] = here
+                        # A warp's lanes read as many streams of events, more than the CPU's prefetcher follows
+                        # at W = 64: two lines ahead in the lane's chunk, asked for here, cost a fifth less there.
+                        prefetch(events, here + 16)
                         t = np.int64(events[np.uint64(here)] & 0xFF)
                 ut = np.uint64(t)
-                if not edges[upc, ut]:
-                    return _off_graph(error, ln, pc, t), q
-                if not is_taken[ut]:
-                    is_taken[ut] = True
-                    taken[n_taken] = t
-                    n_taken += 1
+                bad |= low & (np.uint64(edges[upc, ut]) - one)
                 target_mask[ut, uk] |= low
+            if bad:
+                return _first_off_graph(error, lane, positions, events, g, k, bad, pc, exit_block), q
+        # The blocks taken: pc's successors that some lane goes on to.
+        for x in range(successors.shape[1]):
+            t = successors[pc, x]
+            if t < 0:
+                break
+            on = np.uint64(0)
+            for k in range(n_words):
+                on |= target_mask[t, k]
+            if on:
+                taken[n_taken] = t
+                n_taken += 1
         # The step recorded, its sectors coalesced: distinct, ascending.
         s_warp[n_steps] = ids[g]
         s_block[n_steps] = pc
@@ -614,11 +640,10 @@ def _turns(traces, graph, memory, queues, positions, table, turns, steps, scratc
         if n_taken == 1:
             # No divergence: the entry moves on.
             spc[g, top] = taken[0]
-            is_taken[taken[0]] = False
             for k in range(n_words):
                 target_mask[taken[0], k] = 0
         else:
-            depth[g] = _diverge(spc, rpc, smask, g, depth[g], ipdom[pc], taken, n_taken, target_mask, is_taken)
+            depth[g] = _diverge(spc, rpc, smask, g, depth[g], ipdom[pc], taken, n_taken, target_mask)
             live -= depth[g] == 0
         if one_step:
             q = next_in_round(q, n_turns)
@@ -643,16 +668,25 @@ def _off_graph(error, lane, a, b):
 
 
 @nb.njit(cache=True)
-def _diverge(pc, reconverge, mask, g, depth, r, taken, n_taken, target_mask, is_taken):
+def _first_off_graph(error, lane, positions, events, g, k, bad, pc, exit_block):
+    """:func:`_off_graph` for the first lane of word ``k`` of warp ``g``'s slots set in ``bad``: a lane that has
+    gone on to a block that cannot follow ``pc`` (the next event of its trace, or the exit if none is left)."""
+    ln = lane[g, k * 64 + trailing_zeros(bad)]
+    i = ln - positions.first
+    to = np.int64(events[positions.slot[i]] & 0xFF) if positions.left[i] > 0 else exit_block
+    return _off_graph(error, ln, pc, to)
+
+
+@nb.njit(cache=True)
+def _diverge(pc, reconverge, mask, g, depth, r, taken, n_taken, target_mask):
     """Stack ``g`` (of ``pc``, ``reconverge``, ``mask``: :class:`Stacks`) of ``depth`` entries, with room for
     ``n_taken`` more, after its top entry ran and its slots went to the several blocks ``taken[:n_taken]``
-    (``target_mask`` of each, flagged in ``is_taken``), ``r`` the branch's immediate post-dominator: its
-    depth now.
+    (ascending; ``target_mask`` of each), ``r`` the branch's immediate post-dominator: its depth now.
 
     The entry's pc becomes ``r`` (or the entry is popped if it already
     reconverges at ``r``), and an entry per target other than ``r`` is
     pushed, reconverging at ``r``, in descending block id (the lowest runs
-    first).  Clears the targets' masks and flags.
+    first).  Clears the targets' masks.
     """
     # One return, none early: numba then prunes every reference count of the arrays.
     top = depth - 1
@@ -660,10 +694,9 @@ def _diverge(pc, reconverge, mask, g, depth, r, taken, n_taken, target_mask, is_
         depth -= 1
     else:
         pc[g, top] = r
-    _sort_descending(taken, n_taken)
-    for q in range(n_taken):
+    # The targets are ascending: pushed from the last, the lowest ends on top.
+    for q in range(n_taken - 1, -1, -1):
         t = taken[q]
-        is_taken[t] = False
         if t != r:
             pc[g, depth] = t
             reconverge[g, depth] = r

@@ -461,9 +461,10 @@ def _regroup(first, n_here, policy, exit_block, ctx, n_order, targets, stats):
 
 
 @nb.njit(cache=True, nogil=True)
-def _repack(traces, width, pool_warps, policy, graph, memory, queues):
+def _repack(traces, width, pool_warps, policy, graph, memory, queues, steps):
     """Replay every pool of a batch (``traces``: :class:`~simt.reconvergence.TraceArrays`) under ``policy``, each
-    lane running its own trace (``queues``: :meth:`~simt.reconvergence.WorkQueues.own_traces`).
+    lane running its own trace (``queues``: :meth:`~simt.reconvergence.WorkQueues.own_traces`), into ``steps``
+    (:func:`~simt.reconvergence.step_buffers`).
 
     Returns the steps (:func:`simt.reconvergence.trimmed`; warp ids from 0
     in this batch); an error triple (lane, from, to) or (-1, ...); and
@@ -472,7 +473,6 @@ def _repack(traces, width, pool_warps, policy, graph, memory, queues):
     n_lanes = traces.lengths.shape[0]
     n_words = (width + 63) // 64
     per_pool = width * pool_warps
-    steps = step_buffers(n_words, SUCCESSOR_COLUMNS)
     stats = np.zeros(3, dtype=np.int64)
     scratch = step_scratch(width, graph.exit_block, memory)
     # Per lane of the pool: events left and next pool slot.
@@ -580,7 +580,8 @@ def simulate_repacked(traces, width, cfg, memory, pool_warps, policy="dwf", warp
     def run(k):
         a, b = bounds[k] * per_pool, min(bounds[k + 1] * per_pool, n_lanes)
         batch = traces.lanes(a, b)
-        return _repack(batch, width, pool_warps, rules, graph, memory, WorkQueues.own_traces(batch.lengths, per_pool))
+        return _repack(batch, width, pool_warps, rules, graph, memory, WorkQueues.own_traces(batch.lengths, per_pool),
+                       step_buffers((width + 63) // 64, SUCCESSOR_COLUMNS, batch, memory))
 
     if n_chunks == 1:
         parts = [run(0)]

@@ -62,8 +62,9 @@ def check_persistent_width(width, work_group, loop="persistent"):
 
 
 @nb.njit(cache=True, nogil=True)
-def _simulate(traces, width, graph, memory, warp0, set_warps, queues):
-    """Replay every warp of a batch (``traces``: :class:`~simt.reconvergence.TraceArrays`), warps from ``warp0``.
+def _simulate(traces, width, graph, memory, warp0, set_warps, queues, steps):
+    """Replay every warp of a batch (``traces``: :class:`~simt.reconvergence.TraceArrays`), warps from ``warp0``,
+    into ``steps`` (:func:`~simt.reconvergence.step_buffers`).
 
     Warps are replayed ``set_warps`` at a time, taking turns one step each
     (:func:`~simt.reconvergence.run_turns`); the steps are returned warp by
@@ -75,7 +76,6 @@ def _simulate(traces, width, graph, memory, warp0, set_warps, queues):
     """
     n_lanes = traces.lengths.shape[0]
     n_warps = (n_lanes + width - 1) // width
-    steps = step_buffers((width + 63) // 64, SUCCESSOR_COLUMNS)
     scratch = step_scratch(width, graph.exit_block, memory)
     # Each warp of a set has its own slots and reconvergence stack; each lane of the set its place in its trace.
     table = WarpTable(np.empty((set_warps, width), dtype=np.int64), new_stacks(set_warps, 64, (width + 63) // 64),
@@ -391,7 +391,7 @@ class WarpReplay:
         else:
             queues = WorkQueues.own_traces(batch.lengths, self.work_group)
         return _simulate(batch, width, self.graph, self.memory, int(self.warp0 + bounds[k]), self.set_warps,
-                         queues), None
+                         queues, step_buffers((width + 63) // 64, SUCCESSOR_COLUMNS, batch, self.memory)), None
 
     def steps(self, parts):
         """The :class:`WarpSteps` of the runs' results ``parts`` (in run order); :class:`TraceError` where a lane
