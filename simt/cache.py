@@ -495,7 +495,7 @@ class _Held:
             line_start = grown(line_start[:n_steps + 1], max(need_steps + 1, 2 * len(line_start)))
         if need_lines > len(lines):
             lines = grown(lines[:n_lines], max(need_lines, 2 * len(lines)))
-        line_start[n_steps + 1:need_steps + 1] = steps.line_start[1:] + n_lines
+        np.add(steps.line_start[1:], n_lines, out=line_start[n_steps + 1:need_steps + 1])
         lines[n_lines:need_lines] = steps.lines
         held = _Held(self.warp, begin, end, self.l1, self.l2, line_start, lines, need_steps, need_lines)
         return held, n_steps
