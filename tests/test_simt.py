@@ -119,6 +119,14 @@ def test_a_transition_outside_the_graph_is_an_error():
         simulate_warps(as_traces(blocks, lengths), 4, CFG, MemoryLayout([0, 0], [1, 1], NO_MEMORY, 64))
 
 
+def test_the_first_lane_to_break_the_graph_is_named_when_a_later_one_is_not_where_its_warp_is():
+    blocks, lengths = random_walks(4, seed=1)
+    blocks[1, 1] = CFG.block("voxel")
+    blocks[2, 0] = CFG.block("loop")
+    with pytest.raises(TraceError, match="lane 1: entry -> voxel"):
+        simulate_warps(as_traces(blocks, lengths), 4, CFG, MemoryLayout([0, 0], [1, 1], NO_MEMORY, 64))
+
+
 def test_the_declared_loop_reconverges_every_iteration():
     ipdom = CFG.ipdom()
     assert CFG.names[ipdom[CFG.block("loop")]] == "next"
