@@ -47,7 +47,7 @@ import numba as nb
 import numpy as np
 
 from accel.util.arrays import grown
-from accel.util.bits import trailing_zeros
+from accel.util.bits import prefetch, trailing_zeros
 
 from .reconvergence import next_in_round
 from .warps import WarpSteps
@@ -304,6 +304,11 @@ def _run(warps, width, group_items, final, units, l1, l2, sectors_per_line, hits
                     line_l2[q] = True
                     step_l2[s] += 1
         slot_pos[c, r] = s + 1
+        if s + 1 < step_end[w]:
+            # The warp's next step issues after every other resident warp's: its sectors, asked for now, are in
+            # the CPU's caches by then, where the interleaved warps' steps miss them.
+            prefetch(line_start, s + 2)
+            prefetch(lines, line_start[s + 1])
         if s + 1 == step_end[w]:
             warp_done[w] = True
             if wait_next[c] < wait_end[c]:
