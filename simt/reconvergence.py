@@ -28,6 +28,7 @@ import numpy as np
 
 from accel.util.arrays import grow
 from accel.util.bits import popcount, prefetch, trailing_zeros
+from traversal.cfg import SUCCESSOR_COLUMNS
 from traversal.traces import event_words, next_event_slot
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
@@ -308,12 +309,13 @@ def next_in_round(i, n):
     return i if i < n else 0
 
 
-def step_buffers(n_words, n_columns, traces, memory):
-    """No steps yet, masks of ``n_words`` words, ``n_columns`` successor counts, with room for every step that
-    ``traces`` (:class:`TraceArrays`) can make read as ``memory`` says.
+def step_buffers(width, traces, memory):
+    """No steps yet, at SIMD width ``width``, with room for every step that ``traces`` (:class:`TraceArrays`)
+    can make, reading as ``memory`` says.
 
     A step runs at least one event, so the batch's events bound its steps,
-    and their reads its sectors.  The arrays are numpy's, made here, not in
+    and their reads its sectors (with a step's more: the room a step must
+    find before it runs).  The arrays are numpy's, made here, not in
     a numba loop: numpy asks the kernel for huge pages, and the untouched
     rest of each array costs neither memory nor page faults, where numba's
     arrays, grown as the steps come, cost a fault every 4 KiB (a fifth of a
@@ -323,9 +325,9 @@ def step_buffers(n_words, n_columns, traces, memory):
     line_start = np.empty(cap + 1, dtype=np.int64)
     line_start[0] = 0
     return StepBuffers(np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int16), np.empty(cap, dtype=np.int32),
-                       np.empty((cap, n_words), dtype=np.uint64), line_start,
-                       np.empty(cap * sectors_per_read(memory), dtype=np.int64),
-                       np.empty((cap, n_columns), dtype=np.int16), np.zeros(1, dtype=np.int64))
+                       np.empty((cap, (width + 63) // 64), dtype=np.uint64), line_start,
+                       np.empty((cap + width) * sectors_per_read(memory), dtype=np.int64),
+                       np.empty((cap, SUCCESSOR_COLUMNS), dtype=np.int16), np.zeros(1, dtype=np.int64))
 
 
 @nb.njit(cache=True)

@@ -98,8 +98,6 @@ from accel.util.arrays import grow
 from accel.util.bits import trailing_zeros
 from accel.util.errors import InputError
 
-from traversal.cfg import SUCCESSOR_COLUMNS
-
 from .reconvergence import (GraphArrays, LanePositions, Stacks, TraceArrays, Turns, WarpTable, WorkQueues,
                             new_stacks, open_stack, run_turns, step_buffers, step_scratch, trimmed)
 from .warps import TraceError, WarpSteps, check_width
@@ -581,7 +579,7 @@ def simulate_repacked(traces, width, cfg, memory, pool_warps, policy="dwf", warp
         a, b = bounds[k] * per_pool, min(bounds[k + 1] * per_pool, n_lanes)
         batch = traces.lanes(a, b)
         return _repack(batch, width, pool_warps, rules, graph, memory, WorkQueues.own_traces(batch.lengths, per_pool),
-                       step_buffers((width + 63) // 64, SUCCESSOR_COLUMNS, batch, memory))
+                       step_buffers(width, batch, memory))
 
     if n_chunks == 1:
         parts = [run(0)]

@@ -391,7 +391,7 @@ class WarpReplay:
         else:
             queues = WorkQueues.own_traces(batch.lengths, self.work_group)
         return _simulate(batch, width, self.graph, self.memory, int(self.warp0 + bounds[k]), self.set_warps,
-                         queues, step_buffers((width + 63) // 64, SUCCESSOR_COLUMNS, batch, self.memory)), None
+                         queues, step_buffers(width, batch, self.memory)), None
 
     def steps(self, parts):
         """The :class:`WarpSteps` of the runs' results ``parts`` (in run order); :class:`TraceError` where a lane

@@ -1,4 +1,5 @@
-"""Bit counts of 64-bit words for numba loops, as single instructions (LLVM's ``cttz`` and ``ctpop``)."""
+"""Single instructions for numba loops: bit counts of 64-bit words (LLVM's ``cttz`` and ``ctpop``) and a cache
+prefetch (``llvm.prefetch``)."""
 
 from llvmlite import ir
 from numba import types
