@@ -4,6 +4,10 @@
 exchange lanes at the loop head; both run their warps by the stack rules of
 :mod:`simt.warps`'s docstring, here:
 
+* :class:`TraceArrays`: a batch's traces decoded once, for every width, into
+  a word per event (its block, its lane's next block, its sectors);
+* :func:`own_warps`: warps whose lanes each run their own trace, one warp
+  after the other;
 * :func:`open_stack`: a warp's one entry, its lanes at the start of their
   traces;
 * :func:`run_turns`: warps taking turns, one step each, until their stacks
@@ -16,9 +20,11 @@ The arrays travel in named tuples, and the loop takes them out once: numba
 (0.68) counts the references to an array taken from a tuple, or held in a
 tuple that is passed or reassigned, at every step, which doubled the
 replay's time; it prunes those of plain arrays in a function with a single
-return.  A mask is words of 64 slots, slot ``j`` at bit ``j % 64`` of word
-``j // 64``; a warp's slot table (:class:`WarpTable`) says which lane each
-slot holds.
+return.  For the same reason the two loops each record their steps in
+their own words: a helper taking the step's arrays, even one numba
+inlines, costs the counts at every step.  A mask is words of 64 slots, slot
+``j`` at bit ``j % 64`` of word ``j // 64``; a warp's slot table
+(:class:`WarpTable`) says which lane each slot holds.
 """
 
 from typing import NamedTuple
@@ -34,35 +40,133 @@ from traversal.traces import event_words, next_event_slot
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 
 
+class TraceError(ValueError):
+    """A lane's trace does not follow the kernel's control-flow graph."""
+
+
 class TraceArrays(NamedTuple):
-    """The lane traces of a batch, as numba takes them (:class:`traversal.traces.LaneTraces`'s arrays).
+    """The lane traces of a batch as the replays read them: each event decoded once into one word
+    (:meth:`of`), a lane's events contiguous.
 
     Attributes
     ----------
-    pool : (N, 2) uint32
-        Events (``block | buffer << 8``, element index) and chunk links.
+    code : (N,) int64
+        Per event: its block (bits 0-7), the block of the lane's next event
+        or the virtual exit after its last (bits 8-15), the sectors it reads
+        (bits 16-19) and, from bit 20, the first of them, or where it reads
+        none its index word (a fetch's queue position).
     start : (L,) int64
-        Slot of each lane's first event.
+        Index in ``code`` of each lane's first event.
     lengths : (L,) int64
         Events per lane.
-    chunk : int
-        Slots per chunk.
     """
 
-    pool: np.ndarray
+    code: np.ndarray
     start: np.ndarray
     lengths: np.ndarray
-    chunk: int
 
     @classmethod
-    def of(cls, traces):
-        """The arrays of a :class:`traversal.traces.LaneTraces`, with int64 starts and lengths."""
-        return cls(traces.pool, np.asarray(traces.start, dtype=np.int64), np.asarray(traces.lengths, dtype=np.int64),
-                   int(traces.chunk))
+    def of(cls, traces, graph, memory, executor=None, parts=1):
+        """The events of ``traces`` (a :class:`traversal.traces.LaneTraces`; a :class:`TraceArrays` is returned
+        as it is) decoded for the graph ``graph`` (:class:`GraphArrays`) and the sectors of ``memory``
+        (:class:`simt.addresses.MemoryLayout`, checked), in ``parts`` runs of lanes on ``executor`` where given.
+
+        Every width replays a batch from the same words, so that a lane's
+        next block and an event's sectors, found here, are found once per
+        batch rather than once per width (a third of a replay's work per
+        lane).  Raises :class:`TraceError` for an event of no block of the
+        graph, and ValueError where a read spans more sectors, or a graph
+        has more blocks, than a word holds.
+        """
+        if isinstance(traces, TraceArrays):
+            return traces
+        if sectors_per_read(memory) > _SECTORS_MASK:
+            raise ValueError(f"a read of {memory.block_bytes.max()} B spans more than {_SECTORS_MASK} sectors of "
+                             f"{memory.sector_bytes} B")
+        if graph.exit_block > _BLOCK_MASK:
+            raise ValueError(f"a graph of {graph.exit_block} blocks: the replay takes at most {_BLOCK_MASK}")
+        lengths = np.asarray(traces.lengths, dtype=np.int64)
+        start = np.zeros(len(lengths), dtype=np.int64)
+        np.cumsum(lengths[:-1], out=start[1:])
+        code = np.empty(int(lengths.sum()), dtype=np.int64)
+        args = (traces.pool, np.asarray(traces.start, dtype=np.int64), lengths, int(traces.chunk), start, code,
+                graph.buffer, graph.exit_block, memory)
+        parts = max(parts, 1) if executor is not None else 1
+        bounds = [len(lengths) * k // parts for k in range(parts + 1)]
+        runs = [(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
+        bad = [_decode(*args, *runs[0])] if parts == 1 else \
+            [done.result() for done in [executor.submit(_decode, *args, a, b) for a, b in runs]]
+        for lane, block in bad:
+            if lane >= 0:
+                raise TraceError(f"lane {lane}: an event of block {block}, which the control-flow graph of "
+                                 f"{graph.exit_block} blocks does not have")
+        return cls(code, start, lengths)
 
     def lanes(self, a, b):
-        """Lanes ``a .. b-1``, sharing the pool."""
-        return TraceArrays(self.pool, self.start[a:b], self.lengths[a:b], self.chunk)
+        """Lanes ``a .. b-1``, sharing the words."""
+        return TraceArrays(self.code, self.start[a:b], self.lengths[a:b])
+
+
+_BLOCK_MASK, _SECTORS_MASK = 0xFF, 0xF
+_NEXT_SHIFT, _SECTORS_SHIFT, _INDEX_SHIFT = 8, 16, 20
+
+
+@nb.njit(cache=True, inline="always")
+def word_block(word):
+    """The block of an event's word (:class:`TraceArrays`)."""
+    return word & _BLOCK_MASK
+
+
+@nb.njit(cache=True, inline="always")
+def word_next(word):
+    """The block after an event's word: its lane's next event's, or the virtual exit."""
+    return word >> _NEXT_SHIFT & _BLOCK_MASK
+
+
+@nb.njit(cache=True, inline="always")
+def word_index(word):
+    """An event's first sector, or where it reads none its index word."""
+    return word >> _INDEX_SHIFT
+
+
+@nb.njit(cache=True, nogil=True)
+def _decode(pool, pool_start, lengths, chunk, start, code, buffer, exit_block, memory, a, b):
+    """Lanes ``a .. b-1`` of a pool's traces (:class:`traversal.traces.LaneTraces`' arrays) into ``code`` from
+    ``start`` (see :class:`TraceArrays`); ``buffer`` is each block's buffer (-1: none).  Returns (lane, block)
+    of the first event of no block of the graph, which stops it, else (-1, -1)."""
+    events = event_words(pool)
+    addr_base, addr_unit, block_bytes, sector_bytes = memory
+    shift = 0
+    while (1 << shift) < sector_bytes:
+        shift += 1
+    for lane in range(a, b):
+        n = lengths[lane]
+        if n == 0:
+            continue
+        here, out = pool_start[lane], start[lane]
+        event = events[np.uint64(here)]
+        for e in range(n):
+            block = np.int64(event & 0xFF)
+            if block >= exit_block:
+                return lane, block
+            after, to = event, exit_block
+            if e + 1 < n:
+                here = next_event_slot(events, here, chunk)
+                after = events[np.uint64(here)]
+                to = np.int64(after & 0xFF)
+            word = block | to << _NEXT_SHIFT
+            mem = buffer[block]
+            if mem < 0:
+                word |= np.int64(event >> 32) << _INDEX_SHIFT
+            else:
+                # The event holds an element index: scaled in 64 bits, it stays right past 4 GiB.  A read may cross
+                # sectors (a 36 B node spans up to three of 32 B).
+                first = addr_base[mem] + np.int64(event >> 32) * addr_unit[mem]
+                last = first + block_bytes[block] - 1
+                word |= ((last >> shift) - (first >> shift) + 1) << _SECTORS_SHIFT | (first >> shift) << _INDEX_SHIFT
+            code[out + e] = word
+            event = after
+    return -1, -1
 
 
 class GraphArrays(NamedTuple):
@@ -230,8 +334,6 @@ class StepScratch(NamedTuple):
         The blocks taken, ascending.
     sectors : (n,) int64
         The step's distinct sectors, in the order found.
-    sector_shift : int
-        ``log2(sector_bytes)``: sector sizes are powers of two, so a lane's sector is a shift, not a division.
     error : (3,) int64
         (lane, from block, to block) of a lane that left the graph, else -1s.
     hashed, hashed_step : (2^k,) int64
@@ -247,7 +349,6 @@ class StepScratch(NamedTuple):
     target_mask: np.ndarray
     taken: np.ndarray
     sectors: np.ndarray
-    sector_shift: int
     error: np.ndarray
     hashed: np.ndarray
     hashed_step: np.ndarray
@@ -382,16 +483,13 @@ def step_scratch(width, exit_block, memory):
     """Room for one step of ``width`` lanes of a graph whose exit is ``exit_block``, reading as ``memory``
     (a :class:`simt.addresses.MemoryLayout`) says: a lane reads at most ``block_bytes.max()`` bytes."""
     n_words = (width + 63) // 64
-    sector_shift = 0
-    while (1 << sector_shift) < memory.sector_bytes:
-        sector_shift += 1
     sectors = np.empty(width * sectors_per_read(memory), dtype=np.int64)
     # Open addressing at most half full: a power of two of at least twice the sectors a step can read.
     hash_bits = 1
     while (1 << hash_bits) < 2 * sectors.shape[0]:
         hash_bits += 1
     return StepScratch(np.zeros((exit_block + 1, n_words), dtype=np.uint64), np.empty(exit_block + 1, dtype=np.int64),
-                       sectors, sector_shift, np.full(3, -1, dtype=np.int64),
+                       sectors, np.full(3, -1, dtype=np.int64),
                        np.empty(1 << hash_bits, dtype=np.int64), np.full(1 << hash_bits, -1, dtype=np.int64),
                        (1 << hash_bits) - 1, np.uint64(64 - hash_bits))
 
@@ -441,7 +539,7 @@ def open_stack(traces, runs, lanes, n_lanes, width, positions, stacks, g, exit_b
             stacks.mask[g, 0, j // 64] |= one << np.uint64(j % 64)
             positions.slot[i] = traces.start[lane]
             if stacks.pc[g, 0] == exit_block:
-                stacks.pc[g, 0] = traces.pool[positions.slot[i], 0] & 0xFF
+                stacks.pc[g, 0] = word_block(traces.code[positions.slot[i]])
     stacks.depth[g] = 1
 
 
@@ -462,7 +560,7 @@ def _take_ray(traces, queues, positions, i, exit_block):
         rest = queues.tail_len[lane]
     positions.slot[i] = here
     positions.left[i] = rest
-    return np.int64(traces.pool[here, 0] & 0xFF) if rest > 0 else exit_block
+    return word_block(traces.code[here]) if rest > 0 else exit_block
 
 
 # What _turns stopped for.
@@ -470,7 +568,7 @@ _DONE, _OFF_GRAPH, _NO_ROOM = range(3)
 
 
 @nb.njit(cache=True)
-def run_turns(traces, graph, memory, queues, positions, table, turns, steps, scratch):
+def run_turns(traces, graph, queues, positions, table, turns, steps, scratch):
     """Run warps of ``table`` taking ``turns`` until every one's stack is empty or it parks; append their steps
     to ``steps``.
 
@@ -487,7 +585,7 @@ def run_turns(traces, graph, memory, queues, positions, table, turns, steps, scr
     """
     q = 0
     while True:
-        status, q = _turns(traces, graph, memory, queues, positions, table, turns, steps, scratch, q)
+        status, q = _turns(traces, graph, queues, positions, table, turns, steps, scratch, q)
         if status != _NO_ROOM:
             return table, steps, status == _DONE
         steps = _with_room(steps, scratch.sectors.shape[0])
@@ -497,20 +595,17 @@ def run_turns(traces, graph, memory, queues, positions, table, turns, steps, scr
 
 
 @nb.njit(cache=True)
-def _turns(traces, graph, memory, queues, positions, table, turns, steps, scratch, q):
+def _turns(traces, graph, queues, positions, table, turns, steps, scratch, q):
     """:func:`run_turns` from the turn of warp ``turns.order[q]``, until it is done (``_DONE``), meets an error
     (``_OFF_GRAPH``), or a step may not fit in ``steps`` or a stack (``_NO_ROOM``: then nothing of that step is
     done).  Returns that and the turn to go on from.
     """
     # Every array out of its tuple once, here, and no tuple assigned in the loops: either costs reference counts
     # that numba does not prune, per step or lane (twice the replay's time, numba 0.68).
-    pool, _, _, chunk = traces
-    # An event's two words as one: its block and index in a single load, and no stride per lane.
-    events = event_words(pool)
+    code = traces.code
     left, slot, first = positions
     ipdom, edges, exit_block, buffer, column, successors = graph
-    addr_base, addr_unit, block_bytes, sector_bytes = memory
-    target_mask, taken, found, shift, error, hashed, hashed_step, hash_mask, hash_shift = scratch
+    target_mask, taken, found, error, hashed, hashed_step, hash_mask, hash_shift = scratch
     hash_mask = np.uint64(hash_mask)
     lane, (spc, rpc, smask, depth), ids = table
     s_warp, s_block, s_active, s_mask, line_start, lines, s_succ, count = steps
@@ -545,8 +640,6 @@ def _turns(traces, graph, memory, queues, positions, table, turns, steps, scratc
             continue
         fresh[g] = False
         mem = buffer[pc]
-        base, unit = addr_base[max(mem, 0)], addr_unit[max(mem, 0)]
-        span = block_bytes[pc] - 1 + sector_bytes
         active = 0
         n_sectors = 0
         n_taken = 0
@@ -565,45 +658,29 @@ def _turns(traces, graph, memory, queues, positions, table, turns, steps, scratc
                 ln = lane[ug, np.uint64(k * 64 + trailing_zeros(low))]
                 i = np.uint64(ln - first)
                 here = slot[i]
-                event = events[np.uint64(here)]
-                if np.int64(event & 0xFF) != pc:
+                word = code[np.uint64(here)]
+                if word_block(word) != pc:
                     if bad:
-                        return _first_off_graph(error, lane, positions, events, g, k, bad, pc, exit_block), q
-                    return _off_graph(error, ln, pc, np.int64(event & 0xFF)), q
+                        return _first_off_graph(error, lane, positions, code, g, k, bad, pc, exit_block), q
+                    return _off_graph(error, ln, pc, word_block(word)), q
                 active += 1
                 if mem >= 0:
-                    # The event holds an element index: scaled in 64 bits, it stays right past 4 GiB.
-                    a = base + np.int64(event >> 32) * unit
-                    # A read may cross sectors (a 36 B node spans up to three of 32 B).  The step's distinct
-                    # sectors are kept in a hash set stamped with the step, so none is cleared or sorted twice.
-                    for sector in range(a >> shift, (a + span) >> shift):
-                        if n_sectors and found[np.uint64(n_sectors - 1)] == sector:
-                            continue
-                        h = (np.uint64(sector) * _GOLDEN) >> hash_shift
-                        while hashed_step[h] == n_steps and hashed[h] != sector:
-                            h = (h + one) & hash_mask
-                        if hashed_step[h] != n_steps:
-                            hashed_step[h] = n_steps
-                            hashed[h] = sector
-                            found[np.uint64(n_sectors)] = sector
-                            n_sectors += 1
+                    n_sectors = add_sectors(word, found, n_sectors, hashed, hashed_step, hash_mask, hash_shift,
+                                            n_steps)
                 if pc == fetch and left[i] == 1:
                     t = _take_ray(traces, queues, positions, np.int64(i), exit_block)
                 else:
                     left[i] -= 1
-                    t = exit_block
-                    if left[i] > 0:
-                        here = next_event_slot(events, here, chunk)
-                        slot[i] = here
-                        # A warp's lanes read as many streams of events, more than the CPU's prefetcher follows
-                        # at W = 64: two lines ahead in the lane's chunk, asked for here, cost a fifth less there.
-                        prefetch(events, here + 16)
-                        t = np.int64(events[np.uint64(here)] & 0xFF)
+                    slot[i] = here + 1
+                    # A warp's lanes read as many streams of words, more than the CPU's prefetcher follows at
+                    # W = 64: two lines ahead, asked for here, cost a fifth less there.
+                    prefetch(code, here + 16)
+                    t = word_next(word) if left[i] > 0 else exit_block
                 ut = np.uint64(t)
                 bad |= low & (np.uint64(edges[upc, ut]) - one)
                 target_mask[ut, uk] |= low
             if bad:
-                return _first_off_graph(error, lane, positions, events, g, k, bad, pc, exit_block), q
+                return _first_off_graph(error, lane, positions, code, g, k, bad, pc, exit_block), q
         # The blocks taken: pc's successors that some lane goes on to.
         for x in range(successors.shape[1]):
             t = successors[pc, x]
@@ -652,6 +729,187 @@ def _turns(traces, graph, memory, queues, positions, table, turns, steps, scratc
     return _DONE, q
 
 
+def own_warps(traces, width, graph, memory, warp0, steps):
+    """Replay the warps of lanes that each run their own trace (no fetch), warp ``k`` the lanes ``kW .. kW+W-1``
+    of ``traces`` (:class:`TraceArrays`), into ``steps`` (:func:`step_buffers`): warp after warp, each to its
+    end, numbered from ``warp0``.
+
+    The steps of :func:`run_turns` with one warp at a time, from a loop
+    with none of the turns, lane table and queues that persistent threads
+    and re-packing need (they cost it a third of its time), a lane's place
+    in its trace kept by its slot.  Returns the steps (:func:`trimmed`) and
+    an error triple (lane, from, to) or (-1, ...).
+    """
+    return _own_warps(traces, width, graph, step_scratch(width, graph.exit_block, memory), warp0, steps)
+
+
+@nb.njit(cache=True, nogil=True)
+def _own_warps(traces, width, graph, scratch, warp0, steps):
+    stacks = new_stacks(1, 64, (width + 63) // 64)
+    place = np.empty(stacks.mask.shape[2] * 64, dtype=np.int64)
+    w, status = 0, _NO_ROOM
+    while status == _NO_ROOM:
+        status, w = _own_turns(traces, width, graph, scratch, warp0, steps, stacks, place, w)
+        if status == _NO_ROOM:
+            stacks = _deeper(stacks, stacks.pc.shape[1] + scratch.taken.shape[0])
+    return trimmed(steps), scratch.error
+
+
+@nb.njit(cache=True, nogil=True)
+def _own_turns(traces, width, graph, scratch, warp0, steps, stacks, place, w):
+    """:func:`own_warps` from warp ``w`` (resumed where its stack, ``stacks``' one, holds entries; ``place``:
+    where each slot's lane stands) until the warps are done (``_DONE``), one leaves the graph (``_OFF_GRAPH``)
+    or its stack has no room for a step's entries (``_NO_ROOM``).  Returns that and the warp to go on from.
+
+    The steps need no room checked: a step runs at least one event, and :func:`step_buffers` has a row per
+    event and room for one more step's sectors past theirs.
+    """
+    # The arrays out of their tuples once, and a single return (see the module's docstring).
+    code, start, lengths = traces
+    ipdom, edges, exit_block, buffer, column, successors = graph
+    target_mask, taken, found, error, hashed, hashed_step, hash_mask, hash_shift = scratch
+    hash_mask = np.uint64(hash_mask)
+    spc, rpc, smask, depths = stacks
+    s_warp, s_block, s_active, s_mask, line_start, lines, s_succ, count = steps
+    n_lanes, n_words, room = lengths.shape[0], smask.shape[2], spc.shape[1] - taken.shape[0]
+    one = np.uint64(1)
+    n_steps = count[0]
+    status = _DONE
+    while status == _DONE and w * width < n_lanes:
+        lane0 = w * width
+        depth = depths[0]
+        if depth == 0:
+            # The warp's one entry: its lanes with events, at the first one's block, reconverging at the exit.
+            rpc[0, 0] = exit_block
+            spc[0, 0] = exit_block
+            for k in range(n_words):
+                smask[0, 0, k] = 0
+            for j in range(min(width, n_lanes - lane0)):
+                lane = lane0 + j
+                if lengths[lane] > 0:
+                    place[j] = start[lane]
+                    smask[0, 0, j // 64] |= one << np.uint64(j % 64)
+                    if spc[0, 0] == exit_block:
+                        spc[0, 0] = word_block(code[start[lane]])
+            depth = 1
+        while depth > 0:
+            top = depth - 1
+            pc = spc[0, top]
+            if pc == rpc[0, top] or pc == exit_block:
+                depth = top
+                continue
+            if depth > room:
+                status = _NO_ROOM
+                break
+            mem = buffer[pc]
+            active = 0
+            n_sectors = 0
+            upc = np.uint64(pc)
+            for k in range(n_words):
+                uk = np.uint64(k)
+                m = smask[0, top, k]
+                # Slots whose next block is no successor of pc: checked once the word is done (see _turns).
+                bad = np.uint64(0)
+                while m:
+                    low = m & (~m + one)
+                    m ^= low
+                    j = np.uint64(k * 64 + trailing_zeros(low))
+                    here = place[j]
+                    word = code[np.uint64(here)]
+                    if word_block(word) != pc:
+                        if not bad:
+                            status = _off_graph(error, lane0 + np.int64(j), pc, word_block(word))
+                        break
+                    place[j] = here + 1
+                    # Two lines ahead in the lane's words (see _turns).
+                    prefetch(code, here + 16)
+                    active += 1
+                    if mem >= 0:
+                        n_sectors = add_sectors(word, found, n_sectors, hashed, hashed_step, hash_mask, hash_shift,
+                                                n_steps)
+                    ut = np.uint64(word_next(word))
+                    bad |= low & (np.uint64(edges[upc, ut]) - one)
+                    target_mask[ut, uk] |= low
+                if bad:
+                    # The first slot that left the graph: its last word names where it went.
+                    j = k * 64 + trailing_zeros(bad)
+                    status = _off_graph(error, lane0 + j, pc, word_next(code[place[j] - 1]))
+                if status != _DONE:
+                    break
+            if status != _DONE:
+                break
+            # The step recorded and the stack moved on as in _turns, written out again: a helper taking these
+            # arrays, even one numba inlines, costs reference counts at every step (a third of this loop's time).
+            n_taken = 0
+            for x in range(successors.shape[1]):
+                t = successors[pc, x]
+                if t < 0:
+                    break
+                on = np.uint64(0)
+                for k in range(n_words):
+                    on |= target_mask[t, k]
+                if on:
+                    taken[n_taken] = t
+                    n_taken += 1
+            s_warp[n_steps] = warp0 + w
+            s_block[n_steps] = pc
+            s_active[n_steps] = active
+            for k in range(n_words):
+                s_mask[n_steps, k] = smask[0, top, k]
+            for c in range(s_succ.shape[1]):
+                s_succ[n_steps, c] = 0
+            if n_taken == 1:
+                s_succ[n_steps, column[pc, taken[0]]] = active
+            else:
+                for x in range(n_taken):
+                    t = taken[x]
+                    on = 0
+                    for k in range(n_words):
+                        on += popcount(target_mask[t, k])
+                    s_succ[n_steps, column[pc, t]] = on
+            n_lines = line_start[n_steps]
+            _sorted_into(found, n_sectors, lines, n_lines)
+            n_steps += 1
+            line_start[n_steps] = n_lines + n_sectors
+            if n_taken == 1:
+                spc[0, top] = taken[0]
+                for k in range(n_words):
+                    target_mask[taken[0], k] = 0
+            else:
+                depth = _diverge(spc, rpc, smask, 0, depth, ipdom[pc], taken, n_taken, target_mask)
+        depths[0] = depth
+        w += status == _DONE
+    count[0] = n_steps
+    return status, w
+
+
+@nb.njit(cache=True, inline="always")
+def add_sectors(word, found, n_sectors, hashed, hashed_step, hash_mask, hash_shift, stamp):
+    """Add the sectors an event's ``word`` reads to the step's ``found[:n_sectors]`` (in the order found, each
+    once); returns how many it has now.
+
+    The step's sectors are kept in an open-addressing hash set (``hashed``,
+    ``hashed_step``, ``hash_mask`` as uint64, ``hash_shift``: a
+    :class:`StepScratch`'s) whose entries hold a sector of this step where
+    their stamp is ``stamp``, so that none is cleared between steps.
+    """
+    one = np.uint64(1)
+    first_sector = word_index(word)
+    for sector in range(first_sector, first_sector + (word >> _SECTORS_SHIFT & _SECTORS_MASK)):
+        # Lanes of a step mostly read what the lane before read.
+        if n_sectors and found[np.uint64(n_sectors - 1)] == sector:
+            continue
+        h = (np.uint64(sector) * _GOLDEN) >> hash_shift
+        while hashed_step[h] == stamp and hashed[h] != sector:
+            h = (h + one) & hash_mask
+        if hashed_step[h] != stamp:
+            hashed_step[h] = stamp
+            hashed[h] = sector
+            found[np.uint64(n_sectors)] = sector
+            n_sectors += 1
+    return n_sectors
+
+
 @nb.njit(cache=True, inline="always")
 def _active(mask, g, top):
     """The slots set in entry ``top`` of stack ``g`` (``mask`` of :class:`Stacks`)."""
@@ -670,12 +928,12 @@ def _off_graph(error, lane, a, b):
 
 
 @nb.njit(cache=True)
-def _first_off_graph(error, lane, positions, events, g, k, bad, pc, exit_block):
+def _first_off_graph(error, lane, positions, code, g, k, bad, pc, exit_block):
     """:func:`_off_graph` for the first lane of word ``k`` of warp ``g``'s slots set in ``bad``: a lane that has
     gone on to a block that cannot follow ``pc`` (the next event of its trace, or the exit if none is left)."""
     ln = lane[g, k * 64 + trailing_zeros(bad)]
     i = ln - positions.first
-    to = np.int64(events[positions.slot[i]] & 0xFF) if positions.left[i] > 0 else exit_block
+    to = word_block(code[positions.slot[i]]) if positions.left[i] > 0 else exit_block
     return _off_graph(error, ln, pc, to)
 
 

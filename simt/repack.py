@@ -494,7 +494,7 @@ def _repack(traces, width, pool_warps, policy, graph, memory, queues, steps):
                        graph.exit_block)
         while n_order > 0:
             # The warps run by id, each until it parks or ends; then those parked are at a barrier.
-            table, steps, ok = run_turns(traces, graph, memory, queues, positions,
+            table, steps, ok = run_turns(traces, graph, queues, positions,
                                          WarpTable(ctx.lane, ctx.stacks, ctx.id),
                                          Turns(ctx.order[:n_order], False, policy.loop_block, policy.always,
                                                ctx.fresh), steps, scratch)
@@ -565,7 +565,8 @@ def simulate_repacked(traces, width, cfg, memory, pool_warps, policy="dwf", warp
     width = check_width(width)
     pool_warps, policy = check_pool(pool_warps, policy)
     memory = memory.checked()
-    traces = TraceArrays.of(traces)
+    graph = GraphArrays.of(cfg)
+    traces = TraceArrays.of(traces, graph, memory)
     n_lanes = len(traces.lengths)
     per_pool = width * pool_warps
     n_pools = -(-n_lanes // per_pool)
@@ -573,7 +574,6 @@ def simulate_repacked(traces, width, cfg, memory, pool_warps, policy="dwf", warp
     n_chunks = max(1, min(nb.get_num_threads(), n_pools // 16))
     bounds = [n_pools * k // n_chunks for k in range(n_chunks + 1)]
     rules = Policy(cfg.block("loop"), *POLICIES[policy])
-    graph = GraphArrays.of(cfg)
 
     def run(k):
         a, b = bounds[k] * per_pool, min(bounds[k + 1] * per_pool, n_lanes)

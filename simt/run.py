@@ -44,6 +44,7 @@ from .cache import CacheModel
 from .datasets import DatasetWriter, mask_columns
 from .repack import simulate_repacked
 from .options import persistent
+from .reconvergence import GraphArrays, TraceArrays
 from .sampling import RATIOS, STEP_COUNTS, UnitCounts, step_sums
 from .warps import WarpReplay, WarpSteps
 
@@ -126,7 +127,8 @@ class _FrameRun:
         pixels = w * h if not plan.sampled else sum(int((frame.lanes.pixels(a, b - a, w, h)[:, 0] >= 0).sum())
                                                      for a, b, counted, _ in plan.ranges if counted)
         self.traced_rays, self.frame_rays = pixels * (frame.spp // plan.stride), w * h * frame.spp
-        self.memory = memory_layout(self.tracer.tree, cfg, preset.l1.sector_bytes)
+        self.memory = memory_layout(self.tracer.tree, cfg, preset.l1.sector_bytes).checked()
+        self.graph = GraphArrays.of(cfg)
         named = {"lane_map": frame.lane_map, "loop": frame.loop}
         self.writer = None if out is None else DatasetWriter(
             out, src.name, src.resolution, structure, frame.rays,
@@ -205,7 +207,8 @@ def _run_batches(run, progress):
     accounting = [None] * len(run.states)
     try:
         _trace_and_replay(run, progress, lambda segments: _replay_widths(run, pool, workers, models, accounting,
-                                                                         segments))
+                                                                         segments),
+                          lambda traces: TraceArrays.of(traces, run.graph, run.memory, pool, workers))
         tb = time.perf_counter()
         for done in accounting:
             if done is not None:
@@ -224,12 +227,12 @@ def _replay_widths(run, pool, workers, models, accounting, segments):
     idle, and every width's runs queued at once; then a width's steps go through its counts and cache model on
     its own thread of ``models``, beside the replays still running and the tracing of the next batch.
     ``accounting`` holds each width's last such task: a width's steps wait for the previous batch's to be
-    taken, so at most one batch of steps per width waits beside the one being replayed (re-packed warps, which
-    replay in the cache model's task, are taken before the batch ends)."""
+    taken, so at most one batch of steps per width waits beside the one being replayed (re-packed warps replay
+    in the cache model's task, from the decoded words, which the next batch does not reuse)."""
     queued = []
     for st, segs in zip(run.states, segments):
         replays = [None if run.options.repack or not len(seg.traces) else WarpReplay(
-            seg.traces, st.width, run.cfg, run.memory, warp0=seg.lane0 // st.width,
+            seg.words, st.width, run.cfg, run.memory, warp0=seg.lane0 // st.width,
             work_group=st.cache.group_items, chunks=2 * workers) for seg in segs]
         queued.append([(rep, [pool.submit(rep.chunk, k) for k in range(rep.n_chunks)]) if rep else (None, None)
                        for rep in replays])
@@ -238,13 +241,11 @@ def _replay_widths(run, pool, workers, models, accounting, segments):
         if accounting[w] is not None:
             accounting[w].result()
         accounting[w] = models[w].submit(_account, run, st, segs, steps)
-        if run.options.repack:
-            # Re-packing replays from the traces, whose pool the next batch reuses.
-            accounting[w].result()
 
 
-def _trace_and_replay(run, progress, replay):
-    """:func:`_run_batches`, with ``replay(segments)`` replaying a list per width of :class:`_Segment`."""
+def _trace_and_replay(run, progress, replay, decode):
+    """:func:`_run_batches`, with ``replay(segments)`` replaying a list per width of :class:`_Segment`, and
+    ``decode(traces)`` the :class:`~simt.reconvergence.TraceArrays` of a batch's traces: once for every width."""
     options, group = run.options, run.frame.lanes.group_items
     count_cols = {k: run.cfg.block(b) for k, b in LANE_COUNTS.items()}
     # A first batch small for the rays a work-item traces (a few thousand events each at most); then batches
@@ -282,7 +283,8 @@ def _trace_and_replay(run, progress, replay):
             traced_events += _count_lanes(run, piece, a, counted, count_cols)
             if not gather:
                 tb = time.perf_counter()
-                replay([_segments(run, st, piece, a, final) for st in run.states])
+                words = decode(piece)
+                replay([_segments(run, st, piece, words, a, final) for st in run.states])
                 run.simulate_seconds += time.perf_counter() - tb
             lanes.append(np.arange(a, a + n))
             done, stop = done + n, a + n
@@ -297,7 +299,8 @@ def _trace_and_replay(run, progress, replay):
             if final or whole and gathered_lanes >= batch:
                 batch_traces = LaneTraces.concatenate([t for _, t in gathered])
                 batch_lanes = np.concatenate([f for f, _ in gathered])
-                replay([[_Segment(batch_traces, 0, final, batch_lanes)] for _ in run.states])
+                words = decode(batch_traces)
+                replay([[_Segment(batch_traces, words, 0, final, batch_lanes)] for _ in run.states])
                 gathered.clear()
                 gathered_lanes = 0
             run.simulate_seconds += time.perf_counter() - tb
@@ -434,17 +437,19 @@ def _flush_lanes(run):
 
 class _Segment(NamedTuple):
     """Lanes of a batch to replay at one width: whole warps (all of them where ``last``), from lane ``lane0``
-    of the frame on, or, gathered from units drawn apart, the frame's lanes ``lanes``."""
+    of the frame on, or, gathered from units drawn apart, the frame's lanes ``lanes``; their traces, and those
+    decoded (``words``, shared by the widths where they are the batch's)."""
 
     traces: LaneTraces
+    words: TraceArrays
     lane0: int
     last: bool
     lanes: np.ndarray = None
 
 
-def _segments(run, st, traces, first, final):
-    """The segments of a batch (``traces``, from lane ``first``) that complete warps at this width (or re-packing
-    pools).
+def _segments(run, st, traces, words, first, final):
+    """The segments of a batch (``traces``, from lane ``first``, decoded in ``words``) that complete warps at
+    this width (or re-packing pools).
 
     The lanes of a warp cut by the batch's end wait in ``st.pending`` (a copy: the pool is reused) and are
     replayed with the head of the next batch.
@@ -454,17 +459,18 @@ def _segments(run, st, traces, first, final):
     pieces, take, segments = [], 0, []
     if st.pending is not None:
         take = min(unit - len(st.pending), len(traces))
-        pieces.append((LaneTraces.concatenate([st.pending, traces.lanes(0, take)]), st.pending_first))
+        joined = LaneTraces.concatenate([st.pending, traces.lanes(0, take)])
+        pieces.append((joined, TraceArrays.of(joined, run.graph, run.memory), st.pending_first))
         st.pending = None
-    pieces.append((traces.lanes(take, len(traces)), first + take))
-    for k, (seg, lane0) in enumerate(pieces):
+    pieces.append((traces.lanes(take, len(traces)), words.lanes(take, len(traces)), first + take))
+    for k, (seg, seg_words, lane0) in enumerate(pieces):
         last = final and k == len(pieces) - 1
         n = len(seg)
         whole = n if final else n // unit * unit
         if whole < n:
             st.pending, st.pending_first = seg.lanes(whole, n).compact()[0], lane0 + whole
         if whole or last:
-            segments.append(_Segment(seg.lanes(0, whole), lane0, last))
+            segments.append(_Segment(seg.lanes(0, whole), seg_words.lanes(0, whole), lane0, last))
     return segments
 
 
@@ -474,7 +480,7 @@ def _account(run, st, segments, steps):
     repack = run.options.repack
     for seg, seg_steps in zip(segments, steps):
         if repack:
-            seg_steps, stats = simulate_repacked(seg.traces, st.width, run.cfg, run.memory, repack.pool_warps,
+            seg_steps, stats = simulate_repacked(seg.words, st.width, run.cfg, run.memory, repack.pool_warps,
                                                  repack.policy, st.next_warp, seg.lane0)
             st.next_warp += stats.warps
             st.regroups += stats.regroups

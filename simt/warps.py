@@ -31,14 +31,10 @@ import numpy as np
 from accel.util.errors import InputError, OptionError
 from traversal.cfg import SUCCESSOR_COLUMNS
 from traversal.lane_maps import get_lane_map
-from traversal.traces import next_slot
 
-from .reconvergence import (GraphArrays, LanePositions, TraceArrays, Turns, WarpTable, WorkQueues, new_stacks,
-                            open_stack, run_turns, step_buffers, step_scratch, trimmed)
-
-
-class TraceError(ValueError):
-    """A lane's trace does not follow the kernel's control-flow graph."""
+from .reconvergence import (GraphArrays, LanePositions, TraceArrays, TraceError, Turns, WarpTable, WorkQueues,
+                            new_stacks, open_stack, own_warps, run_turns, step_buffers, step_scratch, trimmed,
+                            word_block, word_index, word_next)
 
 
 MAX_WIDTH = 1024
@@ -63,8 +59,9 @@ def check_persistent_width(width, work_group, loop="persistent"):
 
 @nb.njit(cache=True, nogil=True)
 def _simulate(traces, width, graph, memory, warp0, set_warps, queues, steps):
-    """Replay every warp of a batch (``traces``: :class:`~simt.reconvergence.TraceArrays`), warps from ``warp0``,
-    into ``steps`` (:func:`~simt.reconvergence.step_buffers`).
+    """Replay every warp of a persistent-threads batch (``traces``: :class:`~simt.reconvergence.TraceArrays`),
+    warps from ``warp0``, into ``steps`` (:func:`~simt.reconvergence.step_buffers`); warps whose lanes run their
+    own traces replay in :func:`~simt.reconvergence.own_warps`.
 
     Warps are replayed ``set_warps`` at a time, taking turns one step each
     (:func:`~simt.reconvergence.run_turns`); the steps are returned warp by
@@ -95,7 +92,7 @@ def _simulate(traces, width, graph, memory, warp0, set_warps, queues, steps):
                     table.lane[g, j] = (w0 + g) * width + j
                 open_stack(traces, queues.runs, (w0 + g) * width, n_lanes, width, positions, table.stacks, g,
                            graph.exit_block)
-        table, steps, ok = run_turns(traces, graph, memory, queues, positions, table, turns, steps, scratch)
+        table, steps, ok = run_turns(traces, graph, queues, positions, table, turns, steps, scratch)
         if not ok:
             break
         if set_warps > 1:
@@ -144,7 +141,7 @@ def _queues(traces, fetch, sample, group_lanes):
         (lane, queue position) of a fetch that breaks the queue (a position
         taken twice, or past the group's rays), else (-1, -1).
     """
-    pool, start, lengths, chunk = traces
+    code, start, lengths = traces
     n = len(lengths)
     n_groups = (n + group_lanes - 1) // group_lanes
     runs = lengths.copy()
@@ -153,18 +150,15 @@ def _queues(traces, fetch, sample, group_lanes):
     counts = np.zeros(n_groups + 1, dtype=np.int64)
     # The rays of each group, and each lane's first and last fetch.
     for lane in range(n):
-        here = start[lane]
         for e in range(lengths[lane]):
-            if e:
-                here = next_slot(pool, here, chunk)
-            if (pool[here, 0] & 0xFF) == fetch:
+            word = code[start[lane] + e]
+            if word_block(word) == fetch:
                 if runs[lane] == lengths[lane]:
                     runs[lane] = e + 1
                 if e + 1 < lengths[lane]:
-                    after = next_slot(pool, here, chunk)
-                    tail_slot[lane] = after
+                    tail_slot[lane] = start[lane] + e + 1
                     tail_len[lane] = lengths[lane] - e - 1
-                    if (pool[after, 0] & 0xFF) == sample:
+                    if word_next(word) == sample:
                         counts[lane // group_lanes + 1] += 1
                 else:
                     tail_len[lane] = 0
@@ -178,33 +172,32 @@ def _queues(traces, fetch, sample, group_lanes):
 def _place_rays(traces, fetch, sample, group_lanes, queue_first):
     """The rays of :func:`_queues` at their queue positions (``queue_first``: where each group's start).
 
-    Returns the slot of each ray's first event and its events (see
+    Returns the index of each ray's first word and its events (see
     :class:`WorkQueues`), and the error of :func:`_queues`.
     """
-    pool, start, lengths, chunk = traces
+    code, start, lengths = traces
     queue_slot = np.full(queue_first[-1], -1, dtype=np.int64)
     queue_len = np.zeros(queue_first[-1], dtype=np.int64)
     error = np.full(2, -1, dtype=np.int64)
     # Each ray at its queue position, its length once the next fetch is found.
     for lane in range(len(lengths)):
-        here = start[lane]
         at = -1
         for e in range(lengths[lane]):
-            if e:
-                here = next_slot(pool, here, chunk)
-            if (pool[here, 0] & 0xFF) != fetch:
+            word = code[start[lane] + e]
+            if word_block(word) != fetch:
                 continue
             if at >= 0:
                 queue_len[at] = e - queue_len[at]
                 at = -1
-            if e + 1 < lengths[lane] and (pool[next_slot(pool, here, chunk), 0] & 0xFF) == sample:
+            if e + 1 < lengths[lane] and word_next(word) == sample:
                 q = lane // group_lanes
-                k = np.int64(pool[here, 1])
+                # A fetch reads no memory: its word holds its queue position.
+                k = word_index(word)
                 if k >= queue_first[q + 1] - queue_first[q] or queue_slot[queue_first[q] + k] >= 0:
                     error[0], error[1] = lane, k
                     return queue_slot, queue_len, error
                 at = queue_first[q] + k
-                queue_slot[at] = next_slot(pool, here, chunk)
+                queue_slot[at] = start[lane] + e + 1
                 queue_len[at] = e
         if at >= 0:
             # A ray whose trace ends without a fetch after it: it runs to the end of the trace.
@@ -298,10 +291,12 @@ def simulate_warps(traces, width, cfg, memory, warp0=0, work_group=None):
 
     Parameters
     ----------
-    traces : traversal.traces.LaneTraces
+    traces : traversal.traces.LaneTraces or simt.reconvergence.TraceArrays
         Each lane's events in order, as the traced kernels write them:
         ``block | buffer << 8`` and, for a memory event, the index of the
-        element it reads in its buffer.
+        element it reads in its buffer; or those decoded for ``cfg`` and
+        ``memory`` (:meth:`~simt.reconvergence.TraceArrays.of`), which
+        several widths can share.
     width : int
         SIMD width, 1..1024.
     cfg : traversal.cfg.ControlFlowGraph
@@ -323,10 +318,11 @@ def simulate_warps(traces, width, cfg, memory, warp0=0, work_group=None):
     Raises
     ------
     TraceError
-        If a lane's trace leaves the control-flow graph, or a fetch breaks
-        its work-group's queue.
+        If a lane's trace leaves the control-flow graph (or has an event
+        of no block of it), or a fetch breaks its work-group's queue.
     ValueError
-        If the sector size is not a power of two.
+        If the sector size is not a power of two, or a read spans more
+        than 15 sectors.
     InputError
         For persistent threads at a width that neither divides the
         work-group nor is a multiple of it.
@@ -362,7 +358,8 @@ class WarpReplay:
     def __init__(self, traces, width, cfg, memory, warp0=0, work_group=None, chunks=None):
         self.width = width = check_width(width)
         self.memory = memory.checked()
-        self.traces = traces = TraceArrays.of(traces)
+        self.graph = GraphArrays.of(cfg)
+        self.traces = traces = TraceArrays.of(traces, self.graph, self.memory)
         self.n_lanes = n_lanes = len(traces.lengths)
         n_warps = -(-n_lanes // width)
         self.cfg, self.warp0 = cfg, warp0
@@ -377,21 +374,20 @@ class WarpReplay:
         n_sets = -(-n_warps // self.set_warps)
         self.n_chunks = max(1, min(nb.get_num_threads() if chunks is None else chunks, n_sets // 64))
         self.bounds = [min(n_sets * k // self.n_chunks * self.set_warps, n_warps) for k in range(self.n_chunks + 1)]
-        self.graph = GraphArrays.of(cfg)
 
     def chunk(self, k):
         """Replay run ``k`` of the warps: the :func:`_simulate` result, and (lane, position) of a broken queue."""
         width, bounds = self.width, self.bounds
         a, b = bounds[k] * width, min(bounds[k + 1] * width, self.n_lanes)
         batch = self.traces.lanes(a, b)
-        if self.fetch >= 0:
-            queues, error = _queues(batch, self.fetch, self.cfg.block("sample"), self.work_group)
-            if error[0] >= 0:
-                return None, (a + error[0], error[1])
-        else:
-            queues = WorkQueues.own_traces(batch.lengths, self.work_group)
+        steps = step_buffers(width, batch, self.memory)
+        if self.fetch < 0:
+            return own_warps(batch, width, self.graph, self.memory, int(self.warp0 + bounds[k]), steps), None
+        queues, error = _queues(batch, self.fetch, self.cfg.block("sample"), self.work_group)
+        if error[0] >= 0:
+            return None, (a + error[0], error[1])
         return _simulate(batch, width, self.graph, self.memory, int(self.warp0 + bounds[k]), self.set_warps,
-                         queues, step_buffers(width, batch, self.memory)), None
+                         queues, steps), None
 
     def steps(self, parts):
         """The :class:`WarpSteps` of the runs' results ``parts`` (in run order); :class:`TraceError` where a lane

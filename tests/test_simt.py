@@ -11,6 +11,7 @@ from experiments.scene_input import resolve_scene
 from simt.addresses import MemoryLayout, buffer_units
 from simt.cache import CacheModel, Replayed, lru_access
 from simt.presets import CacheLevel, GpuPreset, get_preset
+from simt.reconvergence import GraphArrays, TraceArrays
 from simt.datasets import VERSION
 from simt.run import LANE_COUNTS, _active_histogram, _warp_index
 from simt.warps import TraceError, WarpSteps, simulate_warps
@@ -659,12 +660,10 @@ def test_a_pool_that_runs_out_is_traced_again_not_truncated(room):
         np.testing.assert_array_equal(part.lane(lane), ample.lane(lane))
 
 
-def test_chunked_traces_read_as_their_contiguous_copy():
-    rng = np.random.default_rng(5)
-    lengths = rng.integers(0, 4 * CHUNK, 50)
-    lengths[:3] = [0, CHUNK - 1, CHUNK]
-    events = [rng.integers(0, 1 << 32, (n, 2), dtype=np.uint64).astype(np.uint32) for n in lengths]
-    # Lay the lanes out as the kernel does: first chunks in lane order, later chunks in a shuffled order.
+def chunked(events, rng):
+    """The lanes' ``events`` ((n, 2) uint32 each) in a pool laid out as the kernel lays it: first chunks in lane
+    order, later chunks in a shuffled order."""
+    lengths = np.array([len(ev) for ev in events])
     extra = np.maximum(-(-lengths // (CHUNK - 1)) - 1, 0)
     order = rng.permutation(int(extra.sum())) + len(lengths)
     pool = np.zeros((chunks_needed(lengths) * CHUNK, 2), dtype=np.uint32)
@@ -678,7 +677,15 @@ def test_chunked_traces_read_as_their_contiguous_copy():
                 k += 1
             pool[slot] = ev[e]
             slot += 1
-    traces = LaneTraces(pool, np.arange(len(lengths)) * CHUNK, lengths, CHUNK)
+    return LaneTraces(pool, np.arange(len(lengths)) * CHUNK, lengths, CHUNK)
+
+
+def test_chunked_traces_read_as_their_contiguous_copy():
+    rng = np.random.default_rng(5)
+    lengths = rng.integers(0, 4 * CHUNK, 50)
+    lengths[:3] = [0, CHUNK - 1, CHUNK]
+    events = [rng.integers(0, 1 << 32, (n, 2), dtype=np.uint64).astype(np.uint32) for n in lengths]
+    traces = chunked(events, rng)
     compact, begin = traces.compact()
     np.testing.assert_array_equal(compact.pool, np.concatenate(events))
     np.testing.assert_array_equal(np.diff(begin), lengths)
@@ -694,6 +701,41 @@ def test_chunked_traces_read_as_their_contiguous_copy():
     joined = LaneTraces.concatenate([traces.lanes(2, 5), compact, compact.lanes(1, 3)])
     assert joined.is_compact()
     np.testing.assert_array_equal(joined.pool, np.concatenate(events[2:5] + events + events[1:3]))
+
+
+@pytest.mark.parametrize("sector_bytes", [32, 64])
+def test_decoded_words_hold_each_events_block_its_lanes_next_block_and_the_sectors_it_reads(sector_bytes):
+    rng = np.random.default_rng(sector_bytes)
+    lengths = rng.integers(0, 3 * CHUNK, 40)
+    lengths[:3] = [0, 1, CHUNK]
+    events = [np.stack([rng.integers(0, len(CFG.names), n), rng.integers(0, 1 << 32, n, dtype=np.uint64)],
+                       axis=1).astype(np.uint32) for n in lengths]
+    base, unit = np.array([0, 1 << 33]), np.array([36, 2])
+    bytes_ = np.array([36 if n == "interior" else CFG.memory_bytes.get(n, 0) for n in CFG.names])
+    graph = GraphArrays.of(CFG)
+    words = TraceArrays.of(chunked(events, rng), graph, MemoryLayout(base, unit, bytes_, sector_bytes).checked())
+    assert words.start.tolist() == np.r_[0, np.cumsum(lengths)[:-1]].tolist()
+    for lane, ev in enumerate(events):
+        got = words.code[words.start[lane]:words.start[lane] + lengths[lane]]
+        for e, (block, index) in enumerate(ev.tolist()):
+            after = ev[e + 1, 0] if e + 1 < len(ev) else len(CFG.names)
+            m = CFG.memory[block]
+            if m >= 0:
+                first = int(base[m]) + index * int(unit[m])
+                last = first + int(bytes_[block]) - 1
+                sectors, high = last // sector_bytes - first // sector_bytes + 1, first // sector_bytes
+            else:
+                sectors, high = 0, index
+            w = int(got[e])
+            assert (w & 0xFF, w >> 8 & 0xFF, w >> 16 & 0xF, w >> 20) == (block, after, sectors, high), (lane, e)
+
+
+def test_an_event_of_no_block_of_the_graph_is_a_trace_error_naming_its_lane():
+    blocks, lengths = random_walks(6, seed=9)
+    blocks[4, lengths[4] // 2] = len(CFG.names) + 3
+    bytes_ = np.zeros(len(CFG.names), dtype=np.int64)
+    with pytest.raises(TraceError, match=f"lane 4: an event of block {len(CFG.names) + 3},"):
+        simulate_warps(as_traces(blocks, lengths), 4, CFG, MemoryLayout([0, 0], [1, 1], bytes_, 32))
 
 
 def test_a_simulated_frame_writes_datasets_pandas_reads(room, tmp_path):
