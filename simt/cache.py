@@ -54,46 +54,54 @@ from .warps import WarpSteps
 
 
 @nb.njit(cache=True, inline="always")
-def lru_access(tags, stamps, valid, sector, sectors_per_line, sets, now):
-    """Look one sector up in one cache; insert it on a miss.  True on a hit.
+def lru_access(tags, valid, sector, sectors_per_line, sets, first):
+    """Look one sector up in one cache, the sets ``first .. first+sets-1`` of ``tags`` and ``valid``; insert it
+    on a miss.  True on a hit.
 
     Parameters
     ----------
-    tags, stamps, valid : (sets, ways) int64
-        Line tags (-1 empty), last-use stamps, and per-way bit masks of the
-        valid sectors (bit ``k`` for the line's sector ``k``).
+    tags, valid : (n, ways) int64
+        Each set's line tags from the most recently used to the least
+        (-1 empty, at the end), and per-way bit masks of the valid sectors
+        (bit ``k`` for the line's sector ``k``; not kept where a line is
+        one sector).
     sector : int
         Address / sector size.
     sectors_per_line : int
         1..63.
-    sets : int
-    now : int
-        Stamp of this access (increasing).
+    sets, first : int
+        The cache's sets, and where they start (the L1s of all units are
+        one array: a unit's, taken as a view, would cost reference counts at
+        every lookup).
     """
     # Divisions cost more than the lookup: a sector that is its line, and sets a power of two, take none.
     line, bit = sector, np.int64(1)
     if sectors_per_line > 1:
         line = sector // sectors_per_line
         bit <<= sector - line * sectors_per_line
-    s = line & (sets - 1) if sets & (sets - 1) == 0 else line % sets
-    victim = 0
-    for w in range(tags.shape[1]):
-        if tags[s, w] == line:
-            stamps[s, w] = now
-            if valid[s, w] & bit:
-                return True
-            valid[s, w] |= bit
-            return False
-        if stamps[s, w] < stamps[s, victim]:
-            victim = w
-    tags[s, victim] = line
-    stamps[s, victim] = now
-    valid[s, victim] = bit
-    return False
+    s = first + (line & (sets - 1) if sets & (sets - 1) == 0 else line % sets)
+    # Ways in recency order, not stamped: a hit is mostly among the first ways, where a stamp per way made every
+    # lookup read them all; on a miss the least recent way, the last, goes.
+    ways = tags.shape[1]
+    w = 0
+    while w < ways - 1 and tags[s, w] != line:
+        w += 1
+    hit = tags[s, w] == line
+    for v in range(w, 0, -1):
+        tags[s, v] = tags[s, v - 1]
+    tags[s, 0] = line
+    if sectors_per_line == 1:
+        # A line of one sector is valid while present: its bits are never read.
+        return hit
+    bits = valid[s, w] if hit else np.int64(0)
+    for v in range(w, 0, -1):
+        valid[s, v] = valid[s, v - 1]
+    valid[s, 0] = bits | bit
+    return hit and (bits & bit) != 0
 
 
 # Slots of the scalar state that _run carries between calls.
-_NEXT, _NEXT_CU, _ISSUE_CU, _ISSUED, _RESIDENT_SUM, _CLOCK = range(6)
+_NEXT, _NEXT_CU, _ISSUE_CU, _ISSUED, _RESIDENT_SUM = range(5)
 
 
 class Cache(NamedTuple):
@@ -101,18 +109,17 @@ class Cache(NamedTuple):
 
     Attributes
     ----------
-    tags, stamps, valid : ([n_cu,] sets, ways) int64
-        Line tags (-1 empty), last-use stamps, and per-way bit masks of the valid sectors.
+    tags, valid : ([n_cu,] sets, ways) int64
+        Line tags, each set's most recent first (-1 empty), and per-way bit masks of the valid sectors.
     """
 
     tags: np.ndarray
-    stamps: np.ndarray
     valid: np.ndarray
 
     @classmethod
     def empty(cls, shape):
         """No lines, in ``shape`` ([n_cu,] sets, ways)."""
-        return cls(*(np.full(shape, v, dtype=np.int64) for v in (-1, -1, 0)))
+        return cls(*(np.full(shape, v, dtype=np.int64) for v in (-1, 0)))
 
 
 class Units(NamedTuple):
@@ -128,8 +135,8 @@ class Units(NamedTuple):
         The slot a unit looks at first for its next issue (round-robin).
     wait_next, wait_end : (n_cu,) int64
         The warps of a unit's last group still waiting for a slot: ``wait_next .. wait_end - 1``.
-    state : (6,) int64
-        The scalar state (``_NEXT`` ... ``_CLOCK``).
+    state : (5,) int64
+        The scalar state (``_NEXT`` ... ``_RESIDENT_SUM``).
     """
 
     slot_warp: np.ndarray
@@ -263,9 +270,11 @@ def _run(warps, width, group_items, final, units, l1, l2, sectors_per_line, hits
     slot_warp, slot_pos, turn, wait_next, wait_end, state = units
     step_begin, step_end, line_start, lines = warps.step_begin, warps.step_end, warps.line_start, warps.lines
     warp_l1, warp_l2, warp_done, per_step, (rank, step_cu, step_l1, step_l2, line_l1, line_l2) = hits
-    l1_tags, l1_stamps, l1_valid = l1
-    l2_tags, l2_stamps, l2_valid = l2
     n_cu, resident = slot_warp.shape
+    l1_sets, l2_sets = l1.tags.shape[1], l2.tags.shape[0]
+    ways = l1.tags.shape[2]
+    l1_tags, l1_valid = l1.tags.reshape(n_cu * l1_sets, ways), l1.valid.reshape(n_cu * l1_sets, ways)
+    l2_tags, l2_valid = l2
     n_res = np.zeros(n_cu, dtype=np.int64)
     occupied = np.zeros((n_cu, (resident + 63) >> 6), dtype=np.uint64)
     for c in range(n_cu):
@@ -273,37 +282,37 @@ def _run(warps, width, group_items, final, units, l1, l2, sectors_per_line, hits
             if slot_warp[c, r] >= 0:
                 n_res[c] += 1
                 occupied[c, r >> 6] |= np.uint64(1) << np.uint64(r & 63)
-    l1_sets, l2_sets = l1_tags.shape[1], l2_tags.shape[0]
     if not _dispatch(warps, width, group_items, final, units, n_res, occupied):
         return
     total = n_res.sum()
+    # The counters in locals, stored once at the end: in the array, each step's updates waited on the last's.
+    c, issued, resident_sum = state[_ISSUE_CU], state[_ISSUED], state[_RESIDENT_SUM]
     while total > 0:
-        c = state[_ISSUE_CU]
-        state[_ISSUE_CU] = next_in_round(c, n_cu)
-        if n_res[c] == 0:
+        u = c
+        c = next_in_round(c, n_cu)
+        if n_res[u] == 0:
             continue
-        r = _occupied(occupied, c, turn[c])
-        turn[c] = next_in_round(r, resident)
-        s = slot_pos[c, r]
-        w = slot_warp[c, r]
+        r = _occupied(occupied, u, turn[u])
+        turn[u] = next_in_round(r, resident)
+        s = slot_pos[u, r]
+        w = slot_warp[u, r]
         if per_step:
-            rank[s] = state[_ISSUED]
-            step_cu[s] = c
-        state[_ISSUED] += 1
-        state[_RESIDENT_SUM] += n_res[c]
+            rank[s] = issued
+            step_cu[s] = u
+        issued += 1
+        resident_sum += n_res[u]
         for q in range(line_start[s], line_start[s + 1]):
-            state[_CLOCK] += 1
-            if lru_access(l1_tags[c], l1_stamps[c], l1_valid[c], lines[q], sectors_per_line, l1_sets, state[_CLOCK]):
+            if lru_access(l1_tags, l1_valid, lines[q], sectors_per_line, l1_sets, u * l1_sets):
                 warp_l1[w] += 1
                 if per_step:
                     line_l1[q] = True
                     step_l1[s] += 1
-            elif lru_access(l2_tags, l2_stamps, l2_valid, lines[q], sectors_per_line, l2_sets, state[_CLOCK]):
+            elif lru_access(l2_tags, l2_valid, lines[q], sectors_per_line, l2_sets, 0):
                 warp_l2[w] += 1
                 if per_step:
                     line_l2[q] = True
                     step_l2[s] += 1
-        slot_pos[c, r] = s + 1
+        slot_pos[u, r] = s + 1
         if s + 1 < step_end[w]:
             # The warp's next step issues after every other resident warp's: its sectors, asked for now, are in
             # the CPU's caches by then, where the interleaved warps' steps miss them.
@@ -311,17 +320,18 @@ def _run(warps, width, group_items, final, units, l1, l2, sectors_per_line, hits
             prefetch(lines, line_start[s + 1])
         if s + 1 == step_end[w]:
             warp_done[w] = True
-            if wait_next[c] < wait_end[c]:
-                slot_warp[c, r] = wait_next[c]
-                slot_pos[c, r] = step_begin[wait_next[c]]
-                wait_next[c] += 1
+            if wait_next[u] < wait_end[u]:
+                slot_warp[u, r] = wait_next[u]
+                slot_pos[u, r] = step_begin[wait_next[u]]
+                wait_next[u] += 1
             else:
-                slot_warp[c, r] = -1
-                occupied[c, r >> 6] &= ~(np.uint64(1) << np.uint64(r & 63))
-                n_res[c] -= 1
+                slot_warp[u, r] = -1
+                occupied[u, r >> 6] &= ~(np.uint64(1) << np.uint64(r & 63))
+                n_res[u] -= 1
             if not _dispatch(warps, width, group_items, final, units, n_res, occupied):
-                return
+                break
             total = n_res.sum()
+    state[_ISSUE_CU], state[_ISSUED], state[_RESIDENT_SUM] = c, issued, resident_sum
 
 
 @nb.njit(cache=True, nogil=True)
@@ -548,7 +558,7 @@ class CacheModel:
         self.wait_next = np.zeros(n_cu, dtype=np.int64)
         self.wait_end = np.zeros(n_cu, dtype=np.int64)
         # _NEXT holds the global id of the first warp not dispatched.
-        self.state = np.zeros(6, dtype=np.int64)
+        self.state = np.zeros(5, dtype=np.int64)
         self.held = _Held.empty(self.width, self.per_step)
         # Warps must come in order across calls; the last one handed in so far.
         self.last_warp = -1

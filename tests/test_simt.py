@@ -341,10 +341,9 @@ def test_cache_agrees_with_a_brute_force_lru(spl):
     for sets, ways in ((1, 4), (8, 2), (16, 8)):
         ref = PythonLRU(sets, ways, spl)
         tags = np.full((sets, ways), -1, dtype=np.int64)
-        stamps = np.full((sets, ways), -1, dtype=np.int64)
         valid = np.zeros((sets, ways), dtype=np.int64)
         stream = rng.integers(0, sets * ways * spl * 3, 5000)
-        got = [lru_access(tags, stamps, valid, int(sector), spl, sets, t) for t, sector in enumerate(stream)]
+        got = [lru_access(tags, valid, int(sector), spl, sets, 0) for sector in stream]
         assert got == [ref.access(int(sector)) for sector in stream]
 
 
