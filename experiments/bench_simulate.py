@@ -9,8 +9,9 @@
   model), and events per second of each, against a target of a replay no
   slower than the trace (issue 18);
 * the stages apart, on one batch of that frame's traces: the CPU seconds of
-  the trace (every thread of the device) and, at each width, of the warp
-  replay and of the cache model, each on one thread, and their rates;
+  the trace (every thread of the device), of decoding its events (once for
+  every width) and, at each width, of the warp replay and of the cache
+  model, each on one thread, and their rates;
 * peak resident memory of a 36-sample AO frame, in a fresh process (the
   growth over the process's size once the scene and tree are built).
 """
@@ -27,6 +28,7 @@ from experiments.scene_input import resolve_scene
 from simt.addresses import memory_layout
 from simt.cache import CacheModel
 from simt.options import SimulationOptions
+from simt.reconvergence import GraphArrays, TraceArrays
 from simt.run import EVENT_BUDGET, simulate_frame
 from simt.warps import WarpReplay
 from traversal.camera import make_view
@@ -58,9 +60,10 @@ def _ao_peak(scene, res, image, spp, structure, queue):
 
 def _stage_seconds(src, tracer, frame, options):
     """Trace one batch of ``frame`` (about :data:`simt.run.EVENT_BUDGET` events at most, from its first
-    work-item) and replay it at each of ``options``' widths; the CPU seconds of each stage: (events, trace
-    seconds, [(width, warp replay seconds, cache model seconds, sectors)]).  The trace's are those of every
-    thread of the process (the OpenCL device's), the others' those of the one thread that runs them."""
+    work-item), decode it and replay it at each of ``options``' widths; the CPU seconds of each stage: (events,
+    trace seconds, decode seconds, [(width, warp replay seconds, cache model seconds, sectors)]).  The trace's
+    are those of every thread of the process (the OpenCL device's), the others' those of the one thread that
+    runs them."""
     view = make_view(src.scene, src.grid_to_world, src.dims, *frame.image, frame.light)
     traced = tracer.traced_pass(view, frame)
     group, count = frame.lanes.group_items, traced.n_items
@@ -72,10 +75,13 @@ def _stage_seconds(src, tracer, frame, options):
         trace_s = time.process_time() - t0
         count = max(group, len(traces) // group * group)
     cfg = options.graph(frame)
-    memory = memory_layout(tracer.tree, cfg, options.preset.l1.sector_bytes)
+    memory = memory_layout(tracer.tree, cfg, options.preset.l1.sector_bytes).checked()
+    t0 = time.thread_time()
+    words = TraceArrays.of(traces, GraphArrays.of(cfg), memory)
+    decode_s = time.thread_time() - t0
     widths = []
     for width in options.widths:
-        replay = WarpReplay(traces, width, cfg, memory, work_group=group, chunks=1)
+        replay = WarpReplay(words, width, cfg, memory, work_group=group, chunks=1)
         t0 = time.thread_time()
         part = replay.chunk(0)
         warps_s = time.thread_time() - t0
@@ -84,7 +90,7 @@ def _stage_seconds(src, tracer, frame, options):
         t0 = time.thread_time()
         model.replay(steps, final=True)
         widths.append((width, warps_s, time.thread_time() - t0, len(steps.lines)))
-    return int(traces.lengths.sum()), trace_s, widths
+    return int(traces.lengths.sum()), trace_s, decode_s, widths
 
 
 def _rate(n, seconds):
@@ -95,19 +101,20 @@ def _rate(n, seconds):
 def _print_stages(src, tracer, frame, options, frame_row):
     """The stages' seconds and rates on one batch, and what they put the frame's replay at (``frame_row``: its
     summary row) on numba's threads, against what it took."""
-    events, trace_s, widths = _stage_seconds(src, tracer, frame, options)
+    events, trace_s, decode_s, widths = _stage_seconds(src, tracer, frame, options)
     print(f"stages apart, on one batch of {events:,} events (CPU seconds; the trace's over the device's threads, "
           "the others' on one thread each):")
     print(f"  trace: {trace_s:.3f} s ({_rate(events, trace_s):.1f} M events/s)")
+    print(f"  decoding the events, once for the widths: {decode_s:.3f} s ({_rate(events, decode_s):.1f} M events/s)")
     for width, warps_s, cache_s, sectors in widths:
         print(f"  W = {width}: warp replay {warps_s:.3f} s ({_rate(events, warps_s):.1f} M lane-steps/s), "
               f"cache model {cache_s:.3f} s ({_rate(sectors, cache_s):.1f} M sectors/s, {sectors:,} sectors)")
     warps_s, cache_s = sum(w[1] for w in widths), sum(w[2] for w in widths)
-    print(f"  the widths together: warp replay {warps_s:.3f} s + cache model {cache_s:.3f} s = "
-          f"{(warps_s + cache_s) / max(trace_s, 1e-9):.2f}x the trace's CPU time")
+    print(f"  the widths together: decoding {decode_s:.3f} s + warp replay {warps_s:.3f} s + cache model "
+          f"{cache_s:.3f} s = {(decode_s + warps_s + cache_s) / max(trace_s, 1e-9):.2f}x the trace's CPU time")
     # What the frame's replay would take at these rates with its threads always busy: the rest of its wall time
     # is the batches' set-up, the counting, and threads waiting on each other.
-    need, threads = (warps_s + cache_s) * frame_row["events"] / max(events, 1), nb.get_num_threads()
+    need, threads = (decode_s + warps_s + cache_s) * frame_row["events"] / max(events, 1), nb.get_num_threads()
     print(f"  at these rates the frame's {frame_row['events']:,} events need {need:.1f} CPU seconds of replay: "
           f"{need / threads:.1f} s on {threads} threads, against its replay's {frame_row['simulate_seconds']:.1f} s")
 

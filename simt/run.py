@@ -237,10 +237,10 @@ def _replay_widths(run, pool, workers, models, accounting, segments):
         queued.append([(rep, [pool.submit(rep.chunk, k) for k in range(rep.n_chunks)]) if rep else (None, None)
                        for rep in replays])
     for w, (st, segs, runs) in enumerate(zip(run.states, segments, queued)):
-        steps = [rep.steps([f.result() for f in futures]) if rep else None for rep, futures in runs]
+        replayed = [(rep, [f.result() for f in futures]) if rep else None for rep, futures in runs]
         if accounting[w] is not None:
             accounting[w].result()
-        accounting[w] = models[w].submit(_account, run, st, segs, steps)
+        accounting[w] = models[w].submit(_account, run, st, segs, replayed)
 
 
 def _trace_and_replay(run, progress, replay, decode):
@@ -474,10 +474,13 @@ def _segments(run, st, traces, words, first, final):
     return segments
 
 
-def _account(run, st, segments, steps):
-    """Count the replayed ``steps`` of each of a width's ``segments`` (None: re-packed, replayed here) and send
-    them through its cache model."""
+def _account(run, st, segments, replayed):
+    """Count the steps of each of a width's ``segments``, replayed in runs (``replayed``: each segment's
+    :class:`~simt.warps.WarpReplay` and its runs' results, or None: re-packed, replayed here), and send them
+    through its cache model.  The runs' steps are joined here, on the model's thread, not on the thread that
+    hands out the batches."""
     repack = run.options.repack
+    steps = [rep_parts[0].steps(rep_parts[1]) if rep_parts else None for rep_parts in replayed]
     for seg, seg_steps in zip(segments, steps):
         if repack:
             seg_steps, stats = simulate_repacked(seg.words, st.width, run.cfg, run.memory, repack.pool_warps,

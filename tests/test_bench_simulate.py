@@ -47,10 +47,14 @@ def test_bench_simulate_prints_each_stage_apart_with_its_rate(out):
     frame = int(re.search(r"AO frame 64 x 32 x 2 rays at W = 64: ([0-9,]+) lane-steps", out).group(1).replace(",", ""))
     assert events == frame > 0
     assert re.search(rf"at these rates the frame's {frame:,} events need ", out)
+    decode = _seconds(out, "  decoding the events, once for the widths:")
     warps = sum(float(w[1]) for w in widths)
     cache = sum(float(w[3]) for w in widths)
-    total = re.search(r"the widths together: warp replay ([0-9.]+) s \+ cache model ([0-9.]+) s = ([0-9.]+)x", out)
-    assert abs(float(total.group(1)) - warps) <= 2e-3 and abs(float(total.group(2)) - cache) <= 2e-3
+    total = re.search(r"the widths together: decoding ([0-9.]+) s \+ warp replay ([0-9.]+) s \+ cache model "
+                      r"([0-9.]+) s = ([0-9.]+)x", out)
+    assert float(total.group(1)) == decode
+    assert abs(float(total.group(2)) - warps) <= 2e-3 and abs(float(total.group(3)) - cache) <= 2e-3
     # Each printed seconds figure is rounded to 1 ms, each ratio to 0.01.
-    lo, hi = (warps + cache - 3e-3) / (trace + 5e-4), (warps + cache + 3e-3) / max(trace - 5e-4, 1e-9)
-    assert lo - 0.005 <= float(total.group(3)) <= hi + 0.005
+    spent = decode + warps + cache
+    lo, hi = (spent - 4e-3) / (trace + 5e-4), (spent + 4e-3) / max(trace - 5e-4, 1e-9)
+    assert lo - 0.005 <= float(total.group(4)) <= hi + 0.005
