@@ -7,11 +7,7 @@
 * an AO frame at W = 16, 32 and 64 together, the cache model on: the
   trace's and the replay's seconds apart (the replay includes the cache
   model), and events per second of each, against a target of a replay no
-  slower than the trace (issue 18); and the same frame traced alone, with
-  nothing replayed, against the whole of the simulated frame: the cache
-  models run beside the next batch's trace, so the trace's seconds in the
-  simulated frame include theirs, and what the replay adds to the frame is
-  the fairer figure;
+  slower than the trace (issue 18);
 * the stages apart, on one batch of that frame's traces: the CPU seconds of
   the trace (every thread of the device), of decoding its events (once for
   every width) and, at each width, of the warp replay and of the cache
@@ -97,19 +93,6 @@ def _stage_seconds(src, tracer, frame, options):
     return int(traces.lengths.sum()), trace_s, decode_s, widths
 
 
-def _trace_alone_seconds(src, tracer, frame):
-    """Wall seconds of tracing every work-item of ``frame`` in batches of at most
-    :data:`simt.run.EVENT_BUDGET` events, as :func:`simt.run.simulate_frame` does, with nothing replayed."""
-    view = make_view(src.scene, src.grid_to_world, src.dims, *frame.image, frame.light)
-    traced = tracer.traced_pass(view, frame)
-    group = frame.lanes.group_items
-    traced.run(0, group)
-    t0, first = time.perf_counter(), 0
-    while first < traced.n_items:
-        first += len(traced.run(first, traced.n_items - first, max_chunks=EVENT_BUDGET // (CHUNK - 1) + traced.n_items))
-    return time.perf_counter() - t0
-
-
 def _rate(n, seconds):
     """Millions of ``n`` a second (a small frame's stage may take less than the clock's step)."""
     return n / max(seconds, 1e-9) / 1e6
@@ -164,9 +147,6 @@ def run_simulate_benchmark(scene="builtin:courtyard", res=512, width=1280, heigh
           f"({3 * ao['events'] / replay_s / 1e6:.1f} M lane-steps/s over the three widths)")
     ratio = replay_s / trace_s
     print(f"replay / trace {ratio:.2f} (target <= {REPLAY_TARGET})  {'ok' if ratio <= REPLAY_TARGET else 'MISSED'}")
-    alone, whole = _trace_alone_seconds(src, tracer, FrameOptions("ao", ao_spp, image=image)), trace_s + replay_s
-    print(f"the same frame traced alone, nothing replayed: {alone:.3f} s; traced and replayed: {whole:.3f} s, so the "
-          f"replay adds {whole - alone:.3f} s = {(whole - alone) / alone:.2f}x the trace alone")
     _print_stages(src, tracer, FrameOptions("ao", ao_spp, image=image), THREE_WIDTHS, ao)
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()

@@ -35,12 +35,6 @@ def test_bench_simulate_prints_the_ao_replay_against_its_trace_with_a_verdict(ou
     assert lo - 0.005 <= float(line.group(1)) <= hi + 0.005
     assert float(line.group(2)) == REPLAY_TARGET
     assert line.group(3) == ("ok" if float(line.group(1)) <= REPLAY_TARGET else "MISSED")
-    # What the replay adds to the frame, against the same frame traced with nothing replayed.
-    alone = re.search(r"^the same frame traced alone, nothing replayed: ([0-9.]+) s; traced and replayed: ([0-9.]+) s, "
-                      r"so the replay adds ([0-9.]+) s = ([0-9.]+)x the trace alone$", out, re.M)
-    solo, whole, added, times = (float(alone.group(k)) for k in range(1, 5))
-    assert solo > 0 and abs(whole - (trace + replay)) <= 1.5e-3 and abs(added - (whole - solo)) <= 1.5e-3
-    assert abs(times - added / solo) <= 0.005 + 2e-3 / solo
 
 
 def test_bench_simulate_prints_each_stage_apart_with_its_rate(out):
