@@ -110,7 +110,8 @@ class Cache(NamedTuple):
     Attributes
     ----------
     tags, valid : ([n_cu,] sets, ways) int64
-        Line tags, each set's most recent first (-1 empty), and per-way bit masks of the valid sectors.
+        Line tags, each set's most recent first (-1 empty), and per-way bit masks of the valid sectors (not
+        kept where a line is one sector).
     """
 
     tags: np.ndarray

@@ -20,9 +20,11 @@ The arrays travel in named tuples, and the loop takes them out once: numba
 (0.68) counts the references to an array taken from a tuple, or held in a
 tuple that is passed or reassigned, at every step, which doubled the
 replay's time; it prunes those of plain arrays in a function with a single
-return.  For the same reason the two loops each record their steps in
-their own words: a helper taking the step's arrays, even one numba
-inlines, costs the counts at every step.  A mask is words of 64 slots, slot
+return.  For the same reason the two loops each record their steps and
+move their stacks in code of their own: as helpers that took the step's
+arrays, even ones numba inlined, those cost a third of a replay (the
+helper that adds a lane's sectors, :func:`_add_sectors`, measured no
+cost).  A mask is words of 64 slots, slot
 ``j`` at bit ``j % 64`` of word ``j // 64``; a warp's slot table
 (:class:`WarpTable`) says which lane each slot holds.
 """
@@ -66,23 +68,26 @@ class TraceArrays(NamedTuple):
     lengths: np.ndarray
 
     @classmethod
-    def of(cls, traces, graph, memory, executor=None, parts=1):
-        """The events of ``traces`` (a :class:`traversal.traces.LaneTraces`; a :class:`TraceArrays` is returned
-        as it is) decoded for the graph ``graph`` (:class:`GraphArrays`) and the sectors of ``memory``
-        (:class:`simt.addresses.MemoryLayout`, checked), in ``parts`` runs of lanes on ``executor`` where given.
+    def of(cls, traces, graph, memory, executor=None, parts=1, lane0=0):
+        """The events of ``traces`` (a :class:`traversal.traces.LaneTraces`) decoded for the graph ``graph``
+        (:class:`GraphArrays`) and the sectors of ``memory`` (a :class:`simt.addresses.MemoryLayout` already
+        ``checked()``), in ``parts`` runs of about as many events on ``executor`` where given.  A
+        :class:`TraceArrays` is returned as it is: the caller decoded it for this graph and memory.
 
         Every width replays a batch from the same words, so that a lane's
         next block and an event's sectors, found here, are found once per
         batch rather than once per width (a third of a replay's work per
         lane).  Raises :class:`TraceError` for an event of no block of the
-        graph, and ValueError where a read spans more sectors, or a graph
-        has more blocks, than a word holds.
+        graph, naming its lane as the frame's (``lane0`` plus its index
+        here, or ``lane0[index]`` where ``lane0`` is an array), and
+        ValueError where a read may span more sectors, or a graph has more
+        blocks, than a word holds.
         """
         if isinstance(traces, TraceArrays):
             return traces
         if sectors_per_read(memory) > _SECTORS_MASK:
-            raise ValueError(f"a read of {memory.block_bytes.max()} B spans more than {_SECTORS_MASK} sectors of "
-                             f"{memory.sector_bytes} B")
+            raise ValueError(f"a read of {memory.block_bytes.max()} B may span more than {_SECTORS_MASK} sectors "
+                             f"of {memory.sector_bytes} B")
         if graph.exit_block > _BLOCK_MASK:
             raise ValueError(f"a graph of {graph.exit_block} blocks: the replay takes at most {_BLOCK_MASK}")
         lengths = np.asarray(traces.lengths, dtype=np.int64)
@@ -92,13 +97,16 @@ class TraceArrays(NamedTuple):
         args = (traces.pool, np.asarray(traces.start, dtype=np.int64), lengths, int(traces.chunk), start, code,
                 graph.buffer, graph.exit_block, memory)
         parts = max(parts, 1) if executor is not None else 1
-        bounds = [len(lengths) * k // parts for k in range(parts + 1)]
-        runs = [(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
-        bad = [_decode(*args, *runs[0])] if parts == 1 else \
+        # Runs of lanes of about as many events: lanes range from a few events to thousands.
+        total = int(lengths.sum())
+        bounds = np.searchsorted(start, [total * k // parts for k in range(parts)]).tolist() + [len(lengths)]
+        runs = [(a, b) for a, b in zip(bounds[:-1], bounds[1:]) if b > a] or [(0, 0)]
+        bad = [_decode(*args, *runs[0])] if len(runs) == 1 else \
             [done.result() for done in [executor.submit(_decode, *args, a, b) for a, b in runs]]
         for lane, block in bad:
             if lane >= 0:
-                raise TraceError(f"lane {lane}: an event of block {block}, which the control-flow graph of "
+                name = lane0[lane] if np.ndim(lane0) else lane0 + lane
+                raise TraceError(f"lane {name}: an event of block {block}, which the control-flow graph of "
                                  f"{graph.exit_block} blocks does not have")
         return cls(code, start, lengths)
 
@@ -223,13 +231,13 @@ class WorkQueues(NamedTuple):
         (all of them where it has none).
     tail_slot, tail_len : (L,) int64
         Each lane's events after its last fetch (the one that found its
-        queue empty): their first slot and number.
+        queue empty): the index of the first in :attr:`TraceArrays.code`, and how many.
     queue_first : (G+1,) int64
         Where each work-group's rays start in ``queue_slot`` and ``queue_len``.
     queue_slot, queue_len : (R,) int64
-        Per ray, in queue order: the slot of its first event (the one after
-        the fetch that took it) and its events up to and including the next
-        fetch.
+        Per ray, in queue order: the index of its first event's word (the
+        one after the fetch that took it) and its events up to and including
+        the next fetch.
     queue_next : (G,) int64
         The next ray of each work-group's queue, advanced as lanes take them.
     """
@@ -313,7 +321,7 @@ class LanePositions(NamedTuple):
     left : (n,) int64
         Events left of the run the lane is on (its own trace, or a ray it took).
     slot : (n,) int64
-        Pool slot of its next event.
+        Index of its next event's word in :attr:`TraceArrays.code`.
     first : int
         The batch's lane at index 0.
     """
@@ -665,8 +673,8 @@ def _turns(traces, graph, queues, positions, table, turns, steps, scratch, q):
                     return _off_graph(error, ln, pc, word_block(word)), q
                 active += 1
                 if mem >= 0:
-                    n_sectors = add_sectors(word, found, n_sectors, hashed, hashed_step, hash_mask, hash_shift,
-                                            n_steps)
+                    n_sectors = _add_sectors(word, found, n_sectors, hashed, hashed_step, hash_mask, hash_shift,
+                                             n_steps)
                 if pc == fetch and left[i] == 1:
                     t = _take_ray(traces, queues, positions, np.int64(i), exit_block)
                 else:
@@ -737,9 +745,15 @@ def own_warps(traces, width, graph, memory, warp0, steps):
     The steps of :func:`run_turns` with one warp at a time, from a loop
     with none of the turns, lane table and queues that persistent threads
     and re-packing need (they cost it a third of its time), a lane's place
-    in its trace kept by its slot.  Returns the steps (:func:`trimmed`) and
-    an error triple (lane, from, to) or (-1, ...).
+    in its trace kept by its slot.  ``steps`` must have no steps and at
+    least :func:`step_buffers`' room for ``traces``: the loop checks none.
+    Returns the steps (:func:`trimmed`) and an error triple (lane, from,
+    to) or (-1, ...).
     """
+    events = int(traces.lengths.sum())
+    if steps.count[0] or len(steps.warp) < events + 1 or len(steps.line_start) < events + 2 or \
+            len(steps.lines) < (events + width) * sectors_per_read(memory):
+        raise ValueError(f"step buffers of {len(steps.warp)} rows, {steps.count[0]} used, for {events} events")
     return _own_warps(traces, width, graph, step_scratch(width, graph.exit_block, memory), warp0, steps)
 
 
@@ -779,7 +793,8 @@ def _own_turns(traces, width, graph, scratch, warp0, steps, stacks, place, w):
         lane0 = w * width
         depth = depths[0]
         if depth == 0:
-            # The warp's one entry: its lanes with events, at the first one's block, reconverging at the exit.
+            # The warp's one entry (open_stack's, with a lane's place kept by its slot): its lanes with events, at
+            # the first one's block, reconverging at the exit.
             rpc[0, 0] = exit_block
             spc[0, 0] = exit_block
             for k in range(n_words):
@@ -825,21 +840,21 @@ def _own_turns(traces, width, graph, scratch, warp0, steps, stacks, place, w):
                     prefetch(code, here + 16)
                     active += 1
                     if mem >= 0:
-                        n_sectors = add_sectors(word, found, n_sectors, hashed, hashed_step, hash_mask, hash_shift,
-                                                n_steps)
+                        n_sectors = _add_sectors(word, found, n_sectors, hashed, hashed_step, hash_mask,
+                                                 hash_shift, n_steps)
                     ut = np.uint64(word_next(word))
                     bad |= low & (np.uint64(edges[upc, ut]) - one)
                     target_mask[ut, uk] |= low
                 if bad:
                     # The first slot that left the graph: its last word names where it went.
-                    j = k * 64 + trailing_zeros(bad)
-                    status = _off_graph(error, lane0 + j, pc, word_next(code[place[j] - 1]))
+                    first_bad = k * 64 + trailing_zeros(bad)
+                    status = _off_graph(error, lane0 + first_bad, pc, word_next(code[place[first_bad] - 1]))
                 if status != _DONE:
                     break
             if status != _DONE:
                 break
-            # The step recorded and the stack moved on as in _turns, written out again: a helper taking these
-            # arrays, even one numba inlines, costs reference counts at every step (a third of this loop's time).
+            # The step recorded and the stack moved on as in _turns, written out again (see the module's
+            # docstring: as helpers they cost a third of this loop's time).
             n_taken = 0
             for x in range(successors.shape[1]):
                 t = successors[pc, x]
@@ -884,7 +899,7 @@ def _own_turns(traces, width, graph, scratch, warp0, steps, stacks, place, w):
 
 
 @nb.njit(cache=True, inline="always")
-def add_sectors(word, found, n_sectors, hashed, hashed_step, hash_mask, hash_shift, stamp):
+def _add_sectors(word, found, n_sectors, hashed, hashed_step, hash_mask, hash_shift, stamp):
     """Add the sectors an event's ``word`` reads to the step's ``found[:n_sectors]`` (in the order found, each
     once); returns how many it has now.
 

@@ -558,9 +558,11 @@ def simulate_repacked(traces, width, cfg, memory, pool_warps, policy="dwf", warp
     Raises
     ------
     TraceError
-        If a lane's trace leaves the control-flow graph.
+        If a lane's trace leaves the control-flow graph (or has an event
+        of no block of it).
     ValueError
-        If the sector size is not a power of two.
+        If the sector size is not a power of two, or a read may span more
+        than 15 sectors.
     """
     width = check_width(width)
     pool_warps, policy = check_pool(pool_warps, policy)

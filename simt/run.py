@@ -9,9 +9,10 @@ and the datasets (:func:`_write_datasets`).
 
 Work-items are traced in batches (in a sampled run, only those of the units
 drawn, and of their pixels only the samples drawn: :mod:`simt.sampling`);
-a batch's complete warps
-are simulated at once and the lanes of an incomplete last warp wait for the
-next batch; the cache model keeps its unfinished warps for the next batch too
+a batch is decoded once for every width
+(:class:`simt.reconvergence.TraceArrays`: a word per event), its complete
+warps are simulated at once and the lanes of an incomplete last warp wait
+for the next batch; the cache model keeps its unfinished warps for the next batch too
 (see :mod:`simt.cache`), so memory stays bounded by two batches, their steps
 at each width and the resident warps.  The widths replay on numba's threads
 together (:func:`_replay_widths`), and each width's cache model takes its
@@ -208,7 +209,8 @@ def _run_batches(run, progress):
     try:
         _trace_and_replay(run, progress, lambda segments: _replay_widths(run, pool, workers, models, accounting,
                                                                          segments),
-                          lambda traces: TraceArrays.of(traces, run.graph, run.memory, pool, workers))
+                          lambda traces, lane0: TraceArrays.of(traces, run.graph, run.memory, pool, 2 * workers,
+                                                               lane0=lane0))
         tb = time.perf_counter()
         for done in accounting:
             if done is not None:
@@ -227,25 +229,31 @@ def _replay_widths(run, pool, workers, models, accounting, segments):
     idle, and every width's runs queued at once; then a width's steps go through its counts and cache model on
     its own thread of ``models``, beside the replays still running and the tracing of the next batch.
     ``accounting`` holds each width's last such task: a width's steps wait for the previous batch's to be
-    taken, so at most one batch of steps per width waits beside the one being replayed (re-packed warps replay
-    in the cache model's task, from the decoded words, which the next batch does not reuse)."""
+    taken, so at most one batch of steps per width waits beside the one being replayed (re-packed warps, which
+    replay in the cache model's task, are taken before the batch ends)."""
     queued = []
     for st, segs in zip(run.states, segments):
-        replays = [None if run.options.repack or not len(seg.traces) else WarpReplay(
+        replays = [None if run.options.repack or not len(seg.words.lengths) else WarpReplay(
             seg.words, st.width, run.cfg, run.memory, warp0=seg.lane0 // st.width,
             work_group=st.cache.group_items, chunks=2 * workers) for seg in segs]
         queued.append([(rep, [pool.submit(rep.chunk, k) for k in range(rep.n_chunks)]) if rep else (None, None)
                        for rep in replays])
     for w, (st, segs, runs) in enumerate(zip(run.states, segments, queued)):
-        replayed = [(rep, [f.result() for f in futures]) if rep else None for rep, futures in runs]
+        steps = [rep.steps([f.result() for f in futures]) if rep else None for rep, futures in runs]
         if accounting[w] is not None:
             accounting[w].result()
-        accounting[w] = models[w].submit(_account, run, st, segs, replayed)
+        # Only re-packing, which replays there, reads the words: the others' go once the replays are done.
+        kept = segs if run.options.repack else [seg._replace(words=seg.words._replace(code=None)) for seg in segs]
+        accounting[w] = models[w].submit(_account, run, st, kept, steps)
+        if run.options.repack:
+            # Re-packing runs its pools on numba's threads: one width at a time, within the run's share of cores.
+            accounting[w].result()
 
 
 def _trace_and_replay(run, progress, replay, decode):
     """:func:`_run_batches`, with ``replay(segments)`` replaying a list per width of :class:`_Segment`, and
-    ``decode(traces)`` the :class:`~simt.reconvergence.TraceArrays` of a batch's traces: once for every width."""
+    ``decode(traces, lane0)`` the :class:`~simt.reconvergence.TraceArrays` of a batch's traces (the frame's
+    lanes from ``lane0``, or the lanes ``lane0``): once for every width."""
     options, group = run.options, run.frame.lanes.group_items
     count_cols = {k: run.cfg.block(b) for k, b in LANE_COUNTS.items()}
     # A first batch small for the rays a work-item traces (a few thousand events each at most); then batches
@@ -283,8 +291,7 @@ def _trace_and_replay(run, progress, replay, decode):
             traced_events += _count_lanes(run, piece, a, counted, count_cols)
             if not gather:
                 tb = time.perf_counter()
-                words = decode(piece)
-                replay([_segments(run, st, piece, words, a, final) for st in run.states])
+                replay(_segments(run, piece, decode(piece, a), a, final))
                 run.simulate_seconds += time.perf_counter() - tb
             lanes.append(np.arange(a, a + n))
             done, stop = done + n, a + n
@@ -299,8 +306,8 @@ def _trace_and_replay(run, progress, replay, decode):
             if final or whole and gathered_lanes >= batch:
                 batch_traces = LaneTraces.concatenate([t for _, t in gathered])
                 batch_lanes = np.concatenate([f for f, _ in gathered])
-                words = decode(batch_traces)
-                replay([[_Segment(batch_traces, words, 0, final, batch_lanes)] for _ in run.states])
+                # Every width's one segment (no name holds the words past the replay: see _replay_widths).
+                replay([[_Segment(decode(batch_traces, batch_lanes), 0, final, batch_lanes)]] * len(run.states))
                 gathered.clear()
                 gathered_lanes = 0
             run.simulate_seconds += time.perf_counter() - tb
@@ -437,50 +444,50 @@ def _flush_lanes(run):
 
 class _Segment(NamedTuple):
     """Lanes of a batch to replay at one width: whole warps (all of them where ``last``), from lane ``lane0``
-    of the frame on, or, gathered from units drawn apart, the frame's lanes ``lanes``; their traces, and those
-    decoded (``words``, shared by the widths where they are the batch's)."""
+    of the frame on, or, gathered from units drawn apart, the frame's lanes ``lanes``; their traces decoded
+    (``words``: the batch's, shared by the widths, but for a first segment of lanes a batch before left)."""
 
-    traces: LaneTraces
     words: TraceArrays
     lane0: int
     last: bool
     lanes: np.ndarray = None
 
 
-def _segments(run, st, traces, words, first, final):
+def _segments(run, traces, words, first, final):
     """The segments of a batch (``traces``, from lane ``first``, decoded in ``words``) that complete warps at
-    this width (or re-packing pools).
+    each width (or re-packing pools): a list per width.
 
     The lanes of a warp cut by the batch's end wait in ``st.pending`` (a copy: the pool is reused) and are
     replayed with the head of the next batch.
     """
     repack = run.options.repack
-    unit = st.width * (repack.pool_warps if repack else 1)
-    pieces, take, segments = [], 0, []
-    if st.pending is not None:
-        take = min(unit - len(st.pending), len(traces))
-        joined = LaneTraces.concatenate([st.pending, traces.lanes(0, take)])
-        pieces.append((joined, TraceArrays.of(joined, run.graph, run.memory), st.pending_first))
-        st.pending = None
-    pieces.append((traces.lanes(take, len(traces)), words.lanes(take, len(traces)), first + take))
-    for k, (seg, seg_words, lane0) in enumerate(pieces):
-        last = final and k == len(pieces) - 1
-        n = len(seg)
-        whole = n if final else n // unit * unit
-        if whole < n:
-            st.pending, st.pending_first = seg.lanes(whole, n).compact()[0], lane0 + whole
-        if whole or last:
-            segments.append(_Segment(seg.lanes(0, whole), seg_words.lanes(0, whole), lane0, last))
-    return segments
+    out = []
+    for st in run.states:
+        unit = st.width * (repack.pool_warps if repack else 1)
+        pieces, take, segments = [], 0, []
+        if st.pending is not None:
+            take = min(unit - len(st.pending), len(traces))
+            joined = LaneTraces.concatenate([st.pending, traces.lanes(0, take)])
+            pieces.append((joined, TraceArrays.of(joined, run.graph, run.memory, lane0=st.pending_first),
+                           st.pending_first))
+            st.pending = None
+        pieces.append((traces.lanes(take, len(traces)), words.lanes(take, len(traces)), first + take))
+        for k, (seg, seg_words, lane0) in enumerate(pieces):
+            last = final and k == len(pieces) - 1
+            n = len(seg)
+            whole = n if final else n // unit * unit
+            if whole < n:
+                st.pending, st.pending_first = seg.lanes(whole, n).compact()[0], lane0 + whole
+            if whole or last:
+                segments.append(_Segment(seg_words.lanes(0, whole), lane0, last))
+        out.append(segments)
+    return out
 
 
-def _account(run, st, segments, replayed):
-    """Count the steps of each of a width's ``segments``, replayed in runs (``replayed``: each segment's
-    :class:`~simt.warps.WarpReplay` and its runs' results, or None: re-packed, replayed here), and send them
-    through its cache model.  The runs' steps are joined here, on the model's thread, not on the thread that
-    hands out the batches."""
+def _account(run, st, segments, steps):
+    """Count the replayed ``steps`` of each of a width's ``segments`` (None: re-packed, replayed here) and send
+    them through its cache model."""
     repack = run.options.repack
-    steps = [rep_parts[0].steps(rep_parts[1]) if rep_parts else None for rep_parts in replayed]
     for seg, seg_steps in zip(segments, steps):
         if repack:
             seg_steps, stats = simulate_repacked(seg.words, st.width, run.cfg, run.memory, repack.pool_warps,

@@ -321,7 +321,7 @@ def simulate_warps(traces, width, cfg, memory, warp0=0, work_group=None):
         If a lane's trace leaves the control-flow graph (or has an event
         of no block of it), or a fetch breaks its work-group's queue.
     ValueError
-        If the sector size is not a power of two, or a read spans more
+        If the sector size is not a power of two, or a read may span more
         than 15 sectors.
     InputError
         For persistent threads at a width that neither divides the
@@ -359,7 +359,7 @@ class WarpReplay:
         self.width = width = check_width(width)
         self.memory = memory.checked()
         self.graph = GraphArrays.of(cfg)
-        self.traces = traces = TraceArrays.of(traces, self.graph, self.memory)
+        self.traces = traces = TraceArrays.of(traces, self.graph, self.memory, lane0=warp0 * width)
         self.n_lanes = n_lanes = len(traces.lengths)
         n_warps = -(-n_lanes // width)
         self.cfg, self.warp0 = cfg, warp0
@@ -367,6 +367,9 @@ class WarpReplay:
         self.work_group = work_group = get_lane_map().group_items if work_group is None else int(work_group)
         self.set_warps = 1
         if fetch >= 0:
+            if self.graph.buffer[fetch] >= 0:
+                # A fetch's word holds its queue position only where it reads no memory (TraceArrays).
+                raise ValueError(f"the fetch block of {cfg.loop!r} reads memory: its words hold no queue position")
             check_persistent_width(width, work_group)
             if warp0 * width % work_group:
                 raise ValueError(f"warp {warp0} of {width} lanes does not start a work-group")
@@ -376,7 +379,8 @@ class WarpReplay:
         self.bounds = [min(n_sets * k // self.n_chunks * self.set_warps, n_warps) for k in range(self.n_chunks + 1)]
 
     def chunk(self, k):
-        """Replay run ``k`` of the warps: the :func:`_simulate` result, and (lane, position) of a broken queue."""
+        """Replay run ``k`` of the warps: the result of :func:`~simt.reconvergence.own_warps` (or, for persistent
+        threads, :func:`_simulate`), and (lane, position) of a broken queue."""
         width, bounds = self.width, self.bounds
         a, b = bounds[k] * width, min(bounds[k + 1] * width, self.n_lanes)
         batch = self.traces.lanes(a, b)

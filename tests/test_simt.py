@@ -11,15 +11,15 @@ from experiments.scene_input import resolve_scene
 from simt.addresses import MemoryLayout, buffer_units
 from simt.cache import CacheModel, Replayed, lru_access
 from simt.presets import CacheLevel, GpuPreset, get_preset
-from simt.reconvergence import GraphArrays, TraceArrays
+from simt.reconvergence import GraphArrays, TraceArrays, WorkQueues, own_warps, step_buffers
 from simt.datasets import VERSION
 from simt.run import LANE_COUNTS, _active_histogram, _warp_index
-from simt.warps import TraceError, WarpSteps, simulate_warps
+from simt.warps import TraceError, WarpSteps, _simulate, simulate_warps
 from traversal.traces import CHUNK, LaneTraces, chunks_needed
 from accel.util.errors import InputError
 from accel.builders.trees import TRAVERSAL_KERNELS, build_tree
 from traversal.camera import make_view
-from traversal.cfg import LOOPS, kernel_cfg
+from traversal.cfg import LOOPS, ControlFlowGraph, kernel_cfg
 from traversal.lane_maps import get_lane_map
 from traversal.tracer import COUNTER_NAMES, Tracer
 
@@ -111,6 +111,54 @@ def test_every_event_is_issued_exactly_once(width):
     assert bits == lengths.sum()
     if width == 1:
         assert np.all(result.active == 1)
+
+
+@pytest.mark.parametrize("width", [1, 16, 64, 96])
+@pytest.mark.parametrize("broken", [False, True])
+def test_warps_of_their_own_traces_replay_as_the_general_turns_replay_them(width, broken):
+    # The loop for lanes that run their own traces against run_turns, which persistent threads and
+    # re-packing use, on the same words: the same steps, or the same lane named where one breaks the graph.
+    blocks, lengths = random_walks(4 * width + 3, seed=width)
+    if broken:
+        blocks[3 * width + 1, lengths[3 * width + 1] // 2] = CFG.block("entry")
+    memory = MemoryLayout([0, 0], [1, 1], np.array([36 if n == "interior" else 0 for n in CFG.names]), 32).checked()
+    graph = GraphArrays.of(CFG)
+    words = TraceArrays.of(as_traces(blocks, lengths, np.arange(blocks.size, dtype=np.uint32).reshape(blocks.shape)),
+                           graph, memory)
+    own = own_warps(words, width, graph, memory, 5, step_buffers(width, words, memory))
+    general = _simulate(words, width, graph, memory, 5, 1, WorkQueues.own_traces(words.lengths, GROUP),
+                        step_buffers(width, words, memory))
+    assert own[1].tolist() == general[1].tolist() and (own[1][0] >= 0) == broken
+    if not broken:
+        for a, b in zip(own[0], general[0]):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_a_warp_whose_stack_outgrows_its_room_resumes_where_it_stopped():
+    # A chain of 21 diamonds, 63 blocks: a step needs room for as many targets as the graph has blocks, more
+    # than a new stack's, so every warp stops at its first step, for a deeper stack, and goes on from there.
+    n = 63
+    edges = np.zeros((n + 1, n + 1), dtype=bool)
+    for top in range(0, n, 3):
+        edges[top, [top + 1, top + 2]] = True
+        edges[[top + 1, top + 2], min(top + 3, n)] = True
+    cfg = ControlFlowGraph(tuple(f"b{k}" for k in range(n)), ("",) * n, np.full(n, -1, np.int8), {}, edges)
+    rng = np.random.default_rng(3)
+    lengths = np.full(40, 2 * n // 3)
+    blocks = np.array([[top + int(rng.integers(1, 3)) * half for top in range(0, n, 3) for half in (0, 1)]
+                       for _ in lengths], dtype=np.uint8)
+    memory = MemoryLayout([0, 0], [1, 1], np.zeros(n, dtype=np.int64), 32).checked()
+    graph = GraphArrays.of(cfg)
+    words = TraceArrays.of(as_traces(blocks, lengths), graph, memory)
+    own = own_warps(words, 16, graph, memory, 0, step_buffers(16, words, memory))
+    general = _simulate(words, 16, graph, memory, 0, 1, WorkQueues.own_traces(words.lengths, GROUP),
+                        step_buffers(16, words, memory))
+    assert own[1][0] == general[1][0] == -1
+    for a, b in zip(own[0], general[0]):
+        np.testing.assert_array_equal(a, b)
+    # Each warp runs every diamond's top with all its lanes and each side with the lanes that took it.
+    steps = WarpSteps(*own[0])
+    assert steps.active.sum() == lengths.sum() and (steps.block[steps.active == 16] % 3 == 0).all()
 
 
 def test_a_transition_outside_the_graph_is_an_error():
@@ -340,11 +388,14 @@ def test_cache_agrees_with_a_brute_force_lru(spl):
     rng = np.random.default_rng(5)
     for sets, ways in ((1, 4), (8, 2), (16, 8)):
         ref = PythonLRU(sets, ways, spl)
-        tags = np.full((sets, ways), -1, dtype=np.int64)
-        valid = np.zeros((sets, ways), dtype=np.int64)
+        # Two caches in one array, as the units' L1s are: the second's sets after the first's.
+        other = PythonLRU(sets, ways, spl)
+        tags = np.full((2 * sets, ways), -1, dtype=np.int64)
+        valid = np.zeros((2 * sets, ways), dtype=np.int64)
         stream = rng.integers(0, sets * ways * spl * 3, 5000)
-        got = [lru_access(tags, valid, int(sector), spl, sets, 0) for sector in stream]
-        assert got == [ref.access(int(sector)) for sector in stream]
+        which = rng.integers(0, 2, len(stream))
+        got = [lru_access(tags, valid, int(sector), spl, sets, int(c) * sets) for sector, c in zip(stream, which)]
+        assert got == [(other if c else ref).access(int(sector)) for sector, c in zip(stream, which)]
 
 
 def synthetic_steps(n_warps, width, seed, max_steps=12, n_sectors=600, equal=None):
@@ -729,11 +780,19 @@ def test_decoded_words_hold_each_events_block_its_lanes_next_block_and_the_secto
             assert (w & 0xFF, w >> 8 & 0xFF, w >> 16 & 0xF, w >> 20) == (block, after, sectors, high), (lane, e)
 
 
-def test_an_event_of_no_block_of_the_graph_is_a_trace_error_naming_its_lane():
+@pytest.mark.parametrize("warp0", [0, 3])
+def test_an_event_of_no_block_of_the_graph_is_a_trace_error_naming_its_lane(warp0):
     blocks, lengths = random_walks(6, seed=9)
     blocks[4, lengths[4] // 2] = len(CFG.names) + 3
     bytes_ = np.zeros(len(CFG.names), dtype=np.int64)
-    with pytest.raises(TraceError, match=f"lane 4: an event of block {len(CFG.names) + 3},"):
+    with pytest.raises(TraceError, match=f"lane {4 + 4 * warp0}: an event of block {len(CFG.names) + 3},"):
+        simulate_warps(as_traces(blocks, lengths), 4, CFG, MemoryLayout([0, 0], [1, 1], bytes_, 32), warp0=warp0)
+
+
+def test_a_read_that_may_span_more_sectors_than_a_word_counts_is_refused():
+    bytes_ = np.where(np.array(CFG.names) == "interior", 15 * 32, 0)
+    blocks, lengths = random_walks(4, seed=2)
+    with pytest.raises(ValueError, match="may span more than 15 sectors of 32 B"):
         simulate_warps(as_traces(blocks, lengths), 4, CFG, MemoryLayout([0, 0], [1, 1], bytes_, 32))
 
 

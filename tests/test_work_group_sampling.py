@@ -176,7 +176,7 @@ def test_units_drawn_apart_are_replayed_in_batches_that_grow_not_one_or_two_unit
     replayed = []
     real = run_module._account
     monkeypatch.setattr(run_module, "_account", lambda run, st, segments, steps: replayed.extend(
-        len(seg.traces) for seg in segments) or real(run, st, segments, steps))
+        len(seg.words.lengths) for seg in segments) or real(run, st, segments, steps))
     (row,) = simulate(room, "bvh", "ao", [64], spp=4, image=(320, 192), sample=0.5, samples_per_pixel=4,
                       batch_items=4096)
     units = row["units_sampled"]
