@@ -225,17 +225,21 @@ def _run_batches(run, progress):
 
 def _replay_widths(run, pool, workers, models, accounting, segments):
     """Replay every width's ``segments`` (a list per width of :class:`_Segment`) on ``pool``'s ``workers``
-    threads: each width's warps in runs, twice as many as the threads so that an uneven run holds none of them
-    idle, and every width's runs queued at once; then a width's steps go through its counts and cache model on
-    its own thread of ``models``, beside the replays still running and the tracing of the next batch.
-    ``accounting`` holds each width's last such task: a width's steps wait for the previous batch's to be
-    taken, so at most one batch of steps per width waits beside the one being replayed (re-packed warps, which
-    replay in the cache model's task, are taken before the batch ends)."""
+    threads: each width's warps in runs, twice as many over the widths as the threads so that an uneven run
+    holds none of them idle (but at least one a width), and every width's runs queued at once; then a width's
+    steps go through its counts and cache model on its own thread of ``models``, beside the replays still
+    running and the tracing of the next batch.  ``accounting`` holds each width's last such task: a width's
+    steps wait for the previous batch's to be taken, so at most one batch of steps per width waits beside the
+    one being replayed (re-packed warps, which replay in the cache model's task, are taken before the batch
+    ends)."""
+    # A width of one run needs no join: with three widths on two threads the join's copy cost more than the idle
+    # time its four runs saved (the AO bench's frame, 7 % of the replay).
+    n_runs = max(1, 2 * workers // len(run.states))
     queued = []
     for st, segs in zip(run.states, segments):
         replays = [None if run.options.repack or not len(seg.words.lengths) else WarpReplay(
             seg.words, st.width, run.cfg, run.memory, warp0=seg.lane0 // st.width,
-            work_group=st.cache.group_items, chunks=2 * workers) for seg in segs]
+            work_group=st.cache.group_items, chunks=n_runs) for seg in segs]
         queued.append([(rep, [pool.submit(rep.chunk, k) for k in range(rep.n_chunks)]) if rep else (None, None)
                        for rep in replays])
     for w, (st, segs, runs) in enumerate(zip(run.states, segments, queued)):

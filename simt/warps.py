@@ -408,4 +408,7 @@ class WarpReplay:
                 raise TraceError(f"lane {(warp0 + self.bounds[k]) * width + error[0]}: {names[error[1]]} -> "
                                  f"{names[error[2]]} is not an edge of the control-flow graph (or the lane is not "
                                  "where its warp is)")
+        if len(parts) == 1:
+            # One run's steps are its buffers' own: no copy.
+            return WarpSteps(*parts[0][0][0])
         return WarpSteps.concatenate([WarpSteps(*part[0]) for part, _ in parts])
