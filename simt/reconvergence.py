@@ -761,25 +761,26 @@ def own_warps(traces, width, graph, memory, warp0, steps):
 def _own_warps(traces, width, graph, scratch, warp0, steps):
     stacks = new_stacks(1, 64, (width + 63) // 64)
     place = np.empty(stacks.mask.shape[2] * 64, dtype=np.int64)
+    left = np.empty_like(place)
     w, status = 0, _NO_ROOM
     while status == _NO_ROOM:
-        status, w = _own_turns(traces, width, graph, scratch, warp0, steps, stacks, place, w)
+        status, w = _own_turns(traces, width, graph, scratch, warp0, steps, stacks, place, left, w)
         if status == _NO_ROOM:
             stacks = _deeper(stacks, stacks.pc.shape[1] + scratch.taken.shape[0])
     return trimmed(steps), scratch.error
 
 
 @nb.njit(cache=True, nogil=True)
-def _own_turns(traces, width, graph, scratch, warp0, steps, stacks, place, w):
+def _own_turns(traces, width, graph, scratch, warp0, steps, stacks, place, left, w):
     """:func:`own_warps` from warp ``w`` (resumed where its stack, ``stacks``' one, holds entries; ``place``:
-    where each slot's lane stands) until the warps are done (``_DONE``), one leaves the graph (``_OFF_GRAPH``)
+    where each slot's lane stands; ``left``: room for :func:`open_stack`'s events left, which no step reads) until the warps are done (``_DONE``), one leaves the graph (``_OFF_GRAPH``)
     or its stack has no room for a step's entries (``_NO_ROOM``).  Returns that and the warp to go on from.
 
     The steps need no room checked: a step runs at least one event, and :func:`step_buffers` has a row per
     event and room for one more step's sectors past theirs.
     """
     # The arrays out of their tuples once, and a single return (see the module's docstring).
-    code, start, lengths = traces
+    code, _, lengths = traces
     ipdom, edges, exit_block, buffer, column, successors = graph
     target_mask, taken, found, error, hashed, hashed_step, hash_mask, hash_shift = scratch
     hash_mask = np.uint64(hash_mask)
@@ -793,19 +794,9 @@ def _own_turns(traces, width, graph, scratch, warp0, steps, stacks, place, w):
         lane0 = w * width
         depth = depths[0]
         if depth == 0:
-            # The warp's one entry (open_stack's, with a lane's place kept by its slot): its lanes with events, at
-            # the first one's block, reconverging at the exit.
-            rpc[0, 0] = exit_block
-            spc[0, 0] = exit_block
-            for k in range(n_words):
-                smask[0, 0, k] = 0
-            for j in range(min(width, n_lanes - lane0)):
-                lane = lane0 + j
-                if lengths[lane] > 0:
-                    place[j] = start[lane]
-                    smask[0, 0, j // 64] |= one << np.uint64(j % 64)
-                    if spc[0, 0] == exit_block:
-                        spc[0, 0] = word_block(code[start[lane]])
+            # The warp's one entry, a lane's place kept by its slot (once a warp: no step's cost).
+            open_stack(traces, lengths, lane0, n_lanes, width, LanePositions(left, place, lane0), stacks, 0,
+                       exit_block)
             depth = 1
         while depth > 0:
             top = depth - 1
