@@ -25,12 +25,21 @@ Carry-over
     the resident warps plus a batch.  Unless asked for per-step results
     (``per_step``), the model returns hits per finished warp and holds of an
     unfinished warp only its hits so far and the sectors of the steps it has
-    not issued yet (an issued step's hits are final): 8 bytes per such step
-    and 4 per sector (8 once a sector index passes 32 bits), in an arena
-    that holds at most as many steps no warp needs as steps it does before a
+    not issued yet (an issued step's hits are final), in an arena that
+    holds at most as many words no warp needs as words it does before a
     batch is appended, and doubles its room when it grows, where the
     per-step results hold the whole warp, its masks and each step's issue
     order, unit and hits, until it finishes.
+Step records
+    The issue loop reads a warp's steps as one stream of words
+    (:func:`_encode`): a record per step that requests sectors (a word of
+    their count and of the steps without sectors that follow it, then the
+    sectors), 4 bytes a word while every sector index fits in 32 bits, 8
+    after.  A step without sectors, two of three, reads no memory at all,
+    and a warp's next record is one line the CPU fetches ahead: the issue
+    order interleaves every resident warp, and reading each step's offset
+    and sectors from two arrays of the whole batch took seven tenths of the
+    model's time (W = 16, the bench's AO frame), the lookups a tenth.
 Sectors
     Requests are in sectors (:attr:`simt.presets.CacheLevel.sector_bytes`);
     caches are tagged by line, with a valid bit per sector.  A sector of a
@@ -132,6 +141,10 @@ class Units(NamedTuple):
         The warp in each slot (an index of the call's warps), or -1.
     slot_pos : (n_cu, resident) int64
         The step it issues next.
+    slot_at : (n_cu, resident) int64
+        The word of its stream (:attr:`CallWarps.stream`) where its next record starts.
+    slot_run : (n_cu, resident) int64
+        Steps without sectors it issues before it reads that record.
     turn : (n_cu,) int64
         The slot a unit looks at first for its next issue (round-robin).
     wait_next, wait_end : (n_cu,) int64
@@ -142,6 +155,8 @@ class Units(NamedTuple):
 
     slot_warp: np.ndarray
     slot_pos: np.ndarray
+    slot_at: np.ndarray
+    slot_run: np.ndarray
     turn: np.ndarray
     wait_next: np.ndarray
     wait_end: np.ndarray
@@ -157,18 +172,23 @@ class CallWarps(NamedTuple):
         Global ids, ascending.
     step_begin, step_end : (K,) int64
         Each warp's range of steps (ascending and disjoint; steps between
-        them belong to no warp of the call).
+        them belong to no warp of the call): with per-step results, indices
+        of the results' steps; without, a count only.
+    stream_begin : (K,) int64
+        Where each warp's records start in ``stream``: those of its steps
+        from ``step_begin`` on.
     line_start : (S+1,) int64
-        Each step's range of ``lines``.
-    lines : (M,) int64 or uint32
-        The steps' sectors.
+        With per-step results, each step's range of their sectors (empty without).
+    stream : (N,) uint32 or int64
+        The warps' step records (:func:`_encode`).
     """
 
     ids: np.ndarray
     step_begin: np.ndarray
     step_end: np.ndarray
+    stream_begin: np.ndarray
     line_start: np.ndarray
-    lines: np.ndarray
+    stream: np.ndarray
 
 
 _STEP_RESULTS = ("rank", "cu", "step_l1", "step_l2", "line_l1", "line_l2")
@@ -250,6 +270,8 @@ def _dispatch(warps, width, group_items, final, units, n_res, occupied):
             if units.slot_warp[u, r] < 0:
                 units.slot_warp[u, r] = w
                 units.slot_pos[u, r] = warps.step_begin[w]
+                units.slot_at[u, r] = warps.stream_begin[w]
+                units.slot_run[u, r] = 0
                 occupied[u, r >> 6] |= np.uint64(1) << np.uint64(r & 63)
                 n_res[u] += 1
                 w += 1
@@ -268,8 +290,9 @@ def _run(warps, width, group_items, final, units, l1, l2, sectors_per_line, hits
     ``hits`` are updated in place.
     """
     # The arrays out of their tuples once: a field taken in the loop costs reference counts per step (numba 0.68).
-    slot_warp, slot_pos, turn, wait_next, wait_end, state = units
-    step_begin, step_end, line_start, lines = warps.step_begin, warps.step_end, warps.line_start, warps.lines
+    slot_warp, slot_pos, slot_at, slot_run, turn, wait_next, wait_end, state = units
+    step_begin, step_end, stream_begin, line_start, stream = \
+        warps.step_begin, warps.step_end, warps.stream_begin, warps.line_start, warps.stream
     warp_l1, warp_l2, warp_done, per_step, (rank, step_cu, step_l1, step_l2, line_l1, line_l2) = hits
     n_cu, resident = slot_warp.shape
     l1_sets, l2_sets = l1.tags.shape[1], l2.tags.shape[0]
@@ -302,28 +325,38 @@ def _run(warps, width, group_items, final, units, l1, l2, sectors_per_line, hits
             step_cu[s] = u
         issued += 1
         resident_sum += n_res[u]
-        for q in range(line_start[s], line_start[s + 1]):
-            if lru_access(l1_tags, l1_valid, lines[q], sectors_per_line, l1_sets, u * l1_sets):
-                warp_l1[w] += 1
-                if per_step:
-                    line_l1[q] = True
-                    step_l1[s] += 1
-            elif lru_access(l2_tags, l2_valid, lines[q], sectors_per_line, l2_sets, 0):
-                warp_l2[w] += 1
-                if per_step:
-                    line_l2[q] = True
-                    step_l2[s] += 1
+        if slot_run[u, r] > 0:
+            slot_run[u, r] -= 1
+        else:
+            at = slot_at[u, r]
+            head = np.int64(stream[at])
+            n = head & _COUNT_MASK
+            slot_run[u, r] = head >> _COUNT_BITS
+            first = line_start[s] if per_step else 0
+            for j in range(n):
+                sector = np.int64(stream[at + 1 + j])
+                if lru_access(l1_tags, l1_valid, sector, sectors_per_line, l1_sets, u * l1_sets):
+                    warp_l1[w] += 1
+                    if per_step:
+                        line_l1[first + j] = True
+                        step_l1[s] += 1
+                elif lru_access(l2_tags, l2_valid, sector, sectors_per_line, l2_sets, 0):
+                    warp_l2[w] += 1
+                    if per_step:
+                        line_l2[first + j] = True
+                        step_l2[s] += 1
+            slot_at[u, r] = at + 1 + n
+            # The warp's next record is read after every other resident warp's steps: asked for now, it is in
+            # the CPU's caches by then.
+            prefetch(stream, at + 1 + n)
         slot_pos[u, r] = s + 1
-        if s + 1 < step_end[w]:
-            # The warp's next step issues after every other resident warp's: its sectors, asked for now, are in
-            # the CPU's caches by then, where the interleaved warps' steps miss them.
-            prefetch(line_start, s + 2)
-            prefetch(lines, line_start[s + 1])
         if s + 1 == step_end[w]:
             warp_done[w] = True
             if wait_next[u] < wait_end[u]:
                 slot_warp[u, r] = wait_next[u]
                 slot_pos[u, r] = step_begin[wait_next[u]]
+                slot_at[u, r] = stream_begin[wait_next[u]]
+                slot_run[u, r] = 0
                 wait_next[u] += 1
             else:
                 slot_warp[u, r] = -1
@@ -335,28 +368,56 @@ def _run(warps, width, group_items, final, units, l1, l2, sectors_per_line, hits
     state[_ISSUE_CU], state[_ISSUED], state[_RESIDENT_SUM] = c, issued, resident_sum
 
 
-@nb.njit(cache=True, nogil=True)
-def _compact(line_start, lines, begin, end):
-    """Move the steps ``begin[k] .. end[k] - 1`` of each warp ``k`` (ranges ascending and disjoint) and their
-    sectors to the front of ``line_start`` and ``lines``, in order, in place; ``begin`` and ``end`` follow them.
+# A record's first word: the sectors of its step, and from bit 16 the steps without sectors after it.
+_COUNT_BITS = 16
+_COUNT_MASK = (1 << _COUNT_BITS) - 1
+_RUN_MAX = (1 << 16) - 1
 
-    Returns the steps and the sectors kept.
+
+@nb.njit(cache=True, nogil=True)
+def _encode(line_start, lines, first, last, stream, at):
+    """The steps ``first[k] .. last[k] - 1`` of each warp ``k`` (their sectors ``lines[line_start[s]:
+    line_start[s + 1]]``) as records in ``stream`` from word ``at`` on: a record per step with sectors (and per
+    warp's first step, and after :data:`_RUN_MAX` steps without), its word ``n | run << 16`` (``n`` sectors,
+    ``run`` steps without sectors after it), then the sectors.  Returns (K+1,) the words where each warp's
+    records start, then where the last ends; ``stream`` needs room for a word per step and per sector.
     """
-    # Every write lands at or before what is still to be read: step t <= s, sector q <= p.
-    t = q = 0
+    starts = np.empty(first.shape[0] + 1, dtype=np.int64)
+    for k in range(first.shape[0]):
+        starts[k] = at
+        head, n, run = -1, 0, 0
+        for s in range(first[k], last[k]):
+            a, b = line_start[s], line_start[s + 1]
+            if head >= 0 and a == b and run < _RUN_MAX:
+                run += 1
+                continue
+            if head >= 0:
+                stream[head] = n | run << _COUNT_BITS
+            head, n, run = at, b - a, 0
+            at += 1
+            for q in range(a, b):
+                stream[at] = lines[q]
+                at += 1
+        if head >= 0:
+            stream[head] = n | run << _COUNT_BITS
+    starts[first.shape[0]] = at
+    return starts
+
+
+@nb.njit(cache=True, nogil=True)
+def _compact(stream, begin, end):
+    """Move the words ``begin[k] .. end[k] - 1`` of each warp ``k`` (ranges ascending and disjoint) to the front
+    of ``stream``, in order, in place; ``begin`` and ``end`` follow them.  Returns the words kept."""
+    # Every write lands at or before what is still to be read.
+    t = 0
     for k in range(begin.shape[0]):
         b, e = begin[k], end[k]
         begin[k] = t
-        for s in range(b, e):
-            first, last = line_start[s], line_start[s + 1]
-            line_start[t] = q
-            for p in range(first, last):
-                lines[q] = lines[p]
-                q += 1
+        for p in range(b, e):
+            stream[t] = stream[p]
             t += 1
         end[k] = t
-    line_start[t] = q
-    return t, q
+    return t
 
 
 @dataclass
@@ -446,23 +507,24 @@ class _Held:
     warp : (P,) int64
         Their global ids, ascending.
     begin, end : (P,) int64
-        Each one's range of held steps (ascending, disjoint).
+        Without per-step results, each one's words of ``stream``: the
+        records (:func:`_encode`) of its steps not issued yet; with them,
+        its steps in ``steps``, issued ones among them (ascending, disjoint).
+    left : (P,) int64
+        Steps not issued yet (without per-step results).
     l1, l2 : (P,) int64
         Hits of their steps issued so far.
-    line_start : (C+1,) int64
-    lines : (N,) int64 or uint32
-        The held steps' sectors: with per-step results, those of ``steps``
-        (contiguous); without, an arena of room ``C`` steps and ``N``
-        sectors whose first ``n_steps`` and ``n_lines`` are in use, holding
-        only the steps not issued yet (an issued step's hits are in ``l1``,
-        ``l2``), in 32 bits while every sector so far fits.  Batches are
-        appended to the arena, and it is compacted when it holds more steps
-        no warp needs than steps it does: each step is then copied about
-        once, however many calls its warp waits for, where copying every
-        held step at every call cost more than the model's lookups (a
-        1280 x 720 frame's resident warps are twenty batches).
-    n_steps, n_lines : int
-        Steps and sectors of the arena in use.
+    stream : (N,) uint32 or int64
+        Without per-step results, an arena whose first ``n_words`` are in
+        use, in 32 bits while every sector so far fits, holding only the
+        records of steps not issued yet (an issued step's hits are in
+        ``l1``, ``l2``).  Batches are appended to the arena, and it is
+        compacted when it holds more words no warp needs than words it
+        does: each record is then copied about once, however many calls its
+        warp waits for, where copying every held step at every call cost
+        more than the model's lookups (a 1280 x 720 frame's resident warps
+        are twenty batches).
+    n_words : int
     steps : Replayed or None
         With per-step results, the held steps whole, issued ones among them.
     """
@@ -470,12 +532,11 @@ class _Held:
     warp: np.ndarray
     begin: np.ndarray
     end: np.ndarray
+    left: np.ndarray
     l1: np.ndarray
     l2: np.ndarray
-    line_start: np.ndarray
-    lines: np.ndarray
-    n_steps: int = 0
-    n_lines: int = 0
+    stream: np.ndarray
+    n_words: int = 0
     steps: Replayed = None
 
     @classmethod
@@ -483,38 +544,34 @@ class _Held:
         """No warps held, at SIMD width ``width``; with the per-step results' arrays where ``per_step``."""
         none = np.zeros(0, np.int64)
         steps = Replayed.fresh(WarpSteps.empty(width)) if per_step else None
-        return cls(none, none, none, none, none, np.zeros(1, np.int64), np.zeros(0, np.uint32), 0, 0, steps)
+        return cls(none, none, none, none, none, none, np.zeros(0, np.uint32), 0, steps)
 
     @property
     def nbytes(self):
         """Bytes of the arrays held."""
-        arrays = [self.warp, self.begin, self.end, self.l1, self.l2, self.line_start, self.lines]
+        arrays = [self.warp, self.begin, self.end, self.left, self.l1, self.l2, self.stream]
         if self.steps is not None:
             s = self.steps
-            arrays += [s.steps.warp, s.steps.block, s.steps.active, s.steps.mask, s.steps.successors, s.rank, s.cu,
-                       s.step_l1, s.step_l2, s.line_l1, s.line_l2]
-        return sum(a.nbytes for a in arrays)
+            arrays += [s.steps.warp, s.steps.block, s.steps.active, s.steps.mask, s.steps.line_start, s.steps.lines,
+                       s.steps.successors, s.rank, s.cu, s.step_l1, s.step_l2, s.line_l1, s.line_l2]
+        return sum(a.nbytes for a in arrays if a is not None)
 
-    def appended(self, steps, wide):
-        """The arena (without per-step results) with ``steps`` (a :class:`~simt.warps.WarpSteps`) after its
-        steps in use, compacted first where it holds more dead steps than live ones, and in 64 bits where
-        ``wide``; and the index of ``steps``' first step in it."""
+    def appended(self, steps, first, wide):
+        """The arena (without per-step results) with the records of ``steps`` (a :class:`~simt.warps.WarpSteps`
+        whose warps start at the steps ``first``) after its words in use, compacted first where it holds more
+        dead words than live ones, and in 64 bits where ``wide``; and where each of their warps' records start,
+        then where the last ends."""
         begin, end = self.begin.copy(), self.end.copy()
-        line_start, lines = self.line_start, self.lines
-        n_steps, n_lines = self.n_steps, self.n_lines
-        if n_steps - int((end - begin).sum()) > n_steps // 2:
-            n_steps, n_lines = _compact(line_start, lines, begin, end)
-        if wide and lines.dtype != np.int64:
-            lines = lines.astype(np.int64)
-        need_steps, need_lines = n_steps + len(steps), n_lines + len(steps.lines)
-        if need_steps + 1 > len(line_start):
-            line_start = grown(line_start[:n_steps + 1], max(need_steps + 1, 2 * len(line_start)))
-        if need_lines > len(lines):
-            lines = grown(lines[:n_lines], max(need_lines, 2 * len(lines)))
-        np.add(steps.line_start[1:], n_lines, out=line_start[n_steps + 1:need_steps + 1])
-        lines[n_lines:need_lines] = steps.lines
-        held = _Held(self.warp, begin, end, self.l1, self.l2, line_start, lines, need_steps, need_lines)
-        return held, n_steps
+        stream, n_words = self.stream, self.n_words
+        if n_words - int((end - begin).sum()) > n_words // 2:
+            n_words = _compact(stream, begin, end)
+        if wide and stream.dtype != np.int64:
+            stream = stream[:n_words].astype(np.int64)
+        need = n_words + len(steps) + len(steps.lines)
+        if need > len(stream):
+            stream = grown(stream[:n_words], max(need, 2 * len(stream)))
+        starts = _encode(steps.line_start, steps.lines, first, np.append(first[1:], len(steps)), stream, n_words)
+        return _Held(self.warp, begin, end, self.left, self.l1, self.l2, stream, int(starts[-1])), starts
 
 
 class CacheModel:
@@ -555,6 +612,8 @@ class CacheModel:
         # Between calls slots hold global warp ids and the offset of the next step among the warp's held ones.
         self.slot_warp = np.full((n_cu, r), -1, dtype=np.int64)
         self.slot_pos = np.zeros((n_cu, r), dtype=np.int64)
+        # Without per-step results, the steps without sectors a resident warp issues before its next record.
+        self.slot_run = np.zeros((n_cu, r), dtype=np.int64)
         self.turn = np.zeros(n_cu, dtype=np.int64)
         self.wait_next = np.zeros(n_cu, dtype=np.int64)
         self.wait_end = np.zeros(n_cu, dtype=np.int64)
@@ -617,19 +676,30 @@ class CacheModel:
             self.last_warp = int(steps.warp[-1])
         if len(steps.lines):
             self.sector_max = max(self.sector_max, int(steps.lines.max()))
+            if np.diff(steps.line_start).max() > _COUNT_MASK:
+                raise ValueError(f"a step of {np.diff(steps.line_start).max()} sectors: a record holds at most "
+                                 f"{_COUNT_MASK}")
+        wide = self.sector_max >= 1 << 32
         h = self.held
         first = np.flatnonzero(np.r_[True, steps.warp[1:] != steps.warp[:-1]]) if len(steps) else \
             np.zeros(0, np.int64)
+        counts = np.diff(np.append(first, len(steps)))
         if self.per_step:
-            n_held = len(h.line_start) - 1
+            n_held = len(h.steps.steps)
             work = Replayed.concatenate([h.steps, Replayed.fresh(steps)]) if n_held else Replayed.fresh(steps)
-            line_start, lines = work.steps.line_start, work.steps.lines
+            line_start = work.steps.line_start
+            begin = np.concatenate([h.begin, first + n_held]).astype(np.int64)
+            end = np.concatenate([h.end, first[1:] + n_held, [n_held + len(steps)] if len(steps) else []]
+                                 ).astype(np.int64)
         else:
-            h, n_held = h.appended(steps, self.sector_max >= 1 << 32)
-            line_start, lines = h.line_start[:h.n_steps + 1], h.lines[:h.n_lines]
+            h, starts = h.appended(steps, first, wide)
+            line_start = np.zeros(1, np.int64)
+            # Steps are counted, not held: a warp's run from its first step not issued.
+            end = np.cumsum(np.concatenate([h.left, counts])).astype(np.int64)
+            begin = end - np.concatenate([h.left, counts]).astype(np.int64)
+            stream_begin = np.concatenate([h.begin, starts[:-1]]).astype(np.int64)
+            stream_end = np.concatenate([h.end, starts[1:]]).astype(np.int64)
         warp_ids = np.concatenate([h.warp, steps.warp[first]])
-        begin = np.concatenate([h.begin, first + n_held]).astype(np.int64)
-        end = np.concatenate([h.end, first[1:] + n_held, [n_held + len(steps)] if len(steps) else []]).astype(np.int64)
         warp_l1, warp_l2 = (np.concatenate([a, np.zeros(len(first), np.int64)]) for a in (h.l1, h.l2))
         warp_done = np.zeros(len(warp_ids), np.bool_)
         step_hits = work.step_hits() if self.per_step else Replayed.fresh(WarpSteps.empty(self.width)).step_hits()
@@ -638,12 +708,22 @@ class CacheModel:
         held = self.slot_warp >= 0
         slot_warp = np.where(held, np.searchsorted(warp_ids, self.slot_warp), -1)
         slot_pos = np.where(held, begin[np.maximum(slot_warp, 0)] + self.slot_pos, 0)
+        slot_run = self.slot_run.copy()
+        if self.per_step:
+            # The records of every warp's steps from the next it issues.
+            after = begin.copy()
+            after[slot_warp[held]] = slot_pos[held]
+            stream = np.empty(len(work.steps) + len(work.steps.lines), np.int64 if wide else np.uint32)
+            stream_begin = _encode(line_start, work.steps.lines, after, end, stream, 0)[:-1]
+        else:
+            stream = h.stream[:h.n_words]
+        slot_at = np.where(held, stream_begin[np.maximum(slot_warp, 0)], 0)
         wait_next = np.searchsorted(warp_ids, self.wait_next)
         wait_end = np.searchsorted(warp_ids, self.wait_end)
         state = self.state.copy()
         state[_NEXT] = np.searchsorted(warp_ids, state[_NEXT])
-        _run(CallWarps(warp_ids, begin, end, line_start, lines), self.width, self.group_items, final,
-             Units(slot_warp, slot_pos, self.turn, wait_next, wait_end, state), self.l1, self.l2,
+        _run(CallWarps(warp_ids, begin, end, stream_begin, line_start, stream), self.width, self.group_items, final,
+             Units(slot_warp, slot_pos, slot_at, slot_run, self.turn, wait_next, wait_end, state), self.l1, self.l2,
              self.preset.l1.sectors_per_line, hits)
         ids = np.append(warp_ids, warp_ids[-1] + 1 if len(warp_ids) else self.state[_NEXT])
         held = slot_warp >= 0
@@ -653,6 +733,8 @@ class CacheModel:
             keep_from[slot_warp[held]] = slot_pos[held]
         self.slot_warp = np.where(held, ids[np.maximum(slot_warp, 0)], -1)
         self.slot_pos = np.where(held, slot_pos - keep_from[np.maximum(slot_warp, 0)], 0)
+        # With per-step results each call writes the records afresh, from each warp's next step.
+        self.slot_run = np.where(held, slot_run, 0) if not self.per_step else np.zeros_like(slot_run)
         self.wait_next, self.wait_end = ids[wait_next], ids[wait_end]
         state[_NEXT] = ids[state[_NEXT]]
         self.state = state
@@ -661,9 +743,12 @@ class CacheModel:
             done = np.repeat(warp_done, end - begin)
             rest = work.take(~done)
             kept_start = np.r_[0, np.cumsum((end - begin)[left])].astype(np.int64)
-            self.held = _Held(warp_ids[left], kept_start[:-1], kept_start[1:], warp_l1[left], warp_l2[left],
-                              rest.steps.line_start, rest.steps.lines, steps=rest)
+            self.held = _Held(warp_ids[left], kept_start[:-1], kept_start[1:], None, warp_l1[left], warp_l2[left],
+                              None, steps=rest)
             return work.take(done)
-        self.held = _Held(warp_ids[left], keep_from[left], end[left], warp_l1[left], warp_l2[left], h.line_start,
-                          h.lines, h.n_steps, h.n_lines) if left.any() or not final else _Held.empty(self.width, False)
+        at = stream_begin.copy()
+        at[slot_warp[held]] = slot_at[held]
+        self.held = _Held(warp_ids[left], at[left], stream_end[left], (end - keep_from)[left], warp_l1[left],
+                          warp_l2[left], h.stream, h.n_words) if left.any() or not final else \
+            _Held.empty(self.width, False)
         return WarpHits(warp_ids[warp_done], warp_l1[warp_done], warp_l2[warp_done])

@@ -519,6 +519,7 @@ def test_the_lean_cache_model_returns_the_full_ones_hits_per_warp_holding_only_s
     full, lean = CacheModel(preset, width, group), CacheModel(preset, width, group, per_step=False)
     cuts = list(range(0, 400, 23)) + [400]
     slots, group_warps = n_cu * resident, -(-group // width)
+    arena = live_words = 0
     for k, (a, b) in enumerate(zip(cuts, cuts[1:])):
         part = steps.take((steps.warp >= a) & (steps.warp < b))
         last = b == 400
@@ -531,20 +532,34 @@ def test_the_lean_cache_model_returns_the_full_ones_hits_per_warp_holding_only_s
         # the work-groups' still waiting, not the batches'.
         held = lean.held
         handed = int(np.count_nonzero(steps.warp < b))
-        live_steps = int((held.end - held.begin).sum())
-        assert lean.issued + live_steps == handed
+        assert lean.issued + int(held.left.sum()) == handed
+        # Read back, the held records are the steps not issued: a resident warp's first steps without sectors
+        # waiting in its slot, then a record per step with sectors and the steps without that follow it.
         rest = full.held.steps
-        live_lines = [held.lines[held.line_start[s]:held.line_start[e]] for s, e in zip(held.begin, held.end)]
-        np.testing.assert_array_equal(np.concatenate([np.zeros(0, held.lines.dtype)] + live_lines),
+        waiting = {int(w): int(n) for w, n in zip(lean.slot_warp.ravel(), lean.slot_run.ravel()) if w >= 0}
+        live_lines = []
+        for w, at, end, left in zip(held.warp, held.begin, held.end, held.left):
+            n_steps = waiting.get(int(w), 0)
+            while at < end:
+                head = int(held.stream[at])
+                n, run = head & 0xFFFF, head >> 16
+                live_lines.append(held.stream[at + 1:at + 1 + n])
+                n_steps += 1 + run
+                at += 1 + n
+            assert n_steps == left
+        np.testing.assert_array_equal(np.concatenate([np.zeros(0, held.stream.dtype)] + live_lines),
                                       rest.steps.take(rest.rank < 0).lines)
         np.testing.assert_array_equal(held.warp, np.unique(rest.steps.warp))
         assert len(held.warp) <= slots + n_cu * max(0, group_warps - resident) + (0 if last else group_warps)
-        # The arena: at most as many dead steps as live ones before a batch is appended, then room doubled.
-        arena_steps, arena_lines = 2 * (2 * live_steps + len(part)), 2 * (2 * held.n_lines + len(part.lines))
-        assert lean.held_bytes <= 8 * (arena_lines + arena_steps + 5 * len(held.warp)) + 64
+        # The arena: at most as many dead words as live ones before a batch is appended (a step takes a word at
+        # most, a sector one), then room doubled where it grows; it keeps its largest room.
+        arena = max(arena, 2 * (2 * live_words + len(part) + len(part.lines)))
+        live_words = int((held.end - held.begin).sum())
+        assert len(held.stream) <= arena
+        assert lean.held_bytes <= 8 * (arena + 6 * len(held.warp)) + 64
         if not last:
-            assert held.lines.dtype == (np.int64 if steps.lines[:steps.line_start[handed]].max() >= 1 << 32
-                                        else np.uint32)
+            assert held.stream.dtype == (np.int64 if steps.lines[:steps.line_start[handed]].max() >= 1 << 32
+                                         else np.uint32)
     assert lean.held_bytes < 100 and len(lean.held.warp) == 0
 
 
@@ -580,6 +595,14 @@ def test_replay_needs_warps_in_order():
     model.replay(steps.take(steps.warp >= 2))
     with pytest.raises(ValueError, match="comes after"):
         model.replay(steps.take(steps.warp < 2))
+
+
+def test_replay_refuses_a_step_of_more_sectors_than_a_record_holds():
+    steps = synthetic_steps(2, 64, seed=1, equal=1)
+    many = WarpSteps(steps.warp, steps.block, steps.active, steps.mask, np.array([0, 1 << 16, (1 << 16) + 1]),
+                     np.arange((1 << 16) + 1, dtype=np.int64))
+    with pytest.raises(ValueError, match="a step of 65536 sectors"):
+        CacheModel(tiny_preset(1, 1, 64), 64, GROUP, per_step=False).replay(many)
 
 
 def test_cache_model_sees_lines_in_issue_order():
