@@ -68,11 +68,12 @@ class TraceArrays(NamedTuple):
     lengths: np.ndarray
 
     @classmethod
-    def of(cls, traces, graph, memory, executor=None, parts=1, lane0=0):
+    def of(cls, traces, graph, memory, executor=None, parts=1, lane0=0, pool=None):
         """The events of ``traces`` (a :class:`traversal.traces.LaneTraces`) decoded for the graph ``graph``
         (:class:`GraphArrays`) and the sectors of ``memory`` (a :class:`simt.addresses.MemoryLayout` already
-        ``checked()``), in ``parts`` runs of about as many events on ``executor`` where given.  A
-        :class:`TraceArrays` is returned as it is: the caller decoded it for this graph and memory.
+        ``checked()``), in ``parts`` runs of about as many events on ``executor`` where given, the words in an
+        array ``pool`` lends (an :class:`accel.util.arrays.ArrayPool`) where given.  A :class:`TraceArrays` is
+        returned as it is: the caller decoded it for this graph and memory.
 
         Every width replays a batch from the same words, so that a lane's
         next block and an event's sectors, found here, are found once per
@@ -93,7 +94,7 @@ class TraceArrays(NamedTuple):
         lengths = np.asarray(traces.lengths, dtype=np.int64)
         start = np.zeros(len(lengths), dtype=np.int64)
         np.cumsum(lengths[:-1], out=start[1:])
-        code = np.empty(int(lengths.sum()), dtype=np.int64)
+        code = (np.empty if pool is None else pool.empty)(int(lengths.sum()), dtype=np.int64)
         args = (traces.pool, np.asarray(traces.start, dtype=np.int64), lengths, int(traces.chunk), start, code,
                 graph.buffer, graph.exit_block, memory)
         parts = max(parts, 1) if executor is not None else 1
@@ -418,9 +419,10 @@ def next_in_round(i, n):
     return i if i < n else 0
 
 
-def step_buffers(width, traces, memory):
+def step_buffers(width, traces, memory, pool=None):
     """No steps yet, at SIMD width ``width``, with room for every step that ``traces`` (:class:`TraceArrays`)
-    can make, reading as ``memory`` says.
+    can make, reading as ``memory`` says; the arrays lent by ``pool`` (an :class:`accel.util.arrays.ArrayPool`)
+    where given, to be given back with :func:`give_back_steps`.
 
     A step runs at least one event, so the batch's events bound its steps,
     and their reads its sectors (with a step's more: the room a step must
@@ -430,13 +432,20 @@ def step_buffers(width, traces, memory):
     arrays, grown as the steps come, cost a fault every 4 KiB (a fifth of a
     replay at W = 16).
     """
+    empty = np.empty if pool is None else pool.empty
     cap = int(traces.lengths.sum()) + 2
-    line_start = np.empty(cap + 1, dtype=np.int64)
+    line_start = empty(cap + 1, dtype=np.int64)
     line_start[0] = 0
-    return StepBuffers(np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int16), np.empty(cap, dtype=np.int32),
-                       np.empty((cap, (width + 63) // 64), dtype=np.uint64), line_start,
-                       np.empty((cap + width) * sectors_per_read(memory), dtype=np.int64),
-                       np.empty((cap, SUCCESSOR_COLUMNS), dtype=np.int16), np.zeros(1, dtype=np.int64))
+    return StepBuffers(empty(cap, dtype=np.int64), empty(cap, dtype=np.int16), empty(cap, dtype=np.int32),
+                       empty((cap, (width + 63) // 64), dtype=np.uint64), line_start,
+                       empty((cap + width) * sectors_per_read(memory), dtype=np.int64),
+                       empty((cap, SUCCESSOR_COLUMNS), dtype=np.int16), np.zeros(1, dtype=np.int64))
+
+
+def give_back_steps(pool, steps):
+    """Give the arrays of ``steps`` (:func:`step_buffers`' with ``pool``) back to ``pool``: nothing may read the
+    steps after."""
+    pool.give_back(*steps[:-1])
 
 
 @nb.njit(cache=True)

@@ -34,6 +34,7 @@ import numba as nb
 import numpy as np
 import pyarrow as pa
 
+from accel.util.arrays import ArrayPool
 from traversal.camera import make_view
 from traversal.frame import light_label
 from traversal.cfg import BUFFERS
@@ -143,6 +144,8 @@ class _FrameRun:
                                               self.expand) if plan.sampled else None)
                        for w in options.widths]
         self.events = 0
+        # The widths' step buffers, reused batch after batch: fresh pages cost the kernel's zeroing.
+        self.step_pool = ArrayPool()
         # The lanes rows not yet written (tables), and their count.
         self.lane_rows, self.n_lane_rows = [], 0
         self.seconds = self.trace_seconds = self.simulate_seconds = 0.0
@@ -210,7 +213,7 @@ def _run_batches(run, progress):
         _trace_and_replay(run, progress, lambda segments: _replay_widths(run, pool, workers, models, accounting,
                                                                          segments),
                           lambda traces, lane0: TraceArrays.of(traces, run.graph, run.memory, pool, 2 * workers,
-                                                               lane0=lane0))
+                                                               lane0=lane0, pool=run.step_pool))
         tb = time.perf_counter()
         for done in accounting:
             if done is not None:
@@ -239,7 +242,7 @@ def _replay_widths(run, pool, workers, models, accounting, segments):
     for st, segs in zip(run.states, segments):
         replays = [None if run.options.repack or not len(seg.words.lengths) else WarpReplay(
             seg.words, st.width, run.cfg, run.memory, warp0=seg.lane0 // st.width,
-            work_group=st.cache.group_items, chunks=n_runs) for seg in segs]
+            work_group=st.cache.group_items, chunks=n_runs, pool=run.step_pool) for seg in segs]
         queued.append([(rep, [pool.submit(rep.chunk, k) for k in range(rep.n_chunks)]) if rep else (None, None)
                        for rep in replays])
     for w, (st, segs, runs) in enumerate(zip(run.states, segments, queued)):
@@ -248,7 +251,7 @@ def _replay_widths(run, pool, workers, models, accounting, segments):
             accounting[w].result()
         # Only re-packing, which replays there, reads the words: the others' go once the replays are done.
         kept = segs if run.options.repack else [seg._replace(words=seg.words._replace(code=None)) for seg in segs]
-        accounting[w] = models[w].submit(_account, run, st, kept, steps)
+        accounting[w] = models[w].submit(_account, run, st, kept, steps, [rep for rep, _ in runs])
         if run.options.repack:
             # Re-packing runs its pools on numba's threads: one width at a time, within the run's share of cores.
             accounting[w].result()
@@ -257,7 +260,8 @@ def _replay_widths(run, pool, workers, models, accounting, segments):
 def _trace_and_replay(run, progress, replay, decode):
     """:func:`_run_batches`, with ``replay(segments)`` replaying a list per width of :class:`_Segment`, and
     ``decode(traces, lane0)`` the :class:`~simt.reconvergence.TraceArrays` of a batch's traces (the frame's
-    lanes from ``lane0``, or the lanes ``lane0``): once for every width."""
+    lanes from ``lane0``, or the lanes ``lane0``): once for every width, its words lent by ``run.step_pool``
+    and given back once ``replay`` has returned."""
     options, group = run.options, run.frame.lanes.group_items
     count_cols = {k: run.cfg.block(b) for k, b in LANE_COUNTS.items()}
     # A first batch small for the rays a work-item traces (a few thousand events each at most); then batches
@@ -295,7 +299,10 @@ def _trace_and_replay(run, progress, replay, decode):
             traced_events += _count_lanes(run, piece, a, counted, count_cols)
             if not gather:
                 tb = time.perf_counter()
-                replay(_segments(run, piece, decode(piece, a), a, final))
+                words = decode(piece, a)
+                replay(_segments(run, piece, words, a, final))
+                # Its replays are done (re-packed ones too): nothing reads the words again.
+                run.step_pool.give_back(words.code)
                 run.simulate_seconds += time.perf_counter() - tb
             lanes.append(np.arange(a, a + n))
             done, stop = done + n, a + n
@@ -310,8 +317,10 @@ def _trace_and_replay(run, progress, replay, decode):
             if final or whole and gathered_lanes >= batch:
                 batch_traces = LaneTraces.concatenate([t for _, t in gathered])
                 batch_lanes = np.concatenate([f for f, _ in gathered])
-                # Every width's one segment (no name holds the words past the replay: see _replay_widths).
-                replay([[_Segment(decode(batch_traces, batch_lanes), 0, final, batch_lanes)]] * len(run.states))
+                # Every width's one segment; the words go back to the pool once the replays are done.
+                words = decode(batch_traces, batch_lanes)
+                replay([[_Segment(words, 0, final, batch_lanes)]] * len(run.states))
+                run.step_pool.give_back(words.code)
                 gathered.clear()
                 gathered_lanes = 0
             run.simulate_seconds += time.perf_counter() - tb
@@ -488,9 +497,10 @@ def _segments(run, traces, words, first, final):
     return out
 
 
-def _account(run, st, segments, steps):
+def _account(run, st, segments, steps, replays):
     """Count the replayed ``steps`` of each of a width's ``segments`` (None: re-packed, replayed here) and send
-    them through its cache model."""
+    them through its cache model; then give the step buffers of their ``replays`` (:class:`WarpReplay` or
+    None) back."""
     repack = run.options.repack
     for seg, seg_steps in zip(segments, steps):
         if repack:
@@ -508,6 +518,10 @@ def _account(run, st, segments, steps):
             seg_steps.warp = seg.lanes[::st.width][seg_steps.warp] // st.width
         _count_steps(run, st, seg_steps)
         _count_hits(run, st, st.cache.replay(seg_steps, seg.last))
+    # Neither the counts nor the cache model keep a step array (the per-step results are copies).
+    for rep in replays:
+        if rep is not None:
+            rep.give_back()
 
 
 def _count_steps(run, st, steps):

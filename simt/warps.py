@@ -33,7 +33,7 @@ from traversal.cfg import SUCCESSOR_COLUMNS
 from traversal.lane_maps import get_lane_map
 
 from .reconvergence import (GraphArrays, LanePositions, TraceArrays, TraceError, Turns, WarpTable, WorkQueues,
-                            new_stacks, open_stack, own_warps, run_turns, step_buffers, step_scratch, trimmed,
+                            give_back_steps, new_stacks, open_stack, own_warps, run_turns, step_buffers, step_scratch, trimmed,
                             word_block, word_index, word_next)
 
 
@@ -352,10 +352,12 @@ class WarpReplay:
     """:func:`simulate_warps` in parts: the batch's warps in ``n_chunks`` runs of whole warp sets, which
     replay independently (:meth:`chunk`, on any thread: the core releases the GIL), and their steps joined
     (:meth:`steps`).  The parameters are :func:`simulate_warps`'s; ``chunks`` is at most how many runs (default
-    numba's threads), each of at least 64 sets.
+    numba's threads), each of at least 64 sets.  With ``pool`` (an :class:`accel.util.arrays.ArrayPool`) the
+    runs' step buffers are its, and :meth:`give_back` returns them once nothing reads the steps.
     """
 
-    def __init__(self, traces, width, cfg, memory, warp0=0, work_group=None, chunks=None):
+    def __init__(self, traces, width, cfg, memory, warp0=0, work_group=None, chunks=None, pool=None):
+        self.pool, self.lent = pool, []
         self.width = width = check_width(width)
         self.memory = memory.checked()
         self.graph = GraphArrays.of(cfg)
@@ -384,7 +386,9 @@ class WarpReplay:
         width, bounds = self.width, self.bounds
         a, b = bounds[k] * width, min(bounds[k + 1] * width, self.n_lanes)
         batch = self.traces.lanes(a, b)
-        steps = step_buffers(width, batch, self.memory)
+        steps = step_buffers(width, batch, self.memory, self.pool)
+        if self.pool is not None:
+            self.lent.append(steps)
         if self.fetch < 0:
             return own_warps(batch, width, self.graph, self.memory, int(self.warp0 + bounds[k]), steps), None
         queues, error = _queues(batch, self.fetch, self.cfg.block("sample"), self.work_group)
@@ -392,6 +396,12 @@ class WarpReplay:
             return None, (a + error[0], error[1])
         return _simulate(batch, width, self.graph, self.memory, int(self.warp0 + bounds[k]), self.set_warps,
                          queues, steps), None
+
+    def give_back(self):
+        """Give the runs' step buffers back to the pool: the steps (:meth:`steps`) may no longer be read."""
+        for steps in self.lent:
+            give_back_steps(self.pool, steps)
+        self.lent = []
 
     def steps(self, parts):
         """The :class:`WarpSteps` of the runs' results ``parts`` (in run order); :class:`TraceError` where a lane

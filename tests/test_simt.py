@@ -9,6 +9,7 @@ import pytest
 
 from experiments.scene_input import resolve_scene
 from simt.addresses import MemoryLayout, buffer_units
+from accel.util.arrays import ArrayPool
 from simt.cache import CacheModel, Replayed, lru_access
 from simt.presets import CacheLevel, GpuPreset, get_preset
 from simt.reconvergence import GraphArrays, TraceArrays, WorkQueues, own_warps, step_buffers
@@ -817,6 +818,34 @@ def test_a_read_that_may_span_more_sectors_than_a_word_counts_is_refused():
     blocks, lengths = random_walks(4, seed=2)
     with pytest.raises(ValueError, match="may span more than 15 sectors of 32 B"):
         simulate_warps(as_traces(blocks, lengths), 4, CFG, MemoryLayout([0, 0], [1, 1], bytes_, 32))
+
+
+def test_an_array_pool_lends_disjoint_arrays_and_lends_memory_given_back_again():
+    pool = ArrayPool(keep=2)
+    a, b = pool.empty((100, 2), np.int64), pool.empty(300, np.int16)
+    assert a.shape == (100, 2) and a.dtype == np.int64 and b.shape == (300,) and pool.lent == 2
+    a[:] = 1
+    b[:] = 2
+    assert (a == 1).all() and not np.shares_memory(a, b)
+    pool.give_back(a)
+    # The smallest buffer given back that is large enough: a's 1600 bytes for 1000, none for 4000.
+    c, d = pool.empty(1000, np.uint8), pool.empty(4000, np.uint8)
+    assert np.shares_memory(c, a) and not np.shares_memory(d, a) and not np.shares_memory(c, b)
+    pool.give_back(b, c, d)
+    assert pool.lent == 0 and len(pool._free) == 2
+    # It keeps the largest.
+    assert sorted(len(f) for f in pool._free) == [1600, 4000]
+
+
+def test_a_frame_cut_into_many_batches_counts_and_hits_as_one_batch(room):
+    # Small batches lend the step buffers given back by the batches before (simt.run's ArrayPool).
+    kw = dict(spp=3, image=(32, 24))
+    many = simulate(room, "bvh", "ao", [16, 64], batch_items=128, **kw)
+    one = simulate(room, "bvh", "ao", [16, 64], batch_items=1 << 20, **kw)
+    for a, b in zip(many, one):
+        for key in ("events", "steps", "efficiency", "efficiency_unweighted", "lines", "l1_hit_rate", "l2_hit_rate",
+                    "resident_warps_mean", "block_steps", "block_lanes"):
+            assert a[key] == b[key], key
 
 
 def test_a_simulated_frame_writes_datasets_pandas_reads(room, tmp_path):

@@ -175,8 +175,8 @@ def test_units_drawn_apart_are_replayed_in_batches_that_grow_not_one_or_two_unit
     # sampled frame four times its replay (a range is one unit, so a batch must grow past the ranges).
     replayed = []
     real = run_module._account
-    monkeypatch.setattr(run_module, "_account", lambda run, st, segments, steps: replayed.extend(
-        len(seg.words.lengths) for seg in segments) or real(run, st, segments, steps))
+    monkeypatch.setattr(run_module, "_account", lambda run, st, segments, *rest: replayed.extend(
+        len(seg.words.lengths) for seg in segments) or real(run, st, segments, *rest))
     (row,) = simulate(room, "bvh", "ao", [64], spp=4, image=(320, 192), sample=0.5, samples_per_pixel=4,
                       batch_items=4096)
     units = row["units_sampled"]

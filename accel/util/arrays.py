@@ -1,4 +1,6 @@
-"""Growable arrays for loops that do not know their output size in advance."""
+"""Growable arrays for loops that do not know their output size in advance, and a pool to reuse them."""
+
+import threading
 
 import numba as nb
 import numpy as np
@@ -25,3 +27,54 @@ def grown(a, rows):
     out = np.empty((rows,) + a.shape[1:], dtype=a.dtype)
     out[:a.shape[0]] = a
     return out
+
+
+class ArrayPool:
+    """Arrays lent and given back, so that a loop over batches writes memory it has written before.
+
+    Each large array numpy makes is fresh pages, which the kernel zeroes as
+    they are first written: for the step buffers of a frame's replay (a few
+    hundred MB a batch) that was a tenth of the replay's time.  An array lent
+    is a view of a buffer given back earlier where one is large enough (the
+    smallest such), else of a new one; :meth:`give_back` takes the arrays
+    :meth:`empty` lent, as they were lent.  Thread-safe.
+
+    Parameters
+    ----------
+    keep : int
+        Buffers kept for reuse at most (the largest).
+    """
+
+    def __init__(self, keep=32):
+        self._free, self._lent, self._keep = [], {}, keep
+        self._lock = threading.Lock()
+
+    def empty(self, shape, dtype):
+        """An uninitialised array of ``shape`` (an int or a tuple) and ``dtype``."""
+        dtype = np.dtype(dtype)
+        shape = (int(shape),) if np.ndim(shape) == 0 else tuple(int(n) for n in shape)
+        nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+        with self._lock:
+            fits = [k for k, b in enumerate(self._free) if len(b) >= nbytes]
+            buf = self._free.pop(min(fits, key=lambda k: len(self._free[k]))) if fits else None
+        if buf is None:
+            # At least a byte: a view of an empty buffer would share its address with others.
+            buf = np.empty(max(nbytes, 1), np.uint8)
+        out = buf[:nbytes].view(dtype).reshape(shape)
+        with self._lock:
+            self._lent[id(out)] = (out, buf)
+        return out
+
+    def give_back(self, *arrays):
+        """Take back arrays :meth:`empty` lent: their memory may be lent again at once."""
+        with self._lock:
+            for a in arrays:
+                self._free.append(self._lent.pop(id(a))[1])
+            if len(self._free) > self._keep:
+                self._free.sort(key=len)
+                del self._free[:len(self._free) - self._keep]
+
+    @property
+    def lent(self):
+        """Arrays lent and not given back."""
+        return len(self._lent)
