@@ -828,13 +828,14 @@ def test_an_array_pool_lends_disjoint_arrays_and_lends_memory_given_back_again()
     b[:] = 2
     assert (a == 1).all() and not np.shares_memory(a, b)
     pool.give_back(a)
-    # The smallest buffer given back that is large enough: a's 1600 bytes for 1000, none for 4000.
+    # The smallest buffer given back that is large enough (with its eighth more): a's 1800 bytes for 1000, none
+    # for 4000.
     c, d = pool.empty(1000, np.uint8), pool.empty(4000, np.uint8)
     assert np.shares_memory(c, a) and not np.shares_memory(d, a) and not np.shares_memory(c, b)
     pool.give_back(b, c, d)
     assert pool.lent == 0 and len(pool._free) == 2
     # It keeps the largest.
-    assert sorted(len(f) for f in pool._free) == [1600, 4000]
+    assert sorted(len(f) for f in pool._free) == [1800, 4500]
 
 
 def test_a_frame_cut_into_many_batches_counts_and_hits_as_one_batch(room):

@@ -58,8 +58,9 @@ class ArrayPool:
             fits = [k for k, b in enumerate(self._free) if len(b) >= nbytes]
             buf = self._free.pop(min(fits, key=lambda k: len(self._free[k]))) if fits else None
         if buf is None:
-            # At least a byte: a view of an empty buffer would share its address with others.
-            buf = np.empty(max(nbytes, 1), np.uint8)
+            # An eighth more than asked, so that the next batch's arrays, a little larger, fit in it; and at least a
+            # byte: a view of an empty buffer would share its address with others.
+            buf = np.empty(max(nbytes + nbytes // 8, 1), np.uint8)
         out = buf[:nbytes].view(dtype).reshape(shape)
         with self._lock:
             self._lent[id(out)] = (out, buf)
