@@ -533,7 +533,8 @@ def step_sums(steps, width, weights, in_loop, expand=None, slot=None, n_slots=1,
     """
     n_blocks = len(weights.block)
     expand = np.ones(n_blocks) if expand is None else np.asarray(expand, np.float64)
-    slot = np.zeros(len(steps), np.int64) if slot is None else np.asarray(slot, np.int64)
+    # No slots: none read (an array of zeros per step cost the kernel a page of zeros every 512 steps).
+    slot = np.zeros(0, np.int64) if slot is None else np.asarray(slot, np.int64)
     counts = block_counts or (np.zeros(n_blocks, np.int64), np.zeros(n_blocks, np.int64))
     sums = np.zeros((n_slots, len(STEP_COUNTS)))
     _add_step_sums(steps.block, steps.active, steps.successors, steps.line_start, slot,
@@ -547,7 +548,7 @@ def _add_step_sums(block, active, successors, line_start, slot, weight, edge_wei
                    block_steps, block_active):
     # One pass, in STEP_COUNTS's order (a dozen numpy passes of S floats each cost as much as the cache model).
     for s in range(block.shape[0]):
-        b, u = block[s], slot[s]
+        b, u = block[s], slot[s] if slot.shape[0] else 0
         e, w, a = expand[b], weight[b], np.float64(active[s])
         # The code on the edges the step's lanes take (traversal.cfg.StepWeights).
         wa, wi = w * a, w
