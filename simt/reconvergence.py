@@ -716,12 +716,15 @@ def _turns(traces, graph, queues, positions, table, turns, steps, scratch, q):
         for k in range(n_words):
             s_mask[n_steps, k] = smask[g, top, k]
         # The lanes going on to each successor: what the code on the way there runs with.
-        # Column by column: a row assigned at once is a call to memset, a step's only call.
-        for c in range(n_columns):
-            s_succ[n_steps, c] = 0
+        # Column by column: a row assigned at once is a call to memset, a step's only call; and written once, not
+        # cleared first, where the lanes go on together (6-11 % of the own loop's time).
         if n_taken == 1:
-            s_succ[n_steps, column[pc, taken[0]]] = active
+            only = column[pc, taken[0]]
+            for c in range(n_columns):
+                s_succ[n_steps, c] = active if c == only else 0
         else:
+            for c in range(n_columns):
+                s_succ[n_steps, c] = 0
             for x in range(n_taken):
                 t = taken[x]
                 on = 0
@@ -871,11 +874,13 @@ def _own_turns(traces, width, graph, scratch, warp0, steps, stacks, place, left,
             s_active[n_steps] = active
             for k in range(n_words):
                 s_mask[n_steps, k] = smask[0, top, k]
-            for c in range(s_succ.shape[1]):
-                s_succ[n_steps, c] = 0
             if n_taken == 1:
-                s_succ[n_steps, column[pc, taken[0]]] = active
+                only = column[pc, taken[0]]
+                for c in range(s_succ.shape[1]):
+                    s_succ[n_steps, c] = active if c == only else 0
             else:
+                for c in range(s_succ.shape[1]):
+                    s_succ[n_steps, c] = 0
                 for x in range(n_taken):
                     t = taken[x]
                     on = 0
