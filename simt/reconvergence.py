@@ -632,6 +632,9 @@ def _turns(traces, graph, queues, positions, table, turns, steps, scratch, q):
     one = np.uint64(1)
     n_turns = order.shape[0]
     max_sectors, max_targets = found.shape[0], taken.shape[0]
+    # A step's targets as bits of a word where the graph has fewer than 64 blocks: found by their bits, not by
+    # looking at each successor's lanes (a twentieth of the own loop's time).
+    small = exit_block < 64
     n_steps = count[0]
     # Warps that have yet to end or park (those before the turn have, unless each turn is one step).
     live = 0
@@ -660,6 +663,7 @@ def _turns(traces, graph, queues, positions, table, turns, steps, scratch, q):
         active = 0
         n_sectors = 0
         n_taken = 0
+        taken_bits = np.uint64(0)
         upc, ug = np.uint64(pc), np.uint64(g)
         for k in range(n_words):
             uk = np.uint64(k)
@@ -696,19 +700,27 @@ def _turns(traces, graph, queues, positions, table, turns, steps, scratch, q):
                 ut = np.uint64(t)
                 bad |= low & (np.uint64(edges[upc, ut]) - one)
                 target_mask[ut, uk] |= low
+                taken_bits |= one << (ut & np.uint64(63))
             if bad:
                 return _first_off_graph(error, lane, positions, code, g, k, bad, pc, exit_block), q
-        # The blocks taken: pc's successors that some lane goes on to.
-        for x in range(successors.shape[1]):
-            t = successors[pc, x]
-            if t < 0:
-                break
-            on = np.uint64(0)
-            for k in range(n_words):
-                on |= target_mask[t, k]
-            if on:
-                taken[n_taken] = t
+        # The blocks taken, ascending: from the lanes' bits where the graph's blocks are fewer than 64, else pc's
+        # successors that some lane goes on to.
+        if small:
+            while taken_bits:
+                taken[n_taken] = trailing_zeros(taken_bits)
+                taken_bits &= taken_bits - one
                 n_taken += 1
+        else:
+            for x in range(successors.shape[1]):
+                t = successors[pc, x]
+                if t < 0:
+                    break
+                on = np.uint64(0)
+                for k in range(n_words):
+                    on |= target_mask[t, k]
+                if on:
+                    taken[n_taken] = t
+                    n_taken += 1
         # The step recorded, its sectors coalesced: distinct, ascending.
         s_warp[n_steps] = ids[g]
         s_block[n_steps] = pc
@@ -800,6 +812,7 @@ def _own_turns(traces, width, graph, scratch, warp0, steps, stacks, place, left,
     s_warp, s_block, s_active, s_mask, line_start, lines, s_succ, count = steps
     n_lanes, n_words, room = lengths.shape[0], smask.shape[2], spc.shape[1] - taken.shape[0]
     one = np.uint64(1)
+    small = exit_block < 64
     n_steps = count[0]
     status = _DONE
     while status == _DONE and w * width < n_lanes:
@@ -822,6 +835,7 @@ def _own_turns(traces, width, graph, scratch, warp0, steps, stacks, place, left,
             mem = buffer[pc]
             active = 0
             n_sectors = 0
+            taken_bits = np.uint64(0)
             upc = np.uint64(pc)
             for k in range(n_words):
                 uk = np.uint64(k)
@@ -848,6 +862,7 @@ def _own_turns(traces, width, graph, scratch, warp0, steps, stacks, place, left,
                     ut = np.uint64(word_next(word))
                     bad |= low & (np.uint64(edges[upc, ut]) - one)
                     target_mask[ut, uk] |= low
+                    taken_bits |= one << (ut & np.uint64(63))
                 if bad:
                     # The first slot that left the graph: its last word names where it went.
                     first_bad = k * 64 + trailing_zeros(bad)
@@ -859,16 +874,22 @@ def _own_turns(traces, width, graph, scratch, warp0, steps, stacks, place, left,
             # The step recorded and the stack moved on as in _turns, written out again (see the module's
             # docstring: as helpers they cost a third of this loop's time).
             n_taken = 0
-            for x in range(successors.shape[1]):
-                t = successors[pc, x]
-                if t < 0:
-                    break
-                on = np.uint64(0)
-                for k in range(n_words):
-                    on |= target_mask[t, k]
-                if on:
-                    taken[n_taken] = t
+            if small:
+                while taken_bits:
+                    taken[n_taken] = trailing_zeros(taken_bits)
+                    taken_bits &= taken_bits - one
                     n_taken += 1
+            else:
+                for x in range(successors.shape[1]):
+                    t = successors[pc, x]
+                    if t < 0:
+                        break
+                    on = np.uint64(0)
+                    for k in range(n_words):
+                        on |= target_mask[t, k]
+                    if on:
+                        taken[n_taken] = t
+                        n_taken += 1
             s_warp[n_steps] = warp0 + w
             s_block[n_steps] = pc
             s_active[n_steps] = active

@@ -135,10 +135,11 @@ def test_warps_of_their_own_traces_replay_as_the_general_turns_replay_them(width
             np.testing.assert_array_equal(a, b)
 
 
-def test_a_warp_whose_stack_outgrows_its_room_resumes_where_it_stopped():
-    # A chain of 21 diamonds, 63 blocks: a step needs room for as many targets as the graph has blocks, more
-    # than a new stack's, so every warp stops at its first step, for a deeper stack, and goes on from there.
-    n = 63
+@pytest.mark.parametrize("n", [63, 99])
+def test_a_warp_whose_stack_outgrows_its_room_resumes_where_it_stopped(n):
+    # A chain of n / 3 diamonds: a step needs room for as many targets as the graph has blocks, more than a new
+    # stack's, so every warp stops at its first step, for a deeper stack, and goes on from there.  With 99
+    # blocks a step finds its targets among its block's successors, not as bits of one word.
     edges = np.zeros((n + 1, n + 1), dtype=bool)
     for top in range(0, n, 3):
         edges[top, [top + 1, top + 2]] = True
