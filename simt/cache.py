@@ -346,8 +346,8 @@ def _run(warps, width, group_items, final, units, l1, l2, sectors_per_line, hits
                         line_l2[first + j] = True
                         step_l2[s] += 1
             slot_at[u, r] = at + 1 + n
-            # The warp's next record is read after every other resident warp's steps: asked for now, it is in
-            # the CPU's caches by then.
+            # The warp's next record is read after every other resident warp's steps: asked for now (a twentieth
+            # of the model's time at W = 64).
             prefetch(stream, at + 1 + n)
         slot_pos[u, r] = s + 1
         if s + 1 == step_end[w]:

@@ -68,12 +68,11 @@ class TraceArrays(NamedTuple):
     lengths: np.ndarray
 
     @classmethod
-    def of(cls, traces, graph, memory, executor=None, parts=1, lane0=0, pool=None):
+    def of(cls, traces, graph, memory, executor=None, parts=1, lane0=0):
         """The events of ``traces`` (a :class:`traversal.traces.LaneTraces`) decoded for the graph ``graph``
         (:class:`GraphArrays`) and the sectors of ``memory`` (a :class:`simt.addresses.MemoryLayout` already
-        ``checked()``), in ``parts`` runs of about as many events on ``executor`` where given, the words in an
-        array ``pool`` lends (an :class:`accel.util.arrays.ArrayPool`) where given.  A :class:`TraceArrays` is
-        returned as it is: the caller decoded it for this graph and memory.
+        ``checked()``), in ``parts`` runs of about as many events on ``executor`` where given.  A
+        :class:`TraceArrays` is returned as it is: the caller decoded it for this graph and memory.
 
         Every width replays a batch from the same words, so that a lane's
         next block and an event's sectors, found here, are found once per
@@ -94,7 +93,7 @@ class TraceArrays(NamedTuple):
         lengths = np.asarray(traces.lengths, dtype=np.int64)
         start = np.zeros(len(lengths), dtype=np.int64)
         np.cumsum(lengths[:-1], out=start[1:])
-        code = (np.empty if pool is None else pool.empty)(int(lengths.sum()), dtype=np.int64)
+        code = np.empty(int(lengths.sum()), dtype=np.int64)
         args = (traces.pool, np.asarray(traces.start, dtype=np.int64), lengths, int(traces.chunk), start, code,
                 graph.buffer, graph.exit_block, memory)
         parts = max(parts, 1) if executor is not None else 1

@@ -144,7 +144,9 @@ class _FrameRun:
                                               self.expand) if plan.sampled else None)
                        for w in options.widths]
         self.events = 0
-        # The widths' step buffers, reused batch after batch: fresh pages cost the kernel's zeroing.
+        # The widths' step buffers, reused batch after batch: fresh pages cost the kernel's zeroing.  Only theirs:
+        # a batch's decoded words, written whole, lent the buffers of arrays a step writes a row of, and the pool
+        # kept a fifth more memory.
         self.step_pool = ArrayPool()
         # The lanes rows not yet written (tables), and their count.
         self.lane_rows, self.n_lane_rows = [], 0
@@ -213,7 +215,7 @@ def _run_batches(run, progress):
         _trace_and_replay(run, progress, lambda segments: _replay_widths(run, pool, workers, models, accounting,
                                                                          segments),
                           lambda traces, lane0: TraceArrays.of(traces, run.graph, run.memory, pool, 2 * workers,
-                                                               lane0=lane0, pool=run.step_pool))
+                                                               lane0=lane0))
         tb = time.perf_counter()
         for done in accounting:
             if done is not None:
@@ -260,8 +262,7 @@ def _replay_widths(run, pool, workers, models, accounting, segments):
 def _trace_and_replay(run, progress, replay, decode):
     """:func:`_run_batches`, with ``replay(segments)`` replaying a list per width of :class:`_Segment`, and
     ``decode(traces, lane0)`` the :class:`~simt.reconvergence.TraceArrays` of a batch's traces (the frame's
-    lanes from ``lane0``, or the lanes ``lane0``): once for every width, its words lent by ``run.step_pool``
-    and given back once ``replay`` has returned."""
+    lanes from ``lane0``, or the lanes ``lane0``): once for every width."""
     options, group = run.options, run.frame.lanes.group_items
     count_cols = {k: run.cfg.block(b) for k, b in LANE_COUNTS.items()}
     # A first batch small for the rays a work-item traces (a few thousand events each at most); then batches
@@ -299,10 +300,7 @@ def _trace_and_replay(run, progress, replay, decode):
             traced_events += _count_lanes(run, piece, a, counted, count_cols)
             if not gather:
                 tb = time.perf_counter()
-                words = decode(piece, a)
-                replay(_segments(run, piece, words, a, final))
-                # Its replays are done (re-packed ones too): nothing reads the words again.
-                run.step_pool.give_back(words.code)
+                replay(_segments(run, piece, decode(piece, a), a, final))
                 run.simulate_seconds += time.perf_counter() - tb
             lanes.append(np.arange(a, a + n))
             done, stop = done + n, a + n
@@ -317,10 +315,8 @@ def _trace_and_replay(run, progress, replay, decode):
             if final or whole and gathered_lanes >= batch:
                 batch_traces = LaneTraces.concatenate([t for _, t in gathered])
                 batch_lanes = np.concatenate([f for f, _ in gathered])
-                # Every width's one segment; the words go back to the pool once the replays are done.
-                words = decode(batch_traces, batch_lanes)
-                replay([[_Segment(words, 0, final, batch_lanes)]] * len(run.states))
-                run.step_pool.give_back(words.code)
+                # Every width's one segment (no name holds the words past the replay: see _replay_widths).
+                replay([[_Segment(decode(batch_traces, batch_lanes), 0, final, batch_lanes)]] * len(run.states))
                 gathered.clear()
                 gathered_lanes = 0
             run.simulate_seconds += time.perf_counter() - tb
