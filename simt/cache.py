@@ -178,7 +178,7 @@ class CallWarps(NamedTuple):
         Where each warp's records start in ``stream``: those of its steps
         from ``step_begin`` on.
     line_start : (S+1,) int64
-        With per-step results, each step's range of their sectors (empty without).
+        With per-step results, each step's range of their sectors (without, a single zero, never read).
     stream : (N,) uint32 or int64
         The warps' step records (:func:`_encode`).
     """
@@ -672,18 +672,17 @@ class CacheModel:
         """
         if len(steps) and steps.warp[0] <= self.last_warp:
             raise ValueError(f"warp {steps.warp[0]} comes after warp {self.last_warp}")
+        most = int(np.diff(steps.line_start).max()) if len(steps) else 0
+        if most > _COUNT_MASK:
+            raise ValueError(f"a step of {most} sectors: a record holds at most {_COUNT_MASK}")
         if len(steps):
             self.last_warp = int(steps.warp[-1])
         if len(steps.lines):
             self.sector_max = max(self.sector_max, int(steps.lines.max()))
-            if np.diff(steps.line_start).max() > _COUNT_MASK:
-                raise ValueError(f"a step of {np.diff(steps.line_start).max()} sectors: a record holds at most "
-                                 f"{_COUNT_MASK}")
         wide = self.sector_max >= 1 << 32
         h = self.held
         first = np.flatnonzero(np.r_[True, steps.warp[1:] != steps.warp[:-1]]) if len(steps) else \
             np.zeros(0, np.int64)
-        counts = np.diff(np.append(first, len(steps)))
         if self.per_step:
             n_held = len(h.steps.steps)
             work = Replayed.concatenate([h.steps, Replayed.fresh(steps)]) if n_held else Replayed.fresh(steps)
@@ -695,8 +694,9 @@ class CacheModel:
             h, starts = h.appended(steps, first, wide)
             line_start = np.zeros(1, np.int64)
             # Steps are counted, not held: a warp's run from its first step not issued.
-            end = np.cumsum(np.concatenate([h.left, counts])).astype(np.int64)
-            begin = end - np.concatenate([h.left, counts]).astype(np.int64)
+            n_left = np.concatenate([h.left, np.diff(np.append(first, len(steps)))]).astype(np.int64)
+            end = np.cumsum(n_left)
+            begin = end - n_left
             stream_begin = np.concatenate([h.begin, starts[:-1]]).astype(np.int64)
             stream_end = np.concatenate([h.end, starts[1:]]).astype(np.int64)
         warp_ids = np.concatenate([h.warp, steps.warp[first]])

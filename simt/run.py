@@ -144,9 +144,9 @@ class _FrameRun:
                                               self.expand) if plan.sampled else None)
                        for w in options.widths]
         self.events = 0
-        # The widths' step buffers, reused batch after batch: fresh pages cost the kernel's zeroing.  Only theirs:
-        # a batch's decoded words, written whole, lent the buffers of arrays a step writes a row of, and the pool
-        # kept a fifth more memory.
+        # The widths' step buffers, reused batch after batch: fresh pages cost the kernel's zeroing.  A batch's
+        # decoded words are not lent from it: written whole, they took buffers that step arrays had written a
+        # row per step of, and the frame's peak grew a fifth.
         self.step_pool = ArrayPool()
         # The lanes rows not yet written (tables), and their count.
         self.lane_rows, self.n_lane_rows = [], 0

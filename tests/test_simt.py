@@ -481,13 +481,44 @@ def tiny_preset(n_cu, resident, width, sector_bytes=None):
                      CacheLevel(64 * line, line, 4, sector_bytes), "gfx701")
 
 
-@pytest.mark.parametrize("width, n_cu, resident, sector_bytes, cuts",
-                         [(8, 3, 10, None, [37]), (24, 2, 5, 32, [13, 14]), (64, 5, 3, 32, [20]),
-                          (96, 3, 4, None, [7]), (4, 2, 6, None, [50]), (32, 4, 2, 32, []),
+@pytest.mark.parametrize("width, n_cu, resident, sector_bytes, cuts, base",
+                         [(8, 3, 10, None, [37], 0), (24, 2, 5, 32, [13, 14], 0), (64, 5, 3, 32, [20], 0),
+                          (96, 3, 4, None, [7], 0), (4, 2, 6, None, [50], 0), (32, 4, 2, 32, [], 0),
                           # More slots than a word of the occupancy mask: slots 64..69 hold warps.
-                          (4, 1, 80, None, [50])])
-def test_dispatch_issue_and_caches_agree_with_a_brute_force_model(width, n_cu, resident, sector_bytes, cuts):
+                          (4, 1, 80, None, [50], 0),
+                          # Sectors past 32 bits from warp 30 on: the steps' records in 64 bits from then on.
+                          (8, 3, 10, None, [20, 37], (1 << 33) - 100)])
+def test_dispatch_issue_and_caches_agree_with_a_brute_force_model(width, n_cu, resident, sector_bytes, cuts, base):
     steps = synthetic_steps(70, width, seed=width + n_cu)
+    steps.lines[steps.line_start[np.searchsorted(steps.warp, 30)]:] += base
+    check_against_brute_force(steps, width, n_cu, resident, sector_bytes, cuts)
+
+
+def test_a_run_of_steps_without_sectors_longer_than_a_record_counts_is_issued_whole():
+    # A warp of 2^16 + 20 steps that read nothing but its first, one past 2^16 sector-less steps and its last,
+    # beside two short warps: its run is split into two records, and the model issues and hits as brute force.
+    n = (1 << 16) + 20
+    warp = np.r_[np.zeros(n, np.int64), np.full(3, 1), np.full(4, 2)]
+    sectors = [[] for _ in warp]
+    sectors[0], sectors[(1 << 16) + 2], sectors[n - 1] = [5, 9], [5], [9, 700]
+    for s in range(n, len(warp)):
+        sectors[s] = [5 + s % 3]
+    line_start = np.r_[0, np.cumsum([len(x) for x in sectors])].astype(np.int64)
+    steps = WarpSteps(warp, np.zeros(len(warp), np.int16), np.ones(len(warp), np.int32),
+                      np.zeros((len(warp), 1), np.uint64), line_start, np.concatenate(sectors).astype(np.int64))
+    check_against_brute_force(steps, 64, 1, 2, None, [1, 2])
+    lean = CacheModel(tiny_preset(1, 2, 64), 64, GROUP, per_step=False)
+    full = CacheModel(tiny_preset(1, 2, 64), 64, GROUP)
+    for a, b in ((0, 1), (1, 2), (2, 3)):
+        part = steps.take((steps.warp >= a) & (steps.warp < b))
+        got, want = lean.replay(part, final=b == 3), full.replay(part, final=b == 3).warp_hits()
+        for name in ("warp", "l1", "l2"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(want, name))
+
+
+def check_against_brute_force(steps, width, n_cu, resident, sector_bytes, cuts):
+    """Replay ``steps`` cut before the warps ``cuts`` and check the issue order, units, occupancy and every
+    sector's hits against :func:`reference_issue` and :class:`PythonLRU`."""
     preset = tiny_preset(n_cu, resident, width, sector_bytes)
     model = CacheModel(preset, width, GROUP)
     got = replay_in_parts(model, steps, cuts)
@@ -822,7 +853,7 @@ def test_a_read_that_may_span_more_sectors_than_a_word_counts_is_refused():
 
 
 def test_an_array_pool_lends_disjoint_arrays_and_lends_memory_given_back_again():
-    pool = ArrayPool(keep=2)
+    pool = ArrayPool()
     a, b = pool.empty((100, 2), np.int64), pool.empty(300, np.int16)
     assert a.shape == (100, 2) and a.dtype == np.int64 and b.shape == (300,) and pool.lent == 2
     a[:] = 1
@@ -834,9 +865,20 @@ def test_an_array_pool_lends_disjoint_arrays_and_lends_memory_given_back_again()
     c, d = pool.empty(1000, np.uint8), pool.empty(4000, np.uint8)
     assert np.shares_memory(c, a) and not np.shares_memory(d, a) and not np.shares_memory(c, b)
     pool.give_back(b, c, d)
-    assert pool.lent == 0 and len(pool._free) == 2
-    # It keeps the largest.
-    assert sorted(len(f) for f in pool._free) == [1800, 4500]
+    # Three lent at most at once: three kept, all lent again, the largest first.
+    e, f, g = pool.empty(4000, np.uint8), pool.empty(1500, np.uint8), pool.empty(600, np.uint8)
+    assert pool.lent == 3 and np.shares_memory(e, d) and np.shares_memory(f, a) and np.shares_memory(g, b)
+    h = pool.empty(10, np.uint8)
+    pool.give_back(e, f, g, h)
+    # Four lent at once now: of five buffers given back, the smallest (h's, then i's) is not kept.
+    i = pool.empty(10, np.uint8)
+    j = pool.empty(10_000, np.uint8)
+    assert np.shares_memory(i, h)
+    pool.give_back(i, j)
+    assert pool.lent == 0
+    kept = [pool.empty(n, np.uint8) for n in (10_000, 4000, 1500, 600, 10)]
+    assert np.shares_memory(kept[0], j) and np.shares_memory(kept[1], d) and np.shares_memory(kept[2], a)
+    assert np.shares_memory(kept[3], b) and not np.shares_memory(kept[4], h)
 
 
 def test_a_frame_cut_into_many_batches_counts_and_hits_as_one_batch(room):

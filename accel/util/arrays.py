@@ -37,16 +37,13 @@ class ArrayPool:
     hundred MB a batch) that was a tenth of the replay's time.  An array lent
     is a view of a buffer given back earlier where one is large enough (the
     smallest such), else of a new one; :meth:`give_back` takes the arrays
-    :meth:`empty` lent, as they were lent.  Thread-safe.
-
-    Parameters
-    ----------
-    keep : int
-        Buffers kept for reuse at most (the largest).
+    :meth:`empty` lent, as they were lent.  It keeps for reuse at most as
+    many buffers as it has lent at once (the largest): as many as a batch's
+    replays take, however many threads and widths they are.  Thread-safe.
     """
 
-    def __init__(self, keep=32):
-        self._free, self._lent, self._keep = [], {}, keep
+    def __init__(self):
+        self._free, self._lent, self._most = [], {}, 0
         self._lock = threading.Lock()
 
     def empty(self, shape, dtype):
@@ -64,6 +61,7 @@ class ArrayPool:
         out = buf[:nbytes].view(dtype).reshape(shape)
         with self._lock:
             self._lent[id(out)] = (out, buf)
+            self._most = max(self._most, len(self._lent))
         return out
 
     def give_back(self, *arrays):
@@ -71,9 +69,9 @@ class ArrayPool:
         with self._lock:
             for a in arrays:
                 self._free.append(self._lent.pop(id(a))[1])
-            if len(self._free) > self._keep:
+            if len(self._free) > self._most:
                 self._free.sort(key=len)
-                del self._free[:len(self._free) - self._keep]
+                del self._free[:len(self._free) - self._most]
 
     @property
     def lent(self):
