@@ -700,6 +700,10 @@ class CacheModel:
             stream_begin = np.concatenate([h.begin, starts[:-1]]).astype(np.int64)
             stream_end = np.concatenate([h.end, starts[1:]]).astype(np.int64)
         warp_ids = np.concatenate([h.warp, steps.warp[first]])
+        if not len(warp_ids):
+            # Nothing held and nothing handed in: nothing to issue.
+            none = np.zeros(0, np.int64)
+            return Replayed.fresh(WarpSteps.empty(self.width)) if self.per_step else WarpHits(none, none, none)
         warp_l1, warp_l2 = (np.concatenate([a, np.zeros(len(first), np.int64)]) for a in (h.l1, h.l2))
         warp_done = np.zeros(len(warp_ids), np.bool_)
         step_hits = work.step_hits() if self.per_step else Replayed.fresh(WarpSteps.empty(self.width)).step_hits()

@@ -622,6 +622,16 @@ def test_occupancy_of_two_units_of_four_warps_running_sixteen_equal_warps():
     assert model.occupancy == pytest.approx((32 * length - 6) / (32 * length))
 
 
+@pytest.mark.parametrize("per_step", [True, False])
+def test_a_replay_of_no_warps_holding_none_finishes_none(per_step):
+    model = CacheModel(tiny_preset(1, 1, 64), 64, GROUP, per_step=per_step)
+    done = model.replay(WarpSteps.empty(64), final=True)
+    assert len(done.steps if per_step else done.warp) == 0 and model.issued == 0
+    steps = synthetic_steps(3, 64, seed=1)
+    model.replay(steps, final=True)
+    assert model.issued == len(steps)
+
+
 def test_replay_needs_warps_in_order():
     model = CacheModel(tiny_preset(1, 1, 64), 64, GROUP)
     steps = synthetic_steps(4, 64, seed=1)
