@@ -796,8 +796,9 @@ def _own_warps(traces, width, graph, scratch, warp0, steps):
 @nb.njit(cache=True, nogil=True)
 def _own_turns(traces, width, graph, scratch, warp0, steps, stacks, place, left, w):
     """:func:`own_warps` from warp ``w`` (resumed where its stack, ``stacks``' one, holds entries; ``place``:
-    where each slot's lane stands; ``left``: room for :func:`open_stack`'s events left, which no step reads) until the warps are done (``_DONE``), one leaves the graph (``_OFF_GRAPH``)
-    or its stack has no room for a step's entries (``_NO_ROOM``).  Returns that and the warp to go on from.
+    where each slot's lane stands; ``left``: room for :func:`open_stack`'s events left, which no step reads) until
+    the warps are done (``_DONE``), one leaves the graph (``_OFF_GRAPH``) or its stack has no room for a step's
+    entries (``_NO_ROOM``).  Returns that and the warp to go on from.
 
     The steps need no room checked: a step runs at least one event, and :func:`step_buffers` has a row per
     event and room for one more step's sectors past theirs.

@@ -33,8 +33,8 @@ from traversal.cfg import SUCCESSOR_COLUMNS
 from traversal.lane_maps import get_lane_map
 
 from .reconvergence import (GraphArrays, LanePositions, TraceArrays, TraceError, Turns, WarpTable, WorkQueues,
-                            give_back_steps, new_stacks, open_stack, own_warps, run_turns, step_buffers, step_scratch, trimmed,
-                            word_block, word_index, word_next)
+                            give_back_steps, new_stacks, open_stack, own_warps, run_turns, step_buffers, step_scratch,
+                            trimmed, word_block, word_index, word_next)
 
 
 MAX_WIDTH = 1024
