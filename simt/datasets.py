@@ -94,55 +94,74 @@ GiB) and no ``lane_events.index``; from version 2 kernels record element
 indices that the host scales to bytes in 64 bits."""
 
 
+_TEXT, _INT, _REAL = pa.string(), pa.int64(), pa.float64()
+_INTS, _REALS = pa.list_(pa.int64()), pa.list_(pa.float64())
+
 SUMMARY_COLUMNS = {
-    "scene": "scene name", "resolution": "voxels along the longest axis", "structure": "bvh, kd, octree, svdag, bvh4 or bvh8",
-    "rays": "ray type", "width": "SIMD width W", "preset": "cache preset (simt.presets)",
-    "spp": "rays per pixel of the secondary pass", "stack_size": "short-stack entries", "loop": "loop variant",
-    "lane_map": "work-item to pixel map",
-    "builder": "the tree's builder (accel.builders.trees.BuildOptions.builder; none recorded: empty)",
-    "light": "the point light: scene, eye, or x,y,z in world units (traversal.frame.FrameOptions)",
-    "soft_light": "how soft shadows sample the light: area or hemisphere",
-    "lanes": "work-items simulated (a sampled run's: its sampled windows')", "frame_lanes": "work-items of the frame",
-    "events": "trace events of the work-items simulated", "steps": "warp steps issued",
-    "weights": "the weight table: the preset's target, or the weights file's name",
-    "efficiency": "sum of weight x active lanes over sum of weight x W, over the issued steps (a step's weight: its "
-                  "block's, and each edge's its lanes take, with those lanes)",
-    "efficiency_unweighted": "the same with every weight 1",
-    "efficiency_loop": "weighted, over the steps of the traversal loop's blocks (ControlFlowGraph.loop_blocks)",
-    "memory_requests": "memory steps",
-    "lines": "sectors requested (lines where the preset's caches have no sectors)",
-    "lines_per_request": "lines / memory_requests", "l1_hit_rate": "of the sectors",
-    "l2_hit_rate": "of the sectors that missed L1",
-    "l1_bytes": "sectors reaching L1 x sector bytes", "l2_bytes": "sectors reaching L2 x sector bytes",
-    "dram_bytes": "sectors reaching DRAM x sector bytes",
-    "resident_warps_mean": "a unit's resident warps, averaged over the steps it issued",
-    "occupancy": "resident_warps_mean over the preset's resident warps (simt.cache.CacheModel.occupancy)",
-    "block_efficiency": "per block of the graph: active lanes / (steps x W), nan where never issued",
-    "block_steps": "warp steps issued per block of the graph", "block_lanes": "active lanes over them",
-    "seconds": "wall-clock seconds in all", "trace_seconds": "of them, tracing",
-    "simulate_seconds": "of them, simulating (every width)", "device": "the tracing device",
-    "sample": "the fraction of the frame's rays asked for (simt.sampling)",
-    "sample_design": "work-groups or windows (simt.sampling.DESIGNS)",
-    "unit_items": "work-items per sampling unit: a run of work-groups, or a dispatch window",
-    "units": "units of the frame", "units_sampled": "units drawn",
-    "sampled_units": "their indices (none listed for a whole frame)",
-    "samples_traced": "samples each drawn pixel traced, of spp",
-    "traced_lanes": "work-items traced: with warm-up windows'",
-    "traced_rays": "pixels of the counted units x samples_traced (a pixel without a primary hit traces none)",
-    "frame_rays": "the frame's pixels x spp",
-    **{f"{m}_ci": f"95 % interval [low, high] of {m} over the sampled units (zero width for a whole frame)"
-       for m in RATIOS},
+    "scene": (_TEXT, "scene name"), "resolution": (_INT, "voxels along the longest axis"),
+    "structure": (_TEXT, "bvh, kd, octree, svdag, bvh4 or bvh8"), "rays": (_TEXT, "ray type"),
+    "width": (_INT, "SIMD width W"), "preset": (_TEXT, "cache preset (simt.presets)"),
+    "spp": (_INT, "rays per pixel of the secondary pass"), "stack_size": (_INT, "short-stack entries"),
+    "loop": (_TEXT, "loop variant"), "lane_map": (_TEXT, "work-item to pixel map"),
+    "builder": (_TEXT, "the tree's builder (accel.builders.trees.BuildOptions.builder; none recorded: empty)"),
+    "light": (_TEXT, "the point light: scene, eye, or x,y,z in world units (traversal.frame.FrameOptions)"),
+    "soft_light": (_TEXT, "how soft shadows sample the light: area or hemisphere"),
+    "lanes": (_INT, "work-items simulated (a sampled run's: its sampled windows')"),
+    "frame_lanes": (_INT, "work-items of the frame"),
+    "events": (_INT, "trace events of the work-items simulated"), "steps": (_INT, "warp steps issued"),
+    "weights": (_TEXT, "the weight table: the preset's target, or the weights file's name"),
+    "efficiency": (_REAL, "sum of weight x active lanes over sum of weight x W, over the issued steps (a step's "
+                          "weight: its block's, and each edge's its lanes take, with those lanes)"),
+    "efficiency_unweighted": (_REAL, "the same with every weight 1"),
+    "efficiency_loop": (_REAL, "weighted, over the steps of the traversal loop's blocks "
+                               "(ControlFlowGraph.loop_blocks)"),
+    "memory_requests": (_INT, "memory steps"),
+    "lines": (_INT, "sectors requested (lines where the preset's caches have no sectors)"),
+    "lines_per_request": (_REAL, "lines / memory_requests"), "l1_hit_rate": (_REAL, "of the sectors"),
+    "l2_hit_rate": (_REAL, "of the sectors that missed L1"),
+    "l1_bytes": (_INT, "sectors reaching L1 x sector bytes"),
+    # Real, not integer: nan where no cache model ran (REPACK_COLUMNS).
+    "l2_bytes": (_REAL, "sectors reaching L2 x sector bytes"),
+    "dram_bytes": (_REAL, "sectors reaching DRAM x sector bytes"),
+    "resident_warps_mean": (_REAL, "a unit's resident warps, averaged over the steps it issued"),
+    "occupancy": (_REAL, "resident_warps_mean over the preset's resident warps (simt.cache.CacheModel.occupancy)"),
+    "block_efficiency": (_REALS, "per block of the graph: active lanes / (steps x W), nan where never issued"),
+    "block_steps": (_INTS, "warp steps issued per block of the graph"),
+    "block_lanes": (_INTS, "active lanes over them"),
+    "seconds": (_REAL, "wall-clock seconds in all"), "trace_seconds": (_REAL, "of them, tracing"),
+    "simulate_seconds": (_REAL, "of them, simulating (every width)"), "device": (_TEXT, "the tracing device"),
+    "sample": (_REAL, "the fraction of the frame's rays asked for (simt.sampling)"),
+    "sample_design": (_TEXT, "work-groups or windows (simt.sampling.DESIGNS)"),
+    "unit_items": (_INT, "work-items per sampling unit: a run of work-groups, or a dispatch window"),
+    "units": (_INT, "units of the frame"), "units_sampled": (_INT, "units drawn"),
+    "sampled_units": (_INTS, "their indices (none listed for a whole frame)"),
+    "samples_traced": (_INT, "samples each drawn pixel traced, of spp"),
+    "traced_lanes": (_INT, "work-items traced: with warm-up windows'"),
+    "traced_rays": (_INT, "pixels of the counted units x samples_traced (a pixel without a primary hit traces "
+                          "none)"),
+    "frame_rays": (_INT, "the frame's pixels x spp"),
+    **{f"{m}_ci": (_REALS, f"95 % interval [low, high] of {m} over the sampled units (zero width for a whole "
+                           "frame)") for m in RATIOS},
 }
-"""The ``summary`` row of one width (:func:`simt.run.simulate_frame`), column by column.  A sampled run's
-counts (``steps``, ``lines``, the bytes, ``block_steps`` ...) are those of what it traced and counted, and
-``occupancy`` that of the stream of traced units, with no interval."""
+"""The ``summary`` row of one width (:func:`simt.run.simulate_frame`), column by column: its Arrow type and what
+it holds.  A sampled run's counts (``steps``, ``lines``, the bytes, ``block_steps`` ...) are those of what it
+traced and counted, and ``occupancy`` that of the stream of traced units, with no interval."""
 
 REPACK_COLUMNS = {
-    "repack_policy": "re-packing policy (simt.repack.POLICIES)", "repack_pool": "warps per pool",
-    "regroups": "pool re-packings (simt.repack.RepackStats)", "lanes_moved": "lanes that changed warp",
+    "repack_policy": (_TEXT, "re-packing policy (simt.repack.POLICIES)"), "repack_pool": (_INT, "warps per pool"),
+    "regroups": (_INT, "pool re-packings (simt.repack.RepackStats)"),
+    "lanes_moved": (_INT, "lanes that changed warp"),
 }
-"""The ``summary`` columns a re-packed run adds; its cache columns (hit rates, L2 and DRAM bytes,
-``resident_warps_mean``, ``occupancy``) are nan: re-packing runs no cache model."""
+"""The ``summary`` columns a re-packed run adds, as :data:`SUMMARY_COLUMNS`; its cache columns (hit rates, L2
+and DRAM bytes, ``resident_warps_mean``, ``occupancy``) are nan: re-packing runs no cache model."""
+
+
+def summary_table(row):
+    """One ``summary`` row (a dict of :data:`SUMMARY_COLUMNS` and maybe :data:`REPACK_COLUMNS`) as a table of
+    their types, whatever its values: inferred, a whole frame's empty ``sampled_units`` was a list of nulls,
+    which a reader of a folder that also holds a sampled run's cannot merge with its list of integers."""
+    types = {**SUMMARY_COLUMNS, **REPACK_COLUMNS}
+    return pa.table({k: pa.array([v], types[k][0]) for k, v in row.items()})
 
 
 def run_partition(scene, resolution, structure, rays, lane_map=None, loop=None):

@@ -43,7 +43,7 @@ from traversal.traces import CHUNK, LaneTraces
 
 from .addresses import memory_layout
 from .cache import CacheModel
-from .datasets import DatasetWriter, mask_columns
+from .datasets import DatasetWriter, mask_columns, summary_table
 from .repack import simulate_repacked
 from .options import persistent
 from .reconvergence import GraphArrays, TraceArrays
@@ -411,7 +411,7 @@ def _write_datasets(run, rows):
         "successors": [[names[j] for j in np.nonzero(cfg.edges[i])[0]] for i in range(n_blocks)],
         "successor_weights": [run.weights.edge[i, :int(cfg.edges[i].sum())].tolist() for i in range(n_blocks)]}))
     for row in rows:
-        writer.write("summary", pa.table({k: [v] for k, v in row.items()}), width=row["width"])
+        writer.write("summary", summary_table(row), width=row["width"])
 
 
 def _write_lanes(run, traces, count_cols, first):

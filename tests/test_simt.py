@@ -988,6 +988,25 @@ def test_a_summary_row_has_exactly_the_columns_simt_datasets_describes(room):
     assert set(repacked) == set(SUMMARY_COLUMNS) | set(REPACK_COLUMNS)
 
 
+def test_summaries_of_whole_sampled_and_re_packed_runs_in_one_folder_read_as_one_table(room, tmp_path):
+    # Their values differ in kind (a whole frame lists no sampled units, a re-packed run's L2 bytes are nan), yet
+    # each file has the types simt.datasets declares, so a reader merges them: the whole frame's file first.
+    from simt.datasets import REPACK_COLUMNS, SUMMARY_COLUMNS
+
+    simulate(room, "bvh", "ao", [32], out=tmp_path, spp=2, image=(16, 8))
+    simulate(room, "bvh", "primary", [32], out=tmp_path, image=(32, 16), sample=0.5)
+    simulate(room, "bvh", "shadow", [32], out=tmp_path, image=(16, 8), repack=2)
+    types = {name: kind for name, (kind, _) in {**SUMMARY_COLUMNS, **REPACK_COLUMNS}.items()}
+    files = sorted((tmp_path / "summary").rglob("*.parquet"))
+    assert len(files) == 3
+    for path in files:
+        schema = pq.read_schema(path)
+        assert {name: schema.field(name).type for name in schema.names} == {name: types[name] for name in schema.names}
+    table = pq.read_table(tmp_path / "summary")
+    listed = dict(zip(table.column("rays").to_pylist(), map(len, table.column("sampled_units").to_pylist())))
+    assert listed["ao"] == listed["shadow"] == 0 < listed["primary"] and len(listed) == 3
+
+
 @pytest.mark.parametrize("sample", [1.0, 0.4])
 def test_widths_replayed_together_give_each_width_alone_to_the_byte(room, tmp_path, sample):
     # The widths share one thread pool (their warps, counts and cache models interleaved): each width's figures
