@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from accel.util.atomic import atomic_path, display, folder_lock
+from accel.util.errors import OptionError
 from experiments.code_version import code_digest, git_commit
 from experiments.markdown import table
 
@@ -235,12 +236,14 @@ def run_beyond(out, scenes=None, sections=None, scene_names=None, quiet=False, s
         Cells run now, cells already done.
     """
     out = Path(out)
+    _known("section", sections, SECTIONS)
     chosen = [s for s in SECTIONS if sections is None or s in sections]
     groups = {}
     for section in chosen:
         key = (tuple(scene_list or SECTION_SCENES.get(section, SCENES)),
                tuple(structures or _section_structures(section)))
         groups.setdefault(key, []).append(section)
+    _known("scene", scene_names, dict.fromkeys(scene.name for scene_group, _ in groups for scene in scene_group))
     # Scene by scene and structure by structure, so that one scene and one tree are held at a time.
     todo = ((section, scene, structure, rays, variant)
             for (scene_group, structure_group), group in groups.items()
@@ -252,6 +255,14 @@ def run_beyond(out, scenes=None, sections=None, scene_names=None, quiet=False, s
                                       + list(SCENES) + list(STRUCTURE_SCENES)))
     return run_cells(out, todo, _cell_path, _key, lambda *cell: _run_cell(*cell[:4], scenes, cell[4]),
                      lambda: write_beyond_report(out, every_scene), quiet)
+
+
+def _known(field, names, valid):
+    """Refuse a name of ``names`` (None: all) not among ``valid``, which a run would pass over: a mistyped one
+    would run nothing and say nothing."""
+    bad = [name for name in names or () if name not in valid]
+    if bad:
+        raise OptionError(f"{{{field}}} {{name!r}}: choose from {', '.join(valid)}", name=bad[0])
 
 
 def _cells(out):

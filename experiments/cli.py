@@ -35,6 +35,7 @@ FLAGS = {
     "structure": "--structure", "rays": "--rays", "device": "--device", "sample_design": "--sample-design",
     "samples_per_pixel": "--samples-per-pixel", "sample_seed": "--sample-seed", "profile": "--profile",
     "backend": "--backend", "kd_builder": "--kd-builder", "light": "--light", "soft_light": "--soft-light",
+    "section": "--section",
 }
 """The flag of each option field that the library's :class:`~accel.util.errors.OptionError` names."""
 
@@ -285,6 +286,8 @@ def cmd_run(args):
     cluster = parse_cluster(args.cluster) if args.cluster is not None else None
     study = load_study(args.study, scenes=args.scenes)
     out = Path("reports") / study.name if args.output is None else args.output
+    # A dry run too: its plan is of the folder the run would fill.
+    check_output_dir(out)
     if args.dry_run:
         from experiments.estimate import format_plan, plan
 
@@ -304,7 +307,6 @@ def cmd_run(args):
     for rays in study.rays:
         _check_work(args, rays, samples_for(rays, study.samples), study.image,
                     where=f"{display(args.study)}: {rays} frames of ")
-    check_output_dir(out)
     run_study(study, out, scenes=args.scenes, quiet=args.quiet, cluster=cluster)
 
 
@@ -744,6 +746,9 @@ def main(argv=None):
         with warnings.catch_warnings():
             # Overflow in a huge mesh is refused with one line; no screenful of numpy warnings first.
             warnings.simplefilter("ignore", RuntimeWarning)
+            # Told whatever the scenes: a built-in scene never reads the folder, and had let a mistyped one pass.
+            if getattr(args, "scenes", None) is not None and not Path(args.scenes).expanduser().is_dir():
+                raise OptionError("{scenes} {folder}: not a folder", folder=args.scenes)
             args.func(args)
     except InputError as err:
         text = err.render(FLAGS) if isinstance(err, OptionError) else err

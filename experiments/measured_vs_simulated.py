@@ -100,6 +100,13 @@ class ValidationOptions:
             raise OptionError("{profile} needs {profile_format} ({valid})", valid=", ".join(FORMATS))
         if self.backend not in ("opencl", "cuda"):
             raise OptionError("{backend} {value!r}: use opencl or cuda", value=self.backend)
+        if self.backend == "cuda":
+            from traversal.cuda import bindings_missing
+
+            # A machine without the optional package: told before any scene is built.
+            missing = bindings_missing()
+            if missing:
+                raise OptionError("{backend} cuda: {why}", why=missing)
 
     def frame(self, rays):
         """The :class:`traversal.frame.FrameOptions` of the runs of ``rays``."""

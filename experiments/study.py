@@ -217,6 +217,9 @@ def load_study(spec, scenes=None):
     if data["name"] in ("", ".", "..") or any(c in data["name"] for c in "/\\\0"):
         _fail(path, "name", f"{data['name']!r} names the study's folder, reports/NAME: give one name, without / "
                             "or \\, not . or ..")
+    for field in ("scenes", "resolutions"):
+        if not data[field]:
+            _fail(path, field, "expected a non-empty list: a study of none has no cell to run")
     names = {}
     for spec_ in data["scenes"]:
         if not isinstance(spec_, str):

@@ -89,6 +89,15 @@ def _pct(value):
     return None if value is None else value / 100.0
 
 
+def _whole_rows(path, rows, head):
+    """``rows`` (those after the header ``head``), refused where one is shorter: a file cut short."""
+    for k, row in enumerate(rows):
+        if len(row) < len(head):
+            raise InputError(f"{path}: row {k + 1} after the header has {len(row)} of its {len(head)} columns: "
+                             "the file is cut short or damaged")
+    return rows
+
+
 def import_nsight_compute(path):
     rows = _rows(path)
     i, head = _header(path, rows, "Kernel Name")
@@ -96,13 +105,13 @@ def import_nsight_compute(path):
     if "Metric Name" in head:
         col = {name: head.index(name) for name in ("ID", "Kernel Name", "Metric Name", "Metric Value")}
         launches = {}
-        for row in rows[i + 1:]:
+        for row in _whole_rows(path, rows[i + 1:], head):
             key = (row[col["ID"]], row[col["Kernel Name"]])
             launches.setdefault(key, {})[row[col["Metric Name"]]] = _number(row[col["Metric Value"]])
     else:
         # The raw page: one row of units after the header, then one row per launch.
         launches = {}
-        for row in rows[i + 2:]:
+        for row in _whole_rows(path, rows[i + 2:], head):
             values = dict(zip(head, row))
             launches[(values.get("ID", ""), values["Kernel Name"])] = {k: _number(v) for k, v in values.items()}
     for (_, kernel), m in launches.items():

@@ -405,6 +405,28 @@ def test_missing_study(tmp_path, capsys):
     cli(["run", tmp_path / "none.toml", "--quiet", "-o", tmp_path / "out"], capsys, message="none.toml")
 
 
+def test_a_dry_run_into_a_file_is_refused_as_the_run_is(tmp_path, capsys):
+    study, out = tmp_path / "tiny.toml", tmp_path / "out.txt"
+    study.write_text(STUDY)
+    out.write_text("notes")
+    for dry in ([], ["--dry-run"]):
+        cli(["run", study, "--quiet", "-o", out, *dry], capsys, message="out.txt: exists and is not a folder")
+    assert out.read_text() == "notes"
+
+
+def test_the_cuda_backend_without_its_package_is_one_line_before_any_scene_is_built(tmp_path, capsys, monkeypatch):
+    import sys
+
+    import accel.voxels.voxelize as vox
+
+    # As on a machine without the optional cuda-bindings (None in sys.modules fails the import).
+    monkeypatch.setitem(sys.modules, "cuda", None)
+    monkeypatch.setattr(vox, "voxelize_triangles", lambda *a: pytest.fail("voxelised before the check"))
+    cli(["validate", "builtin:blob", "--res", 8, "--structure", "bvh", "--rays", "primary", "--backend", "cuda",
+         "-o", tmp_path / "v"], capsys, message="--backend cuda: cuda-bindings is not importable (")
+    assert not (tmp_path / "v").exists()
+
+
 # ---------------------------------------------------------------------------------- CLI option ranges
 
 SCENE_ARGS = ["builtin:blob", "--structure", "bvh", "--rays", "ao"]
@@ -460,6 +482,14 @@ OPTIONS = {
                             "--scenes /absent-scenes: not a folder"),
     "scene-without-tree-file": (["render", *SCENE_ARGS, "--scene", "builtin:room"],
                                 "--scene builtin:room: only a tree file takes a scene"),
+    # A built-in scene reads no folder: a mistyped one had passed unsaid.
+    "scenes-not-a-folder-builtin": (["simulate", *SCENE_ARGS, "--scenes", "/absent-scenes"],
+                                    "--scenes /absent-scenes: not a folder"),
+    # A name that matches no section or scene had run nothing and written an empty report, at status 0.
+    "beyond-section-unknown": (["beyond", "--section", "loop"],
+                               "--section 'loop': choose from lane_maps, loops, repacking, structures"),
+    "beyond-scene-unknown": (["beyond", "--section", "loops", "--scene", "bunny"],
+                             "--scene 'bunny': choose from courtyard, room, conference"),
 }
 
 

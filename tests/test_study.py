@@ -96,6 +96,8 @@ def test_sample_rays_samples_only_the_frames_of_those_ray_types(tmp_path):
     ('lane_maps = ["morton8", "hilbert"]', "lane_maps: unknown 'hilbert'; choose from morton8, rows8, wg16, scanline"),
     ('lane_maps = ["wg16", "wg16"]', "lane_maps: .* names 'wg16' more than once"),
     ('lane_maps = []', "lane_maps: expected a non-empty list"),
+    ('scenes = []', "scenes: expected a non-empty list"),
+    ('resolutions = []', "resolutions: expected a non-empty list"),
     ('light = [1, 2]', "light: .*expected scene, eye or a world position x, y, z"),
     ('light = 3', "light: expected str or list, got int 3"),
     ('name = "../escape"', "name: '../escape' names the study's folder, reports/NAME: give one name, without /"),

@@ -184,6 +184,18 @@ def test_omniperf_metric_table_rows():
     assert sol.l1_hit_rate == pytest.approx(0.615) and sol.l2_hit_rate == pytest.approx(0.9025)
 
 
+@pytest.mark.parametrize("name", ["ncu_details.csv", "ncu_raw.csv"])
+def test_a_profile_cut_short_is_one_line_naming_it(tmp_path, name):
+    # A copy cut in the middle of its last row (a transfer or a profiler stopped early) had raised IndexError.
+    whole = (FIXTURES / name).read_bytes().rstrip(b"\n")
+    last = whole.rfind(b"\n") + 1
+    cut = tmp_path / name
+    cut.write_bytes(whole[:last + (len(whole) - last) // 2])
+    with pytest.raises(InputError, match=f"^{cut}: row [0-9]+ after the header has [0-9]+ of its [0-9]+ columns: "
+                                         "the file is cut short or damaged$"):
+        import_profile(cut, "ncu")
+
+
 def test_every_profiler_figure_says_what_it_measures():
     for name, fmt in (("ncu_details.csv", "ncu"), ("rocprof_results.csv", "rocprof"), ("gpa_counters.csv", "gpa"),
                       ("omniperf_metrics.csv", "rocprof")):

@@ -530,6 +530,9 @@ def test_an_override_file_may_weigh_one_ray_type(room, tmp_path):
     # TOML has nan and inf: a NaN compares false with 0 and had passed, making every figure NaN.
     ("[weights.kd.soft]\n" + _blocks("nan"), "weights.kd.soft.entry: expected a finite number >= 0, got nan"),
     ("[weights.kd.soft]\n" + _blocks("inf"), "weights.kd.soft.entry: expected a finite number >= 0, got inf"),
+    # A table of zeros had weighed every step 0: a frame whose weighted efficiencies were all nan, at status 0.
+    ("[weights.kd.soft]\n" + _blocks(0), "weights.kd.soft: every block and edge weighs 0, so every weighted "
+                                        "efficiency would be 0 / 0"),
     # A table the file format does not have (a typo, another tool's file) had been ignored: no weight replaced.
     ("[blocks]\nloop = 1\n", "blocks: not a table of a weights file"),
     ("[weight.kd.ao]\n" + _blocks(), "weight: not a table of a weights file"),

@@ -448,6 +448,9 @@ def _block_weights(table, names, edges, path, field_):
                              f"\"BLOCK{EDGE_ARROW}BLOCK\" (or {EXIT_NAME} after it) with blocks {names}")
         if w:
             edge_weights[tuple(ends)] = float(w)
+    if not any(blocks.values()) and not edge_weights:
+        raise InputError(f"{path}: {field_}: every block and edge weighs 0, so every weighted efficiency would be "
+                         "0 / 0; give the blocks their instruction counts (or weigh one block 1)")
     return np.array([float(blocks[n]) for n in names]), edge_weights
 
 

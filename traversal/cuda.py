@@ -206,11 +206,21 @@ def pack_args(params, args):
     return [v for _, v in values], pointers
 
 
-def _driver():
+def bindings_missing():
+    """Why cuda-bindings, an optional dependency, cannot be imported (a sentence), or None where it can."""
     try:
-        from cuda.bindings import driver
+        from cuda.bindings import driver  # noqa: F401
     except ImportError as err:
-        raise CudaError(f"cuda-bindings is not importable ({err}): pip install 'voxtrace[cuda]'") from None
+        return f"cuda-bindings is not importable ({err}): pip install 'voxtrace[cuda]'"
+    return None
+
+
+def _driver():
+    missing = bindings_missing()
+    if missing:
+        raise CudaError(missing)
+    from cuda.bindings import driver
+
     return driver
 
 
