@@ -6,7 +6,9 @@
 --lane-map``), ``loop=V`` where it named its loop variant
 (:data:`traversal.cfg.LOOPS`; a study with a loop axis, ``simulate
 --loop``): runs of the default that named none keep the shorter path, so
-one output folder should hold runs of one kind.
+the runs that named one sit inside their partition, and a run that names
+none is refused where its partition holds such runs, which replacing it
+would delete (:func:`run_scratch`).
 
 Every file carries ``voxtrace.format`` (the dataset name) and
 ``voxtrace.format_version`` (:data:`VERSION`) in its schema metadata and is
@@ -83,7 +85,10 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from accel.util.atomic import atomic_path, replace_partitions, scratch_dir, shown_as
+from accel.util.atomic import atomic_path, display, replace_partitions, scratch_dir, shown_as
+from accel.util.errors import OptionError
+from traversal.cfg import DEFAULT_LOOP
+from traversal.lane_maps import DEFAULT_LANE_MAP
 
 from .sampling import RATIOS
 
@@ -164,11 +169,16 @@ def summary_table(row):
     return pa.table({k: pa.array([v], types[k][0]) for k, v in row.items()})
 
 
+NAMED_KEYS = ("lane_map", "loop")
+"""The partition keys a run has only where it names them, in their order in the path: a run that names fewer
+has the others' partitions inside its own."""
+
+
 def run_partition(scene, resolution, structure, rays, lane_map=None, loop=None):
     """The partition path of one run, relative to a dataset's folder; ``lane_map=NAME`` and ``loop=NAME``
-    last where the run names its lane map and its loop variant."""
+    last where the run names its lane map and its loop variant (:data:`NAMED_KEYS`)."""
     keys = [f"scene={scene}", f"resolution={int(resolution)}", f"structure={structure}", f"rays={rays}"]
-    named = [f"{key}={value}" for key, value in (("lane_map", lane_map), ("loop", loop)) if value is not None]
+    named = [f"{key}={value}" for key, value in zip(NAMED_KEYS, (lane_map, loop)) if value is not None]
     return Path(*keys, *named)
 
 
@@ -178,14 +188,38 @@ def run_scratch(root, scene, resolution, structure, rays, lane_map=None, loop=No
 
     The run's old partitions of every dataset (other widths, a ``lane_events``
     this run does not write) go, so no dataset mixes rows of two runs; other
-    runs' partitions stay.  On an error or an interrupt the scratch folder is
-    removed and ``root`` is as it was.
+    runs' partitions stay, and an :class:`~accel.util.errors.OptionError`
+    refuses the run, before anything is made, where they lie inside its own
+    (runs that named a lane map or loop this run leaves to the default).
+    On an error or an interrupt the scratch folder is removed and ``root``
+    is as it was.
     """
     root = Path(root)
+    _refuse_nested(root, run_partition(scene, resolution, structure, rays, lane_map, loop), (lane_map, loop))
     with scratch_dir(root, ".run.", ".tmp") as scratch:
         with shown_as(scratch, root):
             yield scratch
         replace_partitions(scratch, root, run_partition(scene, resolution, structure, rays, lane_map, loop))
+
+
+def _refuse_nested(root, partition, named):
+    """Refuse a run whose partition under ``root`` holds runs that named a key of :data:`NAMED_KEYS` it does not
+    (``named``: its values, None where unnamed): replacing its partition would delete them unsaid."""
+    unnamed = tuple(f"{key}=" for key, value in zip(NAMED_KEYS, named) if value is None)
+    if not unnamed or not root.is_dir():
+        return
+    for dataset in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        folder = dataset / partition
+        found = sorted(e.name for e in folder.iterdir() if e.name.startswith(unnamed)) if folder.is_dir() else []
+        if found:
+            defaults = {"lane_map": DEFAULT_LANE_MAP, "loop": DEFAULT_LOOP}
+            keys = list(dict.fromkeys(name.split("=")[0] for name in found))
+            flags = " and ".join(f"{{{k}}}" for k in keys)
+            give = " ".join(f"{{{k}}} {defaults[k]}" for k in keys)
+            plural = "s" if len(keys) > 1 else ""
+            raise OptionError(f"{{where}} holds runs that named {flags} ({{found}}), which this run would replace: "
+                              f"give it {give} (the default{plural}) to keep them, or write to another folder",
+                              where=display(folder), found=", ".join(found))
 
 
 class DatasetWriter:

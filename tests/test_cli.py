@@ -77,10 +77,19 @@ def test_simulate_with_a_lane_map_partitions_its_datasets_by_it(tmp_path, capsys
     assert "lane map: scanline" in capsys.readouterr().out
     lanes = out / "lanes" / "scene=blob" / "resolution=16" / "structure=bvh" / "rays=primary" / "lane_map=scanline"
     assert any(lanes.glob("*.parquet"))
+    # Without --lane-map, into the same folder: refused, since replacing its partition would delete the run
+    # inside it (it had, unsaid); the default named keeps both.
+    files = sorted(out.rglob("*.parquet"))
+    assert main(base) == 2
+    assert "would replace: give it --lane-map morton8 (the default) to keep them" in capsys.readouterr().err
+    assert sorted(out.rglob("*.parquet")) == files
+    assert main(base + ["--lane-map", "morton8"]) == 0
+    assert any(lanes.parent.joinpath("lane_map=morton8").glob("*.parquet")) and any(lanes.glob("*.parquet"))
     # Without --lane-map: the default map, and the paths of before lane maps.
-    assert main(base) == 0
+    plain = tmp_path / "sim-plain"
+    assert main(base[:-1] + [str(plain)]) == 0
     assert "lane map: morton8" in capsys.readouterr().out
-    assert any(lanes.parent.glob("*.parquet")) and not lanes.exists()
+    assert any(plain.joinpath(*lanes.parent.relative_to(out).parts).glob("*.parquet"))
     # A named loop variant, even the default one, is the next partition; the summary reads whole.
     named = tmp_path / "sim-loop"
     assert main(base[:-1] + [str(named), "--lane-map", "scanline", "--loop", "if-if"]) == 0
