@@ -66,6 +66,28 @@ def test_axis_aligned_quad_is_one_layer_of_the_covered_columns():
     assert got == {(x, y, 2) for x in range(6) for y in range(1, 4)}
 
 
+@pytest.mark.parametrize("x", range(1, 8))
+def test_a_face_on_a_voxel_boundary_is_both_layers_beside_it(x):
+    # Half a voxel from the centres on either side, so both pass the plane test; computed as n.c + d, a
+    # rounding had failed both for most x (this quad was dropped whole at 111 of 189 placements).
+    quad = np.array([[[x, 0, 0], [x, 44.8, 0], [x, 44.8, 25.6]], [[x, 0, 0], [x, 44.8, 25.6], [x, 0, 25.6]]])
+    fit = GridFit(origin=np.zeros(3), voxel_size=1.0, dims=np.array([8, 45, 26]))
+    got = voxel_set(voxelize_triangles(quad, fit))
+    assert got == reference_voxels(quad[0], fit.dims) | reference_voxels(quad[1], fit.dims)
+    assert got == {(i, y, z) for i in (x - 1, x) for y in range(45) for z in range(26)}
+
+
+def test_a_box_fitted_to_the_grid_keeps_its_far_faces():
+    # fit_grid puts the mesh's far corner on the grid's far faces, where only the layer inside remains.
+    box = trimesh.creation.box(extents=[1.0, 0.7, 0.4])
+    box.apply_translation([0.5, 0.35, 0.2])
+    fit = fit_grid(box.vertices.min(axis=0), box.vertices.max(axis=0), 64)
+    positions = morton_decode(voxelize_triangles(box.triangles, fit))
+    for axis in range(3):
+        near = int((positions[:, axis] == 0).sum())
+        assert near > 0 and int((positions[:, axis] == fit.dims[axis] - 1).sum()) == near, axis
+
+
 def test_cube_surface_is_the_shell_of_a_5x5x5_block():
     box = trimesh.creation.box(extents=[4.3, 4.3, 4.3])
     box.apply_translation([0.3 + 2.15] * 3)

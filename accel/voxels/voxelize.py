@@ -18,7 +18,12 @@ grid units (voxel edge 1, voxel ``(i, j, k)`` = box ``[i, i+1] x [j, j+1] x
 
 This is thinner than a conservative voxelisation (which tests the whole box)
 but leaves no 6-connected gap: a 6-connected path of empty voxels can not
-cross the surface.  All arithmetic is float64 in grid coordinates.
+cross the surface.  All arithmetic is float64 in grid coordinates, and
+tests 2 and 3 are evaluated as written, on offsets from a vertex: a face on
+a voxel boundary lies exactly on their bounds for the voxels beside it, and
+a test folded into ``n . c + d`` had missed those bounds by a rounding,
+dropping such faces (most of a box's far faces, which ``fit_grid`` puts on
+the grid's far boundary).
 
 Only test 2 and the projection along the dominant normal axis decide the
 voxels of a column, and test 2 admits at most two voxels per column along that
@@ -138,30 +143,34 @@ def fit_grid(lo, hi, resolution):
 
 @nb.njit(cache=True, inline="always")
 def _edge_setup(p0, p1, q0, q1, sign):
-    """Inward 2D normal and offset of one projected edge (test 3 above)."""
+    """Inward 2D normal of one projected edge, and its allowance (test 3 above)."""
     mu = -(q1 - q0) * sign
     mw = (p1 - p0) * sign
-    off = -(mu * p0 + mw * q0) + 0.5 * max(abs(mu), abs(mw))
-    return mu, mw, off
+    return mu, mw, 0.5 * max(abs(mu), abs(mw))
 
 
 @nb.njit(cache=True)
 def _projection(tri, u, w, sign):
-    """Edge functions of the triangle projected onto axes (u, w): (3, 3) rows (mu, mw, offset)."""
-    out = np.empty((3, 3))
+    """Edge functions of the triangle projected onto axes (u, w): (3, 5) rows (mu, mw, the edge's first vertex
+    pu, pw, allowance r), tested as mu (cu - pu) + mw (cw - pw) + r >= 0."""
+    out = np.empty((3, 5))
     for i in range(3):
         j = (i + 1) % 3
-        mu, mw, off = _edge_setup(tri[i, u], tri[j, u], tri[i, w], tri[j, w], sign)
+        mu, mw, r = _edge_setup(tri[i, u], tri[j, u], tri[i, w], tri[j, w], sign)
         out[i, 0] = mu
         out[i, 1] = mw
-        out[i, 2] = off
+        out[i, 2] = tri[i, u]
+        out[i, 3] = tri[i, w]
+        out[i, 4] = r
     return out
 
 
 @nb.njit(cache=True, inline="always")
 def _inside(edges, cu, cw):
+    # Offsets from the edge's vertex, as the plane test takes them (see _voxelize_triangle): a face on a voxel
+    # boundary projects to an edge exactly half a voxel from the centres beside it.
     for i in range(3):
-        if edges[i, 0] * cu + edges[i, 1] * cw + edges[i, 2] < 0.0:
+        if edges[i, 0] * (cu - edges[i, 2]) + edges[i, 1] * (cw - edges[i, 3]) + edges[i, 4] < 0.0:
             return False
     return True
 
@@ -191,12 +200,13 @@ def _voxelize_triangle(tri, dims, out, start, write):
     w = (a + 2) % 3
     # The projection onto the plane of axes (u, w) runs along axis a; its
     # orientation follows the sign of n[a].  Projections: yz (a=0), zx (a=1), xy (a=2).
-    proj = np.empty((3, 3, 3))
+    proj = np.empty((3, 3, 5))
     for axis in range(3):
         s = 1.0 if n[axis] >= 0.0 else -1.0
         proj[axis] = _projection(tri, (axis + 1) % 3, (axis + 2) % 3, s)
     plane_d = -(n[0] * tri[0, 0] + n[1] * tri[0, 1] + n[2] * tri[0, 2])
     plane_r = 0.5 * nmax
+    v0 = tri[0]
 
     lo = np.empty(3, dtype=np.int64)
     hi = np.empty(3, dtype=np.int64)
@@ -223,7 +233,9 @@ def _voxelize_triangle(tri, dims, out, start, write):
             ia1 = min(np.int64(np.ceil(zs + 0.5)), hi[a])
             for ia in range(ia0, ia1 + 1):
                 c[a] = ia + 0.5
-                if abs(n[0] * c[0] + n[1] * c[1] + n[2] * c[2] + plane_d) > plane_r:
+                # Offsets from a vertex, not n.c + d: a face on a voxel boundary lies exactly half a voxel from
+                # the centres beside it, which n.c + d missed by a rounding (both voxels dropped, the face gone).
+                if abs(n[0] * (c[0] - v0[0]) + n[1] * (c[1] - v0[1]) + n[2] * (c[2] - v0[2])) > plane_r:
                     continue
                 if not _inside(proj[u], c[(u + 1) % 3], c[(u + 2) % 3]):
                     continue
